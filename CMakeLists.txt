@@ -1,0 +1,104 @@
+cmake_minimum_required(VERSION 3.18)
+project(dnd VERSION 0.1.0 LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "build type" FORCE)
+endif()
+
+option(DND_BUILD_TESTS "build the Catch2 unit tests" ON)
+option(DND_REQUIRE_TCMALLOC "fail when tcmalloc is missing (else fall back to tuned glibc malloc)" ON)
+option(DND_BUILD_GLIBC_BASELINE "build dnd-glibc, the same program without tcmalloc, for allocator benchmarks" ON)
+set(DND_GOLDEN_DIR "${CMAKE_SOURCE_DIR}/../shared/golden" CACHE PATH
+    "golden tensors of the official Python implementations (tests that need them are skipped when absent)")
+
+# Build speed: ccache and mold when present (toolchain.md section 3).
+find_program(CCACHE_PROGRAM ccache)
+if(CCACHE_PROGRAM AND NOT CMAKE_CXX_COMPILER_LAUNCHER)
+  set(CMAKE_CXX_COMPILER_LAUNCHER ${CCACHE_PROGRAM})
+endif()
+find_program(MOLD_PROGRAM mold)
+if(MOLD_PROGRAM)
+  add_link_options(-fuse-ld=mold)
+endif()
+
+include(third_party/dependencies.cmake)
+
+add_compile_options(-Wall -Wextra)
+
+# One library per folder; dependencies point one way: core <- models <- datasets <- train <- eval <- dnd.
+add_library(dnd_core STATIC
+  src/core/checkpoint.cpp
+  src/core/config.cpp
+  src/core/ddpm_scheduler.cpp
+  src/core/ema.cpp
+  src/core/progress.cpp
+  src/core/rng.cpp
+  src/core/runtime.cpp)
+target_include_directories(dnd_core PUBLIC ${CMAKE_SOURCE_DIR})
+target_link_libraries(dnd_core PUBLIC torch yaml-cpp::yaml-cpp fmt::fmt PRIVATE ${CMAKE_DL_LIBS})
+if(DND_TCMALLOC_INCLUDE)
+  target_include_directories(dnd_core PRIVATE ${DND_TCMALLOC_INCLUDE})
+endif()
+
+add_library(dnd_models STATIC
+  models/conditional_unet1d.cpp
+  models/diffusion_update.cpp)
+target_link_libraries(dnd_models PUBLIC dnd_core)
+
+add_library(dnd_datasets STATIC
+  datasets/toy_conditional.cpp)
+target_link_libraries(dnd_datasets PUBLIC dnd_core ${OpenCV_LIBS})
+
+add_library(dnd_train STATIC
+  train/toy_task.cpp
+  train/trainer.cpp)
+target_link_libraries(dnd_train PUBLIC dnd_models dnd_datasets)
+
+add_library(dnd_eval STATIC
+  eval/benchmark.cpp
+  eval/evaluate.cpp)
+target_link_libraries(dnd_eval PUBLIC dnd_train)
+
+# Every executable links tcmalloc first (so it interposes malloc) and keeps it even though no symbol is
+# referenced: the runtime finds it with dlsym.
+function(dnd_link_allocator target)
+  if(DND_TCMALLOC_LIBRARY)
+    target_link_libraries(${target} PRIVATE -Wl,--no-as-needed ${DND_TCMALLOC_LIBRARY} -Wl,--as-needed)
+  endif()
+endfunction()
+
+add_library(dnd_cli_main OBJECT src/cli/main.cpp)
+target_link_libraries(dnd_cli_main PUBLIC dnd_eval CLI11::CLI11)
+target_compile_definitions(dnd_cli_main PRIVATE DND_VERSION="${PROJECT_VERSION}")
+
+add_executable(dnd $<TARGET_OBJECTS:dnd_cli_main>)
+dnd_link_allocator(dnd)
+target_link_libraries(dnd PRIVATE dnd_eval CLI11::CLI11)
+
+if(DND_BUILD_GLIBC_BASELINE)
+  add_executable(dnd-glibc $<TARGET_OBJECTS:dnd_cli_main>)
+  target_link_libraries(dnd-glibc PRIVATE dnd_eval CLI11::CLI11)
+endif()
+
+if(DND_BUILD_TESTS)
+  include(CTest)
+  include(Catch)
+  add_executable(dnd_tests
+    tests/main.cpp
+    tests/core/test_checkpoint.cpp
+    tests/core/test_config.cpp
+    tests/core/test_ddpm_ema.cpp
+    tests/models/test_unet_golden.cpp
+    tests/train/test_training.cpp)
+  dnd_link_allocator(dnd_tests)
+  target_link_libraries(dnd_tests PRIVATE dnd_eval Catch2::Catch2)
+  target_compile_definitions(dnd_tests PRIVATE
+    DND_GOLDEN_DIR_DEFAULT="${DND_GOLDEN_DIR}"
+    DND_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+  # A test that cannot run here (e.g. no golden folder) prints this tag and is reported as skipped.
+  catch_discover_tests(dnd_tests PROPERTIES SKIP_REGULAR_EXPRESSION "\\[dnd-skipped\\]")
+endif()

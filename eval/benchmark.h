@@ -1,0 +1,28 @@
+// Micro-benchmarks of the foundation pieces (printed and optionally written as JSON):
+//   unet_forward_b1      ConditionalUnet1D forward, batch 1, inference mode (one update-step call)
+//   update_sample_b1     DiffusionUpdate::sample at batch 1: K U-Net calls + scheduler steps
+//   train_step           one optimiser step of the DiffusionUpdate at train.batch_size (loss, backward, AdamW)
+// Each is the median over repeated calls after warm-up calls. Sizes come from the config.
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "src/core/config.h"
+
+namespace dnd::eval {
+
+struct BenchResult {
+  std::string name;
+  double median_ms = 0;
+  double min_ms = 0;
+  int64_t calls = 0;
+};
+
+// `what` is "all" or one of the names above; `min_seconds` is the measuring time per benchmark.
+std::vector<BenchResult> run_benchmarks(const Config& config, const std::string& what, double min_seconds);
+
+// {"runtime": "...", "results": [{"name": ..., "median_ms": ...}, ...]}
+std::string bench_json(const std::vector<BenchResult>& results, const std::string& runtime);
+
+}  // namespace dnd::eval

@@ -1,0 +1,35 @@
+#include "eval/evaluate.h"
+
+#include <fmt/format.h>
+#include <torch/torch.h>
+
+#include "src/core/check.h"
+#include "src/core/rng.h"
+#include "train/toy_task.h"
+
+namespace dnd::eval {
+
+Evaluation evaluate_checkpoint(const std::string& checkpoint_path, bool use_raw) {
+  const Checkpoint c = load_checkpoint(checkpoint_path);
+  const Config config = parse_config(c.config_yaml, checkpoint_path + " [config]");
+  DND_CHECK(config.task == "toy", checkpoint_path, ": evaluation of task '", config.task, "' is not built yet");
+  train::ToyTask task(config);
+  load_state_dict(task.model(), use_raw ? c.model : c.ema, checkpoint_path + (use_raw ? " [model]" : " [ema]"));
+  task.model().eval();
+  at::Generator generator = make_cpu_generator(derive_seed(config.seed, "eval"));
+  return {checkpoint_path, use_raw ? "raw" : "ema", c.step, task.evaluate(task.model(), generator)};
+}
+
+std::string format_table(const std::vector<train::MetricRow>& rows) {
+  if (rows.empty()) return "(no rows)\n";
+  std::string out;
+  for (const auto& kv : rows.front()) out += fmt::format("{:>14}", kv.first);
+  out += "\n";
+  for (const auto& row : rows) {
+    for (const auto& kv : row) out += fmt::format("{:>14.4f}", kv.second);
+    out += "\n";
+  }
+  return out;
+}
+
+}  // namespace dnd::eval

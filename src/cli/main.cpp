@@ -1,0 +1,140 @@
+// `dnd`: the command-line front end. Thin: parses arguments, sets up the process, calls library code.
+#include <CLI/CLI.hpp>
+#include <fmt/format.h>
+
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+
+#include "eval/benchmark.h"
+#include "eval/evaluate.h"
+#include "src/core/check.h"
+#include "src/core/config.h"
+#include "src/core/runtime.h"
+#include "train/toy_task.h"
+#include "train/trainer.h"
+
+#ifndef DND_VERSION
+#define DND_VERSION "unknown"
+#endif
+
+namespace {
+
+struct ConfigArgs {
+  std::string file;
+  std::vector<std::string> overrides;
+};
+
+void add_config_args(CLI::App* cmd, ConfigArgs& args, bool required) {
+  auto* opt = cmd->add_option("config", args.file, "YAML config (e.g. configs/toy/default.yaml)");
+  if (required) opt->required();
+  cmd->add_option("overrides", args.overrides, "key.path=value overrides, e.g. train.steps=100");
+}
+
+dnd::Config load(const ConfigArgs& args) {
+  return args.file.empty() ? dnd::parse_config("{}", "built-in defaults", args.overrides)
+                           : dnd::load_config(args.file, args.overrides);
+}
+
+void start_runtime(int64_t threads_flag, const dnd::Config& config, bool tuned = true) {
+  if (!tuned) return;  // benchmark baseline: LibTorch's own defaults
+  dnd::init_runtime({threads_flag >= 0 ? threads_flag : config.runtime.threads});
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"dnd: the DnD filter (differentiable filtering with a diffusion-model update step)"};
+  app.set_version_flag("--version", std::string("dnd ") + DND_VERSION);
+  app.require_subcommand(1);
+  app.fallthrough();  // global options may follow the subcommand
+  int64_t threads = -1;
+  app.add_option("--threads", threads, "intra-op threads (default: runtime.threads of the config; 0 = all cores)");
+
+  // dnd config show
+  auto* config_cmd = app.add_subcommand("config", "inspect configs");
+  config_cmd->require_subcommand(1);
+  ConfigArgs show_args;
+  bool show_docs = false;
+  auto* show_cmd = config_cmd->add_subcommand("show", "print the resolved config (extends and overrides applied)");
+  add_config_args(show_cmd, show_args, true);
+  show_cmd->add_flag("--docs", show_docs, "add a comment with each field's meaning");
+
+  // dnd train
+  ConfigArgs train_args;
+  int64_t stop_after = 0;
+  bool quiet = false;
+  auto* train_cmd = app.add_subcommand("train", "train as the config says (resumes from the run folder)");
+  add_config_args(train_cmd, train_args, true);
+  train_cmd->add_option("--stop-after", stop_after, "stop (with a checkpoint) after this many steps; rerun to continue");
+  train_cmd->add_flag("--quiet", quiet, "no progress display");
+
+  // dnd eval
+  std::string checkpoint;
+  bool use_raw = false;
+  auto* eval_cmd = app.add_subcommand("eval", "evaluate a checkpoint, rebuilt from the checkpoint alone");
+  eval_cmd->add_option("checkpoint", checkpoint, "checkpoint file (RUN_DIR/checkpoints/latest.pt)")->required();
+  eval_cmd->add_flag("--raw", use_raw, "use the raw weights instead of the EMA weights");
+
+  // dnd bench
+  ConfigArgs bench_args;
+  std::string bench_what = "all", bench_json_path;
+  double bench_seconds = 2.0;
+  bool untuned = false;
+  auto* bench_cmd = app.add_subcommand("bench", "time the U-Net, the K-step update and a training step");
+  add_config_args(bench_cmd, bench_args, false);
+  bench_cmd->add_option("--what", bench_what, "all, unet_forward_b1, update_sample_b1 or train_step");
+  bench_cmd->add_option("--seconds", bench_seconds, "measuring time per benchmark");
+  bench_cmd->add_option("--json", bench_json_path, "also write the results as JSON to this file");
+  bench_cmd->add_flag("--untuned", untuned, "skip the start-up tuning (threads, allocator): the 'before' baseline");
+
+  CLI11_PARSE(app, argc, argv);
+
+  try {
+    if (*show_cmd) {
+      std::cout << dnd::to_yaml(load(show_args), show_docs);
+    } else if (*train_cmd) {
+      const dnd::Config config = load(train_args);
+      start_runtime(threads, config);
+      std::fprintf(stderr, "dnd %s | %s | run folder %s\n", DND_VERSION, dnd::runtime_report().c_str(),
+                   config.train.run_dir.c_str());
+      dnd::train::ToyTask task(config);
+      const auto outcome = dnd::train::run_training(config, task, stop_after, quiet);
+      if (!outcome.finished) {
+        std::printf("stopped at step %lld of %lld; checkpoint %s (run the same command to continue)\n",
+                    static_cast<long long>(outcome.steps_done), static_cast<long long>(config.train.steps),
+                    outcome.checkpoint_path.c_str());
+      } else {
+        std::printf("trained %lld steps, final loss %.5f, checkpoint %s\nevaluation (EMA weights):\n%s",
+                    static_cast<long long>(outcome.steps_done), outcome.last_loss, outcome.checkpoint_path.c_str(),
+                    dnd::eval::format_table(outcome.evaluation).c_str());
+      }
+    } else if (*eval_cmd) {
+      dnd::init_runtime({threads >= 0 ? threads : 0});
+      const auto e = dnd::eval::evaluate_checkpoint(checkpoint, use_raw);
+      std::printf("%s (step %lld, %s weights)\n%s", e.checkpoint.c_str(), static_cast<long long>(e.step),
+                  e.weights.c_str(), dnd::eval::format_table(e.rows).c_str());
+    } else if (*bench_cmd) {
+      const dnd::Config config = load(bench_args);
+      start_runtime(threads, config, !untuned);
+      const std::string runtime = untuned ? "untuned (" + dnd::runtime_report() + ")" : dnd::runtime_report();
+      const auto results = dnd::eval::run_benchmarks(config, bench_what, bench_seconds);
+      std::printf("%s\n", runtime.c_str());
+      for (const auto& r : results) {
+        std::printf("%-18s median %9.3f ms  min %9.3f ms  (%lld calls)\n", r.name.c_str(), r.median_ms, r.min_ms,
+                    static_cast<long long>(r.calls));
+      }
+      if (!bench_json_path.empty()) {
+        std::ofstream(bench_json_path) << dnd::eval::bench_json(results, runtime);
+      }
+    }
+  } catch (const dnd::Error& e) {
+    std::fprintf(stderr, "error: %s\n", e.what());
+    return 2;
+  } catch (const c10::Error& e) {
+    std::fprintf(stderr, "error (libtorch): %s\n", e.what_without_backtrace());
+    return 3;
+  }
+  return 0;
+}

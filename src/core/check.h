@@ -1,0 +1,53 @@
+// Checks that throw instead of asserting. Every failure names what was expected and what came.
+#pragma once
+
+#include <sstream>
+#include <stdexcept>
+#include <string>
+
+namespace dnd {
+
+// Base of every error the project throws on purpose (bad input, bad config, corrupt file).
+class Error : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+// A config value that is unknown, of the wrong type or inconsistent; `path()` is the YAML path, e.g.
+// "model.unet.down_dims".
+class ConfigError : public Error {
+ public:
+  ConfigError(std::string path, const std::string& message)
+      : Error(path.empty() ? message : "config key '" + path + "': " + message), path_(std::move(path)) {}
+  const std::string& path() const { return path_; }
+
+ private:
+  std::string path_;
+};
+
+namespace detail {
+inline void append_all(std::ostringstream&) {}
+template <typename T, typename... Rest>
+void append_all(std::ostringstream& out, const T& first, const Rest&... rest) {
+  out << first;
+  append_all(out, rest...);
+}
+}  // namespace detail
+
+// Concatenates the arguments with operator<<.
+template <typename... Args>
+std::string str_cat(const Args&... args) {
+  std::ostringstream out;
+  detail::append_all(out, args...);
+  return out.str();
+}
+
+}  // namespace dnd
+
+// DND_CHECK(cond, parts...): throws dnd::Error("<parts...>") when cond is false.
+#define DND_CHECK(cond, ...)                         \
+  do {                                               \
+    if (!(cond)) {                                   \
+      throw ::dnd::Error(::dnd::str_cat(__VA_ARGS__)); \
+    }                                                \
+  } while (false)

@@ -1,0 +1,74 @@
+// Self-describing checkpoints and weight import.
+//
+// A checkpoint file is one `torch::pickle_save` dict (Python reads it with `torch.load`):
+//   format          "dnd-checkpoint"
+//   format_version  int (kCheckpointFormatVersion)
+//   config          the resolved YAML config the run was started with
+//   step            optimiser steps done
+//   model, ema      {state-dict name: tensor}: raw and EMA weights (parameters and buffers)
+//   optimizer       {"<param name>/exp_avg" | "/exp_avg_sq" | "/step": tensor}: AdamW state
+//   rng             {name: uint8 state tensor}: generator states
+//   extra           {name: tensor}: anything else a task stores (e.g. normalisation statistics)
+// Writes are atomic: the bytes go to a temporary file beside the target, which is then renamed over it.
+#pragma once
+
+#include <torch/nn/module.h>
+#include <torch/optim/adamw.h>
+
+#include <cstdint>
+#include <functional>
+#include <iosfwd>
+#include <map>
+#include <string>
+#include <vector>
+
+namespace dnd {
+
+using TensorMap = std::map<std::string, torch::Tensor>;
+
+constexpr int64_t kCheckpointFormatVersion = 1;
+
+struct Checkpoint {
+  int64_t format_version = kCheckpointFormatVersion;
+  std::string config_yaml;
+  int64_t step = 0;
+  TensorMap model;
+  TensorMap ema;
+  TensorMap optimizer;
+  TensorMap rng;
+  TensorMap extra;
+};
+
+// Writes `checkpoint` to `path` atomically (creating the folder). A failure leaves any previous file intact.
+void save_checkpoint(const Checkpoint& checkpoint, const std::string& path);
+
+// Reads a checkpoint; a missing, truncated, foreign or newer-format file throws dnd::Error naming the path.
+Checkpoint load_checkpoint(const std::string& path);
+
+// Calls `write` on a stream to a temporary file beside `path`, flushes it to disk and renames it over `path`.
+// If `write` throws (or the process dies), `path` keeps its previous content and the temporary is removed.
+void write_file_atomically(const std::string& path, const std::function<void(std::ostream&)>& write);
+
+// Every parameter and buffer of `module` by its dotted state-dict name (detached, sharing storage).
+TensorMap state_dict(const torch::nn::Module& module);
+
+// Copies `weights` into `module`. Strict: names missing from `weights`, names `module` lacks and shape
+// mismatches are all listed in one dnd::Error that starts with `source` (e.g. the file name).
+void load_state_dict(torch::nn::Module& module, const TensorMap& weights, const std::string& source);
+
+// Reads a file written by Python's `torch.save(dict_of_tensors, f)` (e.g. `torch.save(dict(model.state_dict()), f)`)
+// or by `save_tensor_file`. Values that are not tensors are an error.
+TensorMap load_tensor_file(const std::string& path);
+void save_tensor_file(const TensorMap& tensors, const std::string& path);
+
+// The entries whose key starts with `prefix`, with the prefix removed (e.g. "param/" of the golden files,
+// "noise_pred_net." of an official DnD state dict).
+TensorMap select_prefix(const TensorMap& tensors, const std::string& prefix);
+
+// AdamW per-parameter state keyed by parameter name, and its restoration. The optimiser must have been built
+// over `module.parameters()` with the options of the saved run (LibTorch does not restore options).
+TensorMap adamw_state(const torch::optim::AdamW& optimizer, const torch::nn::Module& module);
+void load_adamw_state(torch::optim::AdamW& optimizer, const torch::nn::Module& module, const TensorMap& state,
+                      const std::string& source);
+
+}  // namespace dnd

@@ -1,0 +1,332 @@
+#include "src/core/config.h"
+
+#include <fmt/format.h>
+#include <yaml-cpp/yaml.h>
+
+#include <algorithm>
+#include <filesystem>
+#include <fstream>
+#include <set>
+#include <sstream>
+
+#include "src/core/check.h"
+
+namespace dnd {
+namespace {
+
+namespace fs = std::filesystem;
+
+std::string join_path(const std::string& prefix, const std::string& key) {
+  return prefix.empty() ? key : prefix + "." + key;
+}
+
+std::string describe(const YAML::Node& node) {
+  if (node.IsNull()) return "null";
+  if (node.IsSequence()) return "a list";
+  if (node.IsMap()) return "a map";
+  return "'" + node.Scalar() + "'";
+}
+
+template <class T>
+T scalar_as(const YAML::Node& node, const std::string& path, const char* expected) {
+  if (!node.IsScalar()) throw ConfigError(path, str_cat("expected ", expected, ", got ", describe(node)));
+  try {
+    return node.as<T>();
+  } catch (const YAML::BadConversion&) {
+    throw ConfigError(path, str_cat("expected ", expected, ", got ", describe(node)));
+  }
+}
+
+void read_value(const YAML::Node& n, const std::string& p, bool& v) { v = scalar_as<bool>(n, p, "true or false"); }
+void read_value(const YAML::Node& n, const std::string& p, int64_t& v) {
+  v = scalar_as<int64_t>(n, p, "an integer");
+}
+void read_value(const YAML::Node& n, const std::string& p, uint64_t& v) {
+  const auto s = scalar_as<int64_t>(n, p, "a non-negative integer");
+  if (s < 0) throw ConfigError(p, str_cat("expected a non-negative integer, got ", s));
+  v = static_cast<uint64_t>(s);
+}
+void read_value(const YAML::Node& n, const std::string& p, double& v) { v = scalar_as<double>(n, p, "a number"); }
+void read_value(const YAML::Node& n, const std::string& p, std::string& v) {
+  v = scalar_as<std::string>(n, p, "a string");
+}
+template <class T>
+void read_value(const YAML::Node& n, const std::string& p, std::vector<T>& v) {
+  if (!n.IsSequence()) throw ConfigError(p, str_cat("expected a list such as [1, 2], got ", describe(n)));
+  std::vector<T> out(n.size());
+  for (size_t i = 0; i < n.size(); ++i) read_value(n[i], str_cat(p, "[", i, "]"), out[i]);
+  v = std::move(out);
+}
+
+// Walks a struct's fields and fills them from a YAML map; keys the struct does not list are errors.
+class YamlReader {
+ public:
+  YamlReader(YAML::Node node, std::string prefix) : node_(std::move(node)), prefix_(std::move(prefix)) {}
+
+  template <class T>
+  void field(const char* key, T& value, const char* /*doc*/) {
+    known_.push_back(key);
+    const YAML::Node child = node_[key];
+    if (child) read_value(child, join_path(prefix_, key), value);
+  }
+
+  void choice(const char* key, std::string& value, std::initializer_list<const char*> allowed, const char* doc) {
+    field(key, value, doc);
+    if (std::none_of(allowed.begin(), allowed.end(), [&](const char* a) { return value == a; })) {
+      std::string list;
+      for (const char* a : allowed) list += (list.empty() ? "" : ", ") + std::string(a);
+      throw ConfigError(join_path(prefix_, key), str_cat("'", value, "' is not one of: ", list));
+    }
+  }
+
+  template <class S>
+  void section(const char* key, S& value) {
+    known_.push_back(key);
+    const YAML::Node child = node_[key];
+    if (!child) return;
+    const std::string path = join_path(prefix_, key);
+    if (!child.IsMap()) throw ConfigError(path, str_cat("expected a map of settings, got ", describe(child)));
+    YamlReader sub(child, path);
+    value.visit(sub);
+    sub.reject_unknown_keys();
+  }
+
+  void reject_unknown_keys() const {
+    for (const auto& kv : node_) {
+      const auto key = kv.first.as<std::string>();
+      if (std::find(known_.begin(), known_.end(), key) == known_.end()) {
+        std::string list;
+        for (const auto& k : known_) list += (list.empty() ? "" : ", ") + k;
+        throw ConfigError(join_path(prefix_, key), str_cat("unknown key; allowed here: ", list));
+      }
+    }
+  }
+
+ private:
+  YAML::Node node_;
+  std::string prefix_;
+  std::vector<std::string> known_;
+};
+
+std::string format_number(double v) { return fmt::format("{}", v); }
+
+// Walks a struct's fields and writes them as YAML.
+class YamlWriter {
+ public:
+  YamlWriter(YAML::Emitter& out, bool with_docs) : out_(out), with_docs_(with_docs) {}
+
+  template <class T>
+  void field(const char* key, const T& value, const char* doc) {
+    out_ << YAML::Key << key << YAML::Value;
+    write(value);
+    if (with_docs_) out_ << YAML::Comment(doc);
+  }
+  void choice(const char* key, const std::string& value, std::initializer_list<const char*> allowed, const char* doc) {
+    std::string d = doc;
+    d += " (";
+    for (const char* a : allowed) d += std::string(a) + (a == *(allowed.end() - 1) ? ")" : " | ");
+    field(key, value, d.c_str());
+  }
+  template <class S>
+  void section(const char* key, S& value) {
+    out_ << YAML::Key << key << YAML::Value << YAML::BeginMap;
+    value.visit(*this);
+    out_ << YAML::EndMap;
+  }
+
+ private:
+  void write(bool v) { out_ << (v ? "true" : "false"); }
+  void write(int64_t v) { out_ << v; }
+  void write(uint64_t v) { out_ << v; }
+  void write(double v) { out_ << format_number(v); }
+  void write(const std::string& v) { out_ << YAML::DoubleQuoted << v; }
+  template <class T>
+  void write(const std::vector<T>& v) {
+    out_ << YAML::Flow << YAML::BeginSeq;
+    for (const auto& x : v) write(x);
+    out_ << YAML::EndSeq;
+  }
+
+  YAML::Emitter& out_;
+  bool with_docs_;
+};
+
+YAML::Node merge(const YAML::Node& base, const YAML::Node& over) {
+  if (!base.IsMap() || !over.IsMap()) return YAML::Clone(over);
+  YAML::Node result = YAML::Clone(base);
+  for (const auto& kv : over) {
+    const auto key = kv.first.as<std::string>();
+    const YAML::Node existing = base[key];
+    result[key] = existing ? merge(existing, kv.second) : YAML::Clone(kv.second);
+  }
+  return result;
+}
+
+YAML::Node parse_yaml_text(const std::string& text, const std::string& origin) {
+  try {
+    YAML::Node node = YAML::Load(text);
+    if (node.IsNull()) return YAML::Node(YAML::NodeType::Map);
+    if (!node.IsMap()) throw ConfigError("", str_cat(origin, ": the top level must be a map of settings"));
+    return node;
+  } catch (const YAML::ParserException& e) {
+    throw ConfigError("", str_cat(origin, ":", e.mark.line + 1, ":", e.mark.column + 1, ": YAML syntax error: ", e.msg));
+  }
+}
+
+std::string read_text_file(const fs::path& path) {
+  std::ifstream in(path);
+  if (!in) throw ConfigError("", str_cat("cannot open config file '", path.string(), "': check the path"));
+  std::stringstream buffer;
+  buffer << in.rdbuf();
+  return buffer.str();
+}
+
+// Replaces `extends` by the merged content of the file it names, recursively; `chain` detects cycles.
+YAML::Node resolve_extends(YAML::Node node, const fs::path& base_dir, const std::string& origin,
+                           std::vector<std::string>& chain) {
+  const YAML::Node parent_name = node["extends"];
+  if (!parent_name) return node;
+  if (!parent_name.IsScalar()) throw ConfigError("extends", str_cat(origin, ": expected a file name, got ", describe(parent_name)));
+  const fs::path parent_path = fs::weakly_canonical(base_dir / parent_name.as<std::string>());
+  if (std::find(chain.begin(), chain.end(), parent_path.string()) != chain.end()) {
+    throw ConfigError("extends", str_cat(origin, ": extends cycle through '", parent_path.string(), "'"));
+  }
+  if (!fs::exists(parent_path)) {
+    throw ConfigError("extends", str_cat(origin, ": extended file '", parent_path.string(), "' does not exist"));
+  }
+  chain.push_back(parent_path.string());
+  YAML::Node parent = parse_yaml_text(read_text_file(parent_path), parent_path.string());
+  parent = resolve_extends(parent, parent_path.parent_path(), parent_path.string(), chain);
+  node.remove("extends");
+  return merge(parent, node);
+}
+
+void apply_override(YAML::Node& root, const std::string& assignment) {
+  const auto eq = assignment.find('=');
+  if (eq == std::string::npos || eq == 0) {
+    throw ConfigError("", str_cat("override '", assignment, "' must look like key.path=value"));
+  }
+  const std::string path = assignment.substr(0, eq);
+  YAML::Node value;
+  try {
+    value = YAML::Load(assignment.substr(eq + 1));
+  } catch (const YAML::ParserException& e) {
+    throw ConfigError(path, str_cat("override value is not valid YAML: ", e.msg));
+  }
+  std::vector<std::string> keys;
+  std::stringstream ss(path);
+  for (std::string k; std::getline(ss, k, '.');) {
+    if (k.empty()) throw ConfigError(path, "empty key in override path");
+    keys.push_back(k);
+  }
+  // Walk with explicit node copies (YAML::Node is a handle, so assignment through `node[...]` edits `root`).
+  std::vector<YAML::Node> nodes{root};
+  for (size_t i = 0; i + 1 < keys.size(); ++i) {
+    YAML::Node child = nodes.back()[keys[i]];
+    if (child && !child.IsMap()) {
+      throw ConfigError(path, str_cat("'", keys[i], "' is not a section, so it has no key '", keys[i + 1], "'"));
+    }
+    if (!child) nodes.back()[keys[i]] = YAML::Node(YAML::NodeType::Map);
+    nodes.push_back(nodes.back()[keys[i]]);
+  }
+  nodes.back()[keys.back()] = value;
+}
+
+Config parse_tree(YAML::Node tree, const std::vector<std::string>& overrides) {
+  for (const auto& o : overrides) apply_override(tree, o);
+  Config config;
+  YamlReader reader(tree, "");
+  config.visit(reader);
+  reader.reject_unknown_keys();
+  validate(config);
+  return config;
+}
+
+}  // namespace
+
+Config parse_config(const std::string& yaml_text, const std::string& origin, const std::vector<std::string>& overrides,
+                    const std::string& base_dir) {
+  std::vector<std::string> chain;
+  YAML::Node tree = resolve_extends(parse_yaml_text(yaml_text, origin), base_dir, origin, chain);
+  return parse_tree(tree, overrides);
+}
+
+Config load_config(const std::string& path, const std::vector<std::string>& overrides) {
+  const fs::path p = fs::weakly_canonical(fs::path(path));
+  std::vector<std::string> chain{p.string()};
+  YAML::Node tree = parse_yaml_text(read_text_file(p), p.string());
+  tree = resolve_extends(tree, p.parent_path(), p.string(), chain);
+  return parse_tree(tree, overrides);
+}
+
+void validate(const Config& c) {
+  const auto& u = c.model.unet;
+  if (c.runtime.device != "cpu" && c.runtime.device != "cuda" && c.runtime.device.rfind("cuda:", 0) != 0) {
+    throw ConfigError("runtime.device", str_cat("'", c.runtime.device, "' is not cpu, cuda or cuda:N"));
+  }
+  if (c.runtime.threads < 0) throw ConfigError("runtime.threads", "must be >= 0 (0 = all cores)");
+  if (u.input_dim < 1) throw ConfigError("model.unet.input_dim", "must be >= 1");
+  if (u.global_cond_dim < 0) throw ConfigError("model.unet.global_cond_dim", "must be >= 0");
+  if (u.step_embed_dim < 4 || u.step_embed_dim % 2 != 0) {
+    throw ConfigError("model.unet.step_embed_dim", str_cat("must be even and >= 4, got ", u.step_embed_dim));
+  }
+  if (u.down_dims.empty()) throw ConfigError("model.unet.down_dims", "needs at least one level, e.g. [64, 128, 256]");
+  for (size_t i = 0; i < u.down_dims.size(); ++i) {
+    if (u.n_groups < 1 || u.down_dims[i] % u.n_groups != 0) {
+      throw ConfigError("model.unet.n_groups", str_cat(u.n_groups, " groups do not divide model.unet.down_dims[", i,
+                                                       "] = ", u.down_dims[i]));
+    }
+  }
+  if (u.kernel_size < 1 || u.kernel_size % 2 == 0) {
+    throw ConfigError("model.unet.kernel_size", str_cat("must be odd and >= 1, got ", u.kernel_size));
+  }
+  const auto& d = c.diffusion;
+  if (d.num_steps < 1) throw ConfigError("diffusion.num_steps", "must be >= 1");
+  // The U-Net halves the length at every level but the last, so the horizon must survive that many halvings.
+  const int64_t factor = int64_t{1} << (u.down_dims.size() - 1);
+  if (d.horizon < 1 || d.horizon % factor != 0) {
+    throw ConfigError("diffusion.horizon",
+                      str_cat(d.horizon, " is not divisible by ", factor, " = 2^(len(model.unet.down_dims) - 1) for ",
+                              u.down_dims.size(), " U-Net levels; use a multiple of ", factor,
+                              " or fewer levels"));
+  }
+  if (d.beta_schedule == "linear" && !(0 < d.beta_start && d.beta_start < d.beta_end && d.beta_end < 1)) {
+    throw ConfigError("diffusion.beta_end", "linear schedule needs 0 < beta_start < beta_end < 1");
+  }
+  if (!(0 < d.max_beta && d.max_beta < 1)) throw ConfigError("diffusion.max_beta", "must be in (0, 1)");
+  if (d.clip_range <= 0) throw ConfigError("diffusion.clip_range", "must be > 0");
+  const auto& e = c.ema;
+  if (e.power <= 0) throw ConfigError("ema.power", "must be > 0");
+  if (e.inv_gamma <= 0) throw ConfigError("ema.inv_gamma", "must be > 0");
+  if (!(0 <= e.min_decay && e.min_decay <= e.max_decay && e.max_decay < 1)) {
+    throw ConfigError("ema.max_decay", "needs 0 <= min_decay <= max_decay < 1");
+  }
+  const auto& o = c.optim;
+  if (o.lr <= 0) throw ConfigError("optim.lr", "must be > 0");
+  if (o.weight_decay < 0) throw ConfigError("optim.weight_decay", "must be >= 0");
+  if (!(0 <= o.beta1 && o.beta1 < 1)) throw ConfigError("optim.beta1", "must be in [0, 1)");
+  if (!(0 <= o.beta2 && o.beta2 < 1)) throw ConfigError("optim.beta2", "must be in [0, 1)");
+  if (o.warmup_steps < 0) throw ConfigError("optim.warmup_steps", "must be >= 0");
+  if (o.grad_clip_norm < 0) throw ConfigError("optim.grad_clip_norm", "must be >= 0 (0 = off)");
+  const auto& t = c.train;
+  if (t.steps < 1) throw ConfigError("train.steps", "must be >= 1");
+  if (t.batch_size < 1) throw ConfigError("train.batch_size", "must be >= 1");
+  if (t.log_every < 1) throw ConfigError("train.log_every", "must be >= 1");
+  if (t.checkpoint_every < 1) throw ConfigError("train.checkpoint_every", "must be >= 1");
+  if (t.run_dir.empty()) throw ConfigError("train.run_dir", "must name a folder");
+  if (!(c.toy.mode_std > 0)) throw ConfigError("toy.mode_std", "must be > 0");
+  if (c.toy.mode_offset < 0) throw ConfigError("toy.mode_offset", "must be >= 0");
+  if (!(c.toy.cond_low < c.toy.cond_high)) throw ConfigError("toy.cond_high", "needs toy.cond_low < toy.cond_high");
+  if (c.toy.eval_samples < 2) throw ConfigError("toy.eval_samples", "must be >= 2");
+}
+
+std::string to_yaml(const Config& config, bool with_docs) {
+  YAML::Emitter out;
+  out << YAML::BeginMap;
+  YamlWriter writer(out, with_docs);
+  const_cast<Config&>(config).visit(writer);  // the writer only reads
+  out << YAML::EndMap;
+  return std::string(out.c_str()) + "\n";
+}
+
+}  // namespace dnd

@@ -1,0 +1,95 @@
+#include "src/core/ddpm_scheduler.h"
+
+#include <ATen/ATen.h>
+
+#include <cmath>
+#include <vector>
+
+#include "src/core/check.h"
+
+namespace dnd {
+namespace {
+
+// Nichol & Dhariwal's cosine schedule: abar(s) = cos^2(((s + 0.008) / 1.008) * pi / 2), computed in double.
+std::vector<double> cosine_betas(int64_t k_steps, double max_beta) {
+  auto abar = [](double s) {
+    const double c = std::cos((s + 0.008) / 1.008 * M_PI / 2.0);
+    return c * c;
+  };
+  std::vector<double> betas(static_cast<size_t>(k_steps));
+  for (int64_t i = 0; i < k_steps; ++i) {
+    const double t1 = static_cast<double>(i) / static_cast<double>(k_steps);
+    const double t2 = static_cast<double>(i + 1) / static_cast<double>(k_steps);
+    betas[static_cast<size_t>(i)] = std::min(1.0 - abar(t2) / abar(t1), max_beta);
+  }
+  return betas;
+}
+
+}  // namespace
+
+DdpmScheduler::DdpmScheduler(const DiffusionConfig& config)
+    : num_steps_(config.num_steps), clip_sample_(config.clip_sample), clip_range_(config.clip_range) {
+  DND_CHECK(num_steps_ >= 1, "diffusion.num_steps must be >= 1, got ", num_steps_);
+  if (config.beta_schedule == "squaredcos_cap_v2") {
+    betas_ = torch::tensor(cosine_betas(num_steps_, config.max_beta), torch::kFloat64).to(torch::kFloat32);
+  } else if (config.beta_schedule == "linear") {
+    betas_ = torch::linspace(config.beta_start, config.beta_end, num_steps_, torch::kFloat32);
+  } else {
+    throw ConfigError("diffusion.beta_schedule", "'" + config.beta_schedule + "' is not squaredcos_cap_v2 or linear");
+  }
+  alphas_ = 1.0 - betas_;
+  alphas_cumprod_ = torch::cumprod(alphas_, 0);
+  const float* values = alphas_cumprod_.data_ptr<float>();
+  alphas_cumprod_values_.assign(values, values + num_steps_);
+}
+
+double DdpmScheduler::alpha_cumprod_at(int64_t k) const {
+  return k < 0 ? 1.0 : alphas_cumprod_values_[static_cast<size_t>(k)];
+}
+
+double DdpmScheduler::sigma(int64_t k) const {
+  DND_CHECK(0 <= k && k < num_steps_, "diffusion step ", k, " outside [0, ", num_steps_, ")");
+  if (k == 0) return 0.0;
+  const double abar = alpha_cumprod_at(k), abar_prev = alpha_cumprod_at(k - 1);
+  const double beta = 1.0 - abar / abar_prev;
+  return std::sqrt(std::max((1.0 - abar_prev) / (1.0 - abar) * beta, 1e-20));
+}
+
+torch::Tensor DdpmScheduler::add_noise(const torch::Tensor& x0, const torch::Tensor& noise,
+                                       const torch::Tensor& timesteps) const {
+  DND_CHECK(x0.sizes() == noise.sizes(), "add_noise: x0 ", x0.sizes(), " and noise ", noise.sizes(), " differ");
+  DND_CHECK(timesteps.dim() == 1 && timesteps.size(0) == x0.size(0), "add_noise: timesteps must be (B,) = (",
+            x0.size(0), ",), got ", timesteps.sizes());
+  std::vector<int64_t> shape(static_cast<size_t>(x0.dim()), 1);
+  shape[0] = x0.size(0);
+  const auto abar = alphas_cumprod_.to(x0.device()).index_select(0, timesteps.to(x0.device())).to(x0.dtype());
+  const auto a = abar.sqrt().view(shape), s = (1.0 - abar).sqrt().view(shape);
+  return a * x0 + s * noise;
+}
+
+torch::Tensor DdpmScheduler::predict_x0(const torch::Tensor& eps_pred, int64_t k, const torch::Tensor& sample) const {
+  DND_CHECK(0 <= k && k < num_steps_, "diffusion step ", k, " outside [0, ", num_steps_, ")");
+  const double abar = alpha_cumprod_at(k);
+  auto x0 = (sample - std::sqrt(1.0 - abar) * eps_pred) / std::sqrt(abar);
+  return clip_sample_ ? x0.clamp(-clip_range_, clip_range_) : x0;
+}
+
+torch::Tensor DdpmScheduler::step(const torch::Tensor& eps_pred, int64_t k, const torch::Tensor& sample,
+                                  const torch::Tensor& noise) const {
+  DND_CHECK(eps_pred.sizes() == sample.sizes(), "step: prediction ", eps_pred.sizes(), " and sample ",
+            sample.sizes(), " differ");
+  const auto x0 = predict_x0(eps_pred, k, sample);
+  const double abar = alpha_cumprod_at(k), abar_prev = alpha_cumprod_at(k - 1);
+  const double alpha = abar / abar_prev, beta = 1.0 - alpha;
+  const double x0_coeff = std::sqrt(abar_prev) * beta / (1.0 - abar);
+  const double sample_coeff = std::sqrt(alpha) * (1.0 - abar_prev) / (1.0 - abar);
+  auto prev = x0_coeff * x0 + sample_coeff * sample;
+  if (k > 0) {
+    DND_CHECK(noise.defined() && noise.sizes() == sample.sizes(), "step: noise of shape ", sample.sizes(),
+              " needed for k = ", k);
+    prev = prev + sigma(k) * noise;
+  }
+  return prev;
+}
+
+}  // namespace dnd

@@ -1,0 +1,70 @@
+#include "src/core/runtime.h"
+
+#include <ATen/Parallel.h>
+#include <dlfcn.h>
+#include <malloc.h>
+
+#include <cstdio>
+#include <fstream>
+#include <string>
+#include <thread>
+
+#include "src/core/check.h"
+
+#if __has_include(<gperftools/malloc_extension.h>)
+#include <gperftools/malloc_extension.h>
+#define DND_HAVE_TCMALLOC_HEADER 1
+#endif
+
+namespace dnd {
+namespace {
+// tcmalloc is looked up at run time, so one build of this file serves binaries with and without it (and an
+// LD_PRELOADed one). Its settings are virtual methods of MallocExtension::instance(): calling them needs only
+// the class declaration, not a link against tcmalloc.
+void* tcmalloc_instance_symbol() { return ::dlsym(RTLD_DEFAULT, "_ZN15MallocExtension8instanceEv"); }
+}  // namespace
+
+std::string allocator_name() { return tcmalloc_instance_symbol() ? "tcmalloc" : "glibc"; }
+
+std::string loaded_blas() {
+  std::ifstream maps("/proc/self/maps");
+  std::string line;
+  while (std::getline(maps, line)) {
+    if (line.find("openblas-openmp") != std::string::npos) return "openblas-openmp";
+    if (line.find("openblas-pthread") != std::string::npos) return "openblas-pthread";
+    if (line.find("libopenblas") != std::string::npos) return "openblas";
+    if (line.find("/blas/libblas.so") != std::string::npos) return "reference";
+    if (line.find("libblis") != std::string::npos) return "blis";
+    if (line.find("libmkl") != std::string::npos) return "mkl";
+  }
+  return "unknown";
+}
+
+void init_runtime(const RuntimeOptions& options) {
+  DND_CHECK(options.threads >= 0, "runtime threads must be >= 0 (0 = all cores), got ", options.threads);
+  if (void* symbol = tcmalloc_instance_symbol()) {
+#ifdef DND_HAVE_TCMALLOC_HEADER
+    // Keep freed pages: returning them costs a page fault (~10 us here) per page on the next allocation.
+    reinterpret_cast<MallocExtension* (*)()>(symbol)()->SetMemoryReleaseRate(0.0);
+#else
+    (void)symbol;
+#endif
+  } else {
+    // glibc caps the mmap threshold at 32 MiB; below it, buffers stay in the heap and are reused.
+    mallopt(M_MMAP_THRESHOLD, 32 << 20);
+    mallopt(M_TRIM_THRESHOLD, 1 << 30);
+  }
+  const int64_t cores = std::max<int64_t>(1, std::thread::hardware_concurrency());
+  at::set_num_threads(static_cast<int>(options.threads == 0 ? cores : options.threads));
+  if (loaded_blas() == "reference") {
+    std::fprintf(stderr,
+                 "warning: the reference BLAS is loaded; Linear and Conv1d run 5-14x slower. "
+                 "Install libopenblas0-openmp (bash third_party/install_deps.sh).\n");
+  }
+}
+
+std::string runtime_report() {
+  return str_cat("threads=", at::get_num_threads(), " allocator=", allocator_name(), " blas=", loaded_blas());
+}
+
+}  // namespace dnd

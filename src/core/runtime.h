@@ -1,0 +1,28 @@
+// Process start-up shared by every executable and the test binary: intra-op threads, the allocator's
+// release policy, and a report of what is in effect (threads, allocator, BLAS).
+#pragma once
+
+#include <cstdint>
+#include <string>
+
+namespace dnd {
+
+struct RuntimeOptions {
+  int64_t threads = 0;  // intra-op threads; 0 = all cores
+};
+
+// Call first thing in main(). Sets LibTorch's intra-op thread count (its default is 1 here), tells the
+// linked allocator to keep freed memory (tcmalloc release rate 0; without tcmalloc, glibc is tuned so
+// that tensor buffers stay in the heap), and warns on stderr when the reference BLAS is loaded.
+void init_runtime(const RuntimeOptions& options);
+
+// One line: "threads=2 allocator=tcmalloc blas=openblas-openmp".
+std::string runtime_report();
+
+// The allocator linked into this binary: "tcmalloc" or "glibc".
+std::string allocator_name();
+
+// The BLAS library the dynamic loader resolved (from /proc/self/maps), e.g. "openblas-openmp".
+std::string loaded_blas();
+
+}  // namespace dnd

@@ -1,0 +1,141 @@
+#include "tests/test_support.h"
+
+#include <torch/torch.h>
+
+#include <filesystem>
+#include <fstream>
+
+#include "models/diffusion_update.h"
+#include "src/core/checkpoint.h"
+#include "src/core/config.h"
+#include "src/core/ema.h"
+#include "src/core/rng.h"
+
+using dnd::testing::max_abs_diff;
+
+namespace {
+
+dnd::Config small_config() {
+  return dnd::parse_config("{}", "test", {"model.unet.down_dims=[16,32]", "model.unet.step_embed_dim=16",
+                                          "model.unet.global_cond_dim=3", "model.unet.input_dim=2"});
+}
+
+dnd::models::DiffusionUpdate make_update(const dnd::Config& c, uint64_t seed) {
+  torch::manual_seed(seed);
+  return dnd::models::DiffusionUpdate(c.model.unet, c.diffusion);
+}
+
+torch::Tensor fixed_output(dnd::models::DiffusionUpdate& update) {
+  torch::NoGradGuard no_grad;
+  update->eval();
+  at::Generator g = dnd::make_cpu_generator(5);
+  return update->sample(torch::linspace(-1, 1, 12).view({4, 3}), g);
+}
+
+std::vector<char> file_bytes(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  return std::vector<char>(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
+}
+
+}  // namespace
+
+TEST_CASE("checkpoint: round trip, strict loading, corrupt and interrupted files", "[checkpoint]") {
+  dnd::testing::ScratchDir dir("checkpoint");
+  const dnd::Config config = small_config();
+  auto update = make_update(config, 1);
+  torch::optim::AdamW optimizer(update->parameters(), torch::optim::AdamWOptions(1e-3));
+  at::Generator g = dnd::make_cpu_generator(0);
+  const auto x0 = torch::rand({8, 4, 2}, g), cond = torch::randn({8, 3}, g);
+  update->train();
+  update->loss(x0, cond, g).backward();
+  optimizer.step();
+  dnd::Ema ema(config.ema, *update);
+
+  dnd::Checkpoint c;
+  c.config_yaml = dnd::to_yaml(config);
+  c.step = 1;
+  c.model = dnd::state_dict(*update);
+  c.ema = ema.weights();
+  c.optimizer = dnd::adamw_state(optimizer, *update);
+  c.rng["train"] = g.get_state();
+  c.extra["stats/mean"] = torch::tensor({1.5, -2.0});
+  const std::string path = dir.file("ckpt/latest.pt");
+  dnd::save_checkpoint(c, path);
+
+  SECTION("save -> load -> identical outputs, optimizer state and generator") {
+    const auto loaded = dnd::load_checkpoint(path);
+    CHECK(loaded.format_version == dnd::kCheckpointFormatVersion);
+    CHECK(loaded.step == 1);
+    CHECK(loaded.config_yaml == c.config_yaml);
+    CHECK(max_abs_diff(loaded.extra.at("stats/mean"), c.extra.at("stats/mean")) == 0.0);
+    auto restored = make_update(dnd::parse_config(loaded.config_yaml, "checkpoint"), 99);  // other init
+    CHECK(max_abs_diff(fixed_output(restored), fixed_output(update)) > 0.0);
+    dnd::load_state_dict(*restored, loaded.model, path);
+    CHECK(max_abs_diff(fixed_output(restored), fixed_output(update)) == 0.0);
+
+    // The next optimiser step from the restored state equals the next step of the original.
+    torch::optim::AdamW restored_opt(restored->parameters(), torch::optim::AdamWOptions(1e-3));
+    dnd::load_adamw_state(restored_opt, *restored, loaded.optimizer, path);
+    at::Generator g1 = dnd::make_cpu_generator(7), g2 = dnd::make_cpu_generator(7);
+    for (auto* pair : {&update, &restored}) (*pair)->train();
+    optimizer.zero_grad();
+    update->loss(x0, cond, g1).backward();
+    optimizer.step();
+    restored_opt.zero_grad();
+    restored->loss(x0, cond, g2).backward();
+    restored_opt.step();
+    CHECK(max_abs_diff(fixed_output(restored), fixed_output(update)) == 0.0);
+
+    at::Generator resumed = dnd::make_cpu_generator(123);
+    resumed.set_state(loaded.rng.at("train"));
+    CHECK(max_abs_diff(torch::rand({5}, resumed), torch::rand({5}, g)) == 0.0);
+  }
+
+  SECTION("strict loading names missing, unexpected and mis-shaped weights") {
+    auto weights = c.model;
+    weights.erase("noise_pred_net.final_conv.1.bias");
+    weights["noise_pred_net.extra.weight"] = torch::zeros({1});
+    weights["noise_pred_net.final_conv.1.weight"] = torch::zeros({3, 3, 3});
+    try {
+      dnd::load_state_dict(*update, weights, "my_file.pt");
+      FAIL("no error");
+    } catch (const dnd::Error& e) {
+      const std::string msg = e.what();
+      CHECK_THAT(msg, Catch::Contains("my_file.pt"));
+      CHECK_THAT(msg, Catch::Contains("missing 1: noise_pred_net.final_conv.1.bias"));
+      CHECK_THAT(msg, Catch::Contains("unexpected 1: noise_pred_net.extra.weight"));
+      CHECK_THAT(msg, Catch::Contains("wrong shape: noise_pred_net.final_conv.1.weight"));
+    }
+  }
+
+  SECTION("a truncated file is a clear error naming the path") {
+    const auto bytes = file_bytes(path);
+    const std::string cut = dir.file("cut.pt");
+    std::ofstream(cut, std::ios::binary).write(bytes.data(), static_cast<std::streamsize>(bytes.size() / 2));
+    CHECK_THROWS_WITH(dnd::load_checkpoint(cut), Catch::Contains("cut.pt") && Catch::Contains("truncated or corrupt"));
+    std::ofstream(dir.file("empty.pt"));
+    CHECK_THROWS_WITH(dnd::load_checkpoint(dir.file("empty.pt")), Catch::Contains("empty"));
+    CHECK_THROWS_WITH(dnd::load_checkpoint(dir.file("absent.pt")), Catch::Contains("absent.pt"));
+    dnd::save_tensor_file({{"w", torch::ones({2})}}, dir.file("plain.pt"));
+    CHECK_THROWS_WITH(dnd::load_checkpoint(dir.file("plain.pt")), Catch::Contains("not a dnd checkpoint"));
+    CHECK(dnd::load_tensor_file(dir.file("plain.pt")).at("w").sum().item<double>() == 2.0);
+  }
+
+  SECTION("an interrupted save leaves the previous checkpoint intact and no temporary behind") {
+    const auto before = file_bytes(path);
+    CHECK_THROWS_WITH(dnd::write_file_atomically(path,
+                                                 [](std::ostream& out) {
+                                                   out << "half of a new checkpoint";
+                                                   throw dnd::Error("simulated interruption");
+                                                 }),
+                      Catch::Contains("simulated interruption"));
+    CHECK(file_bytes(path) == before);
+    CHECK(dnd::load_checkpoint(path).step == 1);
+    int files = 0;
+    for (const auto& e : std::filesystem::directory_iterator(std::filesystem::path(path).parent_path())) {
+      (void)e;
+      ++files;
+    }
+    CHECK(files == 1);
+  }
+}

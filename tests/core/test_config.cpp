@@ -1,0 +1,131 @@
+#include "tests/test_support.h"
+
+#include <filesystem>
+#include <fstream>
+
+#include "src/core/check.h"
+#include "src/core/config.h"
+
+using dnd::Config;
+using dnd::ConfigError;
+using dnd::parse_config;
+
+namespace {
+
+// The YAML path a config error names ("" when none is thrown).
+std::string error_path(const std::string& yaml, const std::vector<std::string>& overrides = {}) {
+  try {
+    parse_config(yaml, "test", overrides);
+  } catch (const ConfigError& e) {
+    return e.path();
+  }
+  return "";
+}
+
+void write(const std::string& path, const std::string& text) { std::ofstream(path) << text; }
+
+}  // namespace
+
+TEST_CASE("config: defaults, errors naming the key, extends and overrides", "[config]") {
+  SECTION("defaults are the reference values") {
+    const Config c = parse_config("{}", "test");
+    CHECK(c.model.unet.down_dims == std::vector<int64_t>{64, 128, 256});
+    CHECK(c.model.unet.step_embed_dim == 256);
+    CHECK(c.diffusion.num_steps == 10);
+    CHECK(c.diffusion.beta_schedule == "squaredcos_cap_v2");
+    CHECK(c.ema.power == 0.75);
+    CHECK(c.ema.max_decay == 0.9999);
+    CHECK(c.optim.lr == 1e-4);
+    CHECK(c.optim.weight_decay == 0.01);
+  }
+
+  SECTION("an unknown key is an error naming its path and the allowed keys") {
+    CHECK(error_path("model: {unet: {down_dim: [32, 64]}}") == "model.unet.down_dim");
+    CHECK(error_path("trian: {steps: 3}") == "trian");
+    try {
+      parse_config("model: {unet: {down_dim: [32, 64]}}", "test");
+      FAIL("no error");
+    } catch (const ConfigError& e) {
+      CHECK_THAT(e.what(), Catch::Contains("unknown key") && Catch::Contains("down_dims"));
+    }
+  }
+
+  SECTION("a wrong type is an error naming the key and the expected type") {
+    CHECK(error_path("train: {steps: many}") == "train.steps");
+    CHECK(error_path("model: {unet: {down_dims: 64}}") == "model.unet.down_dims");
+    CHECK(error_path("model: {unet: {down_dims: [64, x]}}") == "model.unet.down_dims[1]");
+    CHECK(error_path("diffusion: {clip_sample: maybe}") == "diffusion.clip_sample");
+    CHECK(error_path("model: 3") == "model");
+    try {
+      parse_config("train: {steps: many}", "test");
+      FAIL("no error");
+    } catch (const ConfigError& e) {
+      CHECK_THAT(e.what(), Catch::Contains("expected an integer") && Catch::Contains("'many'"));
+    }
+  }
+
+  SECTION("impossible combinations name the key") {
+    // Three levels halve the horizon twice: 6 is not divisible by 4.
+    CHECK(error_path("diffusion: {horizon: 6}") == "diffusion.horizon");
+    CHECK(error_path("diffusion: {horizon: 8}") == "");
+    CHECK(error_path("diffusion: {horizon: 6}\nmodel: {unet: {down_dims: [32, 64], global_cond_dim: 1}}") == "");
+    CHECK(error_path("model: {unet: {n_groups: 7}}") == "model.unet.n_groups");
+    CHECK(error_path("diffusion: {beta_schedule: quadratic}") == "diffusion.beta_schedule");
+    CHECK(error_path("runtime: {device: tpu}") == "runtime.device");
+    CHECK(error_path("model: {unet: {kernel_size: 4}}") == "model.unet.kernel_size");
+    try {
+      parse_config("diffusion: {horizon: 6}", "test");
+      FAIL("no error");
+    } catch (const ConfigError& e) {
+      CHECK_THAT(e.what(), Catch::Contains("not divisible by 4") && Catch::Contains("model.unet.down_dims"));
+    }
+  }
+
+  SECTION("command-line overrides work like YAML") {
+    const Config c = parse_config("{}", "test", {"model.unet.down_dims=[32,64]", "train.steps=7", "name=abc"});
+    CHECK(c.model.unet.down_dims == std::vector<int64_t>{32, 64});
+    CHECK(c.train.steps == 7);
+    CHECK(c.name == "abc");
+    CHECK(error_path("{}", {"model.unet.nope=1"}) == "model.unet.nope");
+    CHECK(error_path("{}", {"train.steps=x"}) == "train.steps");
+    CHECK(error_path("{}", {"train.steps.deeper=1"}) == "train.steps");  // a map where an integer belongs
+    CHECK_THROWS_AS(parse_config("{}", "test", {"no_equals_sign"}), ConfigError);
+  }
+
+  SECTION("extends merges maps key by key, recursively, and detects cycles") {
+    dnd::testing::ScratchDir dir("config");
+    write(dir.file("base.yaml"), "name: base\ntrain: {steps: 100, batch_size: 8}\nmodel: {unet: {down_dims: [16, 32]}}\n");
+    write(dir.file("mid.yaml"), "extends: base.yaml\ntrain: {steps: 50}\n");
+    write(dir.file("leaf.yaml"), "extends: mid.yaml\nname: leaf\ndiffusion: {num_steps: 5}\n");
+    const Config c = dnd::load_config(dir.file("leaf.yaml"), {"train.batch_size=4"});
+    CHECK(c.name == "leaf");
+    CHECK(c.train.steps == 50);       // from mid
+    CHECK(c.train.batch_size == 4);   // override over base
+    CHECK(c.model.unet.down_dims == std::vector<int64_t>{16, 32});  // from base
+    CHECK(c.diffusion.num_steps == 5);
+    write(dir.file("a.yaml"), "extends: b.yaml\n");
+    write(dir.file("b.yaml"), "extends: a.yaml\n");
+    CHECK_THROWS_WITH(dnd::load_config(dir.file("a.yaml")), Catch::Contains("cycle"));
+    write(dir.file("bad.yaml"), "extends: missing.yaml\n");
+    CHECK_THROWS_WITH(dnd::load_config(dir.file("bad.yaml")), Catch::Contains("missing.yaml"));
+    write(dir.file("broken.yaml"), "train: {steps: [1, 2\n");
+    CHECK_THROWS_WITH(dnd::load_config(dir.file("broken.yaml")), Catch::Contains("broken.yaml:"));
+    CHECK_THROWS_WITH(dnd::load_config(dir.file("nope.yaml")), Catch::Contains("nope.yaml"));
+  }
+
+  SECTION("the printed config parses back to the same config") {
+    const Config c = parse_config("{}", "test", {"model.unet.down_dims=[8,16]", "optim.lr=3.5e-4", "toy.mode_std=0.1"});
+    const std::string yaml = dnd::to_yaml(c);
+    CHECK(dnd::to_yaml(parse_config(yaml, "printed")) == yaml);
+    CHECK(parse_config(yaml, "printed").optim.lr == 3.5e-4);
+    CHECK(dnd::to_yaml(parse_config(dnd::to_yaml(c, true), "printed with docs")) == yaml);
+  }
+
+  SECTION("the shipped configs are valid") {
+    for (const auto& entry : std::filesystem::recursive_directory_iterator(dnd::testing::source_path("configs"))) {
+      if (entry.path().extension() != ".yaml") continue;
+      INFO(entry.path().string());
+      CHECK_NOTHROW(dnd::load_config(entry.path().string()));
+    }
+  }
+}

@@ -1,0 +1,126 @@
+#include "tests/test_support.h"
+
+#include <torch/torch.h>
+
+#include <filesystem>
+#include <fstream>
+
+#include "eval/evaluate.h"
+#include "src/core/config.h"
+#include "src/core/filter_interfaces.h"
+#include "src/core/rng.h"
+#include "train/toy_task.h"
+#include "train/trainer.h"
+
+namespace {
+
+dnd::Config toy_config(const std::string& run_dir, std::vector<std::string> overrides = {}) {
+  overrides.push_back("train.run_dir=" + run_dir);
+  return dnd::load_config(dnd::testing::source_path("configs/toy/default.yaml"), overrides);
+}
+
+int count_lines(const std::string& path) {
+  std::ifstream in(path);
+  int n = 0;
+  for (std::string line; std::getline(in, line);) ++n;
+  return n;
+}
+
+}  // namespace
+
+TEST_CASE("DiffusionUpdate learns a bimodal conditional distribution: mean, std and modes match", "[train][learning]") {
+  // configs/toy/default.yaml: x | c = 0.4 c +- 0.4 + 0.08 n, so E[x|c] = 0.4 c and Std[x|c] = sqrt(0.4^2 + 0.08^2)
+  // = 0.408 at every c. Tolerances (2000 samples per condition, standard error of the mean 0.009):
+  // |mean error| <= 0.05, std within 15 %, and at least 80 % of the samples within 2 mode_std of a mode.
+  dnd::testing::ScratchDir dir("learning");
+  const auto config = toy_config(dir.path().string(), {"train.steps=1200", "train.log_every=100"});
+  dnd::train::ToyTask task(config);
+  const auto outcome = dnd::train::run_training(config, task, 0, /*quiet=*/true);
+  REQUIRE(outcome.finished);
+  REQUIRE(outcome.evaluation.size() == 3);
+  for (const auto& row : outcome.evaluation) {
+    std::map<std::string, double> m(row.begin(), row.end());
+    INFO("c = " << m["cond"] << ": mean " << m["mean"] << " (true " << m["true_mean"] << "), std " << m["std"]
+                << " (true " << m["true_std"] << "), on a mode " << m["mode_fraction"]);
+    CHECK(std::abs(m["mean"] - m["true_mean"]) <= 0.05);
+    CHECK(std::abs(m["std"] / m["true_std"] - 1.0) <= 0.15);
+    CHECK(m["mode_fraction"] >= 0.80);
+  }
+  // The untrained model fails the same checks (its samples do not sit on the modes), so they can fail.
+  dnd::train::ToyTask untrained(config);
+  at::Generator g = dnd::make_cpu_generator(1);
+  for (const auto& m : dnd::train::sample_moments(untrained.update(), config, g)) CHECK(m.mode_fraction < 0.6);
+
+  SECTION("metrics rows and the evaluation rebuilt from the checkpoint alone") {
+    CHECK(count_lines(dir.file("metrics.csv")) == 1 + 12);  // header + one row per 100 steps
+    CHECK(count_lines(dir.file("eval.csv")) == 1 + 3);
+    const auto e = dnd::eval::evaluate_checkpoint(outcome.checkpoint_path, false);
+    CHECK(e.step == 1200);
+    REQUIRE(e.rows.size() == 3);
+    // Same weights (EMA) and the same evaluation seed: the same numbers as the trainer's final evaluation.
+    for (size_t i = 0; i < 3; ++i) {
+      for (size_t j = 0; j < e.rows[i].size(); ++j) CHECK(e.rows[i][j].second == outcome.evaluation[i][j].second);
+    }
+  }
+}
+
+TEST_CASE("trainer: a stopped run resumes bit for bit", "[train][resume]") {
+  dnd::testing::ScratchDir dir("resume");
+  const std::vector<std::string> small{"train.steps=24", "train.batch_size=16", "train.log_every=4",
+                                       "train.checkpoint_every=100", "model.unet.down_dims=[8,16]",
+                                       "model.unet.step_embed_dim=8", "optim.warmup_steps=4"};
+  auto straight_overrides = small, resumed_overrides = small;
+  const auto straight_config = toy_config(dir.file("straight"), straight_overrides);
+  const auto resumed_config = toy_config(dir.file("resumed"), resumed_overrides);
+
+  dnd::train::ToyTask straight(straight_config);
+  dnd::train::run_training(straight_config, straight, 0, true);
+
+  {
+    dnd::train::ToyTask first_half(resumed_config);
+    const auto stopped = dnd::train::run_training(resumed_config, first_half, 10, true);
+    CHECK_FALSE(stopped.finished);
+    CHECK(stopped.steps_done == 10);
+  }
+  dnd::train::ToyTask second_half(resumed_config);  // a new process would start exactly like this
+  const auto done = dnd::train::run_training(resumed_config, second_half, 0, true);
+  CHECK(done.finished);
+  CHECK(done.steps_done == 24);
+
+  const auto a = dnd::load_checkpoint(dnd::train::latest_checkpoint_path(dir.file("straight")));
+  const auto b = dnd::load_checkpoint(dnd::train::latest_checkpoint_path(dir.file("resumed")));
+  REQUIRE(a.model.size() == b.model.size());
+  double max_diff = 0.0;
+  for (const auto& [name, t] : a.model) max_diff = std::max(max_diff, dnd::testing::max_abs_diff(t, b.model.at(name)));
+  for (const auto& [name, t] : a.ema) max_diff = std::max(max_diff, dnd::testing::max_abs_diff(t, b.ema.at(name)));
+  CHECK(max_diff == 0.0);
+  // The resumed run appends below the first half: rows at steps 4, 8, 10 (the stop), 12, 16, 20, 24.
+  CHECK(count_lines(dir.file("resumed/metrics.csv")) == 1 + 7);
+}
+
+namespace {
+
+// x_t = x_{t-1} + observation: enough to check that Filter::run equals reset + repeated step.
+class SummingFilter : public dnd::Filter {
+ public:
+  void reset(const torch::Tensor& initial_state) override { state_ = initial_state.clone(); }
+  torch::Tensor step(const torch::Tensor& observation) override {
+    state_ = state_ + observation;
+    return state_;
+  }
+
+ private:
+  torch::Tensor state_;
+};
+
+}  // namespace
+
+TEST_CASE("Filter::run is reset followed by one step per time index", "[filter]") {
+  SummingFilter filter;
+  const auto obs = torch::arange(6.0).view({3, 1, 2});  // T=3, B=1, D=2
+  const auto out = filter.run(obs, torch::ones({1, 2}));
+  REQUIRE(out.sizes() == torch::IntArrayRef({3, 1, 2}));
+  CHECK(out[2][0][0].item<double>() == 1 + 0 + 2 + 4);
+  CHECK(out[2][0][1].item<double>() == 1 + 1 + 3 + 5);
+  CHECK_THROWS_WITH(filter.run(torch::ones({3}), torch::ones({1, 2})), Catch::Contains("(T, B, ...)"));
+}

@@ -1,0 +1,158 @@
+#include "train/trainer.h"
+
+#include <fmt/format.h>
+#include <torch/torch.h>
+
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+
+#include "src/core/check.h"
+#include "src/core/ema.h"
+#include "src/core/lr_schedule.h"
+#include "src/core/progress.h"
+#include "src/core/rng.h"
+
+namespace dnd::train {
+namespace {
+
+namespace fs = std::filesystem;
+
+torch::optim::AdamW make_optimizer(const OptimConfig& o, torch::nn::Module& model) {
+  return torch::optim::AdamW(model.parameters(), torch::optim::AdamWOptions(o.lr)
+                                                     .betas({o.beta1, o.beta2})
+                                                     .eps(o.eps)
+                                                     .weight_decay(o.weight_decay));
+}
+
+void set_lr(torch::optim::Optimizer& optimizer, double lr) {
+  for (auto& group : optimizer.param_groups()) group.options().set_lr(lr);
+}
+
+double global_grad_norm(torch::nn::Module& model) {
+  double sq = 0.0;
+  for (const auto& p : model.parameters()) {
+    if (p.grad().defined()) sq += p.grad().pow(2).sum().item<double>();
+  }
+  return std::sqrt(sq);
+}
+
+void write_text(const fs::path& path, const std::string& text) {
+  write_file_atomically(path.string(), [&](std::ostream& out) { out << text; });
+}
+
+}  // namespace
+
+std::string latest_checkpoint_path(const std::string& run_dir) {
+  return (fs::path(run_dir) / "checkpoints" / "latest.pt").string();
+}
+
+TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_steps_this_call, bool quiet) {
+  const fs::path run_dir(config.train.run_dir);
+  fs::create_directories(run_dir);
+  const std::string config_yaml = to_yaml(config);
+  write_text(run_dir / "config.yaml", config_yaml);
+
+  torch::nn::Module& model = task.model();
+  auto optimizer = make_optimizer(config.optim, model);
+  Ema ema(config.ema, model);
+  at::Generator generator = make_cpu_generator(derive_seed(config.seed, "train"));
+  int64_t step = 0;
+
+  const std::string ckpt_path = latest_checkpoint_path(run_dir.string());
+  if (fs::exists(ckpt_path)) {
+    const Checkpoint c = load_checkpoint(ckpt_path);
+    if (c.config_yaml != config_yaml && !quiet) {
+      std::fprintf(stderr, "note: %s was written with a different config; resuming with the current one\n",
+                   ckpt_path.c_str());
+    }
+    load_state_dict(model, c.model, ckpt_path + " [model]");
+    ema.restore(c.ema, c.step, ckpt_path + " [ema]");
+    load_adamw_state(optimizer, model, c.optimizer, ckpt_path + " [optimizer]");
+    DND_CHECK(c.rng.count("train") && c.rng.count("torch_default"), ckpt_path, " lacks the generator states");
+    generator.set_state(c.rng.at("train"));
+    at::Generator torch_default = at::detail::getDefaultCPUGenerator();  // a handle to the global generator
+    torch_default.set_state(c.rng.at("torch_default"));
+    step = c.step;
+    if (!quiet) std::fprintf(stderr, "resuming %s at step %lld\n", ckpt_path.c_str(), static_cast<long long>(step));
+  }
+
+  auto save = [&]() {
+    Checkpoint c;
+    c.config_yaml = config_yaml;
+    c.step = step;
+    c.model = state_dict(model);
+    c.ema = ema.weights();
+    c.optimizer = adamw_state(optimizer, model);
+    c.rng["train"] = generator.get_state();
+    c.rng["torch_default"] = at::detail::getDefaultCPUGenerator().get_state();
+    save_checkpoint(c, ckpt_path);
+  };
+
+  const int64_t total = config.train.steps;
+  const int64_t stop = max_steps_this_call > 0 ? std::min(total, step + max_steps_this_call) : total;
+  MetricsWriter metrics((run_dir / "metrics").string());
+  Progress progress(config.name + " train", total, step, 10.0, stderr);
+  TrainOutcome outcome;
+  double loss_sum = 0.0, last_grad_norm = 0.0;
+  int64_t loss_count = 0;
+  auto interval_start = std::chrono::steady_clock::now();
+  model.train();
+
+  while (step < stop) {
+    const double lr = warmup_cosine_lr(config.optim.lr, step, config.optim.warmup_steps, total);
+    set_lr(optimizer, lr);
+    optimizer.zero_grad();
+    const torch::Tensor loss = task.loss(generator);
+    DND_CHECK(loss.dim() == 0, "task loss must be a scalar, got ", loss.sizes());
+    loss.backward();
+    if (config.optim.grad_clip_norm > 0) {
+      last_grad_norm = torch::nn::utils::clip_grad_norm_(model.parameters(), config.optim.grad_clip_norm);
+    } else if ((step + 1) % config.train.log_every == 0) {
+      last_grad_norm = global_grad_norm(model);
+    }
+    optimizer.step();
+    ema.update(model);
+    ++step;
+    const double loss_value = loss.item<double>();
+    DND_CHECK(std::isfinite(loss_value), "loss became ", loss_value, " at step ", step,
+              ": lower optim.lr or set optim.grad_clip_norm");
+    loss_sum += loss_value;
+    ++loss_count;
+
+    if (step % config.train.log_every == 0 || step == stop) {
+      const auto now = std::chrono::steady_clock::now();
+      const double seconds = std::chrono::duration<double>(now - interval_start).count();
+      outcome.last_loss = loss_sum / static_cast<double>(loss_count);
+      metrics.write({{"step", static_cast<double>(step)},
+                     {"loss", outcome.last_loss},
+                     {"lr", lr},
+                     {"grad_norm", last_grad_norm},
+                     {"samples_per_s", seconds > 0 ? loss_count * task.batch_size() / seconds : 0.0}});
+      loss_sum = 0.0;
+      loss_count = 0;
+      interval_start = now;
+    }
+    if (step % config.train.checkpoint_every == 0 || step == stop) save();
+    if (!quiet) progress.update(step, fmt::format("loss {:.4f}", outcome.last_loss));
+  }
+  if (!quiet) progress.finish(fmt::format("loss {:.4f}", outcome.last_loss));
+
+  outcome.steps_done = step;
+  outcome.finished = step >= total;
+  outcome.checkpoint_path = ckpt_path;
+  if (outcome.finished) {
+    auto eval_model = task.make_model_copy();
+    ema.copy_to(*eval_model);
+    eval_model->eval();
+    at::Generator eval_generator = make_cpu_generator(derive_seed(config.seed, "eval"));
+    outcome.evaluation = task.evaluate(*eval_model, eval_generator);
+    for (const char* ext : {".csv", ".jsonl"}) fs::remove(run_dir / (std::string("eval") + ext));  // one evaluation per file
+    MetricsWriter eval_rows((run_dir / "eval").string());
+    for (const auto& row : outcome.evaluation) eval_rows.write(row);
+  }
+  return outcome;
+}
+
+}  // namespace dnd::train

@@ -1,0 +1,61 @@
+// The one training lifecycle (diffusion_policy style): seed, build, resume from the run folder's latest
+// checkpoint if there is one, AdamW with a per-step warm-up + cosine learning rate, optional gradient
+// clipping, EMA after every optimiser step, metrics rows, progress, periodic and final checkpoints, and an
+// evaluation with the EMA weights at the end. What is trained and on what comes from a TrainingTask.
+//
+// Run folder (config.train.run_dir):
+//   config.yaml          the resolved config
+//   metrics.csv/.jsonl   step, loss (mean since the previous row), lr, grad_norm, samples_per_s
+//   checkpoints/latest.pt  (see src/core/checkpoint.h)
+//   eval.csv/.jsonl      the task's evaluation rows (final, EMA weights)
+#pragma once
+
+#include <ATen/core/Generator.h>
+#include <torch/nn/module.h>
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "src/core/checkpoint.h"
+#include "src/core/config.h"
+
+namespace dnd::train {
+
+using MetricRow = std::vector<std::pair<std::string, double>>;
+
+class TrainingTask {
+ public:
+  virtual ~TrainingTask() = default;
+  // The module whose parameters are optimised (and averaged by the EMA).
+  virtual torch::nn::Module& model() = 0;
+  // Samples per optimiser step (for the rate display).
+  virtual int64_t batch_size() const = 0;
+  // Draws one batch with `generator` and returns the scalar loss of `model()` on it.
+  virtual torch::Tensor loss(at::Generator& generator) = 0;
+  // Evaluates `model` (the EMA copy) and returns named values; printed and written to eval.csv.
+  virtual std::vector<MetricRow> evaluate(torch::nn::Module& model, at::Generator& generator) = 0;
+  // A freshly built module of the same architecture (receives the EMA weights for evaluation).
+  virtual std::shared_ptr<torch::nn::Module> make_model_copy() const = 0;
+};
+
+struct TrainOutcome {
+  int64_t steps_done = 0;       // optimiser steps done in total (across resumes)
+  bool finished = false;        // reached config.train.steps
+  double last_loss = 0.0;       // mean loss of the last logged interval
+  std::string checkpoint_path;  // latest checkpoint
+  std::vector<MetricRow> evaluation;  // empty unless finished
+};
+
+// Trains `task` as `config` says. Resumes from <run_dir>/checkpoints/latest.pt when present. Stops after
+// `max_steps_this_call` optimiser steps (0 = until config.train.steps), saving a checkpoint first, so that a
+// later call continues exactly where this one stopped. `quiet` suppresses the progress display.
+TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_steps_this_call = 0,
+                          bool quiet = false);
+
+// The path of the latest checkpoint in a run folder.
+std::string latest_checkpoint_path(const std::string& run_dir);
+
+}  // namespace dnd::train
