@@ -1,7 +1,8 @@
 // Micro-benchmarks of the foundation pieces (printed and optionally written as JSON):
 //   unet_forward_b1      ConditionalUnet1D forward, batch 1, inference mode (one update-step call)
 //   update_sample_b1     DiffusionUpdate::sample at batch 1: K U-Net calls + scheduler steps
-//   train_step           one optimiser step of the DiffusionUpdate at train.batch_size (loss, backward, AdamW)
+//   train_step           one optimiser step of the DiffusionUpdate at train.batch_size (loss, backward,
+//   AdamW)
 // Each is the median over repeated calls after warm-up calls. Sizes come from the config.
 #pragma once
 

@@ -12,9 +12,11 @@ namespace dnd::eval {
 Evaluation evaluate_checkpoint(const std::string& checkpoint_path, bool use_raw) {
   const Checkpoint c = load_checkpoint(checkpoint_path);
   const Config config = parse_config(c.config_yaml, checkpoint_path + " [config]");
-  DND_CHECK(config.task == "toy", checkpoint_path, ": evaluation of task '", config.task, "' is not built yet");
+  DND_CHECK(config.task == "toy", checkpoint_path, ": evaluation of task '", config.task,
+            "' is not built yet");
   train::ToyTask task(config);
-  load_state_dict(task.model(), use_raw ? c.model : c.ema, checkpoint_path + (use_raw ? " [model]" : " [ema]"));
+  load_state_dict(task.model(), use_raw ? c.model : c.ema,
+                  checkpoint_path + (use_raw ? " [model]" : " [ema]"));
   task.model().eval();
   at::Generator generator = make_cpu_generator(derive_seed(config.seed, "eval"));
   return {checkpoint_path, use_raw ? "raw" : "ema", c.step, task.evaluate(task.model(), generator)};

@@ -20,7 +20,8 @@ torch::Tensor SinusoidalStepEmbeddingImpl::forward(const torch::Tensor& steps) {
   return torch::cat({args.sin(), args.cos()}, -1);
 }
 
-Conv1dBlockImpl::Conv1dBlockImpl(int64_t in_channels, int64_t out_channels, int64_t kernel_size, int64_t n_groups) {
+Conv1dBlockImpl::Conv1dBlockImpl(int64_t in_channels, int64_t out_channels, int64_t kernel_size,
+                                 int64_t n_groups) {
   // Built in registration order so that seeded initialisation matches Python's.
   block = nn::Sequential();
   auto conv = nn::Conv1d(nn::Conv1dOptions(in_channels, out_channels, kernel_size).padding(kernel_size / 2));
@@ -30,11 +31,13 @@ Conv1dBlockImpl::Conv1dBlockImpl(int64_t in_channels, int64_t out_channels, int6
   register_module("block", block);
 }
 
-torch::Tensor Conv1dBlockImpl::forward(const torch::Tensor& x) { return block->forward(x); }
+torch::Tensor Conv1dBlockImpl::forward(const torch::Tensor& x) {
+  return block->forward(x);
+}
 
 ConditionalResidualBlock1DImpl::ConditionalResidualBlock1DImpl(int64_t in_channels, int64_t out_channels_,
-                                                               int64_t cond_dim, int64_t kernel_size, int64_t n_groups,
-                                                               bool cond_predict_scale_)
+                                                               int64_t cond_dim, int64_t kernel_size,
+                                                               int64_t n_groups, bool cond_predict_scale_)
     : out_channels(out_channels_), cond_predict_scale(cond_predict_scale_) {
   blocks = nn::ModuleList();
   blocks->push_back(Conv1dBlock(in_channels, out_channels, kernel_size, n_groups));
@@ -45,7 +48,8 @@ ConditionalResidualBlock1DImpl::ConditionalResidualBlock1DImpl(int64_t in_channe
   cond_encoder->push_back(nn::Linear(cond_dim, cond_predict_scale ? 2 * out_channels : out_channels));
   register_module("cond_encoder", cond_encoder);
   if (in_channels != out_channels) {
-    residual_conv = register_module("residual_conv", nn::Conv1d(nn::Conv1dOptions(in_channels, out_channels, 1)));
+    residual_conv =
+        register_module("residual_conv", nn::Conv1d(nn::Conv1dOptions(in_channels, out_channels, 1)));
   }
 }
 
@@ -67,8 +71,8 @@ Downsample1dImpl::Downsample1dImpl(int64_t channels) {
 }
 
 Upsample1dImpl::Upsample1dImpl(int64_t channels) {
-  conv = register_module("conv",
-                         nn::ConvTranspose1d(nn::ConvTranspose1dOptions(channels, channels, 4).stride(2).padding(1)));
+  conv = register_module(
+      "conv", nn::ConvTranspose1d(nn::ConvTranspose1dOptions(channels, channels, 4).stride(2).padding(1)));
 }
 
 ConditionalUnet1DImpl::ConditionalUnet1DImpl(const UnetConfig& o) : options(o) {
@@ -134,18 +138,19 @@ ConditionalUnet1DImpl::ConditionalUnet1DImpl(const UnetConfig& o) : options(o) {
 
 torch::Tensor ConditionalUnet1DImpl::forward(const torch::Tensor& sample, const torch::Tensor& timestep,
                                              const torch::Tensor& cond) {
-  DND_CHECK(sample.dim() == 3 && sample.size(2) == options.input_dim, "ConditionalUnet1D: sample must be (B, H, ",
-            options.input_dim, "), got ", sample.sizes());
+  DND_CHECK(sample.dim() == 3 && sample.size(2) == options.input_dim,
+            "ConditionalUnet1D: sample must be (B, H, ", options.input_dim, "), got ", sample.sizes());
   const int64_t batch = sample.size(0);
   const int64_t factor = int64_t{1} << (options.down_dims.size() - 1);
-  DND_CHECK(sample.size(1) % factor == 0, "ConditionalUnet1D: horizon ", sample.size(1), " is not divisible by ",
-            factor, " for ", options.down_dims.size(), " levels");
+  DND_CHECK(sample.size(1) % factor == 0, "ConditionalUnet1D: horizon ", sample.size(1),
+            " is not divisible by ", factor, " for ", options.down_dims.size(), " levels");
   DND_CHECK(cond.dim() == 2 && cond.size(0) == batch && cond.size(1) == options.global_cond_dim,
-            "ConditionalUnet1D: cond must be (", batch, ", ", options.global_cond_dim, "), got ", cond.sizes());
+            "ConditionalUnet1D: cond must be (", batch, ", ", options.global_cond_dim, "), got ",
+            cond.sizes());
   torch::Tensor steps = timestep.to(sample.device());
   if (steps.dim() == 0) steps = steps.expand({batch});
-  DND_CHECK(steps.dim() == 1 && steps.size(0) == batch, "ConditionalUnet1D: timestep must be a scalar or (", batch,
-            ",), got ", timestep.sizes());
+  DND_CHECK(steps.dim() == 1 && steps.size(0) == batch, "ConditionalUnet1D: timestep must be a scalar or (",
+            batch, ",), got ", timestep.sizes());
 
   const auto global_feature = torch::cat({diffusion_step_encoder->forward(steps), cond}, -1);
   auto x = sample.transpose(1, 2);  // (B, input_dim, H)
@@ -157,7 +162,8 @@ torch::Tensor ConditionalUnet1DImpl::forward(const torch::Tensor& sample, const 
     skips.push_back(x);
     if (auto down = level[2]->as<Downsample1d>()) x = down->forward(x);
   }
-  for (const auto& block : *mid_modules) x = block->as<ConditionalResidualBlock1D>()->forward(x, global_feature);
+  for (const auto& block : *mid_modules)
+    x = block->as<ConditionalResidualBlock1D>()->forward(x, global_feature);
   for (const auto& level_module : *up_modules) {
     auto& level = *level_module->as<nn::ModuleList>();
     x = torch::cat({x, skips.back()}, 1);

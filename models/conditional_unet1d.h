@@ -41,8 +41,8 @@ TORCH_MODULE(Conv1dBlock);
 // Two Conv1dBlocks with FiLM conditioning between them (bias, or scale and bias) and a residual path
 // (1x1 conv when the channel count changes). x (B, in, L), cond (B, cond_dim) -> (B, out, L).
 struct ConditionalResidualBlock1DImpl : torch::nn::Module {
-  ConditionalResidualBlock1DImpl(int64_t in_channels, int64_t out_channels, int64_t cond_dim, int64_t kernel_size,
-                                 int64_t n_groups, bool cond_predict_scale);
+  ConditionalResidualBlock1DImpl(int64_t in_channels, int64_t out_channels, int64_t cond_dim,
+                                 int64_t kernel_size, int64_t n_groups, bool cond_predict_scale);
   torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& cond);
 
   torch::nn::ModuleList blocks{nullptr};
@@ -71,14 +71,15 @@ TORCH_MODULE(Upsample1d);
 
 struct ConditionalUnet1DImpl : torch::nn::Module {
   explicit ConditionalUnet1DImpl(const UnetConfig& options);
-  torch::Tensor forward(const torch::Tensor& sample, const torch::Tensor& timestep, const torch::Tensor& cond);
+  torch::Tensor forward(const torch::Tensor& sample, const torch::Tensor& timestep,
+                        const torch::Tensor& cond);
 
   UnetConfig options;
   torch::nn::Sequential diffusion_step_encoder{nullptr};  // embedding, Linear(d, 4d), Mish, Linear(4d, d)
-  torch::nn::ModuleList down_modules{nullptr};            // per level: [block, block, Downsample1d or Identity]
+  torch::nn::ModuleList down_modules{nullptr};  // per level: [block, block, Downsample1d or Identity]
   torch::nn::ModuleList mid_modules{nullptr};
-  torch::nn::ModuleList up_modules{nullptr};              // per level: [block, block, Upsample1d or Identity]
-  torch::nn::Sequential final_conv{nullptr};              // Conv1dBlock, Conv1d(d0, input_dim, 1)
+  torch::nn::ModuleList up_modules{nullptr};  // per level: [block, block, Upsample1d or Identity]
+  torch::nn::Sequential final_conv{nullptr};  // Conv1dBlock, Conv1d(d0, input_dim, 1)
 };
 TORCH_MODULE(ConditionalUnet1D);
 

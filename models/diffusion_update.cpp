@@ -4,18 +4,21 @@
 
 namespace dnd::models {
 
-DiffusionUpdateImpl::DiffusionUpdateImpl(const UnetConfig& unet_config, const DiffusionConfig& diffusion_config)
+DiffusionUpdateImpl::DiffusionUpdateImpl(const UnetConfig& unet_config,
+                                         const DiffusionConfig& diffusion_config)
     : scheduler_(diffusion_config), horizon_(diffusion_config.horizon) {
   unet = register_module("noise_pred_net", ConditionalUnet1D(unet_config));
 }
 
-torch::Tensor DiffusionUpdateImpl::loss(const torch::Tensor& x0, const torch::Tensor& cond, at::Generator& generator) {
-  DND_CHECK(x0.dim() == 3 && x0.size(1) == horizon_ && x0.size(2) == state_dim(), "DiffusionUpdate::loss: x0 must be (B, ",
-            horizon_, ", ", state_dim(), "), got ", x0.sizes());
+torch::Tensor DiffusionUpdateImpl::loss(const torch::Tensor& x0, const torch::Tensor& cond,
+                                        at::Generator& generator) {
+  DND_CHECK(x0.dim() == 3 && x0.size(1) == horizon_ && x0.size(2) == state_dim(),
+            "DiffusionUpdate::loss: x0 must be (B, ", horizon_, ", ", state_dim(), "), got ", x0.sizes());
   const int64_t batch = x0.size(0);
   const auto cpu = torch::TensorOptions().dtype(torch::kFloat32);
   const auto noise = torch::randn(x0.sizes(), generator, cpu).to(x0.device());
-  const auto steps = torch::randint(scheduler_.num_steps(), {batch}, generator, cpu.dtype(torch::kInt64)).to(x0.device());
+  const auto steps =
+      torch::randint(scheduler_.num_steps(), {batch}, generator, cpu.dtype(torch::kInt64)).to(x0.device());
   const auto noisy = scheduler_.add_noise(x0, noise, steps);
   return torch::mse_loss(unet->forward(noisy, steps, cond), noise);
 }

@@ -50,7 +50,9 @@ inline std::string golden_file_or_skip(const std::string& name) {
   return "";
 }
 
-inline std::string source_path(const std::string& relative) { return std::string(DND_SOURCE_DIR) + "/" + relative; }
+inline std::string source_path(const std::string& relative) {
+  return std::string(DND_SOURCE_DIR) + "/" + relative;
+}
 
 inline double max_abs_diff(const torch::Tensor& a, const torch::Tensor& b) {
   DND_CHECK(a.sizes() == b.sizes(), "max_abs_diff: shapes ", a.sizes(), " and ", b.sizes(), " differ");

@@ -15,7 +15,8 @@ std::vector<ConditionalMoments> sample_moments(models::DiffusionUpdate& update, 
   std::vector<ConditionalMoments> out;
   for (const double c : config.toy.eval_conditions) {
     const auto cond = torch::full({config.toy.eval_samples, 1}, c, torch::TensorOptions().device(device));
-    const auto x = update->sample(cond, generator).select(1, 0).select(1, 0).to(torch::kCPU).to(torch::kFloat64);
+    const auto x =
+        update->sample(cond, generator).select(1, 0).select(1, 0).to(torch::kCPU).to(torch::kFloat64);
     out.push_back({c, x.mean().item<double>(), x.std().item<double>(), datasets::toy_mean(config.toy, c),
                    datasets::toy_std(config.toy), datasets::toy_mode_fraction(config.toy, c, x)});
   }
@@ -46,8 +47,12 @@ std::vector<MetricRow> ToyTask::evaluate(torch::nn::Module& model, at::Generator
   models::DiffusionUpdate update(std::shared_ptr<models::DiffusionUpdateImpl>(impl, [](auto*) {}));
   std::vector<MetricRow> rows;
   for (const auto& m : sample_moments(update, config_, generator)) {
-    rows.push_back({{"cond", m.cond}, {"mean", m.mean}, {"true_mean", m.true_mean}, {"std", m.std},
-                    {"true_std", m.true_std}, {"mode_fraction", m.mode_fraction}});
+    rows.push_back({{"cond", m.cond},
+                    {"mean", m.mean},
+                    {"true_mean", m.true_mean},
+                    {"std", m.std},
+                    {"true_std", m.true_std},
+                    {"mode_fraction", m.mode_fraction}});
   }
   return rows;
 }

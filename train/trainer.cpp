@@ -20,10 +20,9 @@ namespace {
 namespace fs = std::filesystem;
 
 torch::optim::AdamW make_optimizer(const OptimConfig& o, torch::nn::Module& model) {
-  return torch::optim::AdamW(model.parameters(), torch::optim::AdamWOptions(o.lr)
-                                                     .betas({o.beta1, o.beta2})
-                                                     .eps(o.eps)
-                                                     .weight_decay(o.weight_decay));
+  return torch::optim::AdamW(
+      model.parameters(),
+      torch::optim::AdamWOptions(o.lr).betas({o.beta1, o.beta2}).eps(o.eps).weight_decay(o.weight_decay));
 }
 
 void set_lr(torch::optim::Optimizer& optimizer, double lr) {
@@ -75,7 +74,8 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
     at::Generator torch_default = at::detail::getDefaultCPUGenerator();  // a handle to the global generator
     torch_default.set_state(c.rng.at("torch_default"));
     step = c.step;
-    if (!quiet) std::fprintf(stderr, "resuming %s at step %lld\n", ckpt_path.c_str(), static_cast<long long>(step));
+    if (!quiet)
+      std::fprintf(stderr, "resuming %s at step %lld\n", ckpt_path.c_str(), static_cast<long long>(step));
   }
 
   auto save = [&]() {
@@ -148,7 +148,8 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
     eval_model->eval();
     at::Generator eval_generator = make_cpu_generator(derive_seed(config.seed, "eval"));
     outcome.evaluation = task.evaluate(*eval_model, eval_generator);
-    for (const char* ext : {".csv", ".jsonl"}) fs::remove(run_dir / (std::string("eval") + ext));  // one evaluation per file
+    for (const char* ext : {".csv", ".jsonl"})
+      fs::remove(run_dir / (std::string("eval") + ext));  // one evaluation per file
     MetricsWriter eval_rows((run_dir / "eval").string());
     for (const auto& row : outcome.evaluation) eval_rows.write(row);
   }

@@ -42,10 +42,10 @@ class TrainingTask {
 };
 
 struct TrainOutcome {
-  int64_t steps_done = 0;       // optimiser steps done in total (across resumes)
-  bool finished = false;        // reached config.train.steps
-  double last_loss = 0.0;       // mean loss of the last logged interval
-  std::string checkpoint_path;  // latest checkpoint
+  int64_t steps_done = 0;             // optimiser steps done in total (across resumes)
+  bool finished = false;              // reached config.train.steps
+  double last_loss = 0.0;             // mean loss of the last logged interval
+  std::string checkpoint_path;        // latest checkpoint
   std::vector<MetricRow> evaluation;  // empty unless finished
 };
 

@@ -1,6 +1,6 @@
 // `dnd`: the command-line front end. Thin: parses arguments, sets up the process, calls library code.
-#include <CLI/CLI.hpp>
 #include <fmt/format.h>
+#include <CLI/CLI.hpp>
 
 #include <cstdio>
 #include <filesystem>
@@ -32,7 +32,12 @@ void add_config_args(CLI::App* cmd, ConfigArgs& args, bool required) {
   cmd->add_option("overrides", args.overrides, "key.path=value overrides, e.g. train.steps=100");
 }
 
-dnd::Config load(const ConfigArgs& args) {
+dnd::Config load(ConfigArgs args) {
+  // Where the config file is optional, `dnd bench key=value` means overrides of the built-in defaults.
+  if (args.file.find('=') != std::string::npos && !std::filesystem::exists(args.file)) {
+    args.overrides.insert(args.overrides.begin(), args.file);
+    args.file.clear();
+  }
   return args.file.empty() ? dnd::parse_config("{}", "built-in defaults", args.overrides)
                            : dnd::load_config(args.file, args.overrides);
 }
@@ -50,14 +55,16 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   app.fallthrough();  // global options may follow the subcommand
   int64_t threads = -1;
-  app.add_option("--threads", threads, "intra-op threads (default: runtime.threads of the config; 0 = all cores)");
+  app.add_option("--threads", threads,
+                 "intra-op threads (default: runtime.threads of the config; 0 = all cores)");
 
   // dnd config show
   auto* config_cmd = app.add_subcommand("config", "inspect configs");
   config_cmd->require_subcommand(1);
   ConfigArgs show_args;
   bool show_docs = false;
-  auto* show_cmd = config_cmd->add_subcommand("show", "print the resolved config (extends and overrides applied)");
+  auto* show_cmd =
+      config_cmd->add_subcommand("show", "print the resolved config (extends and overrides applied)");
   add_config_args(show_cmd, show_args, true);
   show_cmd->add_flag("--docs", show_docs, "add a comment with each field's meaning");
 
@@ -67,14 +74,16 @@ int main(int argc, char** argv) {
   bool quiet = false;
   auto* train_cmd = app.add_subcommand("train", "train as the config says (resumes from the run folder)");
   add_config_args(train_cmd, train_args, true);
-  train_cmd->add_option("--stop-after", stop_after, "stop (with a checkpoint) after this many steps; rerun to continue");
+  train_cmd->add_option("--stop-after", stop_after,
+                        "stop (with a checkpoint) after this many steps; rerun to continue");
   train_cmd->add_flag("--quiet", quiet, "no progress display");
 
   // dnd eval
   std::string checkpoint;
   bool use_raw = false;
   auto* eval_cmd = app.add_subcommand("eval", "evaluate a checkpoint, rebuilt from the checkpoint alone");
-  eval_cmd->add_option("checkpoint", checkpoint, "checkpoint file (RUN_DIR/checkpoints/latest.pt)")->required();
+  eval_cmd->add_option("checkpoint", checkpoint, "checkpoint file (RUN_DIR/checkpoints/latest.pt)")
+      ->required();
   eval_cmd->add_flag("--raw", use_raw, "use the raw weights instead of the EMA weights");
 
   // dnd bench
@@ -87,7 +96,8 @@ int main(int argc, char** argv) {
   bench_cmd->add_option("--what", bench_what, "all, unet_forward_b1, update_sample_b1 or train_step");
   bench_cmd->add_option("--seconds", bench_seconds, "measuring time per benchmark");
   bench_cmd->add_option("--json", bench_json_path, "also write the results as JSON to this file");
-  bench_cmd->add_flag("--untuned", untuned, "skip the start-up tuning (threads, allocator): the 'before' baseline");
+  bench_cmd->add_flag("--untuned", untuned,
+                      "skip the start-up tuning (threads, allocator): the 'before' baseline");
 
   CLI11_PARSE(app, argc, argv);
 
@@ -107,8 +117,8 @@ int main(int argc, char** argv) {
                     outcome.checkpoint_path.c_str());
       } else {
         std::printf("trained %lld steps, final loss %.5f, checkpoint %s\nevaluation (EMA weights):\n%s",
-                    static_cast<long long>(outcome.steps_done), outcome.last_loss, outcome.checkpoint_path.c_str(),
-                    dnd::eval::format_table(outcome.evaluation).c_str());
+                    static_cast<long long>(outcome.steps_done), outcome.last_loss,
+                    outcome.checkpoint_path.c_str(), dnd::eval::format_table(outcome.evaluation).c_str());
       }
     } else if (*eval_cmd) {
       dnd::init_runtime({threads >= 0 ? threads : 0});
@@ -122,8 +132,8 @@ int main(int argc, char** argv) {
       const auto results = dnd::eval::run_benchmarks(config, bench_what, bench_seconds);
       std::printf("%s\n", runtime.c_str());
       for (const auto& r : results) {
-        std::printf("%-18s median %9.3f ms  min %9.3f ms  (%lld calls)\n", r.name.c_str(), r.median_ms, r.min_ms,
-                    static_cast<long long>(r.calls));
+        std::printf("%-18s median %9.3f ms  min %9.3f ms  (%lld calls)\n", r.name.c_str(), r.median_ms,
+                    r.min_ms, static_cast<long long>(r.calls));
       }
       if (!bench_json_path.empty()) {
         std::ofstream(bench_json_path) << dnd::eval::bench_json(results, runtime);

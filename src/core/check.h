@@ -45,9 +45,9 @@ std::string str_cat(const Args&... args) {
 }  // namespace dnd
 
 // DND_CHECK(cond, parts...): throws dnd::Error("<parts...>") when cond is false.
-#define DND_CHECK(cond, ...)                         \
-  do {                                               \
-    if (!(cond)) {                                   \
+#define DND_CHECK(cond, ...)                           \
+  do {                                                 \
+    if (!(cond)) {                                     \
       throw ::dnd::Error(::dnd::str_cat(__VA_ARGS__)); \
-    }                                                \
+    }                                                  \
   } while (false)

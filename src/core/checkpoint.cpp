@@ -50,9 +50,11 @@ TensorMap from_generic_dict(const c10::impl::GenericDict& dict, const std::strin
   return out;
 }
 
-const c10::IValue& require(const c10::impl::GenericDict& dict, const std::string& key, const std::string& path) {
+const c10::IValue& require(const c10::impl::GenericDict& dict, const std::string& key,
+                           const std::string& path) {
   const auto it = dict.find(key);
-  DND_CHECK(it != dict.end(), "checkpoint '", path, "' has no '", key, "' entry: it is not a complete dnd checkpoint");
+  DND_CHECK(it != dict.end(), "checkpoint '", path, "' has no '", key,
+            "' entry: it is not a complete dnd checkpoint");
   return it->value();
 }
 
@@ -64,7 +66,9 @@ std::string list_names(const std::vector<std::string>& names) {
   return out;
 }
 
-std::string state_key(const torch::Tensor& p) { return c10::guts::to_string(p.unsafeGetTensorImpl()); }
+std::string state_key(const torch::Tensor& p) {
+  return c10::guts::to_string(p.unsafeGetTensorImpl());
+}
 
 }  // namespace
 
@@ -75,7 +79,8 @@ void write_file_atomically(const std::string& path, const std::function<void(std
   try {
     {
       std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-      DND_CHECK(out, "cannot write '", tmp.string(), "': check that the folder is writable and the disk not full");
+      DND_CHECK(out, "cannot write '", tmp.string(),
+                "': check that the folder is writable and the disk not full");
       write(out);
       out.flush();
       DND_CHECK(out, "writing '", tmp.string(), "' failed: is the disk full?");
@@ -105,20 +110,25 @@ void save_checkpoint(const Checkpoint& c, const std::string& path) {
   root.insert("rng", to_dict(c.rng));
   root.insert("extra", to_dict(c.extra));
   const std::vector<char> bytes = torch::pickle_save(c10::IValue(root));
-  write_file_atomically(path, [&](std::ostream& out) { out.write(bytes.data(), static_cast<std::streamsize>(bytes.size())); });
+  write_file_atomically(
+      path, [&](std::ostream& out) { out.write(bytes.data(), static_cast<std::streamsize>(bytes.size())); });
 }
 
 Checkpoint load_checkpoint(const std::string& path) {
   const c10::IValue value = unpickle(path, "checkpoint");
-  DND_CHECK(value.isGenericDict(), "checkpoint '", path, "' does not hold a dict: it is not a dnd checkpoint");
+  DND_CHECK(value.isGenericDict(), "checkpoint '", path,
+            "' does not hold a dict: it is not a dnd checkpoint");
   const auto dict = value.toGenericDict();
   const auto format = dict.find("format");
-  DND_CHECK(format != dict.end() && format->value().isString() && format->value().toStringRef() == "dnd-checkpoint",
-            "'", path, "' is not a dnd checkpoint (no format tag); a plain state dict is imported with load_tensor_file");
+  DND_CHECK(
+      format != dict.end() && format->value().isString() && format->value().toStringRef() == "dnd-checkpoint",
+      "'", path,
+      "' is not a dnd checkpoint (no format tag); a plain state dict is imported with load_tensor_file");
   Checkpoint c;
   c.format_version = require(dict, "format_version", path).toInt();
   DND_CHECK(c.format_version <= kCheckpointFormatVersion, "checkpoint '", path, "' has format version ",
-            c.format_version, " but this build reads up to ", kCheckpointFormatVersion, ": update the program");
+            c.format_version, " but this build reads up to ", kCheckpointFormatVersion,
+            ": update the program");
   c.config_yaml = require(dict, "config", path).toStringRef();
   c.step = require(dict, "step", path).toInt();
   c.model = from_generic_dict(require(dict, "model", path).toGenericDict(), path + " [model]");
@@ -163,14 +173,16 @@ void load_state_dict(torch::nn::Module& module, const TensorMap& weights, const 
 
 TensorMap load_tensor_file(const std::string& path) {
   const c10::IValue value = unpickle(path, "tensor file");
-  DND_CHECK(value.isGenericDict(), "tensor file '", path,
-            "' does not hold a plain dict; in Python save it with torch.save(dict(model.state_dict()), path)");
+  DND_CHECK(
+      value.isGenericDict(), "tensor file '", path,
+      "' does not hold a plain dict; in Python save it with torch.save(dict(model.state_dict()), path)");
   return from_generic_dict(value.toGenericDict(), path);
 }
 
 void save_tensor_file(const TensorMap& tensors, const std::string& path) {
   const std::vector<char> bytes = torch::pickle_save(c10::IValue(to_dict(tensors)));
-  write_file_atomically(path, [&](std::ostream& out) { out.write(bytes.data(), static_cast<std::streamsize>(bytes.size())); });
+  write_file_atomically(
+      path, [&](std::ostream& out) { out.write(bytes.data(), static_cast<std::streamsize>(bytes.size())); });
 }
 
 TensorMap select_prefix(const TensorMap& tensors, const std::string& prefix) {
@@ -207,10 +219,13 @@ void load_adamw_state(torch::optim::AdamW& optimizer, const torch::nn::Module& m
     for (const char* part : {"exp_avg", "exp_avg_sq"}) {
       const auto it = state.find(p.key() + "/" + part);
       DND_CHECK(it != state.end(), source, ": optimizer state of '", p.key(), "' lacks ", part);
-      DND_CHECK(it->second.sizes() == p.value().sizes(), source, ": optimizer ", part, " of '", p.key(), "' has shape ",
-                it->second.sizes(), ", parameter has ", p.value().sizes());
+      DND_CHECK(it->second.sizes() == p.value().sizes(), source, ": optimizer ", part, " of '", p.key(),
+                "' has shape ", it->second.sizes(), ", parameter has ", p.value().sizes());
       auto t = it->second.to(p.value().options()).clone();
-      if (std::string(part) == "exp_avg") s->exp_avg(t); else s->exp_avg_sq(t);
+      if (std::string(part) == "exp_avg")
+        s->exp_avg(t);
+      else
+        s->exp_avg_sq(t);
       used.insert(it->first);
     }
     const auto max_sq = state.find(p.key() + "/max_exp_avg_sq");
@@ -225,7 +240,8 @@ void load_adamw_state(torch::optim::AdamW& optimizer, const torch::nn::Module& m
   for (const auto& kv : state) {
     if (!used.count(kv.first)) unexpected.push_back(kv.first);
   }
-  DND_CHECK(unexpected.empty(), source, ": optimizer state for parameters the model lacks: ", list_names(unexpected));
+  DND_CHECK(unexpected.empty(), source,
+            ": optimizer state for parameters the model lacks: ", list_names(unexpected));
 }
 
 }  // namespace dnd

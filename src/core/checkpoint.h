@@ -56,8 +56,9 @@ TensorMap state_dict(const torch::nn::Module& module);
 // mismatches are all listed in one dnd::Error that starts with `source` (e.g. the file name).
 void load_state_dict(torch::nn::Module& module, const TensorMap& weights, const std::string& source);
 
-// Reads a file written by Python's `torch.save(dict_of_tensors, f)` (e.g. `torch.save(dict(model.state_dict()), f)`)
-// or by `save_tensor_file`. Values that are not tensors are an error.
+// Reads a file written by Python's `torch.save(dict_of_tensors, f)` (e.g.
+// `torch.save(dict(model.state_dict()), f)`) or by `save_tensor_file`. Values that are not tensors are an
+// error.
 TensorMap load_tensor_file(const std::string& path);
 void save_tensor_file(const TensorMap& tensors, const std::string& path);
 

@@ -37,7 +37,9 @@ T scalar_as(const YAML::Node& node, const std::string& path, const char* expecte
   }
 }
 
-void read_value(const YAML::Node& n, const std::string& p, bool& v) { v = scalar_as<bool>(n, p, "true or false"); }
+void read_value(const YAML::Node& n, const std::string& p, bool& v) {
+  v = scalar_as<bool>(n, p, "true or false");
+}
 void read_value(const YAML::Node& n, const std::string& p, int64_t& v) {
   v = scalar_as<int64_t>(n, p, "an integer");
 }
@@ -46,7 +48,9 @@ void read_value(const YAML::Node& n, const std::string& p, uint64_t& v) {
   if (s < 0) throw ConfigError(p, str_cat("expected a non-negative integer, got ", s));
   v = static_cast<uint64_t>(s);
 }
-void read_value(const YAML::Node& n, const std::string& p, double& v) { v = scalar_as<double>(n, p, "a number"); }
+void read_value(const YAML::Node& n, const std::string& p, double& v) {
+  v = scalar_as<double>(n, p, "a number");
+}
 void read_value(const YAML::Node& n, const std::string& p, std::string& v) {
   v = scalar_as<std::string>(n, p, "a string");
 }
@@ -70,7 +74,8 @@ class YamlReader {
     if (child) read_value(child, join_path(prefix_, key), value);
   }
 
-  void choice(const char* key, std::string& value, std::initializer_list<const char*> allowed, const char* doc) {
+  void choice(const char* key, std::string& value, std::initializer_list<const char*> allowed,
+              const char* doc) {
     field(key, value, doc);
     if (std::none_of(allowed.begin(), allowed.end(), [&](const char* a) { return value == a; })) {
       std::string list;
@@ -108,7 +113,9 @@ class YamlReader {
   std::vector<std::string> known_;
 };
 
-std::string format_number(double v) { return fmt::format("{}", v); }
+std::string format_number(double v) {
+  return fmt::format("{}", v);
+}
 
 // Walks a struct's fields and writes them as YAML.
 class YamlWriter {
@@ -121,7 +128,8 @@ class YamlWriter {
     write(value);
     if (with_docs_) out_ << YAML::Comment(doc);
   }
-  void choice(const char* key, const std::string& value, std::initializer_list<const char*> allowed, const char* doc) {
+  void choice(const char* key, const std::string& value, std::initializer_list<const char*> allowed,
+              const char* doc) {
     std::string d = doc;
     d += " (";
     for (const char* a : allowed) d += std::string(a) + (a == *(allowed.end() - 1) ? ")" : " | ");
@@ -169,7 +177,8 @@ YAML::Node parse_yaml_text(const std::string& text, const std::string& origin) {
     if (!node.IsMap()) throw ConfigError("", str_cat(origin, ": the top level must be a map of settings"));
     return node;
   } catch (const YAML::ParserException& e) {
-    throw ConfigError("", str_cat(origin, ":", e.mark.line + 1, ":", e.mark.column + 1, ": YAML syntax error: ", e.msg));
+    throw ConfigError(
+        "", str_cat(origin, ":", e.mark.line + 1, ":", e.mark.column + 1, ": YAML syntax error: ", e.msg));
   }
 }
 
@@ -186,13 +195,15 @@ YAML::Node resolve_extends(YAML::Node node, const fs::path& base_dir, const std:
                            std::vector<std::string>& chain) {
   const YAML::Node parent_name = node["extends"];
   if (!parent_name) return node;
-  if (!parent_name.IsScalar()) throw ConfigError("extends", str_cat(origin, ": expected a file name, got ", describe(parent_name)));
+  if (!parent_name.IsScalar())
+    throw ConfigError("extends", str_cat(origin, ": expected a file name, got ", describe(parent_name)));
   const fs::path parent_path = fs::weakly_canonical(base_dir / parent_name.as<std::string>());
   if (std::find(chain.begin(), chain.end(), parent_path.string()) != chain.end()) {
     throw ConfigError("extends", str_cat(origin, ": extends cycle through '", parent_path.string(), "'"));
   }
   if (!fs::exists(parent_path)) {
-    throw ConfigError("extends", str_cat(origin, ": extended file '", parent_path.string(), "' does not exist"));
+    throw ConfigError("extends",
+                      str_cat(origin, ": extended file '", parent_path.string(), "' does not exist"));
   }
   chain.push_back(parent_path.string());
   YAML::Node parent = parse_yaml_text(read_text_file(parent_path), parent_path.string());
@@ -224,7 +235,8 @@ void apply_override(YAML::Node& root, const std::string& assignment) {
   for (size_t i = 0; i + 1 < keys.size(); ++i) {
     YAML::Node child = nodes.back()[keys[i]];
     if (child && !child.IsMap()) {
-      throw ConfigError(path, str_cat("'", keys[i], "' is not a section, so it has no key '", keys[i + 1], "'"));
+      throw ConfigError(path,
+                        str_cat("'", keys[i], "' is not a section, so it has no key '", keys[i + 1], "'"));
     }
     if (!child) nodes.back()[keys[i]] = YAML::Node(YAML::NodeType::Map);
     nodes.push_back(nodes.back()[keys[i]]);
@@ -244,8 +256,8 @@ Config parse_tree(YAML::Node tree, const std::vector<std::string>& overrides) {
 
 }  // namespace
 
-Config parse_config(const std::string& yaml_text, const std::string& origin, const std::vector<std::string>& overrides,
-                    const std::string& base_dir) {
+Config parse_config(const std::string& yaml_text, const std::string& origin,
+                    const std::vector<std::string>& overrides, const std::string& base_dir) {
   std::vector<std::string> chain;
   YAML::Node tree = resolve_extends(parse_yaml_text(yaml_text, origin), base_dir, origin, chain);
   return parse_tree(tree, overrides);
@@ -270,11 +282,13 @@ void validate(const Config& c) {
   if (u.step_embed_dim < 4 || u.step_embed_dim % 2 != 0) {
     throw ConfigError("model.unet.step_embed_dim", str_cat("must be even and >= 4, got ", u.step_embed_dim));
   }
-  if (u.down_dims.empty()) throw ConfigError("model.unet.down_dims", "needs at least one level, e.g. [64, 128, 256]");
+  if (u.down_dims.empty())
+    throw ConfigError("model.unet.down_dims", "needs at least one level, e.g. [64, 128, 256]");
   for (size_t i = 0; i < u.down_dims.size(); ++i) {
     if (u.n_groups < 1 || u.down_dims[i] % u.n_groups != 0) {
-      throw ConfigError("model.unet.n_groups", str_cat(u.n_groups, " groups do not divide model.unet.down_dims[", i,
-                                                       "] = ", u.down_dims[i]));
+      throw ConfigError(
+          "model.unet.n_groups",
+          str_cat(u.n_groups, " groups do not divide model.unet.down_dims[", i, "] = ", u.down_dims[i]));
     }
   }
   if (u.kernel_size < 1 || u.kernel_size % 2 == 0) {
@@ -285,10 +299,10 @@ void validate(const Config& c) {
   // The U-Net halves the length at every level but the last, so the horizon must survive that many halvings.
   const int64_t factor = int64_t{1} << (u.down_dims.size() - 1);
   if (d.horizon < 1 || d.horizon % factor != 0) {
-    throw ConfigError("diffusion.horizon",
-                      str_cat(d.horizon, " is not divisible by ", factor, " = 2^(len(model.unet.down_dims) - 1) for ",
-                              u.down_dims.size(), " U-Net levels; use a multiple of ", factor,
-                              " or fewer levels"));
+    throw ConfigError(
+        "diffusion.horizon",
+        str_cat(d.horizon, " is not divisible by ", factor, " = 2^(len(model.unet.down_dims) - 1) for ",
+                u.down_dims.size(), " U-Net levels; use a multiple of ", factor, " or fewer levels"));
   }
   if (d.beta_schedule == "linear" && !(0 < d.beta_start && d.beta_start < d.beta_end && d.beta_end < 1)) {
     throw ConfigError("diffusion.beta_end", "linear schedule needs 0 < beta_start < beta_end < 1");
@@ -316,7 +330,8 @@ void validate(const Config& c) {
   if (t.run_dir.empty()) throw ConfigError("train.run_dir", "must name a folder");
   if (!(c.toy.mode_std > 0)) throw ConfigError("toy.mode_std", "must be > 0");
   if (c.toy.mode_offset < 0) throw ConfigError("toy.mode_offset", "must be >= 0");
-  if (!(c.toy.cond_low < c.toy.cond_high)) throw ConfigError("toy.cond_high", "needs toy.cond_low < toy.cond_high");
+  if (!(c.toy.cond_low < c.toy.cond_high))
+    throw ConfigError("toy.cond_high", "needs toy.cond_low < toy.cond_high");
   if (c.toy.eval_samples < 2) throw ConfigError("toy.eval_samples", "must be >= 2");
 }
 

@@ -32,13 +32,13 @@ struct RuntimeConfig {
 
 // ConditionalUnet1D (diffusion_policy), reference values of the disk task (reference_dnd.md section 2.4).
 struct UnetConfig {
-  int64_t input_dim = 2;           // channels of the diffused sample (state dimension)
-  int64_t global_cond_dim = 256;   // width of the condition c_t
-  int64_t step_embed_dim = 256;    // diffusion-step embedding width
+  int64_t input_dim = 2;          // channels of the diffused sample (state dimension)
+  int64_t global_cond_dim = 256;  // width of the condition c_t
+  int64_t step_embed_dim = 256;   // diffusion-step embedding width
   std::vector<int64_t> down_dims = {64, 128, 256};
   int64_t kernel_size = 3;
-  int64_t n_groups = 8;            // GroupNorm groups
-  bool cond_predict_scale = false; // FiLM scale and bias (true) or bias only (false, reference)
+  int64_t n_groups = 8;             // GroupNorm groups
+  bool cond_predict_scale = false;  // FiLM scale and bias (true) or bias only (false, reference)
 
   template <class V>
   void visit(V& v) {
@@ -63,14 +63,14 @@ struct ModelConfig {
 
 // DDPM noise schedule and sampling (diffusers 0.11 DDPMScheduler as configured by the reference).
 struct DiffusionConfig {
-  int64_t num_steps = 10;                         // K: training timesteps = sampling steps
+  int64_t num_steps = 10;                           // K: training timesteps = sampling steps
   std::string beta_schedule = "squaredcos_cap_v2";  // or "linear"
-  double beta_start = 1e-4;                       // linear schedule only
-  double beta_end = 0.02;                         // linear schedule only
-  double max_beta = 0.999;                        // cap of the cosine schedule
-  bool clip_sample = true;                        // clip the predicted x0 to [-clip_range, clip_range]
+  double beta_start = 1e-4;                         // linear schedule only
+  double beta_end = 0.02;                           // linear schedule only
+  double max_beta = 0.999;                          // cap of the cosine schedule
+  bool clip_sample = true;                          // clip the predicted x0 to [-clip_range, clip_range]
   double clip_range = 1.0;
-  int64_t horizon = 4;                            // rows of the diffused sample (identical copies for the disk task)
+  int64_t horizon = 4;  // rows of the diffused sample (identical copies for the disk task)
 
   template <class V>
   void visit(V& v) {
@@ -126,9 +126,9 @@ struct OptimConfig {
 };
 
 struct TrainConfig {
-  int64_t steps = 1000;         // optimiser steps in total
+  int64_t steps = 1000;  // optimiser steps in total
   int64_t batch_size = 256;
-  int64_t log_every = 50;       // steps between metric rows
+  int64_t log_every = 50;  // steps between metric rows
   int64_t checkpoint_every = 500;
   std::string run_dir = "runs/default";
 

@@ -35,7 +35,8 @@ DdpmScheduler::DdpmScheduler(const DiffusionConfig& config)
   } else if (config.beta_schedule == "linear") {
     betas_ = torch::linspace(config.beta_start, config.beta_end, num_steps_, torch::kFloat32);
   } else {
-    throw ConfigError("diffusion.beta_schedule", "'" + config.beta_schedule + "' is not squaredcos_cap_v2 or linear");
+    throw ConfigError("diffusion.beta_schedule",
+                      "'" + config.beta_schedule + "' is not squaredcos_cap_v2 or linear");
   }
   alphas_ = 1.0 - betas_;
   alphas_cumprod_ = torch::cumprod(alphas_, 0);
@@ -57,7 +58,8 @@ double DdpmScheduler::sigma(int64_t k) const {
 
 torch::Tensor DdpmScheduler::add_noise(const torch::Tensor& x0, const torch::Tensor& noise,
                                        const torch::Tensor& timesteps) const {
-  DND_CHECK(x0.sizes() == noise.sizes(), "add_noise: x0 ", x0.sizes(), " and noise ", noise.sizes(), " differ");
+  DND_CHECK(x0.sizes() == noise.sizes(), "add_noise: x0 ", x0.sizes(), " and noise ", noise.sizes(),
+            " differ");
   DND_CHECK(timesteps.dim() == 1 && timesteps.size(0) == x0.size(0), "add_noise: timesteps must be (B,) = (",
             x0.size(0), ",), got ", timesteps.sizes());
   std::vector<int64_t> shape(static_cast<size_t>(x0.dim()), 1);
@@ -67,7 +69,8 @@ torch::Tensor DdpmScheduler::add_noise(const torch::Tensor& x0, const torch::Ten
   return a * x0 + s * noise;
 }
 
-torch::Tensor DdpmScheduler::predict_x0(const torch::Tensor& eps_pred, int64_t k, const torch::Tensor& sample) const {
+torch::Tensor DdpmScheduler::predict_x0(const torch::Tensor& eps_pred, int64_t k,
+                                        const torch::Tensor& sample) const {
   DND_CHECK(0 <= k && k < num_steps_, "diffusion step ", k, " outside [0, ", num_steps_, ")");
   const double abar = alpha_cumprod_at(k);
   auto x0 = (sample - std::sqrt(1.0 - abar) * eps_pred) / std::sqrt(abar);

@@ -31,7 +31,8 @@ class DdpmScheduler {
 
   // x_k = sqrt(abar_k) x0 + sqrt(1 - abar_k) noise.
   // x0, noise: (B, ...) same shape; timesteps: (B,) int64 on any device, values in [0, K).
-  torch::Tensor add_noise(const torch::Tensor& x0, const torch::Tensor& noise, const torch::Tensor& timesteps) const;
+  torch::Tensor add_noise(const torch::Tensor& x0, const torch::Tensor& noise,
+                          const torch::Tensor& timesteps) const;
 
   // x0 predicted from x_k and the predicted noise, clipped to [-clip_range, clip_range] when configured.
   torch::Tensor predict_x0(const torch::Tensor& eps_pred, int64_t k, const torch::Tensor& sample) const;

@@ -35,7 +35,9 @@ void Ema::update(const torch::nn::Module& model) {
   ++update_count_;
 }
 
-void Ema::copy_to(torch::nn::Module& target) const { load_state_dict(target, weights_, "EMA weights"); }
+void Ema::copy_to(torch::nn::Module& target) const {
+  load_state_dict(target, weights_, "EMA weights");
+}
 
 void Ema::restore(const TensorMap& weights, int64_t update_count, const std::string& source) {
   for (const auto& [name, t] : weights_) {
@@ -45,8 +47,8 @@ void Ema::restore(const TensorMap& weights, int64_t update_count, const std::str
               ", model has ", t.sizes());
     t.copy_(it->second);
   }
-  DND_CHECK(weights.size() == weights_.size(), source, ": EMA weights hold ", weights.size(), " entries, model ",
-            weights_.size());
+  DND_CHECK(weights.size() == weights_.size(), source, ": EMA weights hold ", weights.size(),
+            " entries, model ", weights_.size());
   update_count_ = update_count;
 }
 

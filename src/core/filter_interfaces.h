@@ -51,7 +51,8 @@ class Filter {
   // `reset(initial_state)` with the same noise. The default does exactly that; a filter may batch the
   // parts that do not depend on the recursion.
   virtual torch::Tensor run(const torch::Tensor& observations, const torch::Tensor& initial_state) {
-    DND_CHECK(observations.dim() >= 2, "Filter::run: observations must be (T, B, ...), got ", observations.sizes());
+    DND_CHECK(observations.dim() >= 2, "Filter::run: observations must be (T, B, ...), got ",
+              observations.sizes());
     reset(initial_state);
     std::vector<torch::Tensor> estimates;
     estimates.reserve(static_cast<size_t>(observations.size(0)));

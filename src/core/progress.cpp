@@ -59,7 +59,8 @@ void Progress::print(int64_t done, const std::string& extra, bool final) {
   std::fflush(out_);
 }
 
-MetricsWriter::MetricsWriter(const std::string& stem) : csv_path_(stem + ".csv"), jsonl_path_(stem + ".jsonl") {
+MetricsWriter::MetricsWriter(const std::string& stem)
+    : csv_path_(stem + ".csv"), jsonl_path_(stem + ".jsonl") {
   const auto parent = std::filesystem::path(csv_path_).parent_path();
   if (!parent.empty()) std::filesystem::create_directories(parent);
   std::ifstream existing(csv_path_);
@@ -75,8 +76,8 @@ void MetricsWriter::write(const std::vector<std::pair<std::string, double>>& row
   if (new_file) {
     for (const auto& kv : row) columns_.push_back(kv.first);
   }
-  DND_CHECK(row.size() == columns_.size(), "metrics row for '", csv_path_, "' has ", row.size(), " values, the file has ",
-            columns_.size(), " columns: delete the file or use a new run folder");
+  DND_CHECK(row.size() == columns_.size(), "metrics row for '", csv_path_, "' has ", row.size(),
+            " values, the file has ", columns_.size(), " columns: delete the file or use a new run folder");
   std::ofstream csv(csv_path_, std::ios::app);
   std::ofstream jsonl(jsonl_path_, std::ios::app);
   DND_CHECK(csv && jsonl, "cannot append to '", csv_path_, "': check that the run folder is writable");

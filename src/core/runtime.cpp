@@ -21,10 +21,14 @@ namespace {
 // tcmalloc is looked up at run time, so one build of this file serves binaries with and without it (and an
 // LD_PRELOADed one). Its settings are virtual methods of MallocExtension::instance(): calling them needs only
 // the class declaration, not a link against tcmalloc.
-void* tcmalloc_instance_symbol() { return ::dlsym(RTLD_DEFAULT, "_ZN15MallocExtension8instanceEv"); }
+void* tcmalloc_instance_symbol() {
+  return ::dlsym(RTLD_DEFAULT, "_ZN15MallocExtension8instanceEv");
+}
 }  // namespace
 
-std::string allocator_name() { return tcmalloc_instance_symbol() ? "tcmalloc" : "glibc"; }
+std::string allocator_name() {
+  return tcmalloc_instance_symbol() ? "tcmalloc" : "glibc";
+}
 
 std::string loaded_blas() {
   std::ifstream maps("/proc/self/maps");

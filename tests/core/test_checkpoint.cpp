@@ -16,8 +16,9 @@ using dnd::testing::max_abs_diff;
 namespace {
 
 dnd::Config small_config() {
-  return dnd::parse_config("{}", "test", {"model.unet.down_dims=[16,32]", "model.unet.step_embed_dim=16",
-                                          "model.unet.global_cond_dim=3", "model.unet.input_dim=2"});
+  return dnd::parse_config("{}", "test",
+                           {"model.unet.down_dims=[16,32]", "model.unet.step_embed_dim=16",
+                            "model.unet.global_cond_dim=3", "model.unet.input_dim=2"});
 }
 
 dnd::models::DiffusionUpdate make_update(const dnd::Config& c, uint64_t seed) {
@@ -112,7 +113,8 @@ TEST_CASE("checkpoint: round trip, strict loading, corrupt and interrupted files
     const auto bytes = file_bytes(path);
     const std::string cut = dir.file("cut.pt");
     std::ofstream(cut, std::ios::binary).write(bytes.data(), static_cast<std::streamsize>(bytes.size() / 2));
-    CHECK_THROWS_WITH(dnd::load_checkpoint(cut), Catch::Contains("cut.pt") && Catch::Contains("truncated or corrupt"));
+    CHECK_THROWS_WITH(dnd::load_checkpoint(cut),
+                      Catch::Contains("cut.pt") && Catch::Contains("truncated or corrupt"));
     std::ofstream(dir.file("empty.pt"));
     CHECK_THROWS_WITH(dnd::load_checkpoint(dir.file("empty.pt")), Catch::Contains("empty"));
     CHECK_THROWS_WITH(dnd::load_checkpoint(dir.file("absent.pt")), Catch::Contains("absent.pt"));

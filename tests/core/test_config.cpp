@@ -22,7 +22,9 @@ std::string error_path(const std::string& yaml, const std::vector<std::string>& 
   return "";
 }
 
-void write(const std::string& path, const std::string& text) { std::ofstream(path) << text; }
+void write(const std::string& path, const std::string& text) {
+  std::ofstream(path) << text;
+}
 
 }  // namespace
 
@@ -68,7 +70,8 @@ TEST_CASE("config: defaults, errors naming the key, extends and overrides", "[co
     // Three levels halve the horizon twice: 6 is not divisible by 4.
     CHECK(error_path("diffusion: {horizon: 6}") == "diffusion.horizon");
     CHECK(error_path("diffusion: {horizon: 8}") == "");
-    CHECK(error_path("diffusion: {horizon: 6}\nmodel: {unet: {down_dims: [32, 64], global_cond_dim: 1}}") == "");
+    CHECK(error_path("diffusion: {horizon: 6}\nmodel: {unet: {down_dims: [32, 64], global_cond_dim: 1}}") ==
+          "");
     CHECK(error_path("model: {unet: {n_groups: 7}}") == "model.unet.n_groups");
     CHECK(error_path("diffusion: {beta_schedule: quadratic}") == "diffusion.beta_schedule");
     CHECK(error_path("runtime: {device: tpu}") == "runtime.device");
@@ -82,7 +85,8 @@ TEST_CASE("config: defaults, errors naming the key, extends and overrides", "[co
   }
 
   SECTION("command-line overrides work like YAML") {
-    const Config c = parse_config("{}", "test", {"model.unet.down_dims=[32,64]", "train.steps=7", "name=abc"});
+    const Config c =
+        parse_config("{}", "test", {"model.unet.down_dims=[32,64]", "train.steps=7", "name=abc"});
     CHECK(c.model.unet.down_dims == std::vector<int64_t>{32, 64});
     CHECK(c.train.steps == 7);
     CHECK(c.name == "abc");
@@ -94,13 +98,14 @@ TEST_CASE("config: defaults, errors naming the key, extends and overrides", "[co
 
   SECTION("extends merges maps key by key, recursively, and detects cycles") {
     dnd::testing::ScratchDir dir("config");
-    write(dir.file("base.yaml"), "name: base\ntrain: {steps: 100, batch_size: 8}\nmodel: {unet: {down_dims: [16, 32]}}\n");
+    write(dir.file("base.yaml"),
+          "name: base\ntrain: {steps: 100, batch_size: 8}\nmodel: {unet: {down_dims: [16, 32]}}\n");
     write(dir.file("mid.yaml"), "extends: base.yaml\ntrain: {steps: 50}\n");
     write(dir.file("leaf.yaml"), "extends: mid.yaml\nname: leaf\ndiffusion: {num_steps: 5}\n");
     const Config c = dnd::load_config(dir.file("leaf.yaml"), {"train.batch_size=4"});
     CHECK(c.name == "leaf");
-    CHECK(c.train.steps == 50);       // from mid
-    CHECK(c.train.batch_size == 4);   // override over base
+    CHECK(c.train.steps == 50);                                     // from mid
+    CHECK(c.train.batch_size == 4);                                 // override over base
     CHECK(c.model.unet.down_dims == std::vector<int64_t>{16, 32});  // from base
     CHECK(c.diffusion.num_steps == 5);
     write(dir.file("a.yaml"), "extends: b.yaml\n");
@@ -114,7 +119,8 @@ TEST_CASE("config: defaults, errors naming the key, extends and overrides", "[co
   }
 
   SECTION("the printed config parses back to the same config") {
-    const Config c = parse_config("{}", "test", {"model.unet.down_dims=[8,16]", "optim.lr=3.5e-4", "toy.mode_std=0.1"});
+    const Config c =
+        parse_config("{}", "test", {"model.unet.down_dims=[8,16]", "optim.lr=3.5e-4", "toy.mode_std=0.1"});
     const std::string yaml = dnd::to_yaml(c);
     CHECK(dnd::to_yaml(parse_config(yaml, "printed")) == yaml);
     CHECK(parse_config(yaml, "printed").optim.lr == 3.5e-4);
@@ -122,7 +128,8 @@ TEST_CASE("config: defaults, errors naming the key, extends and overrides", "[co
   }
 
   SECTION("the shipped configs are valid") {
-    for (const auto& entry : std::filesystem::recursive_directory_iterator(dnd::testing::source_path("configs"))) {
+    for (const auto& entry :
+         std::filesystem::recursive_directory_iterator(dnd::testing::source_path("configs"))) {
       if (entry.path().extension() != ".yaml") continue;
       INFO(entry.path().string());
       CHECK_NOTHROW(dnd::load_config(entry.path().string()));

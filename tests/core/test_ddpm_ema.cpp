@@ -33,12 +33,17 @@ void check_values(const torch::Tensor& actual, const std::vector<double>& expect
 TEST_CASE("ddpm scheduler: schedule values, noising and the reverse step", "[ddpm]") {
   SECTION("K=10 betas, alphas_cumprod and sigmas equal reference_dnd.md section 3") {
     const auto s = make_scheduler(10);
-    check_values(s.betas(), {0.027907, 0.075494, 0.124396, 0.177190, 0.237282, 0.309883, 0.404003, 0.536998, 0.743829,
-                             0.999}, 1e-5);
-    check_values(s.alphas_cumprod(), {0.97209, 0.89871, 0.78691, 0.64748, 0.49384, 0.34081, 0.20312, 0.094046,
-                                      0.024092, 2.409e-5}, 1e-5);
-    // The fact sheet gives sigma to 4 decimals (so +-5e-5); the closed form from its betas is checked to 1e-5.
-    const std::vector<double> sigma4 = {0.1442, 0.2432, 0.3273, 0.4065, 0.4878, 0.5781, 0.6873, 0.8310, 0.9874};
+    check_values(
+        s.betas(),
+        {0.027907, 0.075494, 0.124396, 0.177190, 0.237282, 0.309883, 0.404003, 0.536998, 0.743829, 0.999},
+        1e-5);
+    check_values(
+        s.alphas_cumprod(),
+        {0.97209, 0.89871, 0.78691, 0.64748, 0.49384, 0.34081, 0.20312, 0.094046, 0.024092, 2.409e-5}, 1e-5);
+    // The fact sheet gives sigma to 4 decimals (so +-5e-5); the closed form from its betas is checked to
+    // 1e-5.
+    const std::vector<double> sigma4 = {0.1442, 0.2432, 0.3273, 0.4065, 0.4878,
+                                        0.5781, 0.6873, 0.8310, 0.9874};
     const std::vector<double> betas = {0.027907, 0.075494, 0.124396, 0.177190, 0.237282,
                                        0.309883, 0.404003, 0.536998, 0.743829, 0.999};
     double abar_prev = 1.0 - betas[0];
@@ -81,7 +86,8 @@ TEST_CASE("ddpm scheduler: schedule values, noising and the reverse step", "[ddp
     //   sigma_3 = sqrt((1 - abar_2)/(1 - abar_3) beta_3)                            = 0.3272706
     //   x_2  = mean + sigma_3 * z                                                   = 0.1581433
     const auto s = make_scheduler(10);
-    const auto x = torch::full({1, 1, 1}, 0.5), eps = torch::full({1, 1, 1}, 0.2), z = torch::full({1, 1, 1}, -1.0);
+    const auto x = torch::full({1, 1, 1}, 0.5), eps = torch::full({1, 1, 1}, 0.2),
+               z = torch::full({1, 1, 1}, -1.0);
     CHECK(s.predict_x0(eps, 3, x).item<double>() == Approx(0.4738060).margin(1e-6));
     CHECK(s.step(eps, 3, x, z).item<double>() == Approx(0.1581433).margin(1e-6));
     CHECK(s.sigma(3) == Approx(0.3272706).margin(1e-6));
@@ -100,10 +106,12 @@ TEST_CASE("ddpm scheduler: schedule values, noising and the reverse step", "[ddp
     const auto eps = torch::full({1, 1, 1}, 0.2, torch::requires_grad());
     const auto x = torch::full({1, 1, 1}, 0.5, torch::requires_grad());
     s.step(eps, 3, x, torch::full({1, 1, 1}, -1.0)).sum().backward();
-    const double abar = s.alphas_cumprod()[3].item<double>(), abar_prev = s.alphas_cumprod()[2].item<double>();
+    const double abar = s.alphas_cumprod()[3].item<double>(),
+                 abar_prev = s.alphas_cumprod()[2].item<double>();
     const double beta = 1 - abar / abar_prev;
     const double x0_coeff = std::sqrt(abar_prev) * beta / (1 - abar);
-    CHECK(eps.grad().item<double>() == Approx(-x0_coeff * std::sqrt(1 - abar) / std::sqrt(abar)).margin(1e-6));
+    CHECK(eps.grad().item<double>() ==
+          Approx(-x0_coeff * std::sqrt(1 - abar) / std::sqrt(abar)).margin(1e-6));
     const double sample_coeff = std::sqrt(abar / abar_prev) * (1 - abar_prev) / (1 - abar);
     CHECK(x.grad().item<double>() == Approx(x0_coeff / std::sqrt(abar) + sample_coeff).margin(1e-6));
   }
@@ -114,8 +122,8 @@ TEST_CASE("ema decay schedule and averaging, warm-up cosine learning rate", "[em
     const dnd::EmaConfig c;  // power 0.75, max 0.9999
     CHECK(dnd::Ema::decay_at(c, 0) == 0.0);
     CHECK(dnd::Ema::decay_at(c, 1) == 0.0);
-    CHECK(dnd::Ema::decay_at(c, 2) == Approx(1 - std::pow(2.0, -0.75)).margin(1e-12));    // 0.405396
-    CHECK(dnd::Ema::decay_at(c, 10) == Approx(1 - std::pow(10.0, -0.75)).margin(1e-12));  // 0.822172
+    CHECK(dnd::Ema::decay_at(c, 2) == Approx(1 - std::pow(2.0, -0.75)).margin(1e-12));        // 0.405396
+    CHECK(dnd::Ema::decay_at(c, 10) == Approx(1 - std::pow(10.0, -0.75)).margin(1e-12));      // 0.822172
     CHECK(dnd::Ema::decay_at(c, 1000) == Approx(1 - std::pow(1000.0, -0.75)).margin(1e-12));  // 0.994377
     CHECK(dnd::Ema::decay_at(c, 2) == Approx(0.405396).margin(1e-6));
     CHECK(dnd::Ema::decay_at(c, 100000000) == 0.9999);  // capped

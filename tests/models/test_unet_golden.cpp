@@ -35,7 +35,8 @@ TEST_CASE("ConditionalUnet1D equals the official implementation (golden unet_3l.
   const auto& cond = golden.at("input/global_cond");
 
   SECTION("tensor timestep") {
-    CHECK(max_abs_diff(unet->forward(sample, golden.at("input/timestep"), cond), golden.at("output/out")) <= 1e-5);
+    CHECK(max_abs_diff(unet->forward(sample, golden.at("input/timestep"), cond), golden.at("output/out")) <=
+          1e-5);
   }
   SECTION("scalar timestep broadcast to the batch") {
     const auto out = unet->forward(sample, golden.at("input/timestep_scalar"), cond);
@@ -47,7 +48,8 @@ TEST_CASE("ConditionalUnet1D equals the official implementation (golden unet_3l.
     REQUIRE(pert.size() == 50);
     for (const auto& [name, t] : pert) perturbed.at(name) = t;
     dnd::load_state_dict(*unet, perturbed, path + " [param_pert]");
-    CHECK(max_abs_diff(unet->forward(sample, golden.at("input/timestep"), cond), golden.at("output/out_pert")) <= 1e-5);
+    CHECK(max_abs_diff(unet->forward(sample, golden.at("input/timestep"), cond),
+                       golden.at("output/out_pert")) <= 1e-5);
   }
   SECTION("the same weights load into DiffusionUpdate under the official 'noise_pred_net.' prefix") {
     dnd::DiffusionConfig diffusion;
@@ -56,7 +58,8 @@ TEST_CASE("ConditionalUnet1D equals the official implementation (golden unet_3l.
     for (const auto& [name, t] : weights) prefixed["noise_pred_net." + name] = t;
     dnd::load_state_dict(*update, prefixed, path);
     update->eval();
-    CHECK(max_abs_diff(update->unet->forward(sample, golden.at("input/timestep"), cond), golden.at("output/out")) <= 1e-5);
+    CHECK(max_abs_diff(update->unet->forward(sample, golden.at("input/timestep"), cond),
+                       golden.at("output/out")) <= 1e-5);
   }
 }
 

@@ -28,9 +28,10 @@ int count_lines(const std::string& path) {
 
 }  // namespace
 
-TEST_CASE("DiffusionUpdate learns a bimodal conditional distribution: mean, std and modes match", "[train][learning]") {
-  // configs/toy/default.yaml: x | c = 0.4 c +- 0.4 + 0.08 n, so E[x|c] = 0.4 c and Std[x|c] = sqrt(0.4^2 + 0.08^2)
-  // = 0.408 at every c. Tolerances (2000 samples per condition, standard error of the mean 0.009):
+TEST_CASE("DiffusionUpdate learns a bimodal conditional distribution: mean, std and modes match",
+          "[train][learning]") {
+  // configs/toy/default.yaml: x | c = 0.4 c +- 0.4 + 0.08 n, so E[x|c] = 0.4 c and Std[x|c] = sqrt(0.4^2 +
+  // 0.08^2) = 0.408 at every c. Tolerances (2000 samples per condition, standard error of the mean 0.009):
   // |mean error| <= 0.05, std within 15 %, and at least 80 % of the samples within 2 mode_std of a mode.
   dnd::testing::ScratchDir dir("learning");
   const auto config = toy_config(dir.path().string(), {"train.steps=1200", "train.log_every=100"});
@@ -49,7 +50,8 @@ TEST_CASE("DiffusionUpdate learns a bimodal conditional distribution: mean, std 
   // The untrained model fails the same checks (its samples do not sit on the modes), so they can fail.
   dnd::train::ToyTask untrained(config);
   at::Generator g = dnd::make_cpu_generator(1);
-  for (const auto& m : dnd::train::sample_moments(untrained.update(), config, g)) CHECK(m.mode_fraction < 0.6);
+  for (const auto& m : dnd::train::sample_moments(untrained.update(), config, g))
+    CHECK(m.mode_fraction < 0.6);
 
   SECTION("metrics rows and the evaluation rebuilt from the checkpoint alone") {
     CHECK(count_lines(dir.file("metrics.csv")) == 1 + 12);  // header + one row per 100 steps
@@ -59,16 +61,21 @@ TEST_CASE("DiffusionUpdate learns a bimodal conditional distribution: mean, std 
     REQUIRE(e.rows.size() == 3);
     // Same weights (EMA) and the same evaluation seed: the same numbers as the trainer's final evaluation.
     for (size_t i = 0; i < 3; ++i) {
-      for (size_t j = 0; j < e.rows[i].size(); ++j) CHECK(e.rows[i][j].second == outcome.evaluation[i][j].second);
+      for (size_t j = 0; j < e.rows[i].size(); ++j)
+        CHECK(e.rows[i][j].second == outcome.evaluation[i][j].second);
     }
   }
 }
 
 TEST_CASE("trainer: a stopped run resumes bit for bit", "[train][resume]") {
   dnd::testing::ScratchDir dir("resume");
-  const std::vector<std::string> small{"train.steps=24", "train.batch_size=16", "train.log_every=4",
-                                       "train.checkpoint_every=100", "model.unet.down_dims=[8,16]",
-                                       "model.unet.step_embed_dim=8", "optim.warmup_steps=4"};
+  const std::vector<std::string> small{"train.steps=24",
+                                       "train.batch_size=16",
+                                       "train.log_every=4",
+                                       "train.checkpoint_every=100",
+                                       "model.unet.down_dims=[8,16]",
+                                       "model.unet.step_embed_dim=8",
+                                       "optim.warmup_steps=4"};
   auto straight_overrides = small, resumed_overrides = small;
   const auto straight_config = toy_config(dir.file("straight"), straight_overrides);
   const auto resumed_config = toy_config(dir.file("resumed"), resumed_overrides);
@@ -91,8 +98,10 @@ TEST_CASE("trainer: a stopped run resumes bit for bit", "[train][resume]") {
   const auto b = dnd::load_checkpoint(dnd::train::latest_checkpoint_path(dir.file("resumed")));
   REQUIRE(a.model.size() == b.model.size());
   double max_diff = 0.0;
-  for (const auto& [name, t] : a.model) max_diff = std::max(max_diff, dnd::testing::max_abs_diff(t, b.model.at(name)));
-  for (const auto& [name, t] : a.ema) max_diff = std::max(max_diff, dnd::testing::max_abs_diff(t, b.ema.at(name)));
+  for (const auto& [name, t] : a.model)
+    max_diff = std::max(max_diff, dnd::testing::max_abs_diff(t, b.model.at(name)));
+  for (const auto& [name, t] : a.ema)
+    max_diff = std::max(max_diff, dnd::testing::max_abs_diff(t, b.ema.at(name)));
   CHECK(max_diff == 0.0);
   // The resumed run appends below the first half: rows at steps 4, 8, 10 (the stop), 12, 16, 20, 24.
   CHECK(count_lines(dir.file("resumed/metrics.csv")) == 1 + 7);
