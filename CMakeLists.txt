@@ -50,6 +50,9 @@ add_library(dnd_models STATIC
 target_link_libraries(dnd_models PUBLIC dnd_core)
 
 add_library(dnd_datasets STATIC
+  datasets/disk_dataset.cpp
+  datasets/disk_generator.cpp
+  datasets/heatmap.cpp
   datasets/toy_conditional.cpp)
 target_link_libraries(dnd_datasets PUBLIC dnd_core ${OpenCV_LIBS})
 
@@ -92,6 +95,7 @@ if(DND_BUILD_TESTS)
     tests/core/test_checkpoint.cpp
     tests/core/test_config.cpp
     tests/core/test_ddpm_ema.cpp
+    tests/datasets/test_disk_data.cpp
     tests/models/test_unet_golden.cpp
     tests/train/test_training.cpp)
   dnd_link_allocator(dnd_tests)

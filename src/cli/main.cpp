@@ -7,6 +7,7 @@
 #include <fstream>
 #include <iostream>
 
+#include "datasets/disk_generator.h"
 #include "eval/benchmark.h"
 #include "eval/evaluate.h"
 #include "src/core/check.h"
@@ -99,6 +100,19 @@ int main(int argc, char** argv) {
   bench_cmd->add_flag("--untuned", untuned,
                       "skip the start-up tuning (threads, allocator): the 'before' baseline");
 
+  // dnd generate-disks
+  ConfigArgs gen_args;
+  std::string gen_split = "all";
+  bool gen_overwrite = false;
+  int64_t gen_workers = 0;
+  auto* gen_cmd =
+      app.add_subcommand("generate-disks", "write the synthetic disk-tracking sequences into disk.data.dir");
+  add_config_args(gen_cmd, gen_args, true);
+  gen_cmd->add_option("--split", gen_split, "train, test or all")
+      ->check(CLI::IsMember({"train", "test", "all"}));
+  gen_cmd->add_flag("--overwrite", gen_overwrite, "replace existing split folders");
+  gen_cmd->add_option("--workers", gen_workers, "generator threads (0 = all cores)");
+
   CLI11_PARSE(app, argc, argv);
 
   try {
@@ -119,6 +133,19 @@ int main(int argc, char** argv) {
         std::printf("trained %lld steps, final loss %.5f, checkpoint %s\nevaluation (EMA weights):\n%s",
                     static_cast<long long>(outcome.steps_done), outcome.last_loss,
                     outcome.checkpoint_path.c_str(), dnd::eval::format_table(outcome.evaluation).c_str());
+      }
+    } else if (*gen_cmd) {
+      const dnd::Config config = load(gen_args);
+      const auto& g = config.disk.generator;
+      for (const std::string split : {"train", "test"}) {
+        if (gen_split != "all" && gen_split != split) continue;
+        const int64_t count = split == "train" ? g.train_sequences : g.test_sequences;
+        const auto s = dnd::datasets::generate_disk_split(g, config.seed, config.disk.data.dir, split, count,
+                                                          gen_workers, gen_overwrite);
+        std::printf("%s/%s: %lld sequences x %lld frames, occluded frames %.1f %%, %.1f MB, %.1f s\n",
+                    config.disk.data.dir.c_str(), split.c_str(), static_cast<long long>(s.sequences),
+                    static_cast<long long>(g.frames), 100.0 * s.occluded_fraction(), s.bytes / 1e6,
+                    s.seconds);
       }
     } else if (*eval_cmd) {
       dnd::init_runtime({threads >= 0 ? threads : 0});

@@ -294,6 +294,21 @@ void validate(const Config& c) {
   if (u.kernel_size < 1 || u.kernel_size % 2 == 0) {
     throw ConfigError("model.unet.kernel_size", str_cat("must be odd and >= 1, got ", u.kernel_size));
   }
+  const auto& vt = c.model.vint;
+  if (vt.context_size < 0) throw ConfigError("model.vint.context_size", "must be >= 0");
+  if (vt.attention_heads < 1 || vt.encoding_size % vt.attention_heads != 0) {
+    throw ConfigError(
+        "model.vint.attention_heads",
+        str_cat(vt.attention_heads, " heads do not divide model.vint.encoding_size = ", vt.encoding_size));
+  }
+  if (vt.attention_layers < 1) throw ConfigError("model.vint.attention_layers", "must be >= 1");
+  if (vt.ff_dim_factor < 1) throw ConfigError("model.vint.ff_dim_factor", "must be >= 1");
+  for (const double p : {vt.transformer_dropout, vt.encoder_dropout, vt.drop_connect_rate}) {
+    if (!(0 <= p && p < 1))
+      throw ConfigError("model.vint", "dropout and drop-connect rates must be in [0, 1)");
+  }
+  if (vt.small_cnn_channels.empty())
+    throw ConfigError("model.vint.small_cnn_channels", "needs at least one stage");
   const auto& d = c.diffusion;
   if (d.num_steps < 1) throw ConfigError("diffusion.num_steps", "must be >= 1");
   // The U-Net halves the length at every level but the last, so the horizon must survive that many halvings.
@@ -333,6 +348,34 @@ void validate(const Config& c) {
   if (!(c.toy.cond_low < c.toy.cond_high))
     throw ConfigError("toy.cond_high", "needs toy.cond_low < toy.cond_high");
   if (c.toy.eval_samples < 2) throw ConfigError("toy.eval_samples", "must be >= 2");
+  const auto& g = c.disk.generator;
+  if (g.train_sequences < 0 || g.test_sequences < 0)
+    throw ConfigError("disk.generator.train_sequences", "must be >= 0");
+  if (g.image_size < 8) throw ConfigError("disk.generator.image_size", "must be >= 8");
+  if (g.distractors < 0) throw ConfigError("disk.generator.distractors", "must be >= 0");
+  if (!(0 < g.radius_min && g.radius_min < g.radius_max)) {
+    throw ConfigError("disk.generator.radius_max", "needs 0 < radius_min < radius_max");
+  }
+  if (!(0 <= g.position_margin && 2 * g.position_margin < static_cast<double>(g.image_size))) {
+    throw ConfigError("disk.generator.position_margin", "must be >= 0 and leave room inside the image");
+  }
+  if (g.velocity_max < 0 || g.process_noise < 0)
+    throw ConfigError("disk.generator.process_noise", "must be >= 0");
+  const auto& dd = c.disk.data;
+  if (g.frames <= dd.context_frames * dd.frame_spacing) {
+    throw ConfigError("disk.generator.frames",
+                      str_cat(g.frames, " frames leave no sample after the context of ", dd.context_frames,
+                              " x ", dd.frame_spacing, " frames"));
+  }
+  if (dd.context_frames < 0 || dd.frame_spacing < 1)
+    throw ConfigError("disk.data.frame_spacing", "must be >= 1");
+  if (dd.prefetch_trajectories < 1) throw ConfigError("disk.data.prefetch_trajectories", "must be >= 1");
+  if (dd.heatmap_radius <= 0 || dd.soft_heatmap_edge <= 0)
+    throw ConfigError("disk.data.heatmap_radius", "must be > 0");
+  if (dd.position_scale <= 0) throw ConfigError("disk.data.position_scale", "must be > 0");
+  if (dd.image_mean.size() != 3 || dd.image_std.size() != 3) {
+    throw ConfigError("disk.data.image_mean", "image_mean and image_std need 3 values (R, G, B)");
+  }
 }
 
 std::string to_yaml(const Config& config, bool with_docs) {

@@ -52,12 +52,43 @@ struct UnetConfig {
   }
 };
 
+// ViNT sensor model of the disk task (reference_dnd.md section 2.2): a per-image encoder shared by all
+// tokens, Linear to encoding_size, sinusoidal position encoding, pre-norm transformer, mean over tokens.
+struct VintConfig {
+  std::string encoder = "efficientnet-b0";  // or "small-cnn" (the cpu preset)
+  int64_t context_size = 4;                 // tokens = context_size + 1 (4 frames + the prediction heatmap)
+  int64_t encoding_size = 256;              // token width = width of the condition c_t
+  int64_t attention_heads = 4;
+  int64_t attention_layers = 4;
+  int64_t ff_dim_factor = 4;  // feed-forward width = ff_dim_factor * encoding_size
+  double transformer_dropout = 0.1;
+  double encoder_dropout = 0.2;    // after pooling the encoder's features (EfficientNet's top dropout)
+  double drop_connect_rate = 0.2;  // EfficientNet stochastic depth, scaled by block index / 16
+  std::vector<int64_t> small_cnn_channels = {32, 64, 128, 256};  // small-cnn: stride-2 conv stages
+
+  template <class V>
+  void visit(V& v) {
+    v.choice("encoder", encoder, {"efficientnet-b0", "small-cnn"}, "per-image encoder");
+    v.field("context_size", context_size, "tokens = context_size + 1");
+    v.field("encoding_size", encoding_size, "token width and condition width");
+    v.field("attention_heads", attention_heads, "heads per transformer layer");
+    v.field("attention_layers", attention_layers, "transformer layers");
+    v.field("ff_dim_factor", ff_dim_factor, "feed-forward width / encoding_size");
+    v.field("transformer_dropout", transformer_dropout, "dropout inside the transformer layers");
+    v.field("encoder_dropout", encoder_dropout, "dropout on the pooled encoder features");
+    v.field("drop_connect_rate", drop_connect_rate, "EfficientNet drop-connect rate (training only)");
+    v.field("small_cnn_channels", small_cnn_channels, "channels of the small-cnn encoder's stride-2 stages");
+  }
+};
+
 struct ModelConfig {
   UnetConfig unet;
+  VintConfig vint;
 
   template <class V>
   void visit(V& v) {
     v.section("unet", unet);
+    v.section("vint", vint);
   }
 };
 
@@ -168,6 +199,78 @@ struct ToyConfig {
   }
 };
 
+// Synthetic disk-tracking sequences (design.md decision 5): a pure-red target drawn first, then distractors
+// that occlude it; all disks move by a constant velocity plus Gaussian process noise each frame.
+struct DiskGeneratorConfig {
+  int64_t train_sequences = 500;
+  int64_t test_sequences = 100;
+  int64_t frames = 100;      // per sequence
+  int64_t image_size = 128;  // square frames, pixels
+  int64_t distractors = 100;
+  double radius_min = 3.0;  // radius ~ U[radius_min, radius_max), target and distractors
+  double radius_max = 6.0;
+  double position_margin = 6.0;     // start positions ~ U[margin, image_size - margin] per axis
+  double velocity_max = 1.0;        // velocity ~ U[-velocity_max, velocity_max] per axis, constant
+  double process_noise = 1.5;       // position noise std per axis per frame (the paper's 1.5 N(0, I))
+  int64_t occlusion_pixels = 10;    // occluded when fewer target pixels are visible
+  int64_t max_start_tries = 10000;  // resampling of the target start until its noise-free path stays in frame
+
+  template <class V>
+  void visit(V& v) {
+    v.field("train_sequences", train_sequences, "sequences in the train split");
+    v.field("test_sequences", test_sequences, "sequences in the test split");
+    v.field("frames", frames, "frames per sequence");
+    v.field("image_size", image_size, "frame width and height in pixels");
+    v.field("distractors", distractors, "distractor disks per sequence");
+    v.field("radius_min", radius_min, "smallest disk radius (pixels)");
+    v.field("radius_max", radius_max, "radius bound (exclusive)");
+    v.field("position_margin", position_margin, "start positions keep this distance from the border");
+    v.field("velocity_max", velocity_max, "velocity bound per axis (pixels/frame)");
+    v.field("process_noise", process_noise, "position noise std per axis per frame (pixels)");
+    v.field("occlusion_pixels", occlusion_pixels, "the target is occluded with fewer visible pixels");
+    v.field("max_start_tries", max_start_tries, "attempts to find a target start that keeps it in frame");
+  }
+};
+
+// How disk sequences become samples: frames t - spacing*context_frames .. t, the prediction heatmap, the
+// normalisation of images (ImageNet statistics, as the reference) and of positions (pixels / position_scale).
+struct DiskDataConfig {
+  std::string dir = "data/disks";  // holds train/ and test/ as written by `dnd generate-disks`
+  int64_t context_frames = 3;      // earlier frames per sample (reference: t-6, t-4, t-2)
+  int64_t frame_spacing = 2;
+  int64_t prefetch_trajectories = 4;  // decoded trajectories kept ahead of the consumer
+  double heatmap_radius = 3.0;        // binary disk: pixels with d^2 <= radius^2 (29 pixels for radius 3)
+  double soft_heatmap_edge = 0.5;     // soft disk edge width (pixels) for stage 3
+  double position_scale = 128.0;      // diffusion target = position / position_scale
+  std::vector<double> image_mean = {0.485, 0.456, 0.406};
+  std::vector<double> image_std = {0.229, 0.224, 0.225};
+
+  template <class V>
+  void visit(V& v) {
+    v.field("dir", dir, "dataset folder (train/ and test/ inside)");
+    v.field("context_frames", context_frames, "earlier frames per sample");
+    v.field("frame_spacing", frame_spacing, "frames between context frames");
+    v.field("prefetch_trajectories", prefetch_trajectories,
+            "trajectories decoded ahead on a background thread");
+    v.field("heatmap_radius", heatmap_radius, "radius of the prediction heatmap disk (pixels)");
+    v.field("soft_heatmap_edge", soft_heatmap_edge, "edge width of the differentiable heatmap (pixels)");
+    v.field("position_scale", position_scale, "positions are divided by this for the diffusion target");
+    v.field("image_mean", image_mean, "per-channel mean subtracted from images in [0, 1]");
+    v.field("image_std", image_std, "per-channel std images are divided by");
+  }
+};
+
+struct DiskConfig {
+  DiskGeneratorConfig generator;
+  DiskDataConfig data;
+
+  template <class V>
+  void visit(V& v) {
+    v.section("generator", generator);
+    v.section("data", data);
+  }
+};
+
 struct Config {
   std::string name = "default";
   std::string task = "toy";
@@ -179,11 +282,12 @@ struct Config {
   OptimConfig optim;
   TrainConfig train;
   ToyConfig toy;
+  DiskConfig disk;
 
   template <class V>
   void visit(V& v) {
     v.field("name", name, "run name");
-    v.choice("task", task, {"toy"}, "what is trained");
+    v.choice("task", task, {"toy", "disk"}, "what is trained");
     v.field("seed", seed, "the one seed that drives initialisation, data and sampling");
     v.section("runtime", runtime);
     v.section("model", model);
@@ -192,6 +296,7 @@ struct Config {
     v.section("optim", optim);
     v.section("train", train);
     v.section("toy", toy);
+    v.section("disk", disk);
   }
 };
 
