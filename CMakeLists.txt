@@ -46,7 +46,10 @@ endif()
 
 add_library(dnd_models STATIC
   models/conditional_unet1d.cpp
-  models/diffusion_update.cpp)
+  models/diffusion_update.cpp
+  models/dnd_disk.cpp
+  models/efficientnet_b0.cpp
+  models/vint.cpp)
 target_link_libraries(dnd_models PUBLIC dnd_core)
 
 add_library(dnd_datasets STATIC
@@ -57,12 +60,14 @@ add_library(dnd_datasets STATIC
 target_link_libraries(dnd_datasets PUBLIC dnd_core ${OpenCV_LIBS})
 
 add_library(dnd_train STATIC
+  train/disk_task.cpp
   train/toy_task.cpp
   train/trainer.cpp)
 target_link_libraries(dnd_train PUBLIC dnd_models dnd_datasets)
 
 add_library(dnd_eval STATIC
   eval/benchmark.cpp
+  eval/disk_eval.cpp
   eval/evaluate.cpp)
 target_link_libraries(dnd_eval PUBLIC dnd_train)
 
@@ -97,6 +102,7 @@ if(DND_BUILD_TESTS)
     tests/core/test_ddpm_ema.cpp
     tests/datasets/test_disk_data.cpp
     tests/models/test_unet_golden.cpp
+    tests/models/test_vint_golden.cpp
     tests/train/test_training.cpp)
   dnd_link_allocator(dnd_tests)
   target_link_libraries(dnd_tests PRIVATE dnd_eval Catch2::Catch2)

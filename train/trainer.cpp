@@ -90,6 +90,17 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
     save_checkpoint(c, ckpt_path);
   };
 
+  if (step == 0 && !config.train.init_from.empty()) {
+    // A stage starts from the previous stage's raw weights (reference: load_run); optimiser and EMA start
+    // fresh.
+    const Checkpoint init = load_checkpoint(config.train.init_from);
+    load_state_dict(model, init.model, config.train.init_from + " [model]");
+    ema = Ema(config.ema, model);
+    if (!quiet)
+      std::fprintf(stderr, "initialised from %s (step %lld)\n", config.train.init_from.c_str(),
+                   static_cast<long long>(init.step));
+  }
+  task.start_at(step);
   const int64_t total = config.train.steps;
   const int64_t stop = max_steps_this_call > 0 ? std::min(total, step + max_steps_this_call) : total;
   MetricsWriter metrics((run_dir / "metrics").string());

@@ -33,6 +33,9 @@ class TrainingTask {
   virtual torch::nn::Module& model() = 0;
   // Samples per optimiser step (for the rate display).
   virtual int64_t batch_size() const = 0;
+  // Called once before the first step of a run (0, or the step a resumed run continues from), so a task that
+  // streams data can position itself.
+  virtual void start_at(int64_t /*step*/) {}
   // Draws one batch with `generator` and returns the scalar loss of `model()` on it.
   virtual torch::Tensor loss(at::Generator& generator) = 0;
   // Evaluates `model` (the EMA copy) and returns named values; printed and written to eval.csv.

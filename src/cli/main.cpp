@@ -9,10 +9,13 @@
 
 #include "datasets/disk_generator.h"
 #include "eval/benchmark.h"
+#include "eval/disk_eval.h"
 #include "eval/evaluate.h"
 #include "src/core/check.h"
+#include "src/core/checkpoint.h"
 #include "src/core/config.h"
 #include "src/core/runtime.h"
+#include "train/disk_task.h"
 #include "train/toy_task.h"
 #include "train/trainer.h"
 
@@ -69,6 +72,9 @@ int main(int argc, char** argv) {
   add_config_args(show_cmd, show_args, true);
   show_cmd->add_flag("--docs", show_docs, "add a comment with each field's meaning");
 
+  std::string eval_split = "test", eval_out;
+  int64_t eval_max = 0;
+
   // dnd train
   ConfigArgs train_args;
   int64_t stop_after = 0;
@@ -78,6 +84,8 @@ int main(int argc, char** argv) {
   train_cmd->add_option("--stop-after", stop_after,
                         "stop (with a checkpoint) after this many steps; rerun to continue");
   train_cmd->add_flag("--quiet", quiet, "no progress display");
+  train_cmd->add_option("--eval-trajectories", eval_max,
+                        "disk task: test sequences evaluated at the end (0 = all)");
 
   // dnd eval
   std::string checkpoint;
@@ -86,6 +94,10 @@ int main(int argc, char** argv) {
   eval_cmd->add_option("checkpoint", checkpoint, "checkpoint file (RUN_DIR/checkpoints/latest.pt)")
       ->required();
   eval_cmd->add_flag("--raw", use_raw, "use the raw weights instead of the EMA weights");
+  eval_cmd->add_option("--split", eval_split, "disk task: the split to evaluate (test or train)");
+  eval_cmd->add_option("--max-trajectories", eval_max,
+                       "disk task: evaluate only the first N sequences (0 = all)");
+  eval_cmd->add_option("--out", eval_out, "disk task: report folder (default RUN_DIR/eval_SPLIT)");
 
   // dnd bench
   ConfigArgs bench_args;
@@ -123,12 +135,24 @@ int main(int argc, char** argv) {
       start_runtime(threads, config);
       std::fprintf(stderr, "dnd %s | %s | run folder %s\n", DND_VERSION, dnd::runtime_report().c_str(),
                    config.train.run_dir.c_str());
-      dnd::train::ToyTask task(config);
-      const auto outcome = dnd::train::run_training(config, task, stop_after, quiet);
+      std::unique_ptr<dnd::train::TrainingTask> task;
+      if (config.task == "disk") {
+        task = std::make_unique<dnd::train::DiskTask>(config);
+      } else {
+        task = std::make_unique<dnd::train::ToyTask>(config);
+      }
+      const auto outcome = dnd::train::run_training(config, *task, stop_after, quiet);
       if (!outcome.finished) {
         std::printf("stopped at step %lld of %lld; checkpoint %s (run the same command to continue)\n",
                     static_cast<long long>(outcome.steps_done), static_cast<long long>(config.train.steps),
                     outcome.checkpoint_path.c_str());
+      } else if (config.task == "disk") {
+        std::printf("trained %lld steps, final loss %.5f, checkpoint %s\n",
+                    static_cast<long long>(outcome.steps_done), outcome.last_loss,
+                    outcome.checkpoint_path.c_str());
+        const auto e =
+            dnd::eval::evaluate_disk_checkpoint(outcome.checkpoint_path, false, "test", eval_max, "");
+        std::printf("%s", dnd::eval::disk_table_markdown(e).c_str());
       } else {
         std::printf("trained %lld steps, final loss %.5f, checkpoint %s\nevaluation (EMA weights):\n%s",
                     static_cast<long long>(outcome.steps_done), outcome.last_loss,
@@ -149,9 +173,16 @@ int main(int argc, char** argv) {
       }
     } else if (*eval_cmd) {
       dnd::init_runtime({threads >= 0 ? threads : 0});
-      const auto e = dnd::eval::evaluate_checkpoint(checkpoint, use_raw);
-      std::printf("%s (step %lld, %s weights)\n%s", e.checkpoint.c_str(), static_cast<long long>(e.step),
-                  e.weights.c_str(), dnd::eval::format_table(e.rows).c_str());
+      const auto task = dnd::parse_config(dnd::load_checkpoint(checkpoint).config_yaml, checkpoint).task;
+      if (task == "disk") {
+        const auto e =
+            dnd::eval::evaluate_disk_checkpoint(checkpoint, use_raw, eval_split, eval_max, eval_out);
+        std::printf("%s", dnd::eval::disk_table_markdown(e).c_str());
+      } else {
+        const auto e = dnd::eval::evaluate_checkpoint(checkpoint, use_raw);
+        std::printf("%s (step %lld, %s weights)\n%s", e.checkpoint.c_str(), static_cast<long long>(e.step),
+                    e.weights.c_str(), dnd::eval::format_table(e.rows).c_str());
+      }
     } else if (*bench_cmd) {
       const dnd::Config config = load(bench_args);
       start_runtime(threads, config, !untuned);

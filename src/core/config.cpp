@@ -343,6 +343,23 @@ void validate(const Config& c) {
   if (t.log_every < 1) throw ConfigError("train.log_every", "must be >= 1");
   if (t.checkpoint_every < 1) throw ConfigError("train.checkpoint_every", "must be >= 1");
   if (t.run_dir.empty()) throw ConfigError("train.run_dir", "must name a folder");
+  if (t.stage < 1 || t.stage > 3)
+    throw ConfigError("train.stage", str_cat("must be 1, 2 or 3, got ", t.stage));
+  if (t.bptt_window < 1 || t.bptt_windows < 1) throw ConfigError("train.bptt_window", "must be >= 1");
+  if (c.task == "disk") {
+    const int64_t tokens = c.disk.data.context_frames + 2;  // frames t-6, t-4, t-2, t and the heatmap
+    if (c.model.vint.context_size + 1 != tokens) {
+      throw ConfigError("model.vint.context_size",
+                        str_cat("must be disk.data.context_frames + 1 = ", tokens - 1,
+                                " (the frames plus the prediction heatmap)"));
+    }
+    if (u.global_cond_dim != c.model.vint.encoding_size) {
+      throw ConfigError("model.unet.global_cond_dim",
+                        str_cat("must equal model.vint.encoding_size = ", c.model.vint.encoding_size));
+    }
+    if (u.input_dim != 2)
+      throw ConfigError("model.unet.input_dim", "the disk state is a 2-d position: set it to 2");
+  }
   if (!(c.toy.mode_std > 0)) throw ConfigError("toy.mode_std", "must be > 0");
   if (c.toy.mode_offset < 0) throw ConfigError("toy.mode_offset", "must be >= 0");
   if (!(c.toy.cond_low < c.toy.cond_high))

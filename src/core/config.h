@@ -157,16 +157,25 @@ struct OptimConfig {
 };
 
 struct TrainConfig {
-  int64_t steps = 1000;  // optimiser steps in total
-  int64_t batch_size = 256;
-  int64_t log_every = 50;  // steps between metric rows
+  int64_t steps = 1000;      // optimiser steps in total (disk task: one trajectory per step)
+  int64_t batch_size = 256;  // samples per step (toy task; the disk task's batch is one trajectory)
+  int64_t stage = 1;         // disk task: 1, 2 (teacher forcing, parallel over time), 3 (BPTT)
+  std::string init_from;     // checkpoint of the previous stage whose raw weights start this one
+  int64_t bptt_window = 8;   // stage 3: filter steps unrolled per window (W)
+  int64_t bptt_windows = 4;  // stage 3: windows per trajectory, run as one batch
+  int64_t log_every = 50;    // steps between metric rows
   int64_t checkpoint_every = 500;
   std::string run_dir = "runs/default";
 
   template <class V>
   void visit(V& v) {
-    v.field("steps", steps, "optimiser steps in total");
-    v.field("batch_size", batch_size, "samples per optimiser step");
+    v.field("steps", steps, "optimiser steps in total (disk: one trajectory per step)");
+    v.field("batch_size", batch_size, "samples per optimiser step (toy task)");
+    v.field("stage", stage, "disk task: 1 or 2 (teacher forcing), 3 (backpropagation through time)");
+    v.field("init_from", init_from,
+            "checkpoint whose raw weights initialise this stage; empty = random init");
+    v.field("bptt_window", bptt_window, "stage 3: filter steps unrolled per window");
+    v.field("bptt_windows", bptt_windows, "stage 3: windows per trajectory, batched");
     v.field("log_every", log_every, "steps between metric rows");
     v.field("checkpoint_every", checkpoint_every, "steps between checkpoints (the last step always saves)");
     v.field("run_dir", run_dir, "run folder: resolved config, metrics, checkpoints");

@@ -1,0 +1,176 @@
+#include "eval/disk_eval.h"
+
+#include <fmt/format.h>
+#include <torch/torch.h>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+
+#include "datasets/disk_dataset.h"
+#include "src/core/check.h"
+#include "src/core/checkpoint.h"
+#include "src/core/rng.h"
+#include "train/disk_task.h"
+
+namespace dnd::eval {
+namespace {
+
+namespace fs = std::filesystem;
+
+// Per-frame errors e (F, 2) -> {rmse over frames and coordinates, std over frames of sqrt((ex^2 + ey^2)/2)}.
+std::pair<double, double> rmse_and_spread(const torch::Tensor& e) {
+  const auto per_frame = (e.pow(2).sum(1) / 2).sqrt();
+  return {e.pow(2).mean().sqrt().item<double>(),
+          per_frame.numel() > 1 ? per_frame.std().item<double>() : 0.0};
+}
+
+MethodSummary summarize(const std::string& name, const std::vector<double>& rmse,
+                        const std::vector<double>& spread) {
+  const auto r = torch::tensor(rmse, torch::kFloat64);
+  MethodSummary s{name, r.mean().item<double>(), 0, 0};
+  if (!spread.empty()) s.spread_mean = torch::tensor(spread, torch::kFloat64).mean().item<double>();
+  if (rmse.size() > 1) s.rmse_se = r.std().item<double>() / std::sqrt(static_cast<double>(rmse.size()));
+  return s;
+}
+
+void plot_trajectory(const datasets::DiskTrajectory& t, const torch::Tensor& estimate,
+                     const torch::Tensor& dead, int64_t first, int64_t image_size, const std::string& path) {
+  const int scale = 4, size = static_cast<int>(image_size) * scale;
+  cv::Mat canvas(size + 40, size, CV_8UC3, cv::Scalar(255, 255, 255));
+  cv::rectangle(canvas, {0, 0}, {size - 1, size - 1}, cv::Scalar(200, 200, 200));
+  auto point = [&](const torch::Tensor& p, int64_t i) {
+    return cv::Point2f(p[i][0].item<float>() * scale, p[i][1].item<float>() * scale);
+  };
+  const auto truth = t.position.slice(0, first);
+  const auto occluded = t.occluded.slice(0, first);
+  for (int64_t i = 1; i < truth.size(0); ++i) {
+    cv::line(canvas, point(dead, i - 1), point(dead, i), cv::Scalar(220, 120, 0), 1, cv::LINE_AA);  // blue
+    cv::line(canvas, point(truth, i - 1), point(truth, i), cv::Scalar(0, 160, 0), 2, cv::LINE_AA);  // green
+    cv::line(canvas, point(estimate, i - 1), point(estimate, i), cv::Scalar(0, 0, 220), 1,
+             cv::LINE_AA);  // red
+  }
+  for (int64_t i = 0; i < truth.size(0); ++i) {
+    if (occluded[i].item<bool>()) cv::circle(canvas, point(truth, i), 5, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
+  }
+  cv::putText(canvas, "green: truth  red: DnD  blue: dead reckoning  o: occluded", {6, size + 26},
+              cv::FONT_HERSHEY_SIMPLEX, 0.5, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
+  DND_CHECK(cv::imwrite(path, canvas), "cannot write plot '", path, "'");
+}
+
+}  // namespace
+
+DiskEvaluation evaluate_disk(models::DndDisk& model, const Config& config, const std::string& split,
+                             int64_t max_trajectories, int64_t batch, const std::string& out_dir,
+                             int64_t plots) {
+  const auto t0 = std::chrono::steady_clock::now();
+  const datasets::DiskSequenceReader reader(config.disk.data.dir, split);
+  const int64_t n = max_trajectories > 0 ? std::min(max_trajectories, reader.size()) : reader.size();
+  DND_CHECK(n > 0, "no sequences to evaluate in '", reader.root(), "'");
+  const int64_t first = datasets::first_sample_time(config.disk.data);
+  train::DiskDndFilter filter(model, config, make_cpu_generator(derive_seed(config.seed, "eval/" + split)));
+  if (!out_dir.empty() && plots > 0) fs::create_directories(fs::path(out_dir) / "plots");
+
+  DiskEvaluation e;
+  e.split = split;
+  std::vector<double> rmse, spread, dead_rmse, dead_spread;
+  int64_t filter_steps = 0;
+  double filter_seconds = 0;
+  for (int64_t start = 0; start < n; start += batch) {
+    std::vector<datasets::DiskTrajectory> group;
+    for (int64_t i = start; i < std::min(n, start + batch); ++i) group.push_back(reader.load(i));
+    std::vector<torch::Tensor> frames, initial;
+    for (const auto& t : group) {
+      frames.push_back(t.frames);
+      initial.push_back(torch::cat({t.position[first], t.velocity[first]}));
+    }
+    const auto f0 = std::chrono::steady_clock::now();
+    const auto estimates = filter.run(torch::stack(frames, 1), torch::stack(initial, 0)).cpu();  // (F, B, 2)
+    filter_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - f0).count();
+    filter_steps += estimates.size(0);
+    for (size_t b = 0; b < group.size(); ++b) {
+      const auto& t = group[b];
+      const auto truth = t.position.slice(0, first);
+      const auto steps = torch::arange(truth.size(0), torch::kFloat32).unsqueeze(1);
+      const auto dead = t.position[first].unsqueeze(0) + steps * t.velocity[first].unsqueeze(0);
+      const auto est = estimates.select(1, static_cast<int64_t>(b));
+      const auto [r, s] = rmse_and_spread(est - truth);
+      const auto [dr, ds] = rmse_and_spread(dead - truth);
+      e.trajectories.push_back({t.index, r, s, dr, t.occluded.slice(0, first).sum().item<int64_t>()});
+      rmse.push_back(r);
+      spread.push_back(s);
+      dead_rmse.push_back(dr);
+      dead_spread.push_back(ds);
+      if (!out_dir.empty() && t.index < plots) {
+        plot_trajectory(
+            t, est, dead, first, config.disk.generator.image_size,
+            (fs::path(out_dir) / "plots" / fmt::format("trajectory_{:03d}.png", t.index)).string());
+      }
+    }
+  }
+  e.summary = {summarize(fmt::format("DnD ({}s)", config.diffusion.num_steps), rmse, spread),
+               summarize("process model (dead reckoning)", dead_rmse, dead_spread)};
+  e.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  e.filter_steps_per_s =
+      filter_seconds > 0 ? static_cast<double>(filter_steps) / filter_seconds : 0;  // batched
+  return e;
+}
+
+std::string disk_table_markdown(const DiskEvaluation& e) {
+  std::string out = fmt::format(
+      "| method | RMSE (px) | ± (mean within-trajectory std) | standard error |\n"
+      "| --- | --- | --- | --- |\n");
+  for (const auto& s : e.summary) {
+    out +=
+        fmt::format("| {} | {:.3f} | {:.3f} | {:.3f} |\n", s.method, s.rmse_mean, s.spread_mean, s.rmse_se);
+  }
+  return out + fmt::format("\n{} trajectories of split '{}', checkpoint {} (step {}, {} weights).\n",
+                           e.trajectories.size(), e.split, e.checkpoint, e.step, e.weights);
+}
+
+void write_disk_report(const DiskEvaluation& e, const std::string& out_dir) {
+  fs::create_directories(out_dir);
+  std::ofstream(fs::path(out_dir) / "eval.md") << disk_table_markdown(e);
+  std::ofstream csv(fs::path(out_dir) / "trajectories.csv");
+  csv << "trajectory,rmse,spread,dead_reckoning_rmse,occluded_frames\n";
+  for (const auto& t : e.trajectories) {
+    csv << fmt::format("{},{:.6f},{:.6f},{:.6f},{}\n", t.index, t.rmse, t.spread, t.dead_reckoning_rmse,
+                       t.occluded_frames);
+  }
+  std::ofstream json(fs::path(out_dir) / "eval.json");
+  json << fmt::format(
+      "{{\"checkpoint\": \"{}\", \"weights\": \"{}\", \"split\": \"{}\", \"step\": {}, "
+      "\"trajectories\": {}, \"seconds\": {:.3f}, \"methods\": [",
+      e.checkpoint, e.weights, e.split, e.step, e.trajectories.size(), e.seconds);
+  for (size_t i = 0; i < e.summary.size(); ++i) {
+    const auto& s = e.summary[i];
+    json << fmt::format("{}{{\"method\": \"{}\", \"rmse\": {:.6f}, \"spread\": {:.6f}, \"rmse_se\": {:.6f}}}",
+                        i ? ", " : "", s.method, s.rmse_mean, s.spread_mean, s.rmse_se);
+  }
+  json << "]}\n";
+}
+
+DiskEvaluation evaluate_disk_checkpoint(const std::string& checkpoint_path, bool use_raw,
+                                        const std::string& split, int64_t max_trajectories,
+                                        std::string out_dir) {
+  const Checkpoint c = load_checkpoint(checkpoint_path);
+  const Config config = parse_config(c.config_yaml, checkpoint_path + " [config]");
+  DND_CHECK(config.task == "disk", checkpoint_path, " is a checkpoint of task '", config.task, "', not disk");
+  seed_torch(config.seed);
+  models::DndDisk model(config);
+  model->to(torch::Device(config.runtime.device));
+  load_state_dict(*model, use_raw ? c.model : c.ema, checkpoint_path + (use_raw ? " [model]" : " [ema]"));
+  if (out_dir.empty())
+    out_dir = (fs::path(checkpoint_path).parent_path().parent_path() / ("eval_" + split)).string();
+  auto e = evaluate_disk(model, config, split, max_trajectories, 10, out_dir, 4);
+  e.checkpoint = checkpoint_path;
+  e.weights = use_raw ? "raw" : "ema";
+  e.step = c.step;
+  write_disk_report(e, out_dir);
+  return e;
+}
+
+}  // namespace dnd::eval

@@ -1,0 +1,52 @@
+// Evaluation of the disk-tracking filter (design.md decision 6): per test trajectory the RMSE over frames
+// t0..T-1 and both coordinates (pixels), reported as the mean over trajectories with the paper's "+-" (mean
+// within-trajectory std of the per-frame error sqrt((ex^2 + ey^2)/2)) and the standard error across
+// trajectories. The process model alone (dead reckoning x_t = x_t0 + v (t - t0)) is evaluated alongside.
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "models/dnd_disk.h"
+#include "src/core/config.h"
+
+namespace dnd::eval {
+
+struct TrajectoryError {
+  int64_t index = 0;
+  double rmse = 0, spread = 0;  // filter
+  double dead_reckoning_rmse = 0;
+  int64_t occluded_frames = 0;
+};
+
+struct MethodSummary {
+  std::string method;
+  double rmse_mean = 0, spread_mean = 0, rmse_se = 0;
+};
+
+struct DiskEvaluation {
+  std::string checkpoint, weights, split;
+  int64_t step = 0;
+  std::vector<TrajectoryError> trajectories;
+  std::vector<MethodSummary> summary;  // the filter, then dead reckoning
+  double seconds = 0, filter_steps_per_s = 0;
+};
+
+// Runs the DnD filter (batches of `batch` trajectories) over `max_trajectories` sequences of `split`
+// (0 = all). Writes plots of the first `plots` trajectories into `out_dir`/plots when out_dir is not empty.
+DiskEvaluation evaluate_disk(models::DndDisk& model, const Config& config, const std::string& split,
+                             int64_t max_trajectories, int64_t batch, const std::string& out_dir,
+                             int64_t plots);
+
+// Loads a checkpoint of task disk (EMA weights unless use_raw) and evaluates it; writes eval.json, eval.md,
+// trajectories.csv and plots/ into `out_dir` (default: the checkpoint's run folder /eval_<split>).
+DiskEvaluation evaluate_disk_checkpoint(const std::string& checkpoint_path, bool use_raw,
+                                        const std::string& split, int64_t max_trajectories,
+                                        std::string out_dir);
+
+// The Markdown table of the summary.
+std::string disk_table_markdown(const DiskEvaluation& e);
+
+void write_disk_report(const DiskEvaluation& e, const std::string& out_dir);
+
+}  // namespace dnd::eval
