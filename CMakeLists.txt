@@ -103,6 +103,7 @@ if(DND_BUILD_TESTS)
     tests/datasets/test_disk_data.cpp
     tests/models/test_unet_golden.cpp
     tests/models/test_vint_golden.cpp
+    tests/train/test_disk_filter.cpp
     tests/train/test_training.cpp)
   dnd_link_allocator(dnd_tests)
   target_link_libraries(dnd_tests PRIVATE dnd_eval Catch2::Catch2)

@@ -5,11 +5,16 @@
 
 #include <algorithm>
 #include <chrono>
+#include <fstream>
 #include <functional>
 
+#include "datasets/disk_dataset.h"
+#include "datasets/heatmap.h"
 #include "models/diffusion_update.h"
+#include "models/dnd_disk.h"
 #include "src/core/check.h"
 #include "src/core/rng.h"
+#include "train/disk_task.h"
 
 namespace dnd::eval {
 namespace {
@@ -28,9 +33,69 @@ BenchResult time_calls(const std::string& name, const std::function<void()>& fn,
   return {name, ms[ms.size() / 2], ms.front(), static_cast<int64_t>(ms.size())};
 }
 
+// Peak resident memory of this process (VmHWM), MiB.
+double peak_rss_mib() {
+  std::ifstream status("/proc/self/status");
+  for (std::string line; std::getline(status, line);) {
+    if (line.rfind("VmHWM:", 0) == 0) return std::stod(line.substr(6)) / 1024.0;
+  }
+  return 0;
+}
+
+std::vector<BenchResult> disk_benchmarks(const Config& config, double min_seconds) {
+  const torch::Device device(config.runtime.device);
+  seed_torch(config.seed);
+  models::DndDisk model(config);
+  model->to(device);
+  model->eval();
+  torch::InferenceMode inference;
+  at::Generator generator = make_cpu_generator(config.seed);
+  const int64_t size = config.disk.generator.image_size, t0 = datasets::first_sample_time(config.disk.data);
+  train::DiskDndFilter filter(model, config, generator);
+  const auto frame = torch::randint(0, 256, {1, 3, size, size}, generator, torch::kUInt8);
+  const float centre = static_cast<float>(size) / 2;
+  filter.reset(torch::tensor({{centre, centre, 0.0f, 0.0f}}));
+  for (int64_t t = 0; t < t0; ++t) filter.step(frame);  // fill the context window
+  std::vector<BenchResult> out;
+  // The online filter at batch 1: one new frame encoded, the heatmap token, ViNT's transformer, K U-Net
+  // calls.
+  out.push_back(time_calls(
+      fmt::format("filter_step_b1_k{}", config.diffusion.num_steps), [&] { filter.step(frame); },
+      min_seconds));
+  const auto normalized = datasets::normalize_images(frame, config.disk.data).to(device);
+  out.push_back(time_calls(
+      "sensor_encode_image_b1", [&] { model->vision_encoder->encode_images(normalized); }, min_seconds));
+  const auto tokens =
+      torch::randn({1, model->vision_encoder->num_tokens(), config.model.vint.encoding_size}).to(device);
+  out.push_back(time_calls(
+      "sensor_aggregate_b1", [&] { model->vision_encoder->aggregate(tokens); }, min_seconds));
+  const auto sample = torch::randn({1, config.diffusion.horizon, 2}).to(device);
+  const auto cond = torch::randn({1, config.model.unet.global_cond_dim}).to(device);
+  const auto k = torch::zeros({1}, torch::TensorOptions().dtype(torch::kInt64).device(device));
+  out.push_back(time_calls(
+      "unet_call_b1", [&] { model->update->unet->forward(sample, k, cond); }, min_seconds));
+  const auto centres = torch::tensor({{centre, centre}}).to(device);
+  out.push_back(time_calls(
+      "heatmap_b1",
+      [&] {
+        datasets::normalize_images(datasets::binary_heatmap(centres, size, config.disk.data.heatmap_radius),
+                                   config.disk.data);
+      },
+      min_seconds));
+  return out;
+}
+
 }  // namespace
 
 std::vector<BenchResult> run_benchmarks(const Config& config, const std::string& what, double min_seconds) {
+  if (config.task == "disk" && (what == "all" || what == "filter")) {
+    auto results = disk_benchmarks(config, min_seconds);
+    if (what == "filter") return results;
+    auto rest = run_benchmarks(parse_config(to_yaml(config), "bench", {"task=toy", "model.unet.input_dim=2"}),
+                               "all", min_seconds);
+    results.insert(results.end(), rest.begin(), rest.end());
+    return results;
+  }
   const std::vector<std::string> names{"unet_forward_b1", "update_sample_b1", "train_step"};
   DND_CHECK(what == "all" || std::find(names.begin(), names.end(), what) != names.end(),
             "unknown benchmark '", what, "': use all, unet_forward_b1, update_sample_b1 or train_step");
@@ -93,7 +158,8 @@ std::vector<BenchResult> run_benchmarks(const Config& config, const std::string&
 }
 
 std::string bench_json(const std::vector<BenchResult>& results, const std::string& runtime) {
-  std::string out = fmt::format("{{\"runtime\": \"{}\", \"results\": [", runtime);
+  std::string out =
+      fmt::format("{{\"runtime\": \"{}\", \"peak_rss_mib\": {:.1f}, \"results\": [", runtime, peak_rss_mib());
   for (size_t i = 0; i < results.size(); ++i) {
     const auto& r = results[i];
     out += fmt::format("{}{{\"name\": \"{}\", \"median_ms\": {:.4f}, \"min_ms\": {:.4f}, \"calls\": {}}}",

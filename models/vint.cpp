@@ -117,7 +117,7 @@ SmallCnnEncoderImpl::SmallCnnEncoderImpl(int64_t in_channels_, const std::vector
     in = c;
   }
   register_module("stages", stages);
-  out_width = in;
+  out_width = 3 * in;  // mean, and the expected x and y of each channel's spatial softmax
 }
 
 torch::Tensor SmallCnnEncoderImpl::forward_pooled(const torch::Tensor& x) {
@@ -125,7 +125,14 @@ torch::Tensor SmallCnnEncoderImpl::forward_pooled(const torch::Tensor& x) {
             ", H, W), got ", x.sizes());
   auto h = x;
   for (const auto& stage : *stages) h = stage->as<nn::Sequential>()->forward(h);
-  return h.mean({2, 3});
+  // Global average pooling alone is (nearly) translation invariant and a shallow CNN has a small receptive
+  // field, so it could not say where the disk is; the spatial soft-argmax keeps that: per channel, the
+  // softmax over positions gives the expected coordinates in [-1, 1].
+  const int64_t rows = h.size(2), cols = h.size(3);
+  const auto weights = torch::softmax(h.flatten(2), -1).view({h.size(0), h.size(1), rows, cols});
+  const auto xs = torch::linspace(-1, 1, cols, h.options()), ys = torch::linspace(-1, 1, rows, h.options());
+  const auto expected_x = (weights.sum(2) * xs).sum(-1), expected_y = (weights.sum(3) * ys).sum(-1);
+  return torch::cat({h.mean({2, 3}), expected_x, expected_y}, 1);
 }
 
 VintImpl::VintImpl(const VintConfig& c) : config(c) {

@@ -81,8 +81,9 @@ struct PreNormTransformerEncoderImpl : torch::nn::Module {
 TORCH_MODULE(PreNormTransformerEncoder);
 
 // The cheap encoder of the cpu preset (model.vint.encoder = "small-cnn"): per entry c of small_cnn_channels a
-// stage Conv2d 3x3 / stride 2 / pad 1 (no bias), GroupNorm, SiLU; then global average pooling.
-// Child names: stages.<i>.{0 (conv), 1 (norm)}. x (B, 3, H, W) -> (B, channels.back()).
+// stage Conv2d 3x3 / stride 2 / pad 1 (no bias), GroupNorm, SiLU; then per channel the global average and the
+// spatial soft-argmax (expected x and y in [-1, 1] under the softmax over positions), which keeps where
+// things are. Child names: stages.<i>.{0 (conv), 1 (norm)}. x (B, 3, H, W) -> (B, 3 * channels.back()).
 struct SmallCnnEncoderImpl : torch::nn::Module {
   SmallCnnEncoderImpl(int64_t in_channels, const std::vector<int64_t>& channels);
   torch::Tensor forward_pooled(const torch::Tensor& x);

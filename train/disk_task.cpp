@@ -56,6 +56,7 @@ void DiskDndFilter::reset(const torch::Tensor& initial_state) {
 }
 
 torch::Tensor DiskDndFilter::encode_frames(const torch::Tensor& frames) {
+  frames_encoded_ += frames.size(0);
   return encode_normalized(model_, config_, frames.to(model_->parameters().front().device()));
 }
 
@@ -81,6 +82,7 @@ torch::Tensor DiskDndFilter::step(const torch::Tensor& frame) {
   const int64_t t = time_++;
   if (t < first_time()) return prior_.clone();
   const auto estimate = dnd_disk_update(model_, config_, context_tokens(t), prior_, false, generator_);
+  heatmaps_encoded_ += prior_.size(0);
   prior_ = estimate + velocity_;
   return estimate;
 }
@@ -92,18 +94,18 @@ torch::Tensor DiskDndFilter::run(const torch::Tensor& frames, const torch::Tenso
   torch::NoGradGuard no_grad;
   model_->eval();
   const int64_t length = frames.size(0), batch = frames.size(1);
-  std::vector<torch::Tensor> chunks;  // encode in chunks of frames to bound memory
-  for (int64_t t = 0; t < length; t += 16) {
-    const auto block = frames.slice(0, t, std::min(length, t + 16));
-    chunks.push_back(encode_frames(block.flatten(0, 1)).view({block.size(0), batch, -1}));
-  }
-  const auto tokens = torch::cat(chunks, 0);  // (T, B, E)
+  // Every frame is encoded once, one time step per call as `step` does, so both give the same numbers
+  // (batching frames of several time steps changes the float rounding, which the K-step chain amplifies).
+  std::vector<torch::Tensor> encoded;
+  for (int64_t t = 0; t < length; ++t) encoded.push_back(encode_frames(frames[t]));
+  const auto tokens = torch::stack(encoded, 0);  // (T, B, E)
   std::vector<torch::Tensor> estimates;
   for (int64_t t = first_time(); t < length; ++t) {
     std::vector<torch::Tensor> picked;
     for (const int64_t i : datasets::context_indices(config_.disk.data, t)) picked.push_back(tokens[i]);
     const auto estimate =
         dnd_disk_update(model_, config_, torch::stack(picked, 1), prior_, false, generator_);
+    heatmaps_encoded_ += batch;
     prior_ = estimate + velocity_;
     estimates.push_back(estimate);
   }

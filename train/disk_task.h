@@ -37,11 +37,14 @@ class DiskDndFilter : public Filter {
   // frame (B, 3, S, S) uint8 RGB -> (B, 2) pixels: the estimate for t >= t0, the initial position before.
   // Each frame is encoded once; its token is reused while it stays in the context window.
   torch::Tensor step(const torch::Tensor& frame) override;
-  // frames (T, B, 3, S, S) -> estimates for t = t0 .. T-1, (T - t0, B, 2). Encodes all frames in batches
-  // first; equals `step` over the same frames with the same generator state.
+  // frames (T, B, 3, S, S) -> estimates for t = t0 .. T-1, (T - t0, B, 2). Encodes the frames first, then
+  // runs the recursion; equals `step` over the same frames with the same generator state.
   torch::Tensor run(const torch::Tensor& frames, const torch::Tensor& initial_state) override;
 
   int64_t first_time() const;
+  // Images passed through the ViNT encoder since construction: frames, and prediction heatmaps.
+  int64_t frames_encoded() const { return frames_encoded_; }
+  int64_t heatmaps_encoded() const { return heatmaps_encoded_; }
 
  private:
   torch::Tensor encode_frames(const torch::Tensor& frames);  // (M, 3, S, S) uint8 -> (M, E)
@@ -53,6 +56,7 @@ class DiskDndFilter : public Filter {
   torch::Tensor prior_, velocity_;
   std::deque<torch::Tensor> cache_;  // tokens of the last window frames, oldest first
   int64_t time_ = 0;
+  int64_t frames_encoded_ = 0, heatmaps_encoded_ = 0;
 };
 
 // Priors of teacher forcing for the samples t = t0 .. T-1 of a trajectory (design.md decisions 1-2), pixels:

@@ -143,7 +143,7 @@ TEST_CASE("Vint with the small-cnn encoder: shapes, split forward, training mode
   const auto obs = torch::randn({4, 9, 32, 32});
 
   SECTION("shapes and names") {
-    CHECK(vint->encoder_width() == 64);
+    CHECK(vint->encoder_width() == 3 * 64);  // mean + soft-argmax x, y per channel
     const auto names = dnd::state_dict(*vint);
     CHECK(names.count("obs_encoder.stages.2.0.weight") == 1);
     CHECK(names.count("sa_encoder.layers.1.self_attn.in_proj_weight") == 1);

@@ -1,0 +1,15 @@
+# The disk task scaled for a 2-core CPU: 64x64 frames with 25 distractors (the paper's disk density and
+# radii at a quarter of the area), a small-CNN ViNT, the paper's U-Net levels, K = 10. Stage 1 of the chain;
+# cpu_ts2.yaml and cpu_10s.yaml continue it.
+name: disk-cpu-ts1
+task: disk
+seed: 0
+disk:
+  generator: {train_sequences: 200, test_sequences: 50, image_size: 64, distractors: 25}
+  data: {dir: data/disks-cpu, position_scale: 64}
+model:
+  vint: {encoder: small-cnn, small_cnn_channels: [32, 64, 128], encoding_size: 128, attention_heads: 4,
+         attention_layers: 2}
+  unet: {global_cond_dim: 128, step_embed_dim: 128, down_dims: [64, 128, 256]}
+optim: {lr: 5.0e-4, warmup_steps: 100}
+train: {stage: 1, steps: 1500, log_every: 50, checkpoint_every: 250, run_dir: runs/disk-cpu/ts1}

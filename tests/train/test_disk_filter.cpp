@@ -1,0 +1,154 @@
+#include "tests/test_support.h"
+
+#include <torch/torch.h>
+
+#include <fstream>
+
+#include "datasets/disk_dataset.h"
+#include "datasets/disk_generator.h"
+#include "src/core/rng.h"
+#include "train/disk_task.h"
+#include "train/trainer.h"
+
+namespace {
+
+dnd::Config smoke_config(const std::string& root, const std::vector<std::string>& extra = {}) {
+  std::vector<std::string> overrides{"disk.data.dir=" + root + "/data", "train.run_dir=" + root + "/run"};
+  overrides.insert(overrides.end(), extra.begin(), extra.end());  // later overrides win
+  return dnd::load_config(dnd::testing::source_path("configs/disk/smoke.yaml"), overrides);
+}
+
+void generate(const dnd::Config& c) {
+  for (const char* split : {"train", "test"}) {
+    const int64_t n =
+        std::string(split) == "train" ? c.disk.generator.train_sequences : c.disk.generator.test_sequences;
+    dnd::datasets::generate_disk_split(c.disk.generator, c.seed, c.disk.data.dir, split, n, 1, true);
+  }
+}
+
+double max_weight_diff(const dnd::TensorMap& a, const dnd::TensorMap& b) {
+  double d = 0;
+  for (const auto& [name, t] : a) d = std::max(d, dnd::testing::max_abs_diff(t, b.at(name)));
+  return d;
+}
+
+}  // namespace
+
+TEST_CASE("disk filter: online step equals offline run and encodes each frame once", "[disk][filter]") {
+  dnd::testing::ScratchDir dir("disk_filter");
+  const auto config = smoke_config(dir.path().string());
+  generate(config);
+  const dnd::datasets::DiskSequenceReader reader(config.disk.data.dir, "test");
+  const auto a = reader.load(0), b = reader.load(1);
+  const int64_t t0 = dnd::datasets::first_sample_time(config.disk.data);
+  const auto frames = torch::stack({a.frames, b.frames}, 1);  // (T, 2, 3, S, S)
+  const auto initial = torch::stack(
+      {torch::cat({a.position[t0], a.velocity[t0]}), torch::cat({b.position[t0], b.velocity[t0]})});
+
+  dnd::seed_torch(3);
+  dnd::models::DndDisk model(config);
+  dnd::train::DiskDndFilter online(model, config, dnd::make_cpu_generator(11));
+  dnd::train::DiskDndFilter offline(model, config, dnd::make_cpu_generator(11));
+
+  online.reset(initial);
+  std::vector<torch::Tensor> stepped;
+  for (int64_t t = 0; t < frames.size(0); ++t) {
+    const auto estimate = online.step(frames[t]);
+    if (t < t0) {
+      CHECK(dnd::testing::max_abs_diff(estimate, initial.slice(1, 0, 2)) == 0.0);  // no estimate before t0
+    } else {
+      stepped.push_back(estimate);
+    }
+  }
+  const auto run = offline.run(frames, initial);
+  REQUIRE(run.sizes() == torch::IntArrayRef({frames.size(0) - t0, 2, 2}));
+  CHECK(dnd::testing::max_abs_diff(torch::stack(stepped, 0), run) <= 1e-5);
+  CHECK(online.frames_encoded() == frames.size(0) * 2);  // each frame once, not once per context window
+  CHECK(online.heatmaps_encoded() == (frames.size(0) - t0) * 2);
+  CHECK(offline.frames_encoded() == online.frames_encoded());
+  CHECK(offline.heatmaps_encoded() == online.heatmaps_encoded());
+  // A different noise stream gives different samples (the comparison above is not vacuous).
+  dnd::train::DiskDndFilter other(model, config, dnd::make_cpu_generator(12));
+  CHECK(dnd::testing::max_abs_diff(other.run(frames, initial), run) > 1e-3);
+}
+
+TEST_CASE("teacher forcing priors: stage 1 is the truth, stage 2 dead-reckons through occlusions",
+          "[disk][train]") {
+  dnd::datasets::DiskTrajectory t;
+  const int64_t length = 9, t0 = 2;
+  t.position =
+      torch::stack({torch::arange(length, torch::kFloat32), 10 * torch::arange(length, torch::kFloat32)}, 1);
+  t.velocity = torch::ones({length, 2});
+  t.occluded = torch::zeros({length}, torch::kBool);
+  t.occluded[3] = true;  // occluded at t = 3 and 4
+  t.occluded[4] = true;
+  const auto stage1 = dnd::train::teacher_forcing_prior(t, t0, 1);
+  CHECK(dnd::testing::max_abs_diff(stage1, t.position.slice(0, t0)) == 0.0);
+  // Hand-computed: x_bar_2 = x*_2 = (2, 20); t = 3: visible at 2 -> x*_2 + v = (3, 21); t = 4: occluded at 3
+  // -> x_bar_3 + v = (4, 22); t = 5: occluded at 4 -> (5, 23); t = 6: visible at 5 -> x*_5 + v = (6, 51); ...
+  const auto expected = torch::tensor(
+      {{2.f, 20.f}, {3.f, 21.f}, {4.f, 22.f}, {5.f, 23.f}, {6.f, 51.f}, {7.f, 61.f}, {8.f, 71.f}});
+  CHECK(dnd::testing::max_abs_diff(dnd::train::teacher_forcing_prior(t, t0, 2), expected) == 0.0);
+  CHECK_THROWS_WITH(dnd::train::teacher_forcing_prior(t, t0, 3), Catch::Contains("stages 1 and 2"));
+}
+
+TEST_CASE("disk training: stage 1 lowers the loss, a stopped run resumes bit for bit, stage 3 runs",
+          "[disk][train]") {
+  dnd::testing::ScratchDir dir("disk_train");
+  const auto base = smoke_config(dir.path().string());
+  generate(base);
+  const auto config =
+      smoke_config(dir.path().string(), {"train.steps=40", "train.log_every=10", "optim.lr=3e-3"});
+  dnd::train::DiskTask task(config);
+  const auto outcome = dnd::train::run_training(config, task, 0, true);
+  REQUIRE(outcome.finished);
+  std::ifstream metrics(dir.file("run/metrics.csv"));
+  std::string header, first, line, last;
+  std::getline(metrics, header);
+  std::getline(metrics, first);
+  while (std::getline(metrics, line)) last = line;
+  const double first_loss = std::stod(first.substr(first.find(',') + 1));
+  const double last_loss = std::stod(last.substr(last.find(',') + 1));
+  INFO("loss of the first 10 steps " << first_loss << ", of the last 10 " << last_loss);
+  CHECK(last_loss < 0.7 * first_loss);
+
+  SECTION("resume") {
+    const std::vector<std::string> o{"train.steps=6", "train.log_every=2"};
+    auto straight = o, resumed = o;
+    straight.push_back("train.run_dir=" + dir.file("straight"));
+    resumed.push_back("train.run_dir=" + dir.file("resumed"));
+    const auto c1 = smoke_config(dir.path().string(), straight),
+               c2 = smoke_config(dir.path().string(), resumed);
+    dnd::train::DiskTask t1(c1);
+    dnd::train::run_training(c1, t1, 0, true);
+    {
+      dnd::train::DiskTask first_half(c2);
+      CHECK_FALSE(dnd::train::run_training(c2, first_half, 3, true).finished);
+    }
+    dnd::train::DiskTask second_half(c2);
+    CHECK(dnd::train::run_training(c2, second_half, 0, true).finished);
+    const auto a = dnd::load_checkpoint(dnd::train::latest_checkpoint_path(dir.file("straight")));
+    const auto b = dnd::load_checkpoint(dnd::train::latest_checkpoint_path(dir.file("resumed")));
+    CHECK(max_weight_diff(a.model, b.model) == 0.0);
+    CHECK(max_weight_diff(a.ema, b.ema) == 0.0);
+  }
+
+  SECTION("stage 3 (BPTT) starts from the stage-1 checkpoint and its gradients reach the sensor") {
+    auto c3 = smoke_config(dir.path().string(),
+                           {"train.stage=3", "train.steps=2", "train.run_dir=" + dir.file("bptt"),
+                            "train.init_from=" + outcome.checkpoint_path});
+    dnd::train::DiskTask t3(c3);
+    at::Generator g = dnd::make_cpu_generator(0);
+    t3.start_at(0);
+    t3.model().train();
+    t3.loss(g).backward();
+    double vint_grad = 0;
+    for (const auto& p : t3.model().named_parameters()) {
+      if (p.key().rfind("vision_encoder.obs_encoder", 0) == 0 && p.value().grad().defined()) {
+        vint_grad += p.value().grad().abs().sum().item<double>();
+      }
+    }
+    CHECK(vint_grad > 0);
+    CHECK(dnd::train::run_training(c3, t3, 0, true).finished);
+  }
+}
