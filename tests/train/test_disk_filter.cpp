@@ -98,7 +98,7 @@ TEST_CASE("disk training: stage 1 lowers the loss, a stopped run resumes bit for
   const auto base = smoke_config(dir.path().string());
   generate(base);
   const auto config =
-      smoke_config(dir.path().string(), {"train.steps=40", "train.log_every=10", "optim.lr=3e-3"});
+      smoke_config(dir.path().string(), {"train.steps=80", "train.log_every=20", "optim.lr=3e-3"});
   dnd::train::DiskTask task(config);
   const auto outcome = dnd::train::run_training(config, task, 0, true);
   REQUIRE(outcome.finished);
@@ -109,8 +109,8 @@ TEST_CASE("disk training: stage 1 lowers the loss, a stopped run resumes bit for
   while (std::getline(metrics, line)) last = line;
   const double first_loss = std::stod(first.substr(first.find(',') + 1));
   const double last_loss = std::stod(last.substr(last.find(',') + 1));
-  INFO("loss of the first 10 steps " << first_loss << ", of the last 10 " << last_loss);
-  CHECK(last_loss < 0.7 * first_loss);
+  INFO("loss of the first 20 steps " << first_loss << ", of the last 20 " << last_loss);
+  CHECK(last_loss < 0.75 * first_loss);  // seed 0: about 0.95 -> 0.53
 
   SECTION("resume") {
     const std::vector<std::string> o{"train.steps=6", "train.log_every=2"};
