@@ -39,7 +39,7 @@ MethodSummary summarize(const std::string& name, const std::vector<double>& rmse
 
 void plot_trajectory(const datasets::DiskTrajectory& t, const torch::Tensor& estimate,
                      const torch::Tensor& dead, int64_t first, int64_t image_size, const std::string& path) {
-  const int scale = 4, size = static_cast<int>(image_size) * scale;
+  const int scale = std::max(4, static_cast<int>(512 / image_size)), size = static_cast<int>(image_size) * scale;
   cv::Mat canvas(size + 40, size, CV_8UC3, cv::Scalar(255, 255, 255));
   cv::rectangle(canvas, {0, 0}, {size - 1, size - 1}, cv::Scalar(200, 200, 200));
   auto point = [&](const torch::Tensor& p, int64_t i) {
