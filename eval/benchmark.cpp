@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <filesystem>
 #include <fstream>
 #include <functional>
 
@@ -74,6 +75,30 @@ std::vector<BenchResult> disk_benchmarks(const Config& config, double min_second
   const auto k = torch::zeros({1}, torch::TensorOptions().dtype(torch::kInt64).device(device));
   out.push_back(time_calls(
       "unet_call_b1", [&] { model->update->unet->forward(sample, k, cond); }, min_seconds));
+  if (std::filesystem::exists(std::filesystem::path(config.disk.data.dir) / "train" / "manifest.yaml")) {
+    // Data loading and training throughput need the generated train split; each call is one trajectory.
+    const datasets::DiskSequenceReader reader(config.disk.data.dir, "train");
+    int64_t next = 0;
+    out.push_back(time_calls(
+        "data_load_trajectory", [&] { reader.load(next++ % reader.size()); }, min_seconds));
+    for (const int64_t stage : {int64_t{1}, int64_t{3}}) {
+      c10::InferenceMode enable_grad(
+          false);  // training needs autograd inside this benchmark's inference scope
+      const Config c = parse_config(to_yaml(config), "bench", {fmt::format("train.stage={}", stage)});
+      train::DiskTask task(c);
+      task.start_at(0);
+      task.model().train();
+      torch::optim::AdamW optimizer(task.model().parameters(), torch::optim::AdamWOptions(c.optim.lr));
+      out.push_back(time_calls(
+          fmt::format("train_step_stage{}", stage),
+          [&] {
+            optimizer.zero_grad();
+            task.loss(generator).backward();
+            optimizer.step();
+          },
+          min_seconds));
+    }
+  }
   const auto centres = torch::tensor({{centre, centre}}).to(device);
   out.push_back(time_calls(
       "heatmap_b1",
