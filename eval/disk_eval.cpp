@@ -39,7 +39,8 @@ MethodSummary summarize(const std::string& name, const std::vector<double>& rmse
 
 void plot_trajectory(const datasets::DiskTrajectory& t, const torch::Tensor& estimate,
                      const torch::Tensor& dead, int64_t first, int64_t image_size, const std::string& path) {
-  const int scale = std::max(4, static_cast<int>(512 / image_size)), size = static_cast<int>(image_size) * scale;
+  const int scale = std::max(4, static_cast<int>(512 / image_size)),
+            size = static_cast<int>(image_size) * scale;
   cv::Mat canvas(size + 40, size, CV_8UC3, cv::Scalar(255, 255, 255));
   cv::rectangle(canvas, {0, 0}, {size - 1, size - 1}, cv::Scalar(200, 200, 200));
   auto point = [&](const torch::Tensor& p, int64_t i) {
@@ -77,7 +78,8 @@ DiskEvaluation evaluate_disk(models::DndDisk& model, const Config& config, const
   DiskEvaluation e;
   e.split = split;
   std::vector<double> rmse, spread, dead_rmse, dead_spread;
-  int64_t filter_steps = 0;
+  int64_t filter_steps = 0, visible_count = 0, occluded_count = 0;
+  double visible_sq = 0, occluded_sq = 0;
   double filter_seconds = 0;
   for (int64_t start = 0; start < n; start += batch) {
     std::vector<datasets::DiskTrajectory> group;
@@ -98,6 +100,12 @@ DiskEvaluation evaluate_disk(models::DndDisk& model, const Config& config, const
       const auto dead = t.position[first].unsqueeze(0) + steps * t.velocity[first].unsqueeze(0);
       const auto est = estimates.select(1, static_cast<int64_t>(b));
       const auto [r, s] = rmse_and_spread(est - truth);
+      const auto sq = (est - truth).pow(2).sum(1).to(torch::kFloat64);  // per frame, both coordinates
+      const auto occ = t.occluded.slice(0, first);
+      occluded_sq += sq.masked_select(occ).sum().item<double>();
+      visible_sq += sq.masked_select(occ.logical_not()).sum().item<double>();
+      occluded_count += occ.sum().item<int64_t>();
+      visible_count += occ.numel() - occ.sum().item<int64_t>();
       const auto [dr, ds] = rmse_and_spread(dead - truth);
       e.trajectories.push_back({t.index, r, s, dr, t.occluded.slice(0, first).sum().item<int64_t>()});
       rmse.push_back(r);
@@ -113,6 +121,8 @@ DiskEvaluation evaluate_disk(models::DndDisk& model, const Config& config, const
   }
   e.summary = {summarize(fmt::format("DnD ({}s)", config.diffusion.num_steps), rmse, spread),
                summarize("process model (dead reckoning)", dead_rmse, dead_spread)};
+  e.rmse_visible_frames = visible_count ? std::sqrt(visible_sq / (2.0 * visible_count)) : 0.0;
+  e.rmse_occluded_frames = occluded_count ? std::sqrt(occluded_sq / (2.0 * occluded_count)) : 0.0;
   e.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   e.filter_steps_per_s =
       filter_seconds > 0 ? static_cast<double>(filter_steps) / filter_seconds : 0;  // batched
@@ -127,8 +137,12 @@ std::string disk_table_markdown(const DiskEvaluation& e) {
     out +=
         fmt::format("| {} | {:.3f} | {:.3f} | {:.3f} |\n", s.method, s.rmse_mean, s.spread_mean, s.rmse_se);
   }
-  return out + fmt::format("\n{} trajectories of split '{}', checkpoint {} (step {}, {} weights).\n",
-                           e.trajectories.size(), e.split, e.checkpoint, e.step, e.weights);
+  return out +
+         fmt::format(
+             "\n{} trajectories of split '{}', checkpoint {} (step {}, {} weights). DnD RMSE pooled over "
+             "frames with the target visible: {:.3f} px, occluded: {:.3f} px.\n",
+             e.trajectories.size(), e.split, e.checkpoint, e.step, e.weights, e.rmse_visible_frames,
+             e.rmse_occluded_frames);
 }
 
 void write_disk_report(const DiskEvaluation& e, const std::string& out_dir) {
@@ -143,8 +157,10 @@ void write_disk_report(const DiskEvaluation& e, const std::string& out_dir) {
   std::ofstream json(fs::path(out_dir) / "eval.json");
   json << fmt::format(
       "{{\"checkpoint\": \"{}\", \"weights\": \"{}\", \"split\": \"{}\", \"step\": {}, "
-      "\"trajectories\": {}, \"seconds\": {:.3f}, \"methods\": [",
-      e.checkpoint, e.weights, e.split, e.step, e.trajectories.size(), e.seconds);
+      "\"trajectories\": {}, \"seconds\": {:.3f}, \"rmse_visible_frames\": {:.6f}, "
+      "\"rmse_occluded_frames\": {:.6f}, \"methods\": [",
+      e.checkpoint, e.weights, e.split, e.step, e.trajectories.size(), e.seconds, e.rmse_visible_frames,
+      e.rmse_occluded_frames);
   for (size_t i = 0; i < e.summary.size(); ++i) {
     const auto& s = e.summary[i];
     json << fmt::format("{}{{\"method\": \"{}\", \"rmse\": {:.6f}, \"spread\": {:.6f}, \"rmse_se\": {:.6f}}}",

@@ -29,6 +29,8 @@ struct DiskEvaluation {
   int64_t step = 0;
   std::vector<TrajectoryError> trajectories;
   std::vector<MethodSummary> summary;  // the filter, then dead reckoning
+  // Filter RMSE pooled over all frames where the target is visible / occluded (a diagnostic, pixels).
+  double rmse_visible_frames = 0, rmse_occluded_frames = 0;
   double seconds = 0, filter_steps_per_s = 0;
 };
 
