@@ -119,8 +119,10 @@ DiskEvaluation evaluate_disk(models::DndDisk& model, const Config& config, const
       }
     }
   }
-  e.summary = {summarize(fmt::format("DnD ({}s)", config.diffusion.num_steps), rmse, spread),
-               summarize("process model (dead reckoning)", dead_rmse, dead_spread)};
+  e.summary = {
+      summarize(fmt::format("DnD (K = {}, after stage {})", config.diffusion.num_steps, config.train.stage),
+                rmse, spread),
+      summarize("process model (dead reckoning)", dead_rmse, dead_spread)};
   e.rmse_visible_frames = visible_count ? std::sqrt(visible_sq / (2.0 * visible_count)) : 0.0;
   e.rmse_occluded_frames = occluded_count ? std::sqrt(occluded_sq / (2.0 * occluded_count)) : 0.0;
   e.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
