@@ -18,16 +18,21 @@ torch::Tensor red_image(const torch::Tensor& red) {
   return torch::stack({red, zeros, zeros}, 1);
 }
 
+// Squared distance of every pixel centre from each centre: centres (B, 2) -> (B, S, S), in the centres'
+// dtype.
+torch::Tensor squared_distance(const torch::Tensor& centres, int64_t image_size) {
+  const auto coords = torch::arange(image_size, centres.options());
+  const auto dx = coords.view({1, 1, -1}) - centres.select(1, 0).view({-1, 1, 1});  // columns: x
+  const auto dy = coords.view({1, -1, 1}) - centres.select(1, 1).view({-1, 1, 1});  // rows: y
+  return dx * dx + dy * dy;
+}
+
 }  // namespace
 
 torch::Tensor binary_heatmap(const torch::Tensor& centres, int64_t image_size, double radius) {
   check_centres(centres);
-  const auto opts = torch::TensorOptions().dtype(torch::kFloat32).device(centres.device());
-  const auto c = centres.detach().to(torch::kFloat32).round();
-  const auto coords = torch::arange(image_size, opts);
-  const auto dx = coords.view({1, 1, -1}) - c.select(1, 0).view({-1, 1, 1});
-  const auto dy = coords.view({1, -1, 1}) - c.select(1, 1).view({-1, 1, 1});
-  return red_image((dx * dx + dy * dy <= radius * radius).to(torch::kFloat32));
+  const auto rounded = centres.detach().to(torch::kFloat32).round();
+  return red_image((squared_distance(rounded, image_size) <= radius * radius).to(torch::kFloat32));
 }
 
 torch::Tensor soft_heatmap(const torch::Tensor& centres, int64_t image_size, double radius, double edge) {
@@ -35,13 +40,8 @@ torch::Tensor soft_heatmap(const torch::Tensor& centres, int64_t image_size, dou
   DND_CHECK(edge > 0, "soft heatmap edge must be > 0, got ", edge);
   const auto dtype =
       centres.is_floating_point() ? centres.scalar_type() : torch::kFloat32;  // float64 for gradient checks
-  const auto opts = torch::TensorOptions().dtype(dtype).device(centres.device());
-  const auto c = centres.to(dtype);
-  const auto coords = torch::arange(image_size, opts);
-  const auto dx = coords.view({1, 1, -1}) - c.select(1, 0).view({-1, 1, 1});
-  const auto dy = coords.view({1, -1, 1}) - c.select(1, 1).view({-1, 1, 1});
-  const auto distance =
-      (dx * dx + dy * dy + 1e-6).sqrt();  // the epsilon keeps the gradient finite at the centre
+  // The epsilon keeps the gradient of the distance finite at the centre.
+  const auto distance = (squared_distance(centres.to(dtype), image_size) + 1e-6).sqrt();
   return red_image(torch::sigmoid((radius - distance) / edge));
 }
 
