@@ -38,7 +38,10 @@ torch::Tensor dnd_disk_update(models::DndDisk& model, const Config& config, cons
 }
 
 DiskDndFilter::DiskDndFilter(models::DndDisk model, Config config, at::Generator generator)
-    : model_(std::move(model)), config_(std::move(config)), generator_(std::move(generator)) {}
+    : model_(std::move(model)),
+      config_(std::move(config)),
+      generator_(std::move(generator)),
+      device_(model_->parameters().front().device()) {}
 
 int64_t DiskDndFilter::first_time() const {
   return datasets::first_sample_time(config_.disk.data);
@@ -48,16 +51,16 @@ void DiskDndFilter::reset(const torch::Tensor& initial_state) {
   DND_CHECK(initial_state.dim() == 2 && initial_state.size(1) == 4,
             "DiskDndFilter::reset: initial state must be (B, 4) = [x, y, vx, vy], got ",
             initial_state.sizes());
-  const auto device = model_->parameters().front().device();
-  prior_ = initial_state.slice(1, 0, 2).to(device, torch::kFloat32);
-  velocity_ = initial_state.slice(1, 2, 4).to(device, torch::kFloat32);
+  model_->eval();  // once per sequence, not per step
+  prior_ = initial_state.slice(1, 0, 2).to(device_, torch::kFloat32);
+  velocity_ = initial_state.slice(1, 2, 4).to(device_, torch::kFloat32);
   cache_.clear();
   time_ = 0;
 }
 
 torch::Tensor DiskDndFilter::encode_frames(const torch::Tensor& frames) {
   frames_encoded_ += frames.size(0);
-  return encode_normalized(model_, config_, frames.to(model_->parameters().front().device()));
+  return encode_normalized(model_, config_, frames.to(device_));
 }
 
 torch::Tensor DiskDndFilter::context_tokens(int64_t t) {
@@ -75,7 +78,6 @@ torch::Tensor DiskDndFilter::step(const torch::Tensor& frame) {
   DND_CHECK(frame.dim() == 4 && frame.size(0) == prior_.size(0) && frame.size(1) == 3,
             "DiskDndFilter::step: frame must be (", prior_.size(0), ", 3, S, S), got ", frame.sizes());
   torch::NoGradGuard no_grad;
-  model_->eval();
   cache_.push_back(encode_frames(frame));
   const size_t window = static_cast<size_t>(first_time() + 1);
   while (cache_.size() > window) cache_.pop_front();
@@ -92,7 +94,6 @@ torch::Tensor DiskDndFilter::run(const torch::Tensor& frames, const torch::Tenso
             "DiskDndFilter::run: frames must be (T, B, 3, S, S), got ", frames.sizes());
   reset(initial_state);
   torch::NoGradGuard no_grad;
-  model_->eval();
   const int64_t length = frames.size(0), batch = frames.size(1);
   // Every frame is encoded once, one time step per call as `step` does, so both give the same numbers
   // (batching frames of several time steps changes the float rounding, which the K-step chain amplifies).

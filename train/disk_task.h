@@ -53,6 +53,7 @@ class DiskDndFilter : public Filter {
   models::DndDisk model_;
   Config config_;
   at::Generator generator_;
+  torch::Device device_;
   torch::Tensor prior_, velocity_;
   std::deque<torch::Tensor> cache_;  // tokens of the last window frames, oldest first
   int64_t time_ = 0;
