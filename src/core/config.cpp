@@ -271,6 +271,55 @@ Config load_config(const std::string& path, const std::vector<std::string>& over
   return parse_tree(tree, overrides);
 }
 
+namespace {
+
+void validate_kitti(const KittiConfig& k, const KittiCnnConfig& cnn) {
+  const auto& g = k.generator;
+  if (g.frames.empty()) throw ConfigError("kitti.generator.frames", "needs at least one sequence");
+  for (size_t i = 0; i < g.frames.size(); ++i) {
+    if (g.frames[i] < 3) throw ConfigError(str_cat("kitti.generator.frames[", i, "]"), "must be >= 3");
+  }
+  if (g.image_width < 8 || g.image_height < 8)
+    throw ConfigError("kitti.generator.image_width", "image_width and image_height must be >= 8");
+  if (!(g.dt > 0)) throw ConfigError("kitti.generator.dt", "must be > 0");
+  if (g.speed_std < 0 || g.turn_rate_std < 0 || !(g.speed_time > 0) || !(g.turn_rate_time > 0))
+    throw ConfigError("kitti.generator.speed_std", "stds must be >= 0 and correlation times > 0");
+  if (!(g.camera_height > 0) || !(g.horizontal_fov > 0 && g.horizontal_fov < 3.0))
+    throw ConfigError("kitti.generator.horizontal_fov", "needs camera_height > 0 and 0 < fov < 3 rad");
+  const auto& d = k.data;
+  if (d.fold < 0 || d.fold >= (d.folds == "kitti10" ? 10 : 11))
+    throw ConfigError("kitti.data.fold", str_cat("must be in 0..", d.folds == "kitti10" ? 9 : 10));
+  if (d.image_height < 8 || d.image_width < 8)
+    throw ConfigError("kitti.data.image_height", "image_height and image_width must be >= 8");
+  if (!(d.dt > 0)) throw ConfigError("kitti.data.dt", "must be > 0 (1 = per-frame units)");
+  if (d.train_window < 2 || d.train_stride < 1)
+    throw ConfigError("kitti.data.train_window", "needs train_window >= 2 and train_stride >= 1");
+  if (d.eval_window < 2) throw ConfigError("kitti.data.eval_window", "must be >= 2");
+  const auto& x = k.crossval;
+  if (x.stages.empty() || x.steps.size() != x.stages.size() || x.lr.size() != x.stages.size()) {
+    throw ConfigError("kitti.crossval.steps", "stages, steps and lr need one entry each per stage");
+  }
+  for (size_t i = 0; i < x.stages.size(); ++i) {
+    if (x.stages[i] < 0 || x.stages[i] > 3)
+      throw ConfigError(str_cat("kitti.crossval.stages[", i, "]"), "must be 0, 1, 2 or 3");
+    if (x.steps[i] < 1) throw ConfigError(str_cat("kitti.crossval.steps[", i, "]"), "must be >= 1");
+    if (!(x.lr[i] > 0)) throw ConfigError(str_cat("kitti.crossval.lr[", i, "]"), "must be > 0");
+  }
+  if (x.parallel < 1) throw ConfigError("kitti.crossval.parallel", "must be >= 1");
+  if (!(0 <= k.prior_ground_truth_probability && k.prior_ground_truth_probability <= 1))
+    throw ConfigError("kitti.prior_ground_truth_probability", "must be in [0, 1]");
+  const size_t layers = cnn.channels.size();
+  if (layers == 0 || cnn.kernels.size() != layers || cnn.strides_h.size() != layers ||
+      cnn.strides_w.size() != layers) {
+    throw ConfigError("model.kitti_cnn.kernels", "channels, kernels, strides_h, strides_w: one entry per layer");
+  }
+  if (cnn.hidden_dim < 1 || cnn.feature_dim < 1)
+    throw ConfigError("model.kitti_cnn.feature_dim", "hidden_dim and feature_dim must be >= 1");
+  if (cnn.dropout < 0 || cnn.dropout >= 1) throw ConfigError("model.kitti_cnn.dropout", "must be in [0, 1)");
+}
+
+}  // namespace
+
 void validate(const Config& c) {
   const auto& u = c.model.unet;
   if (c.runtime.device != "cpu" && c.runtime.device != "cuda" && c.runtime.device.rfind("cuda:", 0) != 0) {
@@ -343,8 +392,9 @@ void validate(const Config& c) {
   if (t.log_every < 1) throw ConfigError("train.log_every", "must be >= 1");
   if (t.checkpoint_every < 1) throw ConfigError("train.checkpoint_every", "must be >= 1");
   if (t.run_dir.empty()) throw ConfigError("train.run_dir", "must name a folder");
-  if (t.stage < 1 || t.stage > 3)
-    throw ConfigError("train.stage", str_cat("must be 1, 2 or 3, got ", t.stage));
+  if (t.stage < (c.task == "kitti" ? 0 : 1) || t.stage > 3) {
+    throw ConfigError("train.stage", str_cat("must be 1, 2 or 3 (kitti also 0), got ", t.stage));
+  }
   if (t.bptt_window < 1 || t.bptt_windows < 1) throw ConfigError("train.bptt_window", "must be >= 1");
   if (c.task == "disk") {
     const int64_t tokens = c.disk.data.context_frames + 2;  // frames t-6, t-4, t-2, t and the heatmap
@@ -360,6 +410,19 @@ void validate(const Config& c) {
     if (u.input_dim != 2)
       throw ConfigError("model.unet.input_dim", "the disk state is a 2-d position: set it to 2");
   }
+  if (c.task == "kitti") {
+    const auto& f = c.model.fusion.hidden_dims;
+    const int64_t cond = f.empty() ? c.model.kitti_cnn.feature_dim + 5 : f.back();
+    if (u.global_cond_dim != cond) {
+      throw ConfigError("model.unet.global_cond_dim",
+                        str_cat("must equal the fusion output width ", cond,
+                                f.empty() ? " (model.kitti_cnn.feature_dim + the 5-d state)"
+                                          : " (the last of model.fusion.hidden_dims)"));
+    }
+    if (u.input_dim != 2)
+      throw ConfigError("model.unet.input_dim", "the KITTI update denoises (v, omega): set it to 2");
+  }
+  validate_kitti(c.kitti, c.model.kitti_cnn);
   if (!(c.toy.mode_std > 0)) throw ConfigError("toy.mode_std", "must be > 0");
   if (c.toy.mode_offset < 0) throw ConfigError("toy.mode_offset", "must be >= 0");
   if (!(c.toy.cond_low < c.toy.cond_high))

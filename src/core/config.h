@@ -81,14 +81,56 @@ struct VintConfig {
   }
 };
 
+// KITTI sensor CNN (reference_kitti.md section 2.2, Kloss et al.): 4 convs (ReLU, then LayerNorm over
+// channels per pixel), flatten, dropout, FC, FC -> the feature f_t; linear heads give (v, omega).
+struct KittiCnnConfig {
+  std::vector<int64_t> channels = {16, 16, 16, 16};
+  std::vector<int64_t> kernels = {7, 5, 5, 5};
+  std::vector<int64_t> strides_h = {1, 1, 1, 2};
+  std::vector<int64_t> strides_w = {1, 2, 2, 2};
+  std::string padding = "valid";  // valid (Kloss, 16x15x16 features) or same (Yi)
+  bool layer_norm = true;
+  double layer_norm_eps = 1e-3;
+  double dropout = 0.3;
+  int64_t hidden_dim = 128;   // FC1 width
+  int64_t feature_dim = 128;  // FC2 width = f_t
+
+  template <class V>
+  void visit(V& v) {
+    v.field("channels", channels, "output channels of the 4 convolutions");
+    v.field("kernels", kernels, "kernel sizes of the convolutions");
+    v.field("strides_h", strides_h, "vertical strides");
+    v.field("strides_w", strides_w, "horizontal strides");
+    v.choice("padding", padding, {"valid", "same"}, "convolution padding");
+    v.field("layer_norm", layer_norm, "LayerNorm over channels after each convolution");
+    v.field("layer_norm_eps", layer_norm_eps, "LayerNorm epsilon");
+    v.field("dropout", dropout, "dropout on the flattened features (training only)");
+    v.field("hidden_dim", hidden_dim, "width of the first fully connected layer");
+    v.field("feature_dim", feature_dim, "width of the feature f_t");
+  }
+};
+
+// KITTI fusion: c_t = concat(f_t, normalised x_hat_t), optionally through an MLP.
+struct FusionConfig {
+  std::vector<int64_t> hidden_dims;  // empty = plain concatenation; else Linear+Mish layers, last = output
+  template <class V>
+  void visit(V& v) {
+    v.field("hidden_dims", hidden_dims, "MLP widths after the concatenation; empty = concatenation only");
+  }
+};
+
 struct ModelConfig {
   UnetConfig unet;
   VintConfig vint;
+  KittiCnnConfig kitti_cnn;
+  FusionConfig fusion;
 
   template <class V>
   void visit(V& v) {
     v.section("unet", unet);
     v.section("vint", vint);
+    v.section("kitti_cnn", kitti_cnn);
+    v.section("fusion", fusion);
   }
 };
 
@@ -159,7 +201,7 @@ struct OptimConfig {
 struct TrainConfig {
   int64_t steps = 1000;      // optimiser steps in total (disk task: one trajectory per step)
   int64_t batch_size = 256;  // samples per step (toy task; the disk task's batch is one trajectory)
-  int64_t stage = 1;         // disk task: 1, 2 (teacher forcing, parallel over time), 3 (BPTT)
+  int64_t stage = 1;  // 1, 2 (teacher forcing, parallel over time), 3 (BPTT); kitti also 0 (sensor)
   std::string init_from;     // checkpoint of the previous stage whose raw weights start this one
   int64_t bptt_window = 8;   // stage 3: filter steps unrolled per window (W)
   int64_t bptt_windows = 4;  // stage 3: windows per trajectory, run as one batch
@@ -171,7 +213,8 @@ struct TrainConfig {
   void visit(V& v) {
     v.field("steps", steps, "optimiser steps in total (disk: one trajectory per step)");
     v.field("batch_size", batch_size, "samples per optimiser step (toy task)");
-    v.field("stage", stage, "disk task: 1 or 2 (teacher forcing), 3 (backpropagation through time)");
+    v.field("stage", stage,
+            "1 or 2 (teacher forcing), 3 (backpropagation through time); kitti: 0 = sensor pretraining");
     v.field("init_from", init_from,
             "checkpoint whose raw weights initialise this stage; empty = random init");
     v.field("bptt_window", bptt_window, "stage 3: filter steps unrolled per window");
@@ -280,6 +323,128 @@ struct DiskConfig {
   }
 };
 
+// Synthetic sequences in the raw KITTI odometry layout (design.md decision 12, `dnd generate-kitti`): a
+// pinhole stereo camera drives along a car-like path (speed and turn rate are smooth random processes) over
+// a textured ground plane with posts beside the path, so that v and omega are visible in the image and the
+// difference image. Sequence i gets frames[i] frames; every sequence is deterministic per (seed, i).
+struct KittiGeneratorConfig {
+  std::vector<int64_t> frames = {454, 205, 466, 205, 205, 276, 205, 205, 407, 205, 205};  // sequences 00..10
+  int64_t image_width = 300;  // written PNG size (the reader resizes to kitti.data.image_*)
+  int64_t image_height = 100;
+  double dt = 0.103;               // seconds between frames (also written to times.txt)
+  double speed_mean = 8.0;         // m/s, mean of the speed process
+  double speed_std = 2.5;          // m/s, stationary std of the speed process
+  double speed_min = 1.0;          // m/s, the speed is clamped below
+  double speed_time = 4.0;         // s, correlation time of the speed process
+  double turn_rate_std = 0.15;     // rad/s, stationary std of the turn-rate process
+  double turn_rate_time = 2.0;     // s, correlation time of the turn-rate process
+  double camera_height = 1.65;     // m above the ground (KITTI's camera height)
+  double camera_pitch = 0.08;      // rad, looking down
+  double horizontal_fov = 1.4;     // rad (KITTI's colour cameras: about 1.4)
+  double stereo_baseline = 0.54;   // m, image_3 is this far to the right of image_2
+  double texture_scale = 0.8;      // m, finest cell size of the ground texture
+  double post_spacing = 6.0;       // m along the path between posts beside it
+  double post_offset = 5.0;        // m, mean lateral distance of the posts from the path
+  double post_height = 2.5;        // m
+  double post_width = 0.4;         // m
+
+  template <class V>
+  void visit(V& v) {
+    v.field("frames", frames, "frames per generated sequence; sequence i is named %02d");
+    v.field("image_width", image_width, "width of the written PNGs (pixels)");
+    v.field("image_height", image_height, "height of the written PNGs (pixels)");
+    v.field("dt", dt, "seconds between frames");
+    v.field("speed_mean", speed_mean, "mean speed (m/s)");
+    v.field("speed_std", speed_std, "stationary std of the speed (m/s)");
+    v.field("speed_min", speed_min, "lowest speed (m/s)");
+    v.field("speed_time", speed_time, "correlation time of the speed (s)");
+    v.field("turn_rate_std", turn_rate_std, "stationary std of the turn rate (rad/s)");
+    v.field("turn_rate_time", turn_rate_time, "correlation time of the turn rate (s)");
+    v.field("camera_height", camera_height, "camera height above the ground (m)");
+    v.field("camera_pitch", camera_pitch, "downward pitch of the camera (rad)");
+    v.field("horizontal_fov", horizontal_fov, "horizontal field of view (rad)");
+    v.field("stereo_baseline", stereo_baseline, "distance of image_3's camera right of image_2's (m)");
+    v.field("texture_scale", texture_scale, "finest cell of the ground texture (m)");
+    v.field("post_spacing", post_spacing, "distance between posts along the path (m)");
+    v.field("post_offset", post_offset, "mean lateral distance of the posts from the path (m)");
+    v.field("post_height", post_height, "post height (m)");
+    v.field("post_width", post_width, "post width (m)");
+  }
+};
+
+// How KITTI sequences become trajectories and samples (reference_kitti.md sections 1.3-1.8, design.md
+// decision 11). State (x, y, theta, v, omega): m, m, rad, m/s, rad/s.
+struct KittiDataConfig {
+  std::string dir = "data/kitti";  // raw layout: sequences/NN/image_{2,3}, poses/NN.txt
+  std::string layout = "raw";      // or "dpf": NN/image_{2,3}/*_%07d.png, NN_image1.txt, NN_image2.txt
+  std::string folds = "kitti10";   // KITTI-10 (00, 02-10; 01 never used) or kitti11 (00-10)
+  int64_t fold = 0;                // fold k holds out the k-th sequence of the fold list
+  int64_t image_height = 50;
+  int64_t image_width = 150;
+  std::string interpolation = "area";  // resize filter: area, linear or nearest
+  double dt = 0.103;                   // seconds per frame for v and omega (1 = per-frame units)
+  bool both_cameras = true;            // image_2 and image_3 as two trajectories
+  bool mirror = true;                  // plus their left-right mirrored copies
+  int64_t train_window = 10;           // training windows: length and stride
+  int64_t train_stride = 5;
+  int64_t eval_window = 100;  // disjoint evaluation windows of this many frames
+  std::string cache_dir;      // preprocessed sequences cached here (keyed by the settings); empty = off
+
+  template <class V>
+  void visit(V& v) {
+    v.field("dir", dir, "dataset root");
+    v.choice("layout", layout, {"raw", "dpf"}, "raw KITTI odometry layout or the 50x150 DPF layout");
+    v.choice("folds", folds, {"kitti10", "kitti11"}, "fold scheme");
+    v.field("fold", fold, "held-out fold index");
+    v.field("image_height", image_height, "network input height (pixels)");
+    v.field("image_width", image_width, "network input width (pixels)");
+    v.choice("interpolation", interpolation, {"area", "linear", "nearest"}, "resize filter");
+    v.field("dt", dt, "seconds per frame for the velocities");
+    v.field("both_cameras", both_cameras, "use image_3 as a second trajectory");
+    v.field("mirror", mirror, "add left-right mirrored copies");
+    v.field("train_window", train_window, "training window length (frames)");
+    v.field("train_stride", train_stride, "stride between training windows (frames)");
+    v.field("eval_window", eval_window, "disjoint evaluation window length (frames)");
+    v.field("cache_dir", cache_dir, "cache of preprocessed sequences; empty = no cache");
+  }
+};
+
+// The per-fold stage chain of `dnd crossval`: stage s of stages[i] trains steps[i] steps at lr[i], starting
+// from the previous stage's checkpoint, in <run_dir>/fold_K/stage_S. Stage 0 pretrains the sensor CNN's
+// velocity heads (the "sensor alone" reference and the CNN DnD starts from).
+struct CrossvalConfig {
+  std::string run_dir = "runs/kitti";
+  std::vector<int64_t> stages = {0, 1, 2};
+  std::vector<int64_t> steps = {2000, 2000, 2000};
+  std::vector<double> lr = {1e-4, 1e-4, 1e-4};
+  int64_t parallel = 1;  // folds trained at once, each in its own process
+
+  template <class V>
+  void visit(V& v) {
+    v.field("run_dir", run_dir, "cross-validation folder: fold_K/ per fold and the aggregated table");
+    v.field("stages", stages, "training stages per fold, in order (0 = sensor pretraining)");
+    v.field("steps", steps, "optimiser steps of each stage");
+    v.field("lr", lr, "peak learning rate of each stage");
+    v.field("parallel", parallel, "folds run at once, one process each");
+  }
+};
+
+struct KittiConfig {
+  KittiGeneratorConfig generator;
+  KittiDataConfig data;
+  CrossvalConfig crossval;
+  double prior_ground_truth_probability = 0.5;  // stage 2: the prior is the ground truth with this p, else 0
+
+  template <class V>
+  void visit(V& v) {
+    v.section("generator", generator);
+    v.section("data", data);
+    v.section("crossval", crossval);
+    v.field("prior_ground_truth_probability", prior_ground_truth_probability,
+            "stage 2: probability that the predicted state is the ground truth (else zero)");
+  }
+};
+
 struct Config {
   std::string name = "default";
   std::string task = "toy";
@@ -292,11 +457,12 @@ struct Config {
   TrainConfig train;
   ToyConfig toy;
   DiskConfig disk;
+  KittiConfig kitti;
 
   template <class V>
   void visit(V& v) {
     v.field("name", name, "run name");
-    v.choice("task", task, {"toy", "disk"}, "what is trained");
+    v.choice("task", task, {"toy", "disk", "kitti"}, "what is trained");
     v.field("seed", seed, "the one seed that drives initialisation, data and sampling");
     v.section("runtime", runtime);
     v.section("model", model);
@@ -306,6 +472,7 @@ struct Config {
     v.section("train", train);
     v.section("toy", toy);
     v.section("disk", disk);
+    v.section("kitti", kitti);
   }
 };
 
