@@ -48,6 +48,8 @@ add_library(dnd_models STATIC
   models/conditional_unet1d.cpp
   models/diffusion_update.cpp
   models/dnd_disk.cpp
+  models/dnd_kitti.cpp
+  models/kitti_cnn.cpp
   models/efficientnet_b0.cpp
   models/vint.cpp)
 target_link_libraries(dnd_models PUBLIC dnd_core)
@@ -61,14 +63,17 @@ target_link_libraries(dnd_datasets PUBLIC dnd_core ${OpenCV_LIBS})
 
 add_library(dnd_train STATIC
   train/disk_task.cpp
+  train/kitti_task.cpp
   train/toy_task.cpp
   train/trainer.cpp)
 target_link_libraries(dnd_train PUBLIC dnd_models dnd_datasets)
 
 add_library(dnd_eval STATIC
   eval/benchmark.cpp
+  eval/crossval.cpp
   eval/disk_eval.cpp
-  eval/evaluate.cpp)
+  eval/evaluate.cpp
+  eval/kitti_eval.cpp)
 target_link_libraries(dnd_eval PUBLIC dnd_train)
 
 # Every executable links tcmalloc first (so it interposes malloc) and keeps it even though no symbol is
@@ -104,6 +109,8 @@ if(DND_BUILD_TESTS)
     tests/models/test_unet_golden.cpp
     tests/models/test_vint_golden.cpp
     tests/train/test_disk_filter.cpp
+    tests/train/test_kitti_filter.cpp
+    tests/train/test_kitti_training.cpp
     tests/train/test_training.cpp)
   dnd_link_allocator(dnd_tests)
   target_link_libraries(dnd_tests PRIVATE dnd_eval Catch2::Catch2)

@@ -2,6 +2,7 @@
 #include <fmt/format.h>
 #include <CLI/CLI.hpp>
 
+#include <chrono>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -9,6 +10,8 @@
 
 #include "datasets/disk_generator.h"
 #include "eval/benchmark.h"
+#include "eval/crossval.h"
+#include "eval/kitti_eval.h"
 #include "eval/disk_eval.h"
 #include "eval/evaluate.h"
 #include "src/core/check.h"
@@ -16,6 +19,7 @@
 #include "src/core/config.h"
 #include "src/core/runtime.h"
 #include "train/disk_task.h"
+#include "train/kitti_task.h"
 #include "train/toy_task.h"
 #include "train/trainer.h"
 
@@ -49,6 +53,18 @@ dnd::Config load(ConfigArgs args) {
 void start_runtime(int64_t threads_flag, const dnd::Config& config, bool tuned = true) {
   if (!tuned) return;  // benchmark baseline: LibTorch's own defaults
   dnd::init_runtime({threads_flag >= 0 ? threads_flag : config.runtime.threads});
+}
+
+// Evaluates a KITTI checkpoint on its fold's held-out sequence: dead reckoning, the sensor alone (its
+// velocity head) and, after stage 1 or later, DnD. Report files go to out_dir (default RUN_DIR/eval).
+void evaluate_kitti_checkpoint(const std::string& checkpoint, bool use_raw, std::string out_dir) {
+  const dnd::Config config = dnd::parse_config(dnd::load_checkpoint(checkpoint).config_yaml, checkpoint);
+  if (out_dir.empty()) out_dir = (std::filesystem::path(checkpoint).parent_path().parent_path() / "eval").string();
+  std::vector<dnd::eval::LabelledCheckpoint> dnd_checkpoints;
+  if (config.train.stage >= 1) dnd_checkpoints.push_back({dnd::eval::kitti_dnd_label(config), checkpoint});
+  const auto result = dnd::eval::evaluate_kitti_fold(config, checkpoint, dnd_checkpoints, use_raw, out_dir);
+  std::printf("%s(%s weights; report in %s)\n", dnd::eval::kitti_fold_markdown(result).c_str(),
+              use_raw ? "raw" : "EMA", out_dir.c_str());
 }
 
 }  // namespace
@@ -125,6 +141,18 @@ int main(int argc, char** argv) {
   gen_cmd->add_flag("--overwrite", gen_overwrite, "replace existing split folders");
   gen_cmd->add_option("--workers", gen_workers, "generator threads (0 = all cores)");
 
+  // dnd crossval
+  ConfigArgs cv_args;
+  int64_t cv_fold = -1, cv_parallel = 0;
+  bool cv_aggregate = false;
+  auto* cv_cmd = app.add_subcommand(
+      "crossval", "KITTI k-fold cross-validation: train and evaluate every fold, then aggregate (resumable)");
+  add_config_args(cv_cmd, cv_args, true);
+  cv_cmd->add_option("--fold", cv_fold, "run only this fold, in this process (e.g. one Slurm array task)");
+  cv_cmd->add_option("--parallel", cv_parallel, "folds at once (default kitti.crossval.parallel)");
+  cv_cmd->add_flag("--aggregate", cv_aggregate, "only aggregate the finished folds' results");
+  cv_cmd->add_flag("--quiet", quiet, "no progress display");
+
   CLI11_PARSE(app, argc, argv);
 
   try {
@@ -138,6 +166,11 @@ int main(int argc, char** argv) {
       std::unique_ptr<dnd::train::TrainingTask> task;
       if (config.task == "disk") {
         task = std::make_unique<dnd::train::DiskTask>(config);
+      } else if (config.task == "kitti") {
+        auto kitti = std::make_unique<dnd::train::KittiTask>(config);
+        std::fprintf(stderr, "%s\n", dnd::models::kitti_parameter_report(
+                                         dynamic_cast<dnd::models::DndKittiImpl&>(kitti->model())).c_str());
+        task = std::move(kitti);
       } else {
         task = std::make_unique<dnd::train::ToyTask>(config);
       }
@@ -146,6 +179,11 @@ int main(int argc, char** argv) {
         std::printf("stopped at step %lld of %lld; checkpoint %s (run the same command to continue)\n",
                     static_cast<long long>(outcome.steps_done), static_cast<long long>(config.train.steps),
                     outcome.checkpoint_path.c_str());
+      } else if (config.task == "kitti") {
+        std::printf("trained %lld steps, final loss %.5f, checkpoint %s\n",
+                    static_cast<long long>(outcome.steps_done), outcome.last_loss,
+                    outcome.checkpoint_path.c_str());
+        evaluate_kitti_checkpoint(outcome.checkpoint_path, false, "");
       } else if (config.task == "disk") {
         std::printf("trained %lld steps, final loss %.5f, checkpoint %s\n",
                     static_cast<long long>(outcome.steps_done), outcome.last_loss,
@@ -174,7 +212,9 @@ int main(int argc, char** argv) {
     } else if (*eval_cmd) {
       dnd::init_runtime({threads >= 0 ? threads : 0});
       const auto task = dnd::parse_config(dnd::load_checkpoint(checkpoint).config_yaml, checkpoint).task;
-      if (task == "disk") {
+      if (task == "kitti") {
+        evaluate_kitti_checkpoint(checkpoint, use_raw, eval_out);
+      } else if (task == "disk") {
         const auto e =
             dnd::eval::evaluate_disk_checkpoint(checkpoint, use_raw, eval_split, eval_max, eval_out);
         std::printf("%s", dnd::eval::disk_table_markdown(e).c_str());
@@ -182,6 +222,28 @@ int main(int argc, char** argv) {
         const auto e = dnd::eval::evaluate_checkpoint(checkpoint, use_raw);
         std::printf("%s (step %lld, %s weights)\n%s", e.checkpoint.c_str(), static_cast<long long>(e.step),
                     e.weights.c_str(), dnd::eval::format_table(e.rows).c_str());
+      }
+    } else if (*cv_cmd) {
+      dnd::eval::CrossvalOptions options;
+      options.config_path = cv_args.file;
+      options.overrides = cv_args.overrides;
+      options.parallel = cv_parallel;
+      options.threads = threads;
+      options.quiet = quiet;
+      options.executable = std::filesystem::read_symlink("/proc/self/exe").string();
+      const dnd::Config config = load(cv_args);
+      if (cv_fold >= 0) {
+        start_runtime(threads, config);
+        dnd::eval::run_crossval_fold(options, cv_fold);
+      } else {
+        const auto t0 = std::chrono::steady_clock::now();
+        const auto summary = dnd::eval::run_crossval(options, cv_aggregate);
+        const int64_t n = static_cast<int64_t>(summary.folds.size());
+        std::printf("%s\n%lld-fold cross-validation (%s), %.1f min; table, JSON and plot in %s/crossval.*\n",
+                    dnd::eval::crossval_markdown(summary.rows, summary.folds).c_str(), static_cast<long long>(n),
+                    config.kitti.data.folds.c_str(),
+                    std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count() / 60,
+                    config.kitti.crossval.run_dir.c_str());
       }
     } else if (*bench_cmd) {
       const dnd::Config config = load(bench_args);

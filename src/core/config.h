@@ -217,8 +217,8 @@ struct TrainConfig {
             "1 or 2 (teacher forcing), 3 (backpropagation through time); kitti: 0 = sensor pretraining");
     v.field("init_from", init_from,
             "checkpoint whose raw weights initialise this stage; empty = random init");
-    v.field("bptt_window", bptt_window, "stage 3: filter steps unrolled per window");
-    v.field("bptt_windows", bptt_windows, "stage 3: windows per trajectory, batched");
+    v.field("bptt_window", bptt_window, "disk stage 3: filter steps unrolled per window (kitti: kitti.data.train_window)");
+    v.field("bptt_windows", bptt_windows, "stage 3: windows per optimiser step, batched");
     v.field("log_every", log_every, "steps between metric rows");
     v.field("checkpoint_every", checkpoint_every, "steps between checkpoints (the last step always saves)");
     v.field("run_dir", run_dir, "run folder: resolved config, metrics, checkpoints");

@@ -1,0 +1,162 @@
+#include "eval/crossval.h"
+
+#include <fcntl.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <fmt/format.h>
+
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <thread>
+
+#include "src/core/check.h"
+#include "src/core/checkpoint.h"
+#include "train/kitti_task.h"
+#include "train/trainer.h"
+
+namespace dnd::eval {
+namespace {
+
+namespace fs = std::filesystem;
+
+fs::path fold_dir(const Config& base, int64_t fold) {
+  return fs::path(base.kitti.crossval.run_dir) / ("fold_" + std::to_string(fold));
+}
+
+bool stage_finished(const Config& stage) {
+  const auto path = train::latest_checkpoint_path(stage.train.run_dir);
+  return fs::exists(path) && load_checkpoint(path).step >= stage.train.steps;
+}
+
+// Starts `argv` with stdout and stderr appended to `log`; returns the child's pid.
+pid_t spawn(const std::vector<std::string>& args, const std::string& log) {
+  const pid_t pid = fork();
+  DND_CHECK(pid >= 0, "crossval: cannot start a fold process (fork failed)");
+  if (pid == 0) {
+    const int fd = open(log.c_str(), O_WRONLY | O_CREAT | O_APPEND, 0644);
+    if (fd >= 0) {
+      dup2(fd, 1);
+      dup2(fd, 2);
+    }
+    std::vector<char*> argv;
+    for (const auto& a : args) argv.push_back(const_cast<char*>(a.c_str()));
+    argv.push_back(nullptr);
+    execv(argv[0], argv.data());
+    std::perror("execv");
+    _exit(127);
+  }
+  return pid;
+}
+
+}  // namespace
+
+Config crossval_stage_config(const CrossvalOptions& options, int64_t fold, size_t i) {
+  const Config base = load_config(options.config_path, options.overrides);
+  const auto& x = base.kitti.crossval;
+  DND_CHECK(i < x.stages.size(), "crossval: stage index ", i, " out of range");
+  auto stage_dir = [&](size_t k) { return (fold_dir(base, fold) / ("stage_" + std::to_string(x.stages[k]))).string(); };
+  std::vector<std::string> overrides = options.overrides;
+  overrides.push_back("kitti.data.fold=" + std::to_string(fold));
+  overrides.push_back("train.stage=" + std::to_string(x.stages[i]));
+  overrides.push_back("train.steps=" + std::to_string(x.steps[i]));
+  overrides.push_back(fmt::format("optim.lr={}", x.lr[i]));
+  overrides.push_back("train.run_dir=" + stage_dir(i));
+  overrides.push_back("train.init_from=" + (i == 0 ? std::string("''") : train::latest_checkpoint_path(stage_dir(i - 1))));
+  return load_config(options.config_path, overrides);
+}
+
+KittiFoldResult run_crossval_fold(const CrossvalOptions& options, int64_t fold) {
+  const Config base = load_config(options.config_path, options.overrides);
+  const auto result_path = fold_dir(base, fold) / "result.json";
+  if (fs::exists(result_path)) return read_kitti_fold_result(result_path.string());
+  std::string sensor;
+  std::vector<LabelledCheckpoint> dnd;
+  for (size_t i = 0; i < base.kitti.crossval.stages.size(); ++i) {
+    const Config stage = crossval_stage_config(options, fold, i);
+    if (!stage_finished(stage)) {
+      std::fprintf(stderr, "fold %lld: stage %lld, %lld steps -> %s\n", static_cast<long long>(fold),
+                   static_cast<long long>(stage.train.stage), static_cast<long long>(stage.train.steps),
+                   stage.train.run_dir.c_str());
+      train::KittiTask task(stage);
+      const auto outcome = train::run_training(stage, task, 0, options.quiet);
+      DND_CHECK(outcome.finished, "crossval: fold ", fold, " stage ", stage.train.stage, " did not finish");
+    }
+    const auto checkpoint = train::latest_checkpoint_path(stage.train.run_dir);
+    if (stage.train.stage == 0) {
+      sensor = checkpoint;
+    } else {
+      dnd.push_back({kitti_dnd_label(stage), checkpoint});
+    }
+  }
+  Config eval_config = base;
+  eval_config.kitti.data.fold = fold;
+  const auto result = evaluate_kitti_fold(eval_config, sensor, dnd, false, fold_dir(base, fold).string());
+  std::printf("%s", kitti_fold_markdown(result).c_str());
+  return result;
+}
+
+CrossvalSummary run_crossval(const CrossvalOptions& options, bool aggregate_only) {
+  const Config base = load_config(options.config_path, options.overrides);
+  const int64_t folds = datasets::kitti_fold_count(base.kitti.data.folds);
+  const int64_t parallel = std::max<int64_t>(1, options.parallel > 0 ? options.parallel : base.kitti.crossval.parallel);
+  const int64_t cores = std::max<int64_t>(1, std::thread::hardware_concurrency());
+  const int64_t threads = options.threads >= 0 ? options.threads : std::max<int64_t>(1, cores / parallel);
+  const auto t0 = std::chrono::steady_clock::now();
+  if (!aggregate_only) {
+    std::vector<int64_t> todo;
+    for (int64_t k = 0; k < folds; ++k) {
+      if (!fs::exists(fold_dir(base, k) / "result.json")) todo.push_back(k);
+    }
+    std::fprintf(stderr, "crossval: %lld of %lld folds to run, %lld at a time, %lld threads each; logs in %s/fold_K/log.txt\n",
+                 static_cast<long long>(todo.size()), static_cast<long long>(folds), static_cast<long long>(parallel),
+                 static_cast<long long>(threads), base.kitti.crossval.run_dir.c_str());
+    std::map<pid_t, int64_t> running;
+    std::vector<std::string> failed;
+    size_t next = 0;
+    while (next < todo.size() || !running.empty()) {
+      while (next < todo.size() && static_cast<int64_t>(running.size()) < parallel) {
+        const int64_t k = todo[next++];
+        fs::create_directories(fold_dir(base, k));
+        std::vector<std::string> args{options.executable, "crossval", options.config_path};
+        args.insert(args.end(), options.overrides.begin(), options.overrides.end());
+        args.insert(args.end(), {"--fold", std::to_string(k), "--threads", std::to_string(threads), "--quiet"});
+        running[spawn(args, (fold_dir(base, k) / "log.txt").string())] = k;
+      }
+      int status = 0;
+      const pid_t pid = waitpid(-1, &status, 0);
+      if (pid < 0) break;
+      const auto it = running.find(pid);
+      if (it == running.end()) continue;
+      const int64_t k = it->second;
+      running.erase(it);
+      const double minutes = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count() / 60;
+      if (WIFEXITED(status) && WEXITSTATUS(status) == 0) {
+        std::fprintf(stderr, "crossval: fold %lld finished (%.1f min since start)\n", static_cast<long long>(k), minutes);
+      } else {
+        failed.push_back((fold_dir(base, k) / "log.txt").string());
+        std::fprintf(stderr, "crossval: fold %lld FAILED, see %s\n", static_cast<long long>(k), failed.back().c_str());
+      }
+    }
+    DND_CHECK(failed.empty(), "crossval: ", failed.size(), " fold(s) failed; see ", failed.front(),
+              " and rerun the same command (finished folds are kept)");
+  }
+  std::vector<KittiFoldResult> results;
+  for (int64_t k = 0; k < folds; ++k) {
+    const auto path = fold_dir(base, k) / "result.json";
+    DND_CHECK(fs::exists(path), "crossval: fold ", k, " has no result (", path.string(),
+              "); run `dnd crossval ", options.config_path, " --fold ", k, "` first");
+    results.push_back(read_kitti_fold_result(path.string()));
+  }
+  const auto rows = aggregate_kitti_folds(results);
+  const fs::path dir = base.kitti.crossval.run_dir;
+  std::ofstream(dir / "crossval.md") << crossval_markdown(rows, results);
+  std::ofstream(dir / "crossval.json") << crossval_json(rows, results);
+  write_crossval_plot(results, (dir / "crossval.png").string());
+  return {rows, results};
+}
+
+}  // namespace dnd::eval

@@ -1,0 +1,365 @@
+#include "eval/kitti_eval.h"
+
+#include <fmt/format.h>
+#include <torch/torch.h>
+#include <yaml-cpp/yaml.h>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+
+#include "src/core/check.h"
+#include "src/core/checkpoint.h"
+#include "src/core/rng.h"
+#include "train/kitti_task.h"
+
+namespace dnd::eval {
+namespace {
+
+namespace fs = std::filesystem;
+constexpr double kDegreesPerRadian = 180.0 / M_PI;
+
+models::DndKitti load_kitti_model(const std::string& path, bool use_raw, Config* config_out) {
+  const Checkpoint c = load_checkpoint(path);
+  const Config config = parse_config(c.config_yaml, path + " [config]");
+  DND_CHECK(config.task == "kitti", path, " is a checkpoint of task '", config.task, "', not kitti");
+  models::DndKitti model(config);
+  load_state_dict(*model, use_raw ? c.model : c.ema, path + (use_raw ? " [model]" : " [ema]"));
+  model->to(torch::Device(config.runtime.device));
+  if (config_out) *config_out = config;
+  return model;
+}
+
+struct MethodRun {
+  std::string label;
+  std::vector<KittiWindowError> errors;
+  torch::Tensor estimates;  // (T, windows, 5)
+};
+
+KittiMethodScore score(const MethodRun& run) {
+  KittiMethodScore s{run.label, 0, 0, static_cast<int64_t>(run.errors.size())};
+  for (const auto& e : run.errors) {
+    s.m_per_m += e.m_per_m();
+    s.deg_per_m += e.deg_per_m();
+  }
+  if (!run.errors.empty()) {
+    s.m_per_m /= static_cast<double>(run.errors.size());
+    s.deg_per_m /= static_cast<double>(run.errors.size());
+  }
+  return s;
+}
+
+std::string json_string(const std::string& s) {
+  std::string out = "\"";
+  for (const char c : s) out += (c == '"' || c == '\\') ? std::string("\\") + c : std::string(1, c);
+  return out + "\"";
+}
+
+// The first window of every method against the truth, x forward / y left, in a square canvas.
+void plot_first_window(const std::vector<MethodRun>& runs, const torch::Tensor& truth, const std::string& path) {
+  const int size = 600, margin = 40;
+  cv::Mat canvas(size + 30 + 20 * static_cast<int>(runs.size()), size, CV_8UC3, cv::Scalar(255, 255, 255));
+  auto all = truth.slice(1, 0, 2);
+  for (const auto& r : runs) all = torch::cat({all, r.estimates.select(1, 0).slice(1, 0, 2)}, 0);
+  const auto lo = std::get<0>(all.min(0)), hi = std::get<0>(all.max(0));
+  const double span = std::max((hi - lo).max().item<double>(), 1e-3);
+  const double cx = ((hi + lo) / 2)[0].item<double>(), cy = ((hi + lo) / 2)[1].item<double>();
+  const double scale = (size - 2 * margin) / span;
+  // World y (left) points to the image left: column = centre - (y - cy) scale; x (forward) points up.
+  auto point = [&](const torch::Tensor& p, int64_t i) {
+    return cv::Point2f(static_cast<float>(size / 2 - (p[i][1].item<double>() - cy) * scale),
+                       static_cast<float>(size / 2 - (p[i][0].item<double>() - cx) * scale));
+  };
+  const cv::Scalar colours[] = {cv::Scalar(0, 0, 220), cv::Scalar(220, 120, 0), cv::Scalar(0, 140, 255),
+                                cv::Scalar(160, 0, 160), cv::Scalar(120, 120, 0)};
+  for (int64_t i = 1; i < truth.size(0); ++i) {
+    cv::line(canvas, point(truth, i - 1), point(truth, i), cv::Scalar(0, 160, 0), 2, cv::LINE_AA);
+  }
+  int y = size + 20;
+  cv::putText(canvas, "green: truth (first evaluation window, start at the top)", {8, y},
+              cv::FONT_HERSHEY_SIMPLEX, 0.45, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
+  for (size_t m = 0; m < runs.size(); ++m) {
+    const auto est = torch::cat({truth.slice(0, 0, 1), runs[m].estimates.select(1, 0)}, 0);
+    const auto& colour = colours[m % 5];
+    for (int64_t i = 1; i < est.size(0); ++i) {
+      cv::line(canvas, point(est, i - 1), point(est, i), colour, 1, cv::LINE_AA);
+    }
+    y += 20;
+    cv::putText(canvas, runs[m].label, {8, y}, cv::FONT_HERSHEY_SIMPLEX, 0.45, colour, 1, cv::LINE_AA);
+  }
+  DND_CHECK(cv::imwrite(path, canvas), "cannot write plot '", path, "'");
+}
+
+}  // namespace
+
+KittiWindowError kitti_window_error(const torch::Tensor& estimates, const torch::Tensor& truth) {
+  DND_CHECK(estimates.dim() == 2 && estimates.size(1) == 5 && truth.dim() == 2 &&
+                truth.size(0) == estimates.size(0) + 1 && truth.size(1) == 5,
+            "kitti_window_error: estimates (T, 5) and truth (T + 1, 5) expected, got ", estimates.sizes(),
+            " and ", truth.sizes());
+  const auto e = estimates.to(torch::kFloat64).cpu(), g = truth.to(torch::kFloat64).cpu();
+  const int64_t T = e.size(0);
+  KittiWindowError w;
+  w.translation_m = (e[T - 1].slice(0, 0, 2) - g[T].slice(0, 0, 2)).norm().item<double>();
+  w.rotation_deg =
+      std::abs(datasets::wrap_angle(e[T - 1][2].item<double>() - g[T][2].item<double>())) * kDegreesPerRadian;
+  const auto steps = g.slice(0, 1).slice(1, 0, 2) - g.slice(0, 0, T).slice(1, 0, 2);
+  w.path_length_m = steps.norm(2, 1).sum().item<double>();
+  DND_CHECK(w.path_length_m > 0, "kitti_window_error: the window does not move (path length 0)");
+  return w;
+}
+
+std::vector<KittiWindowError> evaluate_kitti_windows(Filter& filter,
+                                                     const std::vector<datasets::KittiTrajectory>& trajectories,
+                                                     const std::vector<datasets::KittiWindow>& windows,
+                                                     torch::Tensor* estimates_out) {
+  DND_CHECK(!windows.empty(), "evaluate_kitti_windows: no windows");
+  const int64_t length = windows.front().length;
+  std::vector<torch::Tensor> initial, truth;
+  for (const auto& w : windows) {
+    DND_CHECK(w.length == length, "evaluate_kitti_windows: windows of unequal length");
+    const auto& t = trajectories[static_cast<size_t>(w.trajectory)];
+    truth.push_back(t.state.slice(0, w.start, w.start + length));
+    initial.push_back(t.state[w.start]);
+  }
+  filter.reset(torch::stack(initial, 0));
+  std::vector<torch::Tensor> states;
+  for (int64_t i = 1; i < length; ++i) {
+    std::vector<torch::Tensor> obs;
+    for (const auto& w : windows) {
+      obs.push_back(trajectories[static_cast<size_t>(w.trajectory)].observations(w.start + i, w.start + i + 1));
+    }
+    states.push_back(filter.step(torch::cat(obs, 0)).cpu());
+  }
+  const auto estimates = torch::stack(states, 0);  // (T, windows, 5)
+  std::vector<KittiWindowError> errors;
+  for (size_t k = 0; k < windows.size(); ++k) {
+    errors.push_back(kitti_window_error(estimates.select(1, static_cast<int64_t>(k)), truth[k]));
+  }
+  if (estimates_out) *estimates_out = estimates;
+  return errors;
+}
+
+std::string kitti_dnd_label(const Config& config) {
+  return fmt::format("DnD ({}L, K = {}, after stage {})", config.model.unet.down_dims.size(),
+                     config.diffusion.num_steps, config.train.stage);
+}
+
+KittiFoldResult evaluate_kitti_fold(const Config& config, const std::string& sensor_checkpoint,
+                                    const std::vector<LabelledCheckpoint>& dnd_checkpoints, bool use_raw,
+                                    const std::string& out_dir) {
+  const auto t0 = std::chrono::steady_clock::now();
+  const auto fold = datasets::kitti_fold(config.kitti.data.folds, config.kitti.data.fold);
+  const datasets::KittiReader reader(config.kitti.data);
+  const auto test = reader.load_all({fold.test});
+  const auto windows = datasets::disjoint_windows(test, config.kitti.data.eval_window);
+  DND_CHECK(!windows.empty(), "kitti: the held-out sequence ", fold.test, " is shorter than one evaluation window of ",
+            config.kitti.data.eval_window, " samples (kitti.data.eval_window)");
+  std::vector<MethodRun> runs;
+  auto run_method = [&](const std::string& label, const std::string& checkpoint, train::KittiVelocitySource source) {
+    Config model_config = config;
+    models::DndKitti model =
+        checkpoint.empty() ? models::DndKitti(config) : load_kitti_model(checkpoint, use_raw, &model_config);
+    model_config.kitti.data.dt = config.kitti.data.dt;
+    train::KittiFilter filter(model, model_config, source,
+                              make_cpu_generator(derive_seed(config.seed, "eval/kitti")));
+    MethodRun r{label, {}, {}};
+    r.errors = evaluate_kitti_windows(filter, test, windows, &r.estimates);
+    runs.push_back(std::move(r));
+  };
+  run_method("dead reckoning (process model alone)", "", train::KittiVelocitySource::kDeadReckoning);
+  if (!sensor_checkpoint.empty()) {
+    run_method("sensor alone (CNN velocities integrated)", sensor_checkpoint,
+               train::KittiVelocitySource::kSensorHead);
+  }
+  for (const auto& c : dnd_checkpoints) run_method(c.label, c.path, train::KittiVelocitySource::kDiffusion);
+
+  KittiFoldResult result;
+  result.fold = fold.index;
+  result.test_sequence = fold.test;
+  for (const auto& r : runs) result.methods.push_back(score(r));
+  result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  if (out_dir.empty()) return result;
+
+  fs::create_directories(out_dir);
+  write_file_atomically((fs::path(out_dir) / "windows.csv").string(), [&](std::ostream& os) {
+    os << "method,trajectory,start,translation_m,rotation_deg,path_length_m,m_per_m,deg_per_m\n";
+    for (const auto& r : runs) {
+      for (size_t k = 0; k < windows.size(); ++k) {
+        const auto& e = r.errors[k];
+        os << fmt::format("\"{}\",{},{},{:.6f},{:.6f},{:.6f},{:.6f},{:.6f}\n", r.label,
+                          test[static_cast<size_t>(windows[k].trajectory)].name(), windows[k].start, e.translation_m,
+                          e.rotation_deg, e.path_length_m, e.m_per_m(), e.deg_per_m());
+      }
+    }
+  });
+  write_file_atomically((fs::path(out_dir) / "result.json").string(), [&](std::ostream& os) {
+    os << fmt::format("{{\"fold\": {}, \"test_sequence\": {}, \"seconds\": {:.3f}, \"methods\": [", result.fold,
+                      json_string(result.test_sequence), result.seconds);
+    for (size_t m = 0; m < result.methods.size(); ++m) {
+      const auto& s = result.methods[m];
+      os << fmt::format("{}{{\"method\": {}, \"m_per_m\": {:.8f}, \"deg_per_m\": {:.8f}, \"windows\": {}}}",
+                        m ? ", " : "", json_string(s.method), s.m_per_m, s.deg_per_m, s.windows);
+    }
+    os << "]}\n";
+  });
+  std::ofstream(fs::path(out_dir) / "result.md") << kitti_fold_markdown(result);
+  const auto& first = windows.front();
+  plot_first_window(runs, test[static_cast<size_t>(first.trajectory)].state.slice(0, first.start, first.start + first.length),
+                    (fs::path(out_dir) / "trajectories.png").string());
+  return result;
+}
+
+std::string kitti_fold_markdown(const KittiFoldResult& r) {
+  std::string out = fmt::format("Fold {} (held-out sequence {}):\n\n| method | m/m | deg/m | windows |\n|---|---|---|---|\n",
+                                r.fold, r.test_sequence);
+  for (const auto& m : r.methods) {
+    out += fmt::format("| {} | {:.4f} | {:.4f} | {} |\n", m.method, m.m_per_m, m.deg_per_m, m.windows);
+  }
+  return out;
+}
+
+KittiFoldResult read_kitti_fold_result(const std::string& path) {
+  YAML::Node root;
+  try {
+    root = YAML::LoadFile(path);
+  } catch (const YAML::Exception& e) {
+    throw Error(str_cat(path, ": cannot read the fold result (", e.what(), "); delete it to rerun the fold"));
+  }
+  KittiFoldResult r;
+  try {
+    r.fold = root["fold"].as<int64_t>();
+    r.test_sequence = root["test_sequence"].as<std::string>();
+    r.seconds = root["seconds"].as<double>();
+    for (const auto& m : root["methods"]) {
+      r.methods.push_back({m["method"].as<std::string>(), m["m_per_m"].as<double>(), m["deg_per_m"].as<double>(),
+                           m["windows"].as<int64_t>()});
+    }
+  } catch (const YAML::Exception& e) {
+    throw Error(str_cat(path, ": malformed fold result (", e.what(), "); delete it to rerun the fold"));
+  }
+  return r;
+}
+
+std::vector<KittiCrossvalRow> aggregate_kitti_folds(const std::vector<KittiFoldResult>& folds) {
+  std::vector<KittiCrossvalRow> rows;
+  for (const auto& f : folds) {
+    for (const auto& m : f.methods) {
+      if (std::none_of(rows.begin(), rows.end(), [&](const auto& r) { return r.method == m.method; })) {
+        rows.push_back({m.method, 0, 0, 0, 0, 0});
+      }
+    }
+  }
+  for (auto& row : rows) {
+    std::vector<double> a, b;
+    for (const auto& f : folds) {
+      for (const auto& m : f.methods) {
+        if (m.method == row.method) {
+          a.push_back(m.m_per_m);
+          b.push_back(m.deg_per_m);
+        }
+      }
+    }
+    const auto stats = [](const std::vector<double>& v, double& mean, double& se) {
+      const double n = static_cast<double>(v.size());
+      mean = 0;
+      for (const double x : v) mean += x / n;
+      double var = 0;
+      for (const double x : v) var += (x - mean) * (x - mean) / n;  // population variance
+      se = std::sqrt(var) / std::sqrt(n);
+    };
+    stats(a, row.m_per_m, row.m_per_m_se);
+    stats(b, row.deg_per_m, row.deg_per_m_se);
+    row.folds = static_cast<int64_t>(a.size());
+  }
+  return rows;
+}
+
+std::string crossval_markdown(const std::vector<KittiCrossvalRow>& rows, const std::vector<KittiFoldResult>& folds) {
+  std::string out = "| method | m/m | deg/m | folds |\n|---|---|---|---|\n";
+  for (const auto& r : rows) {
+    out += fmt::format("| {} | {:.4f} ± {:.4f} | {:.4f} ± {:.4f} | {} |\n", r.method, r.m_per_m, r.m_per_m_se,
+                       r.deg_per_m, r.deg_per_m_se, r.folds);
+  }
+  out += "\nMean over folds ± standard error over folds (population std / sqrt(n)). Per fold (m/m):\n\n| fold | test |";
+  for (const auto& r : rows) out += " " + r.method + " |";
+  out += "\n|---|---|";
+  for (size_t i = 0; i < rows.size(); ++i) out += "---|";
+  out += "\n";
+  for (const auto& f : folds) {
+    out += fmt::format("| {} | {} |", f.fold, f.test_sequence);
+    for (const auto& r : rows) {
+      const auto it = std::find_if(f.methods.begin(), f.methods.end(), [&](const auto& m) { return m.method == r.method; });
+      out += it == f.methods.end() ? " - |" : fmt::format(" {:.4f} |", it->m_per_m);
+    }
+    out += "\n";
+  }
+  return out;
+}
+
+std::string crossval_json(const std::vector<KittiCrossvalRow>& rows, const std::vector<KittiFoldResult>& folds) {
+  std::string out = "{\"methods\": [";
+  for (size_t i = 0; i < rows.size(); ++i) {
+    const auto& r = rows[i];
+    out += fmt::format(
+        "{}{{\"method\": {}, \"m_per_m\": {:.8f}, \"m_per_m_se\": {:.8f}, \"deg_per_m\": {:.8f}, "
+        "\"deg_per_m_se\": {:.8f}, \"folds\": {}}}",
+        i ? ", " : "", json_string(r.method), r.m_per_m, r.m_per_m_se, r.deg_per_m, r.deg_per_m_se, r.folds);
+  }
+  out += "], \"folds\": [";
+  for (size_t i = 0; i < folds.size(); ++i) {
+    const auto& f = folds[i];
+    out += fmt::format("{}{{\"fold\": {}, \"test_sequence\": {}, \"methods\": [", i ? ", " : "", f.fold,
+                       json_string(f.test_sequence));
+    for (size_t m = 0; m < f.methods.size(); ++m) {
+      out += fmt::format("{}{{\"method\": {}, \"m_per_m\": {:.8f}, \"deg_per_m\": {:.8f}}}", m ? ", " : "",
+                         json_string(f.methods[m].method), f.methods[m].m_per_m, f.methods[m].deg_per_m);
+    }
+    out += "]}";
+  }
+  return out + "]}\n";
+}
+
+void write_crossval_plot(const std::vector<KittiFoldResult>& folds, const std::string& path) {
+  const auto rows = aggregate_kitti_folds(folds);
+  const int panel_h = 260, width = 120 + 70 * std::max<int>(1, static_cast<int>(folds.size())), legend = 22;
+  cv::Mat canvas(2 * panel_h + legend * static_cast<int>(rows.size()) + 20, width, CV_8UC3, cv::Scalar(255, 255, 255));
+  const cv::Scalar colours[] = {cv::Scalar(220, 120, 0), cv::Scalar(0, 140, 255), cv::Scalar(0, 0, 220),
+                                cv::Scalar(160, 0, 160), cv::Scalar(0, 160, 0), cv::Scalar(120, 120, 0)};
+  for (int panel = 0; panel < 2; ++panel) {
+    double top = 1e-9;
+    for (const auto& f : folds)
+      for (const auto& m : f.methods) top = std::max(top, panel == 0 ? m.m_per_m : m.deg_per_m);
+    const int y0 = panel * panel_h + 30, y1 = (panel + 1) * panel_h - 20;
+    cv::putText(canvas, fmt::format("{} per fold (max {:.3f})", panel == 0 ? "m/m" : "deg/m", top), {10, y0 - 10},
+                cv::FONT_HERSHEY_SIMPLEX, 0.5, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
+    cv::line(canvas, {60, y1}, {width - 10, y1}, cv::Scalar(0, 0, 0));
+    for (size_t fi = 0; fi < folds.size(); ++fi) {
+      const int x0 = 70 + 70 * static_cast<int>(fi);
+      const int bar = std::max(2, 60 / std::max<int>(1, static_cast<int>(rows.size())));
+      for (size_t r = 0; r < rows.size(); ++r) {
+        for (const auto& m : folds[fi].methods) {
+          if (m.method != rows[r].method) continue;
+          const double v = panel == 0 ? m.m_per_m : m.deg_per_m;
+          const int h = static_cast<int>((y1 - y0) * v / top);
+          cv::rectangle(canvas, {x0 + bar * static_cast<int>(r), y1 - h},
+                        {x0 + bar * static_cast<int>(r + 1) - 1, y1}, colours[r % 6], cv::FILLED);
+        }
+      }
+      cv::putText(canvas, folds[fi].test_sequence, {x0 + 15, y1 + 15}, cv::FONT_HERSHEY_SIMPLEX, 0.45,
+                  cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
+    }
+  }
+  for (size_t r = 0; r < rows.size(); ++r) {
+    const int y = 2 * panel_h + legend * static_cast<int>(r) + 10;
+    cv::rectangle(canvas, {10, y}, {24, y + 12}, colours[r % 6], cv::FILLED);
+    cv::putText(canvas, rows[r].method, {32, y + 11}, cv::FONT_HERSHEY_SIMPLEX, 0.45, cv::Scalar(0, 0, 0), 1,
+                cv::LINE_AA);
+  }
+  DND_CHECK(cv::imwrite(path, canvas), "cannot write plot '", path, "'");
+}
+
+}  // namespace dnd::eval

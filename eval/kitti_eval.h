@@ -1,0 +1,85 @@
+// Evaluation of the KITTI filters (reference_kitti.md section 4, design.md decision 11).
+//
+// Each disjoint window of kitti.data.eval_window samples s_0 .. s_T of a held-out trajectory (both cameras,
+// plain and mirrored) starts the filter from the ground truth s_0 and runs T steps. The window's errors are
+// taken at the final step: translation |(x_T, y_T) - truth| in m and rotation |wrap(theta_T - truth)| in
+// deg, each divided by the ground-truth path length d = sum_k |p_{k+1} - p_k| over the T steps. A fold's
+// score is the mean over its windows; the cross-validation score is the mean over folds with +- the standard
+// error over folds (population std / sqrt(n)).
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "datasets/kitti_dataset.h"
+#include "src/core/config.h"
+#include "src/core/filter_interfaces.h"
+
+namespace dnd::eval {
+
+struct KittiWindowError {
+  double translation_m = 0, rotation_deg = 0, path_length_m = 0;
+  double m_per_m() const { return translation_m / path_length_m; }
+  double deg_per_m() const { return rotation_deg / path_length_m; }
+};
+
+// estimates (T, 5): the filter's states for samples 1 .. T of a window; truth (T + 1, 5): samples 0 .. T.
+KittiWindowError kitti_window_error(const torch::Tensor& estimates, const torch::Tensor& truth);
+
+// Runs `filter` over `windows` of `trajectories`, all windows as one batch (they have equal length).
+// Returns per window its error; `estimates` (if not null) receives the (T, windows, 5) states.
+std::vector<KittiWindowError> evaluate_kitti_windows(Filter& filter,
+                                                     const std::vector<datasets::KittiTrajectory>& trajectories,
+                                                     const std::vector<datasets::KittiWindow>& windows,
+                                                     torch::Tensor* estimates = nullptr);
+
+struct KittiMethodScore {
+  std::string method;
+  double m_per_m = 0, deg_per_m = 0;
+  int64_t windows = 0;
+};
+
+struct KittiFoldResult {
+  int64_t fold = 0;
+  std::string test_sequence;
+  std::vector<KittiMethodScore> methods;
+  double seconds = 0;
+};
+
+// A DnD checkpoint to evaluate with its label, e.g. {"DnD (3L, K = 10, after stage 2)", path}.
+struct LabelledCheckpoint {
+  std::string label, path;
+};
+
+// Evaluates on the held-out sequence of fold kitti.data.fold of `config`: dead reckoning, the sensor alone
+// (velocity head of `sensor_checkpoint`, skipped when empty) and each DnD checkpoint (EMA weights unless
+// use_raw). Writes `out_dir`/windows.csv (per method and window), result.json, result.md and
+// trajectories.png (the first window of each method against the truth) when out_dir is not empty.
+KittiFoldResult evaluate_kitti_fold(const Config& config, const std::string& sensor_checkpoint,
+                                    const std::vector<LabelledCheckpoint>& dnd_checkpoints, bool use_raw,
+                                    const std::string& out_dir);
+
+// "DnD (3L, K = 10, after stage 2)": the U-Net size by its levels, K, the stage.
+std::string kitti_dnd_label(const Config& config);
+
+// The Markdown table of one fold.
+std::string kitti_fold_markdown(const KittiFoldResult& result);
+
+// result.json of a fold, written by evaluate_kitti_fold, read back.
+KittiFoldResult read_kitti_fold_result(const std::string& path);
+
+struct KittiCrossvalRow {
+  std::string method;
+  double m_per_m = 0, m_per_m_se = 0, deg_per_m = 0, deg_per_m_se = 0;
+  int64_t folds = 0;
+};
+
+// Mean over folds and standard error (population std / sqrt(n)) per method, in the order methods first appear.
+std::vector<KittiCrossvalRow> aggregate_kitti_folds(const std::vector<KittiFoldResult>& folds);
+std::string crossval_markdown(const std::vector<KittiCrossvalRow>& rows,
+                              const std::vector<KittiFoldResult>& folds);
+std::string crossval_json(const std::vector<KittiCrossvalRow>& rows, const std::vector<KittiFoldResult>& folds);
+// Per-fold m/m and deg/m of every method as grouped bars.
+void write_crossval_plot(const std::vector<KittiFoldResult>& folds, const std::string& path);
+
+}  // namespace dnd::eval

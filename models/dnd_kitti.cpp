@@ -1,0 +1,87 @@
+#include "models/dnd_kitti.h"
+
+#include <fmt/format.h>
+#include <torch/torch.h>
+
+#include "src/core/check.h"
+
+namespace dnd::models {
+
+DndKittiImpl::DndKittiImpl(const Config& config) {
+  const auto& data = config.kitti.data;
+  sensor = register_module("sensor", KittiSensorCnn(config.model.kitti_cnn, data.image_height,
+                                                    data.image_width));
+  fusion = register_module("fusion", StateFusion(config.model.fusion, config.model.kitti_cnn.feature_dim, 5));
+  update = DiffusionUpdate(config.model.unet, config.diffusion);
+  register_module("noise_pred_net", update->unet);
+  observation_mean = register_buffer("observation_mean", torch::zeros({6}));
+  observation_std = register_buffer("observation_std", torch::ones({6}));
+  state_mean = register_buffer("state_mean", torch::zeros({5}));
+  state_std = register_buffer("state_std", torch::ones({5}));
+}
+
+void DndKittiImpl::set_statistics(const torch::Tensor& obs_mean, const torch::Tensor& obs_std,
+                                  const torch::Tensor& st_mean, const torch::Tensor& st_std) {
+  DND_CHECK(obs_mean.numel() == 6 && obs_std.numel() == 6 && st_mean.numel() == 5 && st_std.numel() == 5,
+            "DndKitti::set_statistics: needs 6 observation and 5 state values");
+  DND_CHECK((obs_std > 0).all().item<bool>() && (st_std > 0).all().item<bool>(),
+            "DndKitti::set_statistics: standard deviations must be > 0");
+  torch::NoGradGuard no_grad;
+  const auto opts = observation_mean.options();
+  observation_mean.copy_(obs_mean.to(opts).flatten());
+  observation_std.copy_(obs_std.to(opts).flatten());
+  state_mean.copy_(st_mean.to(opts).flatten());
+  state_std.copy_(st_std.to(opts).flatten());
+}
+
+torch::Tensor DndKittiImpl::normalize_observations(const torch::Tensor& obs) const {
+  return (obs - observation_mean.view({1, 6, 1, 1})) / observation_std.view({1, 6, 1, 1});
+}
+
+torch::Tensor DndKittiImpl::normalize_state(const torch::Tensor& state) const {
+  return (state - state_mean) / state_std;
+}
+
+torch::Tensor DndKittiImpl::denormalize_velocities(const torch::Tensor& v) const {
+  return v * state_std.slice(0, 3, 5) + state_mean.slice(0, 3, 5);
+}
+
+torch::Tensor DndKittiImpl::normalize_velocities(const torch::Tensor& v) const {
+  return (v - state_mean.slice(0, 3, 5)) / state_std.slice(0, 3, 5);
+}
+
+torch::Tensor DndKittiImpl::encode(const torch::Tensor& observations) {
+  return sensor->forward(normalize_observations(observations));
+}
+
+torch::Tensor DndKittiImpl::condition(const torch::Tensor& feature, const torch::Tensor& normalized_state) {
+  return fusion->forward(feature, normalized_state);
+}
+
+namespace {
+
+std::string with_thousands(int64_t n) {
+  std::string digits = std::to_string(n), out;
+  for (size_t i = 0; i < digits.size(); ++i) {
+    if (i > 0 && (digits.size() - i) % 3 == 0) out += ',';
+    out += digits[i];
+  }
+  return out;
+}
+
+}  // namespace
+
+int64_t parameter_count(torch::nn::Module& module) {
+  int64_t n = 0;
+  for (const auto& p : module.parameters()) n += p.numel();
+  return n;
+}
+
+std::string kitti_parameter_report(DndKitti& model) {
+  const int64_t cnn = parameter_count(*model->sensor), fusion = parameter_count(*model->fusion);
+  const int64_t unet = parameter_count(*model->update->unet);
+  return fmt::format("parameters: sensor CNN {} | fusion MLP {} | U-Net {} | total {}", with_thousands(cnn),
+                     with_thousands(fusion), with_thousands(unet), with_thousands(cnn + fusion + unet));
+}
+
+}  // namespace dnd::models

@@ -1,0 +1,52 @@
+// The DnD model of the KITTI experiment (design.md decision 10): the sensor CNN, the fusion of its feature
+// with the normalised predicted state, and the diffusion update that denoises the normalised (v, omega).
+// The normalisation statistics of the training folds are buffers, so they travel with the weights in every
+// checkpoint (and the EMA copy).
+//
+// Children: `sensor.*` (KittiSensorCnn), `fusion.*` (StateFusion), `noise_pred_net.*` (ConditionalUnet1D).
+// Buffers: observation_mean/std (6) for [R, G, B, dR, dG, dB] in 0..255 units, state_mean/std (5) for
+// (x, y, theta, v, omega) in m, m, rad, m/s, rad/s.
+#pragma once
+
+#include <torch/nn/module.h>
+
+#include <string>
+
+#include "models/diffusion_update.h"
+#include "models/kitti_cnn.h"
+#include "src/core/config.h"
+
+namespace dnd::models {
+
+struct DndKittiImpl : torch::nn::Module {
+  explicit DndKittiImpl(const Config& config);
+
+  // Sets the normalisation buffers: observation mean/std (6 each) and state mean/std (5 each).
+  void set_statistics(const torch::Tensor& observation_mean, const torch::Tensor& observation_std,
+                      const torch::Tensor& state_mean, const torch::Tensor& state_std);
+
+  // Raw observations (B, 6, H, W) -> normalised.
+  torch::Tensor normalize_observations(const torch::Tensor& observations) const;
+  // States (..., 5) physical <-> normalised.
+  torch::Tensor normalize_state(const torch::Tensor& state) const;
+  // Normalised (v, omega) (..., 2) -> m/s, rad/s.
+  torch::Tensor denormalize_velocities(const torch::Tensor& velocities) const;
+  torch::Tensor normalize_velocities(const torch::Tensor& velocities) const;
+
+  // Raw observations (B, 6, H, W) -> f_t (B, F).
+  torch::Tensor encode(const torch::Tensor& observations);
+  // f_t (B, F) and the normalised predicted state (B, 5) -> condition (B, C).
+  torch::Tensor condition(const torch::Tensor& feature, const torch::Tensor& normalized_state);
+
+  KittiSensorCnn sensor{nullptr};
+  StateFusion fusion{nullptr};
+  DiffusionUpdate update{nullptr};  // registered under "noise_pred_net" through its U-Net
+  torch::Tensor observation_mean, observation_std, state_mean, state_std;
+};
+TORCH_MODULE(DndKitti);
+
+// Parameter counts of the parts, e.g. "parameters: sensor CNN 532,514 | fusion MLP 0 | U-Net ... | total ...".
+std::string kitti_parameter_report(DndKitti& model);
+int64_t parameter_count(torch::nn::Module& module);
+
+}  // namespace dnd::models

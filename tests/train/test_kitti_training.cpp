@@ -1,0 +1,112 @@
+#include "tests/test_support.h"
+
+#include <torch/torch.h>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+
+#include "datasets/kitti_generator.h"
+#include "eval/crossval.h"
+#include "src/core/checkpoint.h"
+#include "src/core/rng.h"
+#include "train/kitti_task.h"
+#include "train/trainer.h"
+
+namespace {
+
+namespace fs = std::filesystem;
+
+// The smoke config with its data and run folders under `root`.
+std::vector<std::string> smoke_overrides(const std::string& root) {
+  return {"kitti.data.dir=" + root + "/data", "kitti.crossval.run_dir=" + root + "/crossval",
+          "train.run_dir=" + root + "/run"};
+}
+
+dnd::Config smoke_config(const std::string& root, const std::vector<std::string>& extra = {}) {
+  auto overrides = smoke_overrides(root);
+  overrides.insert(overrides.end(), extra.begin(), extra.end());
+  return dnd::load_config(dnd::testing::source_path("configs/kitti/smoke.yaml"), overrides);
+}
+
+}  // namespace
+
+TEST_CASE("kitti training: stages through the one trainer, resume, and a cross-validation fold",
+          "[kitti][train]") {
+  dnd::testing::ScratchDir dir("kitti_train");
+  const std::string root = dir.path().string();
+  const auto base = smoke_config(root);
+  dnd::datasets::generate_kitti(base.kitti.generator, base.seed, base.kitti.data.dir, 1, true);
+
+  SECTION("stage 0 learns the velocities: the head's loss falls by a margin") {
+    const auto config = smoke_config(root, {"train.stage=0", "train.steps=150", "train.batch_size=32",
+                                            "optim.lr=3e-3", "train.checkpoint_every=1000",
+                                            "train.log_every=10"});
+    dnd::train::KittiTask task(config);
+    at::Generator g = dnd::make_cpu_generator(5);
+    double before = 0;
+    {
+      torch::NoGradGuard no_grad;
+      task.model().eval();
+      for (int i = 0; i < 8; ++i) before += task.loss(g).item<double>() / 8;
+    }
+    const auto outcome = dnd::train::run_training(config, task, 0, true);
+    REQUIRE(outcome.finished);
+    double after = 0;
+    {
+      torch::NoGradGuard no_grad;
+      task.model().eval();
+      for (int i = 0; i < 8; ++i) after += task.loss(g).item<double>() / 8;
+    }
+    INFO("velocity-head MSE (normalised) before " << before << ", after " << after);
+    CHECK(after < 0.6 * before);
+  }
+
+  SECTION("stage 3 resumes bit-for-bit after a stop") {
+    const auto config = smoke_config(root, {"train.stage=3", "train.steps=4", "train.checkpoint_every=2"});
+    const auto other = smoke_config(root, {"train.stage=3", "train.steps=4", "train.checkpoint_every=2",
+                                           "train.run_dir=" + root + "/run_whole"});
+    dnd::train::KittiTask interrupted(config);
+    REQUIRE_FALSE(dnd::train::run_training(config, interrupted, 2, true).finished);
+    dnd::train::KittiTask resumed(config);
+    const auto a = dnd::train::run_training(config, resumed, 0, true);
+    dnd::train::KittiTask whole(other);
+    const auto b = dnd::train::run_training(other, whole, 0, true);
+    REQUIRE(a.finished);
+    REQUIRE(b.finished);
+    const auto wa = dnd::load_checkpoint(a.checkpoint_path).model, wb = dnd::load_checkpoint(b.checkpoint_path).model;
+    double diff = 0;
+    for (const auto& [name, t] : wa) diff = std::max(diff, dnd::testing::max_abs_diff(t, wb.at(name)));
+    CHECK(diff == 0.0);
+    // the normalisation statistics travel with the weights and come from the training folds
+    CHECK(wa.at("state_std")[3].item<double>() > 0.1);
+    CHECK(wa.at("observation_mean")[0].item<double>() > 1.0);
+  }
+
+  SECTION("a cross-validation fold trains its stage chain, evaluates every method and is then skipped") {
+    dnd::eval::CrossvalOptions options;
+    options.config_path = dnd::testing::source_path("configs/kitti/smoke.yaml");
+    options.overrides = smoke_overrides(root);
+    options.quiet = true;
+    const auto result = dnd::eval::run_crossval_fold(options, 1);
+    CHECK(result.fold == 1);
+    CHECK(result.test_sequence == "02");
+    REQUIRE(result.methods.size() == 5);  // dead reckoning, sensor alone, DnD after stages 1, 2, 3
+    CHECK(result.methods[0].method.find("dead reckoning") != std::string::npos);
+    CHECK(result.methods[4].method == "DnD (2L, K = 4, after stage 3)");
+    // 40 frames -> 38 samples -> 1 window of 20 per trajectory, 4 trajectories (2 cameras x mirror)
+    CHECK(result.methods[1].windows == 4);
+    for (const auto& m : result.methods) CHECK(std::isfinite(m.m_per_m));
+    const fs::path fold = fs::path(root) / "crossval" / "fold_1";
+    CHECK(fs::exists(fold / "windows.csv"));
+    CHECK(fs::exists(fold / "trajectories.png"));
+    const auto stamp = fs::last_write_time(fold / "result.json");
+    const auto again = dnd::eval::run_crossval_fold(options, 1);
+    CHECK(fs::last_write_time(fold / "result.json") == stamp);
+    CHECK(again.methods[2].m_per_m == Approx(result.methods[2].m_per_m).epsilon(1e-6));
+    std::ifstream csv(fold / "windows.csv");
+    int lines = 0;
+    for (std::string line; std::getline(csv, line);) ++lines;
+    CHECK(lines == 1 + 5 * 4);
+  }
+}

@@ -1,0 +1,215 @@
+#include "train/kitti_task.h"
+
+#include <torch/torch.h>
+
+#include <algorithm>
+
+#include "src/core/check.h"
+#include "src/core/rng.h"
+
+namespace dnd::train {
+
+torch::Tensor unicycle_predict(const torch::Tensor& state, double dt) {
+  DND_CHECK(state.dim() == 2 && state.size(1) == 5, "unicycle_predict: state must be (B, 5), got ",
+            state.sizes());
+  const auto theta = state.select(1, 2), v = state.select(1, 3), omega = state.select(1, 4);
+  const auto x = state.select(1, 0) + v * dt * torch::cos(theta);
+  const auto y = state.select(1, 1) + v * dt * torch::sin(theta);
+  return torch::stack({x, y, datasets::wrap_angle(theta + omega * dt), v, omega}, 1);
+}
+
+KittiFilter::KittiFilter(models::DndKitti model, Config config, KittiVelocitySource source,
+                         at::Generator generator)
+    : model_(std::move(model)),
+      config_(std::move(config)),
+      source_(source),
+      generator_(std::move(generator)),
+      device_(model_->parameters().front().device()) {}
+
+void KittiFilter::reset(const torch::Tensor& initial_state) {
+  DND_CHECK(initial_state.dim() == 2 && initial_state.size(1) == 5,
+            "KittiFilter::reset: initial state must be (B, 5) = [x, y, theta, v, omega], got ",
+            initial_state.sizes());
+  model_->eval();
+  state_ = initial_state.to(device_, torch::kFloat32);
+}
+
+torch::Tensor KittiFilter::velocities(const torch::Tensor& feature, const torch::Tensor& predicted) {
+  if (source_ == KittiVelocitySource::kSensorHead) {
+    return model_->denormalize_velocities(model_->sensor->velocities(feature));
+  }
+  const auto cond = model_->condition(feature, model_->normalize_state(predicted));
+  return model_->denormalize_velocities(model_->update->sample(cond, generator_).select(1, 0));
+}
+
+torch::Tensor KittiFilter::advance(const torch::Tensor& feature) {
+  const auto predicted = unicycle_predict(state_, config_.kitti.data.dt);
+  state_ = source_ == KittiVelocitySource::kDeadReckoning
+               ? predicted
+               : torch::cat({predicted.slice(1, 0, 3), velocities(feature, predicted)}, 1);
+  return state_;
+}
+
+torch::Tensor KittiFilter::step(const torch::Tensor& observation) {
+  DND_CHECK(state_.defined(), "KittiFilter::step before reset");
+  torch::NoGradGuard no_grad;
+  if (source_ == KittiVelocitySource::kDeadReckoning) return advance({});
+  DND_CHECK(observation.dim() == 4 && observation.size(0) == state_.size(0) && observation.size(1) == 6,
+            "KittiFilter::step: observation must be (", state_.size(0), ", 6, H, W), got ",
+            observation.sizes());
+  return advance(model_->encode(observation.to(device_, torch::kFloat32)));
+}
+
+torch::Tensor KittiFilter::run(const torch::Tensor& observations, const torch::Tensor& initial_state) {
+  DND_CHECK(observations.dim() == 5 && observations.size(2) == 6,
+            "KittiFilter::run: observations must be (T, B, 6, H, W), got ", observations.sizes());
+  reset(initial_state);
+  torch::NoGradGuard no_grad;
+  const int64_t length = observations.size(0), batch = observations.size(1);
+  DND_CHECK(batch == state_.size(0), "KittiFilter::run: ", batch, " sequences but an initial state for ",
+            state_.size(0));
+  torch::Tensor features;
+  if (source_ != KittiVelocitySource::kDeadReckoning) {
+    features = model_->encode(observations.flatten(0, 1).to(device_, torch::kFloat32)).view({length, batch, -1});
+  }
+  std::vector<torch::Tensor> states;
+  for (int64_t t = 0; t < length; ++t) states.push_back(advance(features.defined() ? features[t] : features));
+  return torch::stack(states, 0);
+}
+
+torch::Tensor teacher_forcing_prior(models::DndKitti& model, const torch::Tensor& previous_truth,
+                                    const torch::Tensor& use_truth, double dt) {
+  const auto truth = model->normalize_state(unicycle_predict(previous_truth, dt));
+  return torch::where(use_truth.unsqueeze(1), truth, torch::zeros_like(truth));
+}
+
+KittiTask::KittiTask(const Config& config)
+    : config_(config), device_(torch::Device(config.runtime.device)) {
+  seed_torch(derive_seed(config.seed, "init"));
+  model_ = models::DndKitti(config);
+  const auto fold = datasets::kitti_fold(config.kitti.data.folds, config.kitti.data.fold);
+  const datasets::KittiReader reader(config.kitti.data);
+  train_ = reader.load_all(fold.train);
+  DND_CHECK(!train_.empty(), "kitti: fold ", fold.index, " has no training trajectories under ",
+            config.kitti.data.dir);
+  const auto stats = datasets::compute_kitti_stats(train_);
+  const auto t = [](const std::vector<double>& v) { return torch::tensor(v, torch::kFloat32); };
+  model_->set_statistics(torch::cat({t(stats.image_mean), t(stats.diff_mean)}),
+                         torch::cat({t(stats.image_std), t(stats.diff_std)}), t(stats.state_mean),
+                         t(stats.state_std));
+  model_->to(device_);
+  for (const auto& trajectory : train_) {
+    DND_CHECK(trajectory.length() >= 2, "kitti: trajectory ", trajectory.name(), " has ", trajectory.length(),
+              " samples; training needs at least 2");
+  }
+  if (config.train.stage == 3) {
+    windows_ = datasets::training_windows(train_, config.kitti.data.train_window, config.kitti.data.train_stride);
+    DND_CHECK(!windows_.empty(), "kitti: no training trajectory holds a window of kitti.data.train_window = ",
+              config.kitti.data.train_window, " samples");
+  }
+}
+
+int64_t KittiTask::batch_size() const {
+  return config_.train.stage == 3 ? config_.train.bptt_windows * config_.kitti.data.train_window
+                                  : config_.train.batch_size;
+}
+
+std::shared_ptr<torch::nn::Module> KittiTask::make_model_copy() const {
+  models::DndKitti copy(config_);
+  copy->to(device_);
+  return copy.ptr();
+}
+
+torch::Tensor KittiTask::draw_samples(int64_t count, int64_t first, int64_t span,
+                                      at::Generator& generator) const {
+  std::vector<int64_t> cumulative{0};
+  for (const auto& t : train_) cumulative.push_back(cumulative.back() + std::max<int64_t>(0, t.length() - span - first + 1));
+  const auto draws = torch::randint(cumulative.back(), {count}, generator, torch::kInt64);
+  auto out = torch::empty({count, 2}, torch::kInt64);
+  auto d = draws.accessor<int64_t, 1>();
+  auto o = out.accessor<int64_t, 2>();
+  for (int64_t i = 0; i < count; ++i) {
+    const auto it = std::upper_bound(cumulative.begin(), cumulative.end(), d[i]) - 1;
+    o[i][0] = it - cumulative.begin();
+    o[i][1] = first + (d[i] - *it);
+  }
+  return out;
+}
+
+torch::Tensor KittiTask::gather_observations(const torch::Tensor& samples, int64_t offset) const {
+  std::vector<torch::Tensor> rows;
+  auto s = samples.accessor<int64_t, 2>();
+  for (int64_t i = 0; i < samples.size(0); ++i) {
+    const int64_t j = s[i][1] + offset;
+    rows.push_back(train_[static_cast<size_t>(s[i][0])].observations(j, j + 1));
+  }
+  return torch::cat(rows, 0).to(device_);
+}
+
+torch::Tensor KittiTask::gather_states(const torch::Tensor& samples, int64_t offset) const {
+  std::vector<torch::Tensor> rows;
+  auto s = samples.accessor<int64_t, 2>();
+  for (int64_t i = 0; i < samples.size(0); ++i) {
+    rows.push_back(train_[static_cast<size_t>(s[i][0])].state[s[i][1] + offset]);
+  }
+  return torch::stack(rows, 0).to(device_);
+}
+
+torch::Tensor KittiTask::loss(at::Generator& generator) {
+  switch (config_.train.stage) {
+    case 0:
+      return sensor_loss(generator);
+    case 3:
+      return bptt_loss(generator);
+    default:
+      return teacher_forcing_loss(generator);
+  }
+}
+
+torch::Tensor KittiTask::sensor_loss(at::Generator& generator) {
+  const auto samples = draw_samples(config_.train.batch_size, 0, 1, generator);
+  const auto feature = model_->encode(gather_observations(samples, 0));
+  const auto truth = model_->normalize_velocities(gather_states(samples, 0).slice(1, 3, 5));
+  return torch::mse_loss(model_->sensor->velocities(feature), truth);
+}
+
+torch::Tensor KittiTask::teacher_forcing_loss(at::Generator& generator) {
+  const int64_t batch = config_.train.batch_size;
+  const auto samples = draw_samples(batch, 1, 1, generator);
+  const auto feature = model_->encode(gather_observations(samples, 0));
+  // Stage 1: the predicted state is zero; stage 2: the ground truth's prediction with probability p.
+  const double p = config_.train.stage == 2 ? config_.kitti.prior_ground_truth_probability : 0.0;
+  const auto use_truth = (torch::rand({batch}, generator) < p).to(device_);
+  const auto prior = teacher_forcing_prior(model_, gather_states(samples, -1), use_truth, config_.kitti.data.dt);
+  const auto target = model_->normalize_velocities(gather_states(samples, 0).slice(1, 3, 5));
+  const auto x0 = target.unsqueeze(1).expand({batch, config_.diffusion.horizon, 2}).contiguous();
+  return model_->update->loss(x0, model_->condition(feature, prior), generator);
+}
+
+torch::Tensor KittiTask::bptt_loss(at::Generator& generator) {
+  // The filter unrolled over whole training windows from the ground truth of their first sample; every
+  // step's K-step reverse chain is differentiable, and the next prediction starts from the sampled state.
+  const int64_t window = config_.kitti.data.train_window;
+  const auto picks = torch::randint(static_cast<int64_t>(windows_.size()), {config_.train.bptt_windows}, generator,
+                                    torch::kInt64);
+  auto starts = torch::empty({picks.size(0), 2}, torch::kInt64);
+  for (int64_t i = 0; i < picks.size(0); ++i) {
+    const auto& w = windows_[static_cast<size_t>(picks[i].item<int64_t>())];
+    starts[i][0] = w.trajectory;
+    starts[i][1] = w.start;
+  }
+  auto state = gather_states(starts, 0);
+  torch::Tensor total = torch::zeros({}, state.options());
+  for (int64_t j = 1; j < window; ++j) {
+    const auto predicted = unicycle_predict(state, config_.kitti.data.dt);
+    const auto feature = model_->encode(gather_observations(starts, j));
+    const auto cond = model_->condition(feature, model_->normalize_state(predicted));
+    const auto velocity = model_->update->sample(cond, generator).select(1, 0);  // normalised (B, 2)
+    const auto truth = model_->normalize_velocities(gather_states(starts, j).slice(1, 3, 5));
+    total = total + torch::mse_loss(velocity, truth);
+    state = torch::cat({predicted.slice(1, 0, 3), model_->denormalize_velocities(velocity)}, 1);
+  }
+  return total / static_cast<double>(window - 1);
+}
+
+}  // namespace dnd::train
