@@ -56,6 +56,8 @@ add_library(dnd_datasets STATIC
   datasets/disk_dataset.cpp
   datasets/disk_generator.cpp
   datasets/heatmap.cpp
+  datasets/kitti_dataset.cpp
+  datasets/kitti_generator.cpp
   datasets/toy_conditional.cpp)
 target_link_libraries(dnd_datasets PUBLIC dnd_core ${OpenCV_LIBS})
 
@@ -101,6 +103,7 @@ if(DND_BUILD_TESTS)
     tests/core/test_config.cpp
     tests/core/test_ddpm_ema.cpp
     tests/datasets/test_disk_data.cpp
+    tests/datasets/test_kitti_data.cpp
     tests/models/test_unet_golden.cpp
     tests/models/test_vint_golden.cpp
     tests/train/test_disk_filter.cpp

@@ -4,14 +4,18 @@
 // Reading: the raw odometry layout (`sequences/NN/image_{2,3}/%06d.png`, optional `sequences/NN/times.txt`,
 // `poses/NN.txt`) or, with layout "dpf", the 50x150 layout of the differentiable-filter papers
 // (`NN/image_{2,3}/<prefix>_%07d.png`, `NN_image1.txt`). Every inconsistency is an error naming the file and
-// the fix: counts that disagree, gaps in frame names, malformed or non-finite pose lines, fewer than 3 frames,
-// mixed image sizes.
+// the fix: counts that disagree, gaps in frame names, malformed or non-finite pose lines, fewer than 3
+// frames, mixed image sizes.
 //
 // Preprocessing of one sequence and camera: decode RGB, resize to image_height x image_width (filter from
-// the config), state from the poses (x = tz, y = -tx, theta = atan2(r13, r33), wrapped), forward-difference
-// velocities divided by dt, alignment to L = N - 2 samples (sample j: frame j+1, difference frame j+1 - frame
-// j, pose of frame j+1, motion j+1 -> j+2), and optionally the left-right mirrored copy (images flipped along
-// the width, y, theta, omega negated).
+// the config), state from the poses (x = tz, y = -tx, theta = atan2(r31, r33) = atan2(p[8], p[10]), wrapped),
+// forward-difference velocities divided by dt, alignment to L = N - 2 samples (sample j: frame j+1,
+// difference frame j+1 - frame j, pose of frame j+1, motion j+1 -> j+2), and optionally the left-right
+// mirrored copy (images flipped along the width, y, theta, omega negated).
+//
+// With kitti.data.cache_dir set, the decoded and resized frames of each sequence and camera are cached there
+// (one file per sequence and camera, named by a hash of the size, the filter and every image file's path,
+// size and modification time: any change makes a new entry).
 #pragma once
 
 #include <torch/types.h>
@@ -40,8 +44,9 @@ struct KittiTrajectory {
   std::string sequence;  // "00".."10"
   int64_t camera = 2;    // 2 (left) or 3 (right)
   bool mirrored = false;
-  torch::Tensor frames;  // (L + 1, 3, H, W) uint8 RGB: frames[j + 1] is sample j's image, frames[j] the previous
-  torch::Tensor state;   // (L, 5) float32 (see kKittiStateDim)
+  torch::Tensor
+      frames;  // (L + 1, 3, H, W) uint8 RGB: frames[j + 1] is sample j's image, frames[j] the previous
+  torch::Tensor state;  // (L, 5) float32 (see kKittiStateDim)
   int64_t length() const { return state.size(0); }
   // Network input of samples [begin, end): (end - begin, 6, H, W) float32, [R, G, B, dR, dG, dB] in 0..255
   // and -255..255 (not normalised; see KittiStats).
@@ -67,8 +72,20 @@ class KittiReader {
   std::vector<KittiTrajectory> load_all(const std::vector<std::string>& sequences) const;
 
  private:
+  // What construction found for one sequence: the image files of each camera in frame order and the poses.
+  struct SequenceFiles {
+    std::string id;
+    std::vector<std::string> images_2, images_3;  // N paths each (images_3 empty without that folder)
+    std::string pose_file;
+    torch::Tensor poses;  // (N, 12) float64
+  };
+  const SequenceFiles& files(const std::string& sequence) const;
+  // Frames 0..N-2 of one camera, decoded and resized: (N - 1, 3, H, W) uint8 (from the cache if enabled).
+  torch::Tensor load_frames(const SequenceFiles& files, int64_t camera) const;
+
   KittiDataConfig config_;
   std::vector<std::string> sequences_;
+  std::vector<SequenceFiles> files_;  // parallel to sequences_
 };
 
 // Fold k of a scheme: "kitti10" (00, 02..10; fold k holds out the k-th; 01 never used) or "kitti11" (00..10).
