@@ -8,6 +8,7 @@
 #include <iostream>
 
 #include "datasets/disk_generator.h"
+#include "datasets/kitti_generator.h"
 #include "eval/benchmark.h"
 #include "eval/disk_eval.h"
 #include "eval/evaluate.h"
@@ -125,6 +126,16 @@ int main(int argc, char** argv) {
   gen_cmd->add_flag("--overwrite", gen_overwrite, "replace existing split folders");
   gen_cmd->add_option("--workers", gen_workers, "generator threads (0 = all cores)");
 
+  // dnd generate-kitti
+  ConfigArgs kgen_args;
+  bool kgen_overwrite = false;
+  int64_t kgen_workers = 0;
+  auto* kgen_cmd = app.add_subcommand(
+      "generate-kitti", "write synthetic sequences in the raw KITTI odometry layout into kitti.data.dir");
+  add_config_args(kgen_cmd, kgen_args, true);
+  kgen_cmd->add_flag("--overwrite", kgen_overwrite, "replace existing sequences/ and poses/ folders");
+  kgen_cmd->add_option("--workers", kgen_workers, "generator threads (0 = all cores)");
+
   CLI11_PARSE(app, argc, argv);
 
   try {
@@ -171,6 +182,13 @@ int main(int argc, char** argv) {
                     static_cast<long long>(g.frames), 100.0 * s.occluded_fraction(), s.bytes / 1e6,
                     s.seconds);
       }
+    } else if (*kgen_cmd) {
+      const dnd::Config config = load(kgen_args);
+      const auto s = dnd::datasets::generate_kitti(config.kitti.generator, config.seed, config.kitti.data.dir,
+                                                   kgen_workers, kgen_overwrite);
+      std::printf("%s: %lld sequences, %lld frames (x 2 cameras), %.1f MB, %.1f s\n",
+                  config.kitti.data.dir.c_str(), static_cast<long long>(s.sequences),
+                  static_cast<long long>(s.frames), s.bytes / 1e6, s.seconds);
     } else if (*eval_cmd) {
       dnd::init_runtime({threads >= 0 ? threads : 0});
       const auto task = dnd::parse_config(dnd::load_checkpoint(checkpoint).config_yaml, checkpoint).task;
