@@ -179,17 +179,6 @@ std::string size_text(const cv::Size& s) {
   return fmt::format("{}x{} (WxH)", s.width, s.height);
 }
 
-// Per-channel sums of values and squares over dims (0, 2, 3) of a (T, 3, H, W) tensor, in float64.
-void accumulate(const torch::Tensor& x, std::vector<double>& sum, std::vector<double>& sum_sq) {
-  const auto xd = x.to(torch::kFloat64);
-  const auto s = xd.sum({0, 2, 3});
-  const auto s2 = (xd * xd).sum({0, 2, 3});
-  for (int64_t c = 0; c < 3; ++c) {
-    sum[static_cast<size_t>(c)] += s[c].item<double>();
-    sum_sq[static_cast<size_t>(c)] += s2[c].item<double>();
-  }
-}
-
 void finish_stats(const std::vector<double>& sum, const std::vector<double>& sum_sq, double count,
                   std::vector<double>& mean, std::vector<double>& std_dev) {
   mean.resize(sum.size());
@@ -521,17 +510,33 @@ KittiStats compute_kitti_stats(const std::vector<KittiTrajectory>& trajectories)
   DND_CHECK(!trajectories.empty(), "compute_kitti_stats: no trajectories");
   std::vector<double> img_sum(3), img_sq(3), diff_sum(3), diff_sq(3), st_sum(5), st_sq(5);
   double pixels = 0, samples = 0;
-  constexpr int64_t kChunk = 256;  // frames per float64 chunk, to bound memory
   for (const auto& t : trajectories) {
     const int64_t length = t.length();
-    DND_CHECK(t.frames.size(0) == length + 1, "compute_kitti_stats: ", t.name(), " has ", t.frames.size(0),
-              " frames for ", length, " samples (expected L + 1)");
-    for (int64_t b = 0; b < length; b += kChunk) {
-      const int64_t e = std::min(length, b + kChunk);
-      const auto current = t.frames.slice(0, b + 1, e + 1).to(torch::kInt16);
-      const auto previous = t.frames.slice(0, b, e).to(torch::kInt16);
-      accumulate(current, img_sum, img_sq);
-      accumulate(current - previous, diff_sum, diff_sq);
+    DND_CHECK(t.frames.dim() == 4 && t.frames.size(0) == length + 1 && t.frames.size(1) == 3 &&
+                  t.frames.scalar_type() == torch::kUInt8,
+              "compute_kitti_stats: ", t.name(), " has frames ", t.frames.sizes(), " ",
+              t.frames.scalar_type(), " for ", length, " samples (expected (L + 1, 3, H, W) uint8)");
+    // Exact integer sums over the bytes: fast, and no rounding in the means.
+    const auto frames = t.frames.contiguous();
+    const uint8_t* base = frames.data_ptr<uint8_t>();
+    const int64_t plane = frames.size(2) * frames.size(3);
+    for (int64_t c = 0; c < 3; ++c) {
+      int64_t sum = 0, sum_sq = 0, dsum = 0, dsum_sq = 0;
+      for (int64_t f = 1; f <= length; ++f) {
+        const uint8_t* cur = base + (f * 3 + c) * plane;
+        const uint8_t* prev = base + ((f - 1) * 3 + c) * plane;
+        for (int64_t i = 0; i < plane; ++i) {
+          const int64_t v = cur[i], d = v - prev[i];
+          sum += v;
+          sum_sq += v * v;
+          dsum += d;
+          dsum_sq += d * d;
+        }
+      }
+      img_sum[static_cast<size_t>(c)] += static_cast<double>(sum);
+      img_sq[static_cast<size_t>(c)] += static_cast<double>(sum_sq);
+      diff_sum[static_cast<size_t>(c)] += static_cast<double>(dsum);
+      diff_sq[static_cast<size_t>(c)] += static_cast<double>(dsum_sq);
     }
     pixels += static_cast<double>(length) * t.frames.size(2) * t.frames.size(3);
     const auto s = t.state.to(torch::kFloat64);
