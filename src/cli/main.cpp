@@ -9,6 +9,7 @@
 #include <iostream>
 
 #include "datasets/disk_generator.h"
+#include "datasets/kitti_generator.h"
 #include "eval/benchmark.h"
 #include "eval/crossval.h"
 #include "eval/kitti_eval.h"
@@ -153,6 +154,16 @@ int main(int argc, char** argv) {
   cv_cmd->add_flag("--aggregate", cv_aggregate, "only aggregate the finished folds' results");
   cv_cmd->add_flag("--quiet", quiet, "no progress display");
 
+  // dnd generate-kitti
+  ConfigArgs kgen_args;
+  bool kgen_overwrite = false;
+  int64_t kgen_workers = 0;
+  auto* kgen_cmd = app.add_subcommand(
+      "generate-kitti", "write synthetic sequences in the raw KITTI odometry layout into kitti.data.dir");
+  add_config_args(kgen_cmd, kgen_args, true);
+  kgen_cmd->add_flag("--overwrite", kgen_overwrite, "replace existing sequences/ and poses/ folders");
+  kgen_cmd->add_option("--workers", kgen_workers, "generator threads (0 = all cores)");
+
   CLI11_PARSE(app, argc, argv);
 
   try {
@@ -209,6 +220,13 @@ int main(int argc, char** argv) {
                     static_cast<long long>(g.frames), 100.0 * s.occluded_fraction(), s.bytes / 1e6,
                     s.seconds);
       }
+    } else if (*kgen_cmd) {
+      const dnd::Config config = load(kgen_args);
+      const auto s = dnd::datasets::generate_kitti(config.kitti.generator, config.seed, config.kitti.data.dir,
+                                                   kgen_workers, kgen_overwrite);
+      std::printf("%s: %lld sequences, %lld frames (x 2 cameras), %.1f MB, %.1f s\n",
+                  config.kitti.data.dir.c_str(), static_cast<long long>(s.sequences),
+                  static_cast<long long>(s.frames), s.bytes / 1e6, s.seconds);
     } else if (*eval_cmd) {
       dnd::init_runtime({threads >= 0 ? threads : 0});
       const auto task = dnd::parse_config(dnd::load_checkpoint(checkpoint).config_yaml, checkpoint).task;
