@@ -77,9 +77,9 @@ int64_t parameter_count(torch::nn::Module& module) {
   return n;
 }
 
-std::string kitti_parameter_report(DndKitti& model) {
-  const int64_t cnn = parameter_count(*model->sensor), fusion = parameter_count(*model->fusion);
-  const int64_t unet = parameter_count(*model->update->unet);
+std::string kitti_parameter_report(DndKittiImpl& model) {
+  const int64_t cnn = parameter_count(*model.sensor), fusion = parameter_count(*model.fusion);
+  const int64_t unet = parameter_count(*model.update->unet);
   return fmt::format("parameters: sensor CNN {} | fusion MLP {} | U-Net {} | total {}", with_thousands(cnn),
                      with_thousands(fusion), with_thousands(unet), with_thousands(cnn + fusion + unet));
 }

@@ -46,7 +46,7 @@ struct DndKittiImpl : torch::nn::Module {
 TORCH_MODULE(DndKitti);
 
 // Parameter counts of the parts, e.g. "parameters: sensor CNN 532,514 | fusion MLP 0 | U-Net ... | total ...".
-std::string kitti_parameter_report(DndKitti& model);
+std::string kitti_parameter_report(DndKittiImpl& model);
 int64_t parameter_count(torch::nn::Module& module);
 
 }  // namespace dnd::models
