@@ -14,6 +14,6 @@ kitti:
 model:
   kitti_cnn: {padding: valid, channels: [16, 16, 16, 16], feature_dim: 128, dropout: 0.3}
   unet: {input_dim: 2, global_cond_dim: 133, down_dims: [64, 128, 256]}
-diffusion: {num_steps: 10, horizon: 4}
+diffusion: {num_steps: 10, horizon: 4, clip_range: 5.0}  # normalised velocities are z-scores: clipping at 1 truncates them
 optim: {lr: 1.0e-4, warmup_steps: 500}
 train: {batch_size: 64, bptt_windows: 8, log_every: 200, checkpoint_every: 2000}

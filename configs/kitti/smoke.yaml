@@ -12,7 +12,7 @@ kitti:
 model:
   kitti_cnn: {channels: [4, 4, 4, 4], hidden_dim: 16, feature_dim: 16}
   unet: {global_cond_dim: 21, step_embed_dim: 16, down_dims: [16, 32]}
-diffusion: {num_steps: 4, horizon: 2}
+diffusion: {num_steps: 4, horizon: 2, clip_range: 5.0}
 optim: {lr: 1.0e-3}
 train: {steps: 4, batch_size: 8, bptt_windows: 2, log_every: 2, checkpoint_every: 2,
         run_dir: runs/kitti-smoke/stage1}

@@ -1,0 +1,16 @@
+# The KITTI-10 protocol on the synthetic sequences of `dnd generate-kitti` (design.md decision 12), scaled for
+# this 2-core CPU: the paper's sensor CNN (Kloss, VALID, 128-d) and "3L" U-Net [64, 128, 256] with K = 10 at
+# 50x150, short stage chains, two folds at a time. `dnd crossval configs/kitti/cpu.yaml` after
+# `dnd generate-kitti configs/kitti/cpu.yaml`.
+name: kitti-cpu-3l
+task: kitti
+seed: 0
+kitti:
+  data: {dir: data/kitti-synth, folds: kitti10}
+  crossval: {run_dir: runs/kitti-cpu-3l, stages: [0, 1, 2], steps: [1000, 500, 800],
+             lr: [1.0e-3, 3.0e-4, 3.0e-4], parallel: 2}
+model:
+  unet: {input_dim: 2, global_cond_dim: 133, down_dims: [64, 128, 256]}
+diffusion: {num_steps: 10, horizon: 4, clip_range: 5.0}  # normalised velocities are z-scores: clipping at 1 truncates them
+optim: {warmup_steps: 50}
+train: {batch_size: 32, bptt_windows: 4, log_every: 50, checkpoint_every: 200, run_dir: runs/kitti-cpu-3l/single}
