@@ -56,14 +56,25 @@ void start_runtime(int64_t threads_flag, const dnd::Config& config, bool tuned =
   dnd::init_runtime({threads_flag >= 0 ? threads_flag : config.runtime.threads});
 }
 
-// Evaluates a KITTI checkpoint on its fold's held-out sequence: dead reckoning, the sensor alone (its
-// velocity head) and, after stage 1 or later, DnD. Report files go to out_dir (default RUN_DIR/eval).
+// Evaluates a KITTI checkpoint on its fold's held-out sequence: dead reckoning, the sensor alone and, after
+// stage 1 or later, DnD. The sensor alone uses the stage-0 checkpoint this one descends from (followed
+// through train.init_from; later stages retrain the CNN for the U-Net and leave its velocity head behind).
+// Report files go to out_dir (default RUN_DIR/eval).
 void evaluate_kitti_checkpoint(const std::string& checkpoint, bool use_raw, std::string out_dir) {
   const dnd::Config config = dnd::parse_config(dnd::load_checkpoint(checkpoint).config_yaml, checkpoint);
   if (out_dir.empty()) out_dir = (std::filesystem::path(checkpoint).parent_path().parent_path() / "eval").string();
+  std::string sensor = checkpoint;
+  for (dnd::Config c = config; c.train.stage != 0;) {
+    if (c.train.init_from.empty() || !std::filesystem::exists(c.train.init_from)) {
+      sensor.clear();  // no stage-0 ancestor: no sensor-alone row
+      break;
+    }
+    sensor = c.train.init_from;
+    c = dnd::parse_config(dnd::load_checkpoint(sensor).config_yaml, sensor);
+  }
   std::vector<dnd::eval::LabelledCheckpoint> dnd_checkpoints;
   if (config.train.stage >= 1) dnd_checkpoints.push_back({dnd::eval::kitti_dnd_label(config), checkpoint});
-  const auto result = dnd::eval::evaluate_kitti_fold(config, checkpoint, dnd_checkpoints, use_raw, out_dir);
+  const auto result = dnd::eval::evaluate_kitti_fold(config, sensor, dnd_checkpoints, use_raw, out_dir);
   std::printf("%s(%s weights; report in %s)\n", dnd::eval::kitti_fold_markdown(result).c_str(),
               use_raw ? "raw" : "EMA", out_dir.c_str());
 }
