@@ -49,6 +49,7 @@ add_library(dnd_models STATIC
   models/diffusion_update.cpp
   models/dnd_disk.cpp
   models/efficientnet_b0.cpp
+  models/unet_inference.cpp
   models/vint.cpp)
 target_link_libraries(dnd_models PUBLIC dnd_core)
 

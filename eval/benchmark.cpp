@@ -66,15 +66,20 @@ std::vector<BenchResult> disk_benchmarks(const Config& config, double min_second
   const auto normalized = datasets::normalize_images(frame, config.disk.data).to(device);
   out.push_back(time_calls(
       "sensor_encode_image_b1", [&] { model->vision_encoder->encode_images(normalized); }, min_seconds));
+  const auto pair = torch::cat({normalized, normalized});
+  out.push_back(time_calls(
+      "sensor_encode_frame_and_heatmap_b1", [&] { model->vision_encoder->encode_images(pair); },
+      min_seconds));
   const auto tokens =
       torch::randn({1, model->vision_encoder->num_tokens(), config.model.vint.encoding_size}).to(device);
   out.push_back(time_calls(
       "sensor_aggregate_b1", [&] { model->vision_encoder->aggregate(tokens); }, min_seconds));
   const auto sample = torch::randn({1, config.diffusion.horizon, 2}).to(device);
   const auto cond = torch::randn({1, config.model.unet.global_cond_dim}).to(device);
-  const auto k = torch::zeros({1}, torch::TensorOptions().dtype(torch::kInt64).device(device));
+  const auto unet = model->update->inference();  // the filter's form of the U-Net
+  const auto film = unet.condition(cond);
   out.push_back(time_calls(
-      "unet_call_b1", [&] { model->update->unet->forward(sample, k, cond); }, min_seconds));
+      "unet_call_b1", [&] { unet.forward(sample, 0, film); }, min_seconds));
   if (std::filesystem::exists(std::filesystem::path(config.disk.data.dir) / "train" / "manifest.yaml")) {
     // Data loading and training throughput need the generated train split; each call is one trajectory.
     const datasets::DiskSequenceReader reader(config.disk.data.dir, "train");

@@ -4,10 +4,13 @@
 //   train_step           one optimiser step of the DiffusionUpdate at train.batch_size (loss, backward,
 //   AdamW)
 // With task: disk (what = "all" or "filter"), first the filter at batch 1 and its parts:
-//   filter_step_b1_kK        one online DiskDndFilter::step (new frame encoded, heatmap, transformer, K U-Net
-//   calls) sensor_encode_image_b1   ViNT's per-image encoder on one frame (a step encodes two: frame and
-//   heatmap) sensor_aggregate_b1      ViNT's transformer over the tokens unet_call_b1             one U-Net
-//   call (a step makes K) heatmap_b1               rendering and normalising the prediction heatmap
+//   filter_step_b1_kK                   one online DiskDndFilter::step (the frame and the heatmap encoded,
+//                                       the transformer, K U-Net calls)
+//   sensor_encode_image_b1              ViNT's per-image encoder on one image
+//   sensor_encode_frame_and_heatmap_b1  the same on two images in one call, as a step encodes them
+//   sensor_aggregate_b1                 ViNT's transformer over the tokens
+//   unet_call_b1                        one U-Net call as the filter makes it (UnetInference; K per step)
+//   heatmap_b1                          rendering and normalising the prediction heatmap
 // Each is the median over repeated calls after warm-up calls. Sizes come from the config.
 #pragma once
 

@@ -26,13 +26,37 @@ torch::Tensor DiffusionUpdateImpl::loss(const torch::Tensor& x0, const torch::Te
 torch::Tensor DiffusionUpdateImpl::sample(const torch::Tensor& cond, at::Generator& generator) {
   DND_CHECK(cond.dim() == 2, "DiffusionUpdate::sample: cond must be (B, C), got ", cond.sizes());
   const int64_t batch = cond.size(0);
+  const auto steps = cond.options().dtype(torch::kInt64);
+  return reverse_diffusion(batch, cond.device(), generator, [&](const torch::Tensor& x, int64_t k) {
+    return unet->forward(x, torch::full({batch}, k, steps), cond);
+  });
+}
+
+torch::Tensor DiffusionUpdateImpl::sample(const UnetInference& frozen, const torch::Tensor& cond,
+                                          at::Generator& generator) {
+  DND_CHECK(cond.dim() == 2, "DiffusionUpdate::sample: cond must be (B, C), got ", cond.sizes());
+  DND_CHECK(frozen.horizon() == horizon_ && frozen.num_steps() == scheduler_.num_steps(),
+            "DiffusionUpdate::sample: the U-Net snapshot is for horizon ", frozen.horizon(),
+            " and K = ", frozen.num_steps(), ", this update has ", horizon_, " and ", scheduler_.num_steps());
+  const auto film = frozen.condition(cond);
+  return reverse_diffusion(cond.size(0), cond.device(), generator,
+                           [&](const torch::Tensor& x, int64_t k) { return frozen.forward(x, k, film); });
+}
+
+UnetInference DiffusionUpdateImpl::inference() {
+  return UnetInference(*unet, horizon_, scheduler_.num_steps());
+}
+
+torch::Tensor DiffusionUpdateImpl::reverse_diffusion(
+    int64_t batch, const torch::Device& device, at::Generator& generator,
+    const std::function<torch::Tensor(const torch::Tensor&, int64_t)>& eps) {
   const auto cpu = torch::TensorOptions().dtype(torch::kFloat32);
   const std::vector<int64_t> shape{batch, horizon_, state_dim()};
-  auto x = torch::randn(shape, generator, cpu).to(cond.device());
+  auto x = torch::randn(shape, generator, cpu).to(device);
   for (int64_t k = scheduler_.num_steps() - 1; k >= 0; --k) {
-    const auto eps = unet->forward(x, torch::full({batch}, k, cond.options().dtype(torch::kInt64)), cond);
-    const auto noise = k > 0 ? torch::randn(shape, generator, cpu).to(cond.device()) : torch::Tensor();
-    x = scheduler_.step(eps, k, x, noise);
+    const auto predicted = eps(x, k);
+    const auto noise = k > 0 ? torch::randn(shape, generator, cpu).to(device) : torch::Tensor();
+    x = scheduler_.step(predicted, k, x, noise);
   }
   return x;
 }

@@ -2,6 +2,8 @@
 //
 //   loss(x0, cond)   E || eps - eps_theta(x^(k), k, c) ||^2 with k ~ U{0..K-1}, eps ~ N(0, I) per sample
 //   sample(cond)     x^(K-1) ~ N(0, I), then K reverse steps k = K-1 .. 0 -> x0 estimate
+//   sample(frozen, cond)  the same with the noise predicted by `frozen = inference()`, a snapshot of the
+//                    U-Net for fast inference (no autograd; same numbers up to float rounding)
 //
 // Shapes: x0 and samples (B, H, D) in normalised units ([-1, 1] when clipping), cond (B, C), with
 // H = diffusion.horizon, D = model.unet.input_dim, C = model.unet.global_cond_dim.
@@ -13,7 +15,10 @@
 #include <ATen/core/Generator.h>
 #include <torch/nn.h>
 
+#include <functional>
+
 #include "models/conditional_unet1d.h"
+#include "models/unet_inference.h"
 #include "src/core/config.h"
 #include "src/core/ddpm_scheduler.h"
 
@@ -24,6 +29,9 @@ struct DiffusionUpdateImpl : torch::nn::Module {
 
   torch::Tensor loss(const torch::Tensor& x0, const torch::Tensor& cond, at::Generator& generator);
   torch::Tensor sample(const torch::Tensor& cond, at::Generator& generator);
+  torch::Tensor sample(const UnetInference& frozen, const torch::Tensor& cond, at::Generator& generator);
+  // The U-Net at its current weights, for this update's horizon and K; rebuild it after the weights change.
+  UnetInference inference();
 
   int64_t horizon() const { return horizon_; }
   int64_t state_dim() const { return unet->options.input_dim; }
@@ -33,6 +41,10 @@ struct DiffusionUpdateImpl : torch::nn::Module {
   ConditionalUnet1D unet{nullptr};
 
  private:
+  // K reverse steps from noise (B, H, D) on `device`, eps(x, k) predicting the noise.
+  torch::Tensor reverse_diffusion(int64_t batch, const torch::Device& device, at::Generator& generator,
+                                  const std::function<torch::Tensor(const torch::Tensor&, int64_t)>& eps);
+
   DdpmScheduler scheduler_;
   int64_t horizon_;
 };

@@ -23,18 +23,31 @@ torch::Tensor encode_normalized(models::DndDisk& model, const Config& config, co
   return model->vision_encoder->encode_images(datasets::normalize_images(images, config.disk.data));
 }
 
+// The prediction heatmap of the prior (B, 2) pixels as a (B, 3, S, S) image.
+torch::Tensor prior_heatmap(const Config& config, const torch::Tensor& prior, bool soft) {
+  const auto& data = config.disk.data;
+  const int64_t size = config.disk.generator.image_size;
+  return soft ? datasets::soft_heatmap(prior, size, data.heatmap_radius, data.soft_heatmap_edge)
+              : datasets::binary_heatmap(prior, size, data.heatmap_radius);
+}
+
+// The estimate (B, 2) pixels from the tokens of the context frames (B, C+1, E) and of the heatmap (B, E);
+// the noise prediction by `frozen` where given, else by the (differentiable) U-Net module.
+torch::Tensor estimate_from_tokens(models::DndDisk& model, const Config& config,
+                                   const torch::Tensor& frame_tokens, const torch::Tensor& heat_token,
+                                   at::Generator& generator, const models::UnetInference* frozen) {
+  const auto cond = model->vision_encoder->aggregate(torch::cat({frame_tokens, heat_token.unsqueeze(1)}, 1));
+  const auto sample =
+      frozen ? model->update->sample(*frozen, cond, generator) : model->update->sample(cond, generator);
+  return sample.select(1, 0) * config.disk.data.position_scale;
+}
+
 }  // namespace
 
 torch::Tensor dnd_disk_update(models::DndDisk& model, const Config& config, const torch::Tensor& frame_tokens,
                               const torch::Tensor& prior, bool soft_heatmap, at::Generator& generator) {
-  const auto& data = config.disk.data;
-  const int64_t size = config.disk.generator.image_size;
-  const auto heatmap = soft_heatmap
-                           ? datasets::soft_heatmap(prior, size, data.heatmap_radius, data.soft_heatmap_edge)
-                           : datasets::binary_heatmap(prior, size, data.heatmap_radius);
-  const auto heat_token = encode_normalized(model, config, heatmap);
-  const auto cond = model->vision_encoder->aggregate(torch::cat({frame_tokens, heat_token.unsqueeze(1)}, 1));
-  return model->update->sample(cond, generator).select(1, 0) * data.position_scale;
+  const auto heat_token = encode_normalized(model, config, prior_heatmap(config, prior, soft_heatmap));
+  return estimate_from_tokens(model, config, frame_tokens, heat_token, generator, nullptr);
 }
 
 DiskDndFilter::DiskDndFilter(models::DndDisk model, Config config, at::Generator generator)
@@ -52,15 +65,11 @@ void DiskDndFilter::reset(const torch::Tensor& initial_state) {
             "DiskDndFilter::reset: initial state must be (B, 4) = [x, y, vx, vy], got ",
             initial_state.sizes());
   model_->eval();  // once per sequence, not per step
+  unet_ = std::make_unique<models::UnetInference>(model_->update->inference());
   prior_ = initial_state.slice(1, 0, 2).to(device_, torch::kFloat32);
   velocity_ = initial_state.slice(1, 2, 4).to(device_, torch::kFloat32);
   cache_.clear();
   time_ = 0;
-}
-
-torch::Tensor DiskDndFilter::encode_frames(const torch::Tensor& frames) {
-  frames_encoded_ += frames.size(0);
-  return encode_normalized(model_, config_, frames.to(device_));
 }
 
 torch::Tensor DiskDndFilter::context_tokens(int64_t t) {
@@ -78,13 +87,24 @@ torch::Tensor DiskDndFilter::step(const torch::Tensor& frame) {
   DND_CHECK(frame.dim() == 4 && frame.size(0) == prior_.size(0) && frame.size(1) == 3,
             "DiskDndFilter::step: frame must be (", prior_.size(0), ", 3, S, S), got ", frame.sizes());
   torch::NoGradGuard no_grad;
-  cache_.push_back(encode_frames(frame));
+  const int64_t t = time_++, batch = prior_.size(0);
+  const bool update = t >= first_time();
+  // The heatmap depends only on the prior, known before the frame arrives, so the frame and the heatmap
+  // go through the encoder in one call (one pass over its weights for both images).
+  auto images = datasets::normalize_images(frame.to(device_), config_.disk.data);
+  if (update) {
+    images = torch::cat(
+        {images, datasets::normalize_images(prior_heatmap(config_, prior_, false), config_.disk.data)});
+  }
+  const auto tokens = model_->vision_encoder->encode_images(images);  // (B or 2B, E): frames, then heatmaps
+  frames_encoded_ += batch;
+  cache_.push_back(tokens.narrow(0, 0, batch));
   const size_t window = static_cast<size_t>(first_time() + 1);
   while (cache_.size() > window) cache_.pop_front();
-  const int64_t t = time_++;
-  if (t < first_time()) return prior_.clone();
-  const auto estimate = dnd_disk_update(model_, config_, context_tokens(t), prior_, false, generator_);
-  heatmaps_encoded_ += prior_.size(0);
+  if (!update) return prior_.clone();
+  heatmaps_encoded_ += batch;
+  const auto estimate = estimate_from_tokens(model_, config_, context_tokens(t),
+                                             tokens.narrow(0, batch, batch), generator_, unet_.get());
   prior_ = estimate + velocity_;
   return estimate;
 }
@@ -93,24 +113,11 @@ torch::Tensor DiskDndFilter::run(const torch::Tensor& frames, const torch::Tenso
   DND_CHECK(frames.dim() == 5 && frames.size(2) == 3,
             "DiskDndFilter::run: frames must be (T, B, 3, S, S), got ", frames.sizes());
   reset(initial_state);
-  torch::NoGradGuard no_grad;
-  const int64_t length = frames.size(0), batch = frames.size(1);
-  // Every frame is encoded once, one time step per call as `step` does, so both give the same numbers
-  // (batching frames of several time steps changes the float rounding, which the K-step chain amplifies).
-  std::vector<torch::Tensor> encoded;
-  for (int64_t t = 0; t < length; ++t) encoded.push_back(encode_frames(frames[t]));
-  const auto tokens = torch::stack(encoded, 0);  // (T, B, E)
   std::vector<torch::Tensor> estimates;
-  for (int64_t t = first_time(); t < length; ++t) {
-    std::vector<torch::Tensor> picked;
-    for (const int64_t i : datasets::context_indices(config_.disk.data, t)) picked.push_back(tokens[i]);
-    const auto estimate =
-        dnd_disk_update(model_, config_, torch::stack(picked, 1), prior_, false, generator_);
-    heatmaps_encoded_ += batch;
-    prior_ = estimate + velocity_;
-    estimates.push_back(estimate);
+  for (int64_t t = 0; t < frames.size(0); ++t) {
+    auto estimate = step(frames[t]);
+    if (t >= first_time()) estimates.push_back(std::move(estimate));
   }
-  time_ = length;
   return torch::stack(estimates, 0);
 }
 

@@ -29,16 +29,18 @@ torch::Tensor dnd_disk_update(models::DndDisk& model, const Config& config, cons
 // reset.
 class DiskDndFilter : public Filter {
  public:
-  // `model` is used in eval mode under NoGradGuard; `generator` draws the sampling noise.
+  // `model` is used in eval mode under NoGradGuard; `generator` draws the sampling noise. The U-Net runs as
+  // a UnetInference snapshot taken at every reset: the weights must not change during a sequence.
   DiskDndFilter(models::DndDisk model, Config config, at::Generator generator);
 
   // initial_state (B, 4): [x, y, vx, vy] at t0 (pixels, pixels/frame); clears the frame cache.
   void reset(const torch::Tensor& initial_state) override;
   // frame (B, 3, S, S) uint8 RGB -> (B, 2) pixels: the estimate for t >= t0, the initial position before.
-  // Each frame is encoded once; its token is reused while it stays in the context window.
+  // Each frame is encoded once, together with the prior's heatmap (one encoder call of 2B images); its
+  // token is reused while it stays in the context window.
   torch::Tensor step(const torch::Tensor& frame) override;
-  // frames (T, B, 3, S, S) -> estimates for t = t0 .. T-1, (T - t0, B, 2). Encodes the frames first, then
-  // runs the recursion; equals `step` over the same frames with the same generator state.
+  // frames (T, B, 3, S, S) -> estimates for t = t0 .. T-1, (T - t0, B, 2): reset, then `step` over the
+  // frames (frames and heatmaps are encoded in the same batches as online, so both give the same numbers).
   torch::Tensor run(const torch::Tensor& frames, const torch::Tensor& initial_state) override;
 
   int64_t first_time() const;
@@ -47,13 +49,13 @@ class DiskDndFilter : public Filter {
   int64_t heatmaps_encoded() const { return heatmaps_encoded_; }
 
  private:
-  torch::Tensor encode_frames(const torch::Tensor& frames);  // (M, 3, S, S) uint8 -> (M, E)
-  torch::Tensor context_tokens(int64_t t);                   // (B, C+1, E) from the cache
+  torch::Tensor context_tokens(int64_t t);  // (B, C+1, E) from the cache
 
   models::DndDisk model_;
   Config config_;
   at::Generator generator_;
   torch::Device device_;
+  std::unique_ptr<models::UnetInference> unet_;  // the U-Net at the weights of the last reset
   torch::Tensor prior_, velocity_;
   std::deque<torch::Tensor> cache_;  // tokens of the last window frames, oldest first
   int64_t time_ = 0;

@@ -4,7 +4,9 @@
 
 #include "models/conditional_unet1d.h"
 #include "models/diffusion_update.h"
+#include "models/unet_inference.h"
 #include "src/core/checkpoint.h"
+#include "src/core/rng.h"
 
 using dnd::testing::max_abs_diff;
 
@@ -51,6 +53,18 @@ TEST_CASE("ConditionalUnet1D equals the official implementation (golden unet_3l.
     CHECK(max_abs_diff(unet->forward(sample, golden.at("input/timestep"), cond),
                        golden.at("output/out_pert")) <= 1e-5);
   }
+  SECTION("the inference snapshot (UnetInference) predicts the same noise, per row and batched") {
+    const dnd::models::UnetInference frozen(*unet, sample.size(1), 10);
+    const auto timesteps = golden.at("input/timestep");
+    const auto expected = golden.at("output/out");
+    for (int64_t b = 0; b < sample.size(0); ++b) {  // batch 1: matrix-vector products
+      const auto row = frozen.forward(sample.narrow(0, b, 1), timesteps[b].item<int64_t>(),
+                                      frozen.condition(cond.narrow(0, b, 1)));
+      CHECK(max_abs_diff(row, expected.narrow(0, b, 1)) <= 1e-5);
+    }
+    const auto batched = frozen.forward(sample, 7, frozen.condition(cond));  // batch 3: matrix products
+    CHECK(max_abs_diff(batched, golden.at("output/out_t_scalar")) <= 1e-5);
+  }
   SECTION("the same weights load into DiffusionUpdate under the official 'noise_pred_net.' prefix") {
     dnd::DiffusionConfig diffusion;
     dnd::models::DiffusionUpdate update(golden_unet_config(), diffusion);
@@ -86,6 +100,44 @@ TEST_CASE("ConditionalUnet1D options: shapes, scale FiLM, two levels, errors", "
     CHECK(three < 3650000);
     CHECK(two > 1380000);
     CHECK(two < 1395000);
+  }
+  SECTION("UnetInference equals the module: scale FiLM, two levels, long horizons, sampling") {
+    dnd::UnetConfig c;
+    c.global_cond_dim = 24;
+    c.step_embed_dim = 16;
+    c.down_dims = {16, 32};
+    c.kernel_size = 5;
+    c.cond_predict_scale = true;
+    dnd::models::ConditionalUnet1D unet(c);
+    for (auto& p : unet->parameters()) p.add_(0.1 * torch::randn_like(p));  // GroupNorm not at 1 and 0
+    const int64_t steps = 6;
+    for (const int64_t horizon : {2, 8, 64}) {  // 64: the layers of level 0 run as convolutions
+      const dnd::models::UnetInference frozen(*unet, horizon, steps);
+      for (const int64_t batch : {1, 3}) {
+        const auto x = torch::randn({batch, horizon, 2}), cond = torch::randn({batch, 24});
+        const auto film = frozen.condition(cond);
+        for (const int64_t k : {int64_t{0}, steps - 1}) {
+          INFO("horizon " << horizon << ", batch " << batch << ", k " << k);
+          CHECK(max_abs_diff(frozen.forward(x, k, film), unet->forward(x, torch::tensor(k), cond)) <= 1e-5);
+        }
+      }
+    }
+    dnd::DiffusionConfig diffusion;
+    diffusion.num_steps = steps;
+    diffusion.horizon = 4;
+    dnd::models::DiffusionUpdate update(c, diffusion);
+    const auto cond = torch::randn({2, 24});
+    at::Generator g1 = dnd::make_cpu_generator(3), g2 = dnd::make_cpu_generator(3);
+    const auto reference = update->sample(cond, g1);
+    CHECK(max_abs_diff(update->sample(update->inference(), cond, g2), reference) <= 1e-5);
+    dnd::DiffusionConfig other = diffusion;
+    other.num_steps = steps + 1;
+    CHECK_THROWS_WITH(dnd::models::DiffusionUpdate(c, other)->sample(update->inference(), cond, g2),
+                      Catch::Contains("snapshot is for horizon 4 and K = 6"));
+    const dnd::models::UnetInference frozen(*unet, 4, steps);
+    CHECK_THROWS_WITH(frozen.forward(torch::randn({1, 4, 2}), steps, frozen.condition(torch::randn({1, 24}))),
+                      Catch::Contains("step 6 outside [0, 6)"));
+    CHECK_THROWS_WITH(dnd::models::UnetInference(*unet, 3, steps), Catch::Contains("horizon 3"));
   }
   SECTION("wrong shapes are errors that say what was expected") {
     dnd::models::ConditionalUnet1D unet(golden_unet_config());

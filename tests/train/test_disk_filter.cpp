@@ -67,6 +67,34 @@ TEST_CASE("disk filter: online step equals offline run and encodes each frame on
   CHECK(online.heatmaps_encoded() == (frames.size(0) - t0) * 2);
   CHECK(offline.frames_encoded() == online.frames_encoded());
   CHECK(offline.heatmaps_encoded() == online.heatmaps_encoded());
+  {
+    // The filter's fast path (frame and heatmap in one encoder call, the U-Net snapshot) against the plain
+    // composition: each frame encoded alone, then dnd_disk_update with the U-Net module. Both round
+    // differently (each U-Net call agrees to ~1e-6, see test_unet_golden), and this untrained model's
+    // recursion amplifies that: running the plain composition with 2 threads instead of 1 moves it by
+    // ~0.01 px. A wrong update would be off by pixels.
+    torch::NoGradGuard no_grad;
+    model->eval();
+    std::vector<torch::Tensor> tokens;
+    for (int64_t t = 0; t < frames.size(0); ++t) {
+      tokens.push_back(
+          model->vision_encoder->encode_images(dnd::datasets::normalize_images(frames[t], config.disk.data)));
+    }
+    at::Generator generator = dnd::make_cpu_generator(11);
+    auto prior = initial.slice(1, 0, 2);
+    std::vector<torch::Tensor> reference;
+    for (int64_t t = t0; t < frames.size(0); ++t) {
+      std::vector<torch::Tensor> context;
+      for (const int64_t i : dnd::datasets::context_indices(config.disk.data, t))
+        context.push_back(tokens[i]);
+      reference.push_back(
+          dnd::train::dnd_disk_update(model, config, torch::stack(context, 1), prior, false, generator));
+      prior = reference.back() + initial.slice(1, 2, 4);
+    }
+    const double diff = dnd::testing::max_abs_diff(torch::stack(reference, 0), run);
+    INFO("fast path against the plain composition: " << diff << " px");
+    CHECK(diff <= 0.1);
+  }
   // A different noise stream gives different samples (the comparison above is not vacuous).
   dnd::train::DiskDndFilter other(model, config, dnd::make_cpu_generator(12));
   CHECK(dnd::testing::max_abs_diff(other.run(frames, initial), run) > 1e-3);

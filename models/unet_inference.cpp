@@ -1,0 +1,242 @@
+#include "models/unet_inference.h"
+
+#include <torch/torch.h>
+
+#include <algorithm>
+
+#include "src/core/check.h"
+
+namespace dnd::models {
+
+namespace nn = torch::nn;
+namespace F = torch::nn::functional;
+
+namespace {
+
+// A layer's dense matrix is used when it has at most this many entries (256 KiB of float32, which stays in
+// a core's L2 cache) or at most kMaxDenseGrowth times as many entries as the layer's kernel.
+constexpr int64_t kMaxDenseEntries = int64_t{1} << 16;
+constexpr int64_t kMaxDenseGrowth = 4;
+
+// y = x A^T + b over rows; one matrix-vector product at batch 1 (BLAS's GEMM packs A on every call, which
+// costs as much as the product itself when x has one row).
+// `bias` may be undefined.
+torch::Tensor affine_rows(const torch::Tensor& x, const torch::Tensor& matrix, const torch::Tensor& bias) {
+  if (x.size(0) == 1) {
+    const auto v = x.view({-1});
+    return (bias.defined() ? at::addmv(bias, matrix, v) : at::mv(matrix, v)).unsqueeze(0);
+  }
+  return bias.defined() ? at::addmm(bias, x, matrix.t()) : at::mm(x, matrix.t());
+}
+
+// `conv(x, with_bias)` is a Conv1d-like layer; flattens it for inputs (B, channels, length).
+UnetInference::FlatConv flatten_conv(const std::function<torch::Tensor(const torch::Tensor&, bool)>& conv,
+                                     int64_t kernel_numel, int64_t channels, int64_t length,
+                                     const torch::TensorOptions& options) {
+  UnetInference::FlatConv flat;
+  const auto zero_response = conv(torch::zeros({1, channels, length}, options), true);  // the bias per output
+  flat.out_channels = zero_response.size(1);
+  flat.out_length = zero_response.size(2);
+  const int64_t in_features = channels * length, out_features = flat.out_channels * flat.out_length;
+  if (in_features * out_features > std::max(kMaxDenseEntries, kMaxDenseGrowth * kernel_numel)) {
+    flat.layer = [conv](const torch::Tensor& x) { return conv(x, true); };
+    return flat;
+  }
+  // Row j of `columns` is the layer's response to the j-th unit input: column j of the matrix.
+  const auto basis = torch::eye(in_features, options).view({in_features, channels, length});
+  flat.matrix = conv(basis, false).reshape({in_features, out_features}).t().contiguous();
+  flat.bias = zero_response.reshape({out_features}).contiguous();
+  return flat;
+}
+
+UnetInference::FlatConv flatten(const nn::Conv1d& conv, int64_t channels, int64_t length) {
+  const auto& o = conv->options;
+  const auto weight = conv->weight.detach().clone(),
+             bias = conv->bias.defined() ? conv->bias.detach().clone() : torch::Tensor();
+  const auto fn = [weight, bias, o](const torch::Tensor& x, bool with_bias) {
+    return F::conv1d(x, weight,
+                     F::Conv1dFuncOptions()
+                         .bias(with_bias ? bias : torch::Tensor())
+                         .stride(o.stride())
+                         .padding(o.padding())
+                         .dilation(o.dilation())
+                         .groups(o.groups()));
+  };
+  return flatten_conv(fn, weight.numel(), channels, length, weight.options());
+}
+
+UnetInference::FlatConv flatten(const nn::ConvTranspose1d& conv, int64_t channels, int64_t length) {
+  const auto& o = conv->options;
+  const auto weight = conv->weight.detach().clone(),
+             bias = conv->bias.defined() ? conv->bias.detach().clone() : torch::Tensor();
+  const auto fn = [weight, bias, o](const torch::Tensor& x, bool with_bias) {
+    return F::conv_transpose1d(x, weight,
+                               F::ConvTranspose1dFuncOptions()
+                                   .bias(with_bias ? bias : torch::Tensor())
+                                   .stride(o.stride())
+                                   .padding(c10::get<torch::ExpandingArray<1>>(o.padding()))
+                                   .output_padding(o.output_padding())
+                                   .dilation(o.dilation())
+                                   .groups(o.groups()));
+  };
+  return flatten_conv(fn, weight.numel(), channels, length, weight.options());
+}
+
+UnetInference::NormMish norm_mish(const nn::GroupNorm& norm) {
+  UnetInference::NormMish n;
+  n.groups = norm->options.num_groups();
+  n.eps = norm->options.eps();
+  if (norm->weight.defined()) n.weight = norm->weight.detach().clone();
+  if (norm->bias.defined()) n.bias = norm->bias.detach().clone();
+  return n;
+}
+
+// Conv1dBlock = Sequential(Conv1d, GroupNorm, Mish).
+std::pair<UnetInference::FlatConv, UnetInference::NormMish> flatten(Conv1dBlockImpl& block, int64_t channels,
+                                                                    int64_t length) {
+  return {flatten(nn::Conv1d(block.block->ptr<nn::Conv1dImpl>(0)), channels, length),
+          norm_mish(nn::GroupNorm(block.block->ptr<nn::GroupNormImpl>(1)))};
+}
+
+}  // namespace
+
+// The per-call work is a few dozen tiny ops, so each costs mostly its dispatch: views are kept to a minimum.
+torch::Tensor UnetInference::FlatConv::operator()(const torch::Tensor& x) const {
+  if (!matrix.defined()) return layer ? layer(x) : x;
+  const int64_t batch = x.size(0);
+  const auto flat = x.is_contiguous() ? x.view({batch, -1}) : x.reshape({batch, -1});
+  const auto y = batch == 1 ? at::addmv(bias, matrix, flat.view({-1})) : at::addmm(bias, flat, matrix.t());
+  return y.view({batch, out_channels, out_length});
+}
+
+torch::Tensor UnetInference::NormMish::operator()(const torch::Tensor& x) const {
+  // native_group_norm: group_norm without its reshapes and checks (x is (B, C, L) here).
+  auto y = std::get<0>(at::native_group_norm(x, weight, bias, x.size(0), x.size(1), x.size(2), groups, eps));
+  return at::mish_(y);
+}
+
+torch::Tensor UnetInference::Block::operator()(const torch::Tensor& x, const Film& film, int64_t k) const {
+  auto h = norm0(conv0(x));
+  const auto film_k = film[static_cast<size_t>(film_index)][k];  // (B, W, 1)
+  if (film_scale) {
+    h = at::addcmul(film_k.narrow(1, out_channels, out_channels), film_k.narrow(1, 0, out_channels), h);
+  } else {
+    h.add_(film_k);
+  }
+  h = norm1(conv1(h));
+  return h.add_(residual(x));
+}
+
+UnetInference::UnetInference(ConditionalUnet1DImpl& unet, int64_t horizon, int64_t num_steps)
+    : horizon_(horizon),
+      num_steps_(num_steps),
+      input_dim_(unet.options.input_dim),
+      global_cond_dim_(unet.options.global_cond_dim) {
+  const auto& o = unet.options;
+  DND_CHECK(num_steps >= 1, "UnetInference: num_steps must be >= 1, got ", num_steps);
+  const int64_t factor = int64_t{1} << (o.down_dims.size() - 1);
+  DND_CHECK(horizon >= 1 && horizon % factor == 0, "UnetInference: horizon ", horizon,
+            " is not divisible by ", factor, " for ", o.down_dims.size(), " levels");
+  torch::NoGradGuard no_grad;
+  const auto options = unet.parameters().front().options();
+
+  // FiLM: Linear(Mish([e_k, c])) = W_step Mish(e_k) + b + W_cond Mish(c), stacked over all blocks.
+  std::vector<torch::Tensor> step_weights, cond_weights, film_biases;
+  int64_t film_width = 0;
+  const int64_t step_dim = o.step_embed_dim;
+  auto make_block = [&](ConditionalResidualBlock1DImpl& b, int64_t channels, int64_t length) {
+    Block block;
+    std::tie(block.conv0, block.norm0) = flatten(*b.blocks[0]->as<Conv1dBlock>(), channels, length);
+    std::tie(block.conv1, block.norm1) =
+        flatten(*b.blocks[1]->as<Conv1dBlock>(), block.conv0.out_channels, block.conv0.out_length);
+    if (b.residual_conv) block.residual = flatten(b.residual_conv, channels, length);
+    block.out_channels = b.out_channels;
+    block.film_scale = b.cond_predict_scale;
+    block.film_index = static_cast<int64_t>(film_offsets_.size());
+    film_offsets_.push_back(film_width);
+    const auto linear = b.cond_encoder->ptr<nn::LinearImpl>(1);
+    step_weights.push_back(linear->weight.narrow(1, 0, step_dim));
+    cond_weights.push_back(linear->weight.narrow(1, step_dim, o.global_cond_dim));
+    film_biases.push_back(linear->bias);
+    film_width += linear->weight.size(0);
+    return block;
+  };
+
+  int64_t length = horizon;
+  for (const auto& level_module : *unet.down_modules) {
+    auto& level = *level_module->as<nn::ModuleList>();
+    auto& first = *level[0]->as<ConditionalResidualBlock1D>();
+    auto& second = *level[1]->as<ConditionalResidualBlock1D>();
+    const int64_t in_channels =
+        first.blocks[0]->as<Conv1dBlock>()->block->ptr<nn::Conv1dImpl>(0)->options.in_channels();
+    down_blocks_.push_back(
+        {make_block(first, in_channels, length), make_block(second, first.out_channels, length)});
+    if (auto down = level[2]->as<Downsample1d>()) {
+      downsample_.push_back(flatten(down->conv, second.out_channels, length));
+      length = downsample_.back().out_length;
+    }
+  }
+  for (const auto& block : *unet.mid_modules) {
+    auto& b = *block->as<ConditionalResidualBlock1D>();
+    mid_blocks_.push_back(make_block(b, b.out_channels, length));
+  }
+  int64_t channels = mid_blocks_.back().out_channels;
+  for (size_t j = 0; j < unet.up_modules->size(); ++j) {
+    auto& level = *unet.up_modules[j]->as<nn::ModuleList>();
+    auto& first = *level[0]->as<ConditionalResidualBlock1D>();
+    auto& second = *level[1]->as<ConditionalResidualBlock1D>();
+    const int64_t skip_channels = down_blocks_[down_blocks_.size() - 1 - j].back().out_channels;
+    up_blocks_.push_back({make_block(first, channels + skip_channels, length),
+                          make_block(second, first.out_channels, length)});
+    upsample_.push_back(flatten(level[2]->as<Upsample1d>()->conv, second.out_channels, length));
+    channels = upsample_.back().out_channels;
+    length = upsample_.back().out_length;
+  }
+  DND_CHECK(length == horizon, "UnetInference: the up path ends at length ", length, ", not ", horizon);
+  std::tie(final_conv0_, final_norm_) = flatten(*unet.final_conv[0]->as<Conv1dBlock>(), channels, length);
+  final_conv1_ =
+      flatten(nn::Conv1d(unet.final_conv->ptr<nn::Conv1dImpl>(1)), final_conv0_.out_channels, length);
+
+  const auto steps = torch::arange(num_steps, options.dtype(torch::kInt64));
+  const auto step_embedding = at::mish(unet.diffusion_step_encoder->forward(steps));  // (K, step_dim)
+  step_film_ = at::addmm(torch::cat(film_biases), step_embedding, torch::cat(step_weights).t());
+  cond_matrix_ = torch::cat(cond_weights).contiguous();
+}
+
+UnetInference::Film UnetInference::condition(const torch::Tensor& cond) const {
+  DND_CHECK(cond.dim() == 2 && cond.size(1) == global_cond_dim_,
+            "UnetInference::condition: cond must be (B, ", global_cond_dim_, "), got ", cond.sizes());
+  const auto cond_film = affine_rows(at::mish(cond), cond_matrix_, torch::Tensor());  // (B, F)
+  const auto all = (step_film_.unsqueeze(1) + cond_film.unsqueeze(0)).unsqueeze(-1);  // (K, B, F, 1)
+  const int64_t total = step_film_.size(1);
+  Film film;
+  for (size_t i = 0; i < film_offsets_.size(); ++i) {
+    const int64_t end = i + 1 < film_offsets_.size() ? film_offsets_[i + 1] : total;
+    film.push_back(all.narrow(2, film_offsets_[i], end - film_offsets_[i]));
+  }
+  return film;
+}
+
+torch::Tensor UnetInference::forward(const torch::Tensor& x, int64_t k, const Film& film) const {
+  DND_CHECK(x.dim() == 3 && x.size(1) == horizon_ && x.size(2) == input_dim_, "UnetInference: x must be (B, ",
+            horizon_, ", ", input_dim_, "), got ", x.sizes());
+  DND_CHECK(0 <= k && k < num_steps_, "UnetInference: step ", k, " outside [0, ", num_steps_, ")");
+  DND_CHECK(film.size() == film_offsets_.size() && film.front().size(1) == x.size(0),
+            "UnetInference: film must be condition(cond) for the batch of x (", x.size(0), ")");
+  auto h = x.transpose(1, 2).contiguous();  // (B, D, H)
+  std::vector<torch::Tensor> skips;
+  for (size_t i = 0; i < down_blocks_.size(); ++i) {
+    for (const auto& block : down_blocks_[i]) h = block(h, film, k);
+    skips.push_back(h);
+    if (i < downsample_.size()) h = downsample_[i](h);
+  }
+  for (const auto& block : mid_blocks_) h = block(h, film, k);
+  for (size_t j = 0; j < up_blocks_.size(); ++j) {
+    h = torch::cat({h, skips[skips.size() - 1 - j]}, 1);
+    for (const auto& block : up_blocks_[j]) h = block(h, film, k);
+    h = upsample_[j](h);
+  }
+  return final_conv1_(final_norm_(final_conv0_(h))).transpose(1, 2);
+}
+
+}  // namespace dnd::models

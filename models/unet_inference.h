@@ -1,0 +1,85 @@
+// Inference form of a ConditionalUnet1D for one horizon and K diffusion steps: the noise prediction of
+// the filter's update step, K calls per filter step, at batch 1 in the online filter.
+//
+// A snapshot of the U-Net's weights when it is built (rebuild it after the weights change); no autograd.
+// It computes what ConditionalUnet1D::forward computes, up to float rounding (the order of the sums), with
+// two changes that matter at small batch, where a forward is dominated by reading weights and per-call
+// overhead rather than arithmetic:
+//  - every Conv1d / ConvTranspose1d runs on inputs of one known length L, so it is an affine map of the
+//    flattened (C, L) input, y = A x + b, with A (C_out * L_out, C_in * L). A is built by applying the
+//    layer, without bias, to the unit basis (each entry is then one weight, exactly). At the filter's
+//    short horizons A is about as large as the kernel or smaller (at L = 1 only the centre tap sees data),
+//    and one matrix-vector product replaces im2col plus a GEMM that BLAS repacks on every call. Layers
+//    whose A would be much larger than their kernel (long horizons) run as the layer itself.
+//  - the FiLM offset of a residual block, Linear(Mish([e_k, c])), splits into a part of the step k alone
+//    (precomputed here for k = 0..K-1) and a part of the condition c (`condition`, once per sample run).
+//
+// Shapes: x (B, H, D) with H = horizon, D = input_dim; cond (B, global_cond_dim); eps (B, H, D).
+#pragma once
+
+#include <torch/types.h>
+
+#include <cstdint>
+#include <functional>
+#include <vector>
+
+#include "models/conditional_unet1d.h"
+
+namespace dnd::models {
+
+class UnetInference {
+ public:
+  // Snapshot of `unet` (its device and current weights) for samples of `horizon` rows and steps
+  // k = 0..num_steps-1.
+  UnetInference(ConditionalUnet1DImpl& unet, int64_t horizon, int64_t num_steps);
+
+  // FiLM offsets for every step, one tensor per residual block in the order of the forward pass:
+  // cond (B, global_cond_dim) -> (K, B, W_i, 1) each, W_i = C_out (bias) or 2 C_out (scale, bias).
+  using Film = std::vector<torch::Tensor>;
+  Film condition(const torch::Tensor& cond) const;
+
+  // Predicted noise for x (B, H, D) at step k in [0, K), with film = condition(cond) -> (B, H, D).
+  torch::Tensor forward(const torch::Tensor& x, int64_t k, const Film& film) const;
+
+  int64_t horizon() const { return horizon_; }
+  int64_t num_steps() const { return num_steps_; }
+
+  // A conv layer on inputs (B, C_in, L) of one length: matrix (C_out * L_out, C_in * L) and bias
+  // (C_out * L_out), or, where that matrix would be too large, the layer itself.
+  struct FlatConv {
+    torch::Tensor matrix, bias;
+    std::function<torch::Tensor(const torch::Tensor&)> layer;  // set when matrix is not
+    int64_t out_channels = 0, out_length = 0;
+    torch::Tensor operator()(const torch::Tensor& x) const;  // (B, C_in, L) -> (B, C_out, L_out)
+  };
+  // GroupNorm's parameters; the Mish that follows it in every Conv1dBlock is applied with it.
+  struct NormMish {
+    int64_t groups = 1;
+    double eps = 1e-5;
+    torch::Tensor weight, bias;
+    torch::Tensor operator()(const torch::Tensor& x) const;
+  };
+  struct Block {
+    FlatConv conv0, conv1;
+    NormMish norm0, norm1;
+    FlatConv residual;                         // no matrix and no layer: identity
+    int64_t film_index = 0, out_channels = 0;  // film_index: this block's entry of Film
+    bool film_scale = false;                   // FiLM scale and bias (2 * out_channels offsets) or bias only
+    torch::Tensor operator()(const torch::Tensor& x, const Film& film, int64_t k) const;
+  };
+
+ private:
+  int64_t horizon_, num_steps_, input_dim_, global_cond_dim_;
+  std::vector<std::vector<Block>> down_blocks_, up_blocks_;
+  std::vector<FlatConv> downsample_, upsample_;  // downsample_ has one fewer entry than down_blocks_
+  std::vector<Block> mid_blocks_;
+  FlatConv final_conv0_, final_conv1_;
+  NormMish final_norm_;
+  // All blocks' FiLM offsets side by side (F = sum of W_i): the step part, bias included, and the matrix of
+  // the condition part.
+  torch::Tensor step_film_;            // (K, F)
+  torch::Tensor cond_matrix_;          // (F, global_cond_dim)
+  std::vector<int64_t> film_offsets_;  // per block: first column in F
+};
+
+}  // namespace dnd::models
