@@ -18,9 +18,8 @@ namespace {
 constexpr int64_t kMaxDenseEntries = int64_t{1} << 16;
 constexpr int64_t kMaxDenseGrowth = 4;
 
-// y = x A^T + b over rows; one matrix-vector product at batch 1 (BLAS's GEMM packs A on every call, which
-// costs as much as the product itself when x has one row).
-// `bias` may be undefined.
+// y = x A^T + b over the rows of x (B, in); `bias` may be undefined. One matrix-vector product at batch 1:
+// BLAS's GEMM packs A on every call, which costs several times the product itself when x has one row.
 torch::Tensor affine_rows(const torch::Tensor& x, const torch::Tensor& matrix, const torch::Tensor& bias) {
   if (x.size(0) == 1) {
     const auto v = x.view({-1});
@@ -42,7 +41,7 @@ UnetInference::FlatConv flatten_conv(const std::function<torch::Tensor(const tor
     flat.layer = [conv](const torch::Tensor& x) { return conv(x, true); };
     return flat;
   }
-  // Row j of `columns` is the layer's response to the j-th unit input: column j of the matrix.
+  // The layer's response to the j-th unit input is column j of the matrix.
   const auto basis = torch::eye(in_features, options).view({in_features, channels, length});
   flat.matrix = conv(basis, false).reshape({in_features, out_features}).t().contiguous();
   flat.bias = zero_response.reshape({out_features}).contiguous();
@@ -105,8 +104,7 @@ torch::Tensor UnetInference::FlatConv::operator()(const torch::Tensor& x) const 
   if (!matrix.defined()) return layer ? layer(x) : x;
   const int64_t batch = x.size(0);
   const auto flat = x.is_contiguous() ? x.view({batch, -1}) : x.reshape({batch, -1});
-  const auto y = batch == 1 ? at::addmv(bias, matrix, flat.view({-1})) : at::addmm(bias, flat, matrix.t());
-  return y.view({batch, out_channels, out_length});
+  return affine_rows(flat, matrix, bias).view({batch, out_channels, out_length});
 }
 
 torch::Tensor UnetInference::NormMish::operator()(const torch::Tensor& x) const {
