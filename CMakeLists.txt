@@ -51,6 +51,7 @@ add_library(dnd_models STATIC
   models/dnd_kitti.cpp
   models/kitti_cnn.cpp
   models/efficientnet_b0.cpp
+  models/unet_inference.cpp
   models/vint.cpp)
 target_link_libraries(dnd_models PUBLIC dnd_core)
 
