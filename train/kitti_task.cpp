@@ -31,6 +31,9 @@ void KittiFilter::reset(const torch::Tensor& initial_state) {
             "KittiFilter::reset: initial state must be (B, 5) = [x, y, theta, v, omega], got ",
             initial_state.sizes());
   model_->eval();
+  if (source_ == KittiVelocitySource::kDiffusion) {
+    unet_ = std::make_unique<models::UnetInference>(model_->update->inference());
+  }
   state_ = initial_state.to(device_, torch::kFloat32);
 }
 
@@ -39,7 +42,7 @@ torch::Tensor KittiFilter::velocities(const torch::Tensor& feature, const torch:
     return model_->denormalize_velocities(model_->sensor->velocities(feature));
   }
   const auto cond = model_->condition(feature, model_->normalize_state(predicted));
-  return model_->denormalize_velocities(model_->update->sample(cond, generator_).select(1, 0));
+  return model_->denormalize_velocities(model_->update->sample(*unet_, cond, generator_).select(1, 0));
 }
 
 torch::Tensor KittiFilter::advance(const torch::Tensor& feature) {

@@ -38,7 +38,8 @@ class KittiFilter : public Filter {
   // `model` is used in eval mode without gradients; `generator` draws the diffusion noise.
   KittiFilter(models::DndKitti model, Config config, KittiVelocitySource source, at::Generator generator);
 
-  // initial_state (B, 5): the ground-truth state of the window's first sample.
+  // initial_state (B, 5): the ground-truth state of the window's first sample. Snapshots the U-Net's
+  // weights for fast sampling (models/unet_inference.h): the weights must not change during a sequence.
   void reset(const torch::Tensor& initial_state) override;
   // observation (B, 6, H, W) of the next sample -> its state estimate (B, 5).
   torch::Tensor step(const torch::Tensor& observation) override;
@@ -55,6 +56,7 @@ class KittiFilter : public Filter {
   KittiVelocitySource source_;
   at::Generator generator_;
   torch::Device device_;
+  std::unique_ptr<models::UnetInference> unet_;  // snapshot of the U-Net for sampling, built at reset
   torch::Tensor state_;
 };
 

@@ -6,6 +6,9 @@ name: kitti-cpu-3l
 task: kitti
 seed: 0
 kitti:
+  # Car-like smoothness: speed and turn rate change slowly (per-frame innovations of 0.25 m/s and 0.03 rad/s,
+  # i.e. accelerations up to about 2.5 m/s^2), as a car's do at 10 Hz.
+  generator: {speed_time: 20.0, turn_rate_time: 5.0}
   data: {dir: data/kitti-synth, folds: kitti10}
   crossval: {run_dir: runs/kitti-cpu-3l, stages: [0, 1, 2], steps: [1000, 500, 800],
              lr: [1.0e-3, 3.0e-4, 3.0e-4], parallel: 2}
