@@ -79,7 +79,7 @@ void plot_first_window(const std::vector<MethodRun>& runs, const torch::Tensor& 
     cv::line(canvas, point(truth, i - 1), point(truth, i), cv::Scalar(0, 160, 0), 2, cv::LINE_AA);
   }
   int y = size + 20;
-  cv::putText(canvas, "green: truth (first evaluation window, start at the top)", {8, y},
+  cv::putText(canvas, "green: truth (first evaluation window; world x up, y left)", {8, y},
               cv::FONT_HERSHEY_SIMPLEX, 0.45, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
   for (size_t m = 0; m < runs.size(); ++m) {
     const auto est = torch::cat({truth.slice(0, 0, 1), runs[m].estimates.select(1, 0)}, 0);
