@@ -154,6 +154,47 @@ std::optional<DiskTrajectory> DiskTrajectoryStream::next() {
   return std::nullopt;
 }
 
+DiskSampleStream::DiskSampleStream(const DiskSequenceReader& reader, const DiskDataConfig& config, uint64_t seed,
+                                   int64_t epoch, int64_t pool_trajectories)
+    : config_(config),
+      stream_(reader, epoch_order(reader.size(), seed, epoch, true), config.prefetch_trajectories),
+      pool_size_(static_cast<size_t>(std::max<int64_t>(1, pool_trajectories))),
+      rng_(derive_seed(seed, "sample_order", static_cast<uint64_t>(epoch))) {
+  refill();
+}
+
+void DiskSampleStream::refill() {
+  while (pool_.size() < pool_size_) {
+    auto t = stream_.next();
+    if (!t) return;
+    Pooled p{std::move(*t), {}};
+    for (int64_t time = first_sample_time(config_); time < p.trajectory.length(); ++time) p.times.push_back(time);
+    if (!p.times.empty()) pool_.push_back(std::move(p));
+  }
+}
+
+std::optional<DiskSample> DiskSampleStream::next() {
+  size_t remaining = 0;
+  for (const auto& p : pool_) remaining += p.times.size();
+  if (remaining == 0) return std::nullopt;
+  // A uniform draw over the pool's remaining samples.
+  size_t pick = static_cast<size_t>(rng_() % remaining), slot = 0;
+  while (pick >= pool_[slot].times.size()) pick -= pool_[slot++].times.size();
+  auto& p = pool_[slot];
+  std::swap(p.times[pick], p.times.back());
+  const int64_t time = p.times.back();
+  p.times.pop_back();
+  const auto& t = p.trajectory;
+  const auto index = torch::tensor(context_indices(config_, time), torch::kInt64);
+  DiskSample sample{t.index, time, t.frames.index_select(0, index), t.position[time].clone(),
+                    t.velocity[time].clone(), t.occluded[time].item<bool>()};
+  if (p.times.empty()) {
+    pool_.erase(pool_.begin() + static_cast<std::ptrdiff_t>(slot));
+    refill();
+  }
+  return sample;
+}
+
 std::vector<int64_t> epoch_order(int64_t n, uint64_t seed, int64_t epoch, bool shuffle) {
   std::vector<int64_t> order(static_cast<size_t>(n));
   std::iota(order.begin(), order.end(), 0);

@@ -9,6 +9,7 @@
 #include <deque>
 #include <mutex>
 #include <optional>
+#include <random>
 #include <string>
 #include <thread>
 #include <vector>
@@ -69,6 +70,40 @@ class DiskTrajectoryStream {
   bool stop_ = false;
   std::exception_ptr error_;
   std::thread worker_;
+};
+
+// One sample of a sequence: the context frames of time t and its labels.
+struct DiskSample {
+  int64_t sequence = 0, time = 0;
+  torch::Tensor frames;    // (C+1, 3, S, S) uint8: frames t - C*spacing .. t, oldest first
+  torch::Tensor position;  // (2,) pixels at t
+  torch::Tensor velocity;  // (2,) pixels/frame
+  bool occluded = false;
+};
+
+// Shuffled samples of a split, in bounded memory: the sequences stream in the epoch's shuffled order (decoded
+// ahead on DiskTrajectoryStream's thread) into a pool of `pool_trajectories` trajectories; each `next` draws
+// a random remaining sample of the pool and refills the pool when a trajectory is used up. Every sample
+// (sequence, t >= first_sample_time) of the epoch comes out exactly once; the order is a function of
+// (seed, epoch) only.
+class DiskSampleStream {
+ public:
+  DiskSampleStream(const DiskSequenceReader& reader, const DiskDataConfig& config, uint64_t seed, int64_t epoch,
+                   int64_t pool_trajectories);
+  std::optional<DiskSample> next();  // nullopt at the end of the epoch
+
+ private:
+  struct Pooled {
+    DiskTrajectory trajectory;
+    std::vector<int64_t> times;  // sample times not yet served
+  };
+  void refill();
+
+  DiskDataConfig config_;
+  DiskTrajectoryStream stream_;
+  std::vector<Pooled> pool_;
+  size_t pool_size_;
+  std::mt19937_64 rng_;
 };
 
 // The order of sequence indices for an epoch: 0..n-1 shuffled by (seed, epoch), or in order when !shuffle.

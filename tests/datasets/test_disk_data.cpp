@@ -2,6 +2,7 @@
 
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <filesystem>
 #include <fstream>
 
@@ -150,6 +151,36 @@ TEST_CASE("disk dataset: round trip, context indices, time order, streaming, err
       CHECK(step < 1.0 + 1.5 * 6);
     }
     CHECK(seen == std::vector<int64_t>{2, 0, 1, 2});
+  }
+
+  SECTION("shuffled samples: every (sequence, t) of the epoch exactly once, with its context, from a small pool") {
+    dnd::DiskDataConfig d;  // context t-6, t-4, t-2, t: samples t = 6..11 of 12 frames
+    d.prefetch_trajectories = 1;
+    auto collect = [&](uint64_t seed, int64_t epoch) {
+      ds::DiskSampleStream stream(reader, d, seed, epoch, 2);
+      std::vector<std::pair<int64_t, int64_t>> out;
+      while (auto s = stream.next()) {
+        out.emplace_back(s->sequence, s->time);
+        const auto traj = reader.load(s->sequence);
+        CHECK(torch::equal(s->frames[0], traj.frames[s->time - 6]));
+        CHECK(torch::equal(s->frames[3], traj.frames[s->time]));
+        CHECK(torch::equal(s->position, traj.position[s->time]));
+        CHECK(s->occluded == traj.occluded[s->time].item<bool>());
+      }
+      return out;
+    };
+    const auto a = collect(3, 0);
+    REQUIRE(a.size() == 3 * 6);
+    auto sorted = a;
+    std::sort(sorted.begin(), sorted.end());
+    CHECK(std::adjacent_find(sorted.begin(), sorted.end()) == sorted.end());  // no sample twice
+    CHECK(collect(3, 0) == a);  // a function of (seed, epoch)
+    CHECK(collect(3, 1) != a);
+    // shuffled, not in time order: some consecutive pair goes back in time within the same sequence or
+    // interleaves sequences
+    bool mixed = false;
+    for (size_t i = 1; i < a.size(); ++i) mixed |= a[i].first != a[i - 1].first || a[i].second < a[i - 1].second;
+    CHECK(mixed);
   }
 
   SECTION("missing and corrupt files are errors naming the path and the fix") {
