@@ -13,6 +13,7 @@
 #include <thread>
 
 #include "src/core/check.h"
+#include "src/core/parallel.h"
 #include "src/core/rng.h"
 
 namespace dnd::datasets {
@@ -188,27 +189,12 @@ DiskSplitSummary generate_disk_split(const DiskGeneratorConfig& c, uint64_t seed
     fs::remove_all(root);
   }
   fs::create_directories(root);
-  const int64_t workers = threads > 0 ? threads : std::max<int64_t>(1, std::thread::hardware_concurrency());
-  std::atomic<int64_t> next{0}, occluded{0};
-  std::mutex error_mutex;
-  std::string error;
-  auto work = [&]() {
-    for (int64_t i = next++; i < count; i = next++) {
-      try {
-        const DiskSequence seq = generate_disk_sequence(c, seed, split, i);
-        for (const auto& l : seq.labels) occluded += l.occluded ? 1 : 0;
-        write_sequence(seq, root / fmt::format("seq_{:05d}", i));
-      } catch (const std::exception& e) {
-        std::lock_guard<std::mutex> lock(error_mutex);
-        if (error.empty()) error = e.what();
-        next = count;
-      }
-    }
-  };
-  std::vector<std::thread> pool;
-  for (int64_t w = 0; w < workers; ++w) pool.emplace_back(work);
-  for (auto& t : pool) t.join();
-  DND_CHECK(error.empty(), error);
+  std::atomic<int64_t> occluded{0};
+  parallel_for_index(count, threads, [&](int64_t i) {
+    const DiskSequence seq = generate_disk_sequence(c, seed, split, i);
+    for (const auto& l : seq.labels) occluded += l.occluded ? 1 : 0;
+    write_sequence(seq, root / fmt::format("seq_{:05d}", i));
+  });
 
   DiskSplitSummary summary;
   summary.sequences = count;

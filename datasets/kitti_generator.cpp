@@ -14,6 +14,7 @@
 
 #include "datasets/kitti_dataset.h"
 #include "src/core/check.h"
+#include "src/core/parallel.h"
 #include "src/core/rng.h"
 
 namespace dnd::datasets {
@@ -395,26 +396,8 @@ KittiGenerationSummary generate_kitti(const KittiGeneratorConfig& c, uint64_t se
   fs::create_directories(root / "poses");
 
   const int64_t count = static_cast<int64_t>(c.frames.size());
-  const int64_t threads =
-      std::min(count, workers > 0 ? workers : std::max<int64_t>(1, std::thread::hardware_concurrency()));
-  std::atomic<int64_t> next{0}, bytes{0};
-  std::mutex error_mutex;
-  std::string error;
-  auto work = [&]() {
-    for (int64_t i = next++; i < count; i = next++) {
-      try {
-        bytes += generate_sequence(c, seed, root, i);
-      } catch (const std::exception& e) {
-        std::lock_guard<std::mutex> lock(error_mutex);
-        if (error.empty()) error = e.what();
-        next = count;
-      }
-    }
-  };
-  std::vector<std::thread> pool;
-  for (int64_t t = 0; t < threads; ++t) pool.emplace_back(work);
-  for (auto& t : pool) t.join();
-  DND_CHECK(error.empty(), error);
+  std::atomic<int64_t> bytes{0};
+  parallel_for_index(count, workers, [&](int64_t i) { bytes += generate_sequence(c, seed, root, i); });
 
   KittiGenerationSummary s;
   s.sequences = count;
