@@ -76,7 +76,8 @@ add_library(dnd_eval STATIC
   eval/crossval.cpp
   eval/disk_eval.cpp
   eval/evaluate.cpp
-  eval/kitti_eval.cpp)
+  eval/kitti_eval.cpp
+  eval/periodic_eval.cpp)
 target_link_libraries(dnd_eval PUBLIC dnd_train)
 
 # Every executable links tcmalloc first (so it interposes malloc) and keeps it even though no symbol is

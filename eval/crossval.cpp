@@ -13,6 +13,7 @@
 #include <map>
 #include <thread>
 
+#include "eval/periodic_eval.h"
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
 #include "train/kitti_task.h"
@@ -82,7 +83,7 @@ KittiFoldResult run_crossval_fold(const CrossvalOptions& options, int64_t fold) 
                    static_cast<long long>(stage.train.stage), static_cast<long long>(stage.train.steps),
                    stage.train.run_dir.c_str());
       train::KittiTask task(stage);
-      const auto outcome = train::run_training(stage, task, 0, options.quiet);
+      const auto outcome = train::run_training(stage, task, 0, options.quiet, make_periodic_evaluation(stage));
       DND_CHECK(outcome.finished, "crossval: fold ", fold, " stage ", stage.train.stage, " did not finish");
     }
     const auto checkpoint = train::latest_checkpoint_path(stage.train.run_dir);

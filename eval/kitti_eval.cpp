@@ -39,19 +39,6 @@ struct MethodRun {
   torch::Tensor estimates;  // (T, windows, 5)
 };
 
-KittiMethodScore score(const MethodRun& run) {
-  KittiMethodScore s{run.label, 0, 0, static_cast<int64_t>(run.errors.size())};
-  for (const auto& e : run.errors) {
-    s.m_per_m += e.m_per_m();
-    s.deg_per_m += e.deg_per_m();
-  }
-  if (!run.errors.empty()) {
-    s.m_per_m /= static_cast<double>(run.errors.size());
-    s.deg_per_m /= static_cast<double>(run.errors.size());
-  }
-  return s;
-}
-
 std::string json_string(const std::string& s) {
   std::string out = "\"";
   for (const char c : s) out += (c == '"' || c == '\\') ? std::string("\\") + c : std::string(1, c);
@@ -94,6 +81,19 @@ void plot_first_window(const std::vector<MethodRun>& runs, const torch::Tensor& 
 }
 
 }  // namespace
+
+KittiMethodScore kitti_method_score(const std::string& method, const std::vector<KittiWindowError>& errors) {
+  KittiMethodScore s{method, 0, 0, static_cast<int64_t>(errors.size())};
+  for (const auto& e : errors) {
+    s.m_per_m += e.m_per_m();
+    s.deg_per_m += e.deg_per_m();
+  }
+  if (!errors.empty()) {
+    s.m_per_m /= static_cast<double>(errors.size());
+    s.deg_per_m /= static_cast<double>(errors.size());
+  }
+  return s;
+}
 
 KittiWindowError kitti_window_error(const torch::Tensor& estimates, const torch::Tensor& truth) {
   DND_CHECK(estimates.dim() == 2 && estimates.size(1) == 5 && truth.dim() == 2 &&
@@ -180,7 +180,7 @@ KittiFoldResult evaluate_kitti_fold(const Config& config, const std::string& sen
   KittiFoldResult result;
   result.fold = fold.index;
   result.test_sequence = fold.test;
-  for (const auto& r : runs) result.methods.push_back(score(r));
+  for (const auto& r : runs) result.methods.push_back(kitti_method_score(r.label, r.errors));
   result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   if (out_dir.empty()) return result;
 

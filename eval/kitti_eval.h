@@ -39,6 +39,9 @@ struct KittiMethodScore {
   int64_t windows = 0;
 };
 
+// The mean m/m and deg/m over windows.
+KittiMethodScore kitti_method_score(const std::string& method, const std::vector<KittiWindowError>& errors);
+
 struct KittiFoldResult {
   int64_t fold = 0;
   std::string test_sequence;

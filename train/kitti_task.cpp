@@ -183,7 +183,12 @@ torch::Tensor KittiTask::teacher_forcing_loss(at::Generator& generator) {
   // Stage 1: the predicted state is zero; stage 2: the ground truth's prediction with probability p.
   const double p = config_.train.stage == 2 ? config_.kitti.prior_ground_truth_probability : 0.0;
   const auto use_truth = (torch::rand({batch}, generator) < p).to(device_);
-  const auto prior = teacher_forcing_prior(model_, gather_states(samples, -1), use_truth, config_.kitti.data.dt);
+  auto prior = teacher_forcing_prior(model_, gather_states(samples, -1), use_truth, config_.kitti.data.dt);
+  if (config_.train.stage == 2 && config_.kitti.prior_noise_std > 0) {
+    // Teaches the update that an estimated prior is not exact: noise on the ground-truth rows only.
+    const auto noise = torch::randn(prior.sizes(), generator).to(device_) * config_.kitti.prior_noise_std;
+    prior = prior + noise * use_truth.unsqueeze(1).to(prior.dtype());
+  }
   const auto target = model_->normalize_velocities(gather_states(samples, 0).slice(1, 3, 5));
   const auto x0 = target.unsqueeze(1).expand({batch, config_.diffusion.horizon, 2}).contiguous();
   return model_->update->loss(x0, model_->condition(feature, prior), generator);

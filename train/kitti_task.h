@@ -68,7 +68,8 @@ torch::Tensor teacher_forcing_prior(models::DndKitti& model, const torch::Tensor
 // Training on the training sequences of fold kitti.data.fold, as config.train.stage says:
 //   0: sensor pretraining, MSE of the velocity head on the normalised (v, omega) of random samples;
 //   1: teacher forcing with a zero prior (design.md decision 10);
-//   2: teacher forcing with the ground-truth prior with probability kitti.prior_ground_truth_probability;
+//   2: teacher forcing with the ground-truth prior with probability kitti.prior_ground_truth_probability
+//      (plus N(0, kitti.prior_noise_std^2) in normalised units when that is > 0), else the zero prior;
 //   3: backpropagation through time over train.bptt_windows training windows per step (kitti.data.train_window
 //      samples, starts every train_stride), each step K reverse-diffusion steps with reparameterised noise,
 //      the next step predicted from the sampled state.

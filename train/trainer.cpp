@@ -47,7 +47,8 @@ std::string latest_checkpoint_path(const std::string& run_dir) {
   return (fs::path(run_dir) / "checkpoints" / "latest.pt").string();
 }
 
-TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_steps_this_call, bool quiet) {
+TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_steps_this_call, bool quiet,
+                          const PeriodicEvaluation& periodic) {
   const fs::path run_dir(config.train.run_dir);
   fs::create_directories(run_dir);
   const std::string config_yaml = to_yaml(config);
@@ -104,6 +105,28 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
   const int64_t total = config.train.steps;
   const int64_t stop = max_steps_this_call > 0 ? std::min(total, step + max_steps_this_call) : total;
   MetricsWriter metrics((run_dir / "metrics").string());
+  std::unique_ptr<MetricsWriter> progress_rows;
+  auto evaluate_now = [&]() {
+    // Building the copy initialises weights from the global generator: its state is restored afterwards.
+    at::Generator torch_default = at::detail::getDefaultCPUGenerator();
+    const auto saved_state = torch_default.get_state();
+    const auto t0 = std::chrono::steady_clock::now();
+    auto eval_model = task.make_model_copy();
+    ema.copy_to(*eval_model);
+    eval_model->eval();
+    const auto rows = periodic(*eval_model);
+    torch_default.set_state(saved_state);
+    const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    if (!progress_rows) progress_rows = std::make_unique<MetricsWriter>((run_dir / "eval_progress").string());
+    for (auto row : rows) {
+      std::string line = fmt::format("eval at step {}:", step);
+      for (const auto& [key, value] : row) line += fmt::format(" {} {:.5g}", key, value);
+      if (!quiet) std::fprintf(stderr, "\n%s (%.1f s)\n", line.c_str(), seconds);
+      row.insert(row.begin(), {"step", static_cast<double>(step)});
+      progress_rows->write(row);
+    }
+  };
+  const bool evaluate_periodically = periodic && config.train.eval_every > 0;
   Progress progress(config.name + " train", total, step, 10.0, stderr);
   TrainOutcome outcome;
   double loss_sum = 0.0, last_grad_norm = 0.0;
@@ -146,6 +169,7 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
       interval_start = now;
     }
     if (step % config.train.checkpoint_every == 0 || step == stop) save();
+    if (evaluate_periodically && step % config.train.eval_every == 0) evaluate_now();
     if (!quiet) progress.update(step, fmt::format("loss {:.4f}", outcome.last_loss));
   }
   if (!quiet) progress.finish(fmt::format("loss {:.4f}", outcome.last_loss));

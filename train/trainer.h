@@ -8,12 +8,14 @@
 //   metrics.csv/.jsonl   step, loss (mean since the previous row), lr, grad_norm, samples_per_s
 //   checkpoints/latest.pt  (see src/core/checkpoint.h)
 //   eval.csv/.jsonl      the task's evaluation rows (final, EMA weights)
+//   eval_progress.csv/.jsonl  step and the rows of the evaluation during training (every train.eval_every)
 #pragma once
 
 #include <ATen/core/Generator.h>
 #include <torch/nn/module.h>
 
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 #include <utility>
@@ -52,11 +54,17 @@ struct TrainOutcome {
   std::vector<MetricRow> evaluation;  // empty unless finished
 };
 
+// The evaluation during training: called every config.train.eval_every steps with a fresh copy of the model
+// holding the EMA weights, in eval mode. It must leave the training untouched (it runs on the copy, and the
+// global generator's state is restored after it), so that a resumed run stays bit-for-bit.
+using PeriodicEvaluation = std::function<std::vector<MetricRow>(torch::nn::Module& ema_model)>;
+
 // Trains `task` as `config` says. Resumes from <run_dir>/checkpoints/latest.pt when present. Stops after
 // `max_steps_this_call` optimiser steps (0 = until config.train.steps), saving a checkpoint first, so that a
-// later call continues exactly where this one stopped. `quiet` suppresses the progress display.
+// later call continues exactly where this one stopped. `quiet` suppresses the progress display. `periodic`
+// (when set and train.eval_every > 0) is the evaluation during training; its rows go to eval_progress.*.
 TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_steps_this_call = 0,
-                          bool quiet = false);
+                          bool quiet = false, const PeriodicEvaluation& periodic = {});
 
 // The path of the latest checkpoint in a run folder.
 std::string latest_checkpoint_path(const std::string& run_dir);

@@ -12,4 +12,5 @@ model:
          attention_layers: 2}
   unet: {global_cond_dim: 128, step_embed_dim: 128, down_dims: [64, 128, 256]}
 optim: {lr: 5.0e-4, warmup_steps: 100}
-train: {stage: 1, steps: 1500, log_every: 50, checkpoint_every: 250, run_dir: runs/disk-cpu/ts1}
+train: {stage: 1, steps: 1500, log_every: 50, checkpoint_every: 250, run_dir: runs/disk-cpu/ts1,
+        eval_every: 250, eval_max: 8}  # eval_progress.csv: RMSE on 8 test trajectories every 250 steps

@@ -4,4 +4,4 @@ extends: cpu.yaml
 name: disk-cpu-10s
 optim: {lr: 1.0e-4, warmup_steps: 20}
 train: {stage: 3, steps: 200, init_from: runs/disk-cpu/ts2/checkpoints/latest.pt, run_dir: runs/disk-cpu/10s,
-        bptt_window: 8, bptt_windows: 4, log_every: 10, checkpoint_every: 50}
+        bptt_window: 8, bptt_windows: 4, log_every: 10, checkpoint_every: 50, eval_every: 50}

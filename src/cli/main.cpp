@@ -13,6 +13,7 @@
 #include "eval/benchmark.h"
 #include "eval/crossval.h"
 #include "eval/kitti_eval.h"
+#include "eval/periodic_eval.h"
 #include "eval/disk_eval.h"
 #include "eval/evaluate.h"
 #include "src/core/check.h"
@@ -72,6 +73,7 @@ void evaluate_kitti_checkpoint(const std::string& checkpoint, bool use_raw, std:
     sensor = c.train.init_from;
     c = dnd::parse_config(dnd::load_checkpoint(sensor).config_yaml, sensor);
   }
+  if (!sensor.empty()) std::fprintf(stderr, "sensor alone: the velocity head of %s\n", sensor.c_str());
   std::vector<dnd::eval::LabelledCheckpoint> dnd_checkpoints;
   if (config.train.stage >= 1) dnd_checkpoints.push_back({dnd::eval::kitti_dnd_label(config), checkpoint});
   const auto result = dnd::eval::evaluate_kitti_fold(config, sensor, dnd_checkpoints, use_raw, out_dir);
@@ -196,7 +198,8 @@ int main(int argc, char** argv) {
       } else {
         task = std::make_unique<dnd::train::ToyTask>(config);
       }
-      const auto outcome = dnd::train::run_training(config, *task, stop_after, quiet);
+      const auto outcome = dnd::train::run_training(config, *task, stop_after, quiet,
+                                                      dnd::eval::make_periodic_evaluation(config));
       if (!outcome.finished) {
         std::printf("stopped at step %lld of %lld; checkpoint %s (run the same command to continue)\n",
                     static_cast<long long>(outcome.steps_done), static_cast<long long>(config.train.steps),

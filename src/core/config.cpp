@@ -308,6 +308,7 @@ void validate_kitti(const KittiConfig& k, const KittiCnnConfig& cnn) {
   if (x.parallel < 1) throw ConfigError("kitti.crossval.parallel", "must be >= 1");
   if (!(0 <= k.prior_ground_truth_probability && k.prior_ground_truth_probability <= 1))
     throw ConfigError("kitti.prior_ground_truth_probability", "must be in [0, 1]");
+  if (!(k.prior_noise_std >= 0)) throw ConfigError("kitti.prior_noise_std", "must be >= 0");
   const size_t layers = cnn.channels.size();
   if (layers == 0 || cnn.kernels.size() != layers || cnn.strides_h.size() != layers ||
       cnn.strides_w.size() != layers) {
@@ -391,6 +392,8 @@ void validate(const Config& c) {
   if (t.batch_size < 1) throw ConfigError("train.batch_size", "must be >= 1");
   if (t.log_every < 1) throw ConfigError("train.log_every", "must be >= 1");
   if (t.checkpoint_every < 1) throw ConfigError("train.checkpoint_every", "must be >= 1");
+  if (t.eval_every < 0) throw ConfigError("train.eval_every", "must be >= 0 (0 = no evaluation during training)");
+  if (t.eval_max < 0) throw ConfigError("train.eval_max", "must be >= 0 (0 = all)");
   if (t.run_dir.empty()) throw ConfigError("train.run_dir", "must name a folder");
   if (t.stage < (c.task == "kitti" ? 0 : 1) || t.stage > 3) {
     throw ConfigError("train.stage", str_cat("must be 1, 2 or 3 (kitti also 0), got ", t.stage));

@@ -207,6 +207,8 @@ struct TrainConfig {
   int64_t bptt_windows = 4;  // stage 3: windows per trajectory, run as one batch
   int64_t log_every = 50;    // steps between metric rows
   int64_t checkpoint_every = 500;
+  int64_t eval_every = 0;  // steps between evaluations during training (EMA weights); 0 = only at the end
+  int64_t eval_max = 8;    // those evaluations use at most this many test trajectories / windows; 0 = all
   std::string run_dir = "runs/default";
 
   template <class V>
@@ -221,6 +223,11 @@ struct TrainConfig {
     v.field("bptt_windows", bptt_windows, "stage 3: windows per optimiser step, batched");
     v.field("log_every", log_every, "steps between metric rows");
     v.field("checkpoint_every", checkpoint_every, "steps between checkpoints (the last step always saves)");
+    v.field("eval_every", eval_every,
+            "steps between evaluations of the EMA weights during training (eval_progress.csv); 0 = off");
+    v.field("eval_max", eval_max,
+            "evaluations during training use at most this many test trajectories (disk) or windows (kitti); "
+            "0 = all");
     v.field("run_dir", run_dir, "run folder: resolved config, metrics, checkpoints");
   }
 };
@@ -434,6 +441,7 @@ struct KittiConfig {
   KittiDataConfig data;
   CrossvalConfig crossval;
   double prior_ground_truth_probability = 0.5;  // stage 2: the prior is the ground truth with this p, else 0
+  double prior_noise_std = 0.0;  // stage 2: N(0, s^2) added to the normalised ground-truth prior; 0 = the paper
 
   template <class V>
   void visit(V& v) {
@@ -442,6 +450,8 @@ struct KittiConfig {
     v.section("crossval", crossval);
     v.field("prior_ground_truth_probability", prior_ground_truth_probability,
             "stage 2: probability that the predicted state is the ground truth (else zero)");
+    v.field("prior_noise_std", prior_noise_std,
+            "stage 2: std of Gaussian noise added to the normalised ground-truth prior (0 = the paper)");
   }
 };
 

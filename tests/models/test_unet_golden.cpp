@@ -118,7 +118,10 @@ TEST_CASE("ConditionalUnet1D options: shapes, scale FiLM, two levels, errors", "
         const auto film = frozen.condition(cond);
         for (const int64_t k : {int64_t{0}, steps - 1}) {
           INFO("horizon " << horizon << ", batch " << batch << ", k " << k);
-          CHECK(max_abs_diff(frozen.forward(x, k, film), unet->forward(x, torch::tensor(k), cond)) <= 1e-5);
+          // float32 sums in another order: 1e-5 relative to the scale of the output
+          const auto expected = unet->forward(x, torch::tensor(k), cond);
+          const double scale = 1.0 + expected.abs().max().item<double>();
+          CHECK(max_abs_diff(frozen.forward(x, k, film), expected) <= 1e-5 * scale);
         }
       }
     }

@@ -6,6 +6,8 @@
 
 #include "datasets/disk_dataset.h"
 #include "datasets/disk_generator.h"
+#include "eval/disk_eval.h"
+#include "eval/periodic_eval.h"
 #include "src/core/rng.h"
 #include "train/disk_task.h"
 #include "train/trainer.h"
@@ -141,24 +143,41 @@ TEST_CASE("disk training: stage 1 lowers the loss, a stopped run resumes bit for
   CHECK(last_loss < 0.75 * first_loss);  // seed 0: about 0.95 -> 0.53
 
   SECTION("resume") {
+    // The resumed run also evaluates every 2 steps; that must not change its training.
     const std::vector<std::string> o{"train.steps=6", "train.log_every=2"};
     auto straight = o, resumed = o;
     straight.push_back("train.run_dir=" + dir.file("straight"));
-    resumed.push_back("train.run_dir=" + dir.file("resumed"));
+    resumed.insert(resumed.end(), {"train.run_dir=" + dir.file("resumed"), "train.eval_every=2", "train.eval_max=3"});
     const auto c1 = smoke_config(dir.path().string(), straight),
                c2 = smoke_config(dir.path().string(), resumed);
+    const auto periodic = dnd::eval::make_periodic_evaluation(c2);
+    REQUIRE(periodic);
     dnd::train::DiskTask t1(c1);
     dnd::train::run_training(c1, t1, 0, true);
     {
       dnd::train::DiskTask first_half(c2);
-      CHECK_FALSE(dnd::train::run_training(c2, first_half, 3, true).finished);
+      CHECK_FALSE(dnd::train::run_training(c2, first_half, 3, true, periodic).finished);
     }
     dnd::train::DiskTask second_half(c2);
-    CHECK(dnd::train::run_training(c2, second_half, 0, true).finished);
+    CHECK(dnd::train::run_training(c2, second_half, 0, true, periodic).finished);
     const auto a = dnd::load_checkpoint(dnd::train::latest_checkpoint_path(dir.file("straight")));
     const auto b = dnd::load_checkpoint(dnd::train::latest_checkpoint_path(dir.file("resumed")));
     CHECK(max_weight_diff(a.model, b.model) == 0.0);
     CHECK(max_weight_diff(a.ema, b.ema) == 0.0);
+
+    // Rows at steps 2, 4, 6; the last is the evaluation of the final EMA weights on 3 test trajectories.
+    std::ifstream progress(dir.file("resumed/eval_progress.csv"));
+    std::vector<std::string> rows;
+    for (std::string line; std::getline(progress, line);) rows.push_back(line);
+    REQUIRE(rows.size() == 4);
+    CHECK(rows[0] == "step,rmse_px,rmse_visible_px,rmse_occluded_px");
+    CHECK(rows[1].rfind("2,", 0) == 0);
+    CHECK(rows[2].rfind("4,", 0) == 0);
+    REQUIRE(rows[3].rfind("6,", 0) == 0);
+    const auto final_eval =
+        dnd::eval::evaluate_disk_checkpoint(dnd::train::latest_checkpoint_path(dir.file("resumed")), false, "test", 3,
+                                            dir.file("final_eval"));
+    CHECK(std::stod(rows[3].substr(2)) == Approx(final_eval.summary.front().rmse_mean).epsilon(1e-5));
   }
 
   SECTION("stage 3 (BPTT) starts from the stage-1 checkpoint and its gradients reach the sensor") {

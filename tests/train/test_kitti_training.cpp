@@ -87,6 +87,7 @@ TEST_CASE("kitti training: stages through the one trainer, resume, and a cross-v
     dnd::eval::CrossvalOptions options;
     options.config_path = dnd::testing::source_path("configs/kitti/smoke.yaml");
     options.overrides = smoke_overrides(root);
+    options.overrides.insert(options.overrides.end(), {"train.eval_every=3", "train.eval_max=0"});
     options.quiet = true;
     const auto result = dnd::eval::run_crossval_fold(options, 1);
     CHECK(result.fold == 1);
@@ -100,6 +101,23 @@ TEST_CASE("kitti training: stages through the one trainer, resume, and a cross-v
     const fs::path fold = fs::path(root) / "crossval" / "fold_1";
     CHECK(fs::exists(fold / "windows.csv"));
     CHECK(fs::exists(fold / "trajectories.png"));
+    // The evaluation during training at the last step of a stage (EMA weights, all windows, the same noise)
+    // is the fold's evaluation of that stage: the sensor alone after stage 0, DnD after stage 2.
+    const auto last_progress_row = [&](const std::string& stage) {
+      std::ifstream progress(fold / stage / "eval_progress.csv");
+      std::string header, row, line;
+      std::getline(progress, header);
+      while (std::getline(progress, line)) row = line;
+      CHECK(header == "step,m_per_m,deg_per_m");
+      return row;
+    };
+    const auto sensor_row = last_progress_row("stage_0"), dnd_row = last_progress_row("stage_2");
+    REQUIRE(sensor_row.rfind("3,", 0) == 0);
+    REQUIRE(dnd_row.rfind("3,", 0) == 0);
+    CHECK(std::stod(sensor_row.substr(2)) == Approx(result.methods[1].m_per_m).epsilon(1e-5));
+    CHECK(std::stod(dnd_row.substr(2)) == Approx(result.methods[3].m_per_m).epsilon(1e-5));
+    CHECK_FALSE(fs::exists(fold / "stage_3" / "eval_progress.csv"));  // 2 steps, eval_every 3
+
     const auto stamp = fs::last_write_time(fold / "result.json");
     const auto again = dnd::eval::run_crossval_fold(options, 1);
     CHECK(fs::last_write_time(fold / "result.json") == stamp);

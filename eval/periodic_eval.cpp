@@ -1,0 +1,69 @@
+#include "eval/periodic_eval.h"
+
+#include <torch/torch.h>
+
+#include <memory>
+
+#include "eval/disk_eval.h"
+#include "eval/kitti_eval.h"
+#include "src/core/check.h"
+#include "src/core/rng.h"
+#include "train/kitti_task.h"
+
+namespace dnd::eval {
+namespace {
+
+// Evenly spread picks of at most `limit` (0 = all) of `windows`.
+std::vector<datasets::KittiWindow> spread(const std::vector<datasets::KittiWindow>& windows, int64_t limit) {
+  const auto n = static_cast<int64_t>(windows.size());
+  if (limit == 0 || limit >= n) return windows;
+  std::vector<datasets::KittiWindow> picked;
+  for (int64_t i = 0; i < limit; ++i) picked.push_back(windows[static_cast<size_t>(i * n / limit)]);
+  return picked;
+}
+
+template <class Impl>
+std::shared_ptr<Impl> as(torch::nn::Module& module, const char* what) {
+  auto typed = std::dynamic_pointer_cast<Impl>(module.shared_from_this());
+  DND_CHECK(typed, "evaluation during training: the model is not a ", what);
+  return typed;
+}
+
+train::PeriodicEvaluation disk_evaluation(const Config& config) {
+  return [config](torch::nn::Module& module) -> std::vector<train::MetricRow> {
+    models::DndDisk model(as<models::DndDiskImpl>(module, "DndDisk"));
+    const auto e = evaluate_disk(model, config, "test", config.train.eval_max, 10, "", 0);
+    return {{{"rmse_px", e.summary.front().rmse_mean},
+             {"rmse_visible_px", e.rmse_visible_frames},
+             {"rmse_occluded_px", e.rmse_occluded_frames}}};
+  };
+}
+
+train::PeriodicEvaluation kitti_evaluation(const Config& config) {
+  const auto fold = datasets::kitti_fold(config.kitti.data.folds, config.kitti.data.fold);
+  auto test = std::make_shared<std::vector<datasets::KittiTrajectory>>(
+      datasets::KittiReader(config.kitti.data).load_all({fold.test}));
+  const auto windows = spread(datasets::disjoint_windows(*test, config.kitti.data.eval_window), config.train.eval_max);
+  DND_CHECK(!windows.empty(), "train.eval_every: the held-out sequence ", fold.test,
+            " is shorter than one evaluation window (kitti.data.eval_window = ", config.kitti.data.eval_window,
+            "); set train.eval_every 0");
+  return [config, test, windows](torch::nn::Module& module) -> std::vector<train::MetricRow> {
+    models::DndKitti model(as<models::DndKittiImpl>(module, "DndKitti"));
+    const auto source = config.train.stage == 0 ? train::KittiVelocitySource::kSensorHead
+                                                : train::KittiVelocitySource::kDiffusion;
+    train::KittiFilter filter(model, config, source, make_cpu_generator(derive_seed(config.seed, "eval/kitti")));
+    const auto score = kitti_method_score("", evaluate_kitti_windows(filter, *test, windows));
+    return {{{"m_per_m", score.m_per_m}, {"deg_per_m", score.deg_per_m}}};
+  };
+}
+
+}  // namespace
+
+train::PeriodicEvaluation make_periodic_evaluation(const Config& config) {
+  if (config.train.eval_every == 0) return {};
+  if (config.task == "disk") return disk_evaluation(config);
+  if (config.task == "kitti") return kitti_evaluation(config);
+  return {};
+}
+
+}  // namespace dnd::eval
