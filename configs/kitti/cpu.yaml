@@ -9,9 +9,10 @@ kitti:
   # Car-like smoothness: speed and turn rate change slowly (per-frame innovations of 0.25 m/s and 0.03 rad/s,
   # i.e. accelerations up to about 2.5 m/s^2), as a car's do at 10 Hz.
   generator: {speed_time: 20.0, turn_rate_time: 5.0}
-  data: {dir: data/kitti-synth, folds: kitti10}
-  crossval: {run_dir: runs/kitti-cpu-3l, stages: [0, 1, 2], steps: [1000, 500, 800],
-             lr: [1.0e-3, 3.0e-4, 3.0e-4], parallel: 2}
+  data: {dir: data/kitti-synth, folds: kitti10, cache_dir: data/kitti-synth/cache}
+  # Stage 3 (BPTT over 10-frame windows, 4 per step) is the costly one: 1.2 s per step at one thread.
+  crossval: {run_dir: runs/kitti-cpu-3l, stages: [0, 1, 2, 3], steps: [1000, 300, 600, 200],
+             lr: [1.0e-3, 3.0e-4, 3.0e-4, 3.0e-4], parallel: 2}
 model:
   unet: {input_dim: 2, global_cond_dim: 133, down_dims: [64, 128, 256]}
 diffusion: {num_steps: 10, horizon: 4, clip_range: 5.0}  # normalised velocities are z-scores: clipping at 1 truncates them
