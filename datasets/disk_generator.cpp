@@ -14,6 +14,7 @@
 
 #include "src/core/check.h"
 #include "src/core/parallel.h"
+#include "src/core/portable_rng.h"
 #include "src/core/rng.h"
 
 namespace dnd::datasets {
@@ -21,27 +22,7 @@ namespace {
 
 namespace fs = std::filesystem;
 
-// A small, portable generator (splitmix64 stream): the same numbers on every platform and standard library,
-// which <random>'s distributions do not promise.
-class Rng {
- public:
-  explicit Rng(uint64_t seed) : state_(seed) {}
-  uint64_t next() {
-    uint64_t z = (state_ += 0x9e3779b97f4a7c15ull);
-    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
-    z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
-    return z ^ (z >> 31);
-  }
-  double uniform() { return static_cast<double>(next() >> 11) * (1.0 / 9007199254740992.0); }  // [0, 1)
-  double uniform(double lo, double hi) { return lo + (hi - lo) * uniform(); }
-  double normal() {  // Box-Muller; one value per call keeps the stream simple
-    const double u1 = 1.0 - uniform(), u2 = uniform();
-    return std::sqrt(-2.0 * std::log(u1)) * std::cos(2.0 * M_PI * u2);
-  }
-
- private:
-  uint64_t state_;
-};
+using Rng = PortableRng;
 
 struct MovingDisk {
   double x, y, vx, vy, radius;

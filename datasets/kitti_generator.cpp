@@ -15,6 +15,7 @@
 #include "datasets/kitti_dataset.h"
 #include "src/core/check.h"
 #include "src/core/parallel.h"
+#include "src/core/portable_rng.h"
 #include "src/core/rng.h"
 
 namespace dnd::datasets {
@@ -30,26 +31,7 @@ constexpr double kMinPostDepth = 0.3;           // m, posts nearer than this to 
 constexpr float kHorizon[3] = {196, 206, 222};  // sky colour at the horizon, also the fog colour
 constexpr float kZenith[3] = {62, 110, 196};
 
-// splitmix64: the same numbers on every platform (as in disk_generator.cpp).
-class Rng {
- public:
-  explicit Rng(uint64_t seed) : state_(seed) {}
-  uint64_t next() {
-    uint64_t z = (state_ += 0x9e3779b97f4a7c15ull);
-    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
-    z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
-    return z ^ (z >> 31);
-  }
-  double uniform() { return static_cast<double>(next() >> 11) * (1.0 / 9007199254740992.0); }  // [0, 1)
-  double uniform(double lo, double hi) { return lo + (hi - lo) * uniform(); }
-  double normal() {
-    const double u1 = 1.0 - uniform(), u2 = uniform();
-    return std::sqrt(-2.0 * std::log(u1)) * std::cos(2.0 * kPi * u2);
-  }
-
- private:
-  uint64_t state_;
-};
+using Rng = PortableRng;
 
 // A lattice value in [0, 1) per integer cell and salt.
 inline float lattice(int64_t ix, int64_t iy, uint32_t salt) {
