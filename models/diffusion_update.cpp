@@ -6,7 +6,9 @@ namespace dnd::models {
 
 DiffusionUpdateImpl::DiffusionUpdateImpl(const UnetConfig& unet_config,
                                          const DiffusionConfig& diffusion_config)
-    : scheduler_(diffusion_config), horizon_(diffusion_config.horizon) {
+    : scheduler_(diffusion_config),
+      horizon_(diffusion_config.horizon),
+      estimate_samples_(diffusion_config.estimate_samples) {
   unet = register_module("noise_pred_net", ConditionalUnet1D(unet_config));
 }
 
@@ -41,6 +43,14 @@ torch::Tensor DiffusionUpdateImpl::sample(const UnetInference& frozen, const tor
   const auto film = frozen.condition(cond);
   return reverse_diffusion(cond.size(0), cond.device(), generator,
                            [&](const torch::Tensor& x, int64_t k) { return frozen.forward(x, k, film); });
+}
+
+torch::Tensor DiffusionUpdateImpl::estimate(const UnetInference& frozen, const torch::Tensor& cond,
+                                            at::Generator& generator) {
+  if (estimate_samples_ == 1) return sample(frozen, cond, generator);
+  // Row s * B + b of the repeated batch is sample s of condition b.
+  const auto samples = sample(frozen, cond.repeat({estimate_samples_, 1}), generator);
+  return samples.view({estimate_samples_, cond.size(0), horizon_, state_dim()}).mean(0);
 }
 
 UnetInference DiffusionUpdateImpl::inference() {

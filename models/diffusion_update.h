@@ -4,6 +4,8 @@
 //   sample(cond)     x^(K-1) ~ N(0, I), then K reverse steps k = K-1 .. 0 -> x0 estimate
 //   sample(frozen, cond)  the same with the noise predicted by `frozen = inference()`, a snapshot of the
 //                    U-Net for fast inference (no autograd; same numbers up to float rounding)
+//   estimate(frozen, cond)  a filter's estimate: the mean of diffusion.estimate_samples such samples, drawn
+//                    in one batch (with 1, exactly sample(frozen, cond))
 //
 // Shapes: x0 and samples (B, H, D) in normalised units ([-1, 1] when clipping), cond (B, C), with
 // H = diffusion.horizon, D = model.unet.input_dim, C = model.unet.global_cond_dim.
@@ -30,6 +32,7 @@ struct DiffusionUpdateImpl : torch::nn::Module {
   torch::Tensor loss(const torch::Tensor& x0, const torch::Tensor& cond, at::Generator& generator);
   torch::Tensor sample(const torch::Tensor& cond, at::Generator& generator);
   torch::Tensor sample(const UnetInference& frozen, const torch::Tensor& cond, at::Generator& generator);
+  torch::Tensor estimate(const UnetInference& frozen, const torch::Tensor& cond, at::Generator& generator);
   // The U-Net at its current weights, for this update's horizon and K; rebuild it after the weights change.
   UnetInference inference();
 
@@ -47,6 +50,7 @@ struct DiffusionUpdateImpl : torch::nn::Module {
 
   DdpmScheduler scheduler_;
   int64_t horizon_;
+  int64_t estimate_samples_;
 };
 TORCH_MODULE(DiffusionUpdate);
 

@@ -7,7 +7,7 @@
 
 namespace dnd::models {
 
-DndKittiImpl::DndKittiImpl(const Config& config) {
+DndKittiImpl::DndKittiImpl(const Config& config) : condition_on_pose_(config.kitti.condition_on_pose) {
   const auto& data = config.kitti.data;
   sensor = register_module("sensor", KittiSensorCnn(config.model.kitti_cnn, data.image_height,
                                                     data.image_width));
@@ -55,7 +55,11 @@ torch::Tensor DndKittiImpl::encode(const torch::Tensor& observations) {
 }
 
 torch::Tensor DndKittiImpl::condition(const torch::Tensor& feature, const torch::Tensor& normalized_state) {
-  return fusion->forward(feature, normalized_state);
+  if (condition_on_pose_) return fusion->forward(feature, normalized_state);
+  DND_CHECK(normalized_state.dim() == 2 && normalized_state.size(1) == 5,
+            "DndKitti::condition: the normalised state must be (B, 5), got ", normalized_state.sizes());
+  const auto pose = torch::zeros_like(normalized_state.slice(1, 0, 3));
+  return fusion->forward(feature, torch::cat({pose, normalized_state.slice(1, 3, 5)}, 1));
 }
 
 namespace {

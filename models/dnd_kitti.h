@@ -35,13 +35,17 @@ struct DndKittiImpl : torch::nn::Module {
 
   // Raw observations (B, 6, H, W) -> f_t (B, F).
   torch::Tensor encode(const torch::Tensor& observations);
-  // f_t (B, F) and the normalised predicted state (B, 5) -> condition (B, C).
+  // f_t (B, F) and the normalised predicted state (B, 5) -> condition (B, C). Without
+  // kitti.condition_on_pose, the state's pose columns (x, y, theta) enter as zeros.
   torch::Tensor condition(const torch::Tensor& feature, const torch::Tensor& normalized_state);
 
   KittiSensorCnn sensor{nullptr};
   StateFusion fusion{nullptr};
   DiffusionUpdate update{nullptr};  // registered under "noise_pred_net" through its U-Net
   torch::Tensor observation_mean, observation_std, state_mean, state_std;
+
+ private:
+  bool condition_on_pose_;
 };
 TORCH_MODULE(DndKitti);
 

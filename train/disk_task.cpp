@@ -38,7 +38,7 @@ torch::Tensor estimate_from_tokens(models::DndDisk& model, const Config& config,
                                    at::Generator& generator, const models::UnetInference* frozen) {
   const auto cond = model->vision_encoder->aggregate(torch::cat({frame_tokens, heat_token.unsqueeze(1)}, 1));
   const auto sample =
-      frozen ? model->update->sample(*frozen, cond, generator) : model->update->sample(cond, generator);
+      frozen ? model->update->estimate(*frozen, cond, generator) : model->update->sample(cond, generator);
   return sample.select(1, 0) * config.disk.data.position_scale;
 }
 

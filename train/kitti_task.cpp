@@ -42,7 +42,7 @@ torch::Tensor KittiFilter::velocities(const torch::Tensor& feature, const torch:
     return model_->denormalize_velocities(model_->sensor->velocities(feature));
   }
   const auto cond = model_->condition(feature, model_->normalize_state(predicted));
-  return model_->denormalize_velocities(model_->update->sample(*unet_, cond, generator_).select(1, 0));
+  return model_->denormalize_velocities(model_->update->estimate(*unet_, cond, generator_).select(1, 0));
 }
 
 torch::Tensor KittiFilter::advance(const torch::Tensor& feature) {

@@ -11,10 +11,16 @@ kitti:
   generator: {speed_time: 20.0, turn_rate_time: 5.0}
   data: {dir: data/kitti-synth, folds: kitti10, cache_dir: data/kitti-synth/cache}
   # Stage 3 (BPTT over 10-frame windows, 4 per step) is the costly one: 1.2 s per step at one thread.
+  # Stage 3 at 1e-4: at 3e-4 its loss jumped in some folds (fold 0: 0.06 -> 0.13).
   crossval: {run_dir: runs/kitti-cpu-3l, stages: [0, 1, 2, 3], steps: [1000, 300, 600, 200],
-             lr: [1.0e-3, 3.0e-4, 3.0e-4, 3.0e-4], parallel: 2}
+             lr: [1.0e-3, 3.0e-4, 3.0e-4, 1.0e-4], parallel: 2}
+  # The update sees the predicted (v, omega) but not the predicted pose: with the pose, stage 2 can learn where
+  # on the training sequences which speed occurred, which does not carry over to a held-out sequence.
+  condition_on_pose: false
 model:
   unet: {input_dim: 2, global_cond_dim: 133, down_dims: [64, 128, 256]}
-diffusion: {num_steps: 10, horizon: 4, clip_range: 5.0}  # normalised velocities are z-scores: clipping at 1 truncates them
+# Normalised velocities are z-scores: clipping at 1 would truncate them. The filter's velocities are the mean of
+# 8 samples per step (the paper draws one).
+diffusion: {num_steps: 10, horizon: 4, clip_range: 5.0, estimate_samples: 8}
 optim: {warmup_steps: 50}
 train: {batch_size: 32, bptt_windows: 4, log_every: 50, checkpoint_every: 200, run_dir: runs/kitti-cpu-3l/single}

@@ -374,6 +374,7 @@ void validate(const Config& c) {
   }
   if (!(0 < d.max_beta && d.max_beta < 1)) throw ConfigError("diffusion.max_beta", "must be in (0, 1)");
   if (d.clip_range <= 0) throw ConfigError("diffusion.clip_range", "must be > 0");
+  if (d.estimate_samples < 1) throw ConfigError("diffusion.estimate_samples", "must be >= 1 (1 = one sample)");
   const auto& e = c.ema;
   if (e.power <= 0) throw ConfigError("ema.power", "must be > 0");
   if (e.inv_gamma <= 0) throw ConfigError("ema.inv_gamma", "must be > 0");

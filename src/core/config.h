@@ -144,6 +144,7 @@ struct DiffusionConfig {
   bool clip_sample = true;                          // clip the predicted x0 to [-clip_range, clip_range]
   double clip_range = 1.0;
   int64_t horizon = 4;  // rows of the diffused sample (identical copies for the disk task)
+  int64_t estimate_samples = 1;  // a filter's estimate: the mean of this many samples (1 = the paper)
 
   template <class V>
   void visit(V& v) {
@@ -155,6 +156,9 @@ struct DiffusionConfig {
     v.field("clip_sample", clip_sample, "clip the predicted x0 in each reverse step");
     v.field("clip_range", clip_range, "clip x0 to [-clip_range, clip_range]");
     v.field("horizon", horizon, "rows of the diffused sample; divisible by 2^(len(down_dims)-1)");
+    v.field("estimate_samples", estimate_samples,
+            "a filter's estimate per update: the mean of this many reverse-diffusion samples (1 = the paper's "
+            "single sample); training, stage 3 included, always draws one");
   }
 };
 
@@ -442,6 +446,7 @@ struct KittiConfig {
   CrossvalConfig crossval;
   double prior_ground_truth_probability = 0.5;  // stage 2: the prior is the ground truth with this p, else 0
   double prior_noise_std = 0.0;  // stage 2: N(0, s^2) added to the normalised ground-truth prior; 0 = the paper
+  bool condition_on_pose = true;  // the paper: c_t holds the whole predicted state, pose (x, y, theta) included
 
   template <class V>
   void visit(V& v) {
@@ -452,6 +457,10 @@ struct KittiConfig {
             "stage 2: probability that the predicted state is the ground truth (else zero)");
     v.field("prior_noise_std", prior_noise_std,
             "stage 2: std of Gaussian noise added to the normalised ground-truth prior (0 = the paper)");
+    v.field("condition_on_pose", condition_on_pose,
+            "the update's condition holds the predicted pose (x, y, theta) besides (v, omega), as the paper; "
+            "false zeroes the pose there, so the update cannot learn where on the training sequences a speed "
+            "occurred");
   }
 };
 

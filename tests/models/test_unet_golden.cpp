@@ -133,6 +133,29 @@ TEST_CASE("ConditionalUnet1D options: shapes, scale FiLM, two levels, errors", "
     at::Generator g1 = dnd::make_cpu_generator(3), g2 = dnd::make_cpu_generator(3);
     const auto reference = update->sample(cond, g1);
     CHECK(max_abs_diff(update->sample(update->inference(), cond, g2), reference) <= 1e-5);
+    {
+      INFO("diffusion.estimate_samples: 1 is exactly one sample; the mean of 16 has 1/4 of its spread");
+      at::Generator a = dnd::make_cpu_generator(5), b = dnd::make_cpu_generator(5);
+      const auto snapshot = update->inference();
+      CHECK(max_abs_diff(update->estimate(snapshot, cond, a), update->sample(snapshot, cond, b)) == 0.0);
+      dnd::DiffusionConfig averaged = diffusion;
+      averaged.estimate_samples = 16;
+      dnd::models::DiffusionUpdate mean_of_16(c, averaged);
+      torch::NoGradGuard no_grad;
+      for (size_t i = 0; i < mean_of_16->parameters().size(); ++i) {
+        mean_of_16->parameters()[i].copy_(update->parameters()[i]);
+      }
+      // 400 independent estimates of one condition, one row each
+      const auto one = cond.slice(0, 0, 1).expand({400, 24}).contiguous();
+      at::Generator g = dnd::make_cpu_generator(6);
+      const auto single = update->estimate(snapshot, one, g);
+      const auto mean = mean_of_16->estimate(mean_of_16->inference(), one, g);
+      CHECK(mean.sizes() == single.sizes());
+      const double ratio = (mean.std(0) / single.std(0)).mean().item<double>();
+      CHECK(ratio > 0.2);
+      CHECK(ratio < 0.3);
+      CHECK(max_abs_diff(mean.mean(0), single.mean(0)) < 0.25 * single.std(0).mean().item<double>());
+    }
     dnd::DiffusionConfig other = diffusion;
     other.num_steps = steps + 1;
     CHECK_THROWS_WITH(dnd::models::DiffusionUpdate(c, other)->sample(update->inference(), cond, g2),

@@ -139,4 +139,20 @@ TEST_CASE("kitti: sensor CNN sizes, stage-2 prior and the filters", "[kitti][fil
                                   dnd::make_cpu_generator(12));
     CHECK(dnd::testing::max_abs_diff(other.run(observations, initial), run) > 1e-4);
   }
+  SECTION("kitti.condition_on_pose false: the condition ignores the predicted pose, not the velocities") {
+    dnd::seed_torch(7);
+    dnd::models::DndKitti no_pose(kitti_smoke_config({"kitti.condition_on_pose=false"}));
+    const auto feature = torch::randn({2, config.model.kitti_cnn.feature_dim});
+    const auto state = torch::randn({2, 5});
+    auto moved = state.clone();
+    moved.slice(1, 0, 3).add_(torch::tensor({3.0, -2.0, 1.0}));  // another pose, the same (v, omega)
+    CHECK(dnd::testing::max_abs_diff(no_pose->condition(feature, moved), no_pose->condition(feature, state)) ==
+          0.0);
+    auto faster = state.clone();
+    faster.select(1, 3).add_(1.0);
+    CHECK(dnd::testing::max_abs_diff(no_pose->condition(feature, faster), no_pose->condition(feature, state)) >
+          0.1);
+    // the paper's condition (the default) sees the pose
+    CHECK(dnd::testing::max_abs_diff(model->condition(feature, moved), model->condition(feature, state)) > 0.1);
+  }
 }
