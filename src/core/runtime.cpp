@@ -1,10 +1,13 @@
 #include "src/core/runtime.h"
 
 #include <ATen/Parallel.h>
+#include <ATen/Version.h>
 #include <dlfcn.h>
 #include <malloc.h>
 
+#include <cctype>
 #include <cstdio>
+#include <cstdlib>
 #include <fstream>
 #include <string>
 #include <thread>
@@ -23,6 +26,28 @@ namespace {
 // the class declaration, not a link against tcmalloc.
 void* tcmalloc_instance_symbol() {
   return ::dlsym(RTLD_DEFAULT, "_ZN15MallocExtension8instanceEv");
+}
+
+// ATen reads ATEN_CPU_CAPABILITY once, at the first dispatched kernel. With AVX-512 kernels the paper-architecture
+// filter step (batch 1, 1 thread) was faster in every one of 6 alternating runs (README, "Disk tracking").
+void prefer_avx512_kernels() {
+#if defined(__x86_64__)
+  if (std::getenv("ATEN_CPU_CAPABILITY") != nullptr) return;
+  if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
+      __builtin_cpu_supports("avx512vl") && __builtin_cpu_supports("avx512dq")) {
+    ::setenv("ATEN_CPU_CAPABILITY", "avx512", /*overwrite=*/0);
+  }
+#endif
+}
+
+// The kernels ATen dispatches to, as at::show_config() reports them ("CPU capability usage: AVX512").
+std::string kernel_name() {
+  const std::string config = at::show_config(), key = "CPU capability usage: ";
+  const auto pos = config.find(key);
+  if (pos == std::string::npos) return "unknown";
+  std::string name = config.substr(pos + key.size(), config.find('\n', pos) - pos - key.size());
+  for (auto& c : name) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return name;
 }
 }  // namespace
 
@@ -46,6 +71,7 @@ std::string loaded_blas() {
 
 void init_runtime(const RuntimeOptions& options) {
   DND_CHECK(options.threads >= 0, "runtime threads must be >= 0 (0 = all cores), got ", options.threads);
+  prefer_avx512_kernels();
   if (void* symbol = tcmalloc_instance_symbol()) {
 #ifdef DND_HAVE_TCMALLOC_HEADER
     // Keep freed pages: returning them costs a page fault (~10 us here) per page on the next allocation.
@@ -68,7 +94,8 @@ void init_runtime(const RuntimeOptions& options) {
 }
 
 std::string runtime_report() {
-  return str_cat("threads=", at::get_num_threads(), " allocator=", allocator_name(), " blas=", loaded_blas());
+  return str_cat("threads=", at::get_num_threads(), " allocator=", allocator_name(), " blas=", loaded_blas(),
+                 " kernels=", kernel_name());
 }
 
 }  // namespace dnd

@@ -1,5 +1,6 @@
 // Process start-up shared by every executable and the test binary: intra-op threads, the allocator's
-// release policy, and a report of what is in effect (threads, allocator, BLAS).
+// release policy, ATen's vectorised kernels, and a report of what is in effect (threads, allocator, BLAS,
+// kernels).
 #pragma once
 
 #include <cstdint>
@@ -14,9 +15,12 @@ struct RuntimeOptions {
 // Call first thing in main(). Sets LibTorch's intra-op thread count (its default is 1 here), tells the
 // linked allocator to keep freed memory (tcmalloc release rate 0; without tcmalloc, glibc is tuned so
 // that tensor buffers stay in the heap), and warns on stderr when the reference BLAS is loaded.
+// On a CPU with AVX-512 (F, BW, VL, DQ) it selects ATen's AVX-512 kernels, which libtorch 1.13 leaves
+// unused by default, unless the environment variable ATEN_CPU_CAPABILITY is already set (ATEN_CPU_CAPABILITY=avx2
+// restores libtorch's default). Must run before the first tensor operation.
 void init_runtime(const RuntimeOptions& options);
 
-// One line: "threads=2 allocator=tcmalloc blas=openblas-openmp".
+// One line: "threads=2 allocator=tcmalloc blas=openblas-openmp kernels=avx512".
 std::string runtime_report();
 
 // The allocator linked into this binary: "tcmalloc" or "glibc".
