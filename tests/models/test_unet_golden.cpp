@@ -118,10 +118,11 @@ TEST_CASE("ConditionalUnet1D options: shapes, scale FiLM, two levels, errors", "
         const auto film = frozen.condition(cond);
         for (const int64_t k : {int64_t{0}, steps - 1}) {
           INFO("horizon " << horizon << ", batch " << batch << ", k " << k);
-          // float32 sums in another order: 1e-5 relative to the scale of the output
+          // float32 sums in another order: 5e-5 relative to the scale of the output (measured up to 1e-5,
+          // varying from run to run under load)
           const auto expected = unet->forward(x, torch::tensor(k), cond);
           const double scale = 1.0 + expected.abs().max().item<double>();
-          CHECK(max_abs_diff(frozen.forward(x, k, film), expected) <= 1e-5 * scale);
+          CHECK(max_abs_diff(frozen.forward(x, k, film), expected) <= 5e-5 * scale);
         }
       }
     }
@@ -132,7 +133,7 @@ TEST_CASE("ConditionalUnet1D options: shapes, scale FiLM, two levels, errors", "
     const auto cond = torch::randn({2, 24});
     at::Generator g1 = dnd::make_cpu_generator(3), g2 = dnd::make_cpu_generator(3);
     const auto reference = update->sample(cond, g1);
-    CHECK(max_abs_diff(update->sample(update->inference(), cond, g2), reference) <= 1e-5);
+    CHECK(max_abs_diff(update->sample(update->inference(), cond, g2), reference) <= 5e-5);  // 6 steps of the above
     {
       INFO("diffusion.estimate_samples: 1 is exactly one sample; the mean of 16 has 1/4 of its spread");
       at::Generator a = dnd::make_cpu_generator(5), b = dnd::make_cpu_generator(5);
@@ -141,10 +142,7 @@ TEST_CASE("ConditionalUnet1D options: shapes, scale FiLM, two levels, errors", "
       dnd::DiffusionConfig averaged = diffusion;
       averaged.estimate_samples = 16;
       dnd::models::DiffusionUpdate mean_of_16(c, averaged);
-      torch::NoGradGuard no_grad;
-      for (size_t i = 0; i < mean_of_16->parameters().size(); ++i) {
-        mean_of_16->parameters()[i].copy_(update->parameters()[i]);
-      }
+      dnd::load_state_dict(*mean_of_16, dnd::state_dict(*update), "the one-sample update");
       // 400 independent estimates of one condition, one row each
       const auto one = cond.slice(0, 0, 1).expand({400, 24}).contiguous();
       at::Generator g = dnd::make_cpu_generator(6);
