@@ -136,6 +136,13 @@ torch::Tensor teacher_forcing_prior(const datasets::DiskTrajectory& trajectory, 
   return torch::stack(prior, 0);
 }
 
+torch::Tensor teacher_forcing_heatmap_rows(const datasets::DiskTrajectory& trajectory, int64_t first_time,
+                                           int64_t stage, bool heatmap_always) {
+  const int64_t samples = trajectory.length() - first_time;
+  if (stage == 2 && heatmap_always) return torch::arange(samples, torch::kInt64);
+  return trajectory.occluded.slice(0, first_time).nonzero().flatten();
+}
+
 DiskTask::DiskTask(const Config& config) : config_(config), device_(config.runtime.device) {
   DND_CHECK(config.task == "disk", "DiskTask needs task: disk");
   seed_torch(config.seed);
@@ -194,15 +201,16 @@ torch::Tensor DiskTask::teacher_forcing_loss(const datasets::DiskTrajectory& t, 
   const auto frame_tokens = encode_normalized(model_, config_, t.frames.to(device_));  // (T, E)
   const auto index = context_index_table(data, length).to(device_);
   const auto context = frame_tokens.index_select(0, index.flatten()).view({samples, index.size(1), -1});
-  // Last slot: the heatmap of the prior where the target is occluded at t, else frame t itself.
+  // Last slot: the heatmap of the prior where the target is occluded at t (in every sample in stage 2 with
+  // disk.stage2_heatmap_always), else frame t itself.
   auto last = context.select(1, index.size(1) - 1);
-  const auto occluded = t.occluded.slice(0, first).to(device_);
-  const auto occluded_rows = occluded.nonzero().flatten();
-  if (occluded_rows.numel() > 0) {
+  const auto heatmap_rows =
+      teacher_forcing_heatmap_rows(t, first, config_.train.stage, config_.disk.stage2_heatmap_always).to(device_);
+  if (heatmap_rows.numel() > 0) {
     const auto prior =
-        teacher_forcing_prior(t, first, config_.train.stage).to(device_).index_select(0, occluded_rows);
+        teacher_forcing_prior(t, first, config_.train.stage).to(device_).index_select(0, heatmap_rows);
     const auto heat = datasets::binary_heatmap(prior, config_.disk.generator.image_size, data.heatmap_radius);
-    last = last.index_put({occluded_rows}, encode_normalized(model_, config_, heat));
+    last = last.index_put({heatmap_rows}, encode_normalized(model_, config_, heat));
   }
   const auto cond = model_->vision_encoder->aggregate(torch::cat({context, last.unsqueeze(1)}, 1));
   const auto target = (t.position.slice(0, first).to(device_) / data.position_scale)

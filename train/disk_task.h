@@ -65,9 +65,14 @@ class DiskDndFilter : public Filter {
 // Priors of teacher forcing for the samples t = t0 .. T-1 of a trajectory (design.md decisions 1-2), pixels:
 //   stage 1: x_bar_t = x*_t;
 //   stage 2: x_bar_t0 = x*_t0, then x_bar_t = x_bar_{t-1} + v if occluded at t-1, else x*_{t-1} + v.
-// The prior enters (as a heatmap) only where the target is occluded at t; elsewhere frame t fills the slot.
+// The prior enters as a heatmap in the rows of `teacher_forcing_heatmap_rows`; elsewhere frame t fills the slot.
 torch::Tensor teacher_forcing_prior(const datasets::DiskTrajectory& trajectory, int64_t first_time,
                                     int64_t stage);
+
+// The samples (rows 0 .. T-1-t0 for t = t0 .. T-1, int64) whose last slot holds the prior's heatmap: those where
+// the target is occluded at t, or in stage 2 with `heatmap_always` (disk.stage2_heatmap_always) every sample.
+torch::Tensor teacher_forcing_heatmap_rows(const datasets::DiskTrajectory& trajectory, int64_t first_time,
+                                           int64_t stage, bool heatmap_always);
 
 class DiskTask : public TrainingTask {
  public:

@@ -106,6 +106,9 @@ KittiTask::KittiTask(const Config& config)
               " samples; training needs at least 2");
   }
   if (config.train.stage == 3) {
+    if (!config.kitti.bptt_trains_sensor) {
+      for (auto& p : model_->sensor->parameters()) p.set_requires_grad(false);
+    }
     windows_ = datasets::training_windows(train_, config.kitti.data.train_window, config.kitti.data.train_stride);
     DND_CHECK(!windows_.empty(), "kitti: no training trajectory holds a window of kitti.data.train_window = ",
               config.kitti.data.train_window, " samples");

@@ -326,11 +326,17 @@ struct DiskDataConfig {
 struct DiskConfig {
   DiskGeneratorConfig generator;
   DiskDataConfig data;
+  // Stage 2: the last token is the prior's heatmap only where the target is occluded at t (the paper), or in
+  // every sample, as in the filter at test time.
+  bool stage2_heatmap_always = false;
 
   template <class V>
   void visit(V& v) {
     v.section("generator", generator);
     v.section("data", data);
+    v.field("stage2_heatmap_always", stage2_heatmap_always,
+            "stage 2: the heatmap of the prior fills the last slot in every sample, as in the filter at test "
+            "time (false = the paper: only where the target is occluded at t, else a second copy of frame t)");
   }
 };
 
@@ -447,6 +453,7 @@ struct KittiConfig {
   double prior_ground_truth_probability = 0.5;  // stage 2: the prior is the ground truth with this p, else 0
   double prior_noise_std = 0.0;  // stage 2: N(0, s^2) added to the normalised ground-truth prior; 0 = the paper
   bool condition_on_pose = true;  // the paper: c_t holds the whole predicted state, pose (x, y, theta) included
+  bool bptt_trains_sensor = true;  // stage 3: gradients reach the sensor CNN (the paper); false: it stays fixed
 
   template <class V>
   void visit(V& v) {
@@ -461,6 +468,9 @@ struct KittiConfig {
             "the update's condition holds the predicted pose (x, y, theta) besides (v, omega), as the paper; "
             "false zeroes the pose there, so the update cannot learn where on the training sequences a speed "
             "occurred");
+    v.field("bptt_trains_sensor", bptt_trains_sensor,
+            "stage 3 backpropagates into the sensor CNN as well (the paper); false keeps the CNN of stage 2 "
+            "fixed and trains the fusion and the U-Net only");
   }
 };
 

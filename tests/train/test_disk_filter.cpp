@@ -102,7 +102,7 @@ TEST_CASE("disk filter: online step equals offline run and encodes each frame on
   CHECK(dnd::testing::max_abs_diff(other.run(frames, initial), run) > 1e-3);
 }
 
-TEST_CASE("teacher forcing priors: stage 1 is the truth, stage 2 dead-reckons through occlusions",
+TEST_CASE("teacher forcing priors: stage 1 is the truth, stage 2 dead-reckons through occlusions; heatmap rows",
           "[disk][train]") {
   dnd::datasets::DiskTrajectory t;
   const int64_t length = 9, t0 = 2;
@@ -120,6 +120,15 @@ TEST_CASE("teacher forcing priors: stage 1 is the truth, stage 2 dead-reckons th
       {{2.f, 20.f}, {3.f, 21.f}, {4.f, 22.f}, {5.f, 23.f}, {6.f, 51.f}, {7.f, 61.f}, {8.f, 71.f}});
   CHECK(dnd::testing::max_abs_diff(dnd::train::teacher_forcing_prior(t, t0, 2), expected) == 0.0);
   CHECK_THROWS_WITH(dnd::train::teacher_forcing_prior(t, t0, 3), Catch::Contains("stages 1 and 2"));
+  // The heatmap fills the last slot of samples t = 3, 4 (rows 1, 2), or of all 7 in stage 2 when always.
+  const auto rows = [&](int64_t stage, bool always) {
+    const auto r = dnd::train::teacher_forcing_heatmap_rows(t, t0, stage, always);
+    return std::vector<int64_t>(r.data_ptr<int64_t>(), r.data_ptr<int64_t>() + r.numel());
+  };
+  CHECK(rows(1, false) == std::vector<int64_t>{1, 2});
+  CHECK(rows(2, false) == std::vector<int64_t>{1, 2});
+  CHECK(rows(1, true) == std::vector<int64_t>{1, 2});
+  CHECK(rows(2, true) == std::vector<int64_t>{0, 1, 2, 3, 4, 5, 6});
 }
 
 TEST_CASE("disk training: stage 1 lowers the loss, a stopped run resumes bit for bit, stage 3 runs",

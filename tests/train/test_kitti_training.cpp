@@ -83,6 +83,27 @@ TEST_CASE("kitti training: stages through the one trainer, resume, and a cross-v
     CHECK(wa.at("observation_mean")[0].item<double>() > 1.0);
   }
 
+  SECTION("stage 3 with kitti.bptt_trains_sensor=false trains the U-Net and leaves the sensor CNN as it was") {
+    // Largest change of the `prefix` weights between a fresh model and the raw weights after 3 BPTT steps.
+    const auto change = [&](const std::string& trains_sensor, const std::string& prefix) {
+      const auto config = smoke_config(root, {"train.stage=3", "train.steps=3", "train.checkpoint_every=3",
+                                              "kitti.bptt_trains_sensor=" + trains_sensor,
+                                              "train.run_dir=" + root + "/run_sensor_" + trains_sensor});
+      dnd::train::KittiTask task(config);
+      auto before = dnd::state_dict(task.model());
+      for (auto& [name, t] : before) t = t.clone();  // state_dict shares the parameters' storage
+      const auto after = dnd::load_checkpoint(dnd::train::run_training(config, task, 0, true).checkpoint_path).model;
+      double largest = 0;
+      for (const auto& [name, t] : before) {
+        if (name.rfind(prefix, 0) == 0) largest = std::max(largest, dnd::testing::max_abs_diff(t, after.at(name)));
+      }
+      return largest;
+    };
+    CHECK(change("false", "sensor.") == 0.0);
+    CHECK(change("false", "noise_pred_net.") > 1e-6);
+    CHECK(change("true", "sensor.") > 1e-6);
+  }
+
   SECTION("a cross-validation fold trains its stage chain, evaluates every method and is then skipped") {
     dnd::eval::CrossvalOptions options;
     options.config_path = dnd::testing::source_path("configs/kitti/smoke.yaml");
