@@ -181,6 +181,12 @@ torch::Tensor VintImpl::encode_images(const torch::Tensor& images) {
   return compress_obs_enc->forward(features);
 }
 
+std::vector<torch::Tensor> VintImpl::image_encoder_parameters() {
+  auto out = efficientnet ? efficientnet->parameters() : small_cnn->parameters();
+  for (const auto& p : compress_obs_enc->parameters()) out.push_back(p);
+  return out;
+}
+
 torch::Tensor VintImpl::aggregate(const torch::Tensor& tokens) {
   DND_CHECK(tokens.dim() == 3 && tokens.size(1) == num_tokens() && tokens.size(2) == config.encoding_size,
             "Vint::aggregate: tokens must be (B, ", num_tokens(), ", ", config.encoding_size, "), got ",

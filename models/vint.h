@@ -98,6 +98,8 @@ struct VintImpl : torch::nn::Module {
   torch::Tensor forward(const torch::Tensor& obs);
   torch::Tensor encode_images(const torch::Tensor& images);
   torch::Tensor aggregate(const torch::Tensor& tokens);
+  // The parameters of encode_images (obs_encoder.*, compress_obs_enc.*), e.g. to keep them fixed.
+  std::vector<torch::Tensor> image_encoder_parameters();
 
   int64_t num_tokens() const { return config.context_size + 1; }
   int64_t encoding_size() const { return config.encoding_size; }

@@ -154,6 +154,9 @@ DiskTask::DiskTask(const Config& config) : config_(config), device_(config.runti
             reader_->image_size(),
             " px frames, the config says disk.generator.image_size = ", config.disk.generator.image_size);
   const int64_t first = datasets::first_sample_time(config.disk.data);
+  if (config.train.stage == 3 && !config.train.bptt_trains_encoder) {  // the transformer and U-Net train
+    for (auto& p : model_->vision_encoder->image_encoder_parameters()) p.set_requires_grad(false);
+  }
   samples_per_step_ = config.train.stage == 3 ? config.train.bptt_window * config.train.bptt_windows
                                               : reader_->frames() - first;
 }

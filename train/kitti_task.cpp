@@ -106,7 +106,7 @@ KittiTask::KittiTask(const Config& config)
               " samples; training needs at least 2");
   }
   if (config.train.stage == 3) {
-    if (!config.kitti.bptt_trains_sensor) {
+    if (!config.train.bptt_trains_encoder) {  // the fusion and the U-Net train, the CNN stays
       for (auto& p : model_->sensor->parameters()) p.set_requires_grad(false);
     }
     windows_ = datasets::training_windows(train_, config.kitti.data.train_window, config.kitti.data.train_stride);

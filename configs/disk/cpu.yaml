@@ -8,7 +8,8 @@ disk:
   generator: {train_sequences: 200, test_sequences: 50, image_size: 64, distractors: 25}
   data: {dir: data/disks-cpu, position_scale: 64}
   # Stage 2 puts the prior's heatmap into every sample, as the filter does at test time (the paper: only
-  # where the target is occluded). quick chain: 7.13 px after stage 2 the paper's way, 6.26 this way.
+  # where the target is occluded). After 1000 steps of stage 2 from the same stage 1 (6.19 px): 6.84 px the
+  # paper's way, 5.88 this way.
   stage2_heatmap_always: true
 model:
   vint: {encoder: small-cnn, small_cnn_channels: [32, 64, 128], encoding_size: 128, attention_heads: 4,

@@ -17,14 +17,13 @@ kitti:
   # The update sees the predicted (v, omega) but not the predicted pose: with the pose, stage 2 can learn where
   # on the training sequences which speed occurred, which does not carry over to a held-out sequence.
   condition_on_pose: false
-  # Stage 3 keeps the sensor CNN of stage 2 fixed: backpropagating into it over 4 windows per step fitted the
-  # training sequences and made the held-out folds worse (fold 0: 0.0767 m/m after stage 2, 0.0916 after stage 3
-  # with the CNN trained, 0.0763 with it fixed).
-  bptt_trains_sensor: false
 model:
   unet: {input_dim: 2, global_cond_dim: 133, down_dims: [64, 128, 256]}
 # Normalised velocities are z-scores: clipping at 1 would truncate them. The filter's velocities are the mean of
 # 8 samples per step (the paper draws one).
 diffusion: {num_steps: 10, horizon: 4, clip_range: 5.0, estimate_samples: 8}
 optim: {warmup_steps: 50}
-train: {batch_size: 32, bptt_windows: 4, log_every: 50, checkpoint_every: 200, run_dir: runs/kitti-cpu-3l/single}
+# Stage 3 keeps the sensor CNN of stage 2 fixed: backpropagating into it over 4 windows per step fitted the
+# training sequences and made the held-out folds worse (fold 0: 0.0767 m/m after stage 2, 0.0916 after stage 3
+# with the CNN trained, 0.0763 with it fixed).
+train: {batch_size: 32, bptt_windows: 4, bptt_trains_encoder: false, log_every: 50, checkpoint_every: 200, run_dir: runs/kitti-cpu-3l/single}

@@ -209,6 +209,7 @@ struct TrainConfig {
   std::string init_from;     // checkpoint of the previous stage whose raw weights start this one
   int64_t bptt_window = 8;   // stage 3: filter steps unrolled per window (W)
   int64_t bptt_windows = 4;  // stage 3: windows per trajectory, run as one batch
+  bool bptt_trains_encoder = true;  // stage 3: gradients reach the per-image encoder (the paper); false: fixed
   int64_t log_every = 50;    // steps between metric rows
   int64_t checkpoint_every = 500;
   int64_t eval_every = 0;  // steps between evaluations during training (EMA weights); 0 = only at the end
@@ -225,6 +226,9 @@ struct TrainConfig {
             "checkpoint whose raw weights initialise this stage; empty = random init");
     v.field("bptt_window", bptt_window, "disk stage 3: filter steps unrolled per window (kitti: kitti.data.train_window)");
     v.field("bptt_windows", bptt_windows, "stage 3: windows per optimiser step, batched");
+    v.field("bptt_trains_encoder", bptt_trains_encoder,
+            "stage 3 backpropagates into the per-image encoder as well (the paper): kitti's sensor CNN, the disk "
+            "ViNT's obs_encoder and compress_obs_enc; false keeps them as stage 2 left them");
     v.field("log_every", log_every, "steps between metric rows");
     v.field("checkpoint_every", checkpoint_every, "steps between checkpoints (the last step always saves)");
     v.field("eval_every", eval_every,
@@ -453,7 +457,6 @@ struct KittiConfig {
   double prior_ground_truth_probability = 0.5;  // stage 2: the prior is the ground truth with this p, else 0
   double prior_noise_std = 0.0;  // stage 2: N(0, s^2) added to the normalised ground-truth prior; 0 = the paper
   bool condition_on_pose = true;  // the paper: c_t holds the whole predicted state, pose (x, y, theta) included
-  bool bptt_trains_sensor = true;  // stage 3: gradients reach the sensor CNN (the paper); false: it stays fixed
 
   template <class V>
   void visit(V& v) {
@@ -468,9 +471,6 @@ struct KittiConfig {
             "the update's condition holds the predicted pose (x, y, theta) besides (v, omega), as the paper; "
             "false zeroes the pose there, so the update cannot learn where on the training sequences a speed "
             "occurred");
-    v.field("bptt_trains_sensor", bptt_trains_sensor,
-            "stage 3 backpropagates into the sensor CNN as well (the paper); false keeps the CNN of stage 2 "
-            "fixed and trains the fusion and the U-Net only");
   }
 };
 

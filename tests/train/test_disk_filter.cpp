@@ -206,5 +206,23 @@ TEST_CASE("disk training: stage 1 lowers the loss, a stopped run resumes bit for
     }
     CHECK(vint_grad > 0);
     CHECK(dnd::train::run_training(c3, t3, 0, true).finished);
+    // With train.bptt_trains_encoder=false no gradient reaches the per-image encoder, but the transformer's do.
+    auto fixed = c3;
+    fixed.train.bptt_trains_encoder = false;
+    dnd::train::DiskTask t4(fixed);
+    t4.start_at(0);
+    t4.model().train();
+    t4.loss(g).backward();
+    double encoder_grad = 0, transformer_grad = 0;
+    for (const auto& p : t4.model().named_parameters()) {
+      const auto& grad = p.value().grad();
+      if (!grad.defined()) continue;
+      const double size = grad.abs().sum().item<double>();
+      if (p.key().rfind("vision_encoder.obs_encoder", 0) == 0) encoder_grad += size;
+      if (p.key().rfind("vision_encoder.compress_obs_enc", 0) == 0) encoder_grad += size;
+      if (p.key().rfind("vision_encoder.sa_encoder", 0) == 0) transformer_grad += size;
+    }
+    CHECK(encoder_grad == 0.0);
+    CHECK(transformer_grad > 0);
   }
 }

@@ -83,11 +83,11 @@ TEST_CASE("kitti training: stages through the one trainer, resume, and a cross-v
     CHECK(wa.at("observation_mean")[0].item<double>() > 1.0);
   }
 
-  SECTION("stage 3 with kitti.bptt_trains_sensor=false trains the U-Net and leaves the sensor CNN as it was") {
+  SECTION("stage 3 with train.bptt_trains_encoder=false trains the U-Net and leaves the sensor CNN as it was") {
     // Largest change of the `prefix` weights between a fresh model and the raw weights after 3 BPTT steps.
     const auto change = [&](const std::string& trains_sensor, const std::string& prefix) {
       const auto config = smoke_config(root, {"train.stage=3", "train.steps=3", "train.checkpoint_every=3",
-                                              "kitti.bptt_trains_sensor=" + trains_sensor,
+                                              "train.bptt_trains_encoder=" + trains_sensor,
                                               "train.run_dir=" + root + "/run_sensor_" + trains_sensor});
       dnd::train::KittiTask task(config);
       auto before = dnd::state_dict(task.model());
