@@ -85,10 +85,10 @@ TEST_CASE("kitti training: stages through the one trainer, resume, and a cross-v
 
   SECTION("stage 3 with train.bptt_trains_encoder=false trains the U-Net and leaves the sensor CNN as it was") {
     // Largest change of the `prefix` weights between a fresh model and the raw weights after 3 BPTT steps.
-    const auto change = [&](const std::string& trains_sensor, const std::string& prefix) {
+    const auto change = [&](const std::string& trains_encoder, const std::string& prefix) {
       const auto config = smoke_config(root, {"train.stage=3", "train.steps=3", "train.checkpoint_every=3",
-                                              "train.bptt_trains_encoder=" + trains_sensor,
-                                              "train.run_dir=" + root + "/run_sensor_" + trains_sensor});
+                                              "train.bptt_trains_encoder=" + trains_encoder,
+                                              "train.run_dir=" + root + "/run_encoder_" + trains_encoder});
       dnd::train::KittiTask task(config);
       auto before = dnd::state_dict(task.model());
       for (auto& [name, t] : before) t = t.clone();  // state_dict shares the parameters' storage
