@@ -1,6 +1,7 @@
 #include "eval/disk_eval.h"
 
 #include <fmt/format.h>
+#include <fmt/ranges.h>
 #include <torch/torch.h>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -11,6 +12,7 @@
 #include <fstream>
 
 #include "datasets/disk_dataset.h"
+#include "eval/json_text.h"
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
 #include "src/core/rng.h"
@@ -144,7 +146,8 @@ std::string disk_table_markdown(const DiskEvaluation& e) {
              "\n{} trajectories of split '{}', checkpoint {} (step {}, {} weights). DnD RMSE pooled over "
              "frames with the target visible: {:.3f} px, occluded: {:.3f} px.\n",
              e.trajectories.size(), e.split, e.checkpoint, e.step, e.weights, e.rmse_visible_frames,
-             e.rmse_occluded_frames);
+             e.rmse_occluded_frames) +
+         (e.overrides.empty() ? "" : fmt::format("Config overrides: {}.\n", fmt::join(e.overrides, " ")));
 }
 
 void write_disk_report(const DiskEvaluation& e, const std::string& out_dir) {
@@ -158,11 +161,13 @@ void write_disk_report(const DiskEvaluation& e, const std::string& out_dir) {
   }
   std::ofstream json(fs::path(out_dir) / "eval.json");
   json << fmt::format(
-      "{{\"checkpoint\": \"{}\", \"weights\": \"{}\", \"split\": \"{}\", \"step\": {}, "
+      "{{\"checkpoint\": {}, \"weights\": \"{}\", \"split\": \"{}\", \"step\": {}, "
       "\"trajectories\": {}, \"seconds\": {:.3f}, \"rmse_visible_frames\": {:.6f}, "
-      "\"rmse_occluded_frames\": {:.6f}, \"methods\": [",
-      e.checkpoint, e.weights, e.split, e.step, e.trajectories.size(), e.seconds, e.rmse_visible_frames,
-      e.rmse_occluded_frames);
+      "\"rmse_occluded_frames\": {:.6f}, \"overrides\": [",
+      json_string(e.checkpoint), e.weights, e.split, e.step, e.trajectories.size(), e.seconds,
+      e.rmse_visible_frames, e.rmse_occluded_frames);
+  for (size_t i = 0; i < e.overrides.size(); ++i) json << (i ? ", " : "") << json_string(e.overrides[i]);
+  json << "], \"methods\": [";
   for (size_t i = 0; i < e.summary.size(); ++i) {
     const auto& s = e.summary[i];
     json << fmt::format("{}{{\"method\": \"{}\", \"rmse\": {:.6f}, \"spread\": {:.6f}, \"rmse_se\": {:.6f}}}",
@@ -173,9 +178,9 @@ void write_disk_report(const DiskEvaluation& e, const std::string& out_dir) {
 
 DiskEvaluation evaluate_disk_checkpoint(const std::string& checkpoint_path, bool use_raw,
                                         const std::string& split, int64_t max_trajectories,
-                                        std::string out_dir) {
+                                        std::string out_dir, const std::vector<std::string>& overrides) {
   const Checkpoint c = load_checkpoint(checkpoint_path);
-  const Config config = parse_config(c.config_yaml, checkpoint_path + " [config]");
+  const Config config = parse_config(c.config_yaml, checkpoint_path + " [config]", overrides);
   DND_CHECK(config.task == "disk", checkpoint_path, " is a checkpoint of task '", config.task, "', not disk");
   seed_torch(config.seed);
   models::DndDisk model(config);
@@ -186,6 +191,7 @@ DiskEvaluation evaluate_disk_checkpoint(const std::string& checkpoint_path, bool
   auto e = evaluate_disk(model, config, split, max_trajectories, 10, out_dir, 4);
   e.checkpoint = checkpoint_path;
   e.weights = use_raw ? "raw" : "ema";
+  e.overrides = overrides;
   e.step = c.step;
   write_disk_report(e, out_dir);
   return e;

@@ -26,6 +26,7 @@ struct MethodSummary {
 
 struct DiskEvaluation {
   std::string checkpoint, weights, split;
+  std::vector<std::string> overrides;  // key=value settings applied to the checkpoint's stored config
   int64_t step = 0;
   std::vector<TrajectoryError> trajectories;
   std::vector<MethodSummary> summary;  // the filter, then dead reckoning
@@ -42,9 +43,11 @@ DiskEvaluation evaluate_disk(models::DndDisk& model, const Config& config, const
 
 // Loads a checkpoint of task disk (EMA weights unless use_raw) and evaluates it; writes eval.json, eval.md,
 // trajectories.csv and plots/ into `out_dir` (default: the checkpoint's run folder /eval_<split>).
+// `overrides` (key.path=value) change the stored config before the model is built, e.g. for inference
+// settings such as diffusion.estimate_samples=8; they are recorded in the report.
 DiskEvaluation evaluate_disk_checkpoint(const std::string& checkpoint_path, bool use_raw,
                                         const std::string& split, int64_t max_trajectories,
-                                        std::string out_dir);
+                                        std::string out_dir, const std::vector<std::string>& overrides = {});
 
 // The Markdown table of the summary.
 std::string disk_table_markdown(const DiskEvaluation& e);

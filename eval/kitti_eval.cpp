@@ -11,6 +11,7 @@
 #include <filesystem>
 #include <fstream>
 
+#include "eval/json_text.h"
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
 #include "src/core/rng.h"
@@ -38,12 +39,6 @@ struct MethodRun {
   std::vector<KittiWindowError> errors;
   torch::Tensor estimates;  // (T, windows, 5)
 };
-
-std::string json_string(const std::string& s) {
-  std::string out = "\"";
-  for (const char c : s) out += (c == '"' || c == '\\') ? std::string("\\") + c : std::string(1, c);
-  return out + "\"";
-}
 
 // The first window of every method against the truth, x forward / y left, in a square canvas.
 void plot_first_window(const std::vector<MethodRun>& runs, const torch::Tensor& truth, const std::string& path) {

@@ -121,8 +121,12 @@ int main(int argc, char** argv) {
   std::string checkpoint;
   bool use_raw = false;
   auto* eval_cmd = app.add_subcommand("eval", "evaluate a checkpoint, rebuilt from the checkpoint alone");
+  std::vector<std::string> eval_overrides;
   eval_cmd->add_option("checkpoint", checkpoint, "checkpoint file (RUN_DIR/checkpoints/latest.pt)")
       ->required();
+  eval_cmd->add_option("overrides", eval_overrides,
+                       "disk task: key.path=value settings applied to the checkpoint's config, e.g. "
+                       "diffusion.estimate_samples=8 (recorded in the report)");
   eval_cmd->add_flag("--raw", use_raw, "use the raw weights instead of the EMA weights");
   eval_cmd->add_option("--split", eval_split, "disk task: the split to evaluate (test or train)");
   eval_cmd->add_option("--max-trajectories", eval_max,
@@ -244,11 +248,16 @@ int main(int argc, char** argv) {
     } else if (*eval_cmd) {
       dnd::init_runtime({threads >= 0 ? threads : 0});
       const auto task = dnd::parse_config(dnd::load_checkpoint(checkpoint).config_yaml, checkpoint).task;
+      if (task != "disk" && !eval_overrides.empty()) {
+        throw dnd::Error("dnd eval: config overrides are supported for disk checkpoints only; '" + checkpoint +
+                         "' is of task '" + task + "'");
+      }
       if (task == "kitti") {
         evaluate_kitti_checkpoint(checkpoint, use_raw, eval_out);
       } else if (task == "disk") {
         const auto e =
-            dnd::eval::evaluate_disk_checkpoint(checkpoint, use_raw, eval_split, eval_max, eval_out);
+            dnd::eval::evaluate_disk_checkpoint(checkpoint, use_raw, eval_split, eval_max, eval_out,
+                                                           eval_overrides);
         std::printf("%s", dnd::eval::disk_table_markdown(e).c_str());
       } else {
         const auto e = dnd::eval::evaluate_checkpoint(checkpoint, use_raw);

@@ -4,6 +4,7 @@
 #include <yaml-cpp/yaml.h>
 
 #include <algorithm>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <set>
@@ -212,6 +213,33 @@ YAML::Node resolve_extends(YAML::Node node, const fs::path& base_dir, const std:
   return merge(parent, node);
 }
 
+std::vector<std::string> split_path(const std::string& path) {
+  std::vector<std::string> keys;
+  std::stringstream ss(path);
+  for (std::string k; std::getline(ss, k, '.');) {
+    if (k.empty()) throw ConfigError(path, "empty key in override path");
+    keys.push_back(k);
+  }
+  return keys;
+}
+
+// The map that holds the last of `keys` (missing sections on the way are created); throws naming `path`
+// where a key on the way is not a section. Nodes are copied, never assigned: YAML::Node is a handle, and
+// assigning one rebinds what it refers to.
+YAML::Node section_of(const YAML::Node& root, const std::vector<std::string>& keys, const std::string& path) {
+  std::vector<YAML::Node> nodes{root};
+  for (size_t i = 0; i + 1 < keys.size(); ++i) {
+    YAML::Node child = nodes.back()[keys[i]];
+    if (child && !child.IsMap()) {
+      throw ConfigError(path,
+                        str_cat("'", keys[i], "' is not a section, so it has no key '", keys[i + 1], "'"));
+    }
+    if (!child) nodes.back()[keys[i]] = YAML::Node(YAML::NodeType::Map);
+    nodes.push_back(nodes.back()[keys[i]]);
+  }
+  return nodes.back();
+}
+
 void apply_override(YAML::Node& root, const std::string& assignment) {
   const auto eq = assignment.find('=');
   if (eq == std::string::npos || eq == 0) {
@@ -224,28 +252,41 @@ void apply_override(YAML::Node& root, const std::string& assignment) {
   } catch (const YAML::ParserException& e) {
     throw ConfigError(path, str_cat("override value is not valid YAML: ", e.msg));
   }
-  std::vector<std::string> keys;
-  std::stringstream ss(path);
-  for (std::string k; std::getline(ss, k, '.');) {
-    if (k.empty()) throw ConfigError(path, "empty key in override path");
-    keys.push_back(k);
-  }
-  // Walk with explicit node copies (YAML::Node is a handle, so assignment through `node[...]` edits `root`).
-  std::vector<YAML::Node> nodes{root};
-  for (size_t i = 0; i + 1 < keys.size(); ++i) {
-    YAML::Node child = nodes.back()[keys[i]];
-    if (child && !child.IsMap()) {
-      throw ConfigError(path,
-                        str_cat("'", keys[i], "' is not a section, so it has no key '", keys[i + 1], "'"));
+  const auto keys = split_path(path);
+  section_of(root, keys, path)[keys.back()] = value;
+}
+
+// Keys that were renamed, old path -> new path. A config (or a checkpoint's stored config) that still uses
+// an old key is read as if it used the new one, with a note on stderr; giving both is an error.
+constexpr std::pair<const char*, const char*> kRenamedKeys[] = {
+    {"kitti.bptt_trains_sensor", "train.bptt_trains_encoder"},
+};
+
+void migrate_renamed_keys(YAML::Node& root) {
+  for (const auto& [old_path, new_path] : kRenamedKeys) {
+    const auto old_keys = split_path(old_path), new_keys = split_path(new_path);
+    std::vector<YAML::Node> parents{root};  // copies, not assignments (see section_of)
+    for (size_t i = 0; i + 1 < old_keys.size() && parents.back().IsMap(); ++i) {
+      const YAML::Node child = parents.back()[old_keys[i]];
+      if (!child) break;
+      parents.push_back(child);
     }
-    if (!child) nodes.back()[keys[i]] = YAML::Node(YAML::NodeType::Map);
-    nodes.push_back(nodes.back()[keys[i]]);
+    YAML::Node parent = parents.back();
+    if (parents.size() != old_keys.size() || !parent.IsMap() || !parent[old_keys.back()]) continue;
+    YAML::Node target = section_of(root, new_keys, new_path);
+    if (target[new_keys.back()]) {
+      throw ConfigError(old_path, str_cat("was renamed to '", new_path, "', and both are given; keep only '",
+                                          new_path, "'"));
+    }
+    target[new_keys.back()] = YAML::Clone(parent[old_keys.back()]);
+    parent.remove(old_keys.back());
+    std::fprintf(stderr, "config: '%s' is now called '%s'; read as that\n", old_path, new_path);
   }
-  nodes.back()[keys.back()] = value;
 }
 
 Config parse_tree(YAML::Node tree, const std::vector<std::string>& overrides) {
   for (const auto& o : overrides) apply_override(tree, o);
+  migrate_renamed_keys(tree);
   Config config;
   YamlReader reader(tree, "");
   config.visit(reader);

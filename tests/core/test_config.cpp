@@ -96,6 +96,18 @@ TEST_CASE("config: defaults, errors naming the key, extends and overrides", "[co
     CHECK_THROWS_AS(parse_config("{}", "test", {"no_equals_sign"}), ConfigError);
   }
 
+  SECTION("a renamed key is read under its new name; both names at once are an error") {
+    // kitti.bptt_trains_sensor became train.bptt_trains_encoder (default true); configs and the configs
+    // stored in older checkpoints still parse.
+    CHECK(parse_config("kitti: {bptt_trains_sensor: false}", "test").train.bptt_trains_encoder == false);
+    CHECK(parse_config("{}", "test", {"kitti.bptt_trains_sensor=false"}).train.bptt_trains_encoder == false);
+    const Config kept = parse_config("kitti: {bptt_trains_sensor: false}\ntrain: {steps: 3}", "test");
+    CHECK(kept.train.steps == 3);
+    CHECK_FALSE(kept.train.bptt_trains_encoder);
+    CHECK(error_path("kitti: {bptt_trains_sensor: false}\ntrain: {bptt_trains_encoder: true}") ==
+          "kitti.bptt_trains_sensor");
+  }
+
   SECTION("extends merges maps key by key, recursively, and detects cycles") {
     dnd::testing::ScratchDir dir("config");
     write(dir.file("base.yaml"),
