@@ -66,6 +66,12 @@ void plot_trajectory(const datasets::DiskTrajectory& t, const torch::Tensor& est
 
 }  // namespace
 
+torch::Tensor occlusion_reference(const datasets::DiskTrajectory& trajectory, int64_t first) {
+  const auto truth = trajectory.position.slice(0, first);
+  return torch::where(trajectory.occluded.slice(0, first).unsqueeze(1),
+                      train::teacher_forcing_prior(trajectory, first, 2), truth);
+}
+
 DiskEvaluation evaluate_disk(models::DndDisk& model, const Config& config, const std::string& split,
                              int64_t max_trajectories, int64_t batch, const std::string& out_dir,
                              int64_t plots) {
@@ -79,7 +85,7 @@ DiskEvaluation evaluate_disk(models::DndDisk& model, const Config& config, const
 
   DiskEvaluation e;
   e.split = split;
-  std::vector<double> rmse, spread, dead_rmse, dead_spread;
+  std::vector<double> rmse, spread, dead_rmse, dead_spread, reference_rmse, reference_spread;
   int64_t filter_steps = 0, visible_count = 0, occluded_count = 0;
   double visible_sq = 0, occluded_sq = 0;
   double filter_seconds = 0;
@@ -109,7 +115,10 @@ DiskEvaluation evaluate_disk(models::DndDisk& model, const Config& config, const
       occluded_count += occ.sum().item<int64_t>();
       visible_count += occ.numel() - occ.sum().item<int64_t>();
       const auto [dr, ds] = rmse_and_spread(dead - truth);
-      e.trajectories.push_back({t.index, r, s, dr, t.occluded.slice(0, first).sum().item<int64_t>()});
+      const auto [rr, rs] = rmse_and_spread(occlusion_reference(t, first) - truth);
+      e.trajectories.push_back({t.index, r, s, dr, rr, t.occluded.slice(0, first).sum().item<int64_t>()});
+      reference_rmse.push_back(rr);
+      reference_spread.push_back(rs);
       rmse.push_back(r);
       spread.push_back(s);
       dead_rmse.push_back(dr);
@@ -124,7 +133,9 @@ DiskEvaluation evaluate_disk(models::DndDisk& model, const Config& config, const
   e.summary = {
       summarize(fmt::format("DnD (K = {}, after stage {})", config.diffusion.num_steps, config.train.stage),
                 rmse, spread),
-      summarize("process model (dead reckoning)", dead_rmse, dead_spread)};
+      summarize("process model (dead reckoning)", dead_rmse, dead_spread),
+      summarize("reference: the truth where visible, dead reckoning through occlusions", reference_rmse,
+                reference_spread)};
   e.rmse_visible_frames = visible_count ? std::sqrt(visible_sq / (2.0 * visible_count)) : 0.0;
   e.rmse_occluded_frames = occluded_count ? std::sqrt(occluded_sq / (2.0 * occluded_count)) : 0.0;
   e.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -154,10 +165,10 @@ void write_disk_report(const DiskEvaluation& e, const std::string& out_dir) {
   fs::create_directories(out_dir);
   std::ofstream(fs::path(out_dir) / "eval.md") << disk_table_markdown(e);
   std::ofstream csv(fs::path(out_dir) / "trajectories.csv");
-  csv << "trajectory,rmse,spread,dead_reckoning_rmse,occluded_frames\n";
+  csv << "trajectory,rmse,spread,dead_reckoning_rmse,occlusion_reference_rmse,occluded_frames\n";
   for (const auto& t : e.trajectories) {
-    csv << fmt::format("{},{:.6f},{:.6f},{:.6f},{}\n", t.index, t.rmse, t.spread, t.dead_reckoning_rmse,
-                       t.occluded_frames);
+    csv << fmt::format("{},{:.6f},{:.6f},{:.6f},{:.6f},{}\n", t.index, t.rmse, t.spread,
+                       t.dead_reckoning_rmse, t.reference_rmse, t.occluded_frames);
   }
   std::ofstream json(fs::path(out_dir) / "eval.json");
   json << fmt::format(

@@ -7,6 +7,7 @@
 #include <string>
 #include <vector>
 
+#include "datasets/disk_dataset.h"
 #include "models/dnd_disk.h"
 #include "src/core/config.h"
 
@@ -16,6 +17,7 @@ struct TrajectoryError {
   int64_t index = 0;
   double rmse = 0, spread = 0;  // filter
   double dead_reckoning_rmse = 0;
+  double reference_rmse = 0;  // occlusion_reference
   int64_t occluded_frames = 0;
 };
 
@@ -29,11 +31,17 @@ struct DiskEvaluation {
   std::vector<std::string> overrides;  // key=value settings applied to the checkpoint's stored config
   int64_t step = 0;
   std::vector<TrajectoryError> trajectories;
-  std::vector<MethodSummary> summary;  // the filter, then dead reckoning
+  std::vector<MethodSummary> summary;  // the filter, dead reckoning, the occlusion reference
   // Filter RMSE pooled over all frames where the target is visible / occluded (a diagnostic, pixels).
   double rmse_visible_frames = 0, rmse_occluded_frames = 0;
   double seconds = 0, filter_steps_per_s = 0;
 };
+
+// What the occlusions alone cost: the estimate (F, 2) pixels for t = first..T-1 of a filter that is told the
+// true position wherever the target is visible and dead-reckons x_{t-1} + v through occlusions (the stage-2
+// teacher-forcing prior there). Not a strict bound (a filter may use the few pixels of a partly hidden
+// target), but no filter that sees only the frames should expect to be much better on average.
+torch::Tensor occlusion_reference(const datasets::DiskTrajectory& trajectory, int64_t first);
 
 // Runs the DnD filter (batches of `batch` trajectories) over `max_trajectories` sequences of `split`
 // (0 = all). Writes plots of the first `plots` trajectories into `out_dir`/plots when out_dir is not empty.

@@ -129,6 +129,10 @@ TEST_CASE("teacher forcing priors: stage 1 is the truth, stage 2 dead-reckons th
   CHECK(rows(2, false) == std::vector<int64_t>{1, 2});
   CHECK(rows(1, true) == std::vector<int64_t>{1, 2});
   CHECK(rows(2, true) == std::vector<int64_t>{0, 1, 2, 3, 4, 5, 6});
+  // The evaluation's occlusion reference: the truth where visible, x_{t-1} + v through t = 3, 4.
+  const auto reference = torch::tensor(
+      {{2.f, 20.f}, {3.f, 21.f}, {4.f, 22.f}, {5.f, 50.f}, {6.f, 60.f}, {7.f, 70.f}, {8.f, 80.f}});
+  CHECK(dnd::testing::max_abs_diff(dnd::eval::occlusion_reference(t, t0), reference) == 0.0);
 }
 
 TEST_CASE("disk training: stage 1 lowers the loss, a stopped run resumes bit for bit, stage 3 runs",
