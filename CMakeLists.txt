@@ -37,7 +37,8 @@ add_library(dnd_core STATIC
   src/core/ema.cpp
   src/core/progress.cpp
   src/core/rng.cpp
-  src/core/runtime.cpp)
+  src/core/runtime.cpp
+  src/core/side_thread.cpp)
 target_include_directories(dnd_core PUBLIC ${CMAKE_SOURCE_DIR})
 target_link_libraries(dnd_core PUBLIC torch yaml-cpp::yaml-cpp fmt::fmt PRIVATE ${CMAKE_DL_LIBS})
 if(DND_TCMALLOC_INCLUDE)
@@ -109,6 +110,7 @@ if(DND_BUILD_TESTS)
     tests/core/test_checkpoint.cpp
     tests/core/test_config.cpp
     tests/core/test_ddpm_ema.cpp
+    tests/core/test_side_thread.cpp
     tests/datasets/test_disk_data.cpp
     tests/datasets/test_kitti_data.cpp
     tests/models/test_unet_golden.cpp

@@ -63,6 +63,15 @@ std::vector<BenchResult> disk_benchmarks(const Config& config, double min_second
   out.push_back(time_calls(
       fmt::format("filter_step_b1_k{}", config.diffusion.num_steps), [&] { filter.step(frame); },
       min_seconds));
+  // The same with the heatmap encoded on a side thread (only at one intra-op thread, see DiskDndFilter).
+  train::DiskDndFilter beside(model, config, make_cpu_generator(config.seed), /*encode_beside=*/true);
+  if (beside.encodes_beside()) {
+    beside.reset(torch::tensor({{centre, centre, 0.0f, 0.0f}}));
+    for (int64_t t = 0; t < t0; ++t) beside.step(frame);
+    out.push_back(time_calls(
+        fmt::format("filter_step_b1_k{}_beside", config.diffusion.num_steps), [&] { beside.step(frame); },
+        min_seconds));
+  }
   const auto normalized = datasets::normalize_images(frame, config.disk.data).to(device);
   out.push_back(time_calls(
       "sensor_encode_image_b1", [&] { model->vision_encoder->encode_images(normalized); }, min_seconds));

@@ -6,6 +6,8 @@
 // With task: disk (what = "all" or "filter"), first the filter at batch 1 and its parts:
 //   filter_step_b1_kK                   one online DiskDndFilter::step (the frame and the heatmap encoded,
 //                                       the transformer, K U-Net calls)
+//   filter_step_b1_kK_beside            the same with the heatmap encoded on a side thread while the frame
+//                                       is encoded (measured at one intra-op thread only, --threads 1)
 //   sensor_encode_image_b1              ViNT's per-image encoder on one image
 //   sensor_encode_frame_and_heatmap_b1  the same on two images in one call, as a step encodes them
 //   sensor_aggregate_b1                 ViNT's transformer over the tokens

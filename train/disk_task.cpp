@@ -1,5 +1,6 @@
 #include "train/disk_task.h"
 
+#include <ATen/Parallel.h>
 #include <torch/torch.h>
 
 #include "datasets/heatmap.h"
@@ -50,11 +51,13 @@ torch::Tensor dnd_disk_update(models::DndDisk& model, const Config& config, cons
   return estimate_from_tokens(model, config, frame_tokens, heat_token, generator, nullptr);
 }
 
-DiskDndFilter::DiskDndFilter(models::DndDisk model, Config config, at::Generator generator)
+DiskDndFilter::DiskDndFilter(models::DndDisk model, Config config, at::Generator generator, bool encode_beside)
     : model_(std::move(model)),
       config_(std::move(config)),
       generator_(std::move(generator)),
-      device_(model_->parameters().front().device()) {}
+      device_(model_->parameters().front().device()) {
+  if (encode_beside && at::get_num_threads() == 1) side_ = std::make_unique<SideThread>();
+}
 
 int64_t DiskDndFilter::first_time() const {
   return datasets::first_sample_time(config_.disk.data);
@@ -90,21 +93,32 @@ torch::Tensor DiskDndFilter::step(const torch::Tensor& frame) {
   const int64_t t = time_++, batch = prior_.size(0);
   const bool update = t >= first_time();
   // The heatmap depends only on the prior, known before the frame arrives, so the frame and the heatmap
-  // go through the encoder in one call (one pass over its weights for both images).
-  auto images = datasets::normalize_images(frame.to(device_), config_.disk.data);
-  if (update) {
-    images = torch::cat(
-        {images, datasets::normalize_images(prior_heatmap(config_, prior_, false), config_.disk.data)});
+  // go through the encoder together: in one call (one pass over its weights for both images), or side by
+  // side on two threads.
+  auto& encoder = model_->vision_encoder;
+  const auto images = datasets::normalize_images(frame.to(device_), config_.disk.data);
+  torch::Tensor frame_tokens, heat_tokens;  // (B, E)
+  if (!update) {
+    frame_tokens = encoder->encode_images(images);
+  } else {
+    const auto heat = datasets::normalize_images(prior_heatmap(config_, prior_, false), config_.disk.data);
+    if (side_) {
+      side_->run_beside([&] { frame_tokens = encoder->encode_images(images); },
+                        [&] { heat_tokens = encoder->encode_images(heat); });
+    } else {
+      const auto tokens = encoder->encode_images(torch::cat({images, heat}));
+      frame_tokens = tokens.narrow(0, 0, batch);
+      heat_tokens = tokens.narrow(0, batch, batch);
+    }
   }
-  const auto tokens = model_->vision_encoder->encode_images(images);  // (B or 2B, E): frames, then heatmaps
   frames_encoded_ += batch;
-  cache_.push_back(tokens.narrow(0, 0, batch));
+  cache_.push_back(frame_tokens);
   const size_t window = static_cast<size_t>(first_time() + 1);
   while (cache_.size() > window) cache_.pop_front();
   if (!update) return prior_.clone();
   heatmaps_encoded_ += batch;
-  const auto estimate = estimate_from_tokens(model_, config_, context_tokens(t),
-                                             tokens.narrow(0, batch, batch), generator_, unet_.get());
+  const auto estimate =
+      estimate_from_tokens(model_, config_, context_tokens(t), heat_tokens, generator_, unet_.get());
   prior_ = estimate + velocity_;
   return estimate;
 }

@@ -14,6 +14,7 @@
 #include "datasets/disk_dataset.h"
 #include "models/dnd_disk.h"
 #include "src/core/filter_interfaces.h"
+#include "src/core/side_thread.h"
 #include "train/trainer.h"
 
 namespace dnd::train {
@@ -31,13 +32,16 @@ class DiskDndFilter : public Filter {
  public:
   // `model` is used in eval mode under NoGradGuard; `generator` draws the sampling noise. The U-Net runs as
   // a UnetInference snapshot taken at every reset: the weights must not change during a sequence.
-  DiskDndFilter(models::DndDisk model, Config config, at::Generator generator);
+  // With `encode_beside`, and where LibTorch runs one intra-op thread (runtime.threads: 1), a step encodes
+  // the heatmap on a SideThread while it encodes the frame (the same numbers up to float rounding; faster
+  // at batch 1 on two cores); otherwise both go through the encoder in one call.
+  DiskDndFilter(models::DndDisk model, Config config, at::Generator generator, bool encode_beside = false);
 
   // initial_state (B, 4): [x, y, vx, vy] at t0 (pixels, pixels/frame); clears the frame cache.
   void reset(const torch::Tensor& initial_state) override;
   // frame (B, 3, S, S) uint8 RGB -> (B, 2) pixels: the estimate for t >= t0, the initial position before.
-  // Each frame is encoded once, together with the prior's heatmap (one encoder call of 2B images); its
-  // token is reused while it stays in the context window.
+  // Each frame is encoded once, together with the prior's heatmap (one encoder call of 2B images, or two
+  // calls side by side); its token is reused while it stays in the context window.
   torch::Tensor step(const torch::Tensor& frame) override;
   // frames (T, B, 3, S, S) -> estimates for t = t0 .. T-1, (T - t0, B, 2): reset, then `step` over the
   // frames (frames and heatmaps are encoded in the same batches as online, so both give the same numbers).
@@ -47,6 +51,7 @@ class DiskDndFilter : public Filter {
   // Images passed through the ViNT encoder since construction: frames, and prediction heatmaps.
   int64_t frames_encoded() const { return frames_encoded_; }
   int64_t heatmaps_encoded() const { return heatmaps_encoded_; }
+  bool encodes_beside() const { return side_ != nullptr; }
 
  private:
   torch::Tensor context_tokens(int64_t t);  // (B, C+1, E) from the cache
@@ -56,6 +61,7 @@ class DiskDndFilter : public Filter {
   at::Generator generator_;
   torch::Device device_;
   std::unique_ptr<models::UnetInference> unet_;  // the U-Net at the weights of the last reset
+  std::unique_ptr<SideThread> side_;              // set when the heatmap is encoded beside the frame
   torch::Tensor prior_, velocity_;
   std::deque<torch::Tensor> cache_;  // tokens of the last window frames, oldest first
   int64_t time_ = 0;

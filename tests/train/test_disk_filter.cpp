@@ -97,6 +97,19 @@ TEST_CASE("disk filter: online step equals offline run and encodes each frame on
     INFO("fast path against the plain composition: " << diff << " px");
     CHECK(diff <= 0.1);
   }
+  {
+    // The heatmap encoded on a side thread while the frame is encoded (the test binary runs one intra-op
+    // thread, so the side thread is used): the same filter up to the rounding of batch-1 encoder calls,
+    // amplified by the untrained recursion as above.
+    dnd::train::DiskDndFilter beside(model, config, dnd::make_cpu_generator(11), /*encode_beside=*/true);
+    REQUIRE(beside.encodes_beside());
+    const double diff = dnd::testing::max_abs_diff(beside.run(frames, initial), run);
+    INFO("heatmap encoded beside the frame against one call: " << diff << " px");
+    CHECK(diff <= 0.1);
+    CHECK(beside.frames_encoded() == offline.frames_encoded());
+    CHECK(beside.heatmaps_encoded() == offline.heatmaps_encoded());
+    CHECK_FALSE(offline.encodes_beside());
+  }
   // A different noise stream gives different samples (the comparison above is not vacuous).
   dnd::train::DiskDndFilter other(model, config, dnd::make_cpu_generator(12));
   CHECK(dnd::testing::max_abs_diff(other.run(frames, initial), run) > 1e-3);
