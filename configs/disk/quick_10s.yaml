@@ -1,6 +1,5 @@
-# Stage 3 of the quick chain: 100 steps at lr 1e-5 (at the cpu preset's 1e-4 the RMSE rose from 6.26 px after
+# Stage 3 of the quick chain: 100 steps at cpu_10s.yaml's lr 1e-5 (at 1e-4 the RMSE rose from 6.26 px after
 # stage 2 to 8.15; at 1e-5 to 6.49).
 extends: cpu_10s.yaml
 name: disk-quick-10s
-optim: {lr: 1.0e-5}
 train: {steps: 100, init_from: runs/disk-quick/ts2/checkpoints/latest.pt, run_dir: runs/disk-quick/10s}
