@@ -32,12 +32,23 @@ torch::Tensor prior_heatmap(const Config& config, const torch::Tensor& prior, bo
               : datasets::binary_heatmap(prior, size, data.heatmap_radius);
 }
 
-// The estimate (B, 2) pixels from the tokens of the context frames (B, C+1, E) and of the heatmap (B, E);
-// the noise prediction by `frozen` where given, else by the (differentiable) U-Net module.
+// The update's condition from all tokens (B, C+2, E) and the prior (B, 2) pixels: ViNT's output, with
+// disk.condition_on_prior followed by prior / position_scale.
+torch::Tensor update_condition(models::DndDisk& model, const Config& config, const torch::Tensor& tokens,
+                               const torch::Tensor& prior) {
+  const auto features = model->vision_encoder->aggregate(tokens);
+  if (!config.disk.condition_on_prior) return features;
+  return torch::cat({features, prior.to(features.dtype()) / config.disk.data.position_scale}, 1);
+}
+
+// The estimate (B, 2) pixels from the tokens of the context frames (B, C+1, E) and of the heatmap (B, E)
+// of the prior (B, 2); the noise prediction by `frozen` where given, else by the (differentiable) U-Net.
 torch::Tensor estimate_from_tokens(models::DndDisk& model, const Config& config,
                                    const torch::Tensor& frame_tokens, const torch::Tensor& heat_token,
-                                   at::Generator& generator, const models::UnetInference* frozen) {
-  const auto cond = model->vision_encoder->aggregate(torch::cat({frame_tokens, heat_token.unsqueeze(1)}, 1));
+                                   const torch::Tensor& prior, at::Generator& generator,
+                                   const models::UnetInference* frozen) {
+  const auto cond =
+      update_condition(model, config, torch::cat({frame_tokens, heat_token.unsqueeze(1)}, 1), prior);
   const auto sample =
       frozen ? model->update->estimate(*frozen, cond, generator) : model->update->sample(cond, generator);
   return sample.select(1, 0) * config.disk.data.position_scale;
@@ -48,7 +59,7 @@ torch::Tensor estimate_from_tokens(models::DndDisk& model, const Config& config,
 torch::Tensor dnd_disk_update(models::DndDisk& model, const Config& config, const torch::Tensor& frame_tokens,
                               const torch::Tensor& prior, bool soft_heatmap, at::Generator& generator) {
   const auto heat_token = encode_normalized(model, config, prior_heatmap(config, prior, soft_heatmap));
-  return estimate_from_tokens(model, config, frame_tokens, heat_token, generator, nullptr);
+  return estimate_from_tokens(model, config, frame_tokens, heat_token, prior, generator, nullptr);
 }
 
 DiskDndFilter::DiskDndFilter(models::DndDisk model, Config config, at::Generator generator, bool encode_beside)
@@ -118,7 +129,7 @@ torch::Tensor DiskDndFilter::step(const torch::Tensor& frame) {
   if (!update) return prior_.clone();
   heatmaps_encoded_ += batch;
   const auto estimate =
-      estimate_from_tokens(model_, config_, context_tokens(t), heat_tokens, generator_, unet_.get());
+      estimate_from_tokens(model_, config_, context_tokens(t), heat_tokens, prior_, generator_, unet_.get());
   prior_ = estimate + velocity_;
   return estimate;
 }
@@ -220,16 +231,20 @@ torch::Tensor DiskTask::teacher_forcing_loss(const datasets::DiskTrajectory& t, 
   const auto context = frame_tokens.index_select(0, index.flatten()).view({samples, index.size(1), -1});
   // Last slot: the heatmap of the prior where the target is occluded at t (in every sample in stage 2 with
   // disk.stage2_heatmap_always), else frame t itself.
+  // With disk.condition_on_prior the prior also enters the condition, in the same samples (zero elsewhere).
   auto last = context.select(1, index.size(1) - 1);
+  auto prior = torch::zeros({samples, 2}, frame_tokens.options());
   const auto heatmap_rows =
       teacher_forcing_heatmap_rows(t, first, config_.train.stage, config_.disk.stage2_heatmap_always).to(device_);
   if (heatmap_rows.numel() > 0) {
-    const auto prior =
+    const auto rows_prior =
         teacher_forcing_prior(t, first, config_.train.stage).to(device_).index_select(0, heatmap_rows);
-    const auto heat = datasets::binary_heatmap(prior, config_.disk.generator.image_size, data.heatmap_radius);
+    const auto heat =
+        datasets::binary_heatmap(rows_prior, config_.disk.generator.image_size, data.heatmap_radius);
     last = last.index_put({heatmap_rows}, encode_normalized(model_, config_, heat));
+    prior = prior.index_put({heatmap_rows}, rows_prior);
   }
-  const auto cond = model_->vision_encoder->aggregate(torch::cat({context, last.unsqueeze(1)}, 1));
+  const auto cond = update_condition(model_, config_, torch::cat({context, last.unsqueeze(1)}, 1), prior);
   const auto target = (t.position.slice(0, first).to(device_) / data.position_scale)
                           .unsqueeze(1)
                           .expand({samples, config_.diffusion.horizon, 2});

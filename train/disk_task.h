@@ -2,8 +2,9 @@
 //
 // State: the target position (x, y) in pixels. Process model: x_hat_t = x_{t-1} + v with v the sequence's
 // constant velocity (given, as in the reference). Sensor + fusion: ViNT over the frames t-6, t-4, t-2, t
-// and a heatmap of x_hat_t as the last token. Update: K reverse-diffusion steps of the U-Net conditioned on
-// ViNT's output; the estimate is row 0 of the sample times disk.data.position_scale.
+// and a heatmap of x_hat_t as the last token (with disk.condition_on_prior, x_hat_t / position_scale is
+// also appended to ViNT's output). Update: K reverse-diffusion steps of the U-Net conditioned on that;
+// the estimate is row 0 of the sample times disk.data.position_scale.
 #pragma once
 
 #include <ATen/core/Generator.h>
@@ -71,7 +72,8 @@ class DiskDndFilter : public Filter {
 // Priors of teacher forcing for the samples t = t0 .. T-1 of a trajectory (design.md decisions 1-2), pixels:
 //   stage 1: x_bar_t = x*_t;
 //   stage 2: x_bar_t0 = x*_t0, then x_bar_t = x_bar_{t-1} + v if occluded at t-1, else x*_{t-1} + v.
-// The prior enters as a heatmap in the rows of `teacher_forcing_heatmap_rows`; elsewhere frame t fills the slot.
+// The prior enters as a heatmap in the rows of `teacher_forcing_heatmap_rows`; elsewhere frame t fills the slot
+// (and, with disk.condition_on_prior, the prior in the condition is zero there).
 torch::Tensor teacher_forcing_prior(const datasets::DiskTrajectory& trajectory, int64_t first_time,
                                     int64_t stage);
 

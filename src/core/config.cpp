@@ -448,9 +448,13 @@ void validate(const Config& c) {
                         str_cat("must be disk.data.context_frames + 1 = ", tokens - 1,
                                 " (the frames plus the prediction heatmap)"));
     }
-    if (u.global_cond_dim != c.model.vint.encoding_size) {
+    const int64_t cond = c.model.vint.encoding_size + (c.disk.condition_on_prior ? 2 : 0);
+    if (u.global_cond_dim != cond) {
       throw ConfigError("model.unet.global_cond_dim",
-                        str_cat("must equal model.vint.encoding_size = ", c.model.vint.encoding_size));
+                        str_cat("must equal model.vint.encoding_size", c.disk.condition_on_prior ? " + 2" : "",
+                                " = ", cond,
+                                c.disk.condition_on_prior ? " (ViNT's output and the prior, disk.condition_on_prior)"
+                                                          : ""));
     }
     if (u.input_dim != 2)
       throw ConfigError("model.unet.input_dim", "the disk state is a 2-d position: set it to 2");

@@ -333,11 +333,18 @@ struct DiskConfig {
   // Stage 2: the last token is the prior's heatmap only where the target is occluded at t (the paper), or in
   // every sample, as in the filter at test time.
   bool stage2_heatmap_always = false;
+  // The update's condition: ViNT's output alone (the paper; the prior enters only as the heatmap), or with
+  // the prior x_hat_t / data.position_scale appended (then model.unet.global_cond_dim = encoding_size + 2).
+  bool condition_on_prior = false;
 
   template <class V>
   void visit(V& v) {
     v.section("generator", generator);
     v.section("data", data);
+    v.field("condition_on_prior", condition_on_prior,
+            "append the prior x_hat_t / data.position_scale to ViNT's output as the update's condition "
+            "(model.unet.global_cond_dim = encoding_size + 2; zero in teacher-forcing samples without a "
+            "heatmap); false = the paper: the prior enters only as the heatmap");
     v.field("stage2_heatmap_always", stage2_heatmap_always,
             "stage 2: the heatmap of the prior fills the last slot in every sample, as in the filter at test "
             "time (false = the paper: only where the target is occluded at t, else a second copy of frame t)");

@@ -76,6 +76,11 @@ TEST_CASE("config: defaults, errors naming the key, extends and overrides", "[co
     CHECK(error_path("diffusion: {beta_schedule: quadratic}") == "diffusion.beta_schedule");
     CHECK(error_path("runtime: {device: tpu}") == "runtime.device");
     CHECK(error_path("model: {unet: {kernel_size: 4}}") == "model.unet.kernel_size");
+    // Disk: the condition is ViNT's output (256), plus the 2-d prior with disk.condition_on_prior.
+    CHECK(error_path("task: disk\ndisk: {condition_on_prior: true}") == "model.unet.global_cond_dim");
+    CHECK(error_path("task: disk\ndisk: {condition_on_prior: true}\nmodel: {unet: {global_cond_dim: 258}}") ==
+          "");
+    CHECK(error_path("task: disk\nmodel: {unet: {global_cond_dim: 258}}") == "model.unet.global_cond_dim");
     try {
       parse_config("diffusion: {horizon: 6}", "test");
       FAIL("no error");

@@ -1,5 +1,6 @@
 #include "tests/test_support.h"
 
+#include <fmt/format.h>
 #include <torch/torch.h>
 
 #include <fstream>
@@ -113,6 +114,33 @@ TEST_CASE("disk filter: online step equals offline run and encodes each frame on
   // A different noise stream gives different samples (the comparison above is not vacuous).
   dnd::train::DiskDndFilter other(model, config, dnd::make_cpu_generator(12));
   CHECK(dnd::testing::max_abs_diff(other.run(frames, initial), run) > 1e-3);
+}
+
+TEST_CASE("disk update: with disk.condition_on_prior the prior itself enters the condition", "[disk][filter]") {
+  // Two priors 0.2 px apart round to the same heatmap pixel, so without the option the update sees the same
+  // inputs and (with the same noise) gives the same estimate; with it, the estimates differ.
+  dnd::testing::ScratchDir dir("disk_condition");
+  torch::NoGradGuard no_grad;
+  const auto tokens = torch::randn({1, 4, 32});  // the smoke ViNT: 4 context frames, 32-d tokens
+  const auto prior = torch::tensor({{10.1f, 12.0f}}), nearby = torch::tensor({{10.3f, 12.0f}});
+  for (const bool on : {false, true}) {
+    const auto config = smoke_config(dir.path().string(), {fmt::format("disk.condition_on_prior={}", on),
+                                                            fmt::format("model.unet.global_cond_dim={}", on ? 34 : 32)});
+    dnd::seed_torch(5);
+    dnd::models::DndDisk model(config);
+    model->eval();
+    const auto estimate = [&](const torch::Tensor& p) {
+      at::Generator g = dnd::make_cpu_generator(3);
+      return dnd::train::dnd_disk_update(model, config, tokens, p, false, g);
+    };
+    const double diff = dnd::testing::max_abs_diff(estimate(prior), estimate(nearby));
+    INFO("condition_on_prior " << on << ": estimates differ by " << diff << " px");
+    if (on) {
+      CHECK(diff > 1e-4);
+    } else {
+      CHECK(diff == 0.0);
+    }
+  }
 }
 
 TEST_CASE("teacher forcing priors: stage 1 is the truth, stage 2 dead-reckons through occlusions; heatmap rows",
