@@ -32,7 +32,7 @@ std::shared_ptr<Impl> as(torch::nn::Module& module, const char* what) {
 train::PeriodicEvaluation disk_evaluation(const Config& config) {
   return [config](torch::nn::Module& module) -> std::vector<train::MetricRow> {
     models::DndDisk model(as<models::DndDiskImpl>(module, "DndDisk"));
-    const auto e = evaluate_disk(model, config, "test", config.train.eval_max, 10, "", 0);
+    const auto e = evaluate_disk(model, config, disk_watch_split(config), config.train.eval_max, 10, "", 0);
     return {{{"rmse_px", e.summary.front().rmse_mean},
              {"rmse_visible_px", e.rmse_visible_frames},
              {"rmse_occluded_px", e.rmse_occluded_frames}}};
@@ -58,6 +58,10 @@ train::PeriodicEvaluation kitti_evaluation(const Config& config) {
 }
 
 }  // namespace
+
+std::string disk_watch_split(const Config& config) {
+  return config.disk.generator.validation_sequences > 0 ? "val" : "test";
+}
 
 train::PeriodicEvaluation make_periodic_evaluation(const Config& config) {
   if (config.train.eval_every == 0) return {};

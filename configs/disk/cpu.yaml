@@ -5,7 +5,9 @@ name: disk-cpu-ts1
 task: disk
 seed: 0
 disk:
-  generator: {train_sequences: 200, test_sequences: 50, image_size: 64, distractors: 25}
+  # 50 validation sequences: the evaluations during training (eval_progress.csv) watch those, not test.
+  generator: {train_sequences: 200, validation_sequences: 50, test_sequences: 50, image_size: 64,
+              distractors: 25}
   data: {dir: data/disks-cpu, position_scale: 64}
   # Stage 2 puts the prior's heatmap into every sample, as the filter does at test time (the paper: only
   # where the target is occluded). After 1000 steps of stage 2 from the same stage 1 (6.19 px): 6.84 px the

@@ -128,7 +128,7 @@ int main(int argc, char** argv) {
                        "disk task: key.path=value settings applied to the checkpoint's config, e.g. "
                        "diffusion.estimate_samples=8 (recorded in the report)");
   eval_cmd->add_flag("--raw", use_raw, "use the raw weights instead of the EMA weights");
-  eval_cmd->add_option("--split", eval_split, "disk task: the split to evaluate (test or train)");
+  eval_cmd->add_option("--split", eval_split, "disk task: the split to evaluate (test, val or train)");
   eval_cmd->add_option("--max-trajectories", eval_max,
                        "disk task: evaluate only the first N sequences (0 = all)");
   eval_cmd->add_option("--out", eval_out, "disk task: report folder (default RUN_DIR/eval_SPLIT)");
@@ -154,8 +154,8 @@ int main(int argc, char** argv) {
   auto* gen_cmd =
       app.add_subcommand("generate-disks", "write the synthetic disk-tracking sequences into disk.data.dir");
   add_config_args(gen_cmd, gen_args, true);
-  gen_cmd->add_option("--split", gen_split, "train, test or all")
-      ->check(CLI::IsMember({"train", "test", "all"}));
+  gen_cmd->add_option("--split", gen_split, "train, val, test or all (val only with validation_sequences > 0)")
+      ->check(CLI::IsMember({"train", "val", "test", "all"}));
   gen_cmd->add_flag("--overwrite", gen_overwrite, "replace existing split folders");
   gen_cmd->add_option("--workers", gen_workers, "generator threads (0 = all cores)");
 
@@ -228,9 +228,15 @@ int main(int argc, char** argv) {
     } else if (*gen_cmd) {
       const dnd::Config config = load(gen_args);
       const auto& g = config.disk.generator;
-      for (const std::string split : {"train", "test"}) {
+      for (const std::string split : {"train", "val", "test"}) {
         if (gen_split != "all" && gen_split != split) continue;
-        const int64_t count = split == "train" ? g.train_sequences : g.test_sequences;
+        const int64_t count = split == "train" ? g.train_sequences
+                              : split == "val" ? g.validation_sequences
+                                               : g.test_sequences;
+        if (split == "val" && count == 0) {
+          if (gen_split == "val") throw dnd::Error("--split val: disk.generator.validation_sequences is 0");
+          continue;
+        }
         const auto s = dnd::datasets::generate_disk_split(g, config.seed, config.disk.data.dir, split, count,
                                                           gen_workers, gen_overwrite);
         std::printf("%s/%s: %lld sequences x %lld frames, occluded frames %.1f %%, %.1f MB, %.1f s\n",

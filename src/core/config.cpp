@@ -478,8 +478,8 @@ void validate(const Config& c) {
     throw ConfigError("toy.cond_high", "needs toy.cond_low < toy.cond_high");
   if (c.toy.eval_samples < 2) throw ConfigError("toy.eval_samples", "must be >= 2");
   const auto& g = c.disk.generator;
-  if (g.train_sequences < 0 || g.test_sequences < 0)
-    throw ConfigError("disk.generator.train_sequences", "must be >= 0");
+  if (g.train_sequences < 0 || g.test_sequences < 0 || g.validation_sequences < 0)
+    throw ConfigError("disk.generator.train_sequences", "sequence counts must be >= 0");
   if (g.image_size < 8) throw ConfigError("disk.generator.image_size", "must be >= 8");
   if (g.distractors < 0) throw ConfigError("disk.generator.distractors", "must be >= 0");
   if (!(0 < g.radius_min && g.radius_min < g.radius_max)) {

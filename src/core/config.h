@@ -271,6 +271,7 @@ struct ToyConfig {
 struct DiskGeneratorConfig {
   int64_t train_sequences = 500;
   int64_t test_sequences = 100;
+  int64_t validation_sequences = 0;  // split "val" (the paper has none); evaluations during training use it
   int64_t frames = 100;      // per sequence
   int64_t image_size = 128;  // square frames, pixels
   int64_t distractors = 100;
@@ -286,6 +287,8 @@ struct DiskGeneratorConfig {
   void visit(V& v) {
     v.field("train_sequences", train_sequences, "sequences in the train split");
     v.field("test_sequences", test_sequences, "sequences in the test split");
+    v.field("validation_sequences", validation_sequences,
+            "sequences in the val split (0 = none); evaluations during training then use it instead of test");
     v.field("frames", frames, "frames per sequence");
     v.field("image_size", image_size, "frame width and height in pixels");
     v.field("distractors", distractors, "distractor disks per sequence");

@@ -96,6 +96,8 @@ TEST_CASE("disk generator: hand-drawn visibility, occlusion, determinism", "[dis
           bytes_of(dir.path() / "c/train/seq_00001/labels.csv"));
     CHECK(ds::generate_disk_sequence(g, 7, "train", 1).pixels !=
           ds::generate_disk_sequence(g, 7, "test", 1).pixels);
+    CHECK(ds::generate_disk_sequence(g, 7, "val", 1).pixels !=
+          ds::generate_disk_sequence(g, 7, "test", 1).pixels);
     CHECK_THROWS_WITH(ds::generate_disk_split(g, 7, dir.file("a"), "train", 3, 2, false),
                       Catch::Contains("already exists") && Catch::Contains("--overwrite"));
   }

@@ -206,6 +206,10 @@ TEST_CASE("disk training: stage 1 lowers the loss, a stopped run resumes bit for
                c2 = smoke_config(dir.path().string(), resumed);
     const auto periodic = dnd::eval::make_periodic_evaluation(c2);
     REQUIRE(periodic);
+    CHECK(dnd::eval::disk_watch_split(c2) == "test");  // no val split in the smoke preset
+    auto with_val = c2;
+    with_val.disk.generator.validation_sequences = 2;
+    CHECK(dnd::eval::disk_watch_split(with_val) == "val");
     dnd::train::DiskTask t1(c1);
     dnd::train::run_training(c1, t1, 0, true);
     {
