@@ -118,14 +118,17 @@ TEST_CASE("disk filter: online step equals offline run and encodes each frame on
 
 TEST_CASE("disk update: with disk.condition_on_prior the prior itself enters the condition", "[disk][filter]") {
   // Two priors 0.2 px apart round to the same heatmap pixel, so without the option the update sees the same
-  // inputs and (with the same noise) gives the same estimate; with it, the estimates differ.
+  // inputs and (with the same noise) gives the same estimate; with it, the estimates differ. The untrained
+  // U-Net's x0 lies outside [-1, 1], so clipping is off here: clipped, both estimates can land on the same
+  // bound (CI's BLAS rounded one coordinate across it).
   dnd::testing::ScratchDir dir("disk_condition");
   torch::NoGradGuard no_grad;
   const auto tokens = torch::randn({1, 4, 32});  // the smoke ViNT: 4 context frames, 32-d tokens
   const auto prior = torch::tensor({{10.1f, 12.0f}}), nearby = torch::tensor({{10.3f, 12.0f}});
   for (const bool on : {false, true}) {
     const auto config = smoke_config(dir.path().string(), {fmt::format("disk.condition_on_prior={}", on),
-                                                            fmt::format("model.unet.global_cond_dim={}", on ? 34 : 32)});
+                                                            fmt::format("model.unet.global_cond_dim={}", on ? 34 : 32),
+                                                            "diffusion.clip_sample=false"});
     dnd::seed_torch(5);
     dnd::models::DndDisk model(config);
     model->eval();
