@@ -116,7 +116,13 @@ DiskEvaluation evaluate_disk(models::DndDisk& model, const Config& config, const
       visible_count += occ.numel() - occ.sum().item<int64_t>();
       const auto [dr, ds] = rmse_and_spread(dead - truth);
       const auto [rr, rs] = rmse_and_spread(occlusion_reference(t, first) - truth);
-      e.trajectories.push_back({t.index, r, s, dr, rr, t.occluded.slice(0, first).sum().item<int64_t>()});
+      e.trajectories.push_back({t.index, r, s, dr, rr, occ.sum().item<int64_t>()});
+      const auto truth_a = truth.accessor<float, 2>();
+      const auto est_a = est.accessor<float, 2>();
+      const auto occ_a = occ.accessor<bool, 1>();
+      for (int64_t i = 0; i < truth.size(0); ++i) {
+        e.frames.push_back({t.index, first + i, truth_a[i][0], truth_a[i][1], est_a[i][0], est_a[i][1], occ_a[i]});
+      }
       reference_rmse.push_back(rr);
       reference_spread.push_back(rs);
       rmse.push_back(r);
@@ -169,6 +175,12 @@ void write_disk_report(const DiskEvaluation& e, const std::string& out_dir) {
   for (const auto& t : e.trajectories) {
     csv << fmt::format("{},{:.6f},{:.6f},{:.6f},{:.6f},{}\n", t.index, t.rmse, t.spread,
                        t.dead_reckoning_rmse, t.reference_rmse, t.occluded_frames);
+  }
+  std::ofstream frames(fs::path(out_dir) / "frames.csv");
+  frames << "trajectory,t,truth_x,truth_y,estimate_x,estimate_y,occluded\n";
+  for (const auto& f : e.frames) {
+    frames << fmt::format("{},{},{:.4f},{:.4f},{:.4f},{:.4f},{:d}\n", f.trajectory, f.time, f.truth_x, f.truth_y,
+                          f.estimate_x, f.estimate_y, static_cast<int>(f.occluded));
   }
   std::ofstream json(fs::path(out_dir) / "eval.json");
   json << fmt::format(

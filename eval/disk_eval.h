@@ -21,6 +21,13 @@ struct TrajectoryError {
   int64_t occluded_frames = 0;
 };
 
+// One filtered frame: time index t (t0..T-1), truth and estimate in pixels, whether the target was occluded.
+struct FrameEstimate {
+  int64_t trajectory = 0, time = 0;
+  float truth_x = 0, truth_y = 0, estimate_x = 0, estimate_y = 0;
+  bool occluded = false;
+};
+
 struct MethodSummary {
   std::string method;
   double rmse_mean = 0, spread_mean = 0, rmse_se = 0;
@@ -31,6 +38,7 @@ struct DiskEvaluation {
   std::vector<std::string> overrides;  // key=value settings applied to the checkpoint's stored config
   int64_t step = 0;
   std::vector<TrajectoryError> trajectories;
+  std::vector<FrameEstimate> frames;  // every filtered frame of every trajectory, in order
   std::vector<MethodSummary> summary;  // the filter, dead reckoning, the occlusion reference
   // Filter RMSE pooled over all frames where the target is visible / occluded (a diagnostic, pixels).
   double rmse_visible_frames = 0, rmse_occluded_frames = 0;
@@ -50,7 +58,7 @@ DiskEvaluation evaluate_disk(models::DndDisk& model, const Config& config, const
                              int64_t plots);
 
 // Loads a checkpoint of task disk (EMA weights unless use_raw) and evaluates it; writes eval.json, eval.md,
-// trajectories.csv and plots/ into `out_dir` (default: the checkpoint's run folder /eval_<split>).
+// trajectories.csv, frames.csv (every estimate) and plots/ into `out_dir` (default: the checkpoint's run folder /eval_<split>).
 // `overrides` (key.path=value) change the stored config before the model is built, e.g. for inference
 // settings such as diffusion.estimate_samples=8; they are recorded in the report.
 DiskEvaluation evaluate_disk_checkpoint(const std::string& checkpoint_path, bool use_raw,

@@ -239,6 +239,26 @@ TEST_CASE("disk training: stage 1 lowers the loss, a stopped run resumes bit for
         dnd::eval::evaluate_disk_checkpoint(dnd::train::latest_checkpoint_path(dir.file("resumed")), false, "test", 3,
                                             dir.file("final_eval"));
     CHECK(std::stod(rows[3].substr(2)) == Approx(final_eval.summary.front().rmse_mean).epsilon(1e-5));
+    // frames.csv holds every estimate: the per-trajectory RMSE recomputed from its rows is the reported one.
+    const int64_t per_trajectory = c1.disk.generator.frames - dnd::datasets::first_sample_time(c1.disk.data);
+    const auto evaluated = static_cast<int64_t>(final_eval.trajectories.size());  // the smoke test split has 2
+    REQUIRE(final_eval.frames.size() == static_cast<size_t>(evaluated * per_trajectory));
+    for (const auto& trajectory : final_eval.trajectories) {
+      double sq = 0;
+      int64_t count = 0;
+      for (const auto& f : final_eval.frames) {
+        if (f.trajectory != trajectory.index) continue;
+        CHECK(f.time == dnd::datasets::first_sample_time(c1.disk.data) + count);
+        sq += std::pow(f.estimate_x - f.truth_x, 2) + std::pow(f.estimate_y - f.truth_y, 2);
+        ++count;
+      }
+      CHECK(count == per_trajectory);
+      CHECK(std::sqrt(sq / (2.0 * count)) == Approx(trajectory.rmse).epsilon(1e-4));
+    }
+    std::ifstream frames_csv(dir.file("final_eval/frames.csv"));
+    int64_t lines = 0;
+    for (std::string line; std::getline(frames_csv, line);) ++lines;
+    CHECK(lines == 1 + evaluated * per_trajectory);
   }
 
   SECTION("stage 3 (BPTT) starts from the stage-1 checkpoint and its gradients reach the sensor") {
