@@ -161,6 +161,17 @@ torch::Tensor teacher_forcing_prior(const datasets::DiskTrajectory& trajectory, 
   return torch::stack(prior, 0);
 }
 
+torch::Tensor perturb_visible_priors(const datasets::DiskTrajectory& trajectory, int64_t first_time,
+                                     const torch::Tensor& prior, double noise, at::Generator& generator) {
+  DND_CHECK(prior.dim() == 2 && prior.size(0) == trajectory.length() - first_time && prior.size(1) == 2,
+            "perturb_visible_priors: prior must be (", trajectory.length() - first_time, ", 2), got ",
+            prior.sizes());
+  if (noise == 0) return prior;
+  const auto visible = trajectory.occluded.slice(0, first_time).logical_not().unsqueeze(1).to(prior.device());
+  const auto offset = torch::randn(prior.sizes(), generator).to(prior.device(), prior.scalar_type()) * noise;
+  return prior + offset * visible.to(prior.dtype());
+}
+
 torch::Tensor teacher_forcing_heatmap_rows(const datasets::DiskTrajectory& trajectory, int64_t first_time,
                                            int64_t stage, bool heatmap_always) {
   const int64_t samples = trajectory.length() - first_time;
@@ -237,8 +248,11 @@ torch::Tensor DiskTask::teacher_forcing_loss(const datasets::DiskTrajectory& t, 
   const auto heatmap_rows =
       teacher_forcing_heatmap_rows(t, first, config_.train.stage, config_.disk.stage2_heatmap_always).to(device_);
   if (heatmap_rows.numel() > 0) {
-    const auto rows_prior =
-        teacher_forcing_prior(t, first, config_.train.stage).to(device_).index_select(0, heatmap_rows);
+    auto full_prior = teacher_forcing_prior(t, first, config_.train.stage).to(device_);
+    if (config_.train.stage == 2) {
+      full_prior = perturb_visible_priors(t, first, full_prior, config_.disk.prior_noise_std, generator);
+    }
+    const auto rows_prior = full_prior.index_select(0, heatmap_rows);
     const auto heat =
         datasets::binary_heatmap(rows_prior, config_.disk.generator.image_size, data.heatmap_radius);
     last = last.index_put({heatmap_rows}, encode_normalized(model_, config_, heat));

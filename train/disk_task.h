@@ -77,6 +77,11 @@ class DiskDndFilter : public Filter {
 torch::Tensor teacher_forcing_prior(const datasets::DiskTrajectory& trajectory, int64_t first_time,
                                     int64_t stage);
 
+// `prior` (S, 2) pixels for the samples t = t0 .. T-1 with N(0, noise^2) added per axis in the rows where the
+// target is visible at t (disk.prior_noise_std, stage 2); the occluded rows are returned unchanged.
+torch::Tensor perturb_visible_priors(const datasets::DiskTrajectory& trajectory, int64_t first_time,
+                                     const torch::Tensor& prior, double noise, at::Generator& generator);
+
 // The samples (rows 0 .. T-1-t0 for t = t0 .. T-1, int64) whose last slot holds the prior's heatmap: those where
 // the target is occluded at t, or in stage 2 with `heatmap_always` (disk.stage2_heatmap_always) every sample.
 torch::Tensor teacher_forcing_heatmap_rows(const datasets::DiskTrajectory& trajectory, int64_t first_time,

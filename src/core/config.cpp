@@ -499,6 +499,8 @@ void validate(const Config& c) {
   if (dd.context_frames < 0 || dd.frame_spacing < 1)
     throw ConfigError("disk.data.frame_spacing", "must be >= 1");
   if (dd.prefetch_trajectories < 1) throw ConfigError("disk.data.prefetch_trajectories", "must be >= 1");
+  if (!(c.disk.prior_noise_std >= 0))
+    throw ConfigError("disk.prior_noise_std", "must be >= 0 (pixels per axis; 0 = off)");
   if (dd.heatmap_radius <= 0 || dd.soft_heatmap_edge <= 0)
     throw ConfigError("disk.data.heatmap_radius", "must be > 0");
   if (dd.position_scale <= 0) throw ConfigError("disk.data.position_scale", "must be > 0");

@@ -339,6 +339,10 @@ struct DiskConfig {
   // The update's condition: ViNT's output alone (the paper; the prior enters only as the heatmap), or with
   // the prior x_hat_t / data.position_scale appended (then model.unet.global_cond_dim = encoding_size + 2).
   bool condition_on_prior = false;
+  // Stage 2: the teacher-forcing prior of every sample whose target is visible at t is moved by N(0, s^2)
+  // pixels per axis, so that the update learns to correct a prior from the frame instead of copying it (at
+  // test time the prior is the filter's own, less exact, estimate). 0 = the paper.
+  double prior_noise_std = 0.0;
 
   template <class V>
   void visit(V& v) {
@@ -351,6 +355,10 @@ struct DiskConfig {
     v.field("stage2_heatmap_always", stage2_heatmap_always,
             "stage 2: the heatmap of the prior fills the last slot in every sample, as in the filter at test "
             "time (false = the paper: only where the target is occluded at t, else a second copy of frame t)");
+    v.field("prior_noise_std", prior_noise_std,
+            "stage 2: std (pixels, per axis) of Gaussian noise added to the prior where the target is visible "
+            "at t (with stage2_heatmap_always), so the update learns to correct it from the frame; 0 = the "
+            "paper");
   }
 };
 

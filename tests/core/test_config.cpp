@@ -81,6 +81,8 @@ TEST_CASE("config: defaults, errors naming the key, extends and overrides", "[co
     CHECK(error_path("task: disk\ndisk: {condition_on_prior: true}\nmodel: {unet: {global_cond_dim: 258}}") ==
           "");
     CHECK(error_path("task: disk\nmodel: {unet: {global_cond_dim: 258}}") == "model.unet.global_cond_dim");
+    CHECK(error_path("task: disk\ndisk: {prior_noise_std: -1}") == "disk.prior_noise_std");
+    CHECK(error_path("task: disk\ndisk: {prior_noise_std: 2.5}") == "");
     try {
       parse_config("diffusion: {horizon: 6}", "test");
       FAIL("no error");

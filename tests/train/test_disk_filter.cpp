@@ -156,6 +156,26 @@ TEST_CASE("teacher forcing priors: stage 1 is the truth, stage 2 dead-reckons th
   t.occluded = torch::zeros({length}, torch::kBool);
   t.occluded[3] = true;  // occluded at t = 3 and 4
   t.occluded[4] = true;
+  {
+    // disk.prior_noise_std: the visible rows move by N(0, s^2), the occluded rows stay where they were.
+    dnd::datasets::DiskTrajectory long_t;
+    const int64_t n = 4000;
+    long_t.position = torch::zeros({n, 2});
+    long_t.velocity = torch::ones({n, 2});
+    long_t.occluded = torch::arange(n) % 4 == 0;  // every 4th frame occluded
+    const auto prior = dnd::train::teacher_forcing_prior(long_t, t0, 2);
+    at::Generator g = dnd::make_cpu_generator(1);
+    CHECK(dnd::testing::max_abs_diff(dnd::train::perturb_visible_priors(long_t, t0, prior, 0.0, g), prior) == 0.0);
+    const auto moved = dnd::train::perturb_visible_priors(long_t, t0, prior, 2.0, g) - prior;
+    const auto occluded = long_t.occluded.slice(0, t0);
+    CHECK(moved.index({occluded}).abs().max().item<double>() == 0.0);
+    const auto visible_offsets = moved.index({occluded.logical_not()});
+    CHECK(visible_offsets.numel() == 2 * 2999);  // 3998 samples from t0 = 2 on, 999 of them occluded
+    CHECK(visible_offsets.std().item<double>() == Approx(2.0).epsilon(0.03));
+    CHECK(std::abs(visible_offsets.mean().item<double>()) < 0.08);
+    CHECK_THROWS_WITH(dnd::train::perturb_visible_priors(long_t, t0, prior.slice(0, 1), 2.0, g),
+                      Catch::Contains("prior must be (3998, 2)"));
+  }
   const auto stage1 = dnd::train::teacher_forcing_prior(t, t0, 1);
   CHECK(dnd::testing::max_abs_diff(stage1, t.position.slice(0, t0)) == 0.0);
   // Hand-computed: x_bar_2 = x*_2 = (2, 20); t = 3: visible at 2 -> x*_2 + v = (3, 21); t = 4: occluded at 3
