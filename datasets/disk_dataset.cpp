@@ -41,11 +41,35 @@ DiskSequenceReader::DiskSequenceReader(const std::string& dir, const std::string
     sequences_ = m["sequences"].as<int64_t>();
     frames_ = m["frames"].as<int64_t>();
     image_size_ = m["image_size"].as<int64_t>();
+    for (const auto& entry : m["generator"]) {
+      generator_[entry.first.as<std::string>()] = entry.second.as<double>();
+    }
   } catch (const YAML::Exception& e) {
     throw Error(
         fmt::format("{} is unreadable ({}): {}", manifest.string(), e.what(), regenerate_hint(root_)));
   }
   DND_CHECK(sequences_ >= 0 && frames_ > 0 && image_size_ > 0, manifest.string(), " has impossible counts");
+}
+
+void DiskSequenceReader::check_generated_by(const DiskGeneratorConfig& g) const {
+  const std::vector<std::pair<const char*, double>> wanted{
+      {"image_size", static_cast<double>(g.image_size)},
+      {"distractors", static_cast<double>(g.distractors)},
+      {"radius_min", g.radius_min},
+      {"radius_max", g.radius_max},
+      {"position_margin", g.position_margin},
+      {"velocity_max", g.velocity_max},
+      {"process_noise", g.process_noise},
+      {"occlusion_pixels", static_cast<double>(g.occlusion_pixels)}};
+  for (const auto& [key, value] : wanted) {
+    const auto found = std::string(key) == "image_size" ? std::optional<double>(static_cast<double>(image_size_))
+                       : generator_.count(key)          ? std::optional<double>(generator_.at(key))
+                                                        : std::nullopt;
+    if (!found) continue;  // a manifest without the entry says nothing about it
+    DND_CHECK(std::abs(*found - value) <= 1e-9 * std::max(1.0, std::abs(value)), "'", root_,
+              "' was generated with disk.generator.", key, " = ", *found, ", the config says ", value, ": ",
+              regenerate_hint(root_), ", or set disk.data.dir to another folder");
+  }
 }
 
 DiskTrajectory DiskSequenceReader::load(int64_t index) const {

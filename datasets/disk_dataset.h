@@ -7,6 +7,7 @@
 #include <condition_variable>
 #include <cstdint>
 #include <deque>
+#include <map>
 #include <mutex>
 #include <optional>
 #include <random>
@@ -39,10 +40,14 @@ class DiskSequenceReader {
   int64_t image_size() const { return image_size_; }
   const std::string& root() const { return root_; }
   DiskTrajectory load(int64_t index) const;
+  // Throws, naming the key and the fix, where the manifest's generator parameters (and image size) differ
+  // from `generator`: a model trained or evaluated on data of another task would fail silently.
+  void check_generated_by(const DiskGeneratorConfig& generator) const;
 
  private:
   std::string root_;
   int64_t sequences_ = 0, frames_ = 0, image_size_ = 0;
+  std::map<std::string, double> generator_;  // the manifest's generator: section
 };
 
 // Streams trajectories in a given order; a background thread decodes up to `prefetch` of them ahead, so

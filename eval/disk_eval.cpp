@@ -77,6 +77,7 @@ DiskEvaluation evaluate_disk(models::DndDisk& model, const Config& config, const
                              int64_t plots) {
   const auto t0 = std::chrono::steady_clock::now();
   const datasets::DiskSequenceReader reader(config.disk.data.dir, split);
+  reader.check_generated_by(config.disk.generator);
   const int64_t n = max_trajectories > 0 ? std::min(max_trajectories, reader.size()) : reader.size();
   DND_CHECK(n > 0, "no sequences to evaluate in '", reader.root(), "'");
   const int64_t first = datasets::first_sample_time(config.disk.data);

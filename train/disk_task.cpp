@@ -186,9 +186,7 @@ DiskTask::DiskTask(const Config& config) : config_(config), device_(config.runti
   model_->to(device_);
   reader_ = std::make_unique<datasets::DiskSequenceReader>(config.disk.data.dir, "train");
   DND_CHECK(reader_->size() > 0, "the train split at '", reader_->root(), "' has no sequences");
-  DND_CHECK(reader_->image_size() == config.disk.generator.image_size, reader_->root(), " holds ",
-            reader_->image_size(),
-            " px frames, the config says disk.generator.image_size = ", config.disk.generator.image_size);
+  reader_->check_generated_by(config.disk.generator);
   const int64_t first = datasets::first_sample_time(config.disk.data);
   if (config.train.stage == 3 && !config.train.bptt_trains_encoder) {  // the transformer and U-Net train
     for (auto& p : model_->vision_encoder->image_encoder_parameters()) p.set_requires_grad(false);

@@ -185,6 +185,18 @@ TEST_CASE("disk dataset: round trip, context indices, time order, streaming, err
     CHECK(mixed);
   }
 
+  SECTION("data of other generator settings is an error naming the key, both values and the fix") {
+    CHECK_NOTHROW(reader.check_generated_by(g));
+    auto other = g;
+    other.process_noise = 0.75;  // generated with the default 1.5
+    CHECK_THROWS_WITH(reader.check_generated_by(other), Catch::Contains("disk.generator.process_noise = 1.5") &&
+                                                            Catch::Contains("the config says 0.75") &&
+                                                            Catch::Contains("--overwrite"));
+    other = g;
+    other.image_size = 64;
+    CHECK_THROWS_WITH(reader.check_generated_by(other), Catch::Contains("disk.generator.image_size = 32"));
+  }
+
   SECTION("missing and corrupt files are errors naming the path and the fix") {
     CHECK_THROWS_WITH(ds::DiskSequenceReader(dir.path().string(), "test"),
                       Catch::Contains("test/manifest.yaml") && Catch::Contains("dnd generate-disks"));
