@@ -61,14 +61,14 @@ void DiskSequenceReader::check_generated_by(const DiskGeneratorConfig& g) const 
       {"velocity_max", g.velocity_max},
       {"process_noise", g.process_noise},
       {"occlusion_pixels", static_cast<double>(g.occlusion_pixels)}};
+  auto stored = generator_;
+  stored["image_size"] = static_cast<double>(image_size_);
   for (const auto& [key, value] : wanted) {
-    const auto found = std::string(key) == "image_size" ? std::optional<double>(static_cast<double>(image_size_))
-                       : generator_.count(key)          ? std::optional<double>(generator_.at(key))
-                                                        : std::nullopt;
-    if (!found) continue;  // a manifest without the entry says nothing about it
-    DND_CHECK(std::abs(*found - value) <= 1e-9 * std::max(1.0, std::abs(value)), "'", root_,
-              "' was generated with disk.generator.", key, " = ", *found, ", the config says ", value, ": ",
-              regenerate_hint(root_), ", or set disk.data.dir to another folder");
+    const auto found = stored.find(key);
+    if (found == stored.end()) continue;  // a manifest without the entry says nothing about it
+    DND_CHECK(std::abs(found->second - value) <= 1e-9 * std::max(1.0, std::abs(value)), "'", root_,
+              "' was generated with disk.generator.", key, " = ", found->second, ", the config says ", value,
+              ": ", regenerate_hint(root_), ", or set disk.data.dir to another folder");
   }
 }
 

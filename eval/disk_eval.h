@@ -58,9 +58,9 @@ DiskEvaluation evaluate_disk(models::DndDisk& model, const Config& config, const
                              int64_t plots);
 
 // Loads a checkpoint of task disk (EMA weights unless use_raw) and evaluates it; writes eval.json, eval.md,
-// trajectories.csv, frames.csv (every estimate) and plots/ into `out_dir` (default: the checkpoint's run folder /eval_<split>).
-// `overrides` (key.path=value) change the stored config before the model is built, e.g. for inference
-// settings such as diffusion.estimate_samples=8; they are recorded in the report.
+// trajectories.csv, frames.csv (every estimate) and plots/ into `out_dir` (default: the checkpoint's run
+// folder /eval_<split>). `overrides` (key.path=value) change the stored config before the model is built,
+// e.g. for inference settings such as diffusion.estimate_samples=8; they are recorded in the report.
 DiskEvaluation evaluate_disk_checkpoint(const std::string& checkpoint_path, bool use_raw,
                                         const std::string& split, int64_t max_trajectories,
                                         std::string out_dir, const std::vector<std::string>& overrides = {});
