@@ -52,15 +52,8 @@ DiskSequenceReader::DiskSequenceReader(const std::string& dir, const std::string
 }
 
 void DiskSequenceReader::check_generated_by(const DiskGeneratorConfig& g) const {
-  const std::vector<std::pair<const char*, double>> wanted{
-      {"image_size", static_cast<double>(g.image_size)},
-      {"distractors", static_cast<double>(g.distractors)},
-      {"radius_min", g.radius_min},
-      {"radius_max", g.radius_max},
-      {"position_margin", g.position_margin},
-      {"velocity_max", g.velocity_max},
-      {"process_noise", g.process_noise},
-      {"occlusion_pixels", static_cast<double>(g.occlusion_pixels)}};
+  auto wanted = manifest_generator_entries(g);
+  wanted.emplace_back("image_size", static_cast<double>(g.image_size));
   auto stored = generator_;
   stored["image_size"] = static_cast<double>(image_size_);
   for (const auto& [key, value] : wanted) {

@@ -18,6 +18,16 @@
 #include "src/core/rng.h"
 
 namespace dnd::datasets {
+
+std::vector<std::pair<std::string, double>> manifest_generator_entries(const DiskGeneratorConfig& c) {
+  return {{"distractors", static_cast<double>(c.distractors)},
+          {"radius_min", c.radius_min},
+          {"radius_max", c.radius_max},
+          {"position_margin", c.position_margin},
+          {"velocity_max", c.velocity_max},
+          {"process_noise", c.process_noise},
+          {"occlusion_pixels", static_cast<double>(c.occlusion_pixels)}};
+}
 namespace {
 
 namespace fs = std::filesystem;
@@ -189,11 +199,8 @@ DiskSplitSummary generate_disk_split(const DiskGeneratorConfig& c, uint64_t seed
            << "sequences: " << count << "\n"
            << "frames: " << c.frames << "\n"
            << "image_size: " << c.image_size << "\n"
-           << fmt::format("occluded_fraction: {:.6f}\n", summary.occluded_fraction()) << "generator:\n"
-           << fmt::format("  distractors: {}\n  radius_min: {}\n  radius_max: {}\n  position_margin: {}\n",
-                          c.distractors, c.radius_min, c.radius_max, c.position_margin)
-           << fmt::format("  velocity_max: {}\n  process_noise: {}\n  occlusion_pixels: {}\n", c.velocity_max,
-                          c.process_noise, c.occlusion_pixels);
+           << fmt::format("occluded_fraction: {:.6f}\n", summary.occluded_fraction()) << "generator:\n";
+  for (const auto& [name, value] : manifest_generator_entries(c)) manifest << fmt::format("  {}: {}\n", name, value);
   DND_CHECK(manifest, "cannot write '", (root / "manifest.yaml").string(), "'");
   manifest.close();
   for (const auto& entry : fs::recursive_directory_iterator(root)) {

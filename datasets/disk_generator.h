@@ -15,6 +15,7 @@
 
 #include <cstdint>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "src/core/config.h"
@@ -22,6 +23,10 @@
 namespace dnd::datasets {
 
 constexpr int64_t kDiskFormatVersion = 1;
+
+// The generator parameters a split's manifest records under `generator:` (name, value), in order; the reader
+// checks data against a config with the same table (DiskSequenceReader::check_generated_by).
+std::vector<std::pair<std::string, double>> manifest_generator_entries(const DiskGeneratorConfig& config);
 
 struct DiskFrameLabel {
   double x = 0, y = 0, vx = 0, vy = 0;
