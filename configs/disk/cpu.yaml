@@ -18,8 +18,8 @@ disk:
   # stage 1 (6.19 px): 6.84 px the paper's way, 5.88 this way.
   stage2_heatmap_always: true
   # Stage 2 moves the prior by N(0, 4^2) px where the target is visible, so the update learns to correct it
-  # from the frame rather than copy it (disk.prior_noise_std; 0 = the paper). Test RMSE ts2 / 10s: 1.63 /
-  # 1.56 px; with 2: 1.64 / 1.72; with 0: 2.66 / 2.75.
+  # from the frame rather than copy it (disk.prior_noise_std; 0 = the paper). Test RMSE ts2 / 10s with 6000
+  # ts2 steps: 1.63 / 1.56 px; with 2: 1.64 / 1.72; with 0: 2.66 / 2.75.
   prior_noise_std: 4.0
 model:
   vint: {encoder: small-cnn, small_cnn_channels: [32, 64, 128], encoding_size: 128, attention_heads: 4,
