@@ -93,13 +93,18 @@ DiskEvaluation evaluate_disk(models::DndDisk& model, const Config& config, const
   for (int64_t start = 0; start < n; start += batch) {
     std::vector<datasets::DiskTrajectory> group;
     for (int64_t i = start; i < std::min(n, start + batch); ++i) group.push_back(reader.load(i));
-    std::vector<torch::Tensor> frames, initial;
+    std::vector<torch::Tensor> frames, initial, truth;
     for (const auto& t : group) {
       frames.push_back(t.frames);
       initial.push_back(torch::cat({t.position[first], t.velocity[first]}));
+      truth.push_back(t.position);
     }
     const auto f0 = std::chrono::steady_clock::now();
-    const auto estimates = filter.run(torch::stack(frames, 1), torch::stack(initial, 0)).cpu();  // (F, B, 2)
+    const auto frames_tb = torch::stack(frames, 1), initial_b = torch::stack(initial, 0);
+    const auto estimates = (config.disk.eval_prior_from_truth
+                                ? filter.run_with_priors(frames_tb, initial_b, torch::stack(truth, 1))
+                                : filter.run(frames_tb, initial_b))
+                               .cpu();  // (F, B, 2)
     filter_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - f0).count();
     filter_steps += estimates.size(0);
     for (size_t b = 0; b < group.size(); ++b) {
@@ -138,7 +143,8 @@ DiskEvaluation evaluate_disk(models::DndDisk& model, const Config& config, const
     }
   }
   e.summary = {
-      summarize(fmt::format("DnD (K = {}, after stage {})", config.diffusion.num_steps, config.train.stage),
+      summarize(fmt::format("DnD (K = {}, after stage {}{})", config.diffusion.num_steps, config.train.stage,
+                            config.disk.eval_prior_from_truth ? ", prior = the truth" : ""),
                 rmse, spread),
       summarize("process model (dead reckoning)", dead_rmse, dead_spread),
       summarize("reference: the truth where visible, dead reckoning through occlusions", reference_rmse,

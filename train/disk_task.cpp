@@ -135,11 +135,20 @@ torch::Tensor DiskDndFilter::step(const torch::Tensor& frame) {
 }
 
 torch::Tensor DiskDndFilter::run(const torch::Tensor& frames, const torch::Tensor& initial_state) {
+  return run_with_priors(frames, initial_state, {});
+}
+
+torch::Tensor DiskDndFilter::run_with_priors(const torch::Tensor& frames, const torch::Tensor& initial_state,
+                                             const torch::Tensor& priors) {
   DND_CHECK(frames.dim() == 5 && frames.size(2) == 3,
             "DiskDndFilter::run: frames must be (T, B, 3, S, S), got ", frames.sizes());
+  DND_CHECK(!priors.defined() || priors.sizes() == torch::IntArrayRef({frames.size(0), frames.size(1), 2}),
+            "DiskDndFilter::run_with_priors: priors must be (T, B, 2) = (", frames.size(0), ", ",
+            frames.size(1), ", 2) like the frames, got ", priors.sizes());
   reset(initial_state);
   std::vector<torch::Tensor> estimates;
   for (int64_t t = 0; t < frames.size(0); ++t) {
+    if (priors.defined() && t >= first_time()) prior_ = priors[t].to(device_, torch::kFloat32);
     auto estimate = step(frames[t]);
     if (t >= first_time()) estimates.push_back(std::move(estimate));
   }

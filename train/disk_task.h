@@ -47,6 +47,10 @@ class DiskDndFilter : public Filter {
   // frames (T, B, 3, S, S) -> estimates for t = t0 .. T-1, (T - t0, B, 2): reset, then `step` over the
   // frames (frames and heatmaps are encoded in the same batches as online, so both give the same numbers).
   torch::Tensor run(const torch::Tensor& frames, const torch::Tensor& initial_state) override;
+  // As `run`, with the prior of frame t taken from priors[t] (priors (T, B, 2) pixels; rows before t0 are
+  // not used) instead of the process model's: the paper's "with gt" ablation passes the true positions.
+  torch::Tensor run_with_priors(const torch::Tensor& frames, const torch::Tensor& initial_state,
+                                const torch::Tensor& priors);
 
   int64_t first_time() const;
   // Images passed through the ViNT encoder since construction: frames, and prediction heatmaps.

@@ -343,6 +343,9 @@ struct DiskConfig {
   // pixels per axis, so that the update learns to correct a prior from the frame instead of copying it (at
   // test time the prior is the filter's own, less exact, estimate). 0 = the paper.
   double prior_noise_std = 0.0;
+  // Evaluation: every frame's prior (and so its heatmap) is the true position instead of the process model's
+  // x_{t-1} + v; the paper's "DnD (10s with gt)" row, which shows what the predicted state costs.
+  bool eval_prior_from_truth = false;
 
   template <class V>
   void visit(V& v) {
@@ -359,6 +362,10 @@ struct DiskConfig {
             "stage 2: std (pixels, per axis) of Gaussian noise added to the prior where the target is visible "
             "at t (with stage2_heatmap_always), so the update learns to correct it from the frame; 0 = the "
             "paper");
+    v.field("eval_prior_from_truth", eval_prior_from_truth,
+            "evaluation: the prior of every frame (its heatmap) is the true position instead of the process "
+            "model's x_{t-1} + v, as in the paper's 'DnD (10s with gt)' row (e.g. dnd eval CKPT "
+            "disk.eval_prior_from_truth=true); false = the filter");
   }
 };
 

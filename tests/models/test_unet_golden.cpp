@@ -133,7 +133,11 @@ TEST_CASE("ConditionalUnet1D options: shapes, scale FiLM, two levels, errors", "
     const auto cond = torch::randn({2, 24});
     at::Generator g1 = dnd::make_cpu_generator(3), g2 = dnd::make_cpu_generator(3);
     const auto reference = update->sample(cond, g1);
-    CHECK(max_abs_diff(update->sample(update->inference(), cond, g2), reference) <= 5e-5);  // 6 steps of the above
+    // 6 chained steps of the above: each step's x0 prediction divides the noise prediction's error by
+    // sqrt(alpha_bar_k) (about 1/7 at the noisiest of 6 squared-cosine steps), so the per-call 5e-5 grows;
+    // measured up to 6.2e-5 under load (5e-5 failed once in 25 runs beside another test binary); the
+    // samples lie in [-1, 1] (clip_sample).
+    CHECK(max_abs_diff(update->sample(update->inference(), cond, g2), reference) <= 3e-4);
     {
       INFO("diffusion.estimate_samples: 1 is exactly one sample; the mean of 16 has 1/4 of its spread");
       at::Generator a = dnd::make_cpu_generator(5), b = dnd::make_cpu_generator(5);

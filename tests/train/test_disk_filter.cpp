@@ -111,6 +111,20 @@ TEST_CASE("disk filter: online step equals offline run and encodes each frame on
     CHECK(beside.heatmaps_encoded() == offline.heatmaps_encoded());
     CHECK_FALSE(offline.encodes_beside());
   }
+  {
+    // Priors given from outside (the paper's "with gt" ablation): the filter's own priors, the initial
+    // position at t0 and x_{t-1} + v after it, reproduce the run; the true positions change the estimates.
+    auto own = torch::zeros({frames.size(0), 2, 2});
+    own[t0].copy_(initial.slice(1, 0, 2));
+    own.slice(0, t0 + 1).copy_(run.slice(0, 0, run.size(0) - 1) + initial.slice(1, 2, 4));
+    dnd::train::DiskDndFilter given(model, config, dnd::make_cpu_generator(11));
+    CHECK(dnd::testing::max_abs_diff(given.run_with_priors(frames, initial, own), run) <= 1e-6);
+    const auto truth = torch::stack({a.position, b.position}, 1);
+    dnd::train::DiskDndFilter told(model, config, dnd::make_cpu_generator(11));
+    CHECK(dnd::testing::max_abs_diff(told.run_with_priors(frames, initial, truth), run) > 1e-3);
+    CHECK_THROWS_WITH(told.run_with_priors(frames, initial, truth.slice(0, 1)),
+                      Catch::Contains("priors must be (T, B, 2)"));
+  }
   // A different noise stream gives different samples (the comparison above is not vacuous).
   dnd::train::DiskDndFilter other(model, config, dnd::make_cpu_generator(12));
   CHECK(dnd::testing::max_abs_diff(other.run(frames, initial), run) > 1e-3);
