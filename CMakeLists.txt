@@ -29,7 +29,7 @@ include(third_party/dependencies.cmake)
 
 add_compile_options(-Wall -Wextra)
 
-# One library per folder; dependencies point one way: core <- models <- datasets <- train <- eval <- dnd.
+# One library per folder; dependencies point one way: core <- models, datasets <- filters <- train <- eval <- dnd.
 add_library(dnd_core STATIC
   src/core/checkpoint.cpp
   src/core/config.cpp
@@ -48,10 +48,12 @@ endif()
 add_library(dnd_models STATIC
   models/conditional_unet1d.cpp
   models/diffusion_update.cpp
-  models/dnd_disk.cpp
+  models/disk_model.cpp
   models/dnd_kitti.cpp
-  models/kitti_cnn.cpp
   models/efficientnet_b0.cpp
+  models/heatmap_fusion.cpp
+  models/kitti_cnn.cpp
+  models/state_fusion.cpp
   models/unet_inference.cpp
   models/vint.cpp)
 target_link_libraries(dnd_models PUBLIC dnd_core)
@@ -59,18 +61,30 @@ target_link_libraries(dnd_models PUBLIC dnd_core)
 add_library(dnd_datasets STATIC
   datasets/disk_dataset.cpp
   datasets/disk_generator.cpp
-  datasets/heatmap.cpp
   datasets/kitti_dataset.cpp
   datasets/kitti_generator.cpp
   datasets/toy_conditional.cpp)
 target_link_libraries(dnd_datasets PUBLIC dnd_core ${OpenCV_LIBS})
+
+add_library(dnd_filters STATIC
+  src/filters/dead_reckoning.cpp
+  src/filters/disk_sensor.cpp
+  src/filters/dnd_disk_filter.cpp
+  src/filters/dnd_kitti_filter.cpp
+  src/filters/filter.cpp
+  src/filters/kalman.cpp
+  src/filters/kalman_disk_filter.cpp
+  src/filters/process_models.cpp
+  src/filters/registry.cpp
+  src/filters/sequence_disk_filter.cpp)
+target_link_libraries(dnd_filters PUBLIC dnd_models dnd_datasets)
 
 add_library(dnd_train STATIC
   train/disk_task.cpp
   train/kitti_task.cpp
   train/toy_task.cpp
   train/trainer.cpp)
-target_link_libraries(dnd_train PUBLIC dnd_models dnd_datasets)
+target_link_libraries(dnd_train PUBLIC dnd_filters)
 
 add_library(dnd_eval STATIC
   eval/benchmark.cpp

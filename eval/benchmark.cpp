@@ -10,11 +10,12 @@
 #include <functional>
 
 #include "datasets/disk_dataset.h"
-#include "datasets/heatmap.h"
+#include "models/heatmap_fusion.h"
 #include "models/diffusion_update.h"
-#include "models/dnd_disk.h"
+#include "models/disk_model.h"
 #include "src/core/check.h"
 #include "src/core/rng.h"
+#include "src/filters/dnd_disk_filter.h"
 #include "train/disk_task.h"
 
 namespace dnd::eval {
@@ -46,13 +47,13 @@ double peak_rss_mib() {
 std::vector<BenchResult> disk_benchmarks(const Config& config, double min_seconds) {
   const torch::Device device(config.runtime.device);
   seed_torch(config.seed);
-  models::DndDisk model(config);
+  models::DiskModel model(config);
   model->to(device);
   model->eval();
   torch::InferenceMode inference;
   at::Generator generator = make_cpu_generator(config.seed);
   const int64_t size = config.disk.generator.image_size, t0 = datasets::first_sample_time(config.disk.data);
-  train::DiskDndFilter filter(model, config, generator);
+  filters::DiskDndFilter filter(model, config, generator);
   const auto frame = torch::randint(0, 256, {1, 3, size, size}, generator, torch::kUInt8);
   const float centre = static_cast<float>(size) / 2;
   filter.reset(torch::tensor({{centre, centre, 0.0f, 0.0f}}));
@@ -64,7 +65,7 @@ std::vector<BenchResult> disk_benchmarks(const Config& config, double min_second
       fmt::format("filter_step_b1_k{}", config.diffusion.num_steps), [&] { filter.step(frame); },
       min_seconds));
   // The same with the heatmap encoded on a side thread (only at one intra-op thread, see DiskDndFilter).
-  train::DiskDndFilter beside(model, config, make_cpu_generator(config.seed), /*encode_beside=*/true);
+  filters::DiskDndFilter beside(model, config, make_cpu_generator(config.seed), /*encode_beside=*/true);
   if (beside.encodes_beside()) {
     beside.reset(torch::tensor({{centre, centre, 0.0f, 0.0f}}));
     for (int64_t t = 0; t < t0; ++t) beside.step(frame);
@@ -117,7 +118,7 @@ std::vector<BenchResult> disk_benchmarks(const Config& config, double min_second
   out.push_back(time_calls(
       "heatmap_b1",
       [&] {
-        datasets::normalize_images(datasets::binary_heatmap(centres, size, config.disk.data.heatmap_radius),
+        datasets::normalize_images(models::binary_heatmap(centres, size, config.disk.data.heatmap_radius),
                                    config.disk.data);
       },
       min_seconds));

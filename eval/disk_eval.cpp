@@ -16,7 +16,9 @@
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
 #include "src/core/rng.h"
-#include "train/disk_task.h"
+#include "src/filters/dnd_disk_filter.h"
+#include "src/filters/process_models.h"
+#include "src/filters/registry.h"
 
 namespace dnd::eval {
 namespace {
@@ -59,7 +61,7 @@ void plot_trajectory(const datasets::DiskTrajectory& t, const torch::Tensor& est
   for (int64_t i = 0; i < truth.size(0); ++i) {
     if (occluded[i].item<bool>()) cv::circle(canvas, point(truth, i), 5, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
   }
-  cv::putText(canvas, "green: truth  red: DnD  blue: dead reckoning  o: occluded", {6, size + 26},
+  cv::putText(canvas, "green: truth  red: filter  blue: dead reckoning  o: occluded", {6, size + 26},
               cv::FONT_HERSHEY_SIMPLEX, 0.5, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
   DND_CHECK(cv::imwrite(path, canvas), "cannot write plot '", path, "'");
 }
@@ -68,20 +70,26 @@ void plot_trajectory(const datasets::DiskTrajectory& t, const torch::Tensor& est
 
 torch::Tensor occlusion_reference(const datasets::DiskTrajectory& trajectory, int64_t first) {
   const auto truth = trajectory.position.slice(0, first);
-  return torch::where(trajectory.occluded.slice(0, first).unsqueeze(1),
-                      train::teacher_forcing_prior(trajectory, first, 2), truth);
+  const auto occluded = trajectory.occluded.slice(0, first);
+  return torch::where(occluded.unsqueeze(1),
+                      filters::ConstantVelocity::through_occlusions(truth, trajectory.velocity[first], occluded),
+                      truth);
 }
 
-DiskEvaluation evaluate_disk(models::DndDisk& model, const Config& config, const std::string& split,
-                             int64_t max_trajectories, int64_t batch, const std::string& out_dir,
-                             int64_t plots) {
+DiskEvaluation evaluate_disk(filters::Filter& filter, const std::string& label, const Config& config,
+                             const std::string& split, int64_t max_trajectories, int64_t batch,
+                             const std::string& out_dir, int64_t plots) {
   const auto t0 = std::chrono::steady_clock::now();
   const datasets::DiskSequenceReader reader(config.disk.data.dir, split);
   reader.check_generated_by(config.disk.generator);
   const int64_t n = max_trajectories > 0 ? std::min(max_trajectories, reader.size()) : reader.size();
   DND_CHECK(n > 0, "no sequences to evaluate in '", reader.root(), "'");
   const int64_t first = datasets::first_sample_time(config.disk.data);
-  train::DiskDndFilter filter(model, config, make_cpu_generator(derive_seed(config.seed, "eval/" + split)));
+  DND_CHECK(filter.first_time() == first, "evaluate_disk: filter '", filter.name(), "' starts at ",
+            filter.first_time(), ", the data at t0 = ", first);
+  auto* with_priors = dynamic_cast<filters::DiskDndFilter*>(&filter);
+  DND_CHECK(!config.disk.eval_prior_from_truth || with_priors, "disk.eval_prior_from_truth applies to the dnd and "
+            "vint filters, not '", filter.name(), "'");
   if (!out_dir.empty() && plots > 0) fs::create_directories(fs::path(out_dir) / "plots");
 
   DiskEvaluation e;
@@ -101,10 +109,10 @@ DiskEvaluation evaluate_disk(models::DndDisk& model, const Config& config, const
     }
     const auto f0 = std::chrono::steady_clock::now();
     const auto frames_tb = torch::stack(frames, 1), initial_b = torch::stack(initial, 0);
-    const auto estimates = (config.disk.eval_prior_from_truth
-                                ? filter.run_with_priors(frames_tb, initial_b, torch::stack(truth, 1))
-                                : filter.run(frames_tb, initial_b))
-                               .cpu();  // (F, B, 2)
+    const auto means = config.disk.eval_prior_from_truth
+                           ? with_priors->run_with_priors(frames_tb, initial_b, torch::stack(truth, 1))
+                           : filter.run(frames_tb, initial_b);  // (T, B, D)
+    const auto estimates = means.slice(0, first).slice(2, 0, 2).cpu();  // (F, B, 2) positions
     filter_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - f0).count();
     filter_steps += estimates.size(0);
     for (size_t b = 0; b < group.size(); ++b) {
@@ -143,9 +151,7 @@ DiskEvaluation evaluate_disk(models::DndDisk& model, const Config& config, const
     }
   }
   e.summary = {
-      summarize(fmt::format("DnD (K = {}, after stage {}{})", config.diffusion.num_steps, config.train.stage,
-                            config.disk.eval_prior_from_truth ? ", prior = the truth" : ""),
-                rmse, spread),
+      summarize(label, rmse, spread),
       summarize("process model (dead reckoning)", dead_rmse, dead_spread),
       summarize("reference: the truth where visible, dead reckoning through occlusions", reference_rmse,
                 reference_spread)};
@@ -213,12 +219,15 @@ DiskEvaluation evaluate_disk_checkpoint(const std::string& checkpoint_path, bool
   const Config config = parse_config(c.config_yaml, checkpoint_path + " [config]", overrides);
   DND_CHECK(config.task == "disk", checkpoint_path, " is a checkpoint of task '", config.task, "', not disk");
   seed_torch(config.seed);
-  models::DndDisk model(config);
-  model->to(torch::Device(config.runtime.device));
-  load_state_dict(*model, use_raw ? c.model : c.ema, checkpoint_path + (use_raw ? " [model]" : " [ema]"));
+  std::unique_ptr<filters::Filter> filter;
+  try {
+    filter = filters::make_filter(config.disk.method, config, &c, use_raw, derive_seed(config.seed, "eval/" + split));
+  } catch (const Error& error) {
+    throw Error(checkpoint_path + ": " + error.what());
+  }
   if (out_dir.empty())
     out_dir = (fs::path(checkpoint_path).parent_path().parent_path() / ("eval_" + split)).string();
-  auto e = evaluate_disk(model, config, split, max_trajectories, 10, out_dir, 4);
+  auto e = evaluate_disk(*filter, filters::disk_method_label(config), config, split, max_trajectories, 10, out_dir, 4);
   e.checkpoint = checkpoint_path;
   e.weights = use_raw ? "raw" : "ema";
   e.overrides = overrides;

@@ -1,14 +1,15 @@
 // Evaluation of the disk-tracking filter (design.md decision 6): per test trajectory the RMSE over frames
 // t0..T-1 and both coordinates (pixels), reported as the mean over trajectories with the paper's "+-" (mean
 // within-trajectory std of the per-frame error sqrt((ex^2 + ey^2)/2)) and the standard error across
-// trajectories. The process model alone (dead reckoning x_t = x_t0 + v (t - t0)) is evaluated alongside.
+// trajectories. Any disk filter (src/filters/registry.h) is scored; the process model alone (dead reckoning
+// x_t = x_t0 + v (t - t0)) and the occlusion reference are evaluated alongside.
 #pragma once
 
 #include <string>
 #include <vector>
 
 #include "datasets/disk_dataset.h"
-#include "models/dnd_disk.h"
+#include "src/filters/filter.h"
 #include "src/core/config.h"
 
 namespace dnd::eval {
@@ -51,11 +52,14 @@ struct DiskEvaluation {
 // target), but no filter that sees only the frames should expect to be much better on average.
 torch::Tensor occlusion_reference(const datasets::DiskTrajectory& trajectory, int64_t first);
 
-// Runs the DnD filter (batches of `batch` trajectories) over `max_trajectories` sequences of `split`
-// (0 = all). Writes plots of the first `plots` trajectories into `out_dir`/plots when out_dir is not empty.
-DiskEvaluation evaluate_disk(models::DndDisk& model, const Config& config, const std::string& split,
-                             int64_t max_trajectories, int64_t batch, const std::string& out_dir,
-                             int64_t plots);
+// Runs `filter` (batches of `batch` trajectories, each started from the truth [x, y, vx, vy] at t0) over
+// `max_trajectories` sequences of `split` (0 = all) and scores columns 0-1 of its means at t >= t0, beside
+// dead reckoning and the occlusion reference; `label` names the filter's row. With
+// config.disk.eval_prior_from_truth the filter (dnd or vint) gets the true positions as its priors. Writes
+// plots of the first `plots` trajectories into `out_dir`/plots when out_dir is not empty.
+DiskEvaluation evaluate_disk(filters::Filter& filter, const std::string& label, const Config& config,
+                             const std::string& split, int64_t max_trajectories, int64_t batch,
+                             const std::string& out_dir, int64_t plots);
 
 // Loads a checkpoint of task disk (EMA weights unless use_raw) and evaluates it; writes eval.json, eval.md,
 // trajectories.csv, frames.csv (every estimate) and plots/ into `out_dir` (default: the checkpoint's run

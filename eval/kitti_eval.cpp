@@ -15,7 +15,8 @@
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
 #include "src/core/rng.h"
-#include "train/kitti_task.h"
+#include "src/filters/dead_reckoning.h"
+#include "src/filters/dnd_kitti_filter.h"
 
 namespace dnd::eval {
 namespace {
@@ -107,7 +108,7 @@ KittiWindowError kitti_window_error(const torch::Tensor& estimates, const torch:
   return w;
 }
 
-std::vector<KittiWindowError> evaluate_kitti_windows(Filter& filter,
+std::vector<KittiWindowError> evaluate_kitti_windows(filters::Filter& filter,
                                                      const std::vector<datasets::KittiTrajectory>& trajectories,
                                                      const std::vector<datasets::KittiWindow>& windows,
                                                      torch::Tensor* estimates_out) {
@@ -127,7 +128,7 @@ std::vector<KittiWindowError> evaluate_kitti_windows(Filter& filter,
     for (const auto& w : windows) {
       obs.push_back(trajectories[static_cast<size_t>(w.trajectory)].observations(w.start + i, w.start + i + 1));
     }
-    states.push_back(filter.step(torch::cat(obs, 0)).cpu());
+    states.push_back(filter.step(torch::cat(obs, 0)).mean.cpu());
   }
   const auto estimates = torch::stack(states, 0);  // (T, windows, 5)
   std::vector<KittiWindowError> errors;
@@ -154,23 +155,26 @@ KittiFoldResult evaluate_kitti_fold(const Config& config, const std::string& sen
   DND_CHECK(!windows.empty(), "kitti: the held-out sequence ", fold.test, " is shorter than one evaluation window of ",
             config.kitti.data.eval_window, " samples (kitti.data.eval_window)");
   std::vector<MethodRun> runs;
-  auto run_method = [&](const std::string& label, const std::string& checkpoint, train::KittiVelocitySource source) {
-    Config model_config = config;
-    models::DndKitti model =
-        checkpoint.empty() ? models::DndKitti(config) : load_kitti_model(checkpoint, use_raw, &model_config);
-    model_config.kitti.data.dt = config.kitti.data.dt;
-    train::KittiFilter filter(model, model_config, source,
-                              make_cpu_generator(derive_seed(config.seed, "eval/kitti")));
+  auto run_filter = [&](const std::string& label, filters::Filter& filter) {
     MethodRun r{label, {}, {}};
     r.errors = evaluate_kitti_windows(filter, test, windows, &r.estimates);
     runs.push_back(std::move(r));
   };
-  run_method("dead reckoning (process model alone)", "", train::KittiVelocitySource::kDeadReckoning);
+  auto run_method = [&](const std::string& label, const std::string& checkpoint, filters::KittiVelocitySource source) {
+    Config model_config = config;
+    models::DndKitti model = load_kitti_model(checkpoint, use_raw, &model_config);
+    model_config.kitti.data.dt = config.kitti.data.dt;
+    filters::KittiFilter filter(model, model_config, source,
+                                make_cpu_generator(derive_seed(config.seed, "eval/kitti")));
+    run_filter(label, filter);
+  };
+  filters::DeadReckoning dead(std::make_shared<filters::Unicycle>(config.kitti.data.dt), 0, false);
+  run_filter("dead reckoning (process model alone)", dead);
   if (!sensor_checkpoint.empty()) {
     run_method("sensor alone (CNN velocities integrated)", sensor_checkpoint,
-               train::KittiVelocitySource::kSensorHead);
+               filters::KittiVelocitySource::kSensorHead);
   }
-  for (const auto& c : dnd_checkpoints) run_method(c.label, c.path, train::KittiVelocitySource::kDiffusion);
+  for (const auto& c : dnd_checkpoints) run_method(c.label, c.path, filters::KittiVelocitySource::kDiffusion);
 
   KittiFoldResult result;
   result.fold = fold.index;

@@ -13,7 +13,7 @@
 
 #include "datasets/kitti_dataset.h"
 #include "src/core/config.h"
-#include "src/core/filter_interfaces.h"
+#include "src/filters/filter.h"
 
 namespace dnd::eval {
 
@@ -28,7 +28,7 @@ KittiWindowError kitti_window_error(const torch::Tensor& estimates, const torch:
 
 // Runs `filter` over `windows` of `trajectories`, all windows as one batch (they have equal length).
 // Returns per window its error; `estimates` (if not null) receives the (T, windows, 5) states.
-std::vector<KittiWindowError> evaluate_kitti_windows(Filter& filter,
+std::vector<KittiWindowError> evaluate_kitti_windows(filters::Filter& filter,
                                                      const std::vector<datasets::KittiTrajectory>& trajectories,
                                                      const std::vector<datasets::KittiWindow>& windows,
                                                      torch::Tensor* estimates = nullptr);

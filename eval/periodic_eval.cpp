@@ -8,7 +8,8 @@
 #include "eval/kitti_eval.h"
 #include "src/core/check.h"
 #include "src/core/rng.h"
-#include "train/kitti_task.h"
+#include "src/filters/dnd_kitti_filter.h"
+#include "src/filters/registry.h"
 
 namespace dnd::eval {
 namespace {
@@ -31,8 +32,14 @@ std::shared_ptr<Impl> as(torch::nn::Module& module, const char* what) {
 
 train::PeriodicEvaluation disk_evaluation(const Config& config) {
   return [config](torch::nn::Module& module) -> std::vector<train::MetricRow> {
-    models::DndDisk model(as<models::DndDiskImpl>(module, "DndDisk"));
-    const auto e = evaluate_disk(model, config, disk_watch_split(config), config.train.eval_max, 10, "", 0);
+    models::DiskModel model(as<models::DiskModelImpl>(module, "DiskModel"));
+    // The Piecewise KF's noise is fitted when training ends: until then its sensor alone is watched, which is
+    // VinT (w.o. pred).
+    Config watched = config;
+    if (watched.disk.method == "piecewise_kf") watched.disk.method = "vint";
+    const auto split = disk_watch_split(config);
+    const auto filter = filters::make_disk_filter(model, watched, {}, derive_seed(config.seed, "eval/" + split));
+    const auto e = evaluate_disk(*filter, "", watched, split, config.train.eval_max, 10, "", 0);
     return {{{"rmse_px", e.summary.front().rmse_mean},
              {"rmse_visible_px", e.rmse_visible_frames},
              {"rmse_occluded_px", e.rmse_occluded_frames}}};
@@ -49,9 +56,9 @@ train::PeriodicEvaluation kitti_evaluation(const Config& config) {
             "); set train.eval_every 0");
   return [config, test, windows](torch::nn::Module& module) -> std::vector<train::MetricRow> {
     models::DndKitti model(as<models::DndKittiImpl>(module, "DndKitti"));
-    const auto source = config.train.stage == 0 ? train::KittiVelocitySource::kSensorHead
-                                                : train::KittiVelocitySource::kDiffusion;
-    train::KittiFilter filter(model, config, source, make_cpu_generator(derive_seed(config.seed, "eval/kitti")));
+    const auto source = config.train.stage == 0 ? filters::KittiVelocitySource::kSensorHead
+                                                : filters::KittiVelocitySource::kDiffusion;
+    filters::KittiFilter filter(model, config, source, make_cpu_generator(derive_seed(config.seed, "eval/kitti")));
     const auto score = kitti_method_score("", evaluate_kitti_windows(filter, *test, windows));
     return {{{"m_per_m", score.m_per_m}, {"deg_per_m", score.deg_per_m}}};
   };

@@ -14,6 +14,7 @@
 
 #include "models/diffusion_update.h"
 #include "models/kitti_cnn.h"
+#include "models/state_fusion.h"
 #include "src/core/config.h"
 
 namespace dnd::models {

@@ -1,4 +1,4 @@
-// The KITTI sensor model (reference_kitti.md section 2.2, Kloss et al. 2021) and the DnD fusion.
+// The KITTI sensor model (Kloss et al. 2021; the fusion with the state is models/state_fusion.h).
 //
 // KittiSensorCnn: input (B, 6, H, W) normalised [R, G, B, dR, dG, dB] (H x W = kitti.data.image_height x
 // image_width, 50 x 150 for KITTI). Four conv blocks, each conv + bias -> ReLU -> LayerNorm over the channels
@@ -7,9 +7,6 @@
 // to the normalised (v, omega) (B, 2): the sensor-alone estimate and the target of stage-0 pretraining.
 // With the Kloss sizes (valid, 16 channels) the flattened features are 16 x 15 x 16 = 3840 and the model has
 // 532,514 parameters.
-//
-// StateFusion: c_t = concat(f_t, x_hat_t) (B, F + 5) with x_hat_t the normalised predicted state, optionally
-// through Linear + Mish layers (model.fusion.hidden_dims) -> (B, C).
 #pragma once
 
 #include <torch/nn/module.h>
@@ -44,17 +41,5 @@ struct KittiSensorCnnImpl : torch::nn::Module {
 };
 TORCH_MODULE(KittiSensorCnn);
 
-struct StateFusionImpl : torch::nn::Module {
-  StateFusionImpl(const FusionConfig& config, int64_t feature_dim, int64_t state_dim);
-  // feature (B, F), normalised predicted state (B, D) -> condition (B, output_dim()).
-  torch::Tensor forward(const torch::Tensor& feature, const torch::Tensor& state);
-  int64_t output_dim() const { return output_dim_; }
-
-  torch::nn::Sequential mlp{nullptr};  // empty when model.fusion.hidden_dims is empty
-
- private:
-  int64_t output_dim_ = 0;
-};
-TORCH_MODULE(StateFusion);
 
 }  // namespace dnd::models

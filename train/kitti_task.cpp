@@ -6,83 +6,13 @@
 
 #include "src/core/check.h"
 #include "src/core/rng.h"
+#include "src/filters/process_models.h"
 
 namespace dnd::train {
 
-torch::Tensor unicycle_predict(const torch::Tensor& state, double dt) {
-  DND_CHECK(state.dim() == 2 && state.size(1) == 5, "unicycle_predict: state must be (B, 5), got ",
-            state.sizes());
-  const auto theta = state.select(1, 2), v = state.select(1, 3), omega = state.select(1, 4);
-  const auto x = state.select(1, 0) + v * dt * torch::cos(theta);
-  const auto y = state.select(1, 1) + v * dt * torch::sin(theta);
-  return torch::stack({x, y, datasets::wrap_angle(theta + omega * dt), v, omega}, 1);
-}
-
-KittiFilter::KittiFilter(models::DndKitti model, Config config, KittiVelocitySource source,
-                         at::Generator generator)
-    : model_(std::move(model)),
-      config_(std::move(config)),
-      source_(source),
-      generator_(std::move(generator)),
-      device_(model_->parameters().front().device()) {}
-
-void KittiFilter::reset(const torch::Tensor& initial_state) {
-  DND_CHECK(initial_state.dim() == 2 && initial_state.size(1) == 5,
-            "KittiFilter::reset: initial state must be (B, 5) = [x, y, theta, v, omega], got ",
-            initial_state.sizes());
-  model_->eval();
-  if (source_ == KittiVelocitySource::kDiffusion) {
-    unet_ = std::make_unique<models::UnetInference>(model_->update->inference());
-  }
-  state_ = initial_state.to(device_, torch::kFloat32);
-}
-
-torch::Tensor KittiFilter::velocities(const torch::Tensor& feature, const torch::Tensor& predicted) {
-  if (source_ == KittiVelocitySource::kSensorHead) {
-    return model_->denormalize_velocities(model_->sensor->velocities(feature));
-  }
-  const auto cond = model_->condition(feature, model_->normalize_state(predicted));
-  return model_->denormalize_velocities(model_->update->estimate(*unet_, cond, generator_).select(1, 0));
-}
-
-torch::Tensor KittiFilter::advance(const torch::Tensor& feature) {
-  const auto predicted = unicycle_predict(state_, config_.kitti.data.dt);
-  state_ = source_ == KittiVelocitySource::kDeadReckoning
-               ? predicted
-               : torch::cat({predicted.slice(1, 0, 3), velocities(feature, predicted)}, 1);
-  return state_;
-}
-
-torch::Tensor KittiFilter::step(const torch::Tensor& observation) {
-  DND_CHECK(state_.defined(), "KittiFilter::step before reset");
-  torch::NoGradGuard no_grad;
-  if (source_ == KittiVelocitySource::kDeadReckoning) return advance({});
-  DND_CHECK(observation.dim() == 4 && observation.size(0) == state_.size(0) && observation.size(1) == 6,
-            "KittiFilter::step: observation must be (", state_.size(0), ", 6, H, W), got ",
-            observation.sizes());
-  return advance(model_->encode(observation.to(device_, torch::kFloat32)));
-}
-
-torch::Tensor KittiFilter::run(const torch::Tensor& observations, const torch::Tensor& initial_state) {
-  DND_CHECK(observations.dim() == 5 && observations.size(2) == 6,
-            "KittiFilter::run: observations must be (T, B, 6, H, W), got ", observations.sizes());
-  reset(initial_state);
-  torch::NoGradGuard no_grad;
-  const int64_t length = observations.size(0), batch = observations.size(1);
-  DND_CHECK(batch == state_.size(0), "KittiFilter::run: ", batch, " sequences but an initial state for ",
-            state_.size(0));
-  torch::Tensor features;
-  if (source_ != KittiVelocitySource::kDeadReckoning) {
-    features = model_->encode(observations.flatten(0, 1).to(device_, torch::kFloat32)).view({length, batch, -1});
-  }
-  std::vector<torch::Tensor> states;
-  for (int64_t t = 0; t < length; ++t) states.push_back(advance(features.defined() ? features[t] : features));
-  return torch::stack(states, 0);
-}
-
 torch::Tensor teacher_forcing_prior(models::DndKitti& model, const torch::Tensor& previous_truth,
                                     const torch::Tensor& use_truth, double dt) {
-  const auto truth = model->normalize_state(unicycle_predict(previous_truth, dt));
+  const auto truth = model->normalize_state(filters::Unicycle(dt).predict(previous_truth));
   return torch::where(use_truth.unsqueeze(1), truth, torch::zeros_like(truth));
 }
 
@@ -211,8 +141,9 @@ torch::Tensor KittiTask::bptt_loss(at::Generator& generator) {
   }
   auto state = gather_states(starts, 0);
   torch::Tensor total = torch::zeros({}, state.options());
+  const filters::Unicycle process(config_.kitti.data.dt);
   for (int64_t j = 1; j < window; ++j) {
-    const auto predicted = unicycle_predict(state, config_.kitti.data.dt);
+    const auto predicted = process.predict(state);
     const auto feature = model_->encode(gather_observations(starts, j));
     const auto cond = model_->condition(feature, model_->normalize_state(predicted));
     const auto velocity = model_->update->sample(cond, generator).select(1, 0);  // normalised (B, 2)

@@ -59,6 +59,7 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
   Ema ema(config.ema, model);
   at::Generator generator = make_cpu_generator(derive_seed(config.seed, "train"));
   int64_t step = 0;
+  TensorMap fitted;  // TrainingTask::fit_after_training, kept in every later checkpoint
 
   const std::string ckpt_path = latest_checkpoint_path(run_dir.string());
   if (fs::exists(ckpt_path)) {
@@ -75,6 +76,7 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
     at::Generator torch_default = at::detail::getDefaultCPUGenerator();  // a handle to the global generator
     torch_default.set_state(c.rng.at("torch_default"));
     step = c.step;
+    fitted = c.extra;
     if (!quiet)
       std::fprintf(stderr, "resuming %s at step %lld\n", ckpt_path.c_str(), static_cast<long long>(step));
   }
@@ -88,6 +90,7 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
     c.optimizer = adamw_state(optimizer, model);
     c.rng["train"] = generator.get_state();
     c.rng["torch_default"] = at::detail::getDefaultCPUGenerator().get_state();
+    c.extra = fitted;
     save_checkpoint(c, ckpt_path);
   };
 
@@ -181,6 +184,10 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
     auto eval_model = task.make_model_copy();
     ema.copy_to(*eval_model);
     eval_model->eval();
+    if (fitted.empty()) {
+      fitted = task.fit_after_training(*eval_model);
+      if (!fitted.empty()) save();
+    }
     at::Generator eval_generator = make_cpu_generator(derive_seed(config.seed, "eval"));
     outcome.evaluation = task.evaluate(*eval_model, eval_generator);
     for (const char* ext : {".csv", ".jsonl"})

@@ -44,6 +44,9 @@ class TrainingTask {
   virtual std::vector<MetricRow> evaluate(torch::nn::Module& model, at::Generator& generator) = 0;
   // A freshly built module of the same architecture (receives the EMA weights for evaluation).
   virtual std::shared_ptr<torch::nn::Module> make_model_copy() const = 0;
+  // Fits, once the last step is done, what gradients do not train (the Piecewise KF's noise covariances)
+  // for `model` (the EMA copy, in eval mode); stored in the last checkpoint's `extra`.
+  virtual TensorMap fit_after_training(torch::nn::Module& /*model*/) { return {}; }
 };
 
 struct TrainOutcome {

@@ -442,14 +442,47 @@ void validate(const Config& c) {
   }
   if (t.bptt_window < 1 || t.bptt_windows < 1) throw ConfigError("train.bptt_window", "must be >= 1");
   if (c.task == "disk") {
-    const int64_t tokens = c.disk.data.context_frames + 2;  // frames t-6, t-4, t-2, t and the heatmap
+    const auto& k = c.disk;
+    const bool filter_baseline = k.method != "dnd" && k.method != "vint";
+    if (filter_baseline && k.use_prediction) {
+      throw ConfigError("disk.use_prediction",
+                        str_cat("disk.method ", k.method, " sees the frames only: set it to false"));
+    }
+    // Frames t-6, t-4, t-2, t, and the prediction heatmap where it is used.
+    const int64_t tokens = k.data.context_frames + 1 + (k.use_prediction ? 1 : 0);
     if (c.model.vint.context_size + 1 != tokens) {
       throw ConfigError("model.vint.context_size",
-                        str_cat("must be disk.data.context_frames + 1 = ", tokens - 1,
-                                " (the frames plus the prediction heatmap)"));
+                        str_cat("must be ", tokens - 1, " = disk.data.context_frames",
+                                k.use_prediction ? " + 1 (the frames plus the prediction heatmap)"
+                                                 : " (the frames only, disk.use_prediction false)"));
+    }
+    if (k.condition_on_prior && (k.method != "dnd" || !k.use_prediction))
+      throw ConfigError("disk.condition_on_prior", "applies to disk.method dnd with use_prediction only");
+    const auto& b = k.baseline;
+    if (b.lstm_hidden < 1 || b.lstm_layers < 1)
+      throw ConfigError("disk.baseline.lstm_hidden", "lstm_hidden and lstm_layers must be >= 1");
+    if (b.transformer_frames < 1 || b.transformer_layers < 1)
+      throw ConfigError("disk.baseline.transformer_frames", "transformer_frames and transformer_layers must be >= 1");
+    if (b.transformer_heads < 1 || c.model.vint.encoding_size % b.transformer_heads != 0) {
+      throw ConfigError("disk.baseline.transformer_heads",
+                        str_cat(b.transformer_heads, " heads do not divide model.vint.encoding_size = ",
+                                c.model.vint.encoding_size));
+    }
+    if (!(b.kf_initial_std > 0) || !(b.kf_jitter >= 0) || !(b.kf_process_std > 0))
+      throw ConfigError("disk.baseline.kf_initial_std", "kf_initial_std and kf_process_std must be > 0, kf_jitter >= 0");
+    const std::vector<int64_t> stages =
+        k.method == "dnd" || k.method == "vint" ? std::vector<int64_t>{1, 2, 3}
+        : k.method == "backprop_kf"             ? std::vector<int64_t>{1, 3}
+        : k.method == "piecewise_kf"            ? std::vector<int64_t>{1}
+                                                : std::vector<int64_t>{3};
+    if (std::find(stages.begin(), stages.end(), t.stage) == stages.end()) {
+      std::string list;
+      for (const auto s : stages) list += (list.empty() ? "" : ", ") + std::to_string(s);
+      throw ConfigError("train.stage", str_cat("disk.method ", k.method, " trains in stage ", list, ", got ",
+                                               t.stage));
     }
     const int64_t cond = c.model.vint.encoding_size + (c.disk.condition_on_prior ? 2 : 0);
-    if (u.global_cond_dim != cond) {
+    if (k.method == "dnd" && u.global_cond_dim != cond) {
       throw ConfigError("model.unet.global_cond_dim",
                         str_cat("must equal model.vint.encoding_size", c.disk.condition_on_prior ? " + 2" : "",
                                 " = ", cond,

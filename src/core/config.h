@@ -330,9 +330,47 @@ struct DiskDataConfig {
   }
 };
 
+// The disk task's baselines (design.md decision 14): every one sees the frames through the preset's ViNT and
+// uses the constant-velocity process model.
+struct DiskBaselineConfig {
+  int64_t lstm_hidden = 128;         // lstm: hidden width
+  int64_t lstm_layers = 1;           // lstm: stacked layers
+  bool residual = true;              // lstm, transformer: x_t = x_{t-1} + v + delta_t; false: x_t = head
+  int64_t transformer_frames = 8;    // transformer: the features of the last N frames are its tokens
+  int64_t transformer_layers = 2;    // transformer: pre-norm encoder layers (width model.vint.encoding_size)
+  int64_t transformer_heads = 4;     // transformer: attention heads
+  double kf_initial_std = 1.0;       // Kalman filters: P0 = kf_initial_std^2 I (pixels, pixels/frame)
+  double kf_jitter = 1e-4;           // Kalman filters: added to the innovation covariance's diagonal (px^2)
+  double kf_process_std = 1.0;       // backprop_kf: initial learned process-noise std per state (pixels)
+
+  template <class V>
+  void visit(V& v) {
+    v.field("lstm_hidden", lstm_hidden, "lstm: hidden width");
+    v.field("lstm_layers", lstm_layers, "lstm: stacked LSTM layers");
+    v.field("residual", residual,
+            "lstm and transformer: the constant velocity enters as x_t = x_{t-1} + v + delta_t (the 'with "
+            "dynamics' form); false: the network outputs the position itself");
+    v.field("transformer_frames", transformer_frames, "transformer: tokens are the features of the last N frames");
+    v.field("transformer_layers", transformer_layers, "transformer: pre-norm encoder layers");
+    v.field("transformer_heads", transformer_heads, "transformer: attention heads");
+    v.field("kf_initial_std", kf_initial_std, "Kalman filters: P0 = std^2 I in pixels and pixels/frame (1 = P0 = I)");
+    v.field("kf_jitter", kf_jitter, "Kalman filters: added to the innovation covariance's diagonal (pixels^2)");
+    v.field("kf_process_std", kf_process_std, "backprop_kf: initial value of the learned process-noise std (pixels)");
+  }
+};
+
 struct DiskConfig {
   DiskGeneratorConfig generator;
   DiskDataConfig data;
+  DiskBaselineConfig baseline;
+  // The method trained and evaluated (src/filters/registry.h): dnd (the paper's filter), vint (DnD with the
+  // diffusion update replaced by a linear head), backprop_kf, piecewise_kf, lstm, transformer.
+  std::string method = "dnd";
+  // The prediction heatmap enters ViNT as its last token (the paper); false: ViNT sees the frames only, as in
+  // "DnD (no pred)", "VinT (w.o. pred)" and every filter baseline (model.vint.context_size = context_frames).
+  bool use_prediction = true;
+  // Stage 3's heatmap of the sampled prior: straight_through (binary forward, soft gradient) or soft.
+  std::string stage3_heatmap = "straight_through";
   // Stage 2: the last token is the prior's heatmap only where the target is occluded at t (the paper), or in
   // every sample, as in the filter at test time.
   bool stage2_heatmap_always = false;
@@ -351,6 +389,17 @@ struct DiskConfig {
   void visit(V& v) {
     v.section("generator", generator);
     v.section("data", data);
+    v.section("baseline", baseline);
+    v.choice("method", method, {"dnd", "vint", "backprop_kf", "piecewise_kf", "lstm", "transformer"},
+             "the method: dnd, vint (DnD with a linear head instead of the diffusion update), backprop_kf, "
+             "piecewise_kf, lstm, transformer");
+    v.field("use_prediction", use_prediction,
+            "the prediction heatmap is ViNT's last token (the paper's DnD and VinT); false: the frames only "
+            "(DnD (no pred), VinT (w.o. pred), the filter baselines), with model.vint.context_size = "
+            "data.context_frames");
+    v.choice("stage3_heatmap", stage3_heatmap, {"straight_through", "soft"},
+             "stage 3: the sampled prior's heatmap is binary in the forward pass with the soft disk's gradient "
+             "(straight_through), or the soft disk in both");
     v.field("condition_on_prior", condition_on_prior,
             "append the prior x_hat_t / data.position_scale to ViNT's output as the update's condition "
             "(model.unet.global_cond_dim = encoding_size + 2; zero in teacher-forcing samples without a "

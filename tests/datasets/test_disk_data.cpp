@@ -8,7 +8,7 @@
 
 #include "datasets/disk_dataset.h"
 #include "datasets/disk_generator.h"
-#include "datasets/heatmap.h"
+#include "models/heatmap_fusion.h"
 #include "src/core/config.h"
 
 namespace ds = dnd::datasets;
@@ -220,7 +220,7 @@ TEST_CASE("disk dataset: round trip, context indices, time order, streaming, err
 
 TEST_CASE("heatmaps: binary pixel set, rounding, clipping; soft heatmap gradient", "[disk][heatmap]") {
   SECTION("radius 3 paints exactly the 29 pixels with d^2 <= 9 around the rounded centre") {
-    const auto h = ds::binary_heatmap(torch::tensor({{20.4f, 30.6f}}), 64, 3.0);
+    const auto h = dnd::models::binary_heatmap(torch::tensor({{20.4f, 30.6f}}), 64, 3.0);
     REQUIRE(h.sizes() == torch::IntArrayRef({1, 3, 64, 64}));
     CHECK(red_pixels(h) == 29);
     CHECK(h.select(1, 1).sum().item<double>() == 0.0);
@@ -231,16 +231,16 @@ TEST_CASE("heatmaps: binary pixel set, rounding, clipping; soft heatmap gradient
     CHECK(h[0][0][34][22].item<double>() == 0.0);  // d^2 = 4 + 9
     CHECK(h[0][0][31][24].item<double>() == 0.0);  // d^2 = 16
     // Clipped at the corner: 11 of the 29 pixels lie inside the frame.
-    CHECK(red_pixels(ds::binary_heatmap(torch::tensor({{0.0f, 0.0f}}), 64, 3.0)) == 11);
-    CHECK(red_pixels(ds::binary_heatmap(torch::tensor({{-20.0f, 5.0f}}), 64, 3.0)) == 0);
+    CHECK(red_pixels(dnd::models::binary_heatmap(torch::tensor({{0.0f, 0.0f}}), 64, 3.0)) == 11);
+    CHECK(red_pixels(dnd::models::binary_heatmap(torch::tensor({{-20.0f, 5.0f}}), 64, 3.0)) == 0);
   }
 
   SECTION("the soft heatmap is close to the binary disk and its gradient matches finite differences") {
-    const auto soft = ds::soft_heatmap(torch::tensor({{20.0f, 30.0f}}), 64, 3.0, 0.5);
+    const auto soft = dnd::models::soft_heatmap(torch::tensor({{20.0f, 30.0f}}), 64, 3.0, 0.5);
     CHECK(soft[0][0][30][20].item<double>() > 0.99);
     CHECK(soft[0][0][30][26].item<double>() < 0.01);
     const auto weights = torch::rand({1, 3, 64, 64}, torch::kFloat64);
-    auto f = [&](const torch::Tensor& c) { return (ds::soft_heatmap(c, 64, 3.0, 0.5) * weights).sum(); };
+    auto f = [&](const torch::Tensor& c) { return (dnd::models::soft_heatmap(c, 64, 3.0, 0.5) * weights).sum(); };
     const auto centre = torch::tensor({{20.3, 30.7}}, torch::dtype(torch::kFloat64).requires_grad(true));
     f(centre).backward();
     const double h = 1e-5;

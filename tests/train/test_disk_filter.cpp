@@ -10,6 +10,7 @@
 #include "eval/disk_eval.h"
 #include "eval/periodic_eval.h"
 #include "src/core/rng.h"
+#include "src/filters/dnd_disk_filter.h"
 #include "train/disk_task.h"
 #include "train/trainer.h"
 
@@ -49,22 +50,26 @@ TEST_CASE("disk filter: online step equals offline run and encodes each frame on
       {torch::cat({a.position[t0], a.velocity[t0]}), torch::cat({b.position[t0], b.velocity[t0]})});
 
   dnd::seed_torch(3);
-  dnd::models::DndDisk model(config);
-  dnd::train::DiskDndFilter online(model, config, dnd::make_cpu_generator(11));
-  dnd::train::DiskDndFilter offline(model, config, dnd::make_cpu_generator(11));
+  dnd::models::DiskModel model(config);
+  dnd::filters::DiskDndFilter online(model, config, dnd::make_cpu_generator(11));
+  dnd::filters::DiskDndFilter offline(model, config, dnd::make_cpu_generator(11));
 
   online.reset(initial);
   std::vector<torch::Tensor> stepped;
   for (int64_t t = 0; t < frames.size(0); ++t) {
-    const auto estimate = online.step(frames[t]);
+    const auto estimate = online.step(frames[t]).mean;
     if (t < t0) {
       CHECK(dnd::testing::max_abs_diff(estimate, initial.slice(1, 0, 2)) == 0.0);  // no estimate before t0
     } else {
       stepped.push_back(estimate);
     }
   }
-  const auto run = offline.run(frames, initial);
-  REQUIRE(run.sizes() == torch::IntArrayRef({frames.size(0) - t0, 2, 2}));
+  CHECK(online.first_time() == t0);
+  // One row per time index; rows before first_time() hold the initial position.
+  const auto all_rows = offline.run(frames, initial);
+  REQUIRE(all_rows.sizes() == torch::IntArrayRef({frames.size(0), 2, 2}));
+  CHECK(dnd::testing::max_abs_diff(all_rows.slice(0, 0, t0), initial.slice(1, 0, 2).unsqueeze(0).expand({t0, 2, 2})) == 0.0);
+  const auto run = all_rows.slice(0, t0);
   CHECK(dnd::testing::max_abs_diff(torch::stack(stepped, 0), run) <= 1e-5);
   CHECK(online.frames_encoded() == frames.size(0) * 2);  // each frame once, not once per context window
   CHECK(online.heatmaps_encoded() == (frames.size(0) - t0) * 2);
@@ -90,8 +95,8 @@ TEST_CASE("disk filter: online step equals offline run and encodes each frame on
       std::vector<torch::Tensor> context;
       for (const int64_t i : dnd::datasets::context_indices(config.disk.data, t))
         context.push_back(tokens[i]);
-      reference.push_back(
-          dnd::train::dnd_disk_update(model, config, torch::stack(context, 1), prior, false, generator));
+      reference.push_back(dnd::filters::dnd_disk_update(model, config, torch::stack(context, 1), prior,
+                                                        dnd::filters::HeatmapKind::kBinary, generator));
       prior = reference.back() + initial.slice(1, 2, 4);
     }
     const double diff = dnd::testing::max_abs_diff(torch::stack(reference, 0), run);
@@ -102,9 +107,9 @@ TEST_CASE("disk filter: online step equals offline run and encodes each frame on
     // The heatmap encoded on a side thread while the frame is encoded (the test binary runs one intra-op
     // thread, so the side thread is used): the same filter up to the rounding of batch-1 encoder calls,
     // amplified by the untrained recursion as above.
-    dnd::train::DiskDndFilter beside(model, config, dnd::make_cpu_generator(11), /*encode_beside=*/true);
+    dnd::filters::DiskDndFilter beside(model, config, dnd::make_cpu_generator(11), /*encode_beside=*/true);
     REQUIRE(beside.encodes_beside());
-    const double diff = dnd::testing::max_abs_diff(beside.run(frames, initial), run);
+    const double diff = dnd::testing::max_abs_diff(beside.run(frames, initial).slice(0, t0), run);
     INFO("heatmap encoded beside the frame against one call: " << diff << " px");
     CHECK(diff <= 0.1);
     CHECK(beside.frames_encoded() == offline.frames_encoded());
@@ -117,17 +122,17 @@ TEST_CASE("disk filter: online step equals offline run and encodes each frame on
     auto own = torch::zeros({frames.size(0), 2, 2});
     own[t0].copy_(initial.slice(1, 0, 2));
     own.slice(0, t0 + 1).copy_(run.slice(0, 0, run.size(0) - 1) + initial.slice(1, 2, 4));
-    dnd::train::DiskDndFilter given(model, config, dnd::make_cpu_generator(11));
-    CHECK(dnd::testing::max_abs_diff(given.run_with_priors(frames, initial, own), run) <= 1e-6);
+    dnd::filters::DiskDndFilter given(model, config, dnd::make_cpu_generator(11));
+    CHECK(dnd::testing::max_abs_diff(given.run_with_priors(frames, initial, own).slice(0, t0), run) <= 1e-6);
     const auto truth = torch::stack({a.position, b.position}, 1);
-    dnd::train::DiskDndFilter told(model, config, dnd::make_cpu_generator(11));
-    CHECK(dnd::testing::max_abs_diff(told.run_with_priors(frames, initial, truth), run) > 1e-3);
+    dnd::filters::DiskDndFilter told(model, config, dnd::make_cpu_generator(11));
+    CHECK(dnd::testing::max_abs_diff(told.run_with_priors(frames, initial, truth).slice(0, t0), run) > 1e-3);
     CHECK_THROWS_WITH(told.run_with_priors(frames, initial, truth.slice(0, 1)),
                       Catch::Contains("priors must be (T, B, 2)"));
   }
   // A different noise stream gives different samples (the comparison above is not vacuous).
-  dnd::train::DiskDndFilter other(model, config, dnd::make_cpu_generator(12));
-  CHECK(dnd::testing::max_abs_diff(other.run(frames, initial), run) > 1e-3);
+  dnd::filters::DiskDndFilter other(model, config, dnd::make_cpu_generator(12));
+  CHECK(dnd::testing::max_abs_diff(other.run(frames, initial).slice(0, t0), run) > 1e-3);
 }
 
 TEST_CASE("disk update: with disk.condition_on_prior the prior itself enters the condition", "[disk][filter]") {
@@ -144,11 +149,11 @@ TEST_CASE("disk update: with disk.condition_on_prior the prior itself enters the
                                                             fmt::format("model.unet.global_cond_dim={}", on ? 34 : 32),
                                                             "diffusion.clip_sample=false"});
     dnd::seed_torch(5);
-    dnd::models::DndDisk model(config);
+    dnd::models::DiskModel model(config);
     model->eval();
     const auto estimate = [&](const torch::Tensor& p) {
       at::Generator g = dnd::make_cpu_generator(3);
-      return dnd::train::dnd_disk_update(model, config, tokens, p, false, g);
+      return dnd::filters::dnd_disk_update(model, config, tokens, p, dnd::filters::HeatmapKind::kBinary, g);
     };
     const double diff = dnd::testing::max_abs_diff(estimate(prior), estimate(nearby));
     INFO("condition_on_prior " << on << ": estimates differ by " << diff << " px");
@@ -177,7 +182,7 @@ TEST_CASE("teacher forcing priors: stage 1 is the truth, stage 2 dead-reckons th
     long_t.position = torch::zeros({n, 2});
     long_t.velocity = torch::ones({n, 2});
     long_t.occluded = torch::arange(n) % 4 == 0;  // every 4th frame occluded
-    const auto prior = dnd::train::teacher_forcing_prior(long_t, t0, 2);
+    const auto prior = dnd::train::teacher_forcing_positions(long_t, t0, 2);
     at::Generator g = dnd::make_cpu_generator(1);
     CHECK(dnd::testing::max_abs_diff(dnd::train::perturb_visible_priors(long_t, t0, prior, 0.0, g), prior) == 0.0);
     const auto moved = dnd::train::perturb_visible_priors(long_t, t0, prior, 2.0, g) - prior;
@@ -190,14 +195,14 @@ TEST_CASE("teacher forcing priors: stage 1 is the truth, stage 2 dead-reckons th
     CHECK_THROWS_WITH(dnd::train::perturb_visible_priors(long_t, t0, prior.slice(0, 1), 2.0, g),
                       Catch::Contains("prior must be (3998, 2)"));
   }
-  const auto stage1 = dnd::train::teacher_forcing_prior(t, t0, 1);
+  const auto stage1 = dnd::train::teacher_forcing_positions(t, t0, 1);
   CHECK(dnd::testing::max_abs_diff(stage1, t.position.slice(0, t0)) == 0.0);
   // Hand-computed: x_bar_2 = x*_2 = (2, 20); t = 3: visible at 2 -> x*_2 + v = (3, 21); t = 4: occluded at 3
   // -> x_bar_3 + v = (4, 22); t = 5: occluded at 4 -> (5, 23); t = 6: visible at 5 -> x*_5 + v = (6, 51); ...
   const auto expected = torch::tensor(
       {{2.f, 20.f}, {3.f, 21.f}, {4.f, 22.f}, {5.f, 23.f}, {6.f, 51.f}, {7.f, 61.f}, {8.f, 71.f}});
-  CHECK(dnd::testing::max_abs_diff(dnd::train::teacher_forcing_prior(t, t0, 2), expected) == 0.0);
-  CHECK_THROWS_WITH(dnd::train::teacher_forcing_prior(t, t0, 3), Catch::Contains("stages 1 and 2"));
+  CHECK(dnd::testing::max_abs_diff(dnd::train::teacher_forcing_positions(t, t0, 2), expected) == 0.0);
+  CHECK_THROWS_WITH(dnd::train::teacher_forcing_positions(t, t0, 3), Catch::Contains("stages 1 and 2"));
   // The heatmap fills the last slot of samples t = 3, 4 (rows 1, 2), or of all 7 in stage 2 when always.
   const auto rows = [&](int64_t stage, bool always) {
     const auto r = dnd::train::teacher_forcing_heatmap_rows(t, t0, stage, always);

@@ -7,6 +7,9 @@
 #include "eval/kitti_eval.h"
 #include "models/dnd_kitti.h"
 #include "src/core/rng.h"
+#include "src/filters/dnd_kitti_filter.h"
+#include "src/filters/process_models.h"
+#include "src/filters/registry.h"
 #include "train/kitti_task.h"
 
 namespace {
@@ -27,7 +30,7 @@ torch::Tensor straight_truth(int64_t steps, double speed) {
 TEST_CASE("kitti: unicycle process model, window metric and fold aggregation", "[kitti][filter]") {
   SECTION("unicycle step against the closed form, with theta wrapped across +-pi") {
     const auto state = torch::tensor({{1.0, 2.0, 0.0, 10.0, 0.5}, {0.0, 0.0, 3.1, 2.0, 1.0}}, torch::kFloat64);
-    const auto next = dnd::train::unicycle_predict(state, 0.1);
+    const auto next = dnd::filters::Unicycle(0.1).predict(state);
     CHECK(next[0][0].item<double>() == Approx(2.0));  // x + v dt cos 0
     CHECK(next[0][1].item<double>() == Approx(2.0));
     CHECK(next[0][2].item<double>() == Approx(0.05));
@@ -104,38 +107,38 @@ TEST_CASE("kitti: sensor CNN sizes, stage-2 prior and the filters", "[kitti][fil
   const auto initial = torch::tensor({{0.0, 0.0, 0.1, 8.0, 0.05}, {1.0, 2.0, -3.1, 5.0, -0.3},
                                       {0.0, 0.0, 0.0, 0.0, 0.0}});
   SECTION("dead reckoning integrates the initial velocities") {
-    dnd::train::KittiFilter filter(model, config, dnd::train::KittiVelocitySource::kDeadReckoning,
-                                   dnd::make_cpu_generator(0));
-    const auto out = filter.run(observations, initial);
+    const auto filter = dnd::filters::make_filter("dead_reckoning", config, nullptr, false, 0);
+    CHECK(filter->first_time() == 0);
+    const auto out = filter->run(observations, initial);
     auto expected = initial.to(torch::kFloat64);
-    for (int64_t t = 0; t < T; ++t) expected = dnd::train::unicycle_predict(expected, config.kitti.data.dt);
+    for (int64_t t = 0; t < T; ++t) expected = dnd::filters::Unicycle(config.kitti.data.dt).predict(expected);
     CHECK(dnd::testing::max_abs_diff(out[T - 1], expected) < 1e-4);
   }
   SECTION("the sensor alone takes the velocity head's (denormalised) output") {
-    dnd::train::KittiFilter filter(model, config, dnd::train::KittiVelocitySource::kSensorHead,
+    dnd::filters::KittiFilter filter(model, config, dnd::filters::KittiVelocitySource::kSensorHead,
                                    dnd::make_cpu_generator(0));
     filter.reset(initial);
-    const auto out = filter.step(observations[0]);
+    const auto out = filter.step(observations[0]).mean;
     torch::NoGradGuard no_grad;
     model->eval();
     const auto head = model->sensor->velocities(model->encode(observations[0]));
     CHECK(dnd::testing::max_abs_diff(out.slice(1, 3, 5), head * torch::tensor({2.0, 0.2}) +
                                                              torch::tensor({8.0, 0.0})) < 1e-5);
     CHECK(dnd::testing::max_abs_diff(out.slice(1, 0, 3),
-                                     dnd::train::unicycle_predict(initial, config.kitti.data.dt).slice(1, 0, 3)) < 1e-6);
+                                     dnd::filters::Unicycle(config.kitti.data.dt).predict(initial).slice(1, 0, 3)) < 1e-6);
   }
   SECTION("DnD: online step equals offline run with the same noise") {
-    dnd::train::KittiFilter online(model, config, dnd::train::KittiVelocitySource::kDiffusion,
+    dnd::filters::KittiFilter online(model, config, dnd::filters::KittiVelocitySource::kDiffusion,
                                    dnd::make_cpu_generator(11));
-    dnd::train::KittiFilter offline(model, config, dnd::train::KittiVelocitySource::kDiffusion,
+    dnd::filters::KittiFilter offline(model, config, dnd::filters::KittiVelocitySource::kDiffusion,
                                     dnd::make_cpu_generator(11));
     online.reset(initial);
     std::vector<torch::Tensor> steps;
-    for (int64_t t = 0; t < T; ++t) steps.push_back(online.step(observations[t]));
+    for (int64_t t = 0; t < T; ++t) steps.push_back(online.step(observations[t]).mean);
     const auto run = offline.run(observations, initial);
     CHECK(dnd::testing::max_abs_diff(torch::stack(steps, 0), run) < 1e-5);
     // different noise gives different velocities (the update is stochastic)
-    dnd::train::KittiFilter other(model, config, dnd::train::KittiVelocitySource::kDiffusion,
+    dnd::filters::KittiFilter other(model, config, dnd::filters::KittiVelocitySource::kDiffusion,
                                   dnd::make_cpu_generator(12));
     CHECK(dnd::testing::max_abs_diff(other.run(observations, initial), run) > 1e-4);
   }

@@ -7,7 +7,7 @@
 
 #include "eval/evaluate.h"
 #include "src/core/config.h"
-#include "src/core/filter_interfaces.h"
+#include "src/filters/filter.h"
 #include "src/core/rng.h"
 #include "train/toy_task.h"
 #include "train/trainer.h"
@@ -110,12 +110,13 @@ TEST_CASE("trainer: a stopped run resumes bit for bit", "[train][resume]") {
 namespace {
 
 // x_t = x_{t-1} + observation: enough to check that Filter::run equals reset + repeated step.
-class SummingFilter : public dnd::Filter {
+class SummingFilter : public dnd::filters::Filter {
  public:
+  std::string name() const override { return "summing"; }
   void reset(const torch::Tensor& initial_state) override { state_ = initial_state.clone(); }
-  torch::Tensor step(const torch::Tensor& observation) override {
+  dnd::filters::Belief step(const torch::Tensor& observation) override {
     state_ = state_ + observation;
-    return state_;
+    return {state_};
   }
 
  private:

@@ -1,10 +1,10 @@
-#include "datasets/heatmap.h"
+#include "models/heatmap_fusion.h"
 
 #include <torch/torch.h>
 
 #include "src/core/check.h"
 
-namespace dnd::datasets {
+namespace dnd::models {
 namespace {
 
 void check_centres(const torch::Tensor& centres) {
@@ -45,4 +45,10 @@ torch::Tensor soft_heatmap(const torch::Tensor& centres, int64_t image_size, dou
   return red_image(torch::sigmoid((radius - distance) / edge));
 }
 
-}  // namespace dnd::datasets
+torch::Tensor straight_through_heatmap(const torch::Tensor& centres, int64_t image_size, double radius,
+                                       double edge) {
+  const auto soft = soft_heatmap(centres, image_size, radius, edge);
+  return soft + (binary_heatmap(centres, image_size, radius).to(soft.dtype()) - soft).detach();
+}
+
+}  // namespace dnd::models

@@ -9,7 +9,7 @@
 
 #include <cstdint>
 
-namespace dnd::datasets {
+namespace dnd::models {
 
 // The reference's binary disk: red = 1 at integer pixels (x, y) with (x - cx)^2 + (y - cy)^2 <= radius^2,
 // where (cx, cy) is the centre rounded to the nearest pixel (29 pixels for radius 3), clipped to the frame.
@@ -20,4 +20,9 @@ torch::Tensor binary_heatmap(const torch::Tensor& centres, int64_t image_size, d
 // from the unrounded centre, so the image is a smooth function of the centre and gradients reach it.
 torch::Tensor soft_heatmap(const torch::Tensor& centres, int64_t image_size, double radius, double edge);
 
-}  // namespace dnd::datasets
+// Stage 3's default: the binary disk in the forward pass (what stages 1-2 and evaluation see) with the soft
+// disk's gradient in the backward pass, soft + (binary - soft).detach().
+torch::Tensor straight_through_heatmap(const torch::Tensor& centres, int64_t image_size, double radius,
+                                       double edge);
+
+}  // namespace dnd::models

@@ -1,0 +1,51 @@
+// The sensor side shared by every disk filter and its training: the ViNT tokens of frames and of the
+// prediction heatmap, the window of tokens a filter keeps so that each frame is encoded once, and ViNT's
+// feature of a sample (its context frames, and the heatmap where the method uses the prediction).
+//
+// Shapes: frames (M, 3, S, S) uint8 RGB; heatmaps (M, 3, S, S) float in [0, 1]; tokens (M, E) with
+// E = model.vint.encoding_size; a sample's tokens (B, N, E) with N = model.vint.context_size + 1.
+#pragma once
+
+#include <torch/types.h>
+
+#include <cstdint>
+#include <deque>
+
+#include "models/disk_model.h"
+#include "src/core/config.h"
+
+namespace dnd::filters {
+
+enum class HeatmapKind { kBinary, kSoft, kStraightThrough };
+
+// Stage 3's heatmap as disk.stage3_heatmap says.
+HeatmapKind stage3_heatmap_kind(const Config& config);
+
+// The heatmap image of priors (B, 2) pixels: (B, 3, S, S) float (S = disk.generator.image_size).
+torch::Tensor prior_heatmap(const Config& config, const torch::Tensor& prior, HeatmapKind kind);
+
+// uint8 frames or float heatmaps (M, 3, S, S) -> tokens (M, E): normalised as disk.data says, then ViNT's
+// per-image encoder.
+torch::Tensor encode_images(models::DiskModel& model, const Config& config, const torch::Tensor& images);
+
+// Row indices of the context frames of every sample time t0 .. T-1 of a sequence of `length` frames:
+// (T - t0, C + 1) int64, oldest first.
+torch::Tensor context_index_table(const DiskDataConfig& data, int64_t length);
+
+// The tokens of the last t0 + 1 frames of a batch of sequences, oldest first: what a filter keeps.
+class FrameTokenWindow {
+ public:
+  explicit FrameTokenWindow(const DiskDataConfig& data) : data_(data) {}
+  void clear() { tokens_.clear(); }
+  // The tokens (B, E) of frame t (frames arrive as t = 0, 1, ...).
+  void push(torch::Tensor tokens);
+  // The tokens of the context frames of the newest frame t >= t0: (B, C + 1, E).
+  torch::Tensor context() const;
+
+ private:
+  DiskDataConfig data_;
+  std::deque<torch::Tensor> tokens_;
+  int64_t newest_ = -1;
+};
+
+}  // namespace dnd::filters

@@ -1,0 +1,120 @@
+#include "src/filters/dnd_disk_filter.h"
+
+#include <ATen/Parallel.h>
+#include <torch/torch.h>
+
+#include <vector>
+
+#include "datasets/disk_dataset.h"
+#include "src/core/check.h"
+#include "src/filters/process_models.h"
+
+namespace dnd::filters {
+
+torch::Tensor disk_condition(models::DiskModel& model, const Config& config, const torch::Tensor& tokens,
+                             const torch::Tensor& prior) {
+  const auto features = model->vision_encoder->aggregate(tokens);
+  if (!config.disk.condition_on_prior) return features;
+  return torch::cat({features, prior.to(features.dtype()) / config.disk.data.position_scale}, 1);
+}
+
+torch::Tensor disk_update(models::DiskModel& model, const Config& config, const torch::Tensor& condition,
+                          at::Generator& generator, const models::UnetInference* frozen) {
+  const double scale = config.disk.data.position_scale;
+  if (config.disk.method != "dnd") return model->output_layer->forward(condition).slice(1, 0, 2) * scale;
+  const auto sample = frozen ? model->update->estimate(*frozen, condition, generator)
+                             : model->update->sample(condition, generator);
+  return sample.select(1, 0) * scale;
+}
+
+torch::Tensor dnd_disk_update(models::DiskModel& model, const Config& config, const torch::Tensor& frame_tokens,
+                              const torch::Tensor& prior, HeatmapKind heatmap, at::Generator& generator) {
+  auto tokens = frame_tokens;
+  if (config.disk.use_prediction) {
+    const auto heat = encode_images(model, config, prior_heatmap(config, prior, heatmap));
+    tokens = torch::cat({frame_tokens, heat.unsqueeze(1)}, 1);
+  }
+  return disk_update(model, config, disk_condition(model, config, tokens, prior), generator, nullptr);
+}
+
+DiskDndFilter::DiskDndFilter(models::DiskModel model, Config config, at::Generator generator, bool encode_beside)
+    : model_(std::move(model)),
+      config_(std::move(config)),
+      generator_(std::move(generator)),
+      device_(model_->parameters().front().device()),
+      window_(config_.disk.data) {
+  DND_CHECK(config_.disk.method == "dnd" || config_.disk.method == "vint",
+            "DiskDndFilter runs disk.method dnd or vint, not ", config_.disk.method);
+  if (encode_beside && config_.disk.use_prediction && at::get_num_threads() == 1)
+    side_ = std::make_unique<SideThread>();
+}
+
+int64_t DiskDndFilter::first_time() const { return datasets::first_sample_time(config_.disk.data); }
+
+void DiskDndFilter::reset(const torch::Tensor& initial_state) {
+  DND_CHECK(initial_state.dim() == 2 && initial_state.size(1) == 4,
+            "DiskDndFilter::reset: initial state must be (B, 4) = [x, y, vx, vy], got ", initial_state.sizes());
+  model_->eval();  // once per sequence, not per step
+  if (config_.disk.method == "dnd") unet_ = std::make_unique<models::UnetInference>(model_->update->inference());
+  prior_ = initial_state.slice(1, 0, 2).to(device_, torch::kFloat32);
+  velocity_ = initial_state.slice(1, 2, 4).to(device_, torch::kFloat32);
+  window_.clear();
+  time_ = 0;
+}
+
+Belief DiskDndFilter::step(const torch::Tensor& frame) {
+  DND_CHECK(prior_.defined(), "DiskDndFilter::step before reset");
+  DND_CHECK(frame.dim() == 4 && frame.size(0) == prior_.size(0) && frame.size(1) == 3,
+            "DiskDndFilter::step: frame must be (", prior_.size(0), ", 3, S, S), got ", frame.sizes());
+  torch::NoGradGuard no_grad;
+  const int64_t t = time_++, batch = prior_.size(0);
+  const bool update = t >= first_time(), heatmap = update && config_.disk.use_prediction;
+  // The heatmap depends only on the prior, known before the frame arrives, so the frame and the heatmap
+  // go through the encoder together: in one call (one pass over its weights for both images), or side by
+  // side on two threads.
+  auto& encoder = model_->vision_encoder;
+  const auto images = datasets::normalize_images(frame.to(device_), config_.disk.data);
+  torch::Tensor frame_tokens, heat_tokens;  // (B, E)
+  if (!heatmap) {
+    frame_tokens = encoder->encode_images(images);
+  } else {
+    const auto heat =
+        datasets::normalize_images(prior_heatmap(config_, prior_, HeatmapKind::kBinary), config_.disk.data);
+    if (side_) {
+      side_->run_beside([&] { frame_tokens = encoder->encode_images(images); },
+                        [&] { heat_tokens = encoder->encode_images(heat); });
+    } else {
+      const auto tokens = encoder->encode_images(torch::cat({images, heat}));
+      frame_tokens = tokens.narrow(0, 0, batch);
+      heat_tokens = tokens.narrow(0, batch, batch);
+    }
+    heatmaps_encoded_ += batch;
+  }
+  frames_encoded_ += batch;
+  window_.push(frame_tokens);
+  if (!update) return {prior_.clone()};
+  auto tokens = window_.context();
+  if (heatmap) tokens = torch::cat({tokens, heat_tokens.unsqueeze(1)}, 1);
+  const auto estimate =
+      disk_update(model_, config_, disk_condition(model_, config_, tokens, prior_), generator_, unet_.get());
+  prior_ = ConstantVelocity::predict_position(estimate, velocity_);
+  return {estimate};
+}
+
+torch::Tensor DiskDndFilter::run_with_priors(const torch::Tensor& frames, const torch::Tensor& initial_state,
+                                             const torch::Tensor& priors) {
+  DND_CHECK(frames.dim() == 5 && frames.size(2) == 3, "DiskDndFilter::run: frames must be (T, B, 3, S, S), got ",
+            frames.sizes());
+  DND_CHECK(priors.sizes() == torch::IntArrayRef({frames.size(0), frames.size(1), 2}),
+            "DiskDndFilter::run_with_priors: priors must be (T, B, 2) = (", frames.size(0), ", ", frames.size(1),
+            ", 2) like the frames, got ", priors.sizes());
+  reset(initial_state);
+  std::vector<torch::Tensor> estimates;
+  for (int64_t t = 0; t < frames.size(0); ++t) {
+    if (t >= first_time()) prior_ = priors[t].to(device_, torch::kFloat32);
+    estimates.push_back(step(frames[t]).mean);
+  }
+  return torch::stack(estimates, 0);
+}
+
+}  // namespace dnd::filters

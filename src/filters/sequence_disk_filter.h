@@ -1,0 +1,56 @@
+// The learned sequence models of the disk table (design.md decision 14), both over the per-frame sensor
+// feature f_t = ViNT(frames t-6, t-4, t-2, t) (B, E) and the prior x_hat_t = x_{t-1} + v (ConstantVelocity):
+//   lstm         input [f_t, x_hat_t / position_scale] -> LSTM (disk.baseline.lstm_hidden, lstm_layers) ->
+//                output_layer -> delta_t
+//   transformer  token_t = sequence_input([f_t, x_hat_t / position_scale]); the tokens of the last
+//                disk.baseline.transformer_frames steps (+ position encoding) -> pre-norm encoder layers ->
+//                output_layer of the newest token -> delta_t. Causal: only steps <= t are tokens.
+// The estimate is x_t = x_hat_t + delta_t * position_scale with disk.baseline.residual (the "with dynamics"
+// form), else delta_t * position_scale. Trained by backpropagation through time over windows (stage 3).
+#pragma once
+
+#include <deque>
+#include <optional>
+#include <string>
+#include <tuple>
+
+#include "models/disk_model.h"
+#include "src/core/config.h"
+#include "src/filters/disk_sensor.h"
+#include "src/filters/filter.h"
+
+namespace dnd::filters {
+
+// The recursion on encoded features, differentiable (training) or not (the filter).
+class DiskSequenceRecursion {
+ public:
+  DiskSequenceRecursion(models::DiskModel model, const Config& config);
+  void reset();
+  // feature (B, E), prior (B, 2) pixels -> estimate (B, 2) pixels.
+  torch::Tensor advance(const torch::Tensor& feature, const torch::Tensor& prior);
+
+ private:
+  models::DiskModel model_;
+  Config config_;
+  c10::optional<std::tuple<torch::Tensor, torch::Tensor>> lstm_state_;
+  std::deque<torch::Tensor> tokens_;  // transformer: (B, E) each, oldest first
+};
+
+class DiskSequenceFilter : public Filter {
+ public:
+  DiskSequenceFilter(models::DiskModel model, Config config);
+  std::string name() const override { return config_.disk.method; }
+  int64_t first_time() const override;
+  void reset(const torch::Tensor& initial_state) override;  // (B, 4) [x, y, vx, vy]
+  Belief step(const torch::Tensor& frame) override;          // (B, 3, S, S) uint8 -> mean (B, 2) pixels
+
+ private:
+  models::DiskModel model_;
+  Config config_;
+  DiskSequenceRecursion recursion_;
+  FrameTokenWindow window_;
+  torch::Tensor prior_, velocity_;
+  int64_t time_ = 0;
+};
+
+}  // namespace dnd::filters
