@@ -35,6 +35,7 @@ add_library(dnd_core STATIC
   src/core/config.cpp
   src/core/ddpm_scheduler.cpp
   src/core/ema.cpp
+  src/core/processes.cpp
   src/core/progress.cpp
   src/core/rng.cpp
   src/core/runtime.cpp
@@ -90,10 +91,11 @@ add_library(dnd_eval STATIC
   eval/benchmark.cpp
   eval/crossval.cpp
   eval/disk_eval.cpp
+  eval/disk_table.cpp
   eval/evaluate.cpp
   eval/kitti_eval.cpp
   eval/periodic_eval.cpp)
-target_link_libraries(dnd_eval PUBLIC dnd_train)
+target_link_libraries(dnd_eval PUBLIC dnd_train nlohmann_json::nlohmann_json)
 
 # Every executable links tcmalloc first (so it interposes malloc) and keeps it even though no symbol is
 # referenced: the runtime finds it with dlsym.
@@ -127,6 +129,8 @@ if(DND_BUILD_TESTS)
     tests/core/test_side_thread.cpp
     tests/datasets/test_disk_data.cpp
     tests/datasets/test_kitti_data.cpp
+    tests/eval/test_disk_table.cpp
+    tests/filters/test_filters.cpp
     tests/models/test_unet_golden.cpp
     tests/models/test_vint_golden.cpp
     tests/train/test_disk_filter.cpp

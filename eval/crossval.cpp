@@ -1,9 +1,5 @@
 #include "eval/crossval.h"
 
-#include <fcntl.h>
-#include <sys/wait.h>
-#include <unistd.h>
-
 #include <fmt/format.h>
 
 #include <chrono>
@@ -16,6 +12,7 @@
 #include "eval/periodic_eval.h"
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
+#include "src/core/processes.h"
 #include "train/kitti_task.h"
 #include "train/trainer.h"
 
@@ -31,26 +28,6 @@ fs::path fold_dir(const Config& base, int64_t fold) {
 bool stage_finished(const Config& stage) {
   const auto path = train::latest_checkpoint_path(stage.train.run_dir);
   return fs::exists(path) && load_checkpoint(path).step >= stage.train.steps;
-}
-
-// Starts `argv` with stdout and stderr appended to `log`; returns the child's pid.
-pid_t spawn(const std::vector<std::string>& args, const std::string& log) {
-  const pid_t pid = fork();
-  DND_CHECK(pid >= 0, "crossval: cannot start a fold process (fork failed)");
-  if (pid == 0) {
-    const int fd = open(log.c_str(), O_WRONLY | O_CREAT | O_APPEND, 0644);
-    if (fd >= 0) {
-      dup2(fd, 1);
-      dup2(fd, 2);
-    }
-    std::vector<char*> argv;
-    for (const auto& a : args) argv.push_back(const_cast<char*>(a.c_str()));
-    argv.push_back(nullptr);
-    execv(argv[0], argv.data());
-    std::perror("execv");
-    _exit(127);
-  }
-  return pid;
 }
 
 }  // namespace
@@ -115,33 +92,25 @@ CrossvalSummary run_crossval(const CrossvalOptions& options, bool aggregate_only
     std::fprintf(stderr, "crossval: %lld of %lld folds to run, %lld at a time, %lld threads each; logs in %s/fold_K/log.txt\n",
                  static_cast<long long>(todo.size()), static_cast<long long>(folds), static_cast<long long>(parallel),
                  static_cast<long long>(threads), base.kitti.crossval.run_dir.c_str());
-    std::map<pid_t, int64_t> running;
-    std::vector<std::string> failed;
-    size_t next = 0;
-    while (next < todo.size() || !running.empty()) {
-      while (next < todo.size() && static_cast<int64_t>(running.size()) < parallel) {
-        const int64_t k = todo[next++];
-        fs::create_directories(fold_dir(base, k));
-        std::vector<std::string> args{options.executable, "crossval", options.config_path};
-        args.insert(args.end(), options.overrides.begin(), options.overrides.end());
-        args.insert(args.end(), {"--fold", std::to_string(k), "--threads", std::to_string(threads), "--quiet"});
-        running[spawn(args, (fold_dir(base, k) / "log.txt").string())] = k;
-      }
-      int status = 0;
-      const pid_t pid = waitpid(-1, &status, 0);
-      if (pid < 0) break;
-      const auto it = running.find(pid);
-      if (it == running.end()) continue;
-      const int64_t k = it->second;
-      running.erase(it);
-      const double minutes = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count() / 60;
-      if (WIFEXITED(status) && WEXITSTATUS(status) == 0) {
-        std::fprintf(stderr, "crossval: fold %lld finished (%.1f min since start)\n", static_cast<long long>(k), minutes);
-      } else {
-        failed.push_back((fold_dir(base, k) / "log.txt").string());
-        std::fprintf(stderr, "crossval: fold %lld FAILED, see %s\n", static_cast<long long>(k), failed.back().c_str());
-      }
+    std::vector<ProcessJob> jobs;
+    for (const int64_t k : todo) {
+      std::vector<std::string> args{options.executable, "crossval", options.config_path};
+      args.insert(args.end(), options.overrides.begin(), options.overrides.end());
+      args.insert(args.end(), {"--fold", std::to_string(k), "--threads", std::to_string(threads), "--quiet"});
+      jobs.push_back({args, (fold_dir(base, k) / "log.txt").string()});
     }
+    std::vector<std::string> failed;
+    run_processes(jobs, parallel, [&](size_t i, bool ok, double) {
+      const double minutes = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count() / 60;
+      if (ok) {
+        std::fprintf(stderr, "crossval: fold %lld finished (%.1f min since start)\n", static_cast<long long>(todo[i]),
+                     minutes);
+      } else {
+        failed.push_back(jobs[i].log);
+        std::fprintf(stderr, "crossval: fold %lld FAILED, see %s\n", static_cast<long long>(todo[i]),
+                     failed.back().c_str());
+      }
+    });
     DND_CHECK(failed.empty(), "crossval: ", failed.size(), " fold(s) failed; see ", failed.front(),
               " and rerun the same command (finished folds are kept)");
   }

@@ -173,7 +173,7 @@ std::string disk_table_markdown(const DiskEvaluation& e) {
   }
   return out +
          fmt::format(
-             "\n{} trajectories of split '{}', checkpoint {} (step {}, {} weights). DnD RMSE pooled over "
+             "\n{} trajectories of split '{}', checkpoint {} (step {}, {} weights). filter RMSE pooled over "
              "frames with the target visible: {:.3f} px, occluded: {:.3f} px.\n",
              e.trajectories.size(), e.split, e.checkpoint, e.step, e.weights, e.rmse_visible_frames,
              e.rmse_occluded_frames) +

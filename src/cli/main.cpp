@@ -15,10 +15,12 @@
 #include "eval/kitti_eval.h"
 #include "eval/periodic_eval.h"
 #include "eval/disk_eval.h"
+#include "eval/disk_table.h"
 #include "eval/evaluate.h"
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
 #include "src/core/config.h"
+#include "src/core/processes.h"
 #include "src/core/runtime.h"
 #include "train/disk_task.h"
 #include "train/kitti_task.h"
@@ -171,6 +173,17 @@ int main(int argc, char** argv) {
   cv_cmd->add_flag("--aggregate", cv_aggregate, "only aggregate the finished folds' results");
   cv_cmd->add_flag("--quiet", quiet, "no progress display");
 
+  // dnd table
+  std::string table_preset, table_run, table_rows;
+  int64_t table_parallel = 0;
+  auto* table_cmd = app.add_subcommand(
+      "table", "every row of the paper's disk table: train what is missing, evaluate on test, write table.*");
+  table_cmd->add_option("preset", table_preset, "table preset (e.g. configs/disk/table_cpu.yaml)")->required();
+  table_cmd->add_option("--rows", table_rows, "comma-separated row names to produce (default: all)");
+  table_cmd->add_option("--parallel", table_parallel, "runs trained at once, each its own process (default table.parallel)");
+  table_cmd->add_option("--run", table_run, "train only this run, in this process (e.g. one cluster job)");
+  table_cmd->add_flag("--quiet", quiet, "no progress display");
+
   // dnd generate-kitti
   ConfigArgs kgen_args;
   bool kgen_overwrite = false;
@@ -214,11 +227,13 @@ int main(int argc, char** argv) {
                     outcome.checkpoint_path.c_str());
         evaluate_kitti_checkpoint(outcome.checkpoint_path, false, "");
       } else if (config.task == "disk") {
-        std::printf("trained %lld steps, final loss %.5f, checkpoint %s\n",
+        // The validation table where the data has a val split: the test split is for `dnd table` / `dnd eval`.
+        const auto split = dnd::eval::disk_watch_split(config);
+        std::printf("trained %lld steps, final loss %.5f, checkpoint %s; %s split:\n",
                     static_cast<long long>(outcome.steps_done), outcome.last_loss,
-                    outcome.checkpoint_path.c_str());
+                    outcome.checkpoint_path.c_str(), split.c_str());
         const auto e =
-            dnd::eval::evaluate_disk_checkpoint(outcome.checkpoint_path, false, "test", eval_max, "");
+            dnd::eval::evaluate_disk_checkpoint(outcome.checkpoint_path, false, split, eval_max, "");
         std::printf("%s", dnd::eval::disk_table_markdown(e).c_str());
       } else {
         std::printf("trained %lld steps, final loss %.5f, checkpoint %s\nevaluation (EMA weights):\n%s",
@@ -226,6 +241,8 @@ int main(int argc, char** argv) {
                     outcome.checkpoint_path.c_str(), dnd::eval::format_table(outcome.evaluation).c_str());
       }
     } else if (*gen_cmd) {
+      // A table preset stands for the config of its data (table.data).
+      if (dnd::eval::is_table_preset(gen_args.file)) gen_args.file = dnd::eval::load_table_preset(gen_args.file).data_config;
       const dnd::Config config = load(gen_args);
       const auto& g = config.disk.generator;
       for (const std::string split : {"train", "val", "test"}) {
@@ -243,6 +260,27 @@ int main(int argc, char** argv) {
                     config.disk.data.dir.c_str(), split.c_str(), static_cast<long long>(s.sequences),
                     static_cast<long long>(g.frames), 100.0 * s.occluded_fraction(), s.bytes / 1e6,
                     s.seconds);
+      }
+    } else if (*table_cmd) {
+      const auto preset = dnd::eval::load_table_preset(table_preset);
+      if (!table_run.empty()) {
+        const auto config = dnd::eval::table_run_config(preset, preset.run(table_run));
+        start_runtime(threads, config);
+        dnd::eval::train_table_run(preset, table_run, quiet);
+      } else {
+        dnd::init_runtime({threads >= 0 ? threads : 0});
+        dnd::eval::TableOptions options;
+        for (size_t start = 0; start < table_rows.size();) {
+          const size_t end = std::min(table_rows.find(',', start), table_rows.size());
+          if (end > start) options.rows.push_back(table_rows.substr(start, end - start));
+          start = end + 1;
+        }
+        options.parallel = table_parallel;
+        options.threads = threads;
+        options.quiet = quiet;
+        const auto rows = dnd::eval::run_table(preset, options);
+        std::printf("%s\ntable, JSON, CSV and bar chart in %s/table.*\n", dnd::eval::table_markdown(preset, rows).c_str(),
+                    preset.run_dir.c_str());
       }
     } else if (*kgen_cmd) {
       const dnd::Config config = load(kgen_args);
@@ -277,7 +315,7 @@ int main(int argc, char** argv) {
       options.parallel = cv_parallel;
       options.threads = threads;
       options.quiet = quiet;
-      options.executable = std::filesystem::read_symlink("/proc/self/exe").string();
+      options.executable = dnd::this_executable();
       const dnd::Config config = load(cv_args);
       if (cv_fold >= 0) {
         start_runtime(threads, config);

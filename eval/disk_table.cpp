@@ -1,0 +1,384 @@
+#include "eval/disk_table.h"
+
+#include <ATen/Parallel.h>
+#include <fmt/format.h>
+#include <torch/torch.h>
+#include <yaml-cpp/yaml.h>
+
+#include <nlohmann/json.hpp>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <set>
+#include <thread>
+
+#include "eval/disk_eval.h"
+#include "eval/periodic_eval.h"
+#include "models/disk_model.h"
+#include "src/core/check.h"
+#include "src/core/checkpoint.h"
+#include "src/core/processes.h"
+#include "src/core/progress.h"
+#include "train/disk_task.h"
+#include "train/trainer.h"
+
+namespace dnd::eval {
+namespace {
+
+namespace fs = std::filesystem;
+
+std::vector<std::string> string_list(const YAML::Node& node, const std::string& where) {
+  if (!node) return {};
+  DND_CHECK(node.IsSequence(), where, " must be a list of key=value strings");
+  std::vector<std::string> out;
+  for (const auto& item : node) out.push_back(item.as<std::string>());
+  return out;
+}
+
+std::string required_string(const YAML::Node& node, const std::string& key, const std::string& where) {
+  DND_CHECK(node[key] && node[key].IsScalar(), where, ": '", key, "' is missing (a string)");
+  return node[key].as<std::string>();
+}
+
+fs::path run_folder(const TablePreset& preset, const std::string& run) {
+  return fs::path(preset.run_dir) / "runs" / run;
+}
+
+// "DnD (10s with gt)" -> "dnd_10s_with_gt": a row's folder name.
+std::string slug(const std::string& name) {
+  std::string out;
+  for (const char c : name) {
+    if (std::isalnum(static_cast<unsigned char>(c))) {
+      out += static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+    } else if (!out.empty() && out.back() != '_') {
+      out += '_';
+    }
+  }
+  while (!out.empty() && out.back() == '_') out.pop_back();
+  return out;
+}
+
+bool run_finished(const TablePreset& preset, const TableRun& run) {
+  const auto config = table_run_config(preset, run);
+  const auto path = train::latest_checkpoint_path(config.train.run_dir);
+  return fs::exists(path) && load_checkpoint(path).step >= config.train.steps;
+}
+
+double read_seconds(const fs::path& path) {
+  std::ifstream in(path);
+  double s = 0;
+  return (in >> s) ? s : -1;
+}
+
+// The training time of a run and the runs it starts from; -1 when one of them is unknown.
+double chain_seconds(const TablePreset& preset, const std::string& run) {
+  double total = 0;
+  for (std::string r = run; !r.empty(); r = preset.run(r).after) {
+    const double s = read_seconds(run_folder(preset, r) / "train_seconds.txt");
+    if (s < 0) return -1;
+    total += s;
+  }
+  return total;
+}
+
+// The runs a set of rows needs, each after the runs it starts from.
+std::vector<std::string> needed_runs(const TablePreset& preset, const std::vector<TableRowSpec>& rows) {
+  std::vector<std::string> order;
+  std::set<std::string> seen;
+  for (const auto& row : rows) {
+    std::vector<std::string> chain;
+    for (std::string r = row.run; !r.empty(); r = preset.run(r).after) chain.push_back(r);
+    for (auto it = chain.rbegin(); it != chain.rend(); ++it) {
+      if (seen.insert(*it).second) order.push_back(*it);
+    }
+  }
+  return order;
+}
+
+void write_bar_chart(const TablePreset& preset, const std::vector<TableResultRow>& rows) {
+  const fs::path dir(preset.run_dir);
+  {
+    std::ofstream csv(dir / "table.csv");
+    csv << "row,rmse_px,se_px,spread_px,paper_px\n";
+    for (const auto& r : rows) {
+      // The paper's number is the text's leading value ("0.678 ± 0.050"); none for the references.
+      const double paper = r.paper.empty() ? std::nan("") : std::strtod(r.paper.c_str(), nullptr);
+      csv << fmt::format("\"{}\",{:.6f},{:.6f},{:.6f},{}\n", r.name, r.rmse, r.se, r.spread,
+                         std::isnan(paper) ? std::string("NaN") : fmt::format("{:.4f}", paper));
+    }
+  }
+  std::ofstream gp(dir / "table.gp");
+  gp << "# Bar chart of table.csv (RMSE with +- 2 standard errors, the paper's value beside): gnuplot table.gp\n"
+        "set terminal pngcairo size 1100,560 font 'Sans,10'\n"
+        "set output 'table.png'\n"
+        "set datafile separator ','\n"
+     << fmt::format("set title '{} (test split): RMSE per method, error bars 2 standard errors'\n", preset.name)
+     << "set ylabel 'RMSE (pixels)'\n"
+        "set yrange [0:*]\n"
+        "set style fill solid 0.6 border -1\n"
+        "set boxwidth 0.38\n"
+        "set bmargin 9\n"
+        "set xtics rotate by -30 left noenhanced\n"
+        "set grid ytics\n"
+        "set key top left\n"
+        "plot 'table.csv' every ::1 using ($0-0.2):2:xtic(1) with boxes lc rgb '#4477aa' title 'ours', \\\n"
+        "     '' every ::1 using ($0-0.2):2:(2*$3) with yerrorbars lc rgb 'black' pt 0 notitle, \\\n"
+        "     '' every ::1 using ($0+0.2):5 with boxes lc rgb '#cc6677' title 'paper (its task and scale)'\n";
+  gp.close();
+  if (std::system("command -v gnuplot > /dev/null 2>&1") == 0) {
+    const std::string command = "cd '" + dir.string() + "' && gnuplot table.gp";
+    DND_CHECK(std::system(command.c_str()) == 0, "gnuplot failed on ", (dir / "table.gp").string());
+  } else {
+    std::fprintf(stderr, "table: gnuplot not found, table.png not drawn (install gnuplot-nox; table.gp is ready)\n");
+  }
+}
+
+}  // namespace
+
+const TableRun& TablePreset::run(const std::string& name) const {
+  for (const auto& r : runs) {
+    if (r.name == name) return r;
+  }
+  throw Error(path + ": no run named '" + name + "' under runs:");
+}
+
+bool is_table_preset(const std::string& path) {
+  if (!fs::is_regular_file(path)) return false;
+  try {
+    const auto root = YAML::LoadFile(path);
+    return root.IsMap() && root["table"];
+  } catch (const YAML::Exception&) {
+    return false;
+  }
+}
+
+TablePreset load_table_preset(const std::string& path) {
+  DND_CHECK(fs::is_regular_file(path), "table preset '", path, "' is not a file (see configs/disk/table_*.yaml)");
+  YAML::Node root;
+  try {
+    root = YAML::LoadFile(path);
+  } catch (const YAML::Exception& e) {
+    throw Error(path + ": " + e.what());
+  }
+  TablePreset p;
+  p.path = path;
+  const fs::path base = fs::path(path).parent_path();
+  try {
+    const auto table = root["table"];
+    DND_CHECK(table && table.IsMap(), path, ": needs a 'table:' map (name, run_dir)");
+    p.name = required_string(table, "name", path + " table");
+    p.run_dir = required_string(table, "run_dir", path + " table");
+    p.data_config = (base / required_string(table, "data", path + " table")).string();
+    if (table["eval_trajectories"]) p.eval_trajectories = table["eval_trajectories"].as<int64_t>();
+    if (table["parallel"]) p.parallel = table["parallel"].as<int64_t>();
+    DND_CHECK(p.eval_trajectories >= 0 && p.parallel >= 1, path,
+              ": table.eval_trajectories must be >= 0 and table.parallel >= 1");
+    const auto runs = root["runs"];
+    DND_CHECK(runs && runs.IsMap(), path, ": needs a 'runs:' map of NAME: {config: FILE, ...}");
+    for (const auto& item : runs) {
+      TableRun r;
+      r.name = item.first.as<std::string>();
+      const auto where = path + " runs." + r.name;
+      DND_CHECK(item.second.IsMap(), where, " must be a map {config, after, set}");
+      for (const auto& key : item.second) {
+        const auto k = key.first.as<std::string>();
+        DND_CHECK(k == "config" || k == "after" || k == "set", where, ": unknown key '", k,
+                  "' (known: config, after, set)");
+      }
+      r.config_path = (base / required_string(item.second, "config", where)).string();
+      if (item.second["after"]) r.after = item.second["after"].as<std::string>();
+      r.overrides = string_list(item.second["set"], where + ".set");
+      p.runs.push_back(std::move(r));
+    }
+    const auto rows = root["rows"];
+    DND_CHECK(rows && rows.IsSequence(), path, ": needs a 'rows:' list of {name, run, set, paper}");
+    for (const auto& item : rows) {
+      TableRowSpec row;
+      row.name = required_string(item, "name", path + " rows");
+      const auto where = path + " row '" + row.name + "'";
+      for (const auto& key : item) {
+        const auto k = key.first.as<std::string>();
+        DND_CHECK(k == "name" || k == "run" || k == "set" || k == "paper", where, ": unknown key '", k,
+                  "' (known: name, run, set, paper)");
+      }
+      row.run = required_string(item, "run", where);
+      if (item["paper"]) row.paper = item["paper"].as<std::string>();
+      row.eval_overrides = string_list(item["set"], where + ".set");
+      p.rows.push_back(std::move(row));
+    }
+  } catch (const YAML::Exception& e) {
+    throw Error(path + ": " + e.what());
+  }
+  for (const auto& r : p.runs) {
+    std::set<std::string> chain{r.name};
+    for (std::string a = r.after; !a.empty(); a = p.run(a).after) {
+      DND_CHECK(chain.insert(a).second, path, ": runs.", r.name, " starts from itself through 'after'");
+    }
+  }
+  for (const auto& row : p.rows) p.run(row.run);  // every row names a run
+  return p;
+}
+
+Config table_run_config(const TablePreset& preset, const TableRun& run) {
+  auto overrides = run.overrides;
+  overrides.push_back("train.run_dir=" + run_folder(preset, run.name).string());
+  if (!run.after.empty()) {
+    overrides.push_back("train.init_from=" +
+                        train::latest_checkpoint_path(run_folder(preset, run.after).string()));
+  }
+  const auto config = load_config(run.config_path, overrides);
+  DND_CHECK(config.task == "disk", preset.path, ": runs.", run.name, " is of task ", config.task, ", not disk");
+  return config;
+}
+
+void train_table_run(const TablePreset& preset, const std::string& name, bool quiet) {
+  const auto& run = preset.run(name);
+  if (!run.after.empty()) {
+    DND_CHECK(run_finished(preset, preset.run(run.after)), "table: run '", name, "' starts from '", run.after,
+              "', which has not finished");
+  }
+  const auto config = table_run_config(preset, run);
+  const auto t0 = std::chrono::steady_clock::now();
+  train::DiskTask task(config);
+  const auto outcome = train::run_training(config, task, 0, quiet, make_periodic_evaluation(config));
+  DND_CHECK(outcome.finished, "table: run '", name, "' did not finish");
+  const fs::path seconds_file = fs::path(config.train.run_dir) / "train_seconds.txt";
+  const double before = std::max(0.0, read_seconds(seconds_file));
+  std::ofstream(seconds_file) << fmt::format(
+      "{:.1f}\n", before + std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+}
+
+std::vector<TableResultRow> run_table(const TablePreset& preset, const TableOptions& options) {
+  std::vector<TableRowSpec> rows;
+  for (const auto& row : preset.rows) {
+    if (options.rows.empty() || std::find(options.rows.begin(), options.rows.end(), row.name) != options.rows.end())
+      rows.push_back(row);
+  }
+  for (const auto& wanted : options.rows) {
+    DND_CHECK(std::any_of(rows.begin(), rows.end(), [&](const TableRowSpec& r) { return r.name == wanted; }),
+              preset.path, ": no row named '", wanted, "'");
+  }
+  // Train in waves: a run starts once the run it starts from has finished.
+  std::vector<std::string> todo;
+  for (const auto& r : needed_runs(preset, rows)) {
+    if (!run_finished(preset, preset.run(r))) todo.push_back(r);
+  }
+  const int64_t parallel = options.parallel > 0 ? options.parallel : preset.parallel;
+  const int64_t cores = std::max<int64_t>(1, std::thread::hardware_concurrency());
+  const int64_t threads = options.threads >= 0 ? options.threads : std::max<int64_t>(1, cores / parallel);
+  std::fprintf(stderr, "table %s: %zu run(s) to train, %lld at a time; logs in %s/runs/NAME/log.txt\n",
+               preset.name.c_str(), todo.size(), static_cast<long long>(parallel), preset.run_dir.c_str());
+  const int64_t caller_threads = at::get_num_threads();  // in-process runs set their own; restored below
+  while (!todo.empty()) {
+    std::vector<std::string> ready, waiting;
+    for (const auto& r : todo) {
+      const auto& after = preset.run(r).after;
+      const bool blocked = !after.empty() && std::find(todo.begin(), todo.end(), after) != todo.end();
+      (blocked ? waiting : ready).push_back(r);
+    }
+    if (parallel <= 1) {
+      for (const auto& r : ready) {
+        std::fprintf(stderr, "table: training run '%s'\n", r.c_str());
+        const int64_t run_threads = table_run_config(preset, preset.run(r)).runtime.threads;
+        at::set_num_threads(options.threads >= 0 ? std::max<int64_t>(1, options.threads)
+                                                 : (run_threads > 0 ? run_threads : cores));
+        train_table_run(preset, r, options.quiet);
+      }
+    } else {
+      std::vector<ProcessJob> jobs;
+      for (const auto& r : ready) {
+        jobs.push_back({{this_executable(), "table", preset.path, "--run", r, "--threads", std::to_string(threads),
+                         "--quiet"},
+                        (run_folder(preset, r) / "log.txt").string()});
+      }
+      std::vector<std::string> failed;
+      run_processes(jobs, parallel, [&](size_t i, bool ok, double seconds) {
+        std::fprintf(stderr, "table: run '%s' %s (%.1f min)\n", ready[i].c_str(), ok ? "finished" : "FAILED",
+                     seconds / 60);
+        if (!ok) failed.push_back(jobs[i].log);
+      });
+      DND_CHECK(failed.empty(), "table: ", failed.size(), " run(s) failed; see ", failed.front(),
+                " and rerun the same command (finished runs are kept)");
+    }
+    todo = waiting;
+  }
+  at::set_num_threads(caller_threads);
+
+  std::vector<TableResultRow> results;
+  std::vector<MethodSummary> references;
+  for (const auto& row : rows) {
+    const auto config = table_run_config(preset, preset.run(row.run));
+    const auto checkpoint = train::latest_checkpoint_path(config.train.run_dir);
+    std::fprintf(stderr, "table: evaluating '%s' (%s)\n", row.name.c_str(), checkpoint.c_str());
+    const auto e = evaluate_disk_checkpoint(checkpoint, false, "test", preset.eval_trajectories,
+                                            (fs::path(preset.run_dir) / "rows" / slug(row.name)).string(),
+                                            row.eval_overrides);
+    TableResultRow r;
+    r.name = row.name;
+    r.paper = row.paper;
+    r.rmse = e.summary.front().rmse_mean;
+    r.spread = e.summary.front().spread_mean;
+    r.se = e.summary.front().rmse_se;
+    r.rmse_visible = e.rmse_visible_frames;
+    r.rmse_occluded = e.rmse_occluded_frames;
+    models::DiskModel model(config);
+    for (const auto& p : model->parameters()) r.parameters += p.numel();
+    r.train_seconds = chain_seconds(preset, row.run);
+    results.push_back(r);
+    if (references.empty()) references.assign(e.summary.begin() + 1, e.summary.end());
+  }
+  // Dead reckoning; and the truth where the target is visible with dead reckoning through occlusions.
+  const std::vector<std::string> reference_names{"Process model (dead reckoning)", "Truth where visible (reference)"};
+  for (size_t i = 0; i < references.size() && i < reference_names.size(); ++i) {
+    TableResultRow r;
+    r.name = reference_names[i];
+    r.rmse = references[i].rmse_mean;
+    r.spread = references[i].spread_mean;
+    r.se = references[i].rmse_se;
+    results.push_back(r);
+  }
+
+  const fs::path dir(preset.run_dir);
+  fs::create_directories(dir);
+  std::ofstream(dir / "table.md") << table_markdown(preset, results);
+  nlohmann::json json{{"table", preset.name}, {"preset", preset.path}, {"split", "test"}, {"rows", nlohmann::json::array()}};
+  for (const auto& r : results) {
+    json["rows"].push_back({{"name", r.name},
+                            {"rmse_px", r.rmse},
+                            {"spread_px", r.spread},
+                            {"standard_error_px", r.se},
+                            {"rmse_visible_px", r.rmse_visible},
+                            {"rmse_occluded_px", r.rmse_occluded},
+                            {"parameters", r.parameters},
+                            {"train_seconds", r.train_seconds},
+                            {"paper", r.paper}});
+  }
+  std::ofstream(dir / "table.json") << json.dump(2) << "\n";
+  write_bar_chart(preset, results);
+  return results;
+}
+
+std::string table_markdown(const TablePreset& preset, const std::vector<TableResultRow>& rows) {
+  std::string out = fmt::format(
+      "| method | RMSE (px) | ± | standard error | visible / occluded | parameters | training | paper |\n"
+      "| --- | --- | --- | --- | --- | --- | --- | --- |\n");
+  for (const auto& r : rows) {
+    const bool learned = r.parameters > 0;
+    out += fmt::format("| {} | {:.3f} | {:.3f} | {:.3f} | {} | {} | {} | {} |\n", r.name, r.rmse, r.spread, r.se,
+                       learned ? fmt::format("{:.3f} / {:.3f}", r.rmse_visible, r.rmse_occluded) : "",
+                       learned ? std::to_string(r.parameters) : "",
+                       r.train_seconds >= 0 ? format_duration(r.train_seconds) : "",
+                       r.paper);
+  }
+  return out + fmt::format("\nTest split, every row evaluated once with the same evaluation seed; `dnd table {}`. "
+                           "± is the mean within-trajectory std of the per-frame error (the paper's), the standard "
+                           "error is across trajectories; training time sums the row's chain of runs.\n",
+                           preset.path);
+}
+
+}  // namespace dnd::eval

@@ -1,0 +1,75 @@
+// `dnd table PRESET`: every row of the paper's disk table (Table II) from one command.
+//
+// A table preset (configs/disk/table_*.yaml) lists training runs and rows:
+//   table: {name, run_dir, data: FILE (the config whose disk data every run uses; `dnd generate-disks PRESET`
+//           writes it), eval_trajectories (0 = all), parallel (runs at once; 1 = in this process)}
+//   runs:  NAME: {config: FILE (relative to the preset), after: RUN (its checkpoint is train.init_from),
+//                 set: [key=value, ...] (overrides)}
+//   rows:  - {name: the paper's row name, run: RUN, set: [key=value evaluation overrides], paper: "0.678 ± 0.050"}
+// Each run trains in <run_dir>/runs/NAME (its own process with parallel > 1: `dnd table PRESET --run NAME`,
+// which a cluster can also run as one job per run); a run whose checkpoint has reached train.steps is
+// finished and skipped, an interrupted one resumes. Then every row's last checkpoint is evaluated once on the
+// test split (the same evaluation seed for every row) into <run_dir>/rows/<row>/, and the table is written
+// to <run_dir>/table.{md,json,csv} and table.png (bar chart; table.gp is its gnuplot script): per row the RMSE,
+// the paper's "±", the standard error, visible / occluded RMSE, parameters, training time and the paper's
+// number. The process model and the occlusion reference close the table. Model selection never looks at
+// this table: every run's choices are made on the val split (its evaluations during training watch val).
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "src/core/config.h"
+
+namespace dnd::eval {
+
+struct TableRun {
+  std::string name, config_path, after;
+  std::vector<std::string> overrides;
+};
+
+struct TableRowSpec {
+  std::string name, run, paper;
+  std::vector<std::string> eval_overrides;
+};
+
+struct TablePreset {
+  std::string path, name, run_dir, data_config;
+  int64_t eval_trajectories = 0, parallel = 1;
+  std::vector<TableRun> runs;
+  std::vector<TableRowSpec> rows;
+  const TableRun& run(const std::string& name) const;
+};
+
+// Whether `path` is a YAML file with a top-level `table:` key.
+bool is_table_preset(const std::string& path);
+
+// Reads a table preset; errors name the file and the key.
+TablePreset load_table_preset(const std::string& path);
+
+// The resolved config of a run: its file, its overrides, train.run_dir and (after a run) train.init_from.
+Config table_run_config(const TablePreset& preset, const TableRun& run);
+
+struct TableOptions {
+  std::vector<std::string> rows;  // names of the rows to produce; empty = all
+  int64_t parallel = 0;           // 0 = table.parallel
+  int64_t threads = -1;           // intra-op threads per run process; -1 = cores / parallel
+  bool quiet = false;
+};
+
+struct TableResultRow {
+  std::string name, paper;
+  double rmse = 0, spread = 0, se = 0, rmse_visible = 0, rmse_occluded = 0;
+  int64_t parameters = 0;
+  double train_seconds = -1;  // -1: unknown (trained outside the table)
+};
+
+// Trains one run in this process (resumes; records its training time).
+void train_table_run(const TablePreset& preset, const std::string& run, bool quiet);
+
+// Trains what the selected rows need, evaluates them and writes the table; returns its rows.
+std::vector<TableResultRow> run_table(const TablePreset& preset, const TableOptions& options);
+
+std::string table_markdown(const TablePreset& preset, const std::vector<TableResultRow>& rows);
+
+}  // namespace dnd::eval

@@ -1,0 +1,96 @@
+#include "tests/test_support.h"
+
+#include <fmt/format.h>
+#include <torch/torch.h>
+
+#include <nlohmann/json.hpp>
+
+#include <fstream>
+
+#include "datasets/disk_dataset.h"
+#include "datasets/disk_generator.h"
+#include "eval/disk_table.h"
+#include "models/disk_model.h"
+#include "src/core/checkpoint.h"
+#include "src/filters/registry.h"
+#include "train/trainer.h"
+
+TEST_CASE("dnd table: a 2-row smoke table trains, evaluates, writes its files and continues where it stopped",
+          "[table]") {
+  dnd::testing::ScratchDir dir("disk_table");
+  const auto smoke = dnd::testing::source_path("configs/disk/smoke_table.yaml");
+  std::ofstream(dir.file("data.yaml")) << fmt::format("extends: {}\ndisk: {{data: {{dir: {}}}}}\n", smoke,
+                                                      dir.file("data"));
+  std::ofstream(dir.file("table.yaml")) << fmt::format(
+      "table: {{name: two rows, run_dir: {}, data: data.yaml}}\n"
+      "runs:\n"
+      "  ts1: {{config: data.yaml}}\n"
+      "  ts2: {{config: data.yaml, after: ts1, set: [train.stage=2]}}\n"
+      "  pkf: {{config: data.yaml, set: [disk.method=piecewise_kf, disk.use_prediction=false, "
+      "model.vint.context_size=3]}}\n"
+      "rows:\n"
+      "  - {{name: DnD (ts2), run: ts2, paper: 0.712 ± 0.051}}\n"
+      "  - {{name: Piecewise KF, run: pkf, paper: 1.483 ± 0.102}}\n"
+      "  - {{name: DnD (ts1), run: ts1}}\n",
+      dir.file("out"));
+  REQUIRE(dnd::eval::is_table_preset(dir.file("table.yaml")));
+  const auto preset = dnd::eval::load_table_preset(dir.file("table.yaml"));
+  const auto data = dnd::load_config(preset.data_config);
+  for (const std::string split : {"train", "val", "test"}) {
+    const auto& g = data.disk.generator;
+    const int64_t n = split == "train" ? g.train_sequences : split == "val" ? g.validation_sequences : g.test_sequences;
+    dnd::datasets::generate_disk_split(g, data.seed, data.disk.data.dir, split, n, 1, true);
+  }
+  dnd::eval::TableOptions options;
+  options.rows = {"DnD (ts2)", "Piecewise KF"};
+  options.quiet = true;
+  const auto rows = dnd::eval::run_table(preset, options);
+  REQUIRE(rows.size() == 4);  // the two rows, dead reckoning, the occlusion reference
+  CHECK(rows[0].name == "DnD (ts2)");
+  CHECK(rows[1].name == "Piecewise KF");
+  CHECK(rows[2].name == "Process model (dead reckoning)");
+  for (const auto& r : rows) CHECK(std::isfinite(r.rmse));
+  CHECK(rows[0].parameters > 0);
+  CHECK(rows[0].train_seconds > 0);  // ts1 + ts2, both trained here
+  CHECK(std::filesystem::exists(dir.file("out/runs/ts1/checkpoints/latest.pt")));
+  CHECK_FALSE(std::filesystem::exists(dir.file("out/rows/dnd_ts1")));  // not selected, not evaluated
+
+  // table.json carries the same numbers.
+  std::ifstream json_file(dir.file("out/table.json"));
+  const auto json = nlohmann::json::parse(json_file);
+  REQUIRE(json["rows"].size() == 4);
+  CHECK(json["rows"][1]["name"] == "Piecewise KF");
+  CHECK(json["rows"][1]["rmse_px"].get<double>() == Approx(rows[1].rmse));
+  CHECK(json["rows"][0]["paper"] == "0.712 ± 0.051");
+  for (const char* f : {"out/table.md", "out/table.csv", "out/table.gp"}) CHECK(std::filesystem::exists(dir.file(f)));
+
+  // The Piecewise KF's R is the second moment of its sensor's errors on the val split: the same model as
+  // VinT (w.o. pred), whose estimates are the sensor's observations.
+  const auto pkf_path = dnd::train::latest_checkpoint_path(dir.file("out/runs/pkf"));
+  const auto pkf = dnd::load_checkpoint(pkf_path);
+  auto sensor_config = dnd::parse_config(pkf.config_yaml, pkf_path);
+  sensor_config.disk.method = "vint";
+  const auto sensor = dnd::filters::make_filter("vint", sensor_config, &pkf, false, 0);
+  const dnd::datasets::DiskSequenceReader val(sensor_config.disk.data.dir, "val");
+  auto moment = torch::zeros({2, 2}, torch::kFloat64);
+  int64_t count = 0;
+  for (int64_t i = 0; i < val.size(); ++i) {
+    const auto t = val.load(i);
+    const int64_t t0 = sensor->first_time();
+    const auto z = sensor->run(t.frames.unsqueeze(1), torch::cat({t.position[t0], t.velocity[t0]}).unsqueeze(0));
+    const auto e = (z.slice(0, t0).select(1, 0) - t.position.slice(0, t0)).to(torch::kFloat64);
+    moment += torch::matmul(e.t(), e);
+    count += e.size(0);
+  }
+  CHECK(dnd::testing::max_abs_diff(pkf.extra.at("measurement_covariance"), moment / static_cast<double>(count)) <
+        1e-3 * (moment / static_cast<double>(count)).abs().max().item<double>());
+  CHECK(pkf.extra.at("process_covariance").sizes() == torch::IntArrayRef({4, 4}));
+
+  // A second call trains nothing (the checkpoints stay as they are) and gives the same table.
+  const auto written = std::filesystem::last_write_time(pkf_path);
+  const auto again = dnd::eval::run_table(preset, options);
+  CHECK(std::filesystem::last_write_time(pkf_path) == written);
+  CHECK(again[0].rmse == rows[0].rmse);
+  CHECK(again[1].rmse == rows[1].rmse);
+  CHECK_THROWS_WITH(dnd::eval::run_table(preset, {{"LSTM"}, 0, -1, true}), Catch::Contains("no row named 'LSTM'"));
+}
