@@ -263,7 +263,7 @@ std::vector<TableResultRow> run_table(const TablePreset& preset, const TableOpti
     DND_CHECK(std::any_of(rows.begin(), rows.end(), [&](const TableRowSpec& r) { return r.name == wanted; }),
               preset.path, ": no row named '", wanted, "'");
   }
-  // Train in waves: a run starts once the run it starts from has finished.
+  // A run starts once the run it starts from has finished.
   std::vector<std::string> todo;
   for (const auto& r : needed_runs(preset, rows)) {
     if (!run_finished(preset, preset.run(r))) todo.push_back(r);
@@ -273,41 +273,51 @@ std::vector<TableResultRow> run_table(const TablePreset& preset, const TableOpti
   const int64_t threads = options.threads >= 0 ? options.threads : std::max<int64_t>(1, cores / parallel);
   std::fprintf(stderr, "table %s: %zu run(s) to train, %lld at a time; logs in %s/runs/NAME/log.txt\n",
                preset.name.c_str(), todo.size(), static_cast<long long>(parallel), preset.run_dir.c_str());
-  const int64_t caller_threads = at::get_num_threads();  // in-process runs set their own; restored below
-  while (!todo.empty()) {
-    std::vector<std::string> ready, waiting;
-    for (const auto& r : todo) {
-      const auto& after = preset.run(r).after;
-      const bool blocked = !after.empty() && std::find(todo.begin(), todo.end(), after) != todo.end();
-      (blocked ? waiting : ready).push_back(r);
+  const auto waiting_for = [&](const std::string& r, const std::set<std::string>& unfinished) {
+    const auto& after = preset.run(r).after;
+    return !after.empty() && unfinished.count(after) > 0;
+  };
+  std::set<std::string> unfinished(todo.begin(), todo.end());
+  if (parallel <= 1) {
+    const int64_t caller_threads = at::get_num_threads();  // each run sets its own; restored below
+    for (const auto& r : todo) {  // needed_runs puts every run after the one it starts from
+      std::fprintf(stderr, "table: training run '%s'\n", r.c_str());
+      const int64_t run_threads = table_run_config(preset, preset.run(r)).runtime.threads;
+      at::set_num_threads(options.threads >= 0 ? std::max<int64_t>(1, options.threads)
+                                               : (run_threads > 0 ? run_threads : cores));
+      train_table_run(preset, r, options.quiet);
     }
-    if (parallel <= 1) {
-      for (const auto& r : ready) {
+    at::set_num_threads(caller_threads);
+  } else {
+    ProcessPool pool;
+    std::vector<std::string> failed;
+    std::set<std::string> started;
+    while (true) {
+      for (size_t i = 0; i < todo.size() && static_cast<int64_t>(pool.running()) < parallel; ++i) {
+        const auto& r = todo[i];
+        if (started.count(r) || waiting_for(r, unfinished)) continue;
         std::fprintf(stderr, "table: training run '%s'\n", r.c_str());
-        const int64_t run_threads = table_run_config(preset, preset.run(r)).runtime.threads;
-        at::set_num_threads(options.threads >= 0 ? std::max<int64_t>(1, options.threads)
-                                                 : (run_threads > 0 ? run_threads : cores));
-        train_table_run(preset, r, options.quiet);
+        pool.start({{this_executable(), "table", preset.path, "--run", r, "--threads", std::to_string(threads), "--quiet"},
+                    (run_folder(preset, r) / "log.txt").string()},
+                   static_cast<int64_t>(i));
+        started.insert(r);
       }
-    } else {
-      std::vector<ProcessJob> jobs;
-      for (const auto& r : ready) {
-        jobs.push_back({{this_executable(), "table", preset.path, "--run", r, "--threads", std::to_string(threads),
-                         "--quiet"},
-                        (run_folder(preset, r) / "log.txt").string()});
+      if (pool.running() == 0) break;
+      const auto ended = pool.wait_one();
+      const auto& r = todo[static_cast<size_t>(ended.id)];
+      std::fprintf(stderr, "table: run '%s' %s (%.1f min)\n", r.c_str(), ended.ok ? "finished" : "FAILED",
+                   ended.seconds / 60);
+      if (ended.ok) {
+        unfinished.erase(r);
+      } else {
+        failed.push_back((run_folder(preset, r) / "log.txt").string());
       }
-      std::vector<std::string> failed;
-      run_processes(jobs, parallel, [&](size_t i, bool ok, double seconds) {
-        std::fprintf(stderr, "table: run '%s' %s (%.1f min)\n", ready[i].c_str(), ok ? "finished" : "FAILED",
-                     seconds / 60);
-        if (!ok) failed.push_back(jobs[i].log);
-      });
-      DND_CHECK(failed.empty(), "table: ", failed.size(), " run(s) failed; see ", failed.front(),
-                " and rerun the same command (finished runs are kept)");
     }
-    todo = waiting;
+    DND_CHECK(failed.empty(), "table: ", failed.size(), " run(s) failed; see ", failed.front(),
+              " and rerun the same command (finished runs are kept)");
+    DND_CHECK(unfinished.empty(), "table: ", unfinished.size(), " run(s) could not start: the runs they start "
+              "from failed");
   }
-  at::set_num_threads(caller_threads);
 
   std::vector<TableResultRow> results;
   std::vector<MethodSummary> references;

@@ -41,6 +41,26 @@ void write_text(const fs::path& path, const std::string& text) {
   write_file_atomically(path.string(), [&](std::ostream& out) { out << text; });
 }
 
+// The whole model strictly, or only the children named in `modules` (each must be complete in `weights`).
+void load_initial_weights(torch::nn::Module& model, const TensorMap& weights, const std::vector<std::string>& modules,
+                          const std::string& source) {
+  if (modules.empty()) return load_state_dict(model, weights, source);
+  torch::NoGradGuard no_grad;
+  for (const auto& prefix : modules) {
+    int64_t copied = 0;
+    for (auto& [name, tensor] : state_dict(model)) {
+      if (name.rfind(prefix + ".", 0) != 0) continue;
+      const auto it = weights.find(name);
+      DND_CHECK(it != weights.end(), source, " has no '", name, "' (train.init_from_modules: ", prefix, ")");
+      DND_CHECK(it->second.sizes() == tensor.sizes(), source, ": '", name, "' is ", it->second.sizes(), ", the model's ",
+                tensor.sizes());
+      tensor.copy_(it->second);
+      ++copied;
+    }
+    DND_CHECK(copied > 0, "train.init_from_modules: the model has no child '", prefix, "'");
+  }
+}
+
 }  // namespace
 
 std::string latest_checkpoint_path(const std::string& run_dir) {
@@ -98,11 +118,13 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
     // A stage starts from the previous stage's raw weights (reference: load_run); optimiser and EMA start
     // fresh.
     const Checkpoint init = load_checkpoint(config.train.init_from);
-    load_state_dict(model, init.model, config.train.init_from + " [model]");
+    const bool ema_weights = config.train.init_from_weights == "ema";
+    load_initial_weights(model, ema_weights ? init.ema : init.model, config.train.init_from_modules,
+                         config.train.init_from + (ema_weights ? " [ema]" : " [model]"));
     ema = Ema(config.ema, model);
     if (!quiet)
-      std::fprintf(stderr, "initialised from %s (step %lld)\n", config.train.init_from.c_str(),
-                   static_cast<long long>(init.step));
+      std::fprintf(stderr, "initialised from %s (step %lld, %s weights)\n", config.train.init_from.c_str(),
+                   static_cast<long long>(init.step), config.train.init_from_weights.c_str());
   }
   task.start_at(step);
   const int64_t total = config.train.steps;
@@ -180,6 +202,7 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
   outcome.steps_done = step;
   outcome.finished = step >= total;
   outcome.checkpoint_path = ckpt_path;
+  if (!fs::exists(ckpt_path)) save();  // train.steps 0: the initial weights (and what is fitted below)
   if (outcome.finished) {
     auto eval_model = task.make_model_copy();
     ema.copy_to(*eval_model);

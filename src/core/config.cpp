@@ -430,7 +430,8 @@ void validate(const Config& c) {
   if (o.warmup_steps < 0) throw ConfigError("optim.warmup_steps", "must be >= 0");
   if (o.grad_clip_norm < 0) throw ConfigError("optim.grad_clip_norm", "must be >= 0 (0 = off)");
   const auto& t = c.train;
-  if (t.steps < 1) throw ConfigError("train.steps", "must be >= 1");
+  if (t.steps < 0 || (t.steps == 0 && t.init_from.empty()))
+    throw ConfigError("train.steps", "must be >= 1 (0 only with train.init_from: fit without training)");
   if (t.batch_size < 1) throw ConfigError("train.batch_size", "must be >= 1");
   if (t.log_every < 1) throw ConfigError("train.log_every", "must be >= 1");
   if (t.checkpoint_every < 1) throw ConfigError("train.checkpoint_every", "must be >= 1");

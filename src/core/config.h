@@ -207,6 +207,8 @@ struct TrainConfig {
   int64_t batch_size = 256;  // samples per step (toy task; the disk task's batch is one trajectory)
   int64_t stage = 1;  // 1, 2 (teacher forcing, parallel over time), 3 (BPTT); kitti also 0 (sensor)
   std::string init_from;     // checkpoint of the previous stage whose raw weights start this one
+  std::string init_from_weights = "raw";       // raw (the reference) or ema weights of init_from
+  std::vector<std::string> init_from_modules;  // only these children (e.g. [vision_encoder]); empty = all
   int64_t bptt_window = 8;   // stage 3: filter steps unrolled per window (W)
   int64_t bptt_windows = 4;  // stage 3: windows per trajectory, run as one batch
   bool bptt_trains_encoder = true;  // stage 3: gradients reach the per-image encoder (the paper); false: fixed
@@ -218,12 +220,20 @@ struct TrainConfig {
 
   template <class V>
   void visit(V& v) {
-    v.field("steps", steps, "optimiser steps in total (disk: one trajectory per step)");
+    v.field("steps", steps,
+            "optimiser steps in total (disk: one trajectory per step); 0 with init_from: no training, only what "
+            "the method fits after training (piecewise_kf's noise)");
     v.field("batch_size", batch_size, "samples per optimiser step (toy task)");
     v.field("stage", stage,
             "1 or 2 (teacher forcing), 3 (backpropagation through time); kitti: 0 = sensor pretraining");
     v.field("init_from", init_from,
-            "checkpoint whose raw weights initialise this stage; empty = random init");
+            "checkpoint whose weights initialise this stage; empty = random init");
+    v.choice("init_from_weights", init_from_weights, {"raw", "ema"},
+             "which weights of init_from start this run: raw (a stage continues its predecessor, as the "
+             "reference) or ema (the weights that predecessor is evaluated with)");
+    v.field("init_from_modules", init_from_modules,
+            "take only these children of the model from init_from (e.g. [vision_encoder]: a baseline starts "
+            "from another method's trained sensor); empty = the whole model, strictly");
     v.field("bptt_window", bptt_window, "disk stage 3: filter steps unrolled per window (kitti: kitti.data.train_window)");
     v.field("bptt_windows", bptt_windows, "stage 3: windows per optimiser step, batched");
     v.field("bptt_trains_encoder", bptt_trains_encoder,

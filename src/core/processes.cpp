@@ -8,7 +8,6 @@
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
-#include <map>
 
 #include "src/core/check.h"
 
@@ -37,29 +36,41 @@ pid_t spawn(const ProcessJob& job) {
 
 }  // namespace
 
+void ProcessPool::start(const ProcessJob& job, int64_t id) {
+  std::filesystem::create_directories(std::filesystem::path(job.log).parent_path());
+  running_[spawn(job)] = {id, std::chrono::steady_clock::now()};
+}
+
+ProcessPool::Ended ProcessPool::wait_one() {
+  DND_CHECK(!running_.empty(), "ProcessPool::wait_one: nothing is running");
+  while (true) {
+    int status = 0;
+    const pid_t pid = waitpid(-1, &status, 0);
+    DND_CHECK(pid >= 0, "ProcessPool::wait_one: waitpid failed");
+    const auto it = running_.find(pid);
+    if (it == running_.end()) continue;
+    Ended ended{it->second.first, WIFEXITED(status) && WEXITSTATUS(status) == 0,
+                std::chrono::duration<double>(std::chrono::steady_clock::now() - it->second.second).count()};
+    running_.erase(it);
+    return ended;
+  }
+}
+
 std::vector<bool> run_processes(const std::vector<ProcessJob>& jobs, int64_t parallel,
                                 const std::function<void(size_t, bool, double)>& finished) {
   std::vector<bool> ok(jobs.size(), false);
-  std::map<pid_t, std::pair<size_t, std::chrono::steady_clock::time_point>> running;
+  ProcessPool pool;
   size_t next = 0;
   const auto limit = static_cast<size_t>(std::max<int64_t>(1, parallel));
-  while (next < jobs.size() || !running.empty()) {
-    while (next < jobs.size() && running.size() < limit) {
-      std::filesystem::create_directories(std::filesystem::path(jobs[next].log).parent_path());
-      running[spawn(jobs[next])] = {next, std::chrono::steady_clock::now()};
+  while (next < jobs.size() || pool.running() > 0) {
+    while (next < jobs.size() && pool.running() < limit) {
+      pool.start(jobs[next], static_cast<int64_t>(next));
       ++next;
     }
-    int status = 0;
-    const pid_t pid = waitpid(-1, &status, 0);
-    if (pid < 0) break;
-    const auto it = running.find(pid);
-    if (it == running.end()) continue;
-    const auto [index, start] = it->second;
-    running.erase(it);
-    ok[index] = WIFEXITED(status) && WEXITSTATUS(status) == 0;
-    if (finished) {
-      finished(index, ok[index], std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
-    }
+    const auto ended = pool.wait_one();
+    const auto index = static_cast<size_t>(ended.id);
+    ok[index] = ended.ok;
+    if (finished) finished(index, ended.ok, ended.seconds);
   }
   return ok;
 }

@@ -1,9 +1,13 @@
 // Child processes for the orchestrating commands (`dnd crossval`, `dnd table`): each job is this program
-// started again with other arguments, its stdout and stderr appended to a log file, `parallel` at a time.
+// started again with other arguments, its stdout and stderr appended to a log file.
 #pragma once
 
+#include <sys/types.h>
+
+#include <chrono>
 #include <cstdint>
 #include <functional>
+#include <map>
 #include <string>
 #include <vector>
 
@@ -11,7 +15,24 @@ namespace dnd {
 
 struct ProcessJob {
   std::vector<std::string> args;  // args[0]: the executable
-  std::string log;                // appended to
+  std::string log;                // appended to (its folder is created)
+};
+
+// Jobs started one by one and waited for as they end, for schedulers whose next job depends on which ended.
+class ProcessPool {
+ public:
+  struct Ended {
+    int64_t id = -1;  // the id given to start
+    bool ok = false;  // exit status 0
+    double seconds = 0;
+  };
+  void start(const ProcessJob& job, int64_t id);
+  size_t running() const { return running_.size(); }
+  // Blocks until one running job ends.
+  Ended wait_one();
+
+ private:
+  std::map<pid_t, std::pair<int64_t, std::chrono::steady_clock::time_point>> running_;
 };
 
 // Runs `jobs` with at most `parallel` at once; `finished(index, ok, seconds)` is called as each ends (ok:

@@ -1,0 +1,40 @@
+# The paper's disk table (Table II) on the cpu preset (64x64 frames, small-CNN ViNT; configs/disk/cpu.yaml):
+# `dnd generate-disks configs/disk/table_cpu.yaml && dnd table configs/disk/table_cpu.yaml --parallel 2`.
+# Budgets: every DnD and VinT chain trains 1500 + 9000 teacher-forcing steps (stage 3: 200 at lr 1e-5);
+# VinT (w.o. pred) trains its sensor for the same 10500 steps; the Piecewise KF fits R and Q on that sensor
+# (val and train splits), the Backprop KF, LSTM and Transformer start from that sensor and train 3000 steps
+# end to end by BPTT over 4 windows of 32 steps. None of these settings was chosen on the test split.
+table: {name: disk table (cpu preset), run_dir: runs/disk-cpu-table, data: cpu.yaml, parallel: 2}
+runs:
+  ts1: {config: cpu.yaml}
+  ts2: {config: cpu_ts2.yaml, after: ts1}
+  10s: {config: cpu_10s.yaml, after: ts2}
+  5s_ts1: {config: cpu_5s_ts1.yaml}
+  5s_ts2: {config: cpu_5s_ts2.yaml, after: 5s_ts1}
+  5s: {config: cpu_5s.yaml, after: 5s_ts2}
+  nopred_ts1: {config: cpu.yaml, set: [disk.use_prediction=false, model.vint.context_size=3]}
+  nopred_ts2: {config: cpu_ts2.yaml, after: nopred_ts1, set: [disk.use_prediction=false, model.vint.context_size=3]}
+  nopred: {config: cpu_10s.yaml, after: nopred_ts2, set: [disk.use_prediction=false, model.vint.context_size=3]}
+  vint_ts1: {config: cpu.yaml, set: [disk.method=vint]}
+  vint: {config: cpu_ts2.yaml, after: vint_ts1, set: [disk.method=vint]}
+  vint_wo_pred: {config: cpu.yaml,
+                 set: [disk.method=vint, disk.use_prediction=false, model.vint.context_size=3, train.steps=10500]}
+  piecewise_kf: {config: cpu.yaml, after: vint_wo_pred,
+                 set: [disk.method=piecewise_kf, disk.use_prediction=false, model.vint.context_size=3,
+                       train.steps=0, train.init_from_weights=ema]}
+  backprop_kf: {config: cpu_baseline_bptt.yaml, after: vint_wo_pred, set: [disk.method=backprop_kf]}
+  lstm: {config: cpu_baseline_bptt.yaml, after: vint_wo_pred, set: [disk.method=lstm]}
+  transformer: {config: cpu_baseline_bptt.yaml, after: vint_wo_pred, set: [disk.method=transformer]}
+rows:
+  - {name: DnD (5s), run: 5s, paper: 0.715 ± 0.048}
+  - {name: DnD (10s), run: 10s, paper: 0.678 ± 0.050}
+  - {name: DnD (no pred), run: nopred, paper: 0.855 ± 0.064}
+  - {name: DnD (10s with gt), run: 10s, set: [disk.eval_prior_from_truth=true], paper: 0.515 ± 0.039}
+  - {name: DnD (ts1), run: ts1, paper: 1.407 ± 0.072}
+  - {name: DnD (ts2), run: ts2, paper: 0.712 ± 0.051}
+  - {name: VinT, run: vint, paper: 1.452 ± 0.090}
+  - {name: VinT (w.o. pred), run: vint_wo_pred, paper: 1.543 ± 0.122}
+  - {name: Piecewise KF, run: piecewise_kf, paper: 1.483 ± 0.102}
+  - {name: Backprop KF, run: backprop_kf, paper: 1.217 ± 0.094}
+  - {name: LSTM, run: lstm, paper: 1.028 ± 0.079}
+  - {name: Transformer, run: transformer, paper: 1.077 ± 0.077}
