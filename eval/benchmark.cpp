@@ -21,11 +21,12 @@
 namespace dnd::eval {
 namespace {
 
-BenchResult time_calls(const std::string& name, const std::function<void()>& fn, double min_seconds) {
-  for (int i = 0; i < 3; ++i) fn();  // warm-up: allocator pools, oneDNN primitives
+BenchResult time_calls(const std::string& name, const std::function<void()>& fn, double min_seconds,
+                       int warmup = 3, size_t min_calls = 5) {
+  for (int i = 0; i < warmup; ++i) fn();  // warm-up: allocator pools, oneDNN primitives
   std::vector<double> ms;
   const auto start = std::chrono::steady_clock::now();
-  while (ms.size() < 5 ||
+  while (ms.size() < min_calls ||
          std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() < min_seconds) {
     const auto t0 = std::chrono::steady_clock::now();
     fn();
@@ -125,9 +126,50 @@ std::vector<BenchResult> disk_benchmarks(const Config& config, double min_second
   return out;
 }
 
+// The paper's claim that stagewise training is 20x faster than end-to-end training: one optimiser step on
+// the same trajectory with teacher forcing (stage 2, parallel over its samples) and with backpropagation
+// through the whole trajectory (stage 3 with one window of T - t0 steps), and the epoch of the train split
+// each implies.
+std::vector<BenchResult> training_epoch_benchmarks(const Config& config, double min_seconds) {
+  const auto manifest = std::filesystem::path(config.disk.data.dir) / "train" / "manifest.yaml";
+  DND_CHECK(std::filesystem::exists(manifest), "bench --what training needs the train split at ",
+            config.disk.data.dir, ": run dnd generate-disks on the same config first");
+  const datasets::DiskSequenceReader reader(config.disk.data.dir, "train");
+  const int64_t whole = reader.frames() - datasets::first_sample_time(config.disk.data);
+  at::Generator generator = make_cpu_generator(config.seed);
+  std::vector<BenchResult> out;
+  for (const bool bptt : {false, true}) {
+    const Config c = parse_config(to_yaml(config), "bench",
+                                  bptt ? std::vector<std::string>{"train.stage=3", fmt::format("train.bptt_window={}", whole),
+                                                                  "train.bptt_windows=1"}
+                                       : std::vector<std::string>{"train.stage=2"});
+    train::DiskTask task(c);
+    task.start_at(0);
+    task.model().train();
+    torch::optim::AdamW optimizer(task.model().parameters(), torch::optim::AdamWOptions(c.optim.lr));
+    const std::string name = bptt ? "bptt_whole_trajectory" : "teacher_forcing";
+    auto step = time_calls(
+        "train_trajectory_" + name,
+        [&] {
+          optimizer.zero_grad();
+          task.loss(generator).backward();
+          optimizer.step();
+        },
+        min_seconds, 1, 3);
+    out.push_back(step);
+    out.push_back({"train_epoch_" + name, step.median_ms * static_cast<double>(reader.size()),
+                   step.min_ms * static_cast<double>(reader.size()), reader.size()});
+  }
+  return out;
+}
+
 }  // namespace
 
 std::vector<BenchResult> run_benchmarks(const Config& config, const std::string& what, double min_seconds) {
+  if (what == "training") {
+    DND_CHECK(config.task == "disk", "bench --what training is for the disk task");
+    return training_epoch_benchmarks(config, min_seconds);
+  }
   if (config.task == "disk" && (what == "all" || what == "filter")) {
     auto results = disk_benchmarks(config, min_seconds);
     if (what == "filter") return results;

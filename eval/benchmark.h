@@ -13,6 +13,11 @@
 //   sensor_aggregate_b1                 ViNT's transformer over the tokens
 //   unet_call_b1                        one U-Net call as the filter makes it (UnetInference; K per step)
 //   heatmap_b1                          rendering and normalising the prediction heatmap
+// With task: disk and what = "training" (needs the generated train split), the paper's stagewise-versus-
+// end-to-end comparison, one optimiser step on the same trajectory each:
+//   train_trajectory_teacher_forcing    stage 2: the trajectory's samples in parallel
+//   train_trajectory_bptt_whole_trajectory  stage 3 over one window of the whole trajectory (T - t0 steps)
+//   train_epoch_*                       the same times the train split's trajectories (calls = that count)
 // Each is the median over repeated calls after warm-up calls. Sizes come from the config.
 #pragma once
 

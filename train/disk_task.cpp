@@ -3,6 +3,7 @@
 #include <torch/torch.h>
 
 #include <algorithm>
+#include <functional>
 
 #include "src/core/check.h"
 #include "src/core/rng.h"
@@ -184,45 +185,41 @@ torch::Tensor DiskTask::filter_bptt_loss(const datasets::DiskTrajectory& t, at::
   return total / static_cast<double>(window);
 }
 
-torch::Tensor DiskTask::kalman_bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator) {
+torch::Tensor DiskTask::recursion_bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator,
+                                           const RecursionStep& advance) {
   const auto& data = config_.disk.data;
   const int64_t first = datasets::first_sample_time(data);
-  const auto starts = window_starts(t, generator);
+  const auto starts = window_starts(t, generator).to(device_);
   const int64_t window = std::min(config_.train.bptt_window, t.length() - first);
   const auto features = sample_features(t);  // (T - t0, E)
   const auto pos = t.position.to(device_);
   const auto v = t.velocity[first].to(device_).unsqueeze(0).expand({starts.size(0), 2});
-  filters::DiskKalmanRecursion recursion(model_, config_);
-  recursion.reset(torch::cat({pos.index_select(0, starts.to(device_)), v}, 1));
+  // Each window starts at the ground truth [x, y, vx, vy] of its first frame.
+  auto prior = torch::cat({pos.index_select(0, starts), v}, 1);
   torch::Tensor total = torch::zeros({}, pos.options());
   for (int64_t j = 0; j < window; ++j) {
-    const auto times = (starts + j).to(device_);
-    const auto posterior = recursion.advance(features.index_select(0, times - first));
-    total = total + torch::mse_loss(posterior.mean.slice(1, 0, 2) / data.position_scale,
-                                    pos.index_select(0, times) / data.position_scale);
+    const auto times = starts + j;
+    const auto estimate = advance(features.index_select(0, times - first), prior, j == 0);  // (W, 2) pixels
+    total = total + torch::mse_loss(estimate / data.position_scale, pos.index_select(0, times) / data.position_scale);
+    prior = torch::cat({filters::ConstantVelocity::predict_position(estimate, v), v}, 1);
   }
   return total / static_cast<double>(window);
 }
 
+torch::Tensor DiskTask::kalman_bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator) {
+  filters::DiskKalmanRecursion recursion(model_, config_);
+  return recursion_bptt_loss(t, generator, [&](const torch::Tensor& feature, const torch::Tensor& prior, bool first) {
+    if (first) recursion.reset(prior);  // the Kalman filter carries its own belief after the first step
+    return recursion.advance(feature).mean.slice(1, 0, 2);
+  });
+}
+
 torch::Tensor DiskTask::sequence_bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator) {
-  const auto& data = config_.disk.data;
-  const int64_t first = datasets::first_sample_time(data);
-  const auto starts = window_starts(t, generator);
-  const int64_t window = std::min(config_.train.bptt_window, t.length() - first);
-  const auto features = sample_features(t);  // (T - t0, E)
-  const auto pos = t.position.to(device_);
-  const auto v = t.velocity[first].to(device_).unsqueeze(0).expand({starts.size(0), 2});
   filters::DiskSequenceRecursion recursion(model_, config_);
   recursion.reset();
-  auto prior = pos.index_select(0, starts.to(device_));
-  torch::Tensor total = torch::zeros({}, pos.options());
-  for (int64_t j = 0; j < window; ++j) {
-    const auto times = (starts + j).to(device_);
-    const auto estimate = recursion.advance(features.index_select(0, times - first), prior);
-    total = total + torch::mse_loss(estimate / data.position_scale, pos.index_select(0, times) / data.position_scale);
-    prior = filters::ConstantVelocity::predict_position(estimate, v);
-  }
-  return total / static_cast<double>(window);
+  return recursion_bptt_loss(t, generator, [&](const torch::Tensor& feature, const torch::Tensor& prior, bool) {
+    return recursion.advance(feature, prior.slice(1, 0, 2));
+  });
 }
 
 }  // namespace dnd::train

@@ -15,6 +15,7 @@
 
 #include <ATen/core/Generator.h>
 
+#include <functional>
 #include <memory>
 
 #include "datasets/disk_dataset.h"
@@ -56,6 +57,11 @@ class DiskTask : public TrainingTask {
   datasets::DiskTrajectory next_trajectory();
   torch::Tensor teacher_forcing_loss(const datasets::DiskTrajectory& t, at::Generator& generator);
   torch::Tensor filter_bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator);
+  // One step of a baseline's recursion in BPTT: the feature (W, E) of each window's frame, the prior
+  // [x_hat, v] (W, 4) pixels, whether it is the window's first step -> the estimate (W, 2) pixels.
+  using RecursionStep = std::function<torch::Tensor(const torch::Tensor&, const torch::Tensor&, bool)>;
+  torch::Tensor recursion_bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator,
+                                    const RecursionStep& advance);
   torch::Tensor kalman_bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator);
   torch::Tensor sequence_bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator);
   // The windows of stage 3: start times (windows,) int64 in [t0, T - window].

@@ -117,7 +117,7 @@ int main(int argc, char** argv) {
                         "stop (with a checkpoint) after this many steps; rerun to continue");
   train_cmd->add_flag("--quiet", quiet, "no progress display");
   train_cmd->add_option("--eval-trajectories", eval_max,
-                        "disk task: test sequences evaluated at the end (0 = all)");
+                        "disk task: sequences of the val split (test where there is none) evaluated at the end (0 = all)");
 
   // dnd eval
   std::string checkpoint;
@@ -142,7 +142,9 @@ int main(int argc, char** argv) {
   bool untuned = false;
   auto* bench_cmd = app.add_subcommand("bench", "time the U-Net, the K-step update and a training step");
   add_config_args(bench_cmd, bench_args, false);
-  bench_cmd->add_option("--what", bench_what, "all, unet_forward_b1, update_sample_b1 or train_step");
+  bench_cmd->add_option("--what", bench_what,
+                        "all, filter (disk), training (disk: stagewise against end-to-end epochs), unet_forward_b1, "
+                        "update_sample_b1 or train_step");
   bench_cmd->add_option("--seconds", bench_seconds, "measuring time per benchmark");
   bench_cmd->add_option("--json", bench_json_path, "also write the results as JSON to this file");
   bench_cmd->add_flag("--untuned", untuned,
@@ -339,6 +341,16 @@ int main(int argc, char** argv) {
       for (const auto& r : results) {
         std::printf("%-18s median %9.3f ms  min %9.3f ms  (%lld calls)\n", r.name.c_str(), r.median_ms,
                     r.min_ms, static_cast<long long>(r.calls));
+      }
+      const auto find = [&](const std::string& name) {
+        for (const auto& r : results) {
+          if (r.name == name) return r.median_ms;
+        }
+        return 0.0;
+      };
+      if (find("train_epoch_teacher_forcing") > 0) {
+        std::printf("end-to-end (BPTT over whole trajectories) / stagewise (teacher forcing) epoch time: %.1fx\n",
+                    find("train_epoch_bptt_whole_trajectory") / find("train_epoch_teacher_forcing"));
       }
       if (!bench_json_path.empty()) {
         std::ofstream(bench_json_path) << dnd::eval::bench_json(results, runtime);

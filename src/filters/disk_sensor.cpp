@@ -59,4 +59,38 @@ torch::Tensor FrameTokenWindow::context() const {
   return torch::stack(picked, 1);
 }
 
+void check_disk_initial_state(const std::string& who, const torch::Tensor& initial_state) {
+  DND_CHECK(initial_state.dim() == 2 && initial_state.size(1) == 4, who,
+            "::reset: initial state must be (B, 4) = [x, y, vx, vy], got ", initial_state.sizes());
+}
+
+void check_disk_frame(const std::string& who, const torch::Tensor& frame, int64_t batch) {
+  DND_CHECK(frame.dim() == 4 && frame.size(0) == batch && frame.size(1) == 3, who, "::step: frame must be (", batch,
+            ", 3, S, S), got ", frame.sizes());
+}
+
+DiskFeatureFilter::DiskFeatureFilter(models::DiskModel model, Config config)
+    : model_(std::move(model)), config_(std::move(config)), window_(config_.disk.data) {}
+
+int64_t DiskFeatureFilter::first_time() const { return datasets::first_sample_time(config_.disk.data); }
+
+void DiskFeatureFilter::reset(const torch::Tensor& initial_state) {
+  check_disk_initial_state(name(), initial_state);
+  model_->eval();
+  initial_ = initial_state.to(model_->parameters().front().device(), torch::kFloat32);
+  window_.clear();
+  time_ = 0;
+  start(initial_);
+}
+
+Belief DiskFeatureFilter::step(const torch::Tensor& frame) {
+  DND_CHECK(initial_.defined(), name(), "::step before reset");
+  check_disk_frame(name(), frame, initial_.size(0));
+  torch::NoGradGuard no_grad;
+  const int64_t t = time_++;
+  window_.push(encode_images(model_, config_, frame.to(initial_.device())));
+  if (t < first_time()) return {initial_.slice(1, 0, state_columns()).clone()};
+  return update(model_->vision_encoder->aggregate(window_.context()));
+}
+
 }  // namespace dnd::filters

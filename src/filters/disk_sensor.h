@@ -13,6 +13,7 @@
 
 #include "models/disk_model.h"
 #include "src/core/config.h"
+#include "src/filters/filter.h"
 
 namespace dnd::filters {
 
@@ -46,6 +47,37 @@ class FrameTokenWindow {
   DiskDataConfig data_;
   std::deque<torch::Tensor> tokens_;
   int64_t newest_ = -1;
+};
+
+// Throws unless initial_state is (B, 4) = [x, y, vx, vy] (`who` names the filter).
+void check_disk_initial_state(const std::string& who, const torch::Tensor& initial_state);
+// Throws unless frame is (batch, 3, S, S).
+void check_disk_frame(const std::string& who, const torch::Tensor& frame, int64_t batch);
+
+// What the disk baselines that see the frames only share: the checks, the frame-token window and the time
+// index. A subclass turns ViNT's feature of frame t >= first_time() into a belief; before that, `step`
+// returns the initial state's first state_columns() columns.
+class DiskFeatureFilter : public Filter {
+ public:
+  DiskFeatureFilter(models::DiskModel model, Config config);
+  std::string name() const override { return config_.disk.method; }
+  int64_t first_time() const override;
+  void reset(const torch::Tensor& initial_state) final;  // (B, 4) [x, y, vx, vy]
+  Belief step(const torch::Tensor& frame) final;          // (B, 3, S, S) uint8
+
+ protected:
+  virtual void start(const torch::Tensor& initial_state) = 0;  // (B, 4) on the model's device
+  virtual Belief update(const torch::Tensor& feature) = 0;     // ViNT's feature (B, E) of frame t's context
+  // D of the belief's mean: the first D columns of the initial state are the mean before first_time().
+  virtual int64_t state_columns() const = 0;
+
+  models::DiskModel model_;
+  Config config_;
+
+ private:
+  FrameTokenWindow window_;
+  torch::Tensor initial_;
+  int64_t time_ = 0;
 };
 
 }  // namespace dnd::filters

@@ -52,8 +52,7 @@ DiskDndFilter::DiskDndFilter(models::DiskModel model, Config config, at::Generat
 int64_t DiskDndFilter::first_time() const { return datasets::first_sample_time(config_.disk.data); }
 
 void DiskDndFilter::reset(const torch::Tensor& initial_state) {
-  DND_CHECK(initial_state.dim() == 2 && initial_state.size(1) == 4,
-            "DiskDndFilter::reset: initial state must be (B, 4) = [x, y, vx, vy], got ", initial_state.sizes());
+  check_disk_initial_state("DiskDndFilter", initial_state);
   model_->eval();  // once per sequence, not per step
   if (config_.disk.method == "dnd") unet_ = std::make_unique<models::UnetInference>(model_->update->inference());
   prior_ = initial_state.slice(1, 0, 2).to(device_, torch::kFloat32);
@@ -64,8 +63,7 @@ void DiskDndFilter::reset(const torch::Tensor& initial_state) {
 
 Belief DiskDndFilter::step(const torch::Tensor& frame) {
   DND_CHECK(prior_.defined(), "DiskDndFilter::step before reset");
-  DND_CHECK(frame.dim() == 4 && frame.size(0) == prior_.size(0) && frame.size(1) == 3,
-            "DiskDndFilter::step: frame must be (", prior_.size(0), ", 3, S, S), got ", frame.sizes());
+  check_disk_frame("DiskDndFilter", frame, prior_.size(0));
   torch::NoGradGuard no_grad;
   const int64_t t = time_++, batch = prior_.size(0);
   const bool update = t >= first_time(), heatmap = update && config_.disk.use_prediction;

@@ -95,28 +95,12 @@ TensorMap fit_piecewise_noise(models::DiskModel& model, const Config& config) {
 }
 
 DiskKalmanFilter::DiskKalmanFilter(models::DiskModel model, Config config, const TensorMap& fitted)
-    : model_(model), config_(std::move(config)), recursion_(model, config_, fitted), window_(config_.disk.data) {}
+    : DiskFeatureFilter(model, std::move(config)), recursion_(model, config_, fitted) {}
 
-int64_t DiskKalmanFilter::first_time() const { return datasets::first_sample_time(config_.disk.data); }
+void DiskKalmanFilter::start(const torch::Tensor& initial_state) { recursion_.reset(initial_state); }
 
-void DiskKalmanFilter::reset(const torch::Tensor& initial_state) {
-  model_->eval();
-  const auto device = model_->parameters().front().device();
-  initial_ = initial_state.to(device, torch::kFloat32);
-  recursion_.reset(initial_);
-  window_.clear();
-  time_ = 0;
-}
-
-Belief DiskKalmanFilter::step(const torch::Tensor& frame) {
-  DND_CHECK(initial_.defined(), "DiskKalmanFilter::step before reset");
-  DND_CHECK(frame.dim() == 4 && frame.size(0) == initial_.size(0) && frame.size(1) == 3,
-            "DiskKalmanFilter::step: frame must be (", initial_.size(0), ", 3, S, S), got ", frame.sizes());
-  torch::NoGradGuard no_grad;
-  const int64_t t = time_++;
-  window_.push(encode_images(model_, config_, frame.to(initial_.device())));
-  if (t < first_time()) return {initial_.clone()};
-  const auto posterior = recursion_.advance(model_->vision_encoder->aggregate(window_.context()));
+Belief DiskKalmanFilter::update(const torch::Tensor& feature) {
+  const auto posterior = recursion_.advance(feature);
   return {posterior.mean, posterior.covariance};
 }
 

@@ -46,22 +46,16 @@ class DiskKalmanRecursion {
 // gets 1e-6, the velocity being constant). Throws when the config has no val split.
 TensorMap fit_piecewise_noise(models::DiskModel& model, const Config& config);
 
-class DiskKalmanFilter : public Filter {
+class DiskKalmanFilter : public DiskFeatureFilter {
  public:
   DiskKalmanFilter(models::DiskModel model, Config config, const TensorMap& fitted = {});
-  std::string name() const override { return config_.disk.method; }
-  int64_t first_time() const override;
-  void reset(const torch::Tensor& initial_state) override;  // (B, 4)
-  // frame (B, 3, S, S) uint8 -> mean (B, 4), covariance (B, 4, 4).
-  Belief step(const torch::Tensor& frame) override;
 
  private:
-  models::DiskModel model_;
-  Config config_;
+  void start(const torch::Tensor& initial_state) override;
+  Belief update(const torch::Tensor& feature) override;
+  int64_t state_columns() const override { return 4; }  // mean (B, 4), covariance (B, 4, 4)
+
   DiskKalmanRecursion recursion_;
-  FrameTokenWindow window_;
-  torch::Tensor initial_;
-  int64_t time_ = 0;
 };
 
 }  // namespace dnd::filters

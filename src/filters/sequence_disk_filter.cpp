@@ -39,31 +39,16 @@ torch::Tensor DiskSequenceRecursion::advance(const torch::Tensor& feature, const
 }
 
 DiskSequenceFilter::DiskSequenceFilter(models::DiskModel model, Config config)
-    : model_(model), config_(std::move(config)), recursion_(model, config_), window_(config_.disk.data) {}
+    : DiskFeatureFilter(model, std::move(config)), recursion_(model, config_) {}
 
-int64_t DiskSequenceFilter::first_time() const { return datasets::first_sample_time(config_.disk.data); }
-
-void DiskSequenceFilter::reset(const torch::Tensor& initial_state) {
-  DND_CHECK(initial_state.dim() == 2 && initial_state.size(1) == 4,
-            "DiskSequenceFilter::reset: initial state must be (B, 4) = [x, y, vx, vy], got ", initial_state.sizes());
-  model_->eval();
-  const auto device = model_->parameters().front().device();
-  prior_ = initial_state.slice(1, 0, 2).to(device, torch::kFloat32);
-  velocity_ = initial_state.slice(1, 2, 4).to(device, torch::kFloat32);
+void DiskSequenceFilter::start(const torch::Tensor& initial_state) {
+  prior_ = initial_state.slice(1, 0, 2);
+  velocity_ = initial_state.slice(1, 2, 4);
   recursion_.reset();
-  window_.clear();
-  time_ = 0;
 }
 
-Belief DiskSequenceFilter::step(const torch::Tensor& frame) {
-  DND_CHECK(prior_.defined(), "DiskSequenceFilter::step before reset");
-  DND_CHECK(frame.dim() == 4 && frame.size(0) == prior_.size(0) && frame.size(1) == 3,
-            "DiskSequenceFilter::step: frame must be (", prior_.size(0), ", 3, S, S), got ", frame.sizes());
-  torch::NoGradGuard no_grad;
-  const int64_t t = time_++;
-  window_.push(encode_images(model_, config_, frame.to(prior_.device())));
-  if (t < first_time()) return {prior_.clone()};
-  const auto estimate = recursion_.advance(model_->vision_encoder->aggregate(window_.context()), prior_);
+Belief DiskSequenceFilter::update(const torch::Tensor& feature) {
+  const auto estimate = recursion_.advance(feature, prior_);
   prior_ = ConstantVelocity::predict_position(estimate, velocity_);
   return {estimate};
 }

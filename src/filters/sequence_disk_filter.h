@@ -36,21 +36,17 @@ class DiskSequenceRecursion {
   std::deque<torch::Tensor> tokens_;  // transformer: (B, E) each, oldest first
 };
 
-class DiskSequenceFilter : public Filter {
+class DiskSequenceFilter : public DiskFeatureFilter {
  public:
   DiskSequenceFilter(models::DiskModel model, Config config);
-  std::string name() const override { return config_.disk.method; }
-  int64_t first_time() const override;
-  void reset(const torch::Tensor& initial_state) override;  // (B, 4) [x, y, vx, vy]
-  Belief step(const torch::Tensor& frame) override;          // (B, 3, S, S) uint8 -> mean (B, 2) pixels
 
  private:
-  models::DiskModel model_;
-  Config config_;
+  void start(const torch::Tensor& initial_state) override;
+  Belief update(const torch::Tensor& feature) override;
+  int64_t state_columns() const override { return 2; }  // mean (B, 2) pixels
+
   DiskSequenceRecursion recursion_;
-  FrameTokenWindow window_;
   torch::Tensor prior_, velocity_;
-  int64_t time_ = 0;
 };
 
 }  // namespace dnd::filters
