@@ -16,6 +16,7 @@
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
 #include "src/core/rng.h"
+#include "src/filters/dead_reckoning.h"
 #include "src/filters/dnd_disk_filter.h"
 #include "src/filters/process_models.h"
 #include "src/filters/registry.h"
@@ -87,6 +88,7 @@ DiskEvaluation evaluate_disk(filters::Filter& filter, const std::string& label, 
   const int64_t first = datasets::first_sample_time(config.disk.data);
   DND_CHECK(filter.first_time() == first, "evaluate_disk: filter '", filter.name(), "' starts at ",
             filter.first_time(), ", the data at t0 = ", first);
+  filters::DeadReckoning dead_reckoning(std::make_shared<filters::ConstantVelocity>(), first, true);
   auto* with_priors = dynamic_cast<filters::DiskDndFilter*>(&filter);
   DND_CHECK(!config.disk.eval_prior_from_truth || with_priors, "disk.eval_prior_from_truth applies to the dnd and "
             "vint filters, not '", filter.name(), "'");
@@ -115,11 +117,11 @@ DiskEvaluation evaluate_disk(filters::Filter& filter, const std::string& label, 
     const auto estimates = means.slice(0, first).slice(2, 0, 2).cpu();  // (F, B, 2) positions
     filter_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - f0).count();
     filter_steps += estimates.size(0);
+    const auto dead_reckoned = dead_reckoning.run(frames_tb, initial_b).slice(0, first).slice(2, 0, 2);  // (F, B, 2)
     for (size_t b = 0; b < group.size(); ++b) {
       const auto& t = group[b];
       const auto truth = t.position.slice(0, first);
-      const auto steps = torch::arange(truth.size(0), torch::kFloat32).unsqueeze(1);
-      const auto dead = t.position[first].unsqueeze(0) + steps * t.velocity[first].unsqueeze(0);
+      const auto dead = dead_reckoned.select(1, static_cast<int64_t>(b));
       const auto est = estimates.select(1, static_cast<int64_t>(b));
       const auto [r, s] = rmse_and_spread(est - truth);
       const auto sq = (est - truth).pow(2).sum(1).to(torch::kFloat64);  // per frame, both coordinates
