@@ -3,6 +3,8 @@
 #include <fmt/format.h>
 #include <torch/torch.h>
 
+#include <nlohmann/json.hpp>
+
 #include <algorithm>
 #include <chrono>
 #include <filesystem>
@@ -240,14 +242,11 @@ std::vector<BenchResult> run_benchmarks(const Config& config, const std::string&
 }
 
 std::string bench_json(const std::vector<BenchResult>& results, const std::string& runtime) {
-  std::string out =
-      fmt::format("{{\"runtime\": \"{}\", \"peak_rss_mib\": {:.1f}, \"results\": [", runtime, peak_rss_mib());
-  for (size_t i = 0; i < results.size(); ++i) {
-    const auto& r = results[i];
-    out += fmt::format("{}{{\"name\": \"{}\", \"median_ms\": {:.4f}, \"min_ms\": {:.4f}, \"calls\": {}}}",
-                       i ? ", " : "", r.name, r.median_ms, r.min_ms, r.calls);
+  nlohmann::json json{{"runtime", runtime}, {"peak_rss_mib", peak_rss_mib()}, {"results", nlohmann::json::array()}};
+  for (const auto& r : results) {
+    json["results"].push_back({{"name", r.name}, {"median_ms", r.median_ms}, {"min_ms", r.min_ms}, {"calls", r.calls}});
   }
-  return out + "]}\n";
+  return json.dump(2) + "\n";
 }
 
 }  // namespace dnd::eval

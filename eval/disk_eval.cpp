@@ -3,6 +3,7 @@
 #include <fmt/format.h>
 #include <fmt/ranges.h>
 #include <torch/torch.h>
+#include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -12,7 +13,6 @@
 #include <fstream>
 
 #include "datasets/disk_dataset.h"
-#include "eval/json_text.h"
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
 #include "src/core/rng.h"
@@ -197,21 +197,21 @@ void write_disk_report(const DiskEvaluation& e, const std::string& out_dir) {
     frames << fmt::format("{},{},{:.4f},{:.4f},{:.4f},{:.4f},{:d}\n", f.trajectory, f.time, f.truth_x, f.truth_y,
                           f.estimate_x, f.estimate_y, static_cast<int>(f.occluded));
   }
-  std::ofstream json(fs::path(out_dir) / "eval.json");
-  json << fmt::format(
-      "{{\"checkpoint\": {}, \"weights\": \"{}\", \"split\": \"{}\", \"step\": {}, "
-      "\"trajectories\": {}, \"seconds\": {:.3f}, \"rmse_visible_frames\": {:.6f}, "
-      "\"rmse_occluded_frames\": {:.6f}, \"overrides\": [",
-      json_string(e.checkpoint), e.weights, e.split, e.step, e.trajectories.size(), e.seconds,
-      e.rmse_visible_frames, e.rmse_occluded_frames);
-  for (size_t i = 0; i < e.overrides.size(); ++i) json << (i ? ", " : "") << json_string(e.overrides[i]);
-  json << "], \"methods\": [";
-  for (size_t i = 0; i < e.summary.size(); ++i) {
-    const auto& s = e.summary[i];
-    json << fmt::format("{}{{\"method\": \"{}\", \"rmse\": {:.6f}, \"spread\": {:.6f}, \"rmse_se\": {:.6f}}}",
-                        i ? ", " : "", s.method, s.rmse_mean, s.spread_mean, s.rmse_se);
+  nlohmann::json json{{"checkpoint", e.checkpoint},
+                      {"weights", e.weights},
+                      {"split", e.split},
+                      {"step", e.step},
+                      {"trajectories", e.trajectories.size()},
+                      {"seconds", e.seconds},
+                      {"rmse_visible_frames", e.rmse_visible_frames},
+                      {"rmse_occluded_frames", e.rmse_occluded_frames},
+                      {"overrides", e.overrides},
+                      {"methods", nlohmann::json::array()}};
+  for (const auto& m : e.summary) {
+    json["methods"].push_back(
+        {{"method", m.method}, {"rmse", m.rmse_mean}, {"spread", m.spread_mean}, {"rmse_se", m.rmse_se}});
   }
-  json << "]}\n";
+  std::ofstream(fs::path(out_dir) / "eval.json") << json.dump(2) << "\n";
 }
 
 DiskEvaluation evaluate_disk_checkpoint(const std::string& checkpoint_path, bool use_raw,

@@ -2,7 +2,7 @@
 
 #include <fmt/format.h>
 #include <torch/torch.h>
-#include <yaml-cpp/yaml.h>
+#include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -11,7 +11,6 @@
 #include <filesystem>
 #include <fstream>
 
-#include "eval/json_text.h"
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
 #include "src/core/rng.h"
@@ -195,16 +194,14 @@ KittiFoldResult evaluate_kitti_fold(const Config& config, const std::string& sen
       }
     }
   });
-  write_file_atomically((fs::path(out_dir) / "result.json").string(), [&](std::ostream& os) {
-    os << fmt::format("{{\"fold\": {}, \"test_sequence\": {}, \"seconds\": {:.3f}, \"methods\": [", result.fold,
-                      json_string(result.test_sequence), result.seconds);
-    for (size_t m = 0; m < result.methods.size(); ++m) {
-      const auto& s = result.methods[m];
-      os << fmt::format("{}{{\"method\": {}, \"m_per_m\": {:.8f}, \"deg_per_m\": {:.8f}, \"windows\": {}}}",
-                        m ? ", " : "", json_string(s.method), s.m_per_m, s.deg_per_m, s.windows);
-    }
-    os << "]}\n";
-  });
+  nlohmann::json json{{"fold", result.fold}, {"test_sequence", result.test_sequence}, {"seconds", result.seconds},
+                      {"methods", nlohmann::json::array()}};
+  for (const auto& m : result.methods) {
+    json["methods"].push_back(
+        {{"method", m.method}, {"m_per_m", m.m_per_m}, {"deg_per_m", m.deg_per_m}, {"windows", m.windows}});
+  }
+  write_file_atomically((fs::path(out_dir) / "result.json").string(),
+                        [&](std::ostream& os) { os << json.dump(2) << "\n"; });
   std::ofstream(fs::path(out_dir) / "result.md") << kitti_fold_markdown(result);
   const auto& first = windows.front();
   plot_first_window(runs, test[static_cast<size_t>(first.trajectory)].state.slice(0, first.start, first.start + first.length),
@@ -222,22 +219,19 @@ std::string kitti_fold_markdown(const KittiFoldResult& r) {
 }
 
 KittiFoldResult read_kitti_fold_result(const std::string& path) {
-  YAML::Node root;
-  try {
-    root = YAML::LoadFile(path);
-  } catch (const YAML::Exception& e) {
-    throw Error(str_cat(path, ": cannot read the fold result (", e.what(), "); delete it to rerun the fold"));
-  }
+  std::ifstream in(path);
+  DND_CHECK(in, path, ": cannot open the fold result; delete it to rerun the fold");
   KittiFoldResult r;
   try {
-    r.fold = root["fold"].as<int64_t>();
-    r.test_sequence = root["test_sequence"].as<std::string>();
-    r.seconds = root["seconds"].as<double>();
-    for (const auto& m : root["methods"]) {
-      r.methods.push_back({m["method"].as<std::string>(), m["m_per_m"].as<double>(), m["deg_per_m"].as<double>(),
-                           m["windows"].as<int64_t>()});
+    const auto root = nlohmann::json::parse(in);
+    r.fold = root.at("fold").get<int64_t>();
+    r.test_sequence = root.at("test_sequence").get<std::string>();
+    r.seconds = root.at("seconds").get<double>();
+    for (const auto& m : root.at("methods")) {
+      r.methods.push_back({m.at("method").get<std::string>(), m.at("m_per_m").get<double>(),
+                           m.at("deg_per_m").get<double>(), m.at("windows").get<int64_t>()});
     }
-  } catch (const YAML::Exception& e) {
+  } catch (const nlohmann::json::exception& e) {
     throw Error(str_cat(path, ": malformed fold result (", e.what(), "); delete it to rerun the fold"));
   }
   return r;
@@ -300,26 +294,23 @@ std::string crossval_markdown(const std::vector<KittiCrossvalRow>& rows, const s
 }
 
 std::string crossval_json(const std::vector<KittiCrossvalRow>& rows, const std::vector<KittiFoldResult>& folds) {
-  std::string out = "{\"methods\": [";
-  for (size_t i = 0; i < rows.size(); ++i) {
-    const auto& r = rows[i];
-    out += fmt::format(
-        "{}{{\"method\": {}, \"m_per_m\": {:.8f}, \"m_per_m_se\": {:.8f}, \"deg_per_m\": {:.8f}, "
-        "\"deg_per_m_se\": {:.8f}, \"folds\": {}}}",
-        i ? ", " : "", json_string(r.method), r.m_per_m, r.m_per_m_se, r.deg_per_m, r.deg_per_m_se, r.folds);
+  nlohmann::json json{{"methods", nlohmann::json::array()}, {"folds", nlohmann::json::array()}};
+  for (const auto& r : rows) {
+    json["methods"].push_back({{"method", r.method},
+                               {"m_per_m", r.m_per_m},
+                               {"m_per_m_se", r.m_per_m_se},
+                               {"deg_per_m", r.deg_per_m},
+                               {"deg_per_m_se", r.deg_per_m_se},
+                               {"folds", r.folds}});
   }
-  out += "], \"folds\": [";
-  for (size_t i = 0; i < folds.size(); ++i) {
-    const auto& f = folds[i];
-    out += fmt::format("{}{{\"fold\": {}, \"test_sequence\": {}, \"methods\": [", i ? ", " : "", f.fold,
-                       json_string(f.test_sequence));
-    for (size_t m = 0; m < f.methods.size(); ++m) {
-      out += fmt::format("{}{{\"method\": {}, \"m_per_m\": {:.8f}, \"deg_per_m\": {:.8f}}}", m ? ", " : "",
-                         json_string(f.methods[m].method), f.methods[m].m_per_m, f.methods[m].deg_per_m);
+  for (const auto& f : folds) {
+    nlohmann::json fold{{"fold", f.fold}, {"test_sequence", f.test_sequence}, {"methods", nlohmann::json::array()}};
+    for (const auto& m : f.methods) {
+      fold["methods"].push_back({{"method", m.method}, {"m_per_m", m.m_per_m}, {"deg_per_m", m.deg_per_m}});
     }
-    out += "]}";
+    json["folds"].push_back(fold);
   }
-  return out + "]}\n";
+  return json.dump(2) + "\n";
 }
 
 void write_crossval_plot(const std::vector<KittiFoldResult>& folds, const std::string& path) {
