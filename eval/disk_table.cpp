@@ -174,6 +174,7 @@ TablePreset load_table_preset(const std::string& path) {
     p.name = required_string(table, "name", path + " table");
     p.run_dir = required_string(table, "run_dir", path + " table");
     p.data_config = (base / required_string(table, "data", path + " table")).string();
+    p.overrides = string_list(table["set"], path + " table.set");
     if (table["eval_trajectories"]) p.eval_trajectories = table["eval_trajectories"].as<int64_t>();
     if (table["parallel"]) p.parallel = table["parallel"].as<int64_t>();
     DND_CHECK(p.eval_trajectories >= 0 && p.parallel >= 1, path,
@@ -225,7 +226,8 @@ TablePreset load_table_preset(const std::string& path) {
 }
 
 Config table_run_config(const TablePreset& preset, const TableRun& run) {
-  auto overrides = run.overrides;
+  auto overrides = preset.overrides;
+  overrides.insert(overrides.end(), run.overrides.begin(), run.overrides.end());
   overrides.push_back("train.run_dir=" + run_folder(preset, run.name).string());
   if (!run.after.empty()) {
     overrides.push_back("train.init_from=" +

@@ -2,7 +2,8 @@
 //
 // A table preset (configs/disk/table_*.yaml) lists training runs and rows:
 //   table: {name, run_dir, data: FILE (the config whose disk data every run uses; `dnd generate-disks PRESET`
-//           writes it), eval_trajectories (0 = all), parallel (runs at once; 1 = in this process)}
+//           writes it), eval_trajectories (0 = all), parallel (runs at once; 1 = in this process),
+//           set: [key=value, ...] (overrides of every run, before its own)}
 //   runs:  NAME: {config: FILE (relative to the preset), after: RUN (its checkpoint is train.init_from),
 //                 set: [key=value, ...] (overrides)}
 //   rows:  - {name: the paper's row name, run: RUN, set: [key=value evaluation overrides], paper: "0.678 ± 0.050"}
@@ -36,6 +37,7 @@ struct TableRowSpec {
 struct TablePreset {
   std::string path, name, run_dir, data_config;
   int64_t eval_trajectories = 0, parallel = 1;
+  std::vector<std::string> overrides;  // table.set: applied to every run first
   std::vector<TableRun> runs;
   std::vector<TableRowSpec> rows;
   const TableRun& run(const std::string& name) const;

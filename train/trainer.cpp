@@ -156,6 +156,7 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
   TrainOutcome outcome;
   double loss_sum = 0.0, last_grad_norm = 0.0;
   int64_t loss_count = 0;
+  bool logged = false;  // a metrics row (and so a loss) exists in this call
   auto interval_start = std::chrono::steady_clock::now();
   model.train();
 
@@ -184,6 +185,7 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
       const auto now = std::chrono::steady_clock::now();
       const double seconds = std::chrono::duration<double>(now - interval_start).count();
       outcome.last_loss = loss_sum / static_cast<double>(loss_count);
+      logged = true;
       metrics.write({{"step", static_cast<double>(step)},
                      {"loss", outcome.last_loss},
                      {"lr", lr},
@@ -195,9 +197,10 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
     }
     if (step % config.train.checkpoint_every == 0 || step == stop) save();
     if (evaluate_periodically && step % config.train.eval_every == 0) evaluate_now();
-    if (!quiet) progress.update(step, fmt::format("loss {:.4f}", outcome.last_loss));
+    // No loss is shown before the first metrics row exists.
+    if (!quiet) progress.update(step, logged ? fmt::format("loss {:.4f}", outcome.last_loss) : std::string());
   }
-  if (!quiet) progress.finish(fmt::format("loss {:.4f}", outcome.last_loss));
+  if (!quiet) progress.finish(logged ? fmt::format("loss {:.4f}", outcome.last_loss) : std::string());
 
   outcome.steps_done = step;
   outcome.finished = step >= total;
