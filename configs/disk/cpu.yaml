@@ -5,21 +5,17 @@ name: disk-cpu-ts1
 task: disk
 seed: 0
 disk:
-  # 50 validation sequences: the evaluations during training (eval_progress.csv) watch those, not test.
+  # 50 validation sequences: every choice and every evaluation during training uses them, never test.
   # Velocities and process noise at half the paper's (0.5 px/frame, 0.75 px), as the frame is half as wide:
-  # with the paper's 1 and 1.5 the target's random walk left the 64 px frame on 10.4 % of the test frames
-  # (60 % of the occluded ones) against 3.5 % (25 %) in the paper's 128 px task, and DnD, whose prior's
-  # heatmap then leaves the frame too, lost the target there. Now 2.1 % (12 %).
+  # the target then leaves the frame about as rarely as in the paper's 128 px task.
   generator: {train_sequences: 200, validation_sequences: 50, test_sequences: 50, image_size: 64,
               distractors: 25, velocity_max: 0.5, process_noise: 0.75}
   data: {dir: data/disks-cpu, position_scale: 64}
   # Stage 2 puts the prior's heatmap into every sample, as the filter does at test time (the paper: only
-  # where the target is occluded). On the former full-motion task, after 1000 steps of stage 2 from the same
-  # stage 1 (6.19 px): 6.84 px the paper's way, 5.88 this way.
+  # where the target is occluded).
   stage2_heatmap_always: true
   # Stage 2 moves the prior by N(0, 4^2) px where the target is visible, so the update learns to correct it
-  # from the frame rather than copy it (disk.prior_noise_std; 0 = the paper). Test RMSE ts2 / 10s with 6000
-  # ts2 steps: 1.63 / 1.56 px; with 2: 1.64 / 1.72; with 0: 2.66 / 2.75.
+  # from the frame rather than copy it (disk.prior_noise_std; 0 = the paper).
   prior_noise_std: 4.0
 model:
   vint: {encoder: small-cnn, small_cnn_channels: [32, 64, 128], encoding_size: 128, attention_heads: 4,

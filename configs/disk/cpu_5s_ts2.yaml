@@ -1,5 +1,4 @@
-# DnD (5s) chain on the cpu preset, stage 2 (9000 steps, as cpu_ts2.yaml) with K = 5: 1.75 px on the test
-# set (session 9).
+# DnD (5s) chain on the cpu preset, stage 2 (9000 steps, as cpu_ts2.yaml) with K = 5.
 extends: cpu_ts2.yaml
 name: disk-cpu-5s-ts2
 diffusion: {num_steps: 5}

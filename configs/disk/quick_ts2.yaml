@@ -1,4 +1,4 @@
-# Stage 2 of the quick chain. disk.prior_noise_std 2, with which this chain was measured (cpu.yaml: 4).
+# Stage 2 of the quick chain, with disk.prior_noise_std 2 (cpu.yaml: 4).
 extends: cpu_ts2.yaml
 name: disk-quick-ts2
 disk: {prior_noise_std: 2.0}

@@ -10,7 +10,6 @@
 #pragma once
 
 #include <deque>
-#include <optional>
 #include <string>
 #include <tuple>
 
