@@ -4,6 +4,7 @@
 #include <yaml-cpp/yaml.h>
 
 #include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -51,6 +52,8 @@ void read_value(const YAML::Node& n, const std::string& p, uint64_t& v) {
 }
 void read_value(const YAML::Node& n, const std::string& p, double& v) {
   v = scalar_as<double>(n, p, "a number");
+  // NaN would pass every range check below (each comparison with NaN is false); no field takes inf.
+  if (!std::isfinite(v)) throw ConfigError(p, str_cat("expected a finite number, got ", n.as<std::string>()));
 }
 void read_value(const YAML::Node& n, const std::string& p, std::string& v) {
   v = scalar_as<std::string>(n, p, "a string");

@@ -147,6 +147,18 @@ TEST_CASE("config: defaults, errors naming the key, extends and overrides", "[co
     CHECK(dnd::to_yaml(parse_config(dnd::to_yaml(c, true), "printed with docs")) == yaml);
   }
 
+  SECTION("NaN and infinities are rejected where a number is read, naming the key") {
+    for (const char* value : {"nan", ".nan", "inf", "-.inf"}) {
+      INFO(value);
+      // yaml-cpp reads only the YAML spellings .nan and .inf as numbers; nan and inf are not numbers to it.
+      CHECK_THROWS_WITH(parse_config("{}", "test", {std::string("optim.lr=") + value}),
+                        Catch::Contains("optim.lr") &&
+                            Catch::Contains(value[0] == 'n' || value[0] == 'i' ? "expected a number" : "finite"));
+      CHECK_THROWS_WITH(parse_config(std::string("disk: {baseline: {kf_jitter: ") + value + "}}", "test"),
+                        Catch::Contains("disk.baseline.kf_jitter"));
+    }
+  }
+
   SECTION("the shipped configs are valid") {
     for (const auto& entry :
          std::filesystem::recursive_directory_iterator(dnd::testing::source_path("configs"))) {
