@@ -363,6 +363,13 @@ void validate_kitti(const KittiConfig& k, const KittiCnnConfig& cnn) {
   if (cnn.dropout < 0 || cnn.dropout >= 1) throw ConfigError("model.kitti_cnn.dropout", "must be in [0, 1)");
 }
 
+// Layer widths, kernel sizes and strides: every entry >= 1 (a zero or negative width would build an empty layer).
+void check_positive_entries(const std::string& key, const std::vector<int64_t>& values) {
+  for (size_t i = 0; i < values.size(); ++i) {
+    if (values[i] < 1) throw ConfigError(str_cat(key, "[", i, "]"), str_cat("must be >= 1, got ", values[i]));
+  }
+}
+
 }  // namespace
 
 void validate(const Config& c) {
@@ -378,6 +385,16 @@ void validate(const Config& c) {
   }
   if (u.down_dims.empty())
     throw ConfigError("model.unet.down_dims", "needs at least one level, e.g. [64, 128, 256]");
+  check_positive_entries("model.unet.down_dims", u.down_dims);
+  check_positive_entries("model.vint.small_cnn_channels", c.model.vint.small_cnn_channels);
+  check_positive_entries("model.fusion.hidden_dims", c.model.fusion.hidden_dims);
+  for (const auto& [key, values] : {std::pair{"model.kitti_cnn.channels", &c.model.kitti_cnn.channels},
+                                    std::pair{"model.kitti_cnn.kernels", &c.model.kitti_cnn.kernels},
+                                    std::pair{"model.kitti_cnn.strides_h", &c.model.kitti_cnn.strides_h},
+                                    std::pair{"model.kitti_cnn.strides_w", &c.model.kitti_cnn.strides_w}}) {
+    check_positive_entries(key, *values);
+  }
+  if (c.model.vint.encoding_size < 1) throw ConfigError("model.vint.encoding_size", "must be >= 1");
   for (size_t i = 0; i < u.down_dims.size(); ++i) {
     if (u.n_groups < 1 || u.down_dims[i] % u.n_groups != 0) {
       throw ConfigError(

@@ -159,6 +159,17 @@ TEST_CASE("config: defaults, errors naming the key, extends and overrides", "[co
     }
   }
 
+  SECTION("zero or negative layer widths are rejected, naming the entry") {
+    CHECK_THROWS_WITH(parse_config("{}", "test", {"model.unet.down_dims=[64,0,256]"}),
+                      Catch::Contains("model.unet.down_dims[1]"));
+    CHECK_THROWS_WITH(parse_config("{}", "test", {"model.vint.small_cnn_channels=[32,-8]"}),
+                      Catch::Contains("model.vint.small_cnn_channels[1]"));
+    CHECK_THROWS_WITH(parse_config("{}", "test", {"model.kitti_cnn.channels=[16,16,0,16]"}),
+                      Catch::Contains("model.kitti_cnn.channels[2]"));
+    CHECK_THROWS_WITH(parse_config("{}", "test", {"model.fusion.hidden_dims=[0]"}),
+                      Catch::Contains("model.fusion.hidden_dims[0]"));
+  }
+
   SECTION("the shipped configs are valid") {
     for (const auto& entry :
          std::filesystem::recursive_directory_iterator(dnd::testing::source_path("configs"))) {
