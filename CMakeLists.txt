@@ -38,6 +38,7 @@ add_library(dnd_core STATIC
   src/core/processes.cpp
   src/core/progress.cpp
   src/core/rng.cpp
+  src/core/run_lock.cpp
   src/core/runtime.cpp
   src/core/side_thread.cpp)
 target_include_directories(dnd_core PUBLIC ${CMAKE_SOURCE_DIR})

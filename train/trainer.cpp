@@ -13,6 +13,7 @@
 #include "src/core/lr_schedule.h"
 #include "src/core/progress.h"
 #include "src/core/rng.h"
+#include "src/core/run_lock.h"
 
 namespace dnd::train {
 namespace {
@@ -71,6 +72,7 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
                           const PeriodicEvaluation& periodic) {
   const fs::path run_dir(config.train.run_dir);
   fs::create_directories(run_dir);
+  const RunLock lock(run_dir.string());  // held until this call returns
   const std::string config_yaml = to_yaml(config);
   write_text(run_dir / "config.yaml", config_yaml);
 

@@ -9,6 +9,7 @@
 #include "src/core/config.h"
 #include "src/filters/filter.h"
 #include "src/core/rng.h"
+#include "src/core/run_lock.h"
 #include "train/toy_task.h"
 #include "train/trainer.h"
 
@@ -133,4 +134,21 @@ TEST_CASE("Filter::run is reset followed by one step per time index", "[filter]"
   CHECK(out[2][0][0].item<double>() == 1 + 0 + 2 + 4);
   CHECK(out[2][0][1].item<double>() == 1 + 1 + 3 + 5);
   CHECK_THROWS_WITH(filter.run(torch::ones({3}), torch::ones({1, 2})), Catch::Contains("(T, B, ...)"));
+}
+
+TEST_CASE("trainer: a second training of the same run folder fails at once, naming the holder", "[train]") {
+  dnd::testing::ScratchDir dir("run_lock");
+  const auto config = dnd::load_config(dnd::testing::source_path("configs/toy/smoke.yaml"),
+                                       {"train.run_dir=" + dir.file("run")});
+  std::filesystem::create_directories(dir.file("run"));
+  {
+    const dnd::RunLock holder(dir.file("run"));  // as another `dnd train` on that folder would hold it
+    dnd::train::ToyTask task(config);
+    CHECK_THROWS_WITH(dnd::train::run_training(config, task, 0, true),
+                      Catch::Contains("in use by another training") &&
+                          Catch::Contains("pid " + std::to_string(::getpid())));
+    CHECK_FALSE(std::filesystem::exists(dir.file("run/checkpoints/latest.pt")));  // nothing was written
+  }
+  dnd::train::ToyTask task(config);  // released: the run goes ahead
+  CHECK(dnd::train::run_training(config, task, 0, true).finished);
 }
