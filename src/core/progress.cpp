@@ -4,11 +4,13 @@
 #include <unistd.h>
 
 #include <cmath>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <sstream>
 
 #include "src/core/check.h"
+#include "src/core/checkpoint.h"
 
 namespace dnd {
 
@@ -95,6 +97,37 @@ void MetricsWriter::write(const std::vector<std::pair<std::string, double>>& row
   }
   csv << "\n";
   jsonl << "}\n";
+  csv.flush();
+  jsonl.flush();
+  DND_CHECK(csv && jsonl, "writing a row to '", csv_path_, "' failed (disk full?): the run stops here; free space "
+            "and run the same command to continue from the last checkpoint");
+}
+
+void MetricsWriter::drop_rows_after(double step) {
+  // Rows whose first column (the step) exceeds `step`: written after the checkpoint a resumed run starts
+  // from, by a process that was stopped before its next checkpoint.
+  const auto keep = [&](const std::string& path, bool has_header, const auto& first_value) {
+    std::ifstream in(path);
+    if (!in) return;
+    std::string kept, line;
+    bool dropped = false, first = true;
+    while (std::getline(in, line)) {
+      const bool header = has_header && first;
+      first = false;
+      if (!header && !line.empty() && std::strtod(first_value(line).c_str(), nullptr) > step) {
+        dropped = true;
+        continue;
+      }
+      kept += line + "\n";
+    }
+    in.close();
+    if (dropped) write_file_atomically(path, [&](std::ostream& out) { out << kept; });
+  };
+  keep(csv_path_, true, [](const std::string& line) { return line.substr(0, line.find(',')); });
+  keep(jsonl_path_, false, [](const std::string& line) {
+    const auto colon = line.find(':');
+    return colon == std::string::npos ? std::string() : line.substr(colon + 1);
+  });
 }
 
 }  // namespace dnd

@@ -40,6 +40,8 @@ class MetricsWriter {
  public:
   explicit MetricsWriter(const std::string& stem);
   void write(const std::vector<std::pair<std::string, double>>& row);
+  // Removes the rows whose step (first column) is greater than `step`, from both files.
+  void drop_rows_after(double step);
 
  private:
   std::string csv_path_, jsonl_path_;

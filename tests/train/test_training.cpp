@@ -90,6 +90,13 @@ TEST_CASE("trainer: a stopped run resumes bit for bit", "[train][resume]") {
     CHECK_FALSE(stopped.finished);
     CHECK(stopped.steps_done == 10);
   }
+  // A process killed after its last checkpoint (step 10) had already logged step 12: the resumed run logs
+  // step 12 again, and the stale row goes.
+  {
+    std::ofstream(dir.file("resumed/metrics.csv"), std::ios::app) << "12,9.5,0.001,1.0,100.0\n";
+    std::ofstream(dir.file("resumed/metrics.jsonl"), std::ios::app)
+        << "{\"step\": 12, \"loss\": 9.5, \"lr\": 0.001, \"grad_norm\": 1, \"samples_per_s\": 100}\n";
+  }
   dnd::train::ToyTask second_half(resumed_config);  // a new process would start exactly like this
   const auto done = dnd::train::run_training(resumed_config, second_half, 0, true);
   CHECK(done.finished);
@@ -106,6 +113,9 @@ TEST_CASE("trainer: a stopped run resumes bit for bit", "[train][resume]") {
   CHECK(max_diff == 0.0);
   // The resumed run appends below the first half: rows at steps 4, 8, 10 (the stop), 12, 16, 20, 24.
   CHECK(count_lines(dir.file("resumed/metrics.csv")) == 1 + 7);
+  CHECK(count_lines(dir.file("resumed/metrics.jsonl")) == 7);
+  std::ifstream rows(dir.file("resumed/metrics.csv"));
+  for (std::string line; std::getline(rows, line);) CHECK(line.find(",9.5,") == std::string::npos);
 }
 
 namespace {
