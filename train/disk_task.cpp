@@ -147,14 +147,6 @@ torch::Tensor DiskTask::window_starts(const datasets::DiskTrajectory& t, at::Gen
   return torch::randint(first, t.length() - window + 1, {config_.train.bptt_windows}, generator, torch::kInt64);
 }
 
-torch::Tensor DiskTask::sample_features(const datasets::DiskTrajectory& t) {
-  const auto& data = config_.disk.data;
-  const auto frame_tokens = filters::encode_images(model_, config_, t.frames.to(device_));
-  const auto index = filters::context_index_table(data, t.length()).to(device_);
-  const auto context = frame_tokens.index_select(0, index.flatten()).view({index.size(0), index.size(1), -1});
-  return model_->vision_encoder->aggregate(context);
-}
-
 torch::Tensor DiskTask::filter_bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator) {
   // Stage 3: the filter unrolled over windows of W steps, each step K reverse-diffusion steps with
   // reparameterised noise (dnd) and the prior's heatmap as disk.stage3_heatmap says, the next step
@@ -191,7 +183,7 @@ torch::Tensor DiskTask::recursion_bptt_loss(const datasets::DiskTrajectory& t, a
   const int64_t first = datasets::first_sample_time(data);
   const auto starts = window_starts(t, generator).to(device_);
   const int64_t window = std::min(config_.train.bptt_window, t.length() - first);
-  const auto features = sample_features(t);  // (T - t0, E)
+  const auto features = filters::context_features(model_, config_, t.frames.to(device_));  // (T - t0, E)
   const auto pos = t.position.to(device_);
   const auto v = t.velocity[first].to(device_).unsqueeze(0).expand({starts.size(0), 2});
   // Each window starts at the ground truth [x, y, vx, vy] of its first frame.

@@ -66,8 +66,6 @@ class DiskTask : public TrainingTask {
   torch::Tensor sequence_bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator);
   // The windows of stage 3: start times (windows,) int64 in [t0, T - window].
   torch::Tensor window_starts(const datasets::DiskTrajectory& t, at::Generator& generator) const;
-  // ViNT's feature of every sample t = t0 .. T-1 from its context frames (no heatmap): (T - t0, E).
-  torch::Tensor sample_features(const datasets::DiskTrajectory& t);
 
   Config config_;
   torch::Device device_;

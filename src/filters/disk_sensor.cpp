@@ -41,6 +41,13 @@ torch::Tensor context_index_table(const DiskDataConfig& data, int64_t length) {
   return torch::tensor(rows, torch::kInt64).view({length - first, data.context_frames + 1});
 }
 
+torch::Tensor context_features(models::DiskModel& model, const Config& config, const torch::Tensor& frames) {
+  const auto tokens = encode_images(model, config, frames);
+  const auto index = context_index_table(config.disk.data, frames.size(0)).to(tokens.device());
+  const auto context = tokens.index_select(0, index.flatten()).view({index.size(0), index.size(1), -1});
+  return model->vision_encoder->aggregate(context);
+}
+
 void FrameTokenWindow::push(torch::Tensor tokens) {
   tokens_.push_back(std::move(tokens));
   ++newest_;

@@ -33,6 +33,10 @@ torch::Tensor encode_images(models::DiskModel& model, const Config& config, cons
 // (T - t0, C + 1) int64, oldest first.
 torch::Tensor context_index_table(const DiskDataConfig& data, int64_t length);
 
+// ViNT's feature of every sample t = t0 .. T-1 of one sequence from its context frames alone (no heatmap):
+// frames (T, 3, S, S) uint8 -> (T - t0, E); each frame encoded once. Differentiable.
+torch::Tensor context_features(models::DiskModel& model, const Config& config, const torch::Tensor& frames);
+
 // The tokens of the last t0 + 1 frames of a batch of sequences, oldest first: what a filter keeps.
 class FrameTokenWindow {
  public:

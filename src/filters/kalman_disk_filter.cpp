@@ -69,10 +69,7 @@ TensorMap fit_piecewise_noise(models::DiskModel& model, const Config& config) {
   int64_t errors = 0;
   for (int64_t i = 0; i < val.size(); ++i) {
     const auto t = val.load(i);
-    const auto tokens = encode_images(model, config, t.frames.to(device));
-    const auto index = context_index_table(data, t.length()).to(device);
-    const auto context = tokens.index_select(0, index.flatten()).view({index.size(0), index.size(1), -1});
-    const auto z = model->output_layer->forward(model->vision_encoder->aggregate(context)).slice(1, 0, 2) *
+    const auto z = model->output_layer->forward(context_features(model, config, t.frames.to(device))).slice(1, 0, 2) *
                    data.position_scale;
     const auto e = (z.cpu() - t.position.slice(0, first)).to(torch::kFloat64);
     error_moment += torch::matmul(e.t(), e);
