@@ -15,7 +15,7 @@ option(DND_BUILD_GLIBC_BASELINE "build dnd-glibc, the same program without tcmal
 set(DND_GOLDEN_DIR "${CMAKE_SOURCE_DIR}/../shared/golden" CACHE PATH
     "golden tensors of the official Python implementations (tests that need them are skipped when absent)")
 
-# Build speed: ccache and mold when present (toolchain.md section 3).
+# Build speed: ccache and mold when present (docs/performance.md).
 find_program(CCACHE_PROGRAM ccache)
 if(CCACHE_PROGRAM AND NOT CMAKE_CXX_COMPILER_LAUNCHER)
   set(CMAKE_CXX_COMPILER_LAUNCHER ${CCACHE_PROGRAM})

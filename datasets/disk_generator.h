@@ -1,4 +1,4 @@
-// Generator of the synthetic disk-tracking task (design.md decision 5) and its on-disk format.
+// Generator of the synthetic disk-tracking task (docs/design.md §3) and its on-disk format.
 //
 // Folder layout written by `generate_disk_split` (format version kDiskFormatVersion):
 //   <dir>/<split>/manifest.yaml         generator version, every generator parameter, seed, counts,

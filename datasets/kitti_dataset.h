@@ -1,5 +1,5 @@
-// KITTI odometry sequences as trajectories for the DnD filter (reference_kitti.md sections 1.3-1.8, 6.1;
-// design.md decision 11).
+// KITTI odometry sequences as trajectories for the DnD filter (docs/design.md §8;
+// the folds and windows of §11).
 //
 // Reading: the raw odometry layout (`sequences/NN/image_{2,3}/%06d.png`, optional `sequences/NN/times.txt`,
 // `poses/NN.txt`) or, with layout "dpf", the 50x150 layout of the differentiable-filter papers
@@ -54,7 +54,7 @@ struct KittiTrajectory {
   std::string name() const;  // e.g. "05/image_3/mirrored"
 };
 
-// The left-right mirror of a trajectory (reference_kitti.md section 1.6).
+// The left-right mirror of a trajectory (docs/design.md §8).
 KittiTrajectory mirror(const KittiTrajectory& trajectory);
 
 // Finds and validates the sequences under kitti.data.dir; loads them on request.

@@ -1,4 +1,4 @@
-// `dnd generate-kitti`: synthetic sequences in the raw KITTI odometry layout (design.md decision 12).
+// `dnd generate-kitti`: synthetic sequences in the raw KITTI odometry layout (docs/design.md §12).
 //
 // A stereo pinhole camera (image_2, and image_3 stereo_baseline to its right) drives at camera_height over a
 // flat ground plane along a car-like path: speed and turn rate are Ornstein-Uhlenbeck processes (stationary

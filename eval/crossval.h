@@ -1,4 +1,4 @@
-// `dnd crossval CONFIG`: k-fold cross-validation of the KITTI filters (design.md decision 11).
+// `dnd crossval CONFIG`: k-fold cross-validation of the KITTI filters (docs/design.md §11).
 //
 // Per fold k the stage chain kitti.crossval.{stages, steps, lr} is trained, each stage in
 // <crossval.run_dir>/fold_k/stage_S starting from the previous stage's checkpoint, then the fold is evaluated

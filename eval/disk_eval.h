@@ -1,4 +1,4 @@
-// Evaluation of the disk-tracking filter (design.md decision 6): per test trajectory the RMSE over frames
+// Evaluation of the disk-tracking filter (docs/design.md §6): per test trajectory the RMSE over frames
 // t0..T-1 and both coordinates (pixels), reported as the mean over trajectories with the paper's "+-" (mean
 // within-trajectory std of the per-frame error sqrt((ex^2 + ey^2)/2)) and the standard error across
 // trajectories. Any disk filter (src/filters/registry.h) is scored; the process model alone (dead reckoning

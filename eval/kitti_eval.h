@@ -1,4 +1,4 @@
-// Evaluation of the KITTI filters (reference_kitti.md section 4, design.md decision 11).
+// Evaluation of the KITTI filters (docs/design.md §11, docs/design.md §11).
 //
 // Each disjoint window of kitti.data.eval_window samples s_0 .. s_T of a held-out trajectory (both cameras,
 // plain and mirrored) starts the filter from the ground truth s_0 and runs T steps. The window's errors are

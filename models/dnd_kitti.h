@@ -1,4 +1,4 @@
-// The DnD model of the KITTI experiment (design.md decision 10): the sensor CNN, the fusion of its feature
+// The DnD model of the KITTI experiment (docs/design.md §9): the sensor CNN, the fusion of its feature
 // with the normalised predicted state, and the diffusion update that denoises the normalised (v, omega).
 // The normalisation statistics of the training folds are buffers, so they travel with the weights in every
 // checkpoint (and the EMA copy).

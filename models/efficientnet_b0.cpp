@@ -155,7 +155,7 @@ torch::Tensor EfficientNetB0Impl::forward(const torch::Tensor& x) {
   DND_CHECK(x.size(2) >= 32 && x.size(3) >= 32, "EfficientNetB0: input must be at least 32x32, got ",
             x.sizes());
   // Inference in channels-last layout: oneDNN's depthwise convolutions are 2-3x faster in it here
-  // (toolchain.md section 5); the layout carries through the network. Training keeps the default layout.
+  // (docs/performance.md); the layout carries through the network. Training keeps the default layout.
   const auto input = is_training() ? x : x.contiguous(at::MemoryFormat::ChannelsLast);
   auto h = swish(_bn0->forward(_conv_stem->forward(F::pad(input, F::PadFuncOptions(stem_pad)))));
   const auto num_blocks = static_cast<double>(_blocks->size());

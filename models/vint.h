@@ -1,4 +1,4 @@
-// ViNT sensor model of the disk task (DnDFilter's ViNT, reference_dnd.md section 2.2): every 3-channel image
+// ViNT sensor model of the disk task (DnDFilter's ViNT, docs/design.md §4): every 3-channel image
 // is encoded by one shared per-image encoder, compressed to a token, and the tokens of one sample are mixed
 // by a pre-norm transformer and averaged into the condition c_t. Parameter names equal the official state
 // dict

@@ -36,7 +36,7 @@ class ScratchDir {
   std::filesystem::path path_;
 };
 
-// $DND_GOLDEN_DIR, else the folder CMake was configured with (../shared/golden of the checkout).
+// $DND_GOLDEN_DIR, else the folder CMake was configured with (DND_GOLDEN_DIR, by default golden/ beside the checkout).
 inline std::string golden_dir() {
   if (const char* env = std::getenv("DND_GOLDEN_DIR")) return env;
   return DND_GOLDEN_DIR_DEFAULT;

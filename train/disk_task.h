@@ -1,6 +1,6 @@
 // Task "disk": the training of every method of the paper's disk table (disk.method), one trajectory per
 // optimiser step, as small stage functions of the one trainer (train/trainer.h):
-//   stages 1-2, teacher forcing in parallel over the trajectory's samples (design.md decisions 1-2):
+//   stages 1-2, teacher forcing in parallel over the trajectory's samples (docs/design.md §5):
 //     dnd            the diffusion loss E|eps - eps_theta(x^(k), k, c_t)|^2
 //     vint, piecewise_kf, backprop_kf   the RMSE of the linear head's position (backprop_kf: its z_t; the
 //                    sensor pretraining before stage 3); piecewise_kf then fits R and Q (fit_after_training)
@@ -24,7 +24,7 @@
 
 namespace dnd::train {
 
-// Teacher-forcing priors for the samples t = t0 .. T-1 of a trajectory (design.md decisions 1-2), pixels
+// Teacher-forcing priors for the samples t = t0 .. T-1 of a trajectory (docs/design.md §5), pixels
 // (T - t0, 2): stage 1 x_bar_t = x*_t; stage 2 x_bar_t0 = x*_t0, then x_bar_t = x_bar_{t-1} + v if occluded
 // at t-1, else x*_{t-1} + v (ConstantVelocity::through_occlusions). The prior enters as a heatmap in the
 // rows of `teacher_forcing_heatmap_rows`; elsewhere frame t fills the slot.

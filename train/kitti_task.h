@@ -1,5 +1,5 @@
 // Task "kitti": the training stages of the DnD filter of the paper's KITTI visual-odometry experiment
-// (design.md decision 10). The filters themselves are in src/filters/ (dnd_kitti_filter.h).
+// (docs/design.md §9). The filters themselves are in src/filters/ (dnd_kitti_filter.h).
 #pragma once
 
 #include <ATen/core/Generator.h>
@@ -21,7 +21,7 @@ torch::Tensor teacher_forcing_prior(models::DndKitti& model, const torch::Tensor
 
 // Training on the training sequences of fold kitti.data.fold, as config.train.stage says:
 //   0: sensor pretraining, MSE of the velocity head on the normalised (v, omega) of random samples;
-//   1: teacher forcing with a zero prior (design.md decision 10);
+//   1: teacher forcing with a zero prior (docs/design.md §9);
 //   2: teacher forcing with the ground-truth prior with probability kitti.prior_ground_truth_probability
 //      (plus N(0, kitti.prior_noise_std^2) in normalised units when that is > 0), else the zero prior;
 //   3: backpropagation through time over train.bptt_windows training windows per step (kitti.data.train_window

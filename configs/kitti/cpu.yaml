@@ -1,4 +1,4 @@
-# The KITTI-10 protocol on the synthetic sequences of `dnd generate-kitti` (design.md decision 12), scaled for
+# The KITTI-10 protocol on the synthetic sequences of `dnd generate-kitti` (docs/design.md §12), scaled for
 # this 2-core CPU: the paper's sensor CNN (Kloss, VALID, 128-d) and "3L" U-Net [64, 128, 256] with K = 10 at
 # 50x150, short stage chains, two folds at a time. `dnd crossval configs/kitti/cpu.yaml` after
 # `dnd generate-kitti configs/kitti/cpu.yaml`.
@@ -11,7 +11,7 @@ kitti:
   generator: {speed_time: 20.0, turn_rate_time: 5.0}
   data: {dir: data/kitti-synth, folds: kitti10, cache_dir: data/kitti-synth/cache}
   # Stage 3 (BPTT over 10-frame windows, 4 per step) is the costly one: 1.2 s per step at one thread.
-  # Stage 3 at 1e-4: at 3e-4 its loss jumped in some folds (fold 0: 0.06 -> 0.13).
+  # Stage 3 at 1e-4: at 3e-4 its loss jumped (docs/experiments.md).
   crossval: {run_dir: runs/kitti-cpu-3l, stages: [0, 1, 2, 3], steps: [1000, 300, 600, 200],
              lr: [1.0e-3, 3.0e-4, 3.0e-4, 1.0e-4], parallel: 2}
   # The update sees the predicted (v, omega) but not the predicted pose: with the pose, stage 2 can learn where
@@ -23,7 +23,6 @@ model:
 # 8 samples per step (the paper draws one).
 diffusion: {num_steps: 10, horizon: 4, clip_range: 5.0, estimate_samples: 8}
 optim: {warmup_steps: 50}
-# Stage 3 keeps the sensor CNN of stage 2 fixed: backpropagating into it over 4 windows per step fitted the
-# training sequences and made the held-out folds worse (fold 0: 0.0767 m/m after stage 2, 0.0916 after stage 3
-# with the CNN trained, 0.0763 with it fixed).
+# Stage 3 keeps the sensor CNN of stage 2 fixed: trained by BPTT it fitted the training sequences
+# (docs/experiments.md).
 train: {batch_size: 32, bptt_windows: 4, bptt_trains_encoder: false, log_every: 50, checkpoint_every: 200, run_dir: runs/kitti-cpu-3l/single}

@@ -1,4 +1,4 @@
-# The paper's KITTI-10 setting (design.md decisions 10-11) for the real dataset: point kitti.data.dir at a
+# The paper's KITTI-10 setting (docs/design.md §9-§11) for the real dataset: point kitti.data.dir at a
 # KITTI odometry download (sequences/NN/image_{2,3}, poses/NN.txt) and run `dnd crossval configs/kitti/paper.yaml`.
 # Sensor CNN as Kloss et al. (VALID padding, 128-d feature), "3L" U-Net [64, 128, 256], K = 10 diffusion steps,
 # condition = concat(feature, normalised predicted state). The paper does not state its optimiser steps or

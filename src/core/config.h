@@ -30,7 +30,7 @@ struct RuntimeConfig {
   }
 };
 
-// ConditionalUnet1D (diffusion_policy), reference values of the disk task (reference_dnd.md section 2.4).
+// ConditionalUnet1D (diffusion_policy), reference values of the disk task (docs/design.md §2).
 struct UnetConfig {
   int64_t input_dim = 2;          // channels of the diffused sample (state dimension)
   int64_t global_cond_dim = 256;  // width of the condition c_t
@@ -52,7 +52,7 @@ struct UnetConfig {
   }
 };
 
-// ViNT sensor model of the disk task (reference_dnd.md section 2.2): a per-image encoder shared by all
+// ViNT sensor model of the disk task (docs/design.md §4): a per-image encoder shared by all
 // tokens, Linear to encoding_size, sinusoidal position encoding, pre-norm transformer, mean over tokens.
 struct VintConfig {
   std::string encoder = "efficientnet-b0";  // or "small-cnn" (the cpu preset)
@@ -81,7 +81,7 @@ struct VintConfig {
   }
 };
 
-// KITTI sensor CNN (reference_kitti.md section 2.2, Kloss et al.): 4 convs (ReLU, then LayerNorm over
+// KITTI sensor CNN (docs/design.md §9, Kloss et al.): 4 convs (ReLU, then LayerNorm over
 // channels per pixel), flatten, dropout, FC, FC -> the feature f_t; linear heads give (v, omega).
 struct KittiCnnConfig {
   std::vector<int64_t> channels = {16, 16, 16, 16};
@@ -276,7 +276,7 @@ struct ToyConfig {
   }
 };
 
-// Synthetic disk-tracking sequences (design.md decision 5): a pure-red target drawn first, then distractors
+// Synthetic disk-tracking sequences (docs/design.md §3): a pure-red target drawn first, then distractors
 // that occlude it; all disks move by a constant velocity plus Gaussian process noise each frame.
 struct DiskGeneratorConfig {
   int64_t train_sequences = 500;
@@ -340,7 +340,7 @@ struct DiskDataConfig {
   }
 };
 
-// The disk task's baselines (design.md decision 14): every one sees the frames through the preset's ViNT and
+// The disk task's baselines (docs/design.md §7): every one sees the frames through the preset's ViNT and
 // uses the constant-velocity process model.
 struct DiskBaselineConfig {
   int64_t lstm_hidden = 128;         // lstm: hidden width
@@ -428,7 +428,7 @@ struct DiskConfig {
   }
 };
 
-// Synthetic sequences in the raw KITTI odometry layout (design.md decision 12, `dnd generate-kitti`): a
+// Synthetic sequences in the raw KITTI odometry layout (docs/design.md §12, `dnd generate-kitti`): a
 // pinhole stereo camera drives along a car-like path (speed and turn rate are smooth random processes) over
 // a textured ground plane with posts beside the path, so that v and omega are visible in the image and the
 // difference image. Sequence i gets frames[i] frames; every sequence is deterministic per (seed, i).
@@ -477,8 +477,8 @@ struct KittiGeneratorConfig {
   }
 };
 
-// How KITTI sequences become trajectories and samples (reference_kitti.md sections 1.3-1.8, design.md
-// decision 11). State (x, y, theta, v, omega): m, m, rad, m/s, rad/s.
+// How KITTI sequences become trajectories and samples (docs/design.md §8).
+// State (x, y, theta, v, omega): m, m, rad, m/s, rad/s.
 struct KittiDataConfig {
   std::string dir = "data/kitti";  // raw layout: sequences/NN/image_{2,3}, poses/NN.txt
   std::string layout = "raw";      // or "dpf": NN/image_{2,3}/*_%07d.png, NN_image1.txt, NN_image2.txt

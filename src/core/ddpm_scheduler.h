@@ -1,5 +1,5 @@
 // DDPM noise schedule, forward noising and the reverse step: the update step's diffusion process.
-// Matches diffusers 0.11 DDPMScheduler as the reference configures it (reference_dnd.md section 3):
+// Matches diffusers 0.11 DDPMScheduler as the reference configures it (docs/design.md §2):
 // epsilon prediction, fixed-small variance, optional clipping of the predicted x0, all K steps.
 //
 // Index convention: k = 0..K-1 (k = K-1 is the noisiest). alphas_cumprod[k] = prod_{i<=k} (1 - beta_i).

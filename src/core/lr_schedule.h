@@ -1,5 +1,5 @@
-// Learning rate per optimiser step: linear warm-up to the peak, then cosine decay to zero (design.md
-// decision 7; stepped once per optimiser step, unlike the reference's double stepping).
+// Learning rate per optimiser step: linear warm-up to the peak, then cosine decay to zero (docs/design.md
+// §2; stepped once per optimiser step, unlike the reference's double stepping).
 #pragma once
 
 #include <cmath>

@@ -1,4 +1,4 @@
-// The DnD filter of the KITTI task (design.md decision 10) and the sensor alone.
+// The DnD filter of the KITTI task (docs/design.md §9) and the sensor alone.
 //
 // State (x, y, theta, v, omega) in m, m, rad, m/s, rad/s. Each filter step t:
 //   x_hat_t = unicycle(x_{t-1})        pose advanced by v, omega over kitti.data.dt; v, omega kept

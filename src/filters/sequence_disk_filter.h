@@ -1,4 +1,4 @@
-// The learned sequence models of the disk table (design.md decision 14), both over the per-frame sensor
+// The learned sequence models of the disk table (docs/design.md §7), both over the per-frame sensor
 // feature f_t = ViNT(frames t-6, t-4, t-2, t) (B, E) and the prior x_hat_t = x_{t-1} + v (ConstantVelocity):
 //   lstm         input [f_t, x_hat_t / position_scale] -> LSTM (disk.baseline.lstm_hidden, lstm_layers) ->
 //                output_layer -> delta_t

@@ -31,7 +31,7 @@ void check_values(const torch::Tensor& actual, const std::vector<double>& expect
 }  // namespace
 
 TEST_CASE("ddpm scheduler: schedule values, noising and the reverse step", "[ddpm]") {
-  SECTION("K=10 betas, alphas_cumprod and sigmas equal reference_dnd.md section 3") {
+  SECTION("K=10 betas, alphas_cumprod and sigmas equal diffusers 0.11 squaredcos_cap_v2") {
     const auto s = make_scheduler(10);
     check_values(
         s.betas(),
@@ -40,7 +40,7 @@ TEST_CASE("ddpm scheduler: schedule values, noising and the reverse step", "[ddp
     check_values(
         s.alphas_cumprod(),
         {0.97209, 0.89871, 0.78691, 0.64748, 0.49384, 0.34081, 0.20312, 0.094046, 0.024092, 2.409e-5}, 1e-5);
-    // The fact sheet gives sigma to 4 decimals (so +-5e-5); the closed form from its betas is checked to
+    // The reference values of sigma have 4 decimals (so +-5e-5); the closed form from its betas is checked to
     // 1e-5.
     const std::vector<double> sigma4 = {0.1442, 0.2432, 0.3273, 0.4065, 0.4878,
                                         0.5781, 0.6873, 0.8310, 0.9874};

@@ -34,7 +34,7 @@ double as_written(double v) {
   return std::strtod(buf, nullptr);
 }
 
-// One fixture sequence (reference_kitti.md section 6.2): a 2-D path at 1 m/frame embedded as KITTI camera
+// One fixture sequence in the raw layout (docs/design.md §8): a 2-D path at 1 m/frame embedded as KITTI camera
 // poses, and images with a horizontal gradient and a moving vertical bar (R != G != B everywhere).
 struct FixtureSequence {
   std::string id;
