@@ -33,6 +33,13 @@ add_compile_options(-Wall -Wextra)
 add_library(dnd_core STATIC
   src/core/checkpoint.cpp
   src/core/config.cpp
+  src/core/config/diffusion_config.cpp
+  src/core/config/disk_config.cpp
+  src/core/config/kitti_config.cpp
+  src/core/config/model_config.cpp
+  src/core/config/runtime_config.cpp
+  src/core/config/toy_config.cpp
+  src/core/config/validate.cpp
   src/core/ddpm_scheduler.cpp
   src/core/ema.cpp
   src/core/processes.cpp
@@ -64,6 +71,7 @@ add_library(dnd_datasets STATIC
   datasets/disk_dataset.cpp
   datasets/disk_generator.cpp
   datasets/kitti_dataset.cpp
+  datasets/kitti_reader.cpp
   datasets/kitti_generator.cpp
   datasets/toy_conditional.cpp)
 target_link_libraries(dnd_datasets PUBLIC dnd_core ${OpenCV_LIBS})
@@ -84,6 +92,7 @@ target_link_libraries(dnd_filters PUBLIC dnd_models dnd_datasets)
 add_library(dnd_train STATIC
   train/disk_task.cpp
   train/kitti_task.cpp
+  train/task_registry.cpp
   train/toy_task.cpp
   train/trainer.cpp)
 target_link_libraries(dnd_train PUBLIC dnd_filters)
@@ -95,7 +104,8 @@ add_library(dnd_eval STATIC
   eval/disk_table.cpp
   eval/evaluate.cpp
   eval/kitti_eval.cpp
-  eval/periodic_eval.cpp)
+  eval/periodic_eval.cpp
+  eval/plots.cpp)
 target_link_libraries(dnd_eval PUBLIC dnd_train nlohmann_json::nlohmann_json)
 
 # Every executable links tcmalloc first (so it interposes malloc) and keeps it even though no symbol is
@@ -106,7 +116,15 @@ function(dnd_link_allocator target)
   endif()
 endfunction()
 
-add_library(dnd_cli_main OBJECT src/cli/main.cpp)
+add_library(dnd_cli_main OBJECT
+  src/cli/bench_command.cpp
+  src/cli/cli_support.cpp
+  src/cli/crossval_command.cpp
+  src/cli/eval_command.cpp
+  src/cli/generate_commands.cpp
+  src/cli/main.cpp
+  src/cli/table_command.cpp
+  src/cli/train_command.cpp)
 target_link_libraries(dnd_cli_main PUBLIC dnd_eval CLI11::CLI11)
 target_compile_definitions(dnd_cli_main PRIVATE DND_VERSION="${PROJECT_VERSION}")
 
@@ -126,6 +144,7 @@ if(DND_BUILD_TESTS)
     tests/main.cpp
     tests/core/test_checkpoint.cpp
     tests/core/test_config.cpp
+    tests/core/test_mutations.cpp
     tests/core/test_ddpm_ema.cpp
     tests/core/test_side_thread.cpp
     tests/datasets/test_disk_data.cpp

@@ -7,6 +7,7 @@
 
 #include <algorithm>
 #include <filesystem>
+#include <cmath>
 #include <fstream>
 #include <numeric>
 #include <random>
@@ -102,9 +103,19 @@ DiskTrajectory DiskSequenceReader::load(int64_t index) const {
     std::stringstream ss(line);
     std::string field;
     std::vector<double> v;
-    while (std::getline(ss, field, ',')) v.push_back(std::strtod(field.c_str(), nullptr));
-    DND_CHECK(v.size() == 7 && static_cast<int64_t>(v[0]) == rows && rows < frames_, "'", csv.string(),
-              "' line ", rows + 2, " is malformed: '", line, "'; ", regenerate_hint(root_));
+    bool numbers = true;  // every field a whole finite number: no "abc", "", "12.5junk", nan or inf
+    while (std::getline(ss, field, ',')) {
+      char* end = nullptr;
+      const double value = std::strtod(field.c_str(), &end);
+      numbers = numbers && !field.empty() && end == field.c_str() + field.size() && std::isfinite(value);
+      v.push_back(value);
+    }
+    if (!line.empty() && line.back() == ',') numbers = false;  // an empty last field
+    DND_CHECK(numbers && v.size() == 7 && v[0] == static_cast<double>(rows) && rows < frames_ &&
+                  v[5] == std::floor(v[5]) && v[5] >= 0 && (v[6] == 0 || v[6] == 1),
+              "'", csv.string(), "' line ", rows + 2, " is malformed: '", line,
+              "' (expected t,x,y,vx,vy,visible,occluded: finite numbers, t = ", rows,
+              ", visible a pixel count, occluded 0 or 1); ", regenerate_hint(root_));
     pos[rows][0] = static_cast<float>(v[1]);
     pos[rows][1] = static_cast<float>(v[2]);
     vel[rows][0] = static_cast<float>(v[3]);

@@ -109,15 +109,12 @@ std::vector<KittiWindow> training_windows(const std::vector<KittiTrajectory>& tr
 // Disjoint evaluation windows: starts 0, length, 2 length, ... (floor(L / length) per trajectory).
 std::vector<KittiWindow> disjoint_windows(const std::vector<KittiTrajectory>& trajectories, int64_t length);
 
-// Normalisation statistics, computed on the training trajectories only and stored with the model.
+// Normalisation statistics, computed on the training trajectories only and stored with the model, which
+// applies them (models::DndKittiImpl::set_statistics, normalize_observations, normalize_state).
 struct KittiStats {
   std::vector<double> image_mean, image_std;  // 3 each (R, G, B), 0..255 units
   std::vector<double> diff_mean, diff_std;    // 3 each
   std::vector<double> state_mean, state_std;  // 5 each
-  // obs (B, 6, H, W) raw -> normalised; states (..., 5) <-> normalised.
-  torch::Tensor normalize_observations(const torch::Tensor& obs) const;
-  torch::Tensor normalize_state(const torch::Tensor& state) const;
-  torch::Tensor denormalize_state(const torch::Tensor& state) const;
   // As a flat float64 tensor of 22 values (for checkpoints) and back.
   torch::Tensor to_tensor() const;
   static KittiStats from_tensor(const torch::Tensor& t);
@@ -125,6 +122,9 @@ struct KittiStats {
 // theta's statistics are fixed to mean 0, std 1 (an angle is not shifted); the others are population
 // mean and std over all samples (std floored at 1e-6).
 KittiStats compute_kitti_stats(const std::vector<KittiTrajectory>& trajectories);
+
+// Whether `name` is a sequence id of the layouts: two digits ("00" .. "99").
+bool is_kitti_sequence_id(const std::string& name);
 
 // Writes one sequence in the raw layout under `root` (used by the synthetic generator and the tests):
 // sequences/<id>/image_2/%06d.png, image_3/%06d.png, times.txt (%e), poses/<id>.txt (12 columns, %e).

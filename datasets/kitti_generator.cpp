@@ -14,6 +14,7 @@
 
 #include "datasets/kitti_dataset.h"
 #include "src/core/check.h"
+#include "src/core/constants.h"
 #include "src/core/parallel.h"
 #include "src/core/portable_rng.h"
 #include "src/core/rng.h"
@@ -23,7 +24,6 @@ namespace {
 
 namespace fs = std::filesystem;
 
-constexpr double kPi = 3.14159265358979323846;
 constexpr int kOctaves = 4;
 constexpr double kFogDistance = 70.0;           // m, e-folding distance of the fog
 constexpr double kPostLookahead = 150.0;        // m of path simulated past the last frame, for posts ahead

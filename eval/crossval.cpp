@@ -60,7 +60,7 @@ KittiFoldResult run_crossval_fold(const CrossvalOptions& options, int64_t fold) 
                    static_cast<long long>(stage.train.stage), static_cast<long long>(stage.train.steps),
                    stage.train.run_dir.c_str());
       train::KittiTask task(stage);
-      const auto outcome = train::run_training(stage, task, 0, options.quiet, make_periodic_evaluation(stage));
+      const auto outcome = train_with_evaluations(stage, task, 0, options.quiet);
       DND_CHECK(outcome.finished, "crossval: fold ", fold, " stage ", stage.train.stage, " did not finish");
     }
     const auto checkpoint = train::latest_checkpoint_path(stage.train.run_dir);
@@ -125,7 +125,7 @@ CrossvalSummary run_crossval(const CrossvalOptions& options, bool aggregate_only
   const fs::path dir = base.kitti.crossval.run_dir;
   std::ofstream(dir / "crossval.md") << crossval_markdown(rows, results);
   std::ofstream(dir / "crossval.json") << crossval_json(rows, results);
-  write_crossval_plot(results, (dir / "crossval.png").string());
+  write_crossval_plot(results, dir.string());
   return {rows, results};
 }
 

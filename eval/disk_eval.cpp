@@ -4,8 +4,6 @@
 #include <fmt/ranges.h>
 #include <torch/torch.h>
 #include <nlohmann/json.hpp>
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/imgproc.hpp>
 
 #include <chrono>
 #include <cmath>
@@ -13,6 +11,7 @@
 #include <fstream>
 
 #include "datasets/disk_dataset.h"
+#include "eval/plots.h"
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
 #include "src/core/rng.h"
@@ -42,29 +41,27 @@ MethodSummary summarize(const std::string& name, const std::vector<double>& rmse
   return s;
 }
 
-void plot_trajectory(const datasets::DiskTrajectory& t, const torch::Tensor& estimate,
-                     const torch::Tensor& dead, int64_t first, int64_t image_size, const std::string& path) {
-  const int scale = std::max(4, static_cast<int>(512 / image_size)),
-            size = static_cast<int>(image_size) * scale;
-  cv::Mat canvas(size + 40, size, CV_8UC3, cv::Scalar(255, 255, 255));
-  cv::rectangle(canvas, {0, 0}, {size - 1, size - 1}, cv::Scalar(200, 200, 200));
-  auto point = [&](const torch::Tensor& p, int64_t i) {
-    return cv::Point2f(p[i][0].item<float>() * scale, p[i][1].item<float>() * scale);
-  };
+std::vector<double> column(const torch::Tensor& positions, int64_t axis) {
+  const auto c = positions.select(1, axis).to(torch::kCPU, torch::kFloat64).contiguous();
+  return {c.data_ptr<double>(), c.data_ptr<double>() + c.numel()};
+}
+
+// The filter and dead reckoning against the truth over frames first..T-1 of one trajectory.
+void plot_trajectory(const datasets::DiskTrajectory& t, const std::string& label, const torch::Tensor& estimate,
+                     const torch::Tensor& dead, int64_t first, const std::string& dir) {
+  DiskTrackPlot plot;
+  plot.title = fmt::format("trajectory {}: {} and dead reckoning", t.index, label);
   const auto truth = t.position.slice(0, first);
-  const auto occluded = t.occluded.slice(0, first);
-  for (int64_t i = 1; i < truth.size(0); ++i) {
-    cv::line(canvas, point(dead, i - 1), point(dead, i), cv::Scalar(220, 120, 0), 1, cv::LINE_AA);  // blue
-    cv::line(canvas, point(truth, i - 1), point(truth, i), cv::Scalar(0, 160, 0), 2, cv::LINE_AA);  // green
-    cv::line(canvas, point(estimate, i - 1), point(estimate, i), cv::Scalar(0, 0, 220), 1,
-             cv::LINE_AA);  // red
-  }
+  const auto occluded = t.occluded.slice(0, first).to(torch::kBool);
   for (int64_t i = 0; i < truth.size(0); ++i) {
-    if (occluded[i].item<bool>()) cv::circle(canvas, point(truth, i), 5, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
+    plot.time.push_back(first + i);
+    plot.occluded.push_back(occluded[i].item<bool>());
   }
-  cv::putText(canvas, "green: truth  red: filter  blue: dead reckoning  o: occluded", {6, size + 26},
-              cv::FONT_HERSHEY_SIMPLEX, 0.5, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
-  DND_CHECK(cv::imwrite(path, canvas), "cannot write plot '", path, "'");
+  plot.truth_x = column(truth, 0);
+  plot.truth_y = column(truth, 1);
+  plot.methods.push_back({label, column(estimate, 0), column(estimate, 1)});
+  plot.methods.push_back({"dead reckoning", column(dead, 0), column(dead, 1)});
+  plot_disk_track(dir, fmt::format("trajectory_{:03d}", t.index), plot);
 }
 
 }  // namespace
@@ -146,9 +143,7 @@ DiskEvaluation evaluate_disk(filters::Filter& filter, const std::string& label, 
       dead_rmse.push_back(dr);
       dead_spread.push_back(ds);
       if (!out_dir.empty() && t.index < plots) {
-        plot_trajectory(
-            t, est, dead, first, config.disk.generator.image_size,
-            (fs::path(out_dir) / "plots" / fmt::format("trajectory_{:03d}.png", t.index)).string());
+        plot_trajectory(t, label, est, dead, first, (fs::path(out_dir) / "plots").string());
       }
     }
   }

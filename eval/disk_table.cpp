@@ -19,6 +19,7 @@
 
 #include "eval/disk_eval.h"
 #include "eval/periodic_eval.h"
+#include "eval/plots.h"
 #include "models/disk_model.h"
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
@@ -100,41 +101,55 @@ std::vector<std::string> needed_runs(const TablePreset& preset, const std::vecto
   return order;
 }
 
+// The table's RMSE per row beside the paper's number, with error bars of two standard errors:
+// table_bars.{csv,gp,png}.
 void write_bar_chart(const TablePreset& preset, const std::vector<TableResultRow>& rows) {
-  const fs::path dir(preset.run_dir);
-  {
-    std::ofstream csv(dir / "table.csv");
-    csv << "row,rmse_px,se_px,spread_px,paper_px\n";
-    for (const auto& r : rows) {
-      // The paper's number is the text's leading value ("0.678 ± 0.050"); none for the references.
-      const double paper = r.paper.empty() ? std::nan("") : std::strtod(r.paper.c_str(), nullptr);
-      csv << fmt::format("\"{}\",{:.6f},{:.6f},{:.6f},{}\n", r.name, r.rmse, r.se, r.spread,
-                         std::isnan(paper) ? std::string("NaN") : fmt::format("{:.4f}", paper));
-    }
+  std::vector<std::string> names;
+  BarPanel panel{"RMSE (pixels)", {{}, {}}, {{}, {}}};
+  for (const auto& r : rows) {
+    names.push_back(r.name);
+    panel.values[0].push_back(r.rmse);
+    panel.errors[0].push_back(2 * r.se);
+    // The paper's number is the text's leading value ("0.678 ± 0.050"); none for the references.
+    panel.values[1].push_back(r.paper.empty() ? std::nan("") : std::strtod(r.paper.c_str(), nullptr));
+    panel.errors[1].push_back(std::nan(""));
   }
-  std::ofstream gp(dir / "table.gp");
-  gp << "# Bar chart of table.csv (RMSE with +- 2 standard errors, the paper's value beside): gnuplot table.gp\n"
-        "set terminal pngcairo size 1100,560 font 'Sans,10'\n"
-        "set output 'table.png'\n"
-        "set datafile separator ','\n"
-     << fmt::format("set title '{} (test split): RMSE per method, error bars 2 standard errors'\n", preset.name)
-     << "set ylabel 'RMSE (pixels)'\n"
-        "set yrange [0:*]\n"
-        "set style fill solid 0.6 border -1\n"
-        "set boxwidth 0.38\n"
-        "set bmargin 9\n"
-        "set xtics rotate by -30 left noenhanced\n"
-        "set grid ytics\n"
-        "set key top left\n"
-        "plot 'table.csv' every ::1 using ($0-0.2):2:xtic(1) with boxes lc rgb '#4477aa' title 'ours', \\\n"
-        "     '' every ::1 using ($0-0.2):2:(2*$3) with yerrorbars lc rgb 'black' pt 0 notitle, \\\n"
-        "     '' every ::1 using ($0+0.2):5 with boxes lc rgb '#cc6677' title 'paper (its task and scale)'\n";
-  gp.close();
-  if (std::system("command -v gnuplot > /dev/null 2>&1") == 0) {
-    const std::string command = "cd '" + dir.string() + "' && gnuplot table.gp";
-    DND_CHECK(std::system(command.c_str()) == 0, "gnuplot failed on ", (dir / "table.gp").string());
-  } else {
-    std::fprintf(stderr, "table: gnuplot not found, table.png not drawn (install gnuplot-nox; table.gp is ready)\n");
+  plot_grouped_bars(preset.run_dir, "table_bars",
+                    preset.name + " (test split): RMSE per method, error bars 2 standard errors", names,
+                    {"this run", "paper (its task and scale)"}, {panel});
+}
+
+// Every row's estimates of the first `count` test trajectories overlaid: trajectories/trajectory_NNN.*.
+void write_trajectory_overlays(const TablePreset& preset, const std::vector<TableResultRow>& rows,
+                               const std::vector<DiskEvaluation>& evaluations, int64_t count) {
+  if (evaluations.empty()) return;
+  const auto& frames = evaluations.front().frames;
+  std::vector<int64_t> indices;
+  for (const auto& f : frames) {
+    if (static_cast<int64_t>(indices.size()) >= count) break;
+    if (indices.empty() || indices.back() != f.trajectory) indices.push_back(f.trajectory);
+  }
+  for (const int64_t index : indices) {
+    DiskTrackPlot plot;
+    plot.title = fmt::format("{}: test trajectory {}, every row", preset.name, index);
+    for (const auto& f : frames) {
+      if (f.trajectory != index) continue;
+      plot.time.push_back(f.time);
+      plot.occluded.push_back(f.occluded);
+      plot.truth_x.push_back(f.truth_x);
+      plot.truth_y.push_back(f.truth_y);
+    }
+    for (size_t r = 0; r < evaluations.size(); ++r) {
+      PlotSeries series{rows[r].name, {}, {}};
+      for (const auto& f : evaluations[r].frames) {
+        if (f.trajectory != index) continue;
+        series.x.push_back(f.estimate_x);
+        series.y.push_back(f.estimate_y);
+      }
+      if (series.x.size() == plot.time.size()) plot.methods.push_back(std::move(series));
+    }
+    plot_disk_track((fs::path(preset.run_dir) / "trajectories").string(), fmt::format("trajectory_{:03d}", index),
+                    plot);
   }
 }
 
@@ -247,7 +262,7 @@ void train_table_run(const TablePreset& preset, const std::string& name, bool qu
   const auto config = table_run_config(preset, run);
   const auto t0 = std::chrono::steady_clock::now();
   train::DiskTask task(config);
-  const auto outcome = train::run_training(config, task, 0, quiet, make_periodic_evaluation(config));
+  const auto outcome = train_with_evaluations(config, task, 0, quiet);
   DND_CHECK(outcome.finished, "table: run '", name, "' did not finish");
   const fs::path seconds_file = fs::path(config.train.run_dir) / "train_seconds.txt";
   const double before = std::max(0.0, read_seconds(seconds_file));
@@ -321,16 +336,28 @@ std::vector<TableResultRow> run_table(const TablePreset& preset, const TableOpti
               "from failed");
   }
 
+  for (const auto& r : needed_runs(preset, rows)) {
+    const auto folder = run_folder(preset, r).string();
+    plot_training_curves(folder, preset.name + ": run " + r);
+  }
   std::vector<TableResultRow> results;
-  std::vector<MethodSummary> references;
+  std::vector<DiskEvaluation> evaluations;
+  std::vector<MethodSummary> references, val_references;
   for (const auto& row : rows) {
     const auto config = table_run_config(preset, preset.run(row.run));
     const auto checkpoint = train::latest_checkpoint_path(config.train.run_dir);
-    std::fprintf(stderr, "table: evaluating '%s' (%s)\n", row.name.c_str(), checkpoint.c_str());
-    const auto e = evaluate_disk_checkpoint(checkpoint, false, "test", preset.eval_trajectories,
-                                            (fs::path(preset.run_dir) / "rows" / slug(row.name)).string(),
-                                            row.eval_overrides);
+    const auto row_dir = fs::path(preset.run_dir) / "rows" / slug(row.name);
     TableResultRow r;
+    if (config.disk.generator.validation_sequences > 0) {  // the split every choice was made on, for reference
+      std::fprintf(stderr, "table: evaluating '%s' on val (%s)\n", row.name.c_str(), checkpoint.c_str());
+      const auto val = evaluate_disk_checkpoint(checkpoint, false, "val", preset.eval_trajectories,
+                                                (row_dir / "val").string(), row.eval_overrides);
+      r.val_rmse = val.summary.front().rmse_mean;
+      if (val_references.empty()) val_references.assign(val.summary.begin() + 1, val.summary.end());
+    }
+    std::fprintf(stderr, "table: evaluating '%s' (%s)\n", row.name.c_str(), checkpoint.c_str());
+    const auto e = evaluate_disk_checkpoint(checkpoint, false, "test", preset.eval_trajectories, row_dir.string(),
+                                            row.eval_overrides);
     r.name = row.name;
     r.paper = row.paper;
     r.rmse = e.summary.front().rmse_mean;
@@ -339,10 +366,11 @@ std::vector<TableResultRow> run_table(const TablePreset& preset, const TableOpti
     r.rmse_visible = e.rmse_visible_frames;
     r.rmse_occluded = e.rmse_occluded_frames;
     models::DiskModel model(config);
-    for (const auto& p : model->parameters()) r.parameters += p.numel();
+    r.parameters = models::count_parameters(*model);
     r.train_seconds = chain_seconds(preset, row.run);
     results.push_back(r);
     if (references.empty()) references.assign(e.summary.begin() + 1, e.summary.end());
+    evaluations.push_back(e);
   }
   // Dead reckoning; and the truth where the target is visible with dead reckoning through occlusions.
   const std::vector<std::string> reference_names{"Process model (dead reckoning)", "Truth where visible (reference)"};
@@ -352,6 +380,7 @@ std::vector<TableResultRow> run_table(const TablePreset& preset, const TableOpti
     r.rmse = references[i].rmse_mean;
     r.spread = references[i].spread_mean;
     r.se = references[i].rmse_se;
+    if (i < val_references.size()) r.val_rmse = val_references[i].rmse_mean;
     results.push_back(r);
   }
 
@@ -366,28 +395,42 @@ std::vector<TableResultRow> run_table(const TablePreset& preset, const TableOpti
                             {"standard_error_px", r.se},
                             {"rmse_visible_px", r.rmse_visible},
                             {"rmse_occluded_px", r.rmse_occluded},
+                            {"val_rmse_px", std::isnan(r.val_rmse) ? nlohmann::json() : nlohmann::json(r.val_rmse)},
                             {"parameters", r.parameters},
                             {"train_seconds", r.train_seconds},
                             {"paper", r.paper}});
   }
   std::ofstream(dir / "table.json") << json.dump(2) << "\n";
+  std::ofstream csv(dir / "table.csv");
+  csv << "row,rmse_px,spread_px,standard_error_px,rmse_visible_px,rmse_occluded_px,val_rmse_px,parameters,"
+         "train_seconds,paper\n";
+  for (const auto& r : results) {
+    csv << fmt::format("\"{}\",{:.6f},{:.6f},{:.6f},{:.6f},{:.6f},{},{},{:.1f},\"{}\"\n", r.name, r.rmse, r.spread,
+                       r.se, r.rmse_visible, r.rmse_occluded,
+                       std::isnan(r.val_rmse) ? std::string() : fmt::format("{:.6f}", r.val_rmse), r.parameters,
+                       r.train_seconds, r.paper);
+  }
   write_bar_chart(preset, results);
+  write_trajectory_overlays(preset, results, evaluations, 3);
   return results;
 }
 
 std::string table_markdown(const TablePreset& preset, const std::vector<TableResultRow>& rows) {
   std::string out = fmt::format(
-      "| method | RMSE (px) | ± | standard error | visible / occluded | parameters | training | paper |\n"
-      "| --- | --- | --- | --- | --- | --- | --- | --- |\n");
+      "| method | test RMSE (px) | ± | standard error | visible / occluded | val RMSE | parameters | training | "
+      "paper |\n"
+      "| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
   for (const auto& r : rows) {
     const bool learned = r.parameters > 0;
-    out += fmt::format("| {} | {:.3f} | {:.3f} | {:.3f} | {} | {} | {} | {} |\n", r.name, r.rmse, r.spread, r.se,
+    out += fmt::format("| {} | {:.3f} | {:.3f} | {:.3f} | {} | {} | {} | {} | {} |\n", r.name, r.rmse, r.spread, r.se,
                        learned ? fmt::format("{:.3f} / {:.3f}", r.rmse_visible, r.rmse_occluded) : "",
+                       std::isnan(r.val_rmse) ? std::string() : fmt::format("{:.3f}", r.val_rmse),
                        learned ? std::to_string(r.parameters) : "",
                        r.train_seconds >= 0 ? format_duration(r.train_seconds) : "",
                        r.paper);
   }
-  return out + fmt::format("\nTest split, every row evaluated once with the same evaluation seed; `dnd table {}`. "
+  return out + fmt::format("\nTest split, every row evaluated once with the same evaluation seed; `dnd table {}`. The val "
+                           "RMSE is the same evaluation on the validation split, on which every choice was made. "
                            "± is the mean within-trajectory std of the per-frame error (the paper's), the standard "
                            "error is across trajectories; training time sums the row's chain of runs.\n",
                            preset.path);

@@ -11,12 +11,15 @@
 // which a cluster can also run as one job per run); a run whose checkpoint has reached train.steps is
 // finished and skipped, an interrupted one resumes. Then every row's last checkpoint is evaluated once on the
 // test split (the same evaluation seed for every row) into <run_dir>/rows/<row>/, and the table is written
-// to <run_dir>/table.{md,json,csv} and table.png (bar chart; table.gp is its gnuplot script): per row the RMSE,
-// the paper's "±", the standard error, visible / occluded RMSE, parameters, training time and the paper's
-// number. The process model and the occlusion reference close the table. Model selection never looks at
+// to <run_dir>/table.{md,json,csv}: per row the RMSE, the paper's "±", the standard error, visible / occluded
+// RMSE, the val RMSE (where the data has a val split), parameters, training time and the paper's number. Plots
+// (eval/plots.h, CSV and gnuplot script beside each PNG): table_bars.png (RMSE beside the paper's),
+// trajectories/trajectory_NNN.png (the first test trajectories with every row overlaid) and every run's
+// runs/NAME/training.png. The process model and the occlusion reference close the table. Model selection never looks at
 // this table: every run's choices are made on the val split (its evaluations during training watch val).
 #pragma once
 
+#include <cmath>
 #include <string>
 #include <vector>
 
@@ -61,7 +64,8 @@ struct TableOptions {
 
 struct TableResultRow {
   std::string name, paper;
-  double rmse = 0, spread = 0, se = 0, rmse_visible = 0, rmse_occluded = 0;
+  double rmse = 0, spread = 0, se = 0, rmse_visible = 0, rmse_occluded = 0;  // test split, pixels
+  double val_rmse = std::nan("");  // the same on the val split; NaN where the data has none
   int64_t parameters = 0;
   double train_seconds = -1;  // -1: unknown (trained outside the table)
 };

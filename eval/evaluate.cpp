@@ -3,6 +3,8 @@
 #include <fmt/format.h>
 #include <torch/torch.h>
 
+#include "eval/disk_eval.h"
+#include "eval/kitti_eval.h"
 #include "src/core/check.h"
 #include "src/core/rng.h"
 #include "train/toy_task.h"
@@ -32,6 +34,26 @@ std::string format_table(const std::vector<train::MetricRow>& rows) {
     out += "\n";
   }
   return out;
+}
+
+std::string evaluate_checkpoint_report(const std::string& checkpoint, const EvalRequest& request) {
+  const auto task = parse_config(load_checkpoint(checkpoint).config_yaml, checkpoint + " [config]").task;
+  if (task != "disk" && !request.overrides.empty()) {
+    throw Error("config overrides are supported for disk checkpoints only; '" + checkpoint + "' is of task '" +
+                task + "'");
+  }
+  if (task == "disk") {
+    const auto e = evaluate_disk_checkpoint(checkpoint, request.use_raw, request.split, request.max_trajectories,
+                                            request.out_dir, request.overrides);
+    return disk_table_markdown(e);
+  }
+  if (task == "kitti") {
+    const auto [result, out_dir] = evaluate_kitti_checkpoint(checkpoint, request.use_raw, request.out_dir);
+    return fmt::format("{}({} weights; report in {})\n", kitti_fold_markdown(result),
+                       request.use_raw ? "raw" : "EMA", out_dir);
+  }
+  const auto e = evaluate_checkpoint(checkpoint, request.use_raw);
+  return fmt::format("{} (step {}, {} weights)\n{}", e.checkpoint, e.step, e.weights, format_table(e.rows));
 }
 
 }  // namespace dnd::eval

@@ -3,16 +3,17 @@
 #include <fmt/format.h>
 #include <torch/torch.h>
 #include <nlohmann/json.hpp>
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/imgproc.hpp>
 
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 
+#include "eval/plots.h"
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
+#include "src/core/constants.h"
 #include "src/core/rng.h"
 #include "src/filters/dead_reckoning.h"
 #include "src/filters/dnd_kitti_filter.h"
@@ -21,7 +22,6 @@ namespace dnd::eval {
 namespace {
 
 namespace fs = std::filesystem;
-constexpr double kDegreesPerRadian = 180.0 / M_PI;
 
 models::DndKitti load_kitti_model(const std::string& path, bool use_raw, Config* config_out) {
   const Checkpoint c = load_checkpoint(path);
@@ -40,39 +40,24 @@ struct MethodRun {
   torch::Tensor estimates;  // (T, windows, 5)
 };
 
-// The first window of every method against the truth, x forward / y left, in a square canvas.
-void plot_first_window(const std::vector<MethodRun>& runs, const torch::Tensor& truth, const std::string& path) {
-  const int size = 600, margin = 40;
-  cv::Mat canvas(size + 30 + 20 * static_cast<int>(runs.size()), size, CV_8UC3, cv::Scalar(255, 255, 255));
-  auto all = truth.slice(1, 0, 2);
-  for (const auto& r : runs) all = torch::cat({all, r.estimates.select(1, 0).slice(1, 0, 2)}, 0);
-  const auto lo = std::get<0>(all.min(0)), hi = std::get<0>(all.max(0));
-  const double span = std::max((hi - lo).max().item<double>(), 1e-3);
-  const double cx = ((hi + lo) / 2)[0].item<double>(), cy = ((hi + lo) / 2)[1].item<double>();
-  const double scale = (size - 2 * margin) / span;
-  // World y (left) points to the image left: column = centre - (y - cy) scale; x (forward) points up.
-  auto point = [&](const torch::Tensor& p, int64_t i) {
-    return cv::Point2f(static_cast<float>(size / 2 - (p[i][1].item<double>() - cy) * scale),
-                       static_cast<float>(size / 2 - (p[i][0].item<double>() - cx) * scale));
-  };
-  const cv::Scalar colours[] = {cv::Scalar(0, 0, 220), cv::Scalar(220, 120, 0), cv::Scalar(0, 140, 255),
-                                cv::Scalar(160, 0, 160), cv::Scalar(120, 120, 0)};
-  for (int64_t i = 1; i < truth.size(0); ++i) {
-    cv::line(canvas, point(truth, i - 1), point(truth, i), cv::Scalar(0, 160, 0), 2, cv::LINE_AA);
-  }
-  int y = size + 20;
-  cv::putText(canvas, "green: truth (first evaluation window; world x up, y left)", {8, y},
-              cv::FONT_HERSHEY_SIMPLEX, 0.45, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
-  for (size_t m = 0; m < runs.size(); ++m) {
-    const auto est = torch::cat({truth.slice(0, 0, 1), runs[m].estimates.select(1, 0)}, 0);
-    const auto& colour = colours[m % 5];
-    for (int64_t i = 1; i < est.size(0); ++i) {
-      cv::line(canvas, point(est, i - 1), point(est, i), colour, 1, cv::LINE_AA);
+// The first window of every method against the truth: (x, y) in metres, start and end marked.
+void plot_first_window(const std::vector<MethodRun>& runs, const torch::Tensor& truth, const std::string& dir) {
+  auto series = [](const std::string& label, const torch::Tensor& states) {
+    const auto xy = states.slice(1, 0, 2).to(torch::kCPU, torch::kFloat64).contiguous();
+    PlotSeries s{label, {}, {}};
+    const auto a = xy.accessor<double, 2>();
+    for (int64_t i = 0; i < xy.size(0); ++i) {
+      s.x.push_back(a[i][0]);
+      s.y.push_back(a[i][1]);
     }
-    y += 20;
-    cv::putText(canvas, runs[m].label, {8, y}, cv::FONT_HERSHEY_SIMPLEX, 0.45, colour, 1, cv::LINE_AA);
+    return s;
+  };
+  std::vector<PlotSeries> methods;
+  for (const auto& r : runs) {
+    methods.push_back(series(r.label, torch::cat({truth.slice(0, 0, 1), r.estimates.select(1, 0).to(truth.device())}, 0)));
   }
-  DND_CHECK(cv::imwrite(path, canvas), "cannot write plot '", path, "'");
+  plot_paths_metres(dir, "trajectories", "the first evaluation window: every method against the truth",
+                    series("truth", truth), methods);
 }
 
 }  // namespace
@@ -205,8 +190,30 @@ KittiFoldResult evaluate_kitti_fold(const Config& config, const std::string& sen
   std::ofstream(fs::path(out_dir) / "result.md") << kitti_fold_markdown(result);
   const auto& first = windows.front();
   plot_first_window(runs, test[static_cast<size_t>(first.trajectory)].state.slice(0, first.start, first.start + first.length),
-                    (fs::path(out_dir) / "trajectories.png").string());
+                    out_dir);
   return result;
+}
+
+std::string stage0_ancestor(const std::string& checkpoint) {
+  std::string ancestor = checkpoint;
+  for (Config c = parse_config(load_checkpoint(checkpoint).config_yaml, checkpoint + " [config]"); c.train.stage != 0;) {
+    if (c.train.init_from.empty() || !fs::exists(c.train.init_from)) return "";
+    ancestor = c.train.init_from;
+    c = parse_config(load_checkpoint(ancestor).config_yaml, ancestor + " [config]");
+  }
+  return ancestor;
+}
+
+std::pair<KittiFoldResult, std::string> evaluate_kitti_checkpoint(const std::string& checkpoint, bool use_raw,
+                                                                  std::string out_dir) {
+  const Config config = parse_config(load_checkpoint(checkpoint).config_yaml, checkpoint + " [config]");
+  DND_CHECK(config.task == "kitti", checkpoint, " is a checkpoint of task '", config.task, "', not kitti");
+  if (out_dir.empty()) out_dir = (fs::path(checkpoint).parent_path().parent_path() / "eval").string();
+  const std::string sensor = stage0_ancestor(checkpoint);
+  if (!sensor.empty()) std::fprintf(stderr, "sensor alone: the velocity head of %s\n", sensor.c_str());
+  std::vector<LabelledCheckpoint> dnd_checkpoints;
+  if (config.train.stage >= 1) dnd_checkpoints.push_back({kitti_dnd_label(config), checkpoint});
+  return {evaluate_kitti_fold(config, sensor, dnd_checkpoints, use_raw, out_dir), out_dir};
 }
 
 std::string kitti_fold_markdown(const KittiFoldResult& r) {
@@ -313,43 +320,28 @@ std::string crossval_json(const std::vector<KittiCrossvalRow>& rows, const std::
   return json.dump(2) + "\n";
 }
 
-void write_crossval_plot(const std::vector<KittiFoldResult>& folds, const std::string& path) {
+void write_crossval_plot(const std::vector<KittiFoldResult>& folds, const std::string& dir) {
   const auto rows = aggregate_kitti_folds(folds);
-  const int panel_h = 260, width = 120 + 70 * std::max<int>(1, static_cast<int>(folds.size())), legend = 22;
-  cv::Mat canvas(2 * panel_h + legend * static_cast<int>(rows.size()) + 20, width, CV_8UC3, cv::Scalar(255, 255, 255));
-  const cv::Scalar colours[] = {cv::Scalar(220, 120, 0), cv::Scalar(0, 140, 255), cv::Scalar(0, 0, 220),
-                                cv::Scalar(160, 0, 160), cv::Scalar(0, 160, 0), cv::Scalar(120, 120, 0)};
-  for (int panel = 0; panel < 2; ++panel) {
-    double top = 1e-9;
-    for (const auto& f : folds)
-      for (const auto& m : f.methods) top = std::max(top, panel == 0 ? m.m_per_m : m.deg_per_m);
-    const int y0 = panel * panel_h + 30, y1 = (panel + 1) * panel_h - 20;
-    cv::putText(canvas, fmt::format("{} per fold (max {:.3f})", panel == 0 ? "m/m" : "deg/m", top), {10, y0 - 10},
-                cv::FONT_HERSHEY_SIMPLEX, 0.5, cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
-    cv::line(canvas, {60, y1}, {width - 10, y1}, cv::Scalar(0, 0, 0));
-    for (size_t fi = 0; fi < folds.size(); ++fi) {
-      const int x0 = 70 + 70 * static_cast<int>(fi);
-      const int bar = std::max(2, 60 / std::max<int>(1, static_cast<int>(rows.size())));
-      for (size_t r = 0; r < rows.size(); ++r) {
-        for (const auto& m : folds[fi].methods) {
-          if (m.method != rows[r].method) continue;
-          const double v = panel == 0 ? m.m_per_m : m.deg_per_m;
-          const int h = static_cast<int>((y1 - y0) * v / top);
-          cv::rectangle(canvas, {x0 + bar * static_cast<int>(r), y1 - h},
-                        {x0 + bar * static_cast<int>(r + 1) - 1, y1}, colours[r % 6], cv::FILLED);
+  std::vector<std::string> categories, methods;
+  for (const auto& f : folds) categories.push_back(f.test_sequence);
+  for (const auto& r : rows) methods.push_back(r.method);
+  std::vector<BarPanel> panels{{"m/m", {}, {}}, {"deg/m", {}, {}}};
+  for (const auto& method : methods) {
+    for (auto& p : panels) p.values.emplace_back();
+    for (const auto& f : folds) {
+      double m_per_m = std::nan(""), deg_per_m = std::nan("");
+      for (const auto& m : f.methods) {
+        if (m.method == method) {
+          m_per_m = m.m_per_m;
+          deg_per_m = m.deg_per_m;
         }
       }
-      cv::putText(canvas, folds[fi].test_sequence, {x0 + 15, y1 + 15}, cv::FONT_HERSHEY_SIMPLEX, 0.45,
-                  cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
+      panels[0].values.back().push_back(m_per_m);
+      panels[1].values.back().push_back(deg_per_m);
     }
   }
-  for (size_t r = 0; r < rows.size(); ++r) {
-    const int y = 2 * panel_h + legend * static_cast<int>(r) + 10;
-    cv::rectangle(canvas, {10, y}, {24, y + 12}, colours[r % 6], cv::FILLED);
-    cv::putText(canvas, rows[r].method, {32, y + 11}, cv::FONT_HERSHEY_SIMPLEX, 0.45, cv::Scalar(0, 0, 0), 1,
-                cv::LINE_AA);
-  }
-  DND_CHECK(cv::imwrite(path, canvas), "cannot write plot '", path, "'");
+  plot_grouped_bars(dir, "crossval", "cross-validation: every method per held-out sequence", categories, methods,
+                    panels);
 }
 
 }  // namespace dnd::eval

@@ -9,6 +9,7 @@
 #pragma once
 
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "datasets/kitti_dataset.h"
@@ -57,10 +58,22 @@ struct LabelledCheckpoint {
 // Evaluates on the held-out sequence of fold kitti.data.fold of `config`: dead reckoning, the sensor alone
 // (velocity head of `sensor_checkpoint`, skipped when empty) and each DnD checkpoint (EMA weights unless
 // use_raw). Writes `out_dir`/windows.csv (per method and window), result.json, result.md and
-// trajectories.png (the first window of each method against the truth) when out_dir is not empty.
+// trajectories.{csv,gp,png} (the first window of each method against the truth, in metres; eval/plots.h)
+// when out_dir is not empty.
 KittiFoldResult evaluate_kitti_fold(const Config& config, const std::string& sensor_checkpoint,
                                     const std::vector<LabelledCheckpoint>& dnd_checkpoints, bool use_raw,
                                     const std::string& out_dir);
+
+// The stage-0 checkpoint `checkpoint` descends from, followed through train.init_from (itself for a stage-0
+// checkpoint): its velocity head is the sensor alone, which later stages retrain for the U-Net and leave
+// behind. Empty where the chain has no stage-0 ancestor on disk.
+std::string stage0_ancestor(const std::string& checkpoint);
+
+// A KITTI checkpoint on its fold's held-out sequence: dead reckoning, the sensor alone (of its stage-0
+// ancestor) and, from stage 1 on, DnD. Reports go to `out_dir` (empty = RUN_DIR/eval); returns the result
+// and that folder.
+std::pair<KittiFoldResult, std::string> evaluate_kitti_checkpoint(const std::string& checkpoint, bool use_raw,
+                                                                  std::string out_dir);
 
 // "DnD (3L, K = 10, after stage 2)": the U-Net size by its levels, K, the stage.
 std::string kitti_dnd_label(const Config& config);
@@ -82,7 +95,7 @@ std::vector<KittiCrossvalRow> aggregate_kitti_folds(const std::vector<KittiFoldR
 std::string crossval_markdown(const std::vector<KittiCrossvalRow>& rows,
                               const std::vector<KittiFoldResult>& folds);
 std::string crossval_json(const std::vector<KittiCrossvalRow>& rows, const std::vector<KittiFoldResult>& folds);
-// Per-fold m/m and deg/m of every method as grouped bars.
-void write_crossval_plot(const std::vector<KittiFoldResult>& folds, const std::string& path);
+// Per-fold m/m and deg/m of every method as grouped bars: `dir`/crossval.{csv,gp,png}.
+void write_crossval_plot(const std::vector<KittiFoldResult>& folds, const std::string& dir);
 
 }  // namespace dnd::eval

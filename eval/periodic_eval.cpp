@@ -6,6 +6,7 @@
 
 #include "eval/disk_eval.h"
 #include "eval/kitti_eval.h"
+#include "eval/plots.h"
 #include "src/core/check.h"
 #include "src/core/rng.h"
 #include "src/filters/dnd_kitti_filter.h"
@@ -75,6 +76,13 @@ train::PeriodicEvaluation make_periodic_evaluation(const Config& config) {
   if (config.task == "disk") return disk_evaluation(config);
   if (config.task == "kitti") return kitti_evaluation(config);
   return {};
+}
+
+train::TrainOutcome train_with_evaluations(const Config& config, train::TrainingTask& task,
+                                           int64_t max_steps_this_call, bool quiet) {
+  auto outcome = train::run_training(config, task, max_steps_this_call, quiet, make_periodic_evaluation(config));
+  plot_training_curves(config.train.run_dir, config.name + " (" + config.train.run_dir + ")");
+  return outcome;
 }
 
 }  // namespace dnd::eval

@@ -18,4 +18,9 @@ std::string disk_watch_split(const Config& config);
 // Empty (no evaluation during training) for the toy task or when train.eval_every is 0.
 train::PeriodicEvaluation make_periodic_evaluation(const Config& config);
 
+// train::run_training with these evaluations, then the run's training curves (loss, learning rate and the
+// periodic evaluation's metrics) as RUN_DIR/training.{gp,png} (eval/plots.h). What every front end trains with.
+train::TrainOutcome train_with_evaluations(const Config& config, train::TrainingTask& task,
+                                           int64_t max_steps_this_call, bool quiet);
+
 }  // namespace dnd::eval

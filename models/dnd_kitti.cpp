@@ -75,15 +75,9 @@ std::string with_thousands(int64_t n) {
 
 }  // namespace
 
-int64_t parameter_count(torch::nn::Module& module) {
-  int64_t n = 0;
-  for (const auto& p : module.parameters()) n += p.numel();
-  return n;
-}
-
 std::string kitti_parameter_report(DndKittiImpl& model) {
-  const int64_t cnn = parameter_count(*model.sensor), fusion = parameter_count(*model.fusion);
-  const int64_t unet = parameter_count(*model.update->unet);
+  const int64_t cnn = count_parameters(*model.sensor), fusion = count_parameters(*model.fusion);
+  const int64_t unet = count_parameters(*model.update->unet);
   return fmt::format("parameters: sensor CNN {} | fusion MLP {} | U-Net {} | total {}", with_thousands(cnn),
                      with_thousands(fusion), with_thousands(unet), with_thousands(cnn + fusion + unet));
 }

@@ -52,6 +52,5 @@ TORCH_MODULE(DndKitti);
 
 // Parameter counts of the parts, e.g. "parameters: sensor CNN 532,514 | fusion MLP 0 | U-Net ... | total ...".
 std::string kitti_parameter_report(DndKittiImpl& model);
-int64_t parameter_count(torch::nn::Module& module);
 
 }  // namespace dnd::models

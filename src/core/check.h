@@ -14,15 +14,23 @@ class Error : public std::runtime_error {
 };
 
 // A config value that is unknown, of the wrong type or inconsistent; `path()` is the YAML path, e.g.
-// "model.unet.down_dims".
+// "model.unet.down_dims", `origin()` the file (or text) it came from where known.
 class ConfigError : public Error {
  public:
-  ConfigError(std::string path, const std::string& message)
-      : Error(path.empty() ? message : "config key '" + path + "': " + message), path_(std::move(path)) {}
+  ConfigError(std::string path, std::string message, std::string origin = "")
+      : Error((origin.empty() ? "" : origin + ": ") + (path.empty() ? "" : "config key '" + path + "': ") + message),
+        path_(std::move(path)),
+        message_(std::move(message)),
+        origin_(std::move(origin)) {}
   const std::string& path() const { return path_; }
+  const std::string& origin() const { return origin_; }
+  // The same error naming `origin` in front, unless it names one already.
+  ConfigError in(const std::string& origin) const {
+    return origin_.empty() ? ConfigError(path_, message_, origin) : *this;
+  }
 
  private:
-  std::string path_;
+  std::string path_, message_, origin_;
 };
 
 namespace detail {

@@ -1,8 +1,10 @@
 #include "src/core/checkpoint.h"
 
+#include <fmt/format.h>
 #include <torch/serialize.h>
 #include <unistd.h>
 
+#include <cstdint>
 #include <filesystem>
 #include <fstream>
 #include <iterator>
@@ -15,21 +17,106 @@ namespace {
 
 namespace fs = std::filesystem;
 
+// The files are zip archives (torch.save's format). Ours carry a checksum as the archive's comment: the tag
+// and the FNV-1a 64 hash, in hex, of every byte before the comment-length field of the end record. Zip
+// readers, torch.load included, ignore the comment.
+constexpr char kChecksumTag[] = "dnd-fnv1a64:";
+constexpr size_t kEndRecordBytes = 22;                     // end of central directory, without its comment
+constexpr uintmax_t kMaxFileBytes = uintmax_t{1} << 36;  // 64 GiB: a bound on what one load may allocate
+
+uint64_t fnv1a64(const char* data, size_t size) {
+  uint64_t h = 14695981039346656037ull;
+  for (size_t i = 0; i < size; ++i) h = (h ^ static_cast<unsigned char>(data[i])) * 1099511628211ull;
+  return h;
+}
+
+uint32_t little_endian(const std::vector<char>& bytes, size_t at, int width) {
+  uint32_t v = 0;
+  for (int i = width - 1; i >= 0; --i) v = (v << 8) | static_cast<unsigned char>(bytes[at + static_cast<size_t>(i)]);
+  return v;
+}
+
+// The offset of the end-of-central-directory record whose comment runs exactly to the end of the file;
+// npos when there is none (a truncated or foreign file).
+size_t find_end_record(const std::vector<char>& bytes) {
+  if (bytes.size() < kEndRecordBytes) return std::string::npos;
+  const size_t lowest = bytes.size() >= kEndRecordBytes + 65535 ? bytes.size() - kEndRecordBytes - 65535 : 0;
+  for (size_t at = bytes.size() - kEndRecordBytes + 1; at-- > lowest;) {
+    if (bytes[at] == 'P' && bytes[at + 1] == 'K' && bytes[at + 2] == 5 && bytes[at + 3] == 6 &&
+        at + kEndRecordBytes + little_endian(bytes, at + 20, 2) == bytes.size()) {
+      return at;
+    }
+  }
+  return std::string::npos;
+}
+
+std::string hex(uint64_t v) { return fmt::format("{:016x}", v); }
+
+// Appends the checksum comment to a freshly written archive (whose end record has no comment).
+std::vector<char> with_checksum(std::vector<char> bytes) {
+  const size_t end = find_end_record(bytes);
+  DND_CHECK(end != std::string::npos && end + kEndRecordBytes == bytes.size(),
+            "internal: the serialised checkpoint is not a zip archive without a comment");
+  const std::string comment = kChecksumTag + hex(fnv1a64(bytes.data(), end + 20));
+  bytes[end + 20] = static_cast<char>(comment.size() & 0xff);
+  bytes[end + 21] = static_cast<char>(comment.size() >> 8);
+  bytes.insert(bytes.end(), comment.begin(), comment.end());
+  return bytes;
+}
+
 std::vector<char> read_bytes(const std::string& path, const char* what) {
+  std::error_code error;
+  const auto status = fs::status(path, error);
+  DND_CHECK(fs::exists(status), "cannot open ", what, " '", path, "': no such file (does the run folder exist?)");
+  DND_CHECK(fs::is_regular_file(status), what, " '", path, "' is not a regular file (a folder, device or pipe); ",
+            "give the path of a .pt file");
+  const auto size = fs::file_size(path, error);
+  DND_CHECK(!error && size <= kMaxFileBytes, what, " '", path, "' is ", size,
+            " bytes, more than the 64 GiB a checkpoint may have");
   std::ifstream in(path, std::ios::binary);
-  DND_CHECK(in, "cannot open ", what, " '", path, "': check the path (does the run folder exist?)");
-  return std::vector<char>(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
+  DND_CHECK(in, "cannot open ", what, " '", path, "': check its permissions");
+  std::vector<char> bytes(static_cast<size_t>(size));
+  in.read(bytes.data(), static_cast<std::streamsize>(bytes.size()));
+  DND_CHECK(in.gcount() == static_cast<std::streamsize>(bytes.size()), "cannot read ", what, " '", path,
+            "': it changed size while being read");
+  return bytes;
+}
+
+// What a file must be before the unpickler sees it: a complete zip archive whose central directory lies
+// inside the file and, where it carries our checksum, the bytes that were written.
+void check_archive(const std::vector<char>& bytes, const std::string& path, const char* what) {
+  DND_CHECK(!bytes.empty(), what, " '", path, "' is empty: it was probably cut off while being written");
+  const std::string fix = "; use an earlier copy or save it again";
+  DND_CHECK(bytes.size() >= 4 && bytes[0] == 'P' && bytes[1] == 'K' && bytes[2] == 3 && bytes[3] == 4, what, " '",
+            path, "' is not a zip archive as torch.save and dnd write them (truncated or corrupt?)", fix);
+  const size_t end = find_end_record(bytes);
+  DND_CHECK(end != std::string::npos, what, " '", path, "' is truncated or corrupt (no end of its zip directory)",
+            fix);
+  const uint32_t directory_size = little_endian(bytes, end + 12, 4), directory_at = little_endian(bytes, end + 16, 4);
+  if (directory_at != 0xffffffffu) {  // else the zip64 record holds them; the reader checks those
+    DND_CHECK(uint64_t{directory_at} + directory_size <= end, what, " '", path,
+              "' is truncated or corrupt (its zip directory points outside the file)", fix);
+  }
+  const std::string comment(bytes.begin() + static_cast<std::ptrdiff_t>(end + kEndRecordBytes), bytes.end());
+  if (comment.rfind(kChecksumTag, 0) == 0) {
+    const std::string expected = hex(fnv1a64(bytes.data(), end + 20));
+    DND_CHECK(comment == kChecksumTag + expected, what, " '", path,
+              "' does not match the checksum it was written with: its bytes changed since (bit rot, a partial "
+              "copy or an edit)", fix);
+  }
 }
 
 c10::IValue unpickle(const std::string& path, const char* what) {
   const auto bytes = read_bytes(path, what);
-  DND_CHECK(!bytes.empty(), what, " '", path, "' is empty: it was probably cut off while being written");
+  check_archive(bytes, path, what);
   try {
     return torch::pickle_load(bytes);
   } catch (const c10::Error& e) {
     const std::string msg = e.what_without_backtrace();
     throw Error(str_cat(what, " '", path, "' is truncated or corrupt (", msg.substr(0, msg.find('\n')),
                         "); use an earlier copy or save it again"));
+  } catch (const std::exception& e) {  // e.g. std::out_of_range from a malformed pickle
+    throw Error(str_cat(what, " '", path, "' is corrupt (", e.what(), "); use an earlier copy or save it again"));
   }
 }
 
@@ -109,7 +196,7 @@ void save_checkpoint(const Checkpoint& c, const std::string& path) {
   root.insert("optimizer", to_dict(c.optimizer));
   root.insert("rng", to_dict(c.rng));
   root.insert("extra", to_dict(c.extra));
-  const std::vector<char> bytes = torch::pickle_save(c10::IValue(root));
+  const std::vector<char> bytes = with_checksum(torch::pickle_save(c10::IValue(root)));
   write_file_atomically(
       path, [&](std::ostream& out) { out.write(bytes.data(), static_cast<std::streamsize>(bytes.size())); });
 }
@@ -180,7 +267,7 @@ TensorMap load_tensor_file(const std::string& path) {
 }
 
 void save_tensor_file(const TensorMap& tensors, const std::string& path) {
-  const std::vector<char> bytes = torch::pickle_save(c10::IValue(to_dict(tensors)));
+  const std::vector<char> bytes = with_checksum(torch::pickle_save(c10::IValue(to_dict(tensors))));
   write_file_atomically(
       path, [&](std::ostream& out) { out.write(bytes.data(), static_cast<std::streamsize>(bytes.size())); });
 }

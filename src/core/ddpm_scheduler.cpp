@@ -1,5 +1,7 @@
 #include "src/core/ddpm_scheduler.h"
 
+#include "src/core/constants.h"
+
 #include <ATen/ATen.h>
 
 #include <cmath>
@@ -13,7 +15,7 @@ namespace {
 // Nichol & Dhariwal's cosine schedule: abar(s) = cos^2(((s + 0.008) / 1.008) * pi / 2), computed in double.
 std::vector<double> cosine_betas(int64_t k_steps, double max_beta) {
   auto abar = [](double s) {
-    const double c = std::cos((s + 0.008) / 1.008 * M_PI / 2.0);
+    const double c = std::cos((s + 0.008) / 1.008 * kPi / 2.0);
     return c * c;
   };
   std::vector<double> betas(static_cast<size_t>(k_steps));

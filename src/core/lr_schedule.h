@@ -5,6 +5,8 @@
 #include <cmath>
 #include <cstdint>
 
+#include "src/core/constants.h"
+
 namespace dnd {
 
 // step: 0-based optimiser step; total_steps: steps in the run; warmup_steps: steps of the ramp.
@@ -13,7 +15,7 @@ inline double warmup_cosine_lr(double peak_lr, int64_t step, int64_t warmup_step
   const int64_t decay_steps = std::max<int64_t>(1, total_steps - warmup_steps);
   const double progress =
       std::min(1.0, static_cast<double>(step - warmup_steps) / static_cast<double>(decay_steps));
-  return peak_lr * 0.5 * (1.0 + std::cos(M_PI * progress));
+  return peak_lr * 0.5 * (1.0 + std::cos(kPi * progress));
 }
 
 }  // namespace dnd

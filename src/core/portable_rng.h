@@ -6,6 +6,8 @@
 #include <cmath>
 #include <cstdint>
 
+#include "src/core/constants.h"
+
 namespace dnd {
 
 class PortableRng {
@@ -21,7 +23,7 @@ class PortableRng {
   double uniform(double lo, double hi) { return lo + (hi - lo) * uniform(); }
   double normal() {  // Box-Muller; one value per call keeps the stream simple
     const double u1 = 1.0 - uniform(), u2 = uniform();
-    return std::sqrt(-2.0 * std::log(u1)) * std::cos(2.0 * 3.14159265358979323846 * u2);
+    return std::sqrt(-2.0 * std::log(u1)) * std::cos(2.0 * kPi * u2);
   }
 
  private:

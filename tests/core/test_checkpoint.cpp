@@ -2,6 +2,7 @@
 
 #include <torch/torch.h>
 
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 
@@ -121,6 +122,47 @@ TEST_CASE("checkpoint: round trip, strict loading, corrupt and interrupted files
     dnd::save_tensor_file({{"w", torch::ones({2})}}, dir.file("plain.pt"));
     CHECK_THROWS_WITH(dnd::load_checkpoint(dir.file("plain.pt")), Catch::Contains("not a dnd checkpoint"));
     CHECK(dnd::load_tensor_file(dir.file("plain.pt")).at("w").sum().item<double>() == 2.0);
+  }
+
+  SECTION("crafted and bit-rotted files are errors naming the path before the unpickler reads them") {
+    const auto bytes = file_bytes(path);
+    const auto write_bytes = [&](const std::string& name, const std::vector<char>& b) {
+      std::ofstream(dir.file(name), std::ios::binary).write(b.data(), static_cast<std::streamsize>(b.size()));
+      return dir.file(name);
+    };
+    // The archive comment holds the checksum: "dnd-fnv1a64:" and 16 hex digits after the 22-byte end record.
+    const std::string tail(bytes.end() - 28, bytes.end());
+    REQUIRE(tail.rfind("dnd-fnv1a64:", 0) == 0);
+    auto flipped = bytes;
+    flipped[flipped.size() / 2] = static_cast<char>(flipped[flipped.size() / 2] ^ 0x10);
+    CHECK_THROWS_WITH(dnd::load_checkpoint(write_bytes("flipped.pt", flipped)),
+                      Catch::Contains("flipped.pt") && Catch::Contains("checksum"));
+    auto wrong_sum = bytes;
+    wrong_sum[wrong_sum.size() - 1] = wrong_sum.back() == '0' ? '1' : '0';
+    CHECK_THROWS_WITH(dnd::load_checkpoint(write_bytes("wrong_sum.pt", wrong_sum)), Catch::Contains("checksum"));
+    // Without the comment (a file of another writer) the archive is still read, after the structure checks.
+    std::vector<char> plain(bytes.begin(), bytes.end() - 28);
+    plain[plain.size() - 2] = 0;
+    plain[plain.size() - 1] = 0;
+    CHECK(dnd::load_checkpoint(write_bytes("plain_archive.pt", plain)).step == 1);
+    auto outside = plain;  // the central directory's offset (end record bytes 16-19) beyond the file
+    for (int i = 16; i < 20; ++i) outside[outside.size() - 22 + static_cast<size_t>(i)] = i == 19 ? 0x7f : 0;
+    CHECK_THROWS_WITH(dnd::load_checkpoint(write_bytes("outside.pt", outside)),
+                      Catch::Contains("outside.pt") && Catch::Contains("outside the file"));
+    auto no_end = plain;
+    no_end[no_end.size() - 2] = 5;  // a comment length the file does not have
+    CHECK_THROWS_WITH(dnd::load_checkpoint(write_bytes("no_end.pt", no_end)),
+                      Catch::Contains("no_end.pt") && Catch::Contains("no end of its zip directory"));
+    std::vector<char> junk(4096, 'x');
+    CHECK_THROWS_WITH(dnd::load_checkpoint(write_bytes("junk.pt", junk)), Catch::Contains("not a zip archive"));
+    // Not regular files: a folder, a device, a pipe (which would block a reader).
+    std::filesystem::create_directories(dir.file("folder.pt"));
+    CHECK_THROWS_WITH(dnd::load_checkpoint(dir.file("folder.pt")), Catch::Contains("not a regular file"));
+    CHECK_THROWS_WITH(dnd::load_checkpoint("/dev/zero"), Catch::Contains("/dev/zero") &&
+                                                             Catch::Contains("not a regular file"));
+    REQUIRE(std::system(("mkfifo '" + dir.file("pipe.pt") + "'").c_str()) == 0);
+    CHECK_THROWS_WITH(dnd::load_checkpoint(dir.file("pipe.pt")), Catch::Contains("not a regular file"));
+    CHECK_THROWS_WITH(dnd::load_tensor_file(dir.file("folder.pt")), Catch::Contains("not a regular file"));
   }
 
   SECTION("an interrupted save leaves the previous checkpoint intact and no temporary behind") {

@@ -138,6 +138,31 @@ TEST_CASE("config: defaults, errors naming the key, extends and overrides", "[co
     CHECK_THROWS_WITH(dnd::load_config(dir.file("nope.yaml")), Catch::Contains("nope.yaml"));
   }
 
+  SECTION("duplicate keys, a second document, a list as a key and a folder are errors naming the file") {
+    dnd::testing::ScratchDir dir("config_shapes");
+    write(dir.file("twice.yaml"), "train: {steps: 5}\ntrain: {steps: 9}\n");
+    CHECK_THROWS_WITH(dnd::load_config(dir.file("twice.yaml")),
+                      Catch::Contains("twice.yaml") && Catch::Contains("'train'") && Catch::Contains("twice"));
+    write(dir.file("nested.yaml"), "optim: {lr: 1.0e-3, lr: 2.0e-3}\n");
+    CHECK_THROWS_WITH(dnd::load_config(dir.file("nested.yaml")), Catch::Contains("optim.lr"));
+    write(dir.file("two.yaml"), "name: a\n---\nname: b\n");
+    CHECK_THROWS_WITH(dnd::load_config(dir.file("two.yaml")),
+                      Catch::Contains("two.yaml") && Catch::Contains("2 YAML documents"));
+    write(dir.file("list_key.yaml"), "? [a, b]\n: 1\n");
+    CHECK_THROWS_WITH(dnd::load_config(dir.file("list_key.yaml")),
+                      Catch::Contains("list_key.yaml") && Catch::Contains("keys are names"));
+    std::filesystem::create_directories(dir.file("folder.yaml"));
+    CHECK_THROWS_WITH(dnd::load_config(dir.file("folder.yaml")),
+                      Catch::Contains("folder.yaml") && Catch::Contains("not a file"));
+    write(dir.file("extends_folder.yaml"), "extends: folder.yaml\n");
+    CHECK_THROWS_WITH(dnd::load_config(dir.file("extends_folder.yaml")), Catch::Contains("not a file"));
+    // A value error in a file names the file and the key.
+    write(dir.file("bad_value.yaml"), "optim: {lr: -1}\n");
+    CHECK_THROWS_WITH(dnd::load_config(dir.file("bad_value.yaml")),
+                      Catch::Contains("bad_value.yaml") && Catch::Contains("config key 'optim.lr'"));
+    CHECK_THROWS_AS(dnd::load_config(dir.file("bad_value.yaml")), ConfigError);
+  }
+
   SECTION("the printed config parses back to the same config") {
     const Config c =
         parse_config("{}", "test", {"model.unet.down_dims=[8,16]", "optim.lr=3.5e-4", "toy.mode_std=0.1"});

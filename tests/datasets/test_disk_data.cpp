@@ -5,6 +5,8 @@
 #include <algorithm>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
+#include <string>
 
 #include "datasets/disk_dataset.h"
 #include "datasets/disk_generator.h"
@@ -208,6 +210,32 @@ TEST_CASE("disk dataset: round trip, context indices, time order, streaming, err
     ds::DiskTrajectoryStream stream(reader, {0, 2}, 2);
     CHECK(stream.next().has_value());
     CHECK_THROWS_WITH(stream.next(), Catch::Contains("labels.csv"));
+  }
+
+  SECTION("garbage in labels.csv is an error naming the file and the line, never a number") {
+    const auto labels = dir.path() / "train/seq_00000/labels.csv";
+    std::ifstream original_file(labels);
+    const std::string original((std::istreambuf_iterator<char>(original_file)), std::istreambuf_iterator<char>());
+    original_file.close();
+    REQUIRE_NOTHROW(reader.load(0));
+    const size_t second_line = original.find('\n', original.find('\n') + 1) + 1;  // the row of t = 1
+    const size_t second_end = original.find('\n', second_line);
+    const std::string row = original.substr(second_line, second_end - second_line);
+    const size_t x_begin = row.find(',') + 1, x_end = row.find(',', x_begin);
+    for (const std::string x : {"abc", "", "12.5junk", "nan", "inf", "1e999"}) {
+      const std::string bad_row = row.substr(0, x_begin) + x + row.substr(x_end);
+      std::ofstream(labels, std::ios::trunc) << original.substr(0, second_line) << bad_row
+                                             << original.substr(second_end);
+      CHECK_THROWS_WITH(reader.load(0), Catch::Contains("seq_00000/labels.csv") && Catch::Contains("line 3") &&
+                                            Catch::Contains("malformed"));
+    }
+    for (const std::string bad_row : {row + ",", row.substr(0, row.rfind(',')) + ",2"}) {  // 8 fields; occluded 2
+      std::ofstream(labels, std::ios::trunc) << original.substr(0, second_line) << bad_row
+                                             << original.substr(second_end);
+      CHECK_THROWS_WITH(reader.load(0), Catch::Contains("line 3"));
+    }
+    std::ofstream(labels, std::ios::trunc) << original;
+    CHECK_NOTHROW(reader.load(0));
   }
 
   SECTION("normalisation uses the ImageNet statistics") {

@@ -15,6 +15,7 @@
 #include <set>
 
 #include "datasets/kitti_dataset.h"
+#include "src/core/constants.h"
 #include "datasets/kitti_generator.h"
 #include "src/core/config.h"
 
@@ -24,7 +25,7 @@ using Catch::Contains;
 
 namespace {
 
-constexpr double kPi = 3.14159265358979323846;
+using dnd::kPi;
 constexpr double kDt = 0.103;  // the reader's dt in these tests (the fixture's times.txt says 0.1036)
 
 // What a pose file holds for a value: "%e" keeps 7 significant digits.
@@ -524,14 +525,18 @@ TEST_CASE("kitti folds, load_all order, windows and statistics", "[kitti][data]"
     CHECK(back.state_std == stats.state_std);
     CHECK_THROWS_WITH(ds::KittiStats::from_tensor(torch::zeros({21}, torch::kFloat64)), Contains("22"));
 
-    const auto obs = trajectories[0].observations(0, 4);
-    const auto normalised = stats.normalize_observations(obs);
-    REQUIRE(normalised.sizes() == obs.sizes());
-    CHECK(normalised.abs().max().item<float>() < 1e-3);
-    const auto state = trajectories[0].state;
-    const auto round = stats.denormalize_state(stats.normalize_state(state));
-    CHECK(dnd::testing::max_abs_diff(round, state) < 1e-4);
-    CHECK(stats.normalize_state(state)[0][0].item<double>() ==
+    // The frames are constant per channel, so every observation equals its channel's mean: (obs - mean) / std
+    // is 0 everywhere (the model's normaliser, DndKittiImpl::normalize_observations, applies exactly this).
+    const auto obs = trajectories[0].observations(0, 4).to(torch::kFloat64);
+    std::vector<double> mean = stats.image_mean, std_dev = stats.image_std;
+    mean.insert(mean.end(), stats.diff_mean.begin(), stats.diff_mean.end());
+    std_dev.insert(std_dev.end(), stats.diff_std.begin(), stats.diff_std.end());
+    REQUIRE(mean.size() == 6);
+    const auto normalised = (obs - torch::tensor(mean, torch::kFloat64).view({1, 6, 1, 1})) /
+                            torch::tensor(std_dev, torch::kFloat64).view({1, 6, 1, 1});
+    CHECK(normalised.abs().max().item<double>() < 1e-3);
+    // x of the first sample is 1 m on a path whose x has mean 2.5 and variance 1.25.
+    CHECK((trajectories[0].state[0][0].item<double>() - stats.state_mean[0]) / stats.state_std[0] ==
           Approx((1 - 2.5) / std::sqrt(1.25)).epsilon(1e-5));
 
     // Hand-computed image statistics on two frames of known values: samples are frames 1..L only.

@@ -5,7 +5,11 @@
 
 #include <nlohmann/json.hpp>
 
+#include <cstdlib>
 #include <fstream>
+#include <sstream>
+#include <string>
+#include <vector>
 
 #include "datasets/disk_dataset.h"
 #include "datasets/disk_generator.h"
@@ -62,7 +66,43 @@ TEST_CASE("dnd table: a 2-row smoke table trains, evaluates, writes its files an
   CHECK(json["rows"][1]["name"] == "Piecewise KF");
   CHECK(json["rows"][1]["rmse_px"].get<double>() == Approx(rows[1].rmse));
   CHECK(json["rows"][0]["paper"] == "0.712 ± 0.051");
-  for (const char* f : {"out/table.md", "out/table.csv", "out/table.gp"}) CHECK(std::filesystem::exists(dir.file(f)));
+  for (const char* f : {"out/table.md", "out/table.csv", "out/table_bars.gp", "out/table_bars.csv"}) {
+    CHECK(std::filesystem::exists(dir.file(f)));
+  }
+
+  // Each learned row and both references also carry their val-split RMSE (the smoke data has a val split).
+  for (const auto& r : rows) CHECK(std::isfinite(r.val_rmse));
+  CHECK(json["rows"][0]["val_rmse_px"].get<double>() == Approx(rows[0].val_rmse));
+
+  // The plots: data and script beside every PNG, which is drawn where gnuplot is installed. The overlay of a
+  // test trajectory holds the truth and every row's estimates, the same numbers as the rows' frames.csv.
+  const bool gnuplot = std::system("command -v gnuplot > /dev/null 2>&1") == 0;
+  for (const std::string f : {"out/trajectories/trajectory_000", "out/runs/ts1/training", "out/table_bars",
+                              "out/rows/dnd_ts2/plots/trajectory_000"}) {
+    CHECK(std::filesystem::exists(dir.file(f + ".gp")));
+    if (gnuplot) CHECK(std::filesystem::exists(dir.file(f + ".png")));
+  }
+  std::ifstream overlay(dir.file("out/trajectories/trajectory_000.csv"));
+  std::ifstream row_frames(dir.file("out/rows/dnd_ts2/frames.csv"));
+  std::string overlay_header, overlay_first, frames_header, frames_first;
+  std::getline(overlay, overlay_header);
+  std::getline(overlay, overlay_first);
+  std::getline(row_frames, frames_header);
+  std::getline(row_frames, frames_first);
+  CHECK(overlay_header == "t,occluded,truth_x,truth_y,dnd_ts2_x,dnd_ts2_y,piecewise_kf_x,piecewise_kf_y");
+  // frames.csv: trajectory,t,truth_x,truth_y,estimate_x,estimate_y,occluded; the overlay: t,occluded,truth,rows.
+  std::vector<double> overlay_values, frame_values;
+  for (auto [line, out] : {std::pair<std::string*, std::vector<double>*>{&overlay_first, &overlay_values},
+                           {&frames_first, &frame_values}}) {
+    std::stringstream ss(*line);
+    for (std::string field; std::getline(ss, field, ',');) out->push_back(std::stod(field));
+  }
+  REQUIRE(overlay_values.size() == 8);
+  REQUIRE(frame_values.size() == 7);
+  CHECK(overlay_values[0] == frame_values[1]);                   // t
+  CHECK(overlay_values[2] == Approx(frame_values[2]).margin(1e-3));  // truth x
+  CHECK(overlay_values[4] == Approx(frame_values[4]).margin(1e-3));  // DnD (ts2)'s x estimate
+  CHECK(overlay_values[5] == Approx(frame_values[5]).margin(1e-3));
 
   // The Piecewise KF's R is the second moment of its sensor's errors on the val split: the same model as
   // VinT (w.o. pred), whose estimates are the sensor's observations.

@@ -83,7 +83,7 @@ TEST_CASE("kitti: sensor CNN sizes, stage-2 prior and the filters", "[kitti][fil
     dnd::KittiCnnConfig cnn;
     dnd::models::KittiSensorCnn valid(cnn, 50, 150);
     CHECK(valid->flat_features() == 3840);
-    CHECK(dnd::models::parameter_count(*valid) == 532514);
+    CHECK(dnd::models::count_parameters(*valid) == 532514);
     CHECK(valid->forward(torch::zeros({2, 6, 50, 150})).sizes() == torch::IntArrayRef({2, 128}));
     cnn.padding = "same";
     dnd::models::KittiSensorCnn same(cnn, 50, 150);

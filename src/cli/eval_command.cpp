@@ -1,0 +1,34 @@
+#include <cstdio>
+#include <memory>
+
+#include "eval/evaluate.h"
+#include "src/cli/commands.h"
+#include "src/core/runtime.h"
+
+namespace dnd::cli {
+
+Subcommand add_eval_command(CLI::App& app, const int64_t& threads) {
+  struct Options {
+    std::string checkpoint;
+    eval::EvalRequest request;
+  };
+  auto options = std::make_shared<Options>();
+  auto& r = options->request;
+  auto* command = app.add_subcommand("eval", "evaluate a checkpoint, rebuilt from the checkpoint alone");
+  command->add_option("checkpoint", options->checkpoint, "checkpoint file (RUN_DIR/checkpoints/latest.pt)")
+      ->required();
+  command->add_option("overrides", r.overrides,
+                      "disk task: key.path=value settings applied to the checkpoint's config, e.g. "
+                      "diffusion.estimate_samples=8 (recorded in the report)");
+  command->add_flag("--raw", r.use_raw, "use the raw weights instead of the EMA weights");
+  command->add_option("--split", r.split, "disk task: the split to evaluate (test, val or train)");
+  command->add_option("--max-trajectories", r.max_trajectories,
+                      "disk task: evaluate only the first N sequences (0 = all)");
+  command->add_option("--out", r.out_dir, "report folder (default RUN_DIR/eval_SPLIT, kitti RUN_DIR/eval)");
+  return {command, [options, &threads] {
+            init_runtime({threads >= 0 ? threads : 0});
+            std::printf("%s", eval::evaluate_checkpoint_report(options->checkpoint, options->request).c_str());
+          }};
+}
+
+}  // namespace dnd::cli

@@ -1,0 +1,74 @@
+#include <cstdio>
+#include <memory>
+
+#include "datasets/disk_generator.h"
+#include "datasets/kitti_generator.h"
+#include "eval/disk_table.h"
+#include "src/cli/commands.h"
+#include "src/core/check.h"
+
+namespace dnd::cli {
+
+Subcommand add_generate_disks_command(CLI::App& app) {
+  struct Options {
+    ConfigArgs config;
+    std::string split = "all";
+    bool overwrite = false;
+    int64_t workers = 0;
+  };
+  auto options = std::make_shared<Options>();
+  auto* command =
+      app.add_subcommand("generate-disks", "write the synthetic disk-tracking sequences into disk.data.dir");
+  add_config_args(command, options->config, true);
+  command->add_option("--split", options->split, "train, val, test or all (val only with validation_sequences > 0)")
+      ->check(CLI::IsMember({"train", "val", "test", "all"}));
+  command->add_flag("--overwrite", options->overwrite, "replace existing split folders");
+  command->add_option("--workers", options->workers, "generator threads (0 = all cores)");
+  return {command, [options] {
+            ConfigArgs args = options->config;
+            // A table preset stands for the config of its data (table.data).
+            if (eval::is_table_preset(args.file)) args.file = eval::load_table_preset(args.file).data_config;
+            const Config config = load(args);
+            const auto& g = config.disk.generator;
+            for (const std::string split : {"train", "val", "test"}) {
+              if (options->split != "all" && options->split != split) continue;
+              const int64_t count = split == "train" ? g.train_sequences
+                                    : split == "val" ? g.validation_sequences
+                                                     : g.test_sequences;
+              if (split == "val" && count == 0) {
+                if (options->split == "val") throw Error("--split val: disk.generator.validation_sequences is 0");
+                continue;
+              }
+              const auto s = datasets::generate_disk_split(g, config.seed, config.disk.data.dir, split, count,
+                                                           options->workers, options->overwrite);
+              std::printf("%s/%s: %lld sequences x %lld frames, occluded frames %.1f %%, %.1f MB, %.1f s\n",
+                          config.disk.data.dir.c_str(), split.c_str(), static_cast<long long>(s.sequences),
+                          static_cast<long long>(g.frames), 100.0 * s.occluded_fraction(), s.bytes / 1e6,
+                          s.seconds);
+            }
+          }};
+}
+
+Subcommand add_generate_kitti_command(CLI::App& app) {
+  struct Options {
+    ConfigArgs config;
+    bool overwrite = false;
+    int64_t workers = 0;
+  };
+  auto options = std::make_shared<Options>();
+  auto* command = app.add_subcommand(
+      "generate-kitti", "write synthetic sequences in the raw KITTI odometry layout into kitti.data.dir");
+  add_config_args(command, options->config, true);
+  command->add_flag("--overwrite", options->overwrite, "replace existing sequences/ and poses/ folders");
+  command->add_option("--workers", options->workers, "generator threads (0 = all cores)");
+  return {command, [options] {
+            const Config config = load(options->config);
+            const auto s = datasets::generate_kitti(config.kitti.generator, config.seed, config.kitti.data.dir,
+                                                    options->workers, options->overwrite);
+            std::printf("%s: %lld sequences, %lld frames (x 2 cameras), %.1f MB, %.1f s\n",
+                        config.kitti.data.dir.c_str(), static_cast<long long>(s.sequences),
+                        static_cast<long long>(s.frames), s.bytes / 1e6, s.seconds);
+          }};
+}
+
+}  // namespace dnd::cli

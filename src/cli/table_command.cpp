@@ -1,0 +1,50 @@
+#include <algorithm>
+#include <cstdio>
+#include <memory>
+
+#include "eval/disk_table.h"
+#include "src/cli/commands.h"
+#include "src/core/runtime.h"
+
+namespace dnd::cli {
+
+Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
+  struct Options {
+    std::string preset, run, rows;
+    int64_t parallel = 0;
+    bool quiet = false;
+  };
+  auto options = std::make_shared<Options>();
+  auto* command = app.add_subcommand(
+      "table", "every row of the paper's disk table: train what is missing, evaluate on test, write table.*");
+  command->add_option("preset", options->preset, "table preset (e.g. configs/disk/table_cpu.yaml)")->required();
+  command->add_option("--rows", options->rows, "comma-separated row names to produce (default: all)");
+  command->add_option("--parallel", options->parallel,
+                      "runs trained at once, each its own process (default table.parallel)");
+  command->add_option("--run", options->run, "train only this run, in this process (e.g. one cluster job)");
+  command->add_flag("--quiet", options->quiet, "no progress display");
+  return {command, [options, &threads] {
+            const auto preset = eval::load_table_preset(options->preset);
+            if (!options->run.empty()) {
+              start_runtime(threads, eval::table_run_config(preset, preset.run(options->run)));
+              eval::train_table_run(preset, options->run, options->quiet);
+              return;
+            }
+            init_runtime({threads >= 0 ? threads : 0});
+            eval::TableOptions table;
+            const auto& rows = options->rows;
+            for (size_t start = 0; start < rows.size();) {
+              const size_t end = std::min(rows.find(',', start), rows.size());
+              if (end > start) table.rows.push_back(rows.substr(start, end - start));
+              start = end + 1;
+            }
+            table.parallel = options->parallel;
+            table.threads = threads;
+            table.quiet = options->quiet;
+            const auto result = eval::run_table(preset, table);
+            std::printf("%s\ntable, JSON, CSV and plots in %s\n", eval::table_markdown(preset, result).c_str(),
+                        preset.run_dir.c_str());
+          }};
+}
+
+}  // namespace dnd::cli

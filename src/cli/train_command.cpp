@@ -1,0 +1,58 @@
+#include <cstdio>
+#include <memory>
+
+#include "eval/evaluate.h"
+#include "eval/periodic_eval.h"
+#include "src/cli/commands.h"
+#include "src/core/runtime.h"
+#include "train/task_registry.h"
+
+#ifndef DND_VERSION
+#define DND_VERSION "unknown"
+#endif
+
+namespace dnd::cli {
+
+Subcommand add_train_command(CLI::App& app, const int64_t& threads) {
+  struct Options {
+    ConfigArgs config;
+    int64_t stop_after = 0, eval_trajectories = 0;
+    bool quiet = false;
+  };
+  auto options = std::make_shared<Options>();
+  auto* command = app.add_subcommand("train", "train as the config says (resumes from the run folder)");
+  add_config_args(command, options->config, true);
+  command->add_option("--stop-after", options->stop_after,
+                      "stop (with a checkpoint) after this many steps; rerun to continue");
+  command->add_flag("--quiet", options->quiet, "no progress display");
+  command->add_option("--eval-trajectories", options->eval_trajectories,
+                      "disk task: sequences of the val split (test where there is none) evaluated at the end "
+                      "(0 = all)");
+  return {command, [options, &threads] {
+            const Config config = load(options->config);
+            start_runtime(threads, config);
+            std::fprintf(stderr, "dnd %s | %s | run folder %s\n", DND_VERSION, runtime_report().c_str(),
+                         config.train.run_dir.c_str());
+            const auto task = train::make_training_task(config);
+            std::fprintf(stderr, "%s\n", train::describe_model(config, *task).c_str());
+            const auto outcome = eval::train_with_evaluations(config, *task, options->stop_after, options->quiet);
+            if (!outcome.finished) {
+              std::printf("stopped at step %lld of %lld; checkpoint %s (run the same command to continue)\n",
+                          static_cast<long long>(outcome.steps_done), static_cast<long long>(config.train.steps),
+                          outcome.checkpoint_path.c_str());
+              return;
+            }
+            // The task's evaluation of the final checkpoint; for the disk task on the val split where the
+            // data has one (the test split is for `dnd table` and `dnd eval`).
+            eval::EvalRequest request;
+            request.split = eval::disk_watch_split(config);
+            request.max_trajectories = options->eval_trajectories;
+            std::printf("trained %lld steps, final loss %.5f, checkpoint %s\n",
+                        static_cast<long long>(outcome.steps_done), outcome.last_loss,
+                        outcome.checkpoint_path.c_str());
+            if (config.task == "disk") std::printf("%s split:\n", request.split.c_str());
+            std::printf("%s", eval::evaluate_checkpoint_report(outcome.checkpoint_path, request).c_str());
+          }};
+}
+
+}  // namespace dnd::cli

@@ -1,0 +1,44 @@
+// The update step's DDPM schedule and sampling.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace dnd {
+
+// DDPM noise schedule and sampling (diffusers 0.11 DDPMScheduler as configured by the reference).
+struct DiffusionConfig {
+  int64_t num_steps = 10;
+  std::string beta_schedule = "squaredcos_cap_v2";
+  double beta_start = 1e-4;
+  double beta_end = 0.02;
+  double max_beta = 0.999;
+  bool clip_sample = true;
+  double clip_range = 1.0;
+  int64_t horizon = 4;
+  int64_t estimate_samples = 1;
+
+  void validate() const;  // throws ConfigError naming the key and what is allowed
+
+  template <class V>
+  void visit(V& v) {
+    v.field("num_steps", num_steps, "K, the number of diffusion steps (training and sampling)");
+    v.choice("beta_schedule", beta_schedule, {"squaredcos_cap_v2", "linear"},
+             "noise schedule: squaredcos_cap_v2 (the reference) or linear");
+    v.field("beta_start", beta_start, "first beta of the linear schedule");
+    v.field("beta_end", beta_end, "last beta of the linear schedule");
+    v.field("max_beta", max_beta, "cap on beta for the cosine schedule");
+    v.field("clip_sample", clip_sample, "clip the predicted x0 in each reverse step");
+    v.field("clip_range", clip_range, "clip x0 to [-clip_range, clip_range]");
+    v.field("horizon", horizon,
+            "rows of the diffused sample (identical copies of the state, row 0 is the estimate); "
+            "divisible by 2^(len(model.unet.down_dims)-1)");
+    v.field(
+        "estimate_samples", estimate_samples,
+        "a filter's estimate per update: the mean of this many reverse-diffusion samples (1 = the paper's "
+        "single sample); training, stage 3 included, always draws one");
+  }
+};
+
+}  // namespace dnd

@@ -1,0 +1,152 @@
+// The KITTI-10 task: the synthetic generator, the reader and its folds, the cross-validation chain.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace dnd {
+
+// Synthetic sequences in the raw KITTI odometry layout (docs/design.md §12, `dnd generate-kitti`): a
+// pinhole stereo camera drives along a car-like path (speed and turn rate are smooth random processes) over
+// a textured ground plane with posts beside the path, so that v and omega are visible in the image and the
+// difference image. Sequence i gets frames[i] frames; every sequence is deterministic per (seed, i).
+struct KittiGeneratorConfig {
+  std::vector<int64_t> frames = {454, 205, 466, 205, 205, 276, 205, 205, 407, 205, 205};
+  int64_t image_width = 300;
+  int64_t image_height = 100;
+  double dt = 0.103;
+  double speed_mean = 8.0;
+  double speed_std = 2.5;
+  double speed_min = 1.0;
+  double speed_time = 4.0;
+  double turn_rate_std = 0.15;
+  double turn_rate_time = 2.0;
+  double camera_height = 1.65;
+  double camera_pitch = 0.08;
+  double horizontal_fov = 1.4;
+  double stereo_baseline = 0.54;
+  double texture_scale = 0.8;
+  double post_spacing = 6.0;
+  double post_offset = 5.0;
+  double post_height = 2.5;
+  double post_width = 0.4;
+
+  void validate() const;  // throws ConfigError naming the key and what is allowed
+
+  template <class V>
+  void visit(V& v) {
+    v.field("frames", frames, "frames per generated sequence; sequence i is named %02d");
+    v.field("image_width", image_width,
+            "width of the written PNGs (pixels; the reader resizes to kitti.data.image_*)");
+    v.field("image_height", image_height, "height of the written PNGs (pixels)");
+    v.field("dt", dt, "seconds between frames (also written to times.txt)");
+    v.field("speed_mean", speed_mean, "mean speed (m/s)");
+    v.field("speed_std", speed_std, "stationary std of the speed (m/s)");
+    v.field("speed_min", speed_min, "lowest speed (m/s)");
+    v.field("speed_time", speed_time, "correlation time of the speed (s)");
+    v.field("turn_rate_std", turn_rate_std, "stationary std of the turn rate (rad/s)");
+    v.field("turn_rate_time", turn_rate_time, "correlation time of the turn rate (s)");
+    v.field("camera_height", camera_height, "camera height above the ground (m; KITTI's: 1.65)");
+    v.field("camera_pitch", camera_pitch, "downward pitch of the camera (rad)");
+    v.field("horizontal_fov", horizontal_fov,
+            "horizontal field of view (rad; KITTI's colour cameras: about 1.4)");
+    v.field("stereo_baseline", stereo_baseline, "distance of image_3's camera right of image_2's (m)");
+    v.field("texture_scale", texture_scale, "finest cell of the ground texture (m)");
+    v.field("post_spacing", post_spacing, "distance between posts along the path (m); 0 = no posts");
+    v.field("post_offset", post_offset, "mean lateral distance of the posts from the path (m)");
+    v.field("post_height", post_height, "post height (m)");
+    v.field("post_width", post_width, "post width (m)");
+  }
+};
+
+// How KITTI sequences become trajectories and samples (docs/design.md §8).
+// State (x, y, theta, v, omega): m, m, rad, m/s, rad/s.
+struct KittiDataConfig {
+  std::string dir = "data/kitti";
+  std::string layout = "raw";
+  std::string folds = "kitti10";
+  int64_t fold = 0;
+  int64_t image_height = 50;
+  int64_t image_width = 150;
+  std::string interpolation = "area";
+  double dt = 0.103;
+  bool both_cameras = true;
+  bool mirror = true;
+  int64_t train_window = 10;
+  int64_t train_stride = 5;
+  int64_t eval_window = 100;
+  std::string cache_dir;
+
+  void validate() const;  // throws ConfigError naming the key and what is allowed
+
+  template <class V>
+  void visit(V& v) {
+    v.field("dir", dir, "dataset root");
+    v.choice("layout", layout, {"raw", "dpf"},
+             "raw (sequences/NN/image_{2,3}, poses/NN.txt) or dpf (the 50x150 layout "
+             "NN/image_{2,3}/*_%07d.png, NN_image1.txt)");
+    v.choice("folds", folds, {"kitti10", "kitti11"}, "kitti10 (00, 02-10; 01 never used) or kitti11 (00-10)");
+    v.field("fold", fold, "the held-out fold: fold k holds out the k-th sequence of the fold list");
+    v.field("image_height", image_height, "network input height (pixels)");
+    v.field("image_width", image_width, "network input width (pixels)");
+    v.choice("interpolation", interpolation, {"area", "linear", "nearest"}, "resize filter");
+    v.field("dt", dt, "seconds per frame for v and omega (1 = per-frame units)");
+    v.field("both_cameras", both_cameras, "use image_3 as a second trajectory");
+    v.field("mirror", mirror, "add left-right mirrored copies");
+    v.field("train_window", train_window, "training window length (frames)");
+    v.field("train_stride", train_stride, "stride between training windows (frames)");
+    v.field("eval_window", eval_window, "disjoint evaluation window length (frames)");
+    v.field("cache_dir", cache_dir, "cache of preprocessed sequences, keyed by the settings; empty = off");
+  }
+};
+
+// The per-fold stage chain of `dnd crossval`: stage s of stages[i] trains steps[i] steps at lr[i], starting
+// from the previous stage's checkpoint, in <run_dir>/fold_K/stage_S. Stage 0 pretrains the sensor CNN's
+// velocity heads (the "sensor alone" reference and the CNN DnD starts from).
+struct CrossvalConfig {
+  std::string run_dir = "runs/kitti";
+  std::vector<int64_t> stages = {0, 1, 2};
+  std::vector<int64_t> steps = {2000, 2000, 2000};
+  std::vector<double> lr = {1e-4, 1e-4, 1e-4};
+  int64_t parallel = 1;
+
+  void validate() const;  // throws ConfigError naming the key and what is allowed
+
+  template <class V>
+  void visit(V& v) {
+    v.field("run_dir", run_dir, "cross-validation folder: fold_K/ per fold and the aggregated table");
+    v.field("stages", stages, "training stages per fold, in order (0 = sensor pretraining)");
+    v.field("steps", steps, "optimiser steps of each stage");
+    v.field("lr", lr, "peak learning rate of each stage");
+    v.field("parallel", parallel, "folds run at once, one process each");
+  }
+};
+
+struct KittiConfig {
+  KittiGeneratorConfig generator;
+  KittiDataConfig data;
+  CrossvalConfig crossval;
+  double prior_ground_truth_probability = 0.5;
+  double prior_noise_std = 0.0;
+  bool condition_on_pose = true;
+
+  void validate() const;  // throws ConfigError naming the key and what is allowed
+
+  template <class V>
+  void visit(V& v) {
+    v.section("generator", generator);
+    v.section("data", data);
+    v.section("crossval", crossval);
+    v.field("prior_ground_truth_probability", prior_ground_truth_probability,
+            "stage 2: probability that the predicted state is the ground truth (else zero)");
+    v.field("prior_noise_std", prior_noise_std,
+            "stage 2: std of Gaussian noise added to the normalised ground-truth prior (0 = the paper)");
+    v.field("condition_on_pose", condition_on_pose,
+            "the update's condition holds the predicted pose (x, y, theta) besides (v, omega), as the paper; "
+            "false zeroes the pose there, so the update cannot learn where on the training sequences a speed "
+            "occurred");
+  }
+};
+
+}  // namespace dnd
