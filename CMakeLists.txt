@@ -29,7 +29,8 @@ include(third_party/dependencies.cmake)
 
 add_compile_options(-Wall -Wextra)
 
-# One library per folder; dependencies point one way: core <- models, datasets <- filters <- train <- eval <- dnd.
+# One library per folder; dependencies point one way: core <- models, datasets <- filters <- train <- eval
+# <- experiments <- dnd.
 add_library(dnd_core STATIC
   src/core/checkpoint.cpp
   src/core/config.cpp
@@ -99,14 +100,18 @@ target_link_libraries(dnd_train PUBLIC dnd_filters)
 
 add_library(dnd_eval STATIC
   eval/benchmark.cpp
-  eval/crossval.cpp
   eval/disk_eval.cpp
-  eval/disk_table.cpp
   eval/evaluate.cpp
   eval/kitti_eval.cpp
   eval/periodic_eval.cpp
   eval/plots.cpp)
 target_link_libraries(dnd_eval PUBLIC dnd_train nlohmann_json::nlohmann_json)
+
+add_library(dnd_experiments STATIC
+  experiments/crossval.cpp
+  experiments/disk_table.cpp
+  experiments/table_preset.cpp)
+target_link_libraries(dnd_experiments PUBLIC dnd_eval)
 
 # Every executable links tcmalloc first (so it interposes malloc) and keeps it even though no symbol is
 # referenced: the runtime finds it with dlsym.
@@ -125,16 +130,16 @@ add_library(dnd_cli_main OBJECT
   src/cli/main.cpp
   src/cli/table_command.cpp
   src/cli/train_command.cpp)
-target_link_libraries(dnd_cli_main PUBLIC dnd_eval CLI11::CLI11)
+target_link_libraries(dnd_cli_main PUBLIC dnd_experiments CLI11::CLI11)
 target_compile_definitions(dnd_cli_main PRIVATE DND_VERSION="${PROJECT_VERSION}")
 
 add_executable(dnd $<TARGET_OBJECTS:dnd_cli_main>)
 dnd_link_allocator(dnd)
-target_link_libraries(dnd PRIVATE dnd_eval CLI11::CLI11)
+target_link_libraries(dnd PRIVATE dnd_experiments CLI11::CLI11)
 
 if(DND_BUILD_GLIBC_BASELINE)
   add_executable(dnd-glibc $<TARGET_OBJECTS:dnd_cli_main>)
-  target_link_libraries(dnd-glibc PRIVATE dnd_eval CLI11::CLI11)
+  target_link_libraries(dnd-glibc PRIVATE dnd_experiments CLI11::CLI11)
 endif()
 
 if(DND_BUILD_TESTS)
@@ -149,7 +154,7 @@ if(DND_BUILD_TESTS)
     tests/core/test_side_thread.cpp
     tests/datasets/test_disk_data.cpp
     tests/datasets/test_kitti_data.cpp
-    tests/eval/test_disk_table.cpp
+    tests/experiments/test_disk_table.cpp
     tests/filters/test_filters.cpp
     tests/models/test_unet_golden.cpp
     tests/models/test_vint_golden.cpp
@@ -158,7 +163,7 @@ if(DND_BUILD_TESTS)
     tests/train/test_kitti_training.cpp
     tests/train/test_training.cpp)
   dnd_link_allocator(dnd_tests)
-  target_link_libraries(dnd_tests PRIVATE dnd_eval Catch2::Catch2)
+  target_link_libraries(dnd_tests PRIVATE dnd_experiments Catch2::Catch2)
   target_compile_definitions(dnd_tests PRIVATE
     DND_GOLDEN_DIR_DEFAULT="${DND_GOLDEN_DIR}"
     DND_SOURCE_DIR="${CMAKE_SOURCE_DIR}")

@@ -17,8 +17,7 @@ Evaluation evaluate_checkpoint(const std::string& checkpoint_path, bool use_raw)
   DND_CHECK(config.task == "toy", checkpoint_path, ": evaluation of task '", config.task,
             "' is not built yet");
   train::ToyTask task(config);
-  load_state_dict(task.model(), use_raw ? c.model : c.ema,
-                  checkpoint_path + (use_raw ? " [model]" : " [ema]"));
+  load_checkpoint_weights(task.model(), c, use_raw, checkpoint_path);
   task.model().eval();
   at::Generator generator = make_cpu_generator(derive_seed(config.seed, "eval"));
   return {checkpoint_path, use_raw ? "raw" : "ema", c.step, task.evaluate(task.model(), generator)};

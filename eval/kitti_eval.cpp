@@ -28,7 +28,7 @@ models::DndKitti load_kitti_model(const std::string& path, bool use_raw, Config*
   const Config config = parse_config(c.config_yaml, path + " [config]");
   DND_CHECK(config.task == "kitti", path, " is a checkpoint of task '", config.task, "', not kitti");
   models::DndKitti model(config);
-  load_state_dict(*model, use_raw ? c.model : c.ema, path + (use_raw ? " [model]" : " [ema]"));
+  load_checkpoint_weights(*model, c, use_raw, path);
   model->to(torch::Device(config.runtime.device));
   if (config_out) *config_out = config;
   return model;

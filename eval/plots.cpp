@@ -12,6 +12,7 @@
 #include <sstream>
 
 #include "src/core/check.h"
+#include "src/core/slug.h"
 
 namespace dnd::eval {
 namespace {
@@ -51,18 +52,10 @@ std::string csv_number(double v) {
   return std::isfinite(v) ? fmt::format("{:.6g}", v) : std::string("NaN");
 }
 
-// A column name made of [a-z0-9_] from a label.
+// A column name from a label; "series" for a label without letters or digits.
 std::string column_name(const std::string& label) {
-  std::string out;
-  for (char c : label) {
-    if (std::isalnum(static_cast<unsigned char>(c))) {
-      out += static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-    } else if (!out.empty() && out.back() != '_') {
-      out += '_';
-    }
-  }
-  while (!out.empty() && out.back() == '_') out.pop_back();
-  return out.empty() ? "series" : out;
+  const std::string name = slug(label);
+  return name.empty() ? "series" : name;
 }
 
 void write_text(const fs::path& path, const std::string& text) {

@@ -2,7 +2,7 @@
 #include <cstdio>
 #include <memory>
 
-#include "eval/crossval.h"
+#include "experiments/crossval.h"
 #include "eval/kitti_eval.h"
 #include "src/cli/commands.h"
 #include "src/core/processes.h"
@@ -24,7 +24,7 @@ Subcommand add_crossval_command(CLI::App& app, const int64_t& threads) {
   command->add_flag("--aggregate", options->aggregate, "only aggregate the finished folds' results");
   command->add_flag("--quiet", options->quiet, "no progress display");
   return {command, [options, &threads] {
-            eval::CrossvalOptions crossval;
+            experiments::CrossvalOptions crossval;
             crossval.config_path = options->config.file;
             crossval.overrides = options->config.overrides;
             crossval.parallel = options->parallel;
@@ -34,11 +34,11 @@ Subcommand add_crossval_command(CLI::App& app, const int64_t& threads) {
             const Config config = load(options->config);
             if (options->fold >= 0) {
               start_runtime(threads, config);
-              eval::run_crossval_fold(crossval, options->fold);
+              experiments::run_crossval_fold(crossval, options->fold);
               return;
             }
             const auto t0 = std::chrono::steady_clock::now();
-            const auto summary = eval::run_crossval(crossval, options->aggregate);
+            const auto summary = experiments::run_crossval(crossval, options->aggregate);
             std::printf("%s\n%zu-fold cross-validation (%s), %.1f min; table, JSON and plot in %s/crossval.*\n",
                         eval::crossval_markdown(summary.rows, summary.folds).c_str(), summary.folds.size(),
                         config.kitti.data.folds.c_str(),

@@ -3,7 +3,7 @@
 
 #include "datasets/disk_generator.h"
 #include "datasets/kitti_generator.h"
-#include "eval/disk_table.h"
+#include "experiments/disk_table.h"
 #include "src/cli/commands.h"
 #include "src/core/check.h"
 
@@ -27,7 +27,7 @@ Subcommand add_generate_disks_command(CLI::App& app) {
   return {command, [options] {
             ConfigArgs args = options->config;
             // A table preset stands for the config of its data (table.data).
-            if (eval::is_table_preset(args.file)) args.file = eval::load_table_preset(args.file).data_config;
+            if (experiments::is_table_preset(args.file)) args.file = experiments::load_table_preset(args.file).data_config;
             const Config config = load(args);
             const auto& g = config.disk.generator;
             for (const std::string split : {"train", "val", "test"}) {

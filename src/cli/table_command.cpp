@@ -2,7 +2,7 @@
 #include <cstdio>
 #include <memory>
 
-#include "eval/disk_table.h"
+#include "experiments/disk_table.h"
 #include "src/cli/commands.h"
 #include "src/core/runtime.h"
 
@@ -24,14 +24,14 @@ Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
   command->add_option("--run", options->run, "train only this run, in this process (e.g. one cluster job)");
   command->add_flag("--quiet", options->quiet, "no progress display");
   return {command, [options, &threads] {
-            const auto preset = eval::load_table_preset(options->preset);
+            const auto preset = experiments::load_table_preset(options->preset);
             if (!options->run.empty()) {
-              start_runtime(threads, eval::table_run_config(preset, preset.run(options->run)));
-              eval::train_table_run(preset, options->run, options->quiet);
+              start_runtime(threads, experiments::table_run_config(preset, preset.run(options->run)));
+              experiments::train_table_run(preset, options->run, options->quiet);
               return;
             }
             init_runtime({threads >= 0 ? threads : 0});
-            eval::TableOptions table;
+            experiments::TableOptions table;
             const auto& rows = options->rows;
             for (size_t start = 0; start < rows.size();) {
               const size_t end = std::min(rows.find(',', start), rows.size());
@@ -41,8 +41,8 @@ Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
             table.parallel = options->parallel;
             table.threads = threads;
             table.quiet = options->quiet;
-            const auto result = eval::run_table(preset, table);
-            std::printf("%s\ntable, JSON, CSV and plots in %s\n", eval::table_markdown(preset, result).c_str(),
+            const auto result = experiments::run_table(preset, table);
+            std::printf("%s\ntable, JSON, CSV and plots in %s\n", experiments::table_markdown(preset, result).c_str(),
                         preset.run_dir.c_str());
           }};
 }

@@ -258,6 +258,11 @@ void load_state_dict(torch::nn::Module& module, const TensorMap& weights, const 
   for (const auto& [name, t] : targets) t.copy_(weights.at(name));
 }
 
+void load_checkpoint_weights(torch::nn::Module& module, const Checkpoint& checkpoint, bool use_raw,
+                             const std::string& path) {
+  load_state_dict(module, use_raw ? checkpoint.model : checkpoint.ema, path + (use_raw ? " [model]" : " [ema]"));
+}
+
 TensorMap load_tensor_file(const std::string& path) {
   const c10::IValue value = unpickle(path, "tensor file");
   DND_CHECK(

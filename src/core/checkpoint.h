@@ -56,6 +56,11 @@ TensorMap state_dict(const torch::nn::Module& module);
 // mismatches are all listed in one dnd::Error that starts with `source` (e.g. the file name).
 void load_state_dict(torch::nn::Module& module, const TensorMap& weights, const std::string& source);
 
+// The weights a checkpoint is evaluated with, loaded strictly into `module`: the EMA weights, or the raw ones
+// with `use_raw`. Errors name `path` and which weights.
+void load_checkpoint_weights(torch::nn::Module& module, const Checkpoint& checkpoint, bool use_raw,
+                             const std::string& path);
+
 // Reads a file written by Python's `torch.save(dict_of_tensors, f)` (e.g.
 // `torch.save(dict(model.state_dict()), f)`) or by `save_tensor_file`. Values that are not tensors are an
 // error.

@@ -24,7 +24,7 @@ template <class Model>
 Model load_model(const Config& config, const Checkpoint& checkpoint, bool use_raw) {
   Model model(config);
   model->to(torch::Device(config.runtime.device));
-  load_state_dict(*model, use_raw ? checkpoint.model : checkpoint.ema, use_raw ? "[model weights]" : "[ema weights]");
+  load_checkpoint_weights(*model, checkpoint, use_raw, "checkpoint");
   return model;
 }
 

@@ -3,7 +3,7 @@
 #include <filesystem>
 #include <fstream>
 
-#include "eval/disk_table.h"
+#include "experiments/disk_table.h"
 #include "src/core/check.h"
 #include "src/core/config.h"
 
@@ -200,12 +200,12 @@ TEST_CASE("config: defaults, errors naming the key, extends and overrides", "[co
          std::filesystem::recursive_directory_iterator(dnd::testing::source_path("configs"))) {
       if (entry.path().extension() != ".yaml") continue;
       INFO(entry.path().string());
-      if (dnd::eval::is_table_preset(entry.path().string())) {  // a table: its data config and every run's
-        const auto preset = dnd::eval::load_table_preset(entry.path().string());
+      if (dnd::experiments::is_table_preset(entry.path().string())) {  // a table: its data config and every run's
+        const auto preset = dnd::experiments::load_table_preset(entry.path().string());
         CHECK_NOTHROW(dnd::load_config(preset.data_config));
         for (const auto& run : preset.runs) {
           INFO("run " << run.name);
-          CHECK_NOTHROW(dnd::eval::table_run_config(preset, run));
+          CHECK_NOTHROW(dnd::experiments::table_run_config(preset, run));
         }
         continue;
       }

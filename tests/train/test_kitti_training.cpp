@@ -7,7 +7,7 @@
 #include <fstream>
 
 #include "datasets/kitti_generator.h"
-#include "eval/crossval.h"
+#include "experiments/crossval.h"
 #include "src/core/checkpoint.h"
 #include "src/core/rng.h"
 #include "train/kitti_task.h"
@@ -105,12 +105,12 @@ TEST_CASE("kitti training: stages through the one trainer, resume, and a cross-v
   }
 
   SECTION("a cross-validation fold trains its stage chain, evaluates every method and is then skipped") {
-    dnd::eval::CrossvalOptions options;
+    dnd::experiments::CrossvalOptions options;
     options.config_path = dnd::testing::source_path("configs/kitti/smoke.yaml");
     options.overrides = smoke_overrides(root);
     options.overrides.insert(options.overrides.end(), {"train.eval_every=3", "train.eval_max=0"});
     options.quiet = true;
-    const auto result = dnd::eval::run_crossval_fold(options, 1);
+    const auto result = dnd::experiments::run_crossval_fold(options, 1);
     CHECK(result.fold == 1);
     CHECK(result.test_sequence == "02");
     REQUIRE(result.methods.size() == 5);  // dead reckoning, sensor alone, DnD after stages 1, 2, 3
@@ -140,7 +140,7 @@ TEST_CASE("kitti training: stages through the one trainer, resume, and a cross-v
     CHECK_FALSE(fs::exists(fold / "stage_3" / "eval_progress.csv"));  // 2 steps, eval_every 3
 
     const auto stamp = fs::last_write_time(fold / "result.json");
-    const auto again = dnd::eval::run_crossval_fold(options, 1);
+    const auto again = dnd::experiments::run_crossval_fold(options, 1);
     CHECK(fs::last_write_time(fold / "result.json") == stamp);
     CHECK(again.methods[2].m_per_m == Approx(result.methods[2].m_per_m).epsilon(1e-6));
     std::ifstream csv(fold / "windows.csv");

@@ -17,7 +17,7 @@
 
 #include "eval/kitti_eval.h"
 
-namespace dnd::eval {
+namespace dnd::experiments {
 
 struct CrossvalOptions {
   std::string config_path;
@@ -32,14 +32,14 @@ struct CrossvalOptions {
 Config crossval_stage_config(const CrossvalOptions& options, int64_t fold, size_t i);
 
 // Trains and evaluates one fold in this process; returns its result (read back when already finished).
-KittiFoldResult run_crossval_fold(const CrossvalOptions& options, int64_t fold);
+eval::KittiFoldResult run_crossval_fold(const CrossvalOptions& options, int64_t fold);
 
 // Runs every unfinished fold as a child process, then aggregates all folds (an unfinished fold is an error
 // that names its log). Writes crossval.md, crossval.json and crossval.png into kitti.crossval.run_dir.
 struct CrossvalSummary {
-  std::vector<KittiCrossvalRow> rows;
-  std::vector<KittiFoldResult> folds;
+  std::vector<eval::KittiCrossvalRow> rows;
+  std::vector<eval::KittiFoldResult> folds;
 };
 CrossvalSummary run_crossval(const CrossvalOptions& options, bool aggregate_only);
 
-}  // namespace dnd::eval
+}  // namespace dnd::experiments

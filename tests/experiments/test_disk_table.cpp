@@ -13,7 +13,7 @@
 
 #include "datasets/disk_dataset.h"
 #include "datasets/disk_generator.h"
-#include "eval/disk_table.h"
+#include "experiments/disk_table.h"
 #include "models/disk_model.h"
 #include "src/core/checkpoint.h"
 #include "src/filters/registry.h"
@@ -37,18 +37,18 @@ TEST_CASE("dnd table: a 2-row smoke table trains, evaluates, writes its files an
       "  - {{name: Piecewise KF, run: pkf, paper: 1.483 ± 0.102}}\n"
       "  - {{name: DnD (ts1), run: ts1}}\n",
       dir.file("out"));
-  REQUIRE(dnd::eval::is_table_preset(dir.file("table.yaml")));
-  const auto preset = dnd::eval::load_table_preset(dir.file("table.yaml"));
+  REQUIRE(dnd::experiments::is_table_preset(dir.file("table.yaml")));
+  const auto preset = dnd::experiments::load_table_preset(dir.file("table.yaml"));
   const auto data = dnd::load_config(preset.data_config);
   for (const std::string split : {"train", "val", "test"}) {
     const auto& g = data.disk.generator;
     const int64_t n = split == "train" ? g.train_sequences : split == "val" ? g.validation_sequences : g.test_sequences;
     dnd::datasets::generate_disk_split(g, data.seed, data.disk.data.dir, split, n, 1, true);
   }
-  dnd::eval::TableOptions options;
+  dnd::experiments::TableOptions options;
   options.rows = {"DnD (ts2)", "Piecewise KF"};
   options.quiet = true;
-  const auto rows = dnd::eval::run_table(preset, options);
+  const auto rows = dnd::experiments::run_table(preset, options);
   REQUIRE(rows.size() == 4);  // the two rows, dead reckoning, the occlusion reference
   CHECK(rows[0].name == "DnD (ts2)");
   CHECK(rows[1].name == "Piecewise KF");
@@ -128,9 +128,9 @@ TEST_CASE("dnd table: a 2-row smoke table trains, evaluates, writes its files an
 
   // A second call trains nothing (the checkpoints stay as they are) and gives the same table.
   const auto written = std::filesystem::last_write_time(pkf_path);
-  const auto again = dnd::eval::run_table(preset, options);
+  const auto again = dnd::experiments::run_table(preset, options);
   CHECK(std::filesystem::last_write_time(pkf_path) == written);
   CHECK(again[0].rmse == rows[0].rmse);
   CHECK(again[1].rmse == rows[1].rmse);
-  CHECK_THROWS_WITH(dnd::eval::run_table(preset, {{"LSTM"}, 0, -1, true}), Catch::Contains("no row named 'LSTM'"));
+  CHECK_THROWS_WITH(dnd::experiments::run_table(preset, {{"LSTM"}, 0, -1, true}), Catch::Contains("no row named 'LSTM'"));
 }

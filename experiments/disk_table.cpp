@@ -1,9 +1,8 @@
-#include "eval/disk_table.h"
+#include "experiments/disk_table.h"
 
 #include <ATen/Parallel.h>
 #include <fmt/format.h>
 #include <torch/torch.h>
-#include <yaml-cpp/yaml.h>
 
 #include <nlohmann/json.hpp>
 
@@ -25,44 +24,15 @@
 #include "src/core/checkpoint.h"
 #include "src/core/processes.h"
 #include "src/core/progress.h"
+#include "src/core/slug.h"
 #include "train/disk_task.h"
 #include "train/trainer.h"
 
-namespace dnd::eval {
+namespace dnd::experiments {
 namespace {
 
 namespace fs = std::filesystem;
-
-std::vector<std::string> string_list(const YAML::Node& node, const std::string& where) {
-  if (!node) return {};
-  DND_CHECK(node.IsSequence(), where, " must be a list of key=value strings");
-  std::vector<std::string> out;
-  for (const auto& item : node) out.push_back(item.as<std::string>());
-  return out;
-}
-
-std::string required_string(const YAML::Node& node, const std::string& key, const std::string& where) {
-  DND_CHECK(node[key] && node[key].IsScalar(), where, ": '", key, "' is missing (a string)");
-  return node[key].as<std::string>();
-}
-
-fs::path run_folder(const TablePreset& preset, const std::string& run) {
-  return fs::path(preset.run_dir) / "runs" / run;
-}
-
-// "DnD (10s with gt)" -> "dnd_10s_with_gt": a row's folder name.
-std::string slug(const std::string& name) {
-  std::string out;
-  for (const char c : name) {
-    if (std::isalnum(static_cast<unsigned char>(c))) {
-      out += static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-    } else if (!out.empty() && out.back() != '_') {
-      out += '_';
-    }
-  }
-  while (!out.empty() && out.back() == '_') out.pop_back();
-  return out;
-}
+using namespace eval;
 
 bool run_finished(const TablePreset& preset, const TableRun& run) {
   const auto config = table_run_config(preset, run);
@@ -80,7 +50,7 @@ double read_seconds(const fs::path& path) {
 double chain_seconds(const TablePreset& preset, const std::string& run) {
   double total = 0;
   for (std::string r = run; !r.empty(); r = preset.run(r).after) {
-    const double s = read_seconds(run_folder(preset, r) / "train_seconds.txt");
+    const double s = read_seconds(table_run_folder(preset, r) / "train_seconds.txt");
     if (s < 0) return -1;
     total += s;
   }
@@ -155,104 +125,6 @@ void write_trajectory_overlays(const TablePreset& preset, const std::vector<Tabl
 
 }  // namespace
 
-const TableRun& TablePreset::run(const std::string& name) const {
-  for (const auto& r : runs) {
-    if (r.name == name) return r;
-  }
-  throw Error(path + ": no run named '" + name + "' under runs:");
-}
-
-bool is_table_preset(const std::string& path) {
-  if (!fs::is_regular_file(path)) return false;
-  try {
-    const auto root = YAML::LoadFile(path);
-    return root.IsMap() && root["table"];
-  } catch (const YAML::Exception&) {
-    return false;
-  }
-}
-
-TablePreset load_table_preset(const std::string& path) {
-  DND_CHECK(fs::is_regular_file(path), "table preset '", path, "' is not a file (see configs/disk/table_*.yaml)");
-  YAML::Node root;
-  try {
-    root = YAML::LoadFile(path);
-  } catch (const YAML::Exception& e) {
-    throw Error(path + ": " + e.what());
-  }
-  TablePreset p;
-  p.path = path;
-  const fs::path base = fs::path(path).parent_path();
-  try {
-    const auto table = root["table"];
-    DND_CHECK(table && table.IsMap(), path, ": needs a 'table:' map (name, run_dir)");
-    p.name = required_string(table, "name", path + " table");
-    p.run_dir = required_string(table, "run_dir", path + " table");
-    p.data_config = (base / required_string(table, "data", path + " table")).string();
-    p.overrides = string_list(table["set"], path + " table.set");
-    if (table["eval_trajectories"]) p.eval_trajectories = table["eval_trajectories"].as<int64_t>();
-    if (table["parallel"]) p.parallel = table["parallel"].as<int64_t>();
-    DND_CHECK(p.eval_trajectories >= 0 && p.parallel >= 1, path,
-              ": table.eval_trajectories must be >= 0 and table.parallel >= 1");
-    const auto runs = root["runs"];
-    DND_CHECK(runs && runs.IsMap(), path, ": needs a 'runs:' map of NAME: {config: FILE, ...}");
-    for (const auto& item : runs) {
-      TableRun r;
-      r.name = item.first.as<std::string>();
-      const auto where = path + " runs." + r.name;
-      DND_CHECK(item.second.IsMap(), where, " must be a map {config, after, set}");
-      for (const auto& key : item.second) {
-        const auto k = key.first.as<std::string>();
-        DND_CHECK(k == "config" || k == "after" || k == "set", where, ": unknown key '", k,
-                  "' (known: config, after, set)");
-      }
-      r.config_path = (base / required_string(item.second, "config", where)).string();
-      if (item.second["after"]) r.after = item.second["after"].as<std::string>();
-      r.overrides = string_list(item.second["set"], where + ".set");
-      p.runs.push_back(std::move(r));
-    }
-    const auto rows = root["rows"];
-    DND_CHECK(rows && rows.IsSequence(), path, ": needs a 'rows:' list of {name, run, set, paper}");
-    for (const auto& item : rows) {
-      TableRowSpec row;
-      row.name = required_string(item, "name", path + " rows");
-      const auto where = path + " row '" + row.name + "'";
-      for (const auto& key : item) {
-        const auto k = key.first.as<std::string>();
-        DND_CHECK(k == "name" || k == "run" || k == "set" || k == "paper", where, ": unknown key '", k,
-                  "' (known: name, run, set, paper)");
-      }
-      row.run = required_string(item, "run", where);
-      if (item["paper"]) row.paper = item["paper"].as<std::string>();
-      row.eval_overrides = string_list(item["set"], where + ".set");
-      p.rows.push_back(std::move(row));
-    }
-  } catch (const YAML::Exception& e) {
-    throw Error(path + ": " + e.what());
-  }
-  for (const auto& r : p.runs) {
-    std::set<std::string> chain{r.name};
-    for (std::string a = r.after; !a.empty(); a = p.run(a).after) {
-      DND_CHECK(chain.insert(a).second, path, ": runs.", r.name, " starts from itself through 'after'");
-    }
-  }
-  for (const auto& row : p.rows) p.run(row.run);  // every row names a run
-  return p;
-}
-
-Config table_run_config(const TablePreset& preset, const TableRun& run) {
-  auto overrides = preset.overrides;
-  overrides.insert(overrides.end(), run.overrides.begin(), run.overrides.end());
-  overrides.push_back("train.run_dir=" + run_folder(preset, run.name).string());
-  if (!run.after.empty()) {
-    overrides.push_back("train.init_from=" +
-                        train::latest_checkpoint_path(run_folder(preset, run.after).string()));
-  }
-  const auto config = load_config(run.config_path, overrides);
-  DND_CHECK(config.task == "disk", preset.path, ": runs.", run.name, " is of task ", config.task, ", not disk");
-  return config;
-}
-
 void train_table_run(const TablePreset& preset, const std::string& name, bool quiet) {
   const auto& run = preset.run(name);
   if (!run.after.empty()) {
@@ -315,7 +187,7 @@ std::vector<TableResultRow> run_table(const TablePreset& preset, const TableOpti
         if (started.count(r) || waiting_for(r, unfinished)) continue;
         std::fprintf(stderr, "table: training run '%s'\n", r.c_str());
         pool.start({{this_executable(), "table", preset.path, "--run", r, "--threads", std::to_string(threads), "--quiet"},
-                    (run_folder(preset, r) / "log.txt").string()},
+                    (table_run_folder(preset, r) / "log.txt").string()},
                    static_cast<int64_t>(i));
         started.insert(r);
       }
@@ -327,7 +199,7 @@ std::vector<TableResultRow> run_table(const TablePreset& preset, const TableOpti
       if (ended.ok) {
         unfinished.erase(r);
       } else {
-        failed.push_back((run_folder(preset, r) / "log.txt").string());
+        failed.push_back((table_run_folder(preset, r) / "log.txt").string());
       }
     }
     DND_CHECK(failed.empty(), "table: ", failed.size(), " run(s) failed; see ", failed.front(),
@@ -337,7 +209,7 @@ std::vector<TableResultRow> run_table(const TablePreset& preset, const TableOpti
   }
 
   for (const auto& r : needed_runs(preset, rows)) {
-    const auto folder = run_folder(preset, r).string();
+    const auto folder = table_run_folder(preset, r).string();
     plot_training_curves(folder, preset.name + ": run " + r);
   }
   std::vector<TableResultRow> results;
@@ -436,4 +308,4 @@ std::string table_markdown(const TablePreset& preset, const std::vector<TableRes
                            preset.path);
 }
 
-}  // namespace dnd::eval
+}  // namespace dnd::experiments

@@ -1,12 +1,5 @@
 // `dnd table PRESET`: every row of the paper's disk table (Table II) from one command.
-//
-// A table preset (configs/disk/table_*.yaml) lists training runs and rows:
-//   table: {name, run_dir, data: FILE (the config whose disk data every run uses; `dnd generate-disks PRESET`
-//           writes it), eval_trajectories (0 = all), parallel (runs at once; 1 = in this process),
-//           set: [key=value, ...] (overrides of every run, before its own)}
-//   runs:  NAME: {config: FILE (relative to the preset), after: RUN (its checkpoint is train.init_from),
-//                 set: [key=value, ...] (overrides)}
-//   rows:  - {name: the paper's row name, run: RUN, set: [key=value evaluation overrides], paper: "0.678 ± 0.050"}
+// A table preset (experiments/table_preset.h) lists training runs and rows.
 // Each run trains in <run_dir>/runs/NAME (its own process with parallel > 1: `dnd table PRESET --run NAME`,
 // which a cluster can also run as one job per run); a run whose checkpoint has reached train.steps is
 // finished and skipped, an interrupted one resumes. Then every row's last checkpoint is evaluated once on the
@@ -23,37 +16,9 @@
 #include <string>
 #include <vector>
 
-#include "src/core/config.h"
+#include "experiments/table_preset.h"
 
-namespace dnd::eval {
-
-struct TableRun {
-  std::string name, config_path, after;
-  std::vector<std::string> overrides;
-};
-
-struct TableRowSpec {
-  std::string name, run, paper;
-  std::vector<std::string> eval_overrides;
-};
-
-struct TablePreset {
-  std::string path, name, run_dir, data_config;
-  int64_t eval_trajectories = 0, parallel = 1;
-  std::vector<std::string> overrides;  // table.set: applied to every run first
-  std::vector<TableRun> runs;
-  std::vector<TableRowSpec> rows;
-  const TableRun& run(const std::string& name) const;
-};
-
-// Whether `path` is a YAML file with a top-level `table:` key.
-bool is_table_preset(const std::string& path);
-
-// Reads a table preset; errors name the file and the key.
-TablePreset load_table_preset(const std::string& path);
-
-// The resolved config of a run: its file, its overrides, train.run_dir and (after a run) train.init_from.
-Config table_run_config(const TablePreset& preset, const TableRun& run);
+namespace dnd::experiments {
 
 struct TableOptions {
   std::vector<std::string> rows;  // names of the rows to produce; empty = all
@@ -78,4 +43,4 @@ std::vector<TableResultRow> run_table(const TablePreset& preset, const TableOpti
 
 std::string table_markdown(const TablePreset& preset, const std::vector<TableResultRow>& rows);
 
-}  // namespace dnd::eval
+}  // namespace dnd::experiments

@@ -1,4 +1,4 @@
-#include "eval/crossval.h"
+#include "experiments/crossval.h"
 
 #include <fmt/format.h>
 
@@ -16,7 +16,9 @@
 #include "train/kitti_task.h"
 #include "train/trainer.h"
 
-namespace dnd::eval {
+namespace dnd::experiments {
+
+using namespace eval;
 namespace {
 
 namespace fs = std::filesystem;
@@ -129,4 +131,4 @@ CrossvalSummary run_crossval(const CrossvalOptions& options, bool aggregate_only
   return {rows, results};
 }
 
-}  // namespace dnd::eval
+}  // namespace dnd::experiments

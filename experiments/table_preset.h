@@ -1,0 +1,50 @@
+// A table preset (configs/disk/table_*.yaml): the training runs and the rows of `dnd table`.
+//   table: {name, run_dir, data: FILE (the config whose disk data every run uses; `dnd generate-disks PRESET`
+//           writes it), eval_trajectories (0 = all), parallel (runs at once; 1 = in this process),
+//           set: [key=value, ...] (overrides of every run, before its own)}
+//   runs:  NAME: {config: FILE (relative to the preset), after: RUN (its checkpoint is train.init_from),
+//                 set: [key=value, ...] (overrides)}
+//   rows:  - {name: the paper's row name, run: RUN, set: [key=value evaluation overrides], paper: "0.678 ± 0.050"}
+#pragma once
+
+#include <cstdint>
+#include <filesystem>
+#include <string>
+#include <vector>
+
+#include "src/core/config.h"
+
+namespace dnd::experiments {
+
+struct TableRun {
+  std::string name, config_path, after;
+  std::vector<std::string> overrides;
+};
+
+struct TableRowSpec {
+  std::string name, run, paper;
+  std::vector<std::string> eval_overrides;
+};
+
+struct TablePreset {
+  std::string path, name, run_dir, data_config;
+  int64_t eval_trajectories = 0, parallel = 1;
+  std::vector<std::string> overrides;  // table.set: applied to every run first
+  std::vector<TableRun> runs;
+  std::vector<TableRowSpec> rows;
+  const TableRun& run(const std::string& name) const;
+};
+
+// Whether `path` is a YAML file with a top-level `table:` key.
+bool is_table_preset(const std::string& path);
+
+// Reads a table preset; errors name the file and the key.
+TablePreset load_table_preset(const std::string& path);
+
+// The resolved config of a run: its file, its overrides, train.run_dir and (after a run) train.init_from.
+Config table_run_config(const TablePreset& preset, const TableRun& run);
+
+// Where run `run` trains: <run_dir>/runs/<run>.
+std::filesystem::path table_run_folder(const TablePreset& preset, const std::string& run);
+
+}  // namespace dnd::experiments
