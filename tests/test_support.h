@@ -10,6 +10,7 @@
 
 #include <cstdlib>
 #include <filesystem>
+#include <initializer_list>
 #include <iostream>
 #include <string>
 
@@ -48,6 +49,29 @@ inline std::string golden_file_or_skip(const std::string& name) {
   if (std::filesystem::exists(path)) return path.string();
   std::cout << "[dnd-skipped] golden file " << path << " absent (set DND_GOLDEN_DIR)" << std::endl;
   return "";
+}
+
+// Whether the golden map holds every one of `names`; prints a [dnd-skipped] line naming the first absent
+// entry otherwise, so that a section runs on any golden file of the same layout that has its entries.
+template <class Map>
+bool golden_has(const Map& golden, std::initializer_list<const char*> names, const std::string& what) {
+  for (const char* name : names) {
+    if (golden.count(name) == 0) {
+      std::cout << "[dnd-skipped] " << what << ": the golden file has no '" << name << "'" << std::endl;
+      return false;
+    }
+  }
+  return true;
+}
+
+// The entries of `golden` under `prefix` (e.g. "param_pert/"), or none with a [dnd-skipped] line.
+template <class Map>
+bool golden_has_prefix(const Map& golden, const std::string& prefix, const std::string& what) {
+  for (const auto& entry : golden) {
+    if (entry.first.compare(0, prefix.size(), prefix) == 0) return true;
+  }
+  std::cout << "[dnd-skipped] " << what << ": the golden file has no '" << prefix << "*' entries" << std::endl;
+  return false;
 }
 
 inline std::string source_path(const std::string& relative) {

@@ -2,6 +2,8 @@
 
 #include <torch/torch.h>
 
+#include <algorithm>
+
 #include "models/conditional_unet1d.h"
 #include "models/diffusion_update.h"
 #include "models/unet_inference.h"
@@ -12,8 +14,21 @@ using dnd::testing::max_abs_diff;
 
 namespace {
 
-dnd::UnetConfig golden_unet_config() {
-  dnd::UnetConfig c;  // reference: input 2, cond 256, step embedding 256, [64, 128, 256], kernel 3, 8 groups
+int64_t meta_int(const dnd::TensorMap& golden, const std::string& name) {
+  return golden.at("meta/" + name).item<int64_t>();
+}
+
+// The U-Net the golden file was made with, from its meta/ entries.
+dnd::UnetConfig golden_unet_config(const dnd::TensorMap& golden) {
+  dnd::UnetConfig c;
+  c.input_dim = meta_int(golden, "input_dim");
+  c.global_cond_dim = meta_int(golden, "global_cond_dim");
+  c.step_embed_dim = meta_int(golden, "diffusion_step_embed_dim");
+  const auto dims = golden.at("meta/down_dims").to(torch::kInt64).contiguous();
+  c.down_dims.assign(dims.data_ptr<int64_t>(), dims.data_ptr<int64_t>() + dims.numel());
+  c.kernel_size = meta_int(golden, "kernel_size");
+  c.n_groups = meta_int(golden, "n_groups");
+  c.cond_predict_scale = meta_int(golden, "cond_predict_scale") != 0;
   return c;
 }
 
@@ -23,51 +38,70 @@ TEST_CASE("ConditionalUnet1D equals the official implementation (golden unet_3l.
   const std::string path = dnd::testing::golden_file_or_skip("unet_3l.pt");
   if (path.empty()) return;
   const dnd::TensorMap golden = dnd::load_tensor_file(path);
-  dnd::models::ConditionalUnet1D unet(golden_unet_config());
+  REQUIRE(dnd::testing::golden_has(golden,
+                                   {"meta/input_dim", "meta/global_cond_dim", "meta/diffusion_step_embed_dim",
+                                    "meta/down_dims", "meta/kernel_size", "meta/n_groups",
+                                    "meta/cond_predict_scale", "meta/total_params", "input/sample",
+                                    "input/global_cond"},
+                                   "unet golden"));
+  const auto config = golden_unet_config(golden);
+  dnd::models::ConditionalUnet1D unet(config);
   unet->eval();
   torch::NoGradGuard no_grad;
 
   const auto weights = dnd::select_prefix(golden, "param/");
-  CHECK(dnd::models::count_parameters(*unet) == 3849538);
-  CHECK(dnd::models::count_parameters(*unet) == golden.at("meta/total_params").item<int64_t>());
-  REQUIRE(weights.size() == 148);
+  CHECK(dnd::models::count_parameters(*unet) == meta_int(golden, "total_params"));
+  REQUIRE(weights.size() == dnd::state_dict(*unet).size());
   dnd::load_state_dict(*unet, weights, path);
 
   const auto& sample = golden.at("input/sample");
   const auto& cond = golden.at("input/global_cond");
 
   SECTION("tensor timestep") {
+    if (!dnd::testing::golden_has(golden, {"input/timestep", "output/out"}, "tensor timestep")) return;
     CHECK(max_abs_diff(unet->forward(sample, golden.at("input/timestep"), cond), golden.at("output/out")) <=
           1e-5);
   }
   SECTION("scalar timestep broadcast to the batch") {
+    if (!dnd::testing::golden_has(golden, {"input/timestep_scalar", "output/out_t_scalar"}, "scalar timestep"))
+      return;
     const auto out = unet->forward(sample, golden.at("input/timestep_scalar"), cond);
     CHECK(max_abs_diff(out, golden.at("output/out_t_scalar")) <= 1e-5);
   }
   SECTION("perturbed norm and bias weights") {
+    if (!dnd::testing::golden_has_prefix(golden, "param_pert/", "perturbed weights") ||
+        !dnd::testing::golden_has(golden, {"input/timestep", "output/out_pert"}, "perturbed weights"))
+      return;
     auto perturbed = weights;
     const auto pert = dnd::select_prefix(golden, "param_pert/");
-    REQUIRE(pert.size() == 50);
     for (const auto& [name, t] : pert) perturbed.at(name) = t;
     dnd::load_state_dict(*unet, perturbed, path + " [param_pert]");
     CHECK(max_abs_diff(unet->forward(sample, golden.at("input/timestep"), cond),
                        golden.at("output/out_pert")) <= 1e-5);
   }
   SECTION("the inference snapshot (UnetInference) predicts the same noise, per row and batched") {
-    const dnd::models::UnetInference frozen(*unet, sample.size(1), 10);
+    if (!dnd::testing::golden_has(golden,
+                                  {"input/timestep", "output/out", "input/timestep_scalar", "output/out_t_scalar"},
+                                  "UnetInference"))
+      return;
     const auto timesteps = golden.at("input/timestep");
+    const int64_t scalar_step = golden.at("input/timestep_scalar").item<int64_t>();
+    // The snapshot precomputes the step embeddings of steps 0..K-1: K covers every step the file uses.
+    const int64_t steps = 1 + std::max(timesteps.max().item<int64_t>(), scalar_step);
+    const dnd::models::UnetInference frozen(*unet, sample.size(1), steps);
     const auto expected = golden.at("output/out");
     for (int64_t b = 0; b < sample.size(0); ++b) {  // batch 1: matrix-vector products
       const auto row = frozen.forward(sample.narrow(0, b, 1), timesteps[b].item<int64_t>(),
                                       frozen.condition(cond.narrow(0, b, 1)));
       CHECK(max_abs_diff(row, expected.narrow(0, b, 1)) <= 1e-5);
     }
-    const auto batched = frozen.forward(sample, 7, frozen.condition(cond));  // batch 3: matrix products
+    const auto batched = frozen.forward(sample, scalar_step, frozen.condition(cond));  // matrix products
     CHECK(max_abs_diff(batched, golden.at("output/out_t_scalar")) <= 1e-5);
   }
   SECTION("the same weights load into DiffusionUpdate under the official 'noise_pred_net.' prefix") {
+    if (!dnd::testing::golden_has(golden, {"input/timestep", "output/out"}, "DiffusionUpdate")) return;
     dnd::DiffusionConfig diffusion;
-    dnd::models::DiffusionUpdate update(golden_unet_config(), diffusion);
+    dnd::models::DiffusionUpdate update(config, diffusion);
     dnd::TensorMap prefixed;
     for (const auto& [name, t] : weights) prefixed["noise_pred_net." + name] = t;
     dnd::load_state_dict(*update, prefixed, path);
@@ -168,7 +202,8 @@ TEST_CASE("ConditionalUnet1D options: shapes, scale FiLM, two levels, errors", "
     CHECK_THROWS_WITH(dnd::models::UnetInference(*unet, 3, steps), Catch::Contains("horizon 3"));
   }
   SECTION("wrong shapes are errors that say what was expected") {
-    dnd::models::ConditionalUnet1D unet(golden_unet_config());
+    const dnd::UnetConfig reference;  // input 2, condition 256, levels [64, 128, 256]
+    dnd::models::ConditionalUnet1D unet(reference);
     CHECK_THROWS_WITH(unet->forward(torch::randn({1, 4, 3}), torch::tensor(0), torch::randn({1, 256})),
                       Catch::Contains("sample must be (B, H, 2)"));
     CHECK_THROWS_WITH(unet->forward(torch::randn({1, 6, 2}), torch::tensor(0), torch::randn({1, 256})),

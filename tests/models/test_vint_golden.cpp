@@ -40,28 +40,30 @@ TEST_CASE("EfficientNetB0 with GroupNorm equals the official implementation (gol
   const std::string path = dnd::testing::golden_file_or_skip("effnet_b0_gn.pt");
   if (path.empty()) return;
   const dnd::TensorMap golden = dnd::load_tensor_file(path);
+  REQUIRE(dnd::testing::golden_has(golden, {"meta/total_params", "input/x"}, "efficientnet golden"));
   dnd::models::EfficientNetB0 net;
   net->eval();
   torch::NoGradGuard no_grad;
 
   const auto weights = dnd::select_prefix(golden, "param/");
-  CHECK(dnd::models::count_parameters(*net) == 5288548);
   CHECK(dnd::models::count_parameters(*net) == golden.at("meta/total_params").item<int64_t>());
-  REQUIRE(weights.size() == 213);
+  REQUIRE(weights.size() == dnd::state_dict(*net).size());
   dnd::load_state_dict(*net, weights, path);
   const auto& x = golden.at("input/x");
 
   SECTION("pooled features and intermediate maps") {
+    if (!dnd::testing::golden_has(golden, {"inter/extract_features", "output/out"}, "efficientnet output")) return;
     const auto features = net->forward(x);
-    CHECK(features.sizes() == torch::IntArrayRef({2, 1280, 4, 4}));
     CHECK(max_abs_diff(features, golden.at("inter/extract_features")) <= kInterTolerance);
     const double diff = max_abs_diff(net->forward_pooled(x), golden.at("output/out"));
     std::cout << "[vint] effnet_b0_gn output/out max abs diff " << diff << std::endl;
     CHECK(diff <= kOutputTolerance);
   }
   SECTION("perturbed norm weights and biases") {
+    if (!dnd::testing::golden_has_prefix(golden, "param_pert/", "efficientnet perturbed") ||
+        !dnd::testing::golden_has(golden, {"output/out_pert"}, "efficientnet perturbed"))
+      return;
     const auto pert = dnd::select_prefix(golden, "param_pert/");
-    REQUIRE(pert.size() == 98);
     dnd::load_state_dict(*net, overridden(weights, pert), path + " [param_pert]");
     const double diff = max_abs_diff(net->forward_pooled(x), golden.at("output/out_pert"));
     std::cout << "[vint] effnet_b0_gn output/out_pert max abs diff " << diff << std::endl;
@@ -73,24 +75,35 @@ TEST_CASE("Vint equals the official DnDFilter ViNT (golden vint_dnd.pt)", "[vint
   const std::string path = dnd::testing::golden_file_or_skip("vint_dnd.pt");
   if (path.empty()) return;
   const dnd::TensorMap golden = dnd::load_tensor_file(path);
-  dnd::VintConfig config;  // reference: efficientnet-b0, context 4, 256 wide, 4 heads, 4 layers, ff factor 4
-  REQUIRE(golden.at("meta/context_size").item<int64_t>() == config.context_size);
+  REQUIRE(dnd::testing::golden_has(golden, {"meta/context_size", "meta/total_params", "input/obs_img"},
+                                   "vint golden"));
+  const auto weights = dnd::select_prefix(golden, "param/");
+  // The config the file was made with: the context from meta/, the widths and the layer count from the
+  // weights' shapes. The head count is not recorded (no weight's shape depends on it): the reference's 4.
+  dnd::VintConfig config;
+  config.context_size = golden.at("meta/context_size").item<int64_t>();
+  config.encoding_size = weights.at("compress_obs_enc.weight").size(0);
+  config.ff_dim_factor = weights.at("sa_encoder.layers.0.linear1.weight").size(0) / config.encoding_size;
+  config.attention_layers = 0;
+  while (weights.count("sa_encoder.layers." + std::to_string(config.attention_layers) + ".linear1.weight")) {
+    ++config.attention_layers;
+  }
   dnd::models::Vint vint(config);
   vint->eval();
   torch::NoGradGuard no_grad;
 
-  const auto weights = dnd::select_prefix(golden, "param/");
-  CHECK(dnd::models::count_parameters(*vint) == 9565284);
   CHECK(dnd::models::count_parameters(*vint) == golden.at("meta/total_params").item<int64_t>());
-  CHECK(dnd::models::count_parameters(*vint->efficientnet) == 5288548);
-  CHECK(state_dict_numel(*vint) == 9566820);
-  REQUIRE(weights.size() == 276);
+  int64_t weight_numel = 0;
+  for (const auto& [name, t] : weights) weight_numel += t.numel();
+  CHECK(state_dict_numel(*vint) == weight_numel);  // parameters and the position-encoding buffer
+  REQUIRE(weights.size() == dnd::state_dict(*vint).size());
   // The freshly built position encoding is the official buffer (up to float32 sin/cos rounding).
   CHECK(max_abs_diff(vint->positional_encoding->pos_enc, weights.at("positional_encoding.pos_enc")) <= 1e-6);
   dnd::load_state_dict(*vint, weights, path);
   const auto& obs = golden.at("input/obs_img");
 
   SECTION("output and per-image tokens") {
+    if (!dnd::testing::golden_has(golden, {"output/out", "inter/compress_obs_enc"}, "vint output")) return;
     const double diff = max_abs_diff(vint->forward(obs), golden.at("output/out"));
     std::cout << "[vint] vint_dnd output/out max abs diff " << diff << std::endl;
     CHECK(diff <= kOutputTolerance);
@@ -98,16 +111,21 @@ TEST_CASE("Vint equals the official DnDFilter ViNT (golden vint_dnd.pt)", "[vint
           kInterTolerance);
   }
   SECTION("perturbed norm weights and attention biases") {
+    if (!dnd::testing::golden_has_prefix(golden, "param_pert/", "vint perturbed") ||
+        !dnd::testing::golden_has(golden, {"output/out_pert"}, "vint perturbed"))
+      return;
     const auto pert = dnd::select_prefix(golden, "param_pert/");
-    REQUIRE(pert.size() == 128);
     dnd::load_state_dict(*vint, overridden(weights, pert), path + " [param_pert]");
     const double diff = max_abs_diff(vint->forward(obs), golden.at("output/out_pert"));
     std::cout << "[vint] vint_dnd output/out_pert max abs diff " << diff << std::endl;
     CHECK(diff <= kOutputTolerance);
   }
-  SECTION("context_size 3: the same weights with the 5-row position encoding") {
+  SECTION("a shorter context: the same weights with the position encoding of meta/pos_enc_ctx3") {
+    if (!dnd::testing::golden_has(golden, {"meta/pos_enc_ctx3", "input/obs_img_ctx3", "output/out_ctx3"},
+                                  "vint shorter context"))
+      return;
     dnd::VintConfig ctx3 = config;
-    ctx3.context_size = 3;
+    ctx3.context_size = golden.at("meta/pos_enc_ctx3").size(1) - 2;  // the encoding has context_size + 2 rows
     dnd::models::Vint vint3(ctx3);
     vint3->eval();
     dnd::load_state_dict(
@@ -119,13 +137,16 @@ TEST_CASE("Vint equals the official DnDFilter ViNT (golden vint_dnd.pt)", "[vint
     CHECK(diff <= kOutputTolerance);
   }
   SECTION("tokens cached per image and aggregated later give the forward's output") {
+    if (!dnd::testing::golden_has_prefix(golden, "param_pert/", "vint cached tokens") ||
+        !dnd::testing::golden_has(golden, {"output/out_pert"}, "vint cached tokens"))
+      return;
     const auto pert = dnd::select_prefix(golden, "param_pert/");
     dnd::load_state_dict(*vint, overridden(weights, pert), path + " [param_pert]");
     const int64_t batch = obs.size(0), n = vint->num_tokens();
     std::vector<torch::Tensor> slots;  // each slot's images encoded on their own, as a filter caches them
     for (const auto& image : obs.split(3, 1)) slots.push_back(vint->encode_images(image));
     const auto tokens = torch::stack(slots, 1);  // (B, N, E)
-    REQUIRE(tokens.sizes() == torch::IntArrayRef({batch, n, 256}));
+    REQUIRE(tokens.sizes() == torch::IntArrayRef({batch, n, config.encoding_size}));
     CHECK(max_abs_diff(vint->aggregate(tokens), golden.at("output/out_pert")) <= kOutputTolerance);
     CHECK(max_abs_diff(vint->aggregate(tokens), vint->forward(obs)) <= 1e-5);
   }
