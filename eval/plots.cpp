@@ -68,7 +68,7 @@ void write_text(const fs::path& path, const std::string& text) {
 const char* kPreamble =
     "set datafile separator ','\n"
     "set datafile missing 'NaN'\n"
-    "set key noenhanced\n"
+    "set termoption noenhanced\n"
     "set grid\n";
 
 struct Range {
@@ -183,7 +183,7 @@ void plot_disk_track(const std::string& dir, const std::string& name, const Disk
   auto shading = [&](double lo, double hi) {
     return fmt::format(
         "{} every ::1 using 1:($2 > 0 ? {} : 1/0):(0.5):({}) with boxxyerror fs solid 0.25 "
-        "noborder lc rgb '#bbbbbb' title 'occluded'",
+        "noborder lc rgb '#bbbbbb' notitle",
         data, (lo + hi) / 2, (hi - lo) / 2);
   };
   std::string gp = fmt::format(
@@ -194,17 +194,17 @@ void plot_disk_track(const std::string& dir, const std::string& name, const Disk
   gp += kPreamble;
   gp += fmt::format("set multiplot layout 2,2 title {} noenhanced\n", quoted(plot.title));
   gp += fmt::format(
-      "set title 'path in the image plane (y downwards, as in the frames)'\n"
+      "set title 'path in the image plane (y downwards, as in the frames)'\nset key below horizontal\n"
       "set xlabel 'x (pixels)'\nset ylabel 'y (pixels)'\nset size ratio -1\n"
       "set xrange [{}:{}]\nset yrange [{}:{}]\n"
       "plot {} every ::1 using 3:4 with lines lw 2.5 lc rgb '#222222' title 'truth', \\\n"
       "     {} every ::1 using ($2 > 0 ? $3 : 1/0):4 with points pt 6 ps 1.2 lc rgb '#777777' title "
       "'occluded'{}\n"
-      "set size noratio\n",
+      "set size noratio\nunset key\n",
       xr.lo, xr.hi, yr.hi, yr.lo, data, data, method_lines("MX:MY"));
   for (const auto& [axis, column, range] : {std::tuple<std::string, int, Range>{"x", 3, xr}, {"y", 4, yr}}) {
     gp += fmt::format(
-        "set title '{0} over time (occluded frames shaded)'\n"
+        "set title '{0} over time (grey: occluded frames)'\n"
         "set xlabel 'frame t'\nset ylabel '{0} (pixels)'\n"
         "set xrange [{1}:{2}]\nset yrange [{3}:{4}]\n"
         "plot {5}, \\\n     {6} every ::1 using 1:{7} with lines lw 2.5 lc rgb '#222222' title 'truth'{8}\n",
@@ -212,7 +212,7 @@ void plot_disk_track(const std::string& dir, const std::string& name, const Disk
         method_lines(axis == "x" ? "1:MX" : "1:MY"));
   }
   gp += fmt::format(
-      "set title 'error over time'\nset xlabel 'frame t'\nset ylabel 'error (pixels)'\n"
+      "set title 'error over time (grey: occluded frames)'\nset xlabel 'frame t'\nset ylabel 'error (pixels)'\n"
       "set xrange [{}:{}]\nset yrange [0:{}]\nplot {}{}\nunset multiplot\n",
       t0 - 0.5, t1 + 0.5, error_top, shading(0, error_top),
       method_lines("1:(sqrt(($MX-$3)**2 + ($MY-$4)**2))"));
@@ -288,16 +288,25 @@ void plot_paths_metres(const std::string& dir, const std::string& name, const st
   }
   fs::create_directories(dir);
   write_text(fs::path(dir) / (name + ".csv"), csv);
+  // Equal scales on both axes (metres are metres); the canvas follows the paths' aspect within limits.
+  Range x_range, y_range;
+  for (const auto* s : all) {
+    x_range.add(s->x);
+    y_range.add(s->y);
+  }
+  const auto xr = x_range.padded(0.05, 1.0), yr = y_range.padded(0.05, 1.0);
+  const double aspect = std::clamp((yr.hi - yr.lo) / (xr.hi - xr.lo), 0.3, 1.5);
+  const int height = static_cast<int>(140 + 20 * all.size() / 2 + 760 * aspect);
   const std::string data = quoted(name + ".csv");
   std::string gp = fmt::format(
       "# {}: planar paths in metres from {}.csv (gnuplot {}.gp)\n"
-      "set terminal pngcairo size 900,860 font 'Sans,10'\nset output '{}.png'\n",
-      title, name, name, name);
+      "set terminal pngcairo size 900,{} font 'Sans,10'\nset output '{}.png'\n",
+      title, name, name, height, name);
   gp += kPreamble;
   gp += fmt::format(
       "set title {} noenhanced\nset xlabel 'x (m, forward at the start)'\nset ylabel 'y (m, left)'\n"
-      "set size ratio -1\nset key outside bottom center horizontal\nplot ",
-      quoted(title));
+      "set size ratio -1\nset xrange [{}:{}]\nset yrange [{}:{}]\nset key below horizontal\nplot ",
+      quoted(title), xr.lo, xr.hi, yr.lo, yr.hi);
   for (size_t s = 0; s < all.size(); ++s) {
     const size_t cx = 1 + 2 * s, cy = cx + 1, last = all[s]->x.size();
     const std::string c = s == 0 ? "#222222" : colour(s - 1);
@@ -357,7 +366,7 @@ void plot_grouped_bars(const std::string& dir, const std::string& name, const st
   gp += fmt::format(
       "set multiplot layout {},1 title {} noenhanced\n"
       "set style fill solid 0.7 border -1\nset boxwidth {}\nset yrange [0:*]\nset grid noxtics\n"
-      "set xtics rotate by -30 left noenhanced\nset bmargin 8\nset key outside right top\n",
+      "set xtics rotate by -30 left noenhanced\nset bmargin 8\nset key below horizontal\n",
       panels.size(), quoted(title), width);
   size_t column = 2;
   for (const auto& p : panels) {
