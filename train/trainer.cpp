@@ -73,6 +73,16 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
   const fs::path run_dir(config.train.run_dir);
   fs::create_directories(run_dir);
   const RunLock lock(run_dir.string());  // held until this call returns
+  // A process killed while writing a checkpoint leaves its temporary file (NAME.tmp.PID) behind; with the
+  // folder locked no other writer is active, so they go.
+  std::error_code listing;
+  for (const auto& entry : fs::directory_iterator(run_dir / "checkpoints", listing)) {
+    if (entry.path().filename().string().find(".tmp.") != std::string::npos) {
+      std::error_code ignored;
+      fs::remove(entry.path(), ignored);
+      if (!quiet) std::fprintf(stderr, "removed %s, left by an interrupted checkpoint write\n", entry.path().c_str());
+    }
+  }
   const std::string config_yaml = to_yaml(config);
   write_text(run_dir / "config.yaml", config_yaml);
 

@@ -260,7 +260,16 @@ void load_state_dict(torch::nn::Module& module, const TensorMap& weights, const 
 
 void load_checkpoint_weights(torch::nn::Module& module, const Checkpoint& checkpoint, bool use_raw,
                              const std::string& path) {
-  load_state_dict(module, use_raw ? checkpoint.model : checkpoint.ema, path + (use_raw ? " [model]" : " [ema]"));
+  const TensorMap& weights = use_raw ? checkpoint.model : checkpoint.ema;
+  const std::string source = path + (use_raw ? " [model]" : " [ema]");
+  for (const auto& [name, t] : weights) {
+    if (t.is_floating_point()) {
+      DND_CHECK(torch::isfinite(t).all().item<bool>(), source, ": weight '", name,
+                "' holds NaN or infinite values; the run diverged before this checkpoint was written (use an "
+                "earlier checkpoint or train again with a lower optim.lr)");
+    }
+  }
+  load_state_dict(module, weights, source);
 }
 
 TensorMap load_tensor_file(const std::string& path) {

@@ -57,7 +57,7 @@ TensorMap state_dict(const torch::nn::Module& module);
 void load_state_dict(torch::nn::Module& module, const TensorMap& weights, const std::string& source);
 
 // The weights a checkpoint is evaluated with, loaded strictly into `module`: the EMA weights, or the raw ones
-// with `use_raw`. Errors name `path` and which weights.
+// with `use_raw`. Non-finite weights are an error; errors name `path`, which weights and the entry.
 void load_checkpoint_weights(torch::nn::Module& module, const Checkpoint& checkpoint, bool use_raw,
                              const std::string& path);
 

@@ -2,6 +2,7 @@
 
 #include <torch/torch.h>
 
+#include <cmath>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
@@ -163,6 +164,15 @@ TEST_CASE("checkpoint: round trip, strict loading, corrupt and interrupted files
     REQUIRE(std::system(("mkfifo '" + dir.file("pipe.pt") + "'").c_str()) == 0);
     CHECK_THROWS_WITH(dnd::load_checkpoint(dir.file("pipe.pt")), Catch::Contains("not a regular file"));
     CHECK_THROWS_WITH(dnd::load_tensor_file(dir.file("folder.pt")), Catch::Contains("not a regular file"));
+  }
+
+  SECTION("non-finite weights are an error naming the file, the weights and the entry") {
+    auto diverged = dnd::load_checkpoint(path);
+    auto& [name, tensor] = *diverged.ema.begin();
+    tensor = tensor.clone().fill_(std::nan(""));
+    CHECK_THROWS_WITH(dnd::load_checkpoint_weights(*update, diverged, false, "diverged.pt"),
+                      Catch::Contains("diverged.pt [ema]") && Catch::Contains(name) && Catch::Contains("NaN"));
+    CHECK_NOTHROW(dnd::load_checkpoint_weights(*update, diverged, true, "diverged.pt"));  // the raw ones are finite
   }
 
   SECTION("an interrupted save leaves the previous checkpoint intact and no temporary behind") {

@@ -91,7 +91,8 @@ TEST_CASE("trainer: a stopped run resumes bit for bit", "[train][resume]") {
     CHECK(stopped.steps_done == 10);
   }
   // A process killed after its last checkpoint (step 10) had already logged step 12: the resumed run logs
-  // step 12 again, and the stale row goes.
+  // step 12 again, and the stale row goes. One killed while writing a checkpoint left its temporary file.
+  std::ofstream(dir.file("resumed/checkpoints/latest.pt.tmp.4242")) << "half a checkpoint";
   {
     std::ofstream(dir.file("resumed/metrics.csv"), std::ios::app) << "12,9.5,0.001,1.0,100.0\n";
     std::ofstream(dir.file("resumed/metrics.jsonl"), std::ios::app)
@@ -101,6 +102,7 @@ TEST_CASE("trainer: a stopped run resumes bit for bit", "[train][resume]") {
   const auto done = dnd::train::run_training(resumed_config, second_half, 0, true);
   CHECK(done.finished);
   CHECK(done.steps_done == 24);
+  CHECK_FALSE(std::filesystem::exists(dir.file("resumed/checkpoints/latest.pt.tmp.4242")));
 
   const auto a = dnd::load_checkpoint(dnd::train::latest_checkpoint_path(dir.file("straight")));
   const auto b = dnd::load_checkpoint(dnd::train::latest_checkpoint_path(dir.file("resumed")));
