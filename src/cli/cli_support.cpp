@@ -2,6 +2,7 @@
 #include <iostream>
 #include <memory>
 
+#include "experiments/table_preset.h"
 #include "src/cli/commands.h"
 #include "src/core/runtime.h"
 
@@ -36,10 +37,27 @@ Subcommand add_config_command(CLI::App& app) {
   auto options = std::make_shared<Options>();
   auto* config = app.add_subcommand("config", "inspect configs");
   config->require_subcommand(1);
-  auto* show = config->add_subcommand("show", "print the resolved config (extends and overrides applied)");
+  auto* show = config->add_subcommand(
+      "show", "print the resolved config (extends and overrides applied); of a table preset, every run's");
   add_config_args(show, options->config, true);
   show->add_flag("--docs", options->docs, "add a comment with each field's meaning");
-  return {show, [options] { std::cout << to_yaml(load(options->config), options->docs); }};
+  return {show, [options] {
+            if (!experiments::is_table_preset(options->config.file)) {
+              std::cout << to_yaml(load(options->config), options->docs);
+              return;
+            }
+            // A table preset: the resolved config of every run, as `dnd table` trains it.
+            const auto preset = experiments::load_table_preset(options->config.file);
+            for (const auto& run : preset.runs) {
+              auto config = experiments::table_run_config(preset, run);
+              if (!options->config.overrides.empty()) {
+                config = parse_config(to_yaml(config), options->config.file + " runs." + run.name,
+                                      options->config.overrides);
+              }
+              std::cout << "# runs." << run.name << " of " << preset.path << "\n"
+                        << to_yaml(config, options->docs) << "---\n";
+            }
+          }};
 }
 
 }  // namespace dnd::cli
