@@ -26,7 +26,7 @@ namespace {
 
 namespace fs = std::filesystem;
 
-constexpr char kCacheMagic[8] = {'D', 'N', 'D', 'K', 'C', '0', '0', '1'};
+constexpr char kCacheMagic[8] = {'D', 'N', 'D', 'K', 'C', '0', '0', '2'};  // 002: a checksum follows the frames
 
 const char* kGenerateHint = "regenerate it with `dnd generate-kitti CONFIG --overwrite`, or fix the file";
 
@@ -139,6 +139,13 @@ int64_t count_times(const fs::path& file) {
 uint64_t fnv1a(uint64_t h, const std::string& s) {
   for (unsigned char ch : s) h = (h ^ ch) * 1099511628211ull;
   return (h ^ 0xffu) * 1099511628211ull;  // a separator, so that "ab"+"c" differs from "a"+"bc"
+}
+
+// FNV-1a 64 of a byte range: the frame cache's checksum.
+uint64_t bytes_checksum(const uint8_t* data, int64_t size) {
+  uint64_t h = 14695981039346656037ull;
+  for (int64_t i = 0; i < size; ++i) h = (h ^ data[i]) * 1099511628211ull;
+  return h;
 }
 
 int interpolation_flag(const std::string& name) {
@@ -278,9 +285,15 @@ torch::Tensor KittiReader::load_frames(const SequenceFiles& f, int64_t camera) c
           dims[2] == width) {
         auto frames = torch::empty({kept, 3, height, width}, torch::kUInt8);
         in.read(reinterpret_cast<char*>(frames.data_ptr<uint8_t>()), kept * frame_bytes);
-        if (in) return frames;
+        uint64_t stored = 0;
+        in.read(reinterpret_cast<char*>(&stored), sizeof(stored));
+        if (in && stored == bytes_checksum(frames.data_ptr<uint8_t>(), kept * frame_bytes)) return frames;
+        if (in) {
+          std::fprintf(stderr, "note: the frame cache '%s' does not match its checksum (changed on disk); "
+                               "rebuilding it from the images\n", cache_file.c_str());
+        }
       }
-    }  // a missing, stale or truncated cache file is rebuilt below
+    }  // a missing, stale, truncated or corrupt cache file is rebuilt below
   }
 
   const int interpolation = interpolation_flag(config_.interpolation);
@@ -307,6 +320,8 @@ torch::Tensor KittiReader::load_frames(const SequenceFiles& f, int64_t camera) c
     outf.write(kCacheMagic, 8);
     outf.write(reinterpret_cast<const char*>(dims), sizeof(dims));
     outf.write(reinterpret_cast<const char*>(out), kept * frame_bytes);
+    const uint64_t checksum = bytes_checksum(out, kept * frame_bytes);
+    outf.write(reinterpret_cast<const char*>(&checksum), sizeof(checksum));
     outf.close();
     if (outf) {
       fs::rename(tmp, cache_file, ec);

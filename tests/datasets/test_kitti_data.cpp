@@ -383,6 +383,17 @@ TEST_CASE("kitti reader: states, velocities, alignment, mirror and resize on the
     CHECK(torch::equal(first.frames, second.frames));
     CHECK(torch::equal(first.frames, reader.load("00", 2, false).frames));
     CHECK(torch::equal(first.state, second.state));
+    // Zeroed bytes in the cache (bit rot, a partial copy) fail its checksum: the frames come from the images.
+    fs::path entry;
+    for (const auto& e : fs::directory_iterator(config.cache_dir)) entry = e.path();
+    {
+      std::fstream rotted(entry, std::ios::in | std::ios::out | std::ios::binary);
+      rotted.seekp(64);
+      const std::string zeros(256, '\0');
+      rotted.write(zeros.data(), static_cast<std::streamsize>(zeros.size()));
+    }
+    CHECK(torch::equal(cached.load("00", 2, false).frames, first.frames));
+    CHECK(torch::equal(cached.load("00", 2, false).frames, first.frames));  // from the rewritten cache
     // Another size is another cache entry.
     config.image_width = 64;
     config.image_height = 20;
