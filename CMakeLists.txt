@@ -32,6 +32,7 @@ add_compile_options(-Wall -Wextra)
 # One library per folder; dependencies point one way: core <- models, datasets <- filters <- train <- eval
 # <- experiments <- dnd.
 add_library(dnd_core STATIC
+  src/core/atomic_file.cpp
   src/core/checkpoint.cpp
   src/core/config.cpp
   src/core/config/diffusion_config.cpp

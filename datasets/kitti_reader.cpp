@@ -20,6 +20,7 @@
 #include <sstream>
 
 #include "src/core/check.h"
+#include "src/core/fnv.h"
 
 namespace dnd::datasets {
 namespace {
@@ -136,16 +137,9 @@ int64_t count_times(const fs::path& file) {
   return static_cast<int64_t>(lines.size());
 }
 
+// The cache key continued by `s` and a separator, so that "ab"+"c" differs from "a"+"bc".
 uint64_t fnv1a(uint64_t h, const std::string& s) {
-  for (unsigned char ch : s) h = (h ^ ch) * 1099511628211ull;
-  return (h ^ 0xffu) * 1099511628211ull;  // a separator, so that "ab"+"c" differs from "a"+"bc"
-}
-
-// FNV-1a 64 of a byte range: the frame cache's checksum.
-uint64_t bytes_checksum(const uint8_t* data, int64_t size) {
-  uint64_t h = 14695981039346656037ull;
-  for (int64_t i = 0; i < size; ++i) h = (h ^ data[i]) * 1099511628211ull;
-  return h;
+  return (fnv1a64(s.data(), s.size(), h) ^ 0xffu) * kFnvPrime;
 }
 
 int interpolation_flag(const std::string& name) {
@@ -287,7 +281,7 @@ torch::Tensor KittiReader::load_frames(const SequenceFiles& f, int64_t camera) c
         in.read(reinterpret_cast<char*>(frames.data_ptr<uint8_t>()), kept * frame_bytes);
         uint64_t stored = 0;
         in.read(reinterpret_cast<char*>(&stored), sizeof(stored));
-        if (in && stored == bytes_checksum(frames.data_ptr<uint8_t>(), kept * frame_bytes)) return frames;
+        if (in && stored == fnv1a64(frames.data_ptr<uint8_t>(), static_cast<size_t>(kept * frame_bytes))) return frames;
         if (in) {
           std::fprintf(stderr, "note: the frame cache '%s' does not match its checksum (changed on disk); "
                                "rebuilding it from the images\n", cache_file.c_str());
@@ -320,7 +314,7 @@ torch::Tensor KittiReader::load_frames(const SequenceFiles& f, int64_t camera) c
     outf.write(kCacheMagic, 8);
     outf.write(reinterpret_cast<const char*>(dims), sizeof(dims));
     outf.write(reinterpret_cast<const char*>(out), kept * frame_bytes);
-    const uint64_t checksum = bytes_checksum(out, kept * frame_bytes);
+    const uint64_t checksum = fnv1a64(out, static_cast<size_t>(kept * frame_bytes));
     outf.write(reinterpret_cast<const char*>(&checksum), sizeof(checksum));
     outf.close();
     if (outf) {

@@ -12,6 +12,7 @@
 #include <sstream>
 
 #include "src/core/check.h"
+#include "src/core/atomic_file.h"
 #include "src/core/slug.h"
 
 namespace dnd::eval {
@@ -28,26 +29,16 @@ const char* colour(size_t i) {
   return kColours[i % kColourCount];
 }
 
-// A gnuplot single-quoted string: ' is doubled.
-std::string quoted(const std::string& text) {
-  std::string out = "'";
-  for (char c : text) out += c == '\'' ? std::string("''") : std::string(1, c);
-  return out + "'";
+// `text` between two `quote` characters, each `quote` inside written as `escaped`.
+std::string enclosed(const std::string& text, char quote, const std::string& escaped) {
+  std::string out(1, quote);
+  for (char c : text) out += c == quote ? escaped : std::string(1, c);
+  return out + quote;
 }
-
-// A POSIX shell single-quoted word: ' becomes '\''.
-std::string shell_quoted(const std::string& text) {
-  std::string out = "'";
-  for (char c : text) out += c == '\'' ? std::string("'\\''") : std::string(1, c);
-  return out + "'";
-}
-
-// A CSV field: a label in double quotes ("" inside), a number as is, NaN where it is missing.
-std::string csv_label(const std::string& text) {
-  std::string out = "\"";
-  for (char c : text) out += c == '"' ? std::string("\"\"") : std::string(1, c);
-  return out + "\"";
-}
+std::string quoted(const std::string& text) { return enclosed(text, '\'', "''"); }            // gnuplot
+std::string shell_quoted(const std::string& text) { return enclosed(text, '\'', "'\\''"); }  // POSIX shell
+std::string csv_label(const std::string& text) { return enclosed(text, '"', "\"\""); }       // CSV
+// A CSV number, NaN where it is missing.
 std::string csv_number(double v) {
   return std::isfinite(v) ? fmt::format("{:.6g}", v) : std::string("NaN");
 }
@@ -59,10 +50,7 @@ std::string column_name(const std::string& label) {
 }
 
 void write_text(const fs::path& path, const std::string& text) {
-  std::ofstream out(path);
-  out << text;
-  out.close();
-  DND_CHECK(out.good(), "cannot write '", path.string(), "' (is the folder writable and the disk not full?)");
+  write_file_atomically(path.string(), [&](std::ostream& out) { out << text; });
 }
 
 const char* kPreamble =

@@ -220,7 +220,7 @@ std::vector<TableResultRow> run_table(const TablePreset& preset, const TableOpti
     const auto checkpoint = train::latest_checkpoint_path(config.train.run_dir);
     const auto row_dir = fs::path(preset.run_dir) / "rows" / slug(row.name);
     TableResultRow r;
-    if (config.disk.generator.validation_sequences > 0) {  // the split every choice was made on, for reference
+    if (disk_watch_split(config) == "val") {  // the split every choice was made on, for reference
       std::fprintf(stderr, "table: evaluating '%s' on val (%s)\n", row.name.c_str(), checkpoint.c_str());
       const auto val = evaluate_disk_checkpoint(checkpoint, false, "val", preset.eval_trajectories,
                                                 (row_dir / "val").string(), row.eval_overrides);
@@ -258,7 +258,7 @@ std::vector<TableResultRow> run_table(const TablePreset& preset, const TableOpti
 
   const fs::path dir(preset.run_dir);
   fs::create_directories(dir);
-  std::ofstream(dir / "table.md") << table_markdown(preset, results);
+  write_file_atomically((dir / "table.md").string(), [&](std::ostream& os) { os << table_markdown(preset, results); });
   nlohmann::json json{{"table", preset.name}, {"preset", preset.path}, {"split", "test"}, {"rows", nlohmann::json::array()}};
   for (const auto& r : results) {
     json["rows"].push_back({{"name", r.name},
@@ -272,16 +272,17 @@ std::vector<TableResultRow> run_table(const TablePreset& preset, const TableOpti
                             {"train_seconds", r.train_seconds},
                             {"paper", r.paper}});
   }
-  std::ofstream(dir / "table.json") << json.dump(2) << "\n";
-  std::ofstream csv(dir / "table.csv");
-  csv << "row,rmse_px,spread_px,standard_error_px,rmse_visible_px,rmse_occluded_px,val_rmse_px,parameters,"
-         "train_seconds,paper\n";
-  for (const auto& r : results) {
-    csv << fmt::format("\"{}\",{:.6f},{:.6f},{:.6f},{:.6f},{:.6f},{},{},{:.1f},\"{}\"\n", r.name, r.rmse, r.spread,
+  write_file_atomically((dir / "table.json").string(), [&](std::ostream& os) { os << json.dump(2) << "\n"; });
+  write_file_atomically((dir / "table.csv").string(), [&](std::ostream& csv) {
+    csv << "row,rmse_px,spread_px,standard_error_px,rmse_visible_px,rmse_occluded_px,val_rmse_px,parameters,"
+           "train_seconds,paper\n";
+    for (const auto& r : results) {
+      csv << fmt::format("\"{}\",{:.6f},{:.6f},{:.6f},{:.6f},{:.6f},{},{},{:.1f},\"{}\"\n", r.name, r.rmse, r.spread,
                        r.se, r.rmse_visible, r.rmse_occluded,
-                       std::isnan(r.val_rmse) ? std::string() : fmt::format("{:.6f}", r.val_rmse), r.parameters,
-                       r.train_seconds, r.paper);
-  }
+                         std::isnan(r.val_rmse) ? std::string() : fmt::format("{:.6f}", r.val_rmse), r.parameters,
+                         r.train_seconds, r.paper);
+    }
+  });
   write_bar_chart(preset, results);
   write_trajectory_overlays(preset, results, evaluations, 3);
   return results;

@@ -11,6 +11,7 @@
 #include <set>
 
 #include "src/core/check.h"
+#include "src/core/fnv.h"
 
 namespace dnd {
 namespace {
@@ -23,12 +24,6 @@ namespace fs = std::filesystem;
 constexpr char kChecksumTag[] = "dnd-fnv1a64:";
 constexpr size_t kEndRecordBytes = 22;                     // end of central directory, without its comment
 constexpr uintmax_t kMaxFileBytes = uintmax_t{1} << 36;  // 64 GiB: a bound on what one load may allocate
-
-uint64_t fnv1a64(const char* data, size_t size) {
-  uint64_t h = 14695981039346656037ull;
-  for (size_t i = 0; i < size; ++i) h = (h ^ static_cast<unsigned char>(data[i])) * 1099511628211ull;
-  return h;
-}
 
 uint32_t little_endian(const std::vector<char>& bytes, size_t at, int width) {
   uint32_t v = 0;
@@ -158,32 +153,6 @@ std::string state_key(const torch::Tensor& p) {
 }
 
 }  // namespace
-
-void write_file_atomically(const std::string& path, const std::function<void(std::ostream&)>& write) {
-  const fs::path target(path);
-  if (target.has_parent_path()) fs::create_directories(target.parent_path());
-  const fs::path tmp = target.string() + ".tmp." + std::to_string(::getpid());
-  try {
-    {
-      std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-      DND_CHECK(out, "cannot write '", tmp.string(),
-                "': check that the folder is writable and the disk not full");
-      write(out);
-      out.flush();
-      DND_CHECK(out, "writing '", tmp.string(), "' failed: is the disk full?");
-    }
-    // Make the bytes durable before the rename makes them visible.
-    if (FILE* f = std::fopen(tmp.c_str(), "rb")) {
-      ::fsync(fileno(f));
-      std::fclose(f);
-    }
-    fs::rename(tmp, target);
-  } catch (...) {
-    std::error_code ignored;
-    fs::remove(tmp, ignored);
-    throw;
-  }
-}
 
 void save_checkpoint(const Checkpoint& c, const std::string& path) {
   c10::impl::GenericDict root(c10::StringType::get(), c10::AnyType::get());

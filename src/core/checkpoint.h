@@ -22,6 +22,8 @@
 #include <string>
 #include <vector>
 
+#include "src/core/atomic_file.h"
+
 namespace dnd {
 
 using TensorMap = std::map<std::string, torch::Tensor>;
@@ -45,9 +47,6 @@ void save_checkpoint(const Checkpoint& checkpoint, const std::string& path);
 // Reads a checkpoint; a missing, truncated, foreign or newer-format file throws dnd::Error naming the path.
 Checkpoint load_checkpoint(const std::string& path);
 
-// Calls `write` on a stream to a temporary file beside `path`, flushes it to disk and renames it over `path`.
-// If `write` throws (or the process dies), `path` keeps its previous content and the temporary is removed.
-void write_file_atomically(const std::string& path, const std::function<void(std::ostream&)>& write);
 
 // Every parameter and buffer of `module` by its dotted state-dict name (detached, sharing storage).
 TensorMap state_dict(const torch::nn::Module& module);
