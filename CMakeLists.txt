@@ -60,10 +60,11 @@ add_library(dnd_models STATIC
   models/conditional_unet1d.cpp
   models/diffusion_update.cpp
   models/disk_model.cpp
-  models/dnd_kitti.cpp
   models/efficientnet_b0.cpp
   models/heatmap_fusion.cpp
+  models/kitti_baselines.cpp
   models/kitti_cnn.cpp
+  models/kitti_model.cpp
   models/state_fusion.cpp
   models/unet_inference.cpp
   models/vint.cpp)
@@ -86,6 +87,12 @@ add_library(dnd_filters STATIC
   src/filters/filter.cpp
   src/filters/kalman.cpp
   src/filters/kalman_disk_filter.cpp
+  src/filters/kitti_filter_math.cpp
+  src/filters/kitti_gaussian_filters.cpp
+  src/filters/kitti_learned_filter.cpp
+  src/filters/kitti_lstm_filters.cpp
+  src/filters/kitti_particle_filter.cpp
+  src/filters/kitti_smoother.cpp
   src/filters/process_models.cpp
   src/filters/registry.cpp
   src/filters/sequence_disk_filter.cpp)
@@ -111,7 +118,9 @@ target_link_libraries(dnd_eval PUBLIC dnd_train nlohmann_json::nlohmann_json)
 add_library(dnd_experiments STATIC
   experiments/crossval.cpp
   experiments/disk_table.cpp
-  experiments/table_preset.cpp)
+  experiments/kitti_table.cpp
+  experiments/table_preset.cpp
+  experiments/table_runs.cpp)
 target_link_libraries(dnd_experiments PUBLIC dnd_eval)
 
 # Every executable links tcmalloc first (so it interposes malloc) and keeps it even though no symbol is
@@ -156,7 +165,9 @@ if(DND_BUILD_TESTS)
     tests/datasets/test_disk_data.cpp
     tests/datasets/test_kitti_data.cpp
     tests/experiments/test_disk_table.cpp
+    tests/experiments/test_kitti_table.cpp
     tests/filters/test_filters.cpp
+    tests/filters/test_kitti_baselines.cpp
     tests/models/test_unet_golden.cpp
     tests/models/test_vint_golden.cpp
     tests/train/test_disk_filter.cpp

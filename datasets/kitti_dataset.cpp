@@ -101,7 +101,7 @@ int64_t kitti_fold_count(const std::string& scheme) {
   throw Error("KITTI fold scheme '" + scheme + "' is unknown: use kitti10 or kitti11 (kitti.data.folds)");
 }
 
-KittiFold kitti_fold(const std::string& scheme, int64_t index) {
+KittiFold kitti_fold(const std::string& scheme, int64_t index, int64_t val_sequences) {
   const int64_t count = kitti_fold_count(scheme);
   DND_CHECK(0 <= index && index < count, "KITTI fold ", index, " outside 0..", count - 1, " of ", scheme,
             " (kitti.data.fold)");
@@ -112,10 +112,12 @@ KittiFold kitti_fold(const std::string& scheme, int64_t index) {
   }
   KittiFold fold;
   fold.index = index;
-  fold.test = ids[static_cast<size_t>(index)];
-  for (const auto& id : ids) {
-    if (id != fold.test) fold.train.push_back(id);
-  }
+  DND_CHECK(0 <= val_sequences && val_sequences + 2 <= count, "KITTI fold ", index, ": ", val_sequences,
+            " validation sequences leave no training sequence (kitti.data.val_sequences)");
+  const auto at = [&](int64_t i) { return ids[static_cast<size_t>(i % count)]; };
+  fold.test = at(index);
+  for (int64_t i = 1; i < count; ++i) (i <= val_sequences ? fold.val : fold.train).push_back(at(index + i));
+  std::sort(fold.train.begin(), fold.train.end());
   return fold;
 }
 

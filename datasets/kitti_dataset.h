@@ -89,12 +89,14 @@ class KittiReader {
 };
 
 // Fold k of a scheme: "kitti10" (00, 02..10; fold k holds out the k-th; 01 never used) or "kitti11" (00..10).
+// The `val_sequences` sequences after the test one in that list (cyclically) are the fold's validation set,
+// the rest its training set.
 struct KittiFold {
   int64_t index = 0;
-  std::vector<std::string> train;
+  std::vector<std::string> train, val;
   std::string test;
 };
-KittiFold kitti_fold(const std::string& scheme, int64_t index);
+KittiFold kitti_fold(const std::string& scheme, int64_t index, int64_t val_sequences = 0);
 int64_t kitti_fold_count(const std::string& scheme);
 
 // A window of a trajectory: samples [start, start + length).
@@ -110,7 +112,7 @@ std::vector<KittiWindow> training_windows(const std::vector<KittiTrajectory>& tr
 std::vector<KittiWindow> disjoint_windows(const std::vector<KittiTrajectory>& trajectories, int64_t length);
 
 // Normalisation statistics, computed on the training trajectories only and stored with the model, which
-// applies them (models::DndKittiImpl::set_statistics, normalize_observations, normalize_state).
+// applies them (models::KittiModelImpl::set_statistics, normalize_observations, normalize_state).
 struct KittiStats {
   std::vector<double> image_mean, image_std;  // 3 each (R, G, B), 0..255 units
   std::vector<double> diff_mean, diff_std;    // 3 each

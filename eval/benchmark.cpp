@@ -17,7 +17,9 @@
 #include "models/disk_model.h"
 #include "src/core/check.h"
 #include "src/core/rng.h"
+#include "models/kitti_model.h"
 #include "src/filters/dnd_disk_filter.h"
+#include "src/filters/registry.h"
 #include "train/disk_task.h"
 
 namespace dnd::eval {
@@ -165,6 +167,34 @@ std::vector<BenchResult> training_epoch_benchmarks(const Config& config, double 
   return out;
 }
 
+// One step at batch 1 of every KITTI filter (the DnD filter of the config and each baseline, freshly
+// initialised: the speed does not depend on the weights), restarted every 20 steps so that the smoother,
+// whose step solves the window so far, is timed over windows of up to 20 samples.
+std::vector<BenchResult> kitti_benchmarks(const Config& config, double min_seconds) {
+  std::vector<BenchResult> out;
+  const auto& d = config.kitti.data;
+  for (const auto& method : filters::filter_names("kitti")) {
+    if (method == "dead_reckoning") continue;
+    const bool baseline = method != "dnd" && method != "sensor";
+    const auto c = parse_config(to_yaml(config), "bench",
+                                {"kitti.method=" + (baseline ? method : std::string("dnd")),
+                                 baseline ? "train.stage=3" : "train.stage=" + std::to_string(config.train.stage)});
+    seed_torch(c.seed);
+    models::KittiModel model(c);
+    model->to(torch::Device(c.runtime.device));
+    auto filter = filters::make_kitti_filter(method, model, c, c.seed);
+    const auto observation = torch::rand({1, 6, d.image_height, d.image_width}) * 255;
+    const auto initial = torch::tensor({{0.0f, 0.0f, 0.0f, 8.0f, 0.1f}});
+    int64_t steps = 0;
+    torch::NoGradGuard no_grad;
+    out.push_back(time_calls(fmt::format("kitti_filter_step_b1_{}", method), [&] {
+      if (steps++ % 20 == 0) filter->reset(initial);
+      filter->step(observation);
+    }, min_seconds));
+  }
+  return out;
+}
+
 }  // namespace
 
 std::vector<BenchResult> run_benchmarks(const Config& config, const std::string& what, double min_seconds) {
@@ -172,8 +202,8 @@ std::vector<BenchResult> run_benchmarks(const Config& config, const std::string&
     DND_CHECK(config.task == "disk", "bench --what training is for the disk task");
     return training_epoch_benchmarks(config, min_seconds);
   }
-  if (config.task == "disk" && (what == "all" || what == "filter")) {
-    auto results = disk_benchmarks(config, min_seconds);
+  if ((config.task == "disk" || config.task == "kitti") && (what == "all" || what == "filter")) {
+    auto results = config.task == "disk" ? disk_benchmarks(config, min_seconds) : kitti_benchmarks(config, min_seconds);
     if (what == "filter") return results;
     auto rest = run_benchmarks(parse_config(to_yaml(config), "bench", {"task=toy", "model.unet.input_dim=2"}),
                                "all", min_seconds);

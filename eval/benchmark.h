@@ -13,6 +13,8 @@
 //   sensor_aggregate_b1                 ViNT's transformer over the tokens
 //   unet_call_b1                        one U-Net call as the filter makes it (UnetInference; K per step)
 //   heatmap_b1                          rendering and normalising the prediction heatmap
+// With task: kitti (what = "all" or "filter"), one filter step at batch 1 of the DnD filter and every
+// baseline (kitti_filter_step_b1_<method>, src/filters/registry.h), freshly initialised.
 // With task: disk and what = "training" (needs the generated train split), the paper's stagewise-versus-
 // end-to-end comparison, one optimiser step on the same trajectory each:
 //   train_trajectory_teacher_forcing    stage 2: the trajectory's samples in parallel

@@ -17,17 +17,19 @@
 #include "src/core/rng.h"
 #include "src/filters/dead_reckoning.h"
 #include "src/filters/dnd_kitti_filter.h"
+#include "src/filters/registry.h"
 
 namespace dnd::eval {
 namespace {
 
 namespace fs = std::filesystem;
 
-models::DndKitti load_kitti_model(const std::string& path, bool use_raw, Config* config_out) {
+models::KittiModel load_kitti_model(const std::string& path, bool use_raw, Config* config_out,
+                                    const std::vector<std::string>& overrides = {}) {
   const Checkpoint c = load_checkpoint(path);
-  const Config config = parse_config(c.config_yaml, path + " [config]");
+  const Config config = parse_config(c.config_yaml, path + " [config]", overrides);
   DND_CHECK(config.task == "kitti", path, " is a checkpoint of task '", config.task, "', not kitti");
-  models::DndKitti model(config);
+  models::KittiModel model(config);
   load_checkpoint_weights(*model, c, use_raw, path);
   model->to(torch::Device(config.runtime.device));
   if (config_out) *config_out = config;
@@ -124,45 +126,52 @@ std::vector<KittiWindowError> evaluate_kitti_windows(filters::Filter& filter,
 }
 
 std::string kitti_dnd_label(const Config& config) {
+  if (config.kitti.method != "dnd") return filters::kitti_method_label(config);
   return fmt::format("DnD ({}L, K = {}, after stage {})", config.model.unet.down_dims.size(),
                      config.diffusion.num_steps, config.train.stage);
 }
 
 KittiFoldResult evaluate_kitti_fold(const Config& config, const std::string& sensor_checkpoint,
                                     const std::vector<LabelledCheckpoint>& dnd_checkpoints, bool use_raw,
-                                    const std::string& out_dir) {
+                                    const std::string& out_dir, const std::string& split) {
   const auto t0 = std::chrono::steady_clock::now();
-  const auto fold = datasets::kitti_fold(config.kitti.data.folds, config.kitti.data.fold);
+  const auto fold = datasets::kitti_fold(config.kitti.data.folds, config.kitti.data.fold,
+                                         config.kitti.data.val_sequences);
+  DND_CHECK(split == "test" || split == "val", "evaluate_kitti_fold: the split is test or val, not ", split);
+  const auto sequences = split == "test" ? std::vector<std::string>{fold.test} : fold.val;
+  DND_CHECK(!sequences.empty(), "kitti: fold ", fold.index, " has no validation sequence (kitti.data.val_sequences = 0)");
   const datasets::KittiReader reader(config.kitti.data);
-  const auto test = reader.load_all({fold.test});
+  const auto test = reader.load_all(sequences);
   const auto windows = datasets::disjoint_windows(test, config.kitti.data.eval_window);
-  DND_CHECK(!windows.empty(), "kitti: the held-out sequence ", fold.test, " is shorter than one evaluation window of ",
-            config.kitti.data.eval_window, " samples (kitti.data.eval_window)");
+  DND_CHECK(!windows.empty(), "kitti: the ", split, " sequences of fold ", fold.index,
+            " are shorter than one evaluation window of ", config.kitti.data.eval_window,
+            " samples (kitti.data.eval_window)");
   std::vector<MethodRun> runs;
   auto run_filter = [&](const std::string& label, filters::Filter& filter) {
     MethodRun r{label, {}, {}};
     r.errors = evaluate_kitti_windows(filter, test, windows, &r.estimates);
     runs.push_back(std::move(r));
   };
-  auto run_method = [&](const std::string& label, const std::string& checkpoint, filters::KittiVelocitySource source) {
+  // `name`: the filter of the checkpoint's own kitti.method when empty.
+  auto run_method = [&](const std::string& label, const std::string& checkpoint, const std::string& name,
+                        const std::vector<std::string>& overrides) {
     Config model_config = config;
-    models::DndKitti model = load_kitti_model(checkpoint, use_raw, &model_config);
+    models::KittiModel model = load_kitti_model(checkpoint, use_raw, &model_config, overrides);
     model_config.kitti.data.dt = config.kitti.data.dt;
-    filters::KittiFilter filter(model, model_config, source,
-                                make_cpu_generator(derive_seed(config.seed, "eval/kitti")));
-    run_filter(label, filter);
+    const auto filter = filters::make_kitti_filter(name.empty() ? model_config.kitti.method : name, model,
+                                                   model_config, derive_seed(config.seed, "eval/kitti"));
+    run_filter(label, *filter);
   };
   filters::DeadReckoning dead(std::make_shared<filters::Unicycle>(config.kitti.data.dt), 0, false);
   run_filter("dead reckoning (process model alone)", dead);
   if (!sensor_checkpoint.empty()) {
-    run_method("sensor alone (CNN velocities integrated)", sensor_checkpoint,
-               filters::KittiVelocitySource::kSensorHead);
+    run_method("sensor alone (CNN velocities integrated)", sensor_checkpoint, "sensor", {});
   }
-  for (const auto& c : dnd_checkpoints) run_method(c.label, c.path, filters::KittiVelocitySource::kDiffusion);
+  for (const auto& c : dnd_checkpoints) run_method(c.label, c.path, "", c.overrides);
 
   KittiFoldResult result;
   result.fold = fold.index;
-  result.test_sequence = fold.test;
+  for (const auto& q : sequences) result.test_sequence += (result.test_sequence.empty() ? "" : " ") + q;
   for (const auto& r : runs) result.methods.push_back(kitti_method_score(r.label, r.errors));
   result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   if (out_dir.empty()) return result;
@@ -212,7 +221,7 @@ std::pair<KittiFoldResult, std::string> evaluate_kitti_checkpoint(const std::str
   const std::string sensor = stage0_ancestor(checkpoint);
   if (!sensor.empty()) std::fprintf(stderr, "sensor alone: the velocity head of %s\n", sensor.c_str());
   std::vector<LabelledCheckpoint> dnd_checkpoints;
-  if (config.train.stage >= 1) dnd_checkpoints.push_back({kitti_dnd_label(config), checkpoint});
+  if (config.train.stage >= 1) dnd_checkpoints.push_back({kitti_dnd_label(config), checkpoint});  // not the sensor alone
   return {evaluate_kitti_fold(config, sensor, dnd_checkpoints, use_raw, out_dir), out_dir};
 }
 

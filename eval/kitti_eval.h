@@ -45,7 +45,7 @@ KittiMethodScore kitti_method_score(const std::string& method, const std::vector
 
 struct KittiFoldResult {
   int64_t fold = 0;
-  std::string test_sequence;
+  std::string test_sequence;  // the evaluated sequences (the held-out one, or the validation ones)
   std::vector<KittiMethodScore> methods;
   double seconds = 0;
 };
@@ -53,16 +53,17 @@ struct KittiFoldResult {
 // A DnD checkpoint to evaluate with its label, e.g. {"DnD (3L, K = 10, after stage 2)", path}.
 struct LabelledCheckpoint {
   std::string label, path;
+  std::vector<std::string> overrides;  // key=value evaluation settings applied to the checkpoint's config
 };
 
-// Evaluates on the held-out sequence of fold kitti.data.fold of `config`: dead reckoning, the sensor alone
-// (velocity head of `sensor_checkpoint`, skipped when empty) and each DnD checkpoint (EMA weights unless
-// use_raw). Writes `out_dir`/windows.csv (per method and window), result.json, result.md and
+// Evaluates on the held-out sequence of fold kitti.data.fold of `config` (split "test"; "val": its
+// validation sequences): dead reckoning, the sensor alone (velocity head of `sensor_checkpoint`, skipped when
+// empty) and each checkpoint with the filter of its kitti.method (EMA weights unless use_raw). Writes `out_dir`/windows.csv (per method and window), result.json, result.md and
 // trajectories.{csv,gp,png} (the first window of each method against the truth, in metres; eval/plots.h)
 // when out_dir is not empty.
 KittiFoldResult evaluate_kitti_fold(const Config& config, const std::string& sensor_checkpoint,
                                     const std::vector<LabelledCheckpoint>& dnd_checkpoints, bool use_raw,
-                                    const std::string& out_dir);
+                                    const std::string& out_dir, const std::string& split = "test");
 
 // The stage-0 checkpoint `checkpoint` descends from, followed through train.init_from (itself for a stage-0
 // checkpoint): its velocity head is the sensor alone, which later stages retrain for the U-Net and leave
@@ -75,7 +76,8 @@ std::string stage0_ancestor(const std::string& checkpoint);
 std::pair<KittiFoldResult, std::string> evaluate_kitti_checkpoint(const std::string& checkpoint, bool use_raw,
                                                                   std::string out_dir);
 
-// "DnD (3L, K = 10, after stage 2)": the U-Net size by its levels, K, the stage.
+// "DnD (3L, K = 10, after stage 2)": the U-Net size by its levels, K, the stage; a baseline's row name
+// ("dEKF", ...) for the other methods.
 std::string kitti_dnd_label(const Config& config);
 
 // The Markdown table of one fold.

@@ -9,7 +9,6 @@
 #include "eval/plots.h"
 #include "src/core/check.h"
 #include "src/core/rng.h"
-#include "src/filters/dnd_kitti_filter.h"
 #include "src/filters/registry.h"
 
 namespace dnd::eval {
@@ -48,20 +47,21 @@ train::PeriodicEvaluation disk_evaluation(const Config& config) {
 }
 
 train::PeriodicEvaluation kitti_evaluation(const Config& config) {
-  const auto fold = datasets::kitti_fold(config.kitti.data.folds, config.kitti.data.fold);
-  auto test = std::make_shared<std::vector<datasets::KittiTrajectory>>(
-      datasets::KittiReader(config.kitti.data).load_all({fold.test}));
-  const auto windows = spread(datasets::disjoint_windows(*test, config.kitti.data.eval_window), config.train.eval_max);
-  DND_CHECK(!windows.empty(), "train.eval_every: the held-out sequence ", fold.test,
-            " is shorter than one evaluation window (kitti.data.eval_window = ", config.kitti.data.eval_window,
+  const auto fold = datasets::kitti_fold(config.kitti.data.folds, config.kitti.data.fold,
+                                         config.kitti.data.val_sequences);
+  if (fold.val.empty()) return {};  // the held-out sequence is the test split: never watched
+  auto val = std::make_shared<std::vector<datasets::KittiTrajectory>>(
+      datasets::KittiReader(config.kitti.data).load_all(fold.val));
+  const auto windows = spread(datasets::disjoint_windows(*val, config.kitti.data.eval_window), config.train.eval_max);
+  DND_CHECK(!windows.empty(), "train.eval_every: the validation sequences of fold ", fold.index,
+            " are shorter than one evaluation window (kitti.data.eval_window = ", config.kitti.data.eval_window,
             "); set train.eval_every 0");
-  return [config, test, windows](torch::nn::Module& module) -> std::vector<train::MetricRow> {
-    models::DndKitti model(as<models::DndKittiImpl>(module, "DndKitti"));
-    const auto source = config.train.stage == 0 ? filters::KittiVelocitySource::kSensorHead
-                                                : filters::KittiVelocitySource::kDiffusion;
-    filters::KittiFilter filter(model, config, source, make_cpu_generator(derive_seed(config.seed, "eval/kitti")));
-    const auto score = kitti_method_score("", evaluate_kitti_windows(filter, *test, windows));
-    return {{{"m_per_m", score.m_per_m}, {"deg_per_m", score.deg_per_m}}};
+  return [config, val, windows](torch::nn::Module& module) -> std::vector<train::MetricRow> {
+    models::KittiModel model(as<models::KittiModelImpl>(module, "KittiModel"));
+    const auto name = config.train.stage == 0 ? std::string("sensor") : config.kitti.method;
+    auto filter = filters::make_kitti_filter(name, model, config, derive_seed(config.seed, "eval/kitti"));
+    const auto score = kitti_method_score("", evaluate_kitti_windows(*filter, *val, windows));
+    return {{{"val_m_per_m", score.m_per_m}, {"val_deg_per_m", score.deg_per_m}}};
   };
 }
 

@@ -1,7 +1,8 @@
 // The evaluation during training (config.train.eval_every) of the disk and KITTI tasks, for watching a run:
 // the EMA weights on at most train.eval_max held-out trajectories (disk: of the val split where the
 // generator writes one, else of test; RMSE in pixels, all frames and visible / occluded ones) or windows of
-// the fold's held-out sequence (kitti: m/m and deg/m of DnD, or of the sensor alone in stage 0), the same
+// the fold's validation sequences (kitti, none without kitti.data.val_sequences: m/m and deg/m of the
+// method, or of the sensor alone in stage 0), the same
 // ones and the same noise every time, so that the rows of a run are comparable. Nothing is selected by it.
 #pragma once
 

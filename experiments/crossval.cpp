@@ -69,7 +69,7 @@ KittiFoldResult run_crossval_fold(const CrossvalOptions& options, int64_t fold) 
     if (stage.train.stage == 0) {
       sensor = checkpoint;
     } else {
-      dnd.push_back({kitti_dnd_label(stage), checkpoint});
+      dnd.push_back({kitti_dnd_label(stage), checkpoint, {}});
     }
   }
   Config eval_config = base;

@@ -1,20 +1,18 @@
 #include "experiments/disk_table.h"
 
-#include <ATen/Parallel.h>
+#include "experiments/table_runs.h"
+
 #include <fmt/format.h>
 #include <torch/torch.h>
 
 #include <nlohmann/json.hpp>
 
 #include <algorithm>
-#include <chrono>
 #include <cmath>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <map>
-#include <set>
-#include <thread>
 
 #include "eval/disk_eval.h"
 #include "eval/periodic_eval.h"
@@ -22,10 +20,8 @@
 #include "models/disk_model.h"
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
-#include "src/core/processes.h"
 #include "src/core/progress.h"
 #include "src/core/slug.h"
-#include "train/disk_task.h"
 #include "train/trainer.h"
 
 namespace dnd::experiments {
@@ -33,43 +29,6 @@ namespace {
 
 namespace fs = std::filesystem;
 using namespace eval;
-
-bool run_finished(const TablePreset& preset, const TableRun& run) {
-  const auto config = table_run_config(preset, run);
-  const auto path = train::latest_checkpoint_path(config.train.run_dir);
-  return fs::exists(path) && load_checkpoint(path).step >= config.train.steps;
-}
-
-double read_seconds(const fs::path& path) {
-  std::ifstream in(path);
-  double s = 0;
-  return (in >> s) ? s : -1;
-}
-
-// The training time of a run and the runs it starts from; -1 when one of them is unknown.
-double chain_seconds(const TablePreset& preset, const std::string& run) {
-  double total = 0;
-  for (std::string r = run; !r.empty(); r = preset.run(r).after) {
-    const double s = read_seconds(table_run_folder(preset, r) / "train_seconds.txt");
-    if (s < 0) return -1;
-    total += s;
-  }
-  return total;
-}
-
-// The runs a set of rows needs, each after the runs it starts from.
-std::vector<std::string> needed_runs(const TablePreset& preset, const std::vector<TableRowSpec>& rows) {
-  std::vector<std::string> order;
-  std::set<std::string> seen;
-  for (const auto& row : rows) {
-    std::vector<std::string> chain;
-    for (std::string r = row.run; !r.empty(); r = preset.run(r).after) chain.push_back(r);
-    for (auto it = chain.rbegin(); it != chain.rend(); ++it) {
-      if (seen.insert(*it).second) order.push_back(*it);
-    }
-  }
-  return order;
-}
 
 // The table's RMSE per row beside the paper's number, with error bars of two standard errors:
 // table_bars.{csv,gp,png}.
@@ -125,89 +84,9 @@ void write_trajectory_overlays(const TablePreset& preset, const std::vector<Tabl
 
 }  // namespace
 
-void train_table_run(const TablePreset& preset, const std::string& name, bool quiet) {
-  const auto& run = preset.run(name);
-  if (!run.after.empty()) {
-    DND_CHECK(run_finished(preset, preset.run(run.after)), "table: run '", name, "' starts from '", run.after,
-              "', which has not finished");
-  }
-  const auto config = table_run_config(preset, run);
-  const auto t0 = std::chrono::steady_clock::now();
-  train::DiskTask task(config);
-  const auto outcome = train_with_evaluations(config, task, 0, quiet);
-  DND_CHECK(outcome.finished, "table: run '", name, "' did not finish");
-  const fs::path seconds_file = fs::path(config.train.run_dir) / "train_seconds.txt";
-  const double before = std::max(0.0, read_seconds(seconds_file));
-  std::ofstream(seconds_file) << fmt::format(
-      "{:.1f}\n", before + std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
-}
-
 std::vector<TableResultRow> run_table(const TablePreset& preset, const TableOptions& options) {
-  std::vector<TableRowSpec> rows;
-  for (const auto& row : preset.rows) {
-    if (options.rows.empty() || std::find(options.rows.begin(), options.rows.end(), row.name) != options.rows.end())
-      rows.push_back(row);
-  }
-  for (const auto& wanted : options.rows) {
-    DND_CHECK(std::any_of(rows.begin(), rows.end(), [&](const TableRowSpec& r) { return r.name == wanted; }),
-              preset.path, ": no row named '", wanted, "'");
-  }
-  // A run starts once the run it starts from has finished.
-  std::vector<std::string> todo;
-  for (const auto& r : needed_runs(preset, rows)) {
-    if (!run_finished(preset, preset.run(r))) todo.push_back(r);
-  }
-  const int64_t parallel = options.parallel > 0 ? options.parallel : preset.parallel;
-  const int64_t cores = std::max<int64_t>(1, std::thread::hardware_concurrency());
-  const int64_t threads = options.threads >= 0 ? options.threads : std::max<int64_t>(1, cores / parallel);
-  std::fprintf(stderr, "table %s: %zu run(s) to train, %lld at a time; logs in %s/runs/NAME/log.txt\n",
-               preset.name.c_str(), todo.size(), static_cast<long long>(parallel), preset.run_dir.c_str());
-  const auto waiting_for = [&](const std::string& r, const std::set<std::string>& unfinished) {
-    const auto& after = preset.run(r).after;
-    return !after.empty() && unfinished.count(after) > 0;
-  };
-  std::set<std::string> unfinished(todo.begin(), todo.end());
-  if (parallel <= 1) {
-    const int64_t caller_threads = at::get_num_threads();  // each run sets its own; restored below
-    for (const auto& r : todo) {  // needed_runs puts every run after the one it starts from
-      std::fprintf(stderr, "table: training run '%s'\n", r.c_str());
-      const int64_t run_threads = table_run_config(preset, preset.run(r)).runtime.threads;
-      at::set_num_threads(options.threads >= 0 ? std::max<int64_t>(1, options.threads)
-                                               : (run_threads > 0 ? run_threads : cores));
-      train_table_run(preset, r, options.quiet);
-    }
-    at::set_num_threads(caller_threads);
-  } else {
-    ProcessPool pool;
-    std::vector<std::string> failed;
-    std::set<std::string> started;
-    while (true) {
-      for (size_t i = 0; i < todo.size() && static_cast<int64_t>(pool.running()) < parallel; ++i) {
-        const auto& r = todo[i];
-        if (started.count(r) || waiting_for(r, unfinished)) continue;
-        std::fprintf(stderr, "table: training run '%s'\n", r.c_str());
-        pool.start({{this_executable(), "table", preset.path, "--run", r, "--threads", std::to_string(threads), "--quiet"},
-                    (table_run_folder(preset, r) / "log.txt").string()},
-                   static_cast<int64_t>(i));
-        started.insert(r);
-      }
-      if (pool.running() == 0) break;
-      const auto ended = pool.wait_one();
-      const auto& r = todo[static_cast<size_t>(ended.id)];
-      std::fprintf(stderr, "table: run '%s' %s (%.1f min)\n", r.c_str(), ended.ok ? "finished" : "FAILED",
-                   ended.seconds / 60);
-      if (ended.ok) {
-        unfinished.erase(r);
-      } else {
-        failed.push_back((table_run_folder(preset, r) / "log.txt").string());
-      }
-    }
-    DND_CHECK(failed.empty(), "table: ", failed.size(), " run(s) failed; see ", failed.front(),
-              " and rerun the same command (finished runs are kept)");
-    DND_CHECK(unfinished.empty(), "table: ", unfinished.size(), " run(s) could not start: the runs they start "
-              "from failed");
-  }
-
+  const auto rows = select_rows(preset, options.rows);
+  train_table_jobs(preset, needed_runs(preset, rows), {-1}, {options.parallel, options.threads, options.quiet});
   for (const auto& r : needed_runs(preset, rows)) {
     const auto folder = table_run_folder(preset, r).string();
     plot_training_curves(folder, preset.name + ": run " + r);
@@ -239,7 +118,7 @@ std::vector<TableResultRow> run_table(const TablePreset& preset, const TableOpti
     r.rmse_occluded = e.rmse_occluded_frames;
     models::DiskModel model(config);
     r.parameters = models::count_parameters(*model);
-    r.train_seconds = chain_seconds(preset, row.run);
+    r.train_seconds = table_chain_seconds(preset, row.run, -1);
     results.push_back(r);
     if (references.empty()) references.assign(e.summary.begin() + 1, e.summary.end());
     evaluations.push_back(e);

@@ -35,9 +35,6 @@ struct TableResultRow {
   double train_seconds = -1;  // -1: unknown (trained outside the table)
 };
 
-// Trains one run in this process (resumes; records its training time).
-void train_table_run(const TablePreset& preset, const std::string& run, bool quiet);
-
 // Trains what the selected rows need, evaluates them and writes the table; returns its rows.
 std::vector<TableResultRow> run_table(const TablePreset& preset, const TableOptions& options);
 

@@ -4,6 +4,7 @@
 
 #include <set>
 
+#include "datasets/kitti_dataset.h"
 #include "src/core/check.h"
 #include "train/trainer.h"
 
@@ -27,8 +28,9 @@ std::string required_string(const YAML::Node& node, const std::string& key, cons
 
 }  // namespace
 
-fs::path table_run_folder(const TablePreset& preset, const std::string& run) {
-  return fs::path(preset.run_dir) / "runs" / run;
+fs::path table_run_folder(const TablePreset& preset, const std::string& run, int64_t fold) {
+  const auto folder = fs::path(preset.run_dir) / "runs" / run;
+  return fold < 0 ? folder : folder / ("fold_" + std::to_string(fold));
 }
 
 const TableRun& TablePreset::run(const std::string& name) const {
@@ -70,6 +72,31 @@ TablePreset load_table_preset(const std::string& path) {
     if (table["parallel"]) p.parallel = table["parallel"].as<int64_t>();
     DND_CHECK(p.eval_trajectories >= 0 && p.parallel >= 1, path,
               ": table.eval_trajectories must be >= 0 and table.parallel >= 1");
+    for (const auto& key : table) {
+      const auto k = key.first.as<std::string>();
+      DND_CHECK(k == "name" || k == "run_dir" || k == "data" || k == "set" || k == "eval_trajectories" ||
+                    k == "parallel" || k == "folds",
+                path, ": unknown key table.", k, " (known: name, run_dir, data, set, eval_trajectories, parallel, folds)");
+    }
+    const auto data = load_config(p.data_config);
+    p.task = data.task;
+    DND_CHECK(p.task == "disk" || p.task == "kitti", path, ": table.data is a config of task ", p.task,
+              "; tables are of disk or kitti");
+    if (p.task == "kitti") {
+      const int64_t count = datasets::kitti_fold_count(data.kitti.data.folds);
+      if (table["folds"]) {
+        DND_CHECK(table["folds"].IsSequence(), path, ": table.folds must be a list of fold indices");
+        for (const auto& f : table["folds"]) p.folds.push_back(f.as<int64_t>());
+      } else {
+        for (int64_t f = 0; f < count; ++f) p.folds.push_back(f);
+      }
+      DND_CHECK(!p.folds.empty(), path, ": table.folds is empty");
+      for (const int64_t f : p.folds)
+        DND_CHECK(0 <= f && f < count, path, ": table.folds holds ", f, ", outside 0..", count - 1);
+    } else {
+      DND_CHECK(!table["folds"], path, ": table.folds is for KITTI tables");
+      p.folds = {-1};
+    }
     const auto runs = root["runs"];
     DND_CHECK(runs && runs.IsMap(), path, ": needs a 'runs:' map of NAME: {config: FILE, ...}");
     for (const auto& item : runs) {
@@ -95,11 +122,13 @@ TablePreset load_table_preset(const std::string& path) {
       const auto where = path + " row '" + row.name + "'";
       for (const auto& key : item) {
         const auto k = key.first.as<std::string>();
-        DND_CHECK(k == "name" || k == "run" || k == "set" || k == "paper", where, ": unknown key '", k,
-                  "' (known: name, run, set, paper)");
+        DND_CHECK(k == "name" || k == "run" || k == "set" || k == "paper" || k == "paper_deg" || k == "filter", where,
+                  ": unknown key '", k, "' (known: name, run, set, paper, paper_deg, filter)");
       }
       row.run = required_string(item, "run", where);
       if (item["paper"]) row.paper = item["paper"].as<std::string>();
+      if (item["paper_deg"]) row.paper_deg = item["paper_deg"].as<std::string>();
+      if (item["filter"]) row.filter = item["filter"].as<std::string>();
       row.eval_overrides = string_list(item["set"], where + ".set");
       p.rows.push_back(std::move(row));
     }
@@ -116,16 +145,20 @@ TablePreset load_table_preset(const std::string& path) {
   return p;
 }
 
-Config table_run_config(const TablePreset& preset, const TableRun& run) {
+Config table_run_config(const TablePreset& preset, const TableRun& run, int64_t fold) {
+  DND_CHECK((preset.task == "kitti") == (fold >= 0), preset.path, ": runs.", run.name,
+            preset.task == "kitti" ? " needs a fold (--fold K)" : " has no folds (disk)");
   auto overrides = preset.overrides;
   overrides.insert(overrides.end(), run.overrides.begin(), run.overrides.end());
-  overrides.push_back("train.run_dir=" + table_run_folder(preset, run.name).string());
+  if (fold >= 0) overrides.push_back("kitti.data.fold=" + std::to_string(fold));
+  overrides.push_back("train.run_dir=" + table_run_folder(preset, run.name, fold).string());
   if (!run.after.empty()) {
     overrides.push_back("train.init_from=" +
-                        train::latest_checkpoint_path(table_run_folder(preset, run.after).string()));
+                        train::latest_checkpoint_path(table_run_folder(preset, run.after, fold).string()));
   }
   const auto config = load_config(run.config_path, overrides);
-  DND_CHECK(config.task == "disk", preset.path, ": runs.", run.name, " is of task ", config.task, ", not disk");
+  DND_CHECK(config.task == preset.task, preset.path, ": runs.", run.name, " is of task ", config.task, ", not ",
+            preset.task, " as table.data");
   return config;
 }
 

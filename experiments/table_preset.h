@@ -1,10 +1,13 @@
-// A table preset (configs/disk/table_*.yaml): the training runs and the rows of `dnd table`.
-//   table: {name, run_dir, data: FILE (the config whose disk data every run uses; `dnd generate-disks PRESET`
-//           writes it), eval_trajectories (0 = all), parallel (runs at once; 1 = in this process),
+// A table preset (configs/{disk,kitti}/table_*.yaml): the training runs and the rows of `dnd table`.
+//   table: {name, run_dir, data: FILE (the config whose data every run uses, and whose task is the table's;
+//           `dnd generate-disks PRESET` / `dnd generate-kitti PRESET` writes it), eval_trajectories (disk;
+//           0 = all), folds (kitti: the folds, default all), parallel (runs at once; 1 = in this process),
 //           set: [key=value, ...] (overrides of every run, before its own)}
 //   runs:  NAME: {config: FILE (relative to the preset), after: RUN (its checkpoint is train.init_from),
 //                 set: [key=value, ...] (overrides)}
-//   rows:  - {name: the paper's row name, run: RUN, set: [key=value evaluation overrides], paper: "0.678 ± 0.050"}
+//   rows:  - {name: the paper's row name, run: RUN, set: [key=value evaluation overrides], paper: "0.678 ± 0.050",
+//            kitti also paper_deg: the paper's deg/m, filter: the registry filter to evaluate (default the
+//            checkpoint's kitti.method; "sensor": the CNN's velocities alone)}
 #pragma once
 
 #include <cstdint>
@@ -22,13 +25,14 @@ struct TableRun {
 };
 
 struct TableRowSpec {
-  std::string name, run, paper;
+  std::string name, run, paper, paper_deg, filter;
   std::vector<std::string> eval_overrides;
 };
 
 struct TablePreset {
-  std::string path, name, run_dir, data_config;
+  std::string path, name, run_dir, data_config, task;
   int64_t eval_trajectories = 0, parallel = 1;
+  std::vector<int64_t> folds;  // kitti: the cross-validation folds; disk: {-1}
   std::vector<std::string> overrides;  // table.set: applied to every run first
   std::vector<TableRun> runs;
   std::vector<TableRowSpec> rows;
@@ -41,10 +45,11 @@ bool is_table_preset(const std::string& path);
 // Reads a table preset; errors name the file and the key.
 TablePreset load_table_preset(const std::string& path);
 
-// The resolved config of a run: its file, its overrides, train.run_dir and (after a run) train.init_from.
-Config table_run_config(const TablePreset& preset, const TableRun& run);
+// The resolved config of a run on `fold` (kitti; -1 for disk): its file, its overrides, kitti.data.fold,
+// train.run_dir and (after a run) train.init_from, the same fold's checkpoint of that run.
+Config table_run_config(const TablePreset& preset, const TableRun& run, int64_t fold = -1);
 
-// Where run `run` trains: <run_dir>/runs/<run>.
-std::filesystem::path table_run_folder(const TablePreset& preset, const std::string& run);
+// Where run `run` trains: <run_dir>/runs/<run> (disk), <run_dir>/runs/<run>/fold_K (kitti).
+std::filesystem::path table_run_folder(const TablePreset& preset, const std::string& run, int64_t fold = -1);
 
 }  // namespace dnd::experiments

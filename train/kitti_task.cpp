@@ -6,11 +6,15 @@
 
 #include "src/core/check.h"
 #include "src/core/rng.h"
+#include "src/filters/kitti_filter_math.h"
+#include "src/filters/kitti_learned_filter.h"
+#include "src/filters/kitti_smoother.h"
 #include "src/filters/process_models.h"
+#include "src/filters/registry.h"
 
 namespace dnd::train {
 
-torch::Tensor teacher_forcing_prior(models::DndKitti& model, const torch::Tensor& previous_truth,
+torch::Tensor teacher_forcing_prior(models::KittiModel& model, const torch::Tensor& previous_truth,
                                     const torch::Tensor& use_truth, double dt) {
   const auto truth = model->normalize_state(filters::Unicycle(dt).predict(previous_truth));
   return torch::where(use_truth.unsqueeze(1), truth, torch::zeros_like(truth));
@@ -19,8 +23,9 @@ torch::Tensor teacher_forcing_prior(models::DndKitti& model, const torch::Tensor
 KittiTask::KittiTask(const Config& config)
     : config_(config), device_(torch::Device(config.runtime.device)) {
   seed_torch(derive_seed(config.seed, "init"));
-  model_ = models::DndKitti(config);
-  const auto fold = datasets::kitti_fold(config.kitti.data.folds, config.kitti.data.fold);
+  model_ = models::KittiModel(config);
+  const auto fold = datasets::kitti_fold(config.kitti.data.folds, config.kitti.data.fold,
+                                         config.kitti.data.val_sequences);
   const datasets::KittiReader reader(config.kitti.data);
   train_ = reader.load_all(fold.train);
   DND_CHECK(!train_.empty(), "kitti: fold ", fold.index, " has no training trajectories under ",
@@ -36,7 +41,10 @@ KittiTask::KittiTask(const Config& config)
               " samples; training needs at least 2");
   }
   if (config.train.stage == 3) {
-    if (!config.train.bptt_trains_encoder) {  // the fusion and the U-Net train, the CNN stays
+    // DnD: the fusion and the U-Net train, the CNN stays unless bptt_trains_encoder; the smoother learns its
+    // noise models only (the sensor's velocities stay as stage 0 trained them).
+    const bool dnd = config.kitti.method == "dnd";
+    if ((dnd && !config.train.bptt_trains_encoder) || config.kitti.method == "smoother") {
       for (auto& p : model_->sensor->parameters()) p.set_requires_grad(false);
     }
     windows_ = datasets::training_windows(train_, config.kitti.data.train_window, config.kitti.data.train_stride);
@@ -51,7 +59,7 @@ int64_t KittiTask::batch_size() const {
 }
 
 std::shared_ptr<torch::nn::Module> KittiTask::make_model_copy() const {
-  models::DndKitti copy(config_);
+  models::KittiModel copy(config_);
   copy->to(device_);
   return copy.ptr();
 }
@@ -96,7 +104,7 @@ torch::Tensor KittiTask::loss(at::Generator& generator) {
     case 0:
       return sensor_loss(generator);
     case 3:
-      return bptt_loss(generator);
+      return config_.kitti.method == "dnd" ? bptt_loss(generator) : filter_loss(generator);
     default:
       return teacher_forcing_loss(generator);
   }
@@ -127,10 +135,7 @@ torch::Tensor KittiTask::teacher_forcing_loss(at::Generator& generator) {
   return model_->update->loss(x0, model_->condition(feature, prior), generator);
 }
 
-torch::Tensor KittiTask::bptt_loss(at::Generator& generator) {
-  // The filter unrolled over whole training windows from the ground truth of their first sample; every
-  // step's K-step reverse chain is differentiable, and the next prediction starts from the sampled state.
-  const int64_t window = config_.kitti.data.train_window;
+std::pair<torch::Tensor, torch::Tensor> KittiTask::draw_windows(at::Generator& generator) const {
   const auto picks = torch::randint(static_cast<int64_t>(windows_.size()), {config_.train.bptt_windows}, generator,
                                     torch::kInt64);
   auto starts = torch::empty({picks.size(0), 2}, torch::kInt64);
@@ -139,7 +144,59 @@ torch::Tensor KittiTask::bptt_loss(at::Generator& generator) {
     starts[i][0] = w.trajectory;
     starts[i][1] = w.start;
   }
-  auto state = gather_states(starts, 0);
+  std::vector<torch::Tensor> truth;
+  for (int64_t j = 0; j < config_.kitti.data.train_window; ++j) truth.push_back(gather_states(starts, j));
+  return {starts, torch::stack(truth)};
+}
+
+torch::Tensor KittiTask::filter_loss(at::Generator& generator) {
+  // The baseline unrolled over whole training windows from (a perturbed) truth of their first sample.
+  const int64_t window = config_.kitti.data.train_window;
+  const auto [starts, truth] = draw_windows(generator);  // truth (W, B, 5)
+  const int64_t batch = starts.size(0);
+  std::vector<torch::Tensor> observations;
+  for (int64_t j = 1; j < window; ++j) observations.push_back(gather_observations(starts, j));
+  const auto features = model_->encode(torch::cat(observations, 0)).view({window - 1, batch, -1});
+  const auto& b = config_.kitti.baseline;
+  auto initial = truth[0];
+  if (b.train_initial_noise) {  // Kloss et al.: v and omega of the initial state perturbed, the pose exact
+    const auto units = filters::kitti_k_units(initial.options());
+    auto noise = torch::randn({batch, 5}, generator).to(device_) *
+                 (torch::tensor(b.initial_std, initial.options()) / units);
+    noise.narrow(1, 0, 3).zero_();
+    initial = initial + noise;
+  }
+  const uint64_t seed = static_cast<uint64_t>(torch::randint(int64_t{1} << 62, {1}, generator).item<int64_t>());
+  auto filter = filters::make_kitti_filter(config_.kitti.method, model_, config_, seed);
+  auto& learned = dynamic_cast<filters::KittiLearnedFilter&>(*filter);
+  const auto target = truth.narrow(0, 1, window - 1);
+  const auto& method = config_.kitti.method;
+  if (method == "smoother") {
+    auto& smoother = dynamic_cast<filters::KittiSmoother&>(learned);
+    const auto solved = smoother.solve(features, initial, target, b.smoother_iterations_train);
+    const auto d = filters::state_difference(target, solved) * filters::kitti_k_units(solved.options());
+    return (b.smoother_loss == "vel" ? d.narrow(2, 3, 2) : d.narrow(2, 0, 2)).pow(2).sum(-1).mean();
+  }
+  const auto out = learned.rollout(features, initial, true);
+  const auto error = filters::squared_error_k_units(out.means, target);
+  if (method == "lstm_uni") {  // Yi et al.: the pose alone
+    const auto d = filters::state_difference(target, out.means) * filters::kitti_k_units(target.options());
+    return d.narrow(2, 0, 3).pow(2).sum(-1).mean();
+  }
+  if (b.loss == "error") return error.mean().to(torch::kFloat32);
+  const auto nll = method == "dpf"
+                       ? filters::mixture_nll_k_units(out.particles, out.log_weights, target, b.mixture_std)
+                       : filters::gaussian_nll_k_units(out.means, out.covariances, target);
+  if (b.loss == "like") return nll.mean().to(torch::kFloat32);
+  return (0.5 * (error.mean() + nll.mean())).to(torch::kFloat32);
+}
+
+torch::Tensor KittiTask::bptt_loss(at::Generator& generator) {
+  // The filter unrolled over whole training windows from the ground truth of their first sample; every
+  // step's K-step reverse chain is differentiable, and the next prediction starts from the sampled state.
+  const int64_t window = config_.kitti.data.train_window;
+  const auto [starts, truth_states] = draw_windows(generator);
+  auto state = truth_states[0];
   torch::Tensor total = torch::zeros({}, state.options());
   const filters::Unicycle process(config_.kitti.data.dt);
   for (int64_t j = 1; j < window; ++j) {
@@ -147,7 +204,7 @@ torch::Tensor KittiTask::bptt_loss(at::Generator& generator) {
     const auto feature = model_->encode(gather_observations(starts, j));
     const auto cond = model_->condition(feature, model_->normalize_state(predicted));
     const auto velocity = model_->update->sample(cond, generator).select(1, 0);  // normalised (B, 2)
-    const auto truth = model_->normalize_velocities(gather_states(starts, j).slice(1, 3, 5));
+    const auto truth = model_->normalize_velocities(truth_states[j].slice(1, 3, 5));
     total = total + torch::mse_loss(velocity, truth);
     state = torch::cat({predicted.slice(1, 0, 3), model_->denormalize_velocities(velocity)}, 1);
   }

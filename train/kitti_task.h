@@ -6,17 +6,18 @@
 
 #include <memory>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "datasets/kitti_dataset.h"
-#include "models/dnd_kitti.h"
+#include "models/kitti_model.h"
 #include "train/trainer.h"
 
 namespace dnd::train {
 
 // Stage-2 teacher-forcing prior, normalised (B, 5): the process model applied to the ground truth of the
 // previous sample where `use_truth` (B,) bool is set, else zeros (the normalised "no information" state).
-torch::Tensor teacher_forcing_prior(models::DndKitti& model, const torch::Tensor& previous_truth,
+torch::Tensor teacher_forcing_prior(models::KittiModel& model, const torch::Tensor& previous_truth,
                                     const torch::Tensor& use_truth, double dt);
 
 // Training on the training sequences of fold kitti.data.fold, as config.train.stage says:
@@ -25,8 +26,11 @@ torch::Tensor teacher_forcing_prior(models::DndKitti& model, const torch::Tensor
 //   2: teacher forcing with the ground-truth prior with probability kitti.prior_ground_truth_probability
 //      (plus N(0, kitti.prior_noise_std^2) in normalised units when that is > 0), else the zero prior;
 //   3: backpropagation through time over train.bptt_windows training windows per step (kitti.data.train_window
-//      samples, starts every train_stride), each step K reverse-diffusion steps with reparameterised noise,
-//      the next step predicted from the sampled state.
+//      samples, starts every train_stride): DnD each step K reverse-diffusion steps with reparameterised
+//      noise, the next step predicted from the sampled state; a baseline (kitti.method) end to end through
+//      its filter (src/filters/kitti_learned_filter.h) with the loss kitti.baseline.loss (the smoother its
+//      surrogate loss, LSTM (uni.) the squared pose error).
+// A baseline trains with stages 0 and 3 only.
 // The normalisation statistics are computed on the training trajectories at construction.
 class KittiTask : public TrainingTask {
  public:
@@ -48,10 +52,13 @@ class KittiTask : public TrainingTask {
   torch::Tensor sensor_loss(at::Generator& generator);
   torch::Tensor teacher_forcing_loss(at::Generator& generator);
   torch::Tensor bptt_loss(at::Generator& generator);
+  torch::Tensor filter_loss(at::Generator& generator);
+  // train.bptt_windows random training windows: their (trajectory, start) (B, 2) and truth (W, B, 5).
+  std::pair<torch::Tensor, torch::Tensor> draw_windows(at::Generator& generator) const;
 
   Config config_;
   torch::Device device_;
-  models::DndKitti model_{nullptr};
+  models::KittiModel model_{nullptr};
   std::vector<datasets::KittiTrajectory> train_;
   std::vector<datasets::KittiWindow> windows_;  // stage 3
 };

@@ -3,7 +3,7 @@
 #include <fmt/format.h>
 
 #include "models/conditional_unet1d.h"
-#include "models/dnd_kitti.h"
+#include "models/kitti_model.h"
 #include "src/core/check.h"
 #include "train/disk_task.h"
 #include "train/kitti_task.h"
@@ -20,7 +20,7 @@ std::unique_ptr<TrainingTask> make_training_task(const Config& config) {
 
 std::string describe_model(const Config& config, TrainingTask& task) {
   if (config.task == "kitti") {
-    return models::kitti_parameter_report(dynamic_cast<models::DndKittiImpl&>(task.model()));
+    return models::kitti_parameter_report(dynamic_cast<models::KittiModelImpl&>(task.model()));
   }
   return fmt::format("parameters: {}", models::count_parameters(task.model()));
 }

@@ -46,10 +46,11 @@ Subcommand add_config_command(CLI::App& app) {
               std::cout << to_yaml(load(options->config), options->docs);
               return;
             }
-            // A table preset: the resolved config of every run, as `dnd table` trains it.
+            // A table preset: the resolved config of every run, as `dnd table` trains it (KITTI: on the
+            // first fold of the table).
             const auto preset = experiments::load_table_preset(options->config.file);
             for (const auto& run : preset.runs) {
-              auto config = experiments::table_run_config(preset, run);
+              auto config = experiments::table_run_config(preset, run, preset.folds.front());
               if (!options->config.overrides.empty()) {
                 config = parse_config(to_yaml(config), options->config.file + " runs." + run.name,
                                       options->config.overrides);

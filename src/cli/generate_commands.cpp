@@ -8,6 +8,19 @@
 #include "src/core/check.h"
 
 namespace dnd::cli {
+namespace {
+
+// The config of CONFIG, or of a table preset's data (table.data, with the preset's table.set applied).
+Config load_data_config(ConfigArgs args) {
+  if (experiments::is_table_preset(args.file)) {
+    const auto preset = experiments::load_table_preset(args.file);
+    args.file = preset.data_config;
+    args.overrides.insert(args.overrides.begin(), preset.overrides.begin(), preset.overrides.end());
+  }
+  return load(args);
+}
+
+}  // namespace
 
 Subcommand add_generate_disks_command(CLI::App& app) {
   struct Options {
@@ -25,10 +38,7 @@ Subcommand add_generate_disks_command(CLI::App& app) {
   command->add_flag("--overwrite", options->overwrite, "replace existing split folders");
   command->add_option("--workers", options->workers, "generator threads (0 = all cores)");
   return {command, [options] {
-            ConfigArgs args = options->config;
-            // A table preset stands for the config of its data (table.data).
-            if (experiments::is_table_preset(args.file)) args.file = experiments::load_table_preset(args.file).data_config;
-            const Config config = load(args);
+            const Config config = load_data_config(options->config);
             const auto& g = config.disk.generator;
             for (const std::string split : {"train", "val", "test"}) {
               if (options->split != "all" && options->split != split) continue;
@@ -62,7 +72,7 @@ Subcommand add_generate_kitti_command(CLI::App& app) {
   command->add_flag("--overwrite", options->overwrite, "replace existing sequences/ and poses/ folders");
   command->add_option("--workers", options->workers, "generator threads (0 = all cores)");
   return {command, [options] {
-            const Config config = load(options->config);
+            const Config config = load_data_config(options->config);
             const auto s = datasets::generate_kitti(config.kitti.generator, config.seed, config.kitti.data.dir,
                                                     options->workers, options->overwrite);
             std::printf("%s: %lld sequences, %lld frames (x 2 cameras), %.1f MB, %.1f s\n",

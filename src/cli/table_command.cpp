@@ -3,6 +3,8 @@
 #include <memory>
 
 #include "experiments/disk_table.h"
+#include "experiments/kitti_table.h"
+#include "experiments/table_runs.h"
 #include "src/cli/commands.h"
 #include "src/core/runtime.h"
 
@@ -11,23 +13,26 @@ namespace dnd::cli {
 Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
   struct Options {
     std::string preset, run, rows;
-    int64_t parallel = 0;
+    int64_t parallel = 0, fold = -1;
     bool quiet = false;
   };
   auto options = std::make_shared<Options>();
   auto* command = app.add_subcommand(
-      "table", "every row of the paper's disk table: train what is missing, evaluate on test, write table.*");
-  command->add_option("preset", options->preset, "table preset (e.g. configs/disk/table_cpu.yaml)")->required();
+      "table", "every row of the paper's disk or KITTI table: train what is missing, evaluate on test, write table.*");
+  command->add_option("preset", options->preset,
+                      "table preset (e.g. configs/disk/table_cpu.yaml, configs/kitti/table_cpu.yaml)")->required();
   command->add_option("--rows", options->rows, "comma-separated row names to produce (default: all)");
   command->add_option("--parallel", options->parallel,
                       "runs trained at once, each its own process (default table.parallel)");
   command->add_option("--run", options->run, "train only this run, in this process (e.g. one cluster job)");
+  command->add_option("--fold", options->fold, "with --run: the fold (KITTI tables)");
   command->add_flag("--quiet", options->quiet, "no progress display");
   return {command, [options, &threads] {
             const auto preset = experiments::load_table_preset(options->preset);
             if (!options->run.empty()) {
-              start_runtime(threads, experiments::table_run_config(preset, preset.run(options->run)));
-              experiments::train_table_run(preset, options->run, options->quiet);
+              const experiments::TableJob job{options->run, options->fold};
+              start_runtime(threads, experiments::table_run_config(preset, preset.run(job.run), job.fold));
+              experiments::train_table_job(preset, job, options->quiet);
               return;
             }
             init_runtime({threads >= 0 ? threads : 0});
@@ -41,9 +46,10 @@ Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
             table.parallel = options->parallel;
             table.threads = threads;
             table.quiet = options->quiet;
-            const auto result = experiments::run_table(preset, table);
-            std::printf("%s\ntable, JSON, CSV and plots in %s\n", experiments::table_markdown(preset, result).c_str(),
-                        preset.run_dir.c_str());
+            const auto markdown = preset.task == "kitti"
+                                      ? experiments::kitti_table_markdown(preset, experiments::run_kitti_table(preset, table))
+                                      : experiments::table_markdown(preset, experiments::run_table(preset, table));
+            std::printf("%s\ntable, JSON, CSV and plots in %s\n", markdown.c_str(), preset.run_dir.c_str());
           }};
 }
 

@@ -8,7 +8,7 @@
 
 namespace dnd::filters {
 
-KittiFilter::KittiFilter(models::DndKitti model, Config config, KittiVelocitySource source,
+KittiFilter::KittiFilter(models::KittiModel model, Config config, KittiVelocitySource source,
                          at::Generator generator)
     : model_(std::move(model)),
       config_(std::move(config)),

@@ -13,7 +13,7 @@
 #include <memory>
 #include <string>
 
-#include "models/dnd_kitti.h"
+#include "models/kitti_model.h"
 #include "models/unet_inference.h"
 #include "src/core/config.h"
 #include "src/filters/filter.h"
@@ -30,7 +30,7 @@ enum class KittiVelocitySource { kDiffusion, kSensorHead };
 class KittiFilter : public Filter {
  public:
   // `model` is used in eval mode without gradients; `generator` draws the diffusion noise.
-  KittiFilter(models::DndKitti model, Config config, KittiVelocitySource source, at::Generator generator);
+  KittiFilter(models::KittiModel model, Config config, KittiVelocitySource source, at::Generator generator);
   std::string name() const override { return source_ == KittiVelocitySource::kDiffusion ? "dnd" : "sensor"; }
 
   // initial_state (B, 5): the ground-truth state of the window's first sample. Snapshots the U-Net's
@@ -46,7 +46,7 @@ class KittiFilter : public Filter {
   torch::Tensor velocities(const torch::Tensor& feature, const torch::Tensor& predicted);
   torch::Tensor advance(const torch::Tensor& feature);  // one recursion step from encoded features
 
-  models::DndKitti model_;
+  models::KittiModel model_;
   Config config_;
   KittiVelocitySource source_;
   at::Generator generator_;

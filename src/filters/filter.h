@@ -10,7 +10,8 @@
 // The contract of `run`, the same for every filter: one row per time index 0..T-1 of the observations.
 // Rows t < first_time() hold the initial state given to `reset` (the filter has not updated yet: the disk
 // filters need first_time() frames of context); rows t >= first_time() are estimates, and those are what
-// evaluation scores.
+// evaluation scores. A smoother (is_smoother()) estimates every row of `run` from the whole sequence; its
+// `step` is the estimate of the sequence so far, so only the last rows agree.
 #pragma once
 
 #include <torch/types.h>
@@ -33,6 +34,8 @@ class Filter {
   virtual ~Filter() = default;
   // The registry name of the method (e.g. "dnd", "backprop_kf", "dead_reckoning").
   virtual std::string name() const = 0;
+  // Whether `run` sees the whole sequence (see the contract above).
+  virtual bool is_smoother() const { return false; }
   // The first time index whose row of `run` is an estimate (see the contract above).
   virtual int64_t first_time() const { return 0; }
   // Starts a new batch of sequences from the initial state (B, S): disk [x, y, vx, vy] at first_time()
@@ -42,8 +45,8 @@ class Filter {
   // frame that stays in the context window) is not redone.
   virtual Belief step(const torch::Tensor& observation) = 0;
   // Offline over a whole sequence: observations (T, B, ...) -> means (T, B, D), one row per time index.
-  // Equals `reset` then T calls of `step` with the same noise; a filter may batch the parts that do not
-  // depend on the recursion.
+  // Equals `reset` then T calls of `step` with the same noise (a smoother: at the last row); a filter may
+  // batch the parts that do not depend on the recursion.
   virtual torch::Tensor run(const torch::Tensor& observations, const torch::Tensor& initial_state);
 };
 

@@ -7,12 +7,16 @@
 
 #include "datasets/disk_dataset.h"
 #include "models/disk_model.h"
-#include "models/dnd_kitti.h"
+#include "models/kitti_model.h"
 #include "src/core/check.h"
 #include "src/core/rng.h"
 #include "src/filters/dead_reckoning.h"
 #include "src/filters/dnd_disk_filter.h"
 #include "src/filters/dnd_kitti_filter.h"
+#include "src/filters/kitti_gaussian_filters.h"
+#include "src/filters/kitti_lstm_filters.h"
+#include "src/filters/kitti_particle_filter.h"
+#include "src/filters/kitti_smoother.h"
 #include "src/filters/kalman_disk_filter.h"
 #include "src/filters/process_models.h"
 #include "src/filters/sequence_disk_filter.h"
@@ -32,7 +36,8 @@ Model load_model(const Config& config, const Checkpoint& checkpoint, bool use_ra
 
 std::vector<std::string> filter_names(const std::string& task) {
   if (task == "disk") return {"dnd", "vint", "backprop_kf", "piecewise_kf", "lstm", "transformer", "dead_reckoning"};
-  if (task == "kitti") return {"dnd", "sensor", "dead_reckoning"};
+  if (task == "kitti")
+    return {"dnd", "sensor", "dekf", "dukf", "dmcukf", "dpf", "lstm_dy", "lstm_uni", "smoother", "dead_reckoning"};
   return {};
 }
 
@@ -52,10 +57,9 @@ std::unique_ptr<Filter> make_filter(const std::string& name, const Config& confi
   }
   DND_CHECK(checkpoint != nullptr, "filter '", name, "' needs a checkpoint with its weights");
   if (config.task == "kitti") {
-    auto model = load_model<models::DndKitti>(config, *checkpoint, use_raw);
-    return std::make_unique<KittiFilter>(
-        model, config, name == "dnd" ? KittiVelocitySource::kDiffusion : KittiVelocitySource::kSensorHead,
-        make_cpu_generator(noise_seed));
+    DND_CHECK(name == "sensor" || config.kitti.method == name, "filter '", name,
+              "': the checkpoint holds a model of kitti.method ", config.kitti.method);
+    return make_kitti_filter(name, load_model<models::KittiModel>(config, *checkpoint, use_raw), config, noise_seed);
   }
   DND_CHECK(config.disk.method == name, "filter '", name, "': the checkpoint holds a model of disk.method ",
             config.disk.method);
@@ -70,6 +74,35 @@ std::unique_ptr<Filter> make_disk_filter(models::DiskModel model, const Config& 
     return std::make_unique<DiskDndFilter>(model, config, make_cpu_generator(noise_seed));
   if (name == "backprop_kf" || name == "piecewise_kf") return std::make_unique<DiskKalmanFilter>(model, config, fitted);
   return std::make_unique<DiskSequenceFilter>(model, config);
+}
+
+std::unique_ptr<Filter> make_kitti_filter(const std::string& name, models::KittiModel model, const Config& config,
+                                          uint64_t noise_seed) {
+  auto generator = make_cpu_generator(noise_seed);
+  if (name == "dnd" || name == "sensor")
+    return std::make_unique<KittiFilter>(
+        model, config, name == "dnd" ? KittiVelocitySource::kDiffusion : KittiVelocitySource::kSensorHead, generator);
+  if (name == "dekf") return std::make_unique<KittiGaussianFilter>(model, config, GaussianFilterKind::kExtended, generator);
+  if (name == "dukf") return std::make_unique<KittiGaussianFilter>(model, config, GaussianFilterKind::kUnscented, generator);
+  if (name == "dmcukf")
+    return std::make_unique<KittiGaussianFilter>(model, config, GaussianFilterKind::kMonteCarlo, generator);
+  if (name == "dpf") return std::make_unique<KittiParticleFilter>(model, config, generator);
+  if (name == "lstm_dy" || name == "lstm_uni")
+    return std::make_unique<KittiLstmFilter>(model, config, name == "lstm_dy", generator);
+  if (name == "smoother") return std::make_unique<KittiSmoother>(model, config, generator);
+  throw Error("no KITTI filter '" + name + "'");
+}
+
+std::string kitti_method_label(const Config& config) {
+  const auto& m = config.kitti.method;
+  if (m == "dekf") return "dEKF";
+  if (m == "dukf") return "dUKF";
+  if (m == "dmcukf") return "dMCUKF";
+  if (m == "dpf") return "dPF-M-lrn";
+  if (m == "lstm_dy") return "LSTM (dy.)";
+  if (m == "lstm_uni") return "LSTM (uni.)";
+  if (m == "smoother") return config.kitti.baseline.smoother_loss == "vel" ? "E2E loss, Vel" : "E2E loss, Pos";
+  return "DnD";
 }
 
 std::string disk_method_label(const Config& config) {

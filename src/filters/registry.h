@@ -2,7 +2,8 @@
 //
 //   disk   dnd, vint, backprop_kf, piecewise_kf, lstm, transformer: the learned methods, from a checkpoint
 //          whose disk.method is that name; dead_reckoning: the process model alone (no checkpoint)
-//   kitti  dnd, sensor (the CNN's velocity head alone): from a checkpoint; dead_reckoning
+//   kitti  dnd, sensor (the CNN's velocity head alone), dekf, dukf, dmcukf, dpf, lstm_dy, lstm_uni,
+//          smoother: from a checkpoint whose kitti.method is that name (sensor: any); dead_reckoning
 //
 // Adding a method: a Filter in src/filters/, its parts in the task's model (models/disk_model.h), its
 // training loss as a stage function of the task (train/), and one line in make_filter and filter_names.
@@ -14,6 +15,7 @@
 #include <vector>
 
 #include "models/disk_model.h"
+#include "models/kitti_model.h"
 #include "src/core/checkpoint.h"
 #include "src/core/config.h"
 #include "src/filters/filter.h"
@@ -34,6 +36,13 @@ std::unique_ptr<Filter> make_filter(const std::string& name, const Config& confi
 // checkpoint's extra; piecewise_kf needs its R and Q).
 std::unique_ptr<Filter> make_disk_filter(models::DiskModel model, const Config& config, const TensorMap& fitted,
                                          uint64_t noise_seed);
+
+// The KITTI filter `name` over `model` (its current weights; kitti.method of `config` matches its model).
+std::unique_ptr<Filter> make_kitti_filter(const std::string& name, models::KittiModel model, const Config& config,
+                                          uint64_t noise_seed);
+
+// "dEKF", "LSTM (dy.)", "E2E loss, Vel", ...: the baseline of a KITTI config in the paper's words ("DnD" for dnd).
+std::string kitti_method_label(const Config& config);
 
 // "DnD (K = 10, after stage 2)", "VinT (w.o. pred)", "Backprop KF", ...: the method of a disk config in the
 // paper's words, for tables.

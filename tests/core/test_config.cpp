@@ -205,7 +205,7 @@ TEST_CASE("config: defaults, errors naming the key, extends and overrides", "[co
         CHECK_NOTHROW(dnd::load_config(preset.data_config));
         for (const auto& run : preset.runs) {
           INFO("run " << run.name);
-          CHECK_NOTHROW(dnd::experiments::table_run_config(preset, run));
+          CHECK_NOTHROW(dnd::experiments::table_run_config(preset, run, preset.folds.front()));
         }
         continue;
       }

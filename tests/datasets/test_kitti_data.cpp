@@ -537,7 +537,7 @@ TEST_CASE("kitti folds, load_all order, windows and statistics", "[kitti][data]"
     CHECK_THROWS_WITH(ds::KittiStats::from_tensor(torch::zeros({21}, torch::kFloat64)), Contains("22"));
 
     // The frames are constant per channel, so every observation equals its channel's mean: (obs - mean) / std
-    // is 0 everywhere (the model's normaliser, DndKittiImpl::normalize_observations, applies exactly this).
+    // is 0 everywhere (the model's normaliser, KittiModelImpl::normalize_observations, applies exactly this).
     const auto obs = trajectories[0].observations(0, 4).to(torch::kFloat64);
     std::vector<double> mean = stats.image_mean, std_dev = stats.image_std;
     mean.insert(mean.end(), stats.diff_mean.begin(), stats.diff_mean.end());

@@ -5,7 +5,7 @@
 #include <cmath>
 
 #include "eval/kitti_eval.h"
-#include "models/dnd_kitti.h"
+#include "models/kitti_model.h"
 #include "src/core/rng.h"
 #include "src/filters/dnd_kitti_filter.h"
 #include "src/filters/process_models.h"
@@ -92,7 +92,7 @@ TEST_CASE("kitti: sensor CNN sizes, stage-2 prior and the filters", "[kitti][fil
   }
   const auto config = kitti_smoke_config();
   dnd::seed_torch(7);
-  dnd::models::DndKitti model(config);
+  dnd::models::KittiModel model(config);
   model->set_statistics(torch::full({6}, 10.0), torch::full({6}, 50.0),
                         torch::tensor({1.0, 2.0, 0.0, 8.0, 0.0}), torch::tensor({10.0, 10.0, 1.0, 2.0, 0.2}));
   SECTION("stage-2 prior: the ground truth's prediction where chosen, the zero state elsewhere") {
@@ -144,7 +144,7 @@ TEST_CASE("kitti: sensor CNN sizes, stage-2 prior and the filters", "[kitti][fil
   }
   SECTION("kitti.condition_on_pose false: the condition ignores the predicted pose, not the velocities") {
     dnd::seed_torch(7);
-    dnd::models::DndKitti no_pose(kitti_smoke_config({"kitti.condition_on_pose=false"}));
+    dnd::models::KittiModel no_pose(kitti_smoke_config({"kitti.condition_on_pose=false"}));
     const auto feature = torch::randn({2, config.model.kitti_cnn.feature_dim});
     const auto state = torch::randn({2, 5});
     auto moved = state.clone();

@@ -7,10 +7,12 @@
 #include <fstream>
 
 #include "datasets/kitti_generator.h"
+#include "eval/kitti_eval.h"
 #include "experiments/crossval.h"
 #include "src/core/checkpoint.h"
 #include "src/core/rng.h"
 #include "train/kitti_task.h"
+#include "train/trainer.h"
 #include "train/trainer.h"
 
 namespace {
@@ -123,20 +125,27 @@ TEST_CASE("kitti training: stages through the one trainer, resume, and a cross-v
     CHECK(fs::exists(fold / "windows.csv"));
     CHECK(fs::exists(fold / "trajectories.png"));
     // The evaluation during training at the last step of a stage (EMA weights, all windows, the same noise)
-    // is the fold's evaluation of that stage: the sensor alone after stage 0, DnD after stage 2.
+    // is the evaluation of that stage on the fold's validation sequence (03 for fold 1): the sensor alone
+    // after stage 0, DnD after stage 2.
     const auto last_progress_row = [&](const std::string& stage) {
       std::ifstream progress(fold / stage / "eval_progress.csv");
       std::string header, row, line;
       std::getline(progress, header);
       while (std::getline(progress, line)) row = line;
-      CHECK(header == "step,m_per_m,deg_per_m");
+      CHECK(header == "step,val_m_per_m,val_deg_per_m");
       return row;
     };
     const auto sensor_row = last_progress_row("stage_0"), dnd_row = last_progress_row("stage_2");
     REQUIRE(sensor_row.rfind("3,", 0) == 0);
     REQUIRE(dnd_row.rfind("3,", 0) == 0);
-    CHECK(std::stod(sensor_row.substr(2)) == Approx(result.methods[1].m_per_m).epsilon(1e-5));
-    CHECK(std::stod(dnd_row.substr(2)) == Approx(result.methods[3].m_per_m).epsilon(1e-5));
+    const auto stage_config = dnd::experiments::crossval_stage_config(options, 1, 2);
+    const auto val = dnd::eval::evaluate_kitti_fold(
+        stage_config, dnd::train::latest_checkpoint_path((fold / "stage_0").string()),
+        {{"DnD", dnd::train::latest_checkpoint_path((fold / "stage_2").string())}}, false, "", "val");
+    CHECK(val.test_sequence == "03");
+    CHECK(std::stod(sensor_row.substr(2)) == Approx(val.methods[1].m_per_m).epsilon(1e-5));
+    CHECK(std::stod(dnd_row.substr(2)) == Approx(val.methods[2].m_per_m).epsilon(1e-5));
+    CHECK(val.methods[1].m_per_m != Approx(result.methods[1].m_per_m).epsilon(1e-3));  // not the test sequence
     CHECK_FALSE(fs::exists(fold / "stage_3" / "eval_progress.csv"));  // 2 steps, eval_every 3
 
     const auto stamp = fs::last_write_time(fold / "result.json");

@@ -1,5 +1,7 @@
 #include "src/core/config/kitti_config.h"
 
+#include <cmath>
+
 #include "src/core/check.h"
 
 namespace dnd {
@@ -34,6 +36,8 @@ void KittiDataConfig::validate() const {
   if (train_window < 2 || train_stride < 1)
     throw ConfigError("kitti.data.train_window", "needs train_window >= 2 and train_stride >= 1");
   if (eval_window < 2) throw ConfigError("kitti.data.eval_window", "must be >= 2");
+  if (val_sequences < 0 || val_sequences > 8)
+    throw ConfigError("kitti.data.val_sequences", "must be in 0..8 (a fold trains on the rest)");
 }
 
 void CrossvalConfig::validate() const {
@@ -50,10 +54,36 @@ void CrossvalConfig::validate() const {
   if (run_dir.empty()) throw ConfigError("kitti.crossval.run_dir", "must name a folder");
 }
 
+void KittiBaselineConfig::validate() const {
+  const auto positive = [](const std::vector<double>& values, size_t size, const char* key) {
+    if (values.size() != size) throw ConfigError(key, str_cat("needs ", size, " values"));
+    for (const double x : values) {
+      if (!(x > 0 && std::isfinite(x))) throw ConfigError(key, "every value must be finite and > 0");
+    }
+  };
+  positive(initial_std, 5, "kitti.baseline.initial_std");
+  positive(q_init_std, 5, "kitti.baseline.q_init_std");
+  positive(r_init_std, 2, "kitti.baseline.r_init_std");
+  positive(lstm_uni_position_scale, 2, "kitti.baseline.lstm_uni_position_scale");
+  if (!(noise_floor > 0 && noise_floor < 1)) throw ConfigError("kitti.baseline.noise_floor", "must be in (0, 1)");
+  if (samples_train < 2 || samples_test < 2 || samples_test > 100000)
+    throw ConfigError("kitti.baseline.samples_train", "samples_train and samples_test must be in 2..100000");
+  if (!(resampling_alpha >= 0 && resampling_alpha <= 1))
+    throw ConfigError("kitti.baseline.resampling_alpha", "must be in [0, 1]");
+  if (!(mixture_std > 0 && std::isfinite(mixture_std))) throw ConfigError("kitti.baseline.mixture_std", "must be > 0");
+  if (!(ukf_alpha > 0) || !(ukf_alpha * ukf_alpha * (5 + ukf_kappa) > 0) || !std::isfinite(ukf_beta))
+    throw ConfigError("kitti.baseline.ukf_alpha", "needs alpha > 0 and alpha^2 (5 + kappa) > 0");
+  if (lstm_units < 1 || lstm_uni_units < 1 || lstm_units > 8192 || lstm_uni_units > 8192)
+    throw ConfigError("kitti.baseline.lstm_units", "lstm_units and lstm_uni_units must be in 1..8192");
+  if (smoother_iterations_train < 1 || smoother_iterations_eval < 1 || smoother_iterations_eval > 100)
+    throw ConfigError("kitti.baseline.smoother_iterations_eval", "the smoother's iterations must be in 1..100");
+}
+
 void KittiConfig::validate() const {
   generator.validate();
   data.validate();
   crossval.validate();
+  baseline.validate();
   if (!(0 <= prior_ground_truth_probability && prior_ground_truth_probability <= 1))
     throw ConfigError("kitti.prior_ground_truth_probability", "must be in [0, 1]");
   if (!(prior_noise_std >= 0)) throw ConfigError("kitti.prior_noise_std", "must be >= 0");

@@ -76,6 +76,7 @@ struct KittiDataConfig {
   int64_t train_window = 10;
   int64_t train_stride = 5;
   int64_t eval_window = 100;
+  int64_t val_sequences = 1;
   std::string cache_dir;
 
   void validate() const;  // throws ConfigError naming the key and what is allowed
@@ -97,6 +98,9 @@ struct KittiDataConfig {
     v.field("train_window", train_window, "training window length (frames)");
     v.field("train_stride", train_stride, "stride between training windows (frames)");
     v.field("eval_window", eval_window, "disjoint evaluation window length (frames)");
+    v.field("val_sequences", val_sequences,
+            "training sequences of each fold held out for validation (the ones after the test sequence in the "
+            "fold list, cyclically): evaluation during training and every choice use them; 0 = none");
     v.field("cache_dir", cache_dir, "cache of preprocessed sequences, keyed by the settings; empty = off");
   }
 };
@@ -123,10 +127,79 @@ struct CrossvalConfig {
   }
 };
 
+// The differentiable filters and learned baselines of the paper's KITTI table (docs/design.md §16). Units as
+// Kloss et al.: "K units" are m, m, deg, m/s, deg/s (their state scaled by 1); the filters run in m, m, rad,
+// m/s, rad/s and convert at the noise models and the loss.
+struct KittiBaselineConfig {
+  std::vector<double> initial_std = {1, 1, 1, 1, 1};
+  bool train_initial_noise = true;
+  std::vector<double> q_init_std = {1, 1, 1, 1, 1};
+  std::vector<double> r_init_std = {1, 1};
+  bool heteroscedastic_q = true;
+  bool heteroscedastic_r = true;
+  bool learned_process = false;
+  double noise_floor = 1e-3;
+  int64_t samples_train = 100;
+  int64_t samples_test = 1000;
+  double resampling_alpha = 0.05;
+  double mixture_std = 5.0;
+  double ukf_alpha = 1.0;
+  double ukf_kappa = 0.5;
+  double ukf_beta = 0.0;
+  std::string loss = "mixed";
+  int64_t lstm_units = 512;
+  int64_t lstm_uni_units = 64;
+  std::vector<double> lstm_uni_position_scale = {294.42, 316.99};
+  std::string smoother_loss = "vel";
+  int64_t smoother_iterations_train = 1;
+  int64_t smoother_iterations_eval = 5;
+
+  void validate() const;  // throws ConfigError naming the key and what is allowed
+
+  template <class V>
+  void visit(V& v) {
+    v.field("initial_std", initial_std,
+            "std of the initial belief per state dimension (K units: m, m, deg, m/s, deg/s; Kloss: 1)");
+    v.field("train_initial_noise", train_initial_noise,
+            "training windows start from the truth plus N(0, initial_std^2) on v and omega (Kloss: on)");
+    v.field("q_init_std", q_init_std, "initial process-noise std per dimension (K units; Kloss: 1)");
+    v.field("r_init_std", r_init_std, "initial observation-noise std of (v, omega) (K units; Kloss: 1)");
+    v.field("heteroscedastic_q", heteroscedastic_q, "Q from (v, omega) by an MLP 2-32-32-5 (else a learned constant)");
+    v.field("heteroscedastic_r", heteroscedastic_r, "R from the sensor feature by a linear layer (else a learned constant)");
+    v.field("learned_process", learned_process,
+            "the process model adds an MLP [v, omega, cos theta, sin theta] -> 32-64-64-5 to the unicycle "
+            "(its last layer starts at zero)");
+    v.field("noise_floor", noise_floor, "constant added to every variance of Q and R (K units^2; Kloss: 1e-3)");
+    v.field("samples_train", samples_train, "dMCUKF sigma points and dPF particles in training (Kloss: 100)");
+    v.field("samples_test", samples_test, "the same at evaluation (Kloss: 1000)");
+    v.field("resampling_alpha", resampling_alpha,
+            "dPF soft resampling: sample from (1 - alpha) w + alpha / N, reweight by w / q (Kloss: 0.05)");
+    v.field("mixture_std", mixture_std, "dPF mixture-likelihood loss: component std (K units; Kloss: 5)");
+    v.field("ukf_alpha", ukf_alpha, "dUKF sigma-point spread alpha (Kloss: 1)");
+    v.field("ukf_kappa", ukf_kappa, "dUKF kappa (Kloss: 0.5)");
+    v.field("ukf_beta", ukf_beta, "dUKF beta (Kloss: 0)");
+    v.choice("loss", loss, {"mixed", "error", "like"},
+             "filter training loss on the states of the window: mixed = (MSE + NLL) / 2 (Kloss' default), "
+             "error = MSE, like = NLL (K units; the dPF's NLL is its mixture likelihood)");
+    v.field("lstm_units", lstm_units, "LSTM (dy.): units of its LSTM cell (Kloss: 512)");
+    v.field("lstm_uni_units", lstm_uni_units, "LSTM (uni.): units of its LSTM (Yi et al.: 64)");
+    v.field("lstm_uni_position_scale", lstm_uni_position_scale,
+            "LSTM (uni.): metres per unit of its two displacement outputs (Yi et al.: 294.42, 316.99)");
+    v.choice("smoother_loss", smoother_loss, {"vel", "pos"},
+             "E2E smoother: surrogate loss on the velocities (v, omega) or the positions (x, y) (Yi et al.)");
+    v.field("smoother_iterations_train", smoother_iterations_train,
+            "E2E smoother: Gauss-Newton steps unrolled in training, from the truth (Yi et al.: 1)");
+    v.field("smoother_iterations_eval", smoother_iterations_eval,
+            "E2E smoother: Gauss-Newton steps at evaluation, from the sensor's dead reckoning");
+  }
+};
+
 struct KittiConfig {
   KittiGeneratorConfig generator;
   KittiDataConfig data;
   CrossvalConfig crossval;
+  KittiBaselineConfig baseline;
+  std::string method = "dnd";
   double prior_ground_truth_probability = 0.5;
   double prior_noise_std = 0.0;
   bool condition_on_pose = true;
@@ -138,6 +211,11 @@ struct KittiConfig {
     v.section("generator", generator);
     v.section("data", data);
     v.section("crossval", crossval);
+    v.choice("method", method, {"dnd", "dekf", "dukf", "dmcukf", "dpf", "lstm_dy", "lstm_uni", "smoother"},
+             "the filter trained: DnD (stages 0-3) or a row of the paper's table, trained by stage 0 (the sensor) "
+             "and stage 3 (end to end through the filter over training windows): dEKF, dUKF, dMCUKF, "
+             "dPF-M-lrn, LSTM (dy.), LSTM (uni.), the E2E smoother");
+    v.section("baseline", baseline);
     v.field("prior_ground_truth_probability", prior_ground_truth_probability,
             "stage 2: probability that the predicted state is the ground truth (else zero)");
     v.field("prior_noise_std", prior_noise_std,

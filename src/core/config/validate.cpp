@@ -76,7 +76,11 @@ void validate(const Config& c) {
     throw ConfigError("train.stage", str_cat("must be 1, 2 or 3 (kitti also 0), got ", t.stage));
   }
   if (c.task == "disk") validate_disk_task(c);
-  if (c.task == "kitti") {
+  if (c.task == "kitti" && c.kitti.method != "dnd" && (t.stage == 1 || t.stage == 2)) {
+    throw ConfigError("train.stage", str_cat("kitti.method ", c.kitti.method, " trains with stage 0 (the sensor) "
+                                             "and stage 3 (end to end); stages 1 and 2 are DnD's"));
+  }
+  if (c.task == "kitti" && c.kitti.method == "dnd") {
     const auto& f = c.model.fusion.hidden_dims;
     const int64_t cond = f.empty() ? c.model.kitti_cnn.feature_dim + 5 : f.back();
     if (u.global_cond_dim != cond) {

@@ -1,9 +1,11 @@
-// The DnD model of the KITTI experiment (docs/design.md §9): the sensor CNN, the fusion of its feature
-// with the normalised predicted state, and the diffusion update that denoises the normalised (v, omega).
-// The normalisation statistics of the training folds are buffers, so they travel with the weights in every
-// checkpoint (and the EMA copy).
+// The model of a KITTI filter (kitti.method): the sensor CNN every method shares, and for DnD
+// (docs/design.md §9) the fusion of its feature with the normalised predicted state and the diffusion update
+// that denoises the normalised (v, omega), for the baselines their noise models, likelihood or LSTM
+// (models/kitti_baselines.h, docs/design.md §16). The normalisation statistics of the training folds are
+// buffers, so they travel with the weights in every checkpoint (and the EMA copy).
 //
-// Children: `sensor.*` (KittiSensorCnn), `fusion.*` (StateFusion), `noise_pred_net.*` (ConditionalUnet1D).
+// Children: `sensor.*` (KittiSensorCnn); DnD `fusion.*` (StateFusion), `noise_pred_net.*` (ConditionalUnet1D);
+// a baseline `filter.*` (KittiBaselineHeads).
 // Buffers: observation_mean/std (6) for [R, G, B, dR, dG, dB] in 0..255 units, state_mean/std (5) for
 // (x, y, theta, v, omega) in m, m, rad, m/s, rad/s.
 #pragma once
@@ -13,14 +15,15 @@
 #include <string>
 
 #include "models/diffusion_update.h"
+#include "models/kitti_baselines.h"
 #include "models/kitti_cnn.h"
 #include "models/state_fusion.h"
 #include "src/core/config.h"
 
 namespace dnd::models {
 
-struct DndKittiImpl : torch::nn::Module {
-  explicit DndKittiImpl(const Config& config);
+struct KittiModelImpl : torch::nn::Module {
+  explicit KittiModelImpl(const Config& config);
 
   // Sets the normalisation buffers: observation mean/std (6 each) and state mean/std (5 each).
   void set_statistics(const torch::Tensor& observation_mean, const torch::Tensor& observation_std,
@@ -40,17 +43,21 @@ struct DndKittiImpl : torch::nn::Module {
   // kitti.condition_on_pose, the state's pose columns (x, y, theta) enter as zeros.
   torch::Tensor condition(const torch::Tensor& feature, const torch::Tensor& normalized_state);
 
+  const std::string& method() const { return method_; }
+
   KittiSensorCnn sensor{nullptr};
-  StateFusion fusion{nullptr};
-  DiffusionUpdate update{nullptr};  // registered under "noise_pred_net" through its U-Net
+  StateFusion fusion{nullptr};      // DnD
+  DiffusionUpdate update{nullptr};  // DnD; registered under "noise_pred_net" through its U-Net
+  KittiBaselineHeads heads{nullptr};  // the baselines
   torch::Tensor observation_mean, observation_std, state_mean, state_std;
 
  private:
+  std::string method_;
   bool condition_on_pose_;
 };
-TORCH_MODULE(DndKitti);
+TORCH_MODULE(KittiModel);
 
 // Parameter counts of the parts, e.g. "parameters: sensor CNN 532,514 | fusion MLP 0 | U-Net ... | total ...".
-std::string kitti_parameter_report(DndKittiImpl& model);
+std::string kitti_parameter_report(KittiModelImpl& model);
 
 }  // namespace dnd::models

@@ -1,4 +1,4 @@
-#include "models/dnd_kitti.h"
+#include "models/kitti_model.h"
 
 #include <fmt/format.h>
 #include <torch/torch.h>
@@ -7,25 +7,30 @@
 
 namespace dnd::models {
 
-DndKittiImpl::DndKittiImpl(const Config& config) : condition_on_pose_(config.kitti.condition_on_pose) {
+KittiModelImpl::KittiModelImpl(const Config& config)
+    : method_(config.kitti.method), condition_on_pose_(config.kitti.condition_on_pose) {
   const auto& data = config.kitti.data;
   sensor = register_module("sensor", KittiSensorCnn(config.model.kitti_cnn, data.image_height,
                                                     data.image_width));
-  fusion = register_module("fusion", StateFusion(config.model.fusion, config.model.kitti_cnn.feature_dim, 5));
-  update = DiffusionUpdate(config.model.unet, config.diffusion);
-  register_module("noise_pred_net", update->unet);
+  if (method_ == "dnd") {
+    fusion = register_module("fusion", StateFusion(config.model.fusion, config.model.kitti_cnn.feature_dim, 5));
+    update = DiffusionUpdate(config.model.unet, config.diffusion);
+    register_module("noise_pred_net", update->unet);
+  } else {
+    heads = register_module("filter", KittiBaselineHeads(config.kitti, config.model.kitti_cnn.feature_dim));
+  }
   observation_mean = register_buffer("observation_mean", torch::zeros({6}));
   observation_std = register_buffer("observation_std", torch::ones({6}));
   state_mean = register_buffer("state_mean", torch::zeros({5}));
   state_std = register_buffer("state_std", torch::ones({5}));
 }
 
-void DndKittiImpl::set_statistics(const torch::Tensor& obs_mean, const torch::Tensor& obs_std,
+void KittiModelImpl::set_statistics(const torch::Tensor& obs_mean, const torch::Tensor& obs_std,
                                   const torch::Tensor& st_mean, const torch::Tensor& st_std) {
   DND_CHECK(obs_mean.numel() == 6 && obs_std.numel() == 6 && st_mean.numel() == 5 && st_std.numel() == 5,
-            "DndKitti::set_statistics: needs 6 observation and 5 state values");
+            "KittiModel::set_statistics: needs 6 observation and 5 state values");
   DND_CHECK((obs_std > 0).all().item<bool>() && (st_std > 0).all().item<bool>(),
-            "DndKitti::set_statistics: standard deviations must be > 0");
+            "KittiModel::set_statistics: standard deviations must be > 0");
   torch::NoGradGuard no_grad;
   const auto opts = observation_mean.options();
   observation_mean.copy_(obs_mean.to(opts).flatten());
@@ -34,30 +39,31 @@ void DndKittiImpl::set_statistics(const torch::Tensor& obs_mean, const torch::Te
   state_std.copy_(st_std.to(opts).flatten());
 }
 
-torch::Tensor DndKittiImpl::normalize_observations(const torch::Tensor& obs) const {
+torch::Tensor KittiModelImpl::normalize_observations(const torch::Tensor& obs) const {
   return (obs - observation_mean.view({1, 6, 1, 1})) / observation_std.view({1, 6, 1, 1});
 }
 
-torch::Tensor DndKittiImpl::normalize_state(const torch::Tensor& state) const {
+torch::Tensor KittiModelImpl::normalize_state(const torch::Tensor& state) const {
   return (state - state_mean) / state_std;
 }
 
-torch::Tensor DndKittiImpl::denormalize_velocities(const torch::Tensor& v) const {
+torch::Tensor KittiModelImpl::denormalize_velocities(const torch::Tensor& v) const {
   return v * state_std.slice(0, 3, 5) + state_mean.slice(0, 3, 5);
 }
 
-torch::Tensor DndKittiImpl::normalize_velocities(const torch::Tensor& v) const {
+torch::Tensor KittiModelImpl::normalize_velocities(const torch::Tensor& v) const {
   return (v - state_mean.slice(0, 3, 5)) / state_std.slice(0, 3, 5);
 }
 
-torch::Tensor DndKittiImpl::encode(const torch::Tensor& observations) {
+torch::Tensor KittiModelImpl::encode(const torch::Tensor& observations) {
   return sensor->forward(normalize_observations(observations));
 }
 
-torch::Tensor DndKittiImpl::condition(const torch::Tensor& feature, const torch::Tensor& normalized_state) {
+torch::Tensor KittiModelImpl::condition(const torch::Tensor& feature, const torch::Tensor& normalized_state) {
+  DND_CHECK(fusion, "KittiModel::condition: kitti.method ", method_, " has no diffusion update");
   if (condition_on_pose_) return fusion->forward(feature, normalized_state);
   DND_CHECK(normalized_state.dim() == 2 && normalized_state.size(1) == 5,
-            "DndKitti::condition: the normalised state must be (B, 5), got ", normalized_state.sizes());
+            "KittiModel::condition: the normalised state must be (B, 5), got ", normalized_state.sizes());
   const auto pose = torch::zeros_like(normalized_state.slice(1, 0, 3));
   return fusion->forward(feature, torch::cat({pose, normalized_state.slice(1, 3, 5)}, 1));
 }
@@ -75,9 +81,14 @@ std::string with_thousands(int64_t n) {
 
 }  // namespace
 
-std::string kitti_parameter_report(DndKittiImpl& model) {
-  const int64_t cnn = count_parameters(*model.sensor), fusion = count_parameters(*model.fusion);
-  const int64_t unet = count_parameters(*model.update->unet);
+std::string kitti_parameter_report(KittiModelImpl& model) {
+  const int64_t cnn = count_parameters(*model.sensor);
+  if (!model.update) {
+    const int64_t heads = count_parameters(*model.heads);
+    return fmt::format("parameters: sensor CNN {} | {} {} | total {}", with_thousands(cnn), model.method(),
+                       with_thousands(heads), with_thousands(cnn + heads));
+  }
+  const int64_t fusion = count_parameters(*model.fusion), unet = count_parameters(*model.update->unet);
   return fmt::format("parameters: sensor CNN {} | fusion MLP {} | U-Net {} | total {}", with_thousands(cnn),
                      with_thousands(fusion), with_thousands(unet), with_thousands(cnn + fusion + unet));
 }

@@ -1,0 +1,38 @@
+// `dnd table configs/kitti/table_*.yaml`: every row of the paper's KITTI table (Table III) from one command.
+// Every run of the preset (experiments/table_preset.h) trains once per fold in <run_dir>/runs/NAME/fold_K
+// (experiments/table_runs.h: resumable, --parallel, one process per (run, fold), `--run NAME --fold K` for a
+// cluster job). Then every row's last checkpoint of every fold is evaluated with its filter on the fold's
+// held-out sequence (test, once) and on its validation sequences (val, which every choice used) into
+// <run_dir>/rows/<row>/fold_K/{test,val}, and the table is written to <run_dir>/table.{md,json,csv}: per row
+// the m/m and deg/m mean over folds with the standard error over folds (population std / sqrt(folds)), the
+// val means, per-fold values (table.json), the paper's numbers, parameters and the filter's steps/s at batch
+// 1; dead reckoning closes the table. Plots: table_bars.png (m/m and deg/m per row with 2-SE error bars
+// beside the paper's) and every run's training curves.
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "experiments/disk_table.h"
+#include "experiments/table_preset.h"
+
+namespace dnd::experiments {
+
+struct KittiTableRow {
+  std::string name, paper, paper_deg;
+  bool smoother = false;  // sees the whole window
+  std::vector<double> m_per_m, deg_per_m;          // test, per fold (in preset.folds order)
+  std::vector<double> val_m_per_m, val_deg_per_m;  // val, per fold
+  double mean_m_per_m = 0, se_m_per_m = 0, mean_deg_per_m = 0, se_deg_per_m = 0;
+  double val_mean_m_per_m = 0, val_mean_deg_per_m = 0;
+  int64_t parameters = 0;
+  double steps_per_second = 0;  // batch 1, one thread, fold 0's checkpoint; 0 = not measured
+  double train_seconds = -1;    // summed over folds and the row's chain of runs; -1 = unknown
+};
+
+// Trains what the selected rows need on every fold, evaluates them and writes the table; returns its rows.
+std::vector<KittiTableRow> run_kitti_table(const TablePreset& preset, const TableOptions& options);
+
+std::string kitti_table_markdown(const TablePreset& preset, const std::vector<KittiTableRow>& rows);
+
+}  // namespace dnd::experiments

@@ -1,0 +1,47 @@
+// The learned parts of the KITTI baseline filters (Kloss et al. 2021; Yi et al. 2021), beside the shared
+// sensor CNN of models/kitti_model.h. Which parts exist depends on kitti.method (docs/design.md §16):
+//   dekf, dukf, dmcukf   observation_noise, process_noise (+ process_residual with learned_process)
+//   dpf                  the same and `likelihood`
+//   smoother             observation_noise and a constant process_noise
+//   lstm_dy              lstm_cell (input F + 9), decoder F_LSTM -> 128 -> 64 -> 20, covariance_bias (5)
+//   lstm_uni             lstm_cell (input F), decoder 64 -> 64 -> 4
+// Variances are in K units (m, m, deg, m/s, deg/s; see src/filters/kitti_filter_math.h).
+#pragma once
+
+#include <torch/nn/module.h>
+#include <torch/nn/modules/container/sequential.h>
+#include <torch/nn/modules/linear.h>
+#include <torch/nn/modules/rnn.h>
+
+#include "src/core/config.h"
+
+namespace dnd::models {
+
+struct KittiBaselineHeadsImpl : torch::nn::Module {
+  // feature_dim: the sensor CNN's F.
+  KittiBaselineHeadsImpl(const KittiConfig& config, int64_t feature_dim);
+
+  // R: the variances of (v, omega) (B, 2) in K units, from the feature (B, F) (or constant):
+  // (a + b)^2 + noise_floor, a = a linear layer of the feature (small initial weights), b learned.
+  torch::Tensor observation_variances(const torch::Tensor& feature);
+  // Q: the variances of the 5 state dimensions (B, 5) in K units from the normalised (v, omega) (B, 2).
+  torch::Tensor process_variances(const torch::Tensor& normalized_velocities);
+  // The learned correction of the unicycle (zero without learned_process): [v, omega, cos theta, sin theta]
+  // of the state (B, 5) in filter units, v and omega normalised -> (B, 5) in K units per step.
+  torch::Tensor process_correction(const torch::Tensor& features_4);
+  // The particle filter's log-likelihood of predicted normalised (v, omega) (B, N, 2) given the feature (B, F):
+  // (B, N), floored at -20 and non-finite values set to -30.
+  torch::Tensor log_likelihood(const torch::Tensor& feature, const torch::Tensor& normalized_velocities);
+
+  bool heteroscedastic_r = true, heteroscedastic_q = true, learned_process = false;
+  double noise_floor = 1e-3;
+  torch::nn::Linear observation_noise{nullptr};
+  torch::Tensor observation_bias, process_bias;
+  torch::nn::Sequential process_noise{nullptr}, process_residual{nullptr}, likelihood{nullptr};
+  torch::nn::LSTMCell lstm_cell{nullptr};
+  torch::nn::Sequential decoder{nullptr};
+  torch::Tensor covariance_bias;
+};
+TORCH_MODULE(KittiBaselineHeads);
+
+}  // namespace dnd::models
