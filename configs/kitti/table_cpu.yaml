@@ -1,7 +1,7 @@
 # Every row of the paper's KITTI table (Table III) on the synthetic KITTI-layout sequences, all 10 folds, sized
 # for a 2-core CPU: the cpu.yaml sensor CNN and U-Nets, short training runs (steps and learning rates below are
 # this project's choice, fixed before any run; nothing was tuned on a test fold). Each fold's validation
-# sequence (kitti.data.val_sequences) is watched during training and scored beside the test fold.
+# sequence (kitti.data.val_sequences) is held out of training and scored beside the test fold.
 # `dnd generate-kitti configs/kitti/table_cpu.yaml && dnd table configs/kitti/table_cpu.yaml`
 table: {name: KITTI table (cpu), run_dir: runs/kitti-cpu-table, data: cpu.yaml, parallel: 2,
         set: [train.eval_every=0, kitti.condition_on_pose=true, diffusion.estimate_samples=1]}
@@ -10,39 +10,38 @@ runs:
   # (train.init_from_modules), as Kloss et al. pretrain their observation model.
   sensor: {config: cpu.yaml, set: [train.stage=0, train.steps=1000, optim.lr=1.0e-3, train.batch_size=32]}
   # DnD as the paper trains it: stage 1 (zero prediction) then stage 2 (the truth's prediction with p = 0.5).
-  dnd_ts1: {config: cpu.yaml, set: [train.stage=1, train.steps=800, optim.lr=3.0e-4]}
-  dnd_ts2: {config: cpu.yaml, after: dnd_ts1, set: [train.stage=2, train.steps=800, optim.lr=3.0e-4]}
-  dnd2l_ts1: {config: cpu_2l.yaml, set: [train.stage=1, train.steps=800, optim.lr=3.0e-4]}
-  dnd2l_ts2: {config: cpu_2l.yaml, after: dnd2l_ts1, set: [train.stage=2, train.steps=800, optim.lr=3.0e-4]}
-  # This project's chain (cpu.yaml): the pretrained sensor, no pose in the condition, then stage 3.
+  dnd_ts1: {config: cpu.yaml, set: [train.stage=1, train.steps=600, optim.lr=3.0e-4]}
+  dnd_ts2: {config: cpu.yaml, after: dnd_ts1, set: [train.stage=2, train.steps=600, optim.lr=3.0e-4]}
+  dnd2l_ts1: {config: cpu_2l.yaml, set: [train.stage=1, train.steps=600, optim.lr=3.0e-4]}
+  dnd2l_ts2: {config: cpu_2l.yaml, after: dnd2l_ts1, set: [train.stage=2, train.steps=600, optim.lr=3.0e-4]}
+  # This project's additions (cpu.yaml's chain without its stage 3, which table_paper.yaml has): the pretrained
+  # sensor and no pose in the condition.
   dnd_chain_ts1: {config: cpu.yaml, after: sensor, set: [kitti.condition_on_pose=false, train.stage=1,
-                                                         train.steps=300, optim.lr=3.0e-4]}
+                                                         train.steps=200, optim.lr=3.0e-4]}
   dnd_chain_ts2: {config: cpu.yaml, after: dnd_chain_ts1, set: [kitti.condition_on_pose=false, train.stage=2,
                                                                 train.steps=600, optim.lr=3.0e-4]}
-  dnd_chain_ts3: {config: cpu.yaml, after: dnd_chain_ts2, set: [kitti.condition_on_pose=false, train.stage=3,
-                                                                train.steps=200, optim.lr=1.0e-4]}
-  dekf: {config: cpu.yaml, after: sensor, set: [kitti.method=dekf, "train.init_from_modules=[sensor]", train.stage=3, train.steps=300,
+  dekf: {config: cpu.yaml, after: sensor, set: [kitti.method=dekf, "train.init_from_modules=[sensor]", train.stage=3, train.steps=200,
                                                 optim.lr=3.0e-4, train.bptt_windows=8]}
-  dukf: {config: cpu.yaml, after: sensor, set: [kitti.method=dukf, "train.init_from_modules=[sensor]", train.stage=3, train.steps=300, optim.lr=3.0e-4,
+  dukf: {config: cpu.yaml, after: sensor, set: [kitti.method=dukf, "train.init_from_modules=[sensor]", train.stage=3, train.steps=200, optim.lr=3.0e-4,
                                                 train.bptt_windows=8]}
-  dmcukf: {config: cpu.yaml, after: sensor, set: [kitti.method=dmcukf, "train.init_from_modules=[sensor]", train.stage=3, train.steps=300,
+  dmcukf: {config: cpu.yaml, after: sensor, set: [kitti.method=dmcukf, "train.init_from_modules=[sensor]", train.stage=3, train.steps=200,
                                                   optim.lr=3.0e-4, train.bptt_windows=8]}
   dpf: {config: cpu.yaml, after: sensor, set: [kitti.method=dpf, "train.init_from_modules=[sensor]", kitti.baseline.learned_process=true, train.stage=3,
-                                              train.steps=300, optim.lr=3.0e-4, train.bptt_windows=8]}
-  lstm_uni: {config: cpu.yaml, after: sensor, set: [kitti.method=lstm_uni, "train.init_from_modules=[sensor]", train.stage=3, train.steps=300,
+                                              train.steps=200, optim.lr=3.0e-4, train.bptt_windows=8]}
+  lstm_uni: {config: cpu.yaml, after: sensor, set: [kitti.method=lstm_uni, "train.init_from_modules=[sensor]", train.stage=3, train.steps=200,
                                                     optim.lr=3.0e-4, train.bptt_windows=8]}
-  lstm_dy: {config: cpu.yaml, after: sensor, set: [kitti.method=lstm_dy, "train.init_from_modules=[sensor]", train.stage=3, train.steps=300,
+  lstm_dy: {config: cpu.yaml, after: sensor, set: [kitti.method=lstm_dy, "train.init_from_modules=[sensor]", train.stage=3, train.steps=200,
                                                   optim.lr=3.0e-4, train.bptt_windows=8]}
-  smoother_vel: {config: cpu.yaml, after: sensor, set: [kitti.method=smoother, "train.init_from_modules=[sensor]", train.stage=3, train.steps=300,
+  smoother_vel: {config: cpu.yaml, after: sensor, set: [kitti.method=smoother, "train.init_from_modules=[sensor]", train.stage=3, train.steps=200,
                                                        optim.lr=3.0e-4, train.bptt_windows=8]}
   smoother_pos: {config: cpu.yaml, after: sensor, set: [kitti.method=smoother, "train.init_from_modules=[sensor]", kitti.baseline.smoother_loss=pos,
-                                                       train.stage=3, train.steps=300, optim.lr=3.0e-4,
+                                                       train.stage=3, train.steps=200, optim.lr=3.0e-4,
                                                        train.bptt_windows=8]}
 rows:
   - {name: DnD (3L), run: dnd_ts2, paper: 0.130 ± 0.011, paper_deg: 0.0534 ± 0.005}
   - {name: DnD (2L), run: dnd2l_ts2, paper: 0.142 ± 0.016, paper_deg: 0.0554 ± 0.005}
   - {name: "DnD (3L), mean of 8 samples", run: dnd_ts2, set: [diffusion.estimate_samples=8]}
-  - {name: "DnD (3L), stage 0 sensor, no pose in the condition, + stage 3", run: dnd_chain_ts3}
+  - {name: "DnD (3L), stage 0 sensor, no pose in the condition", run: dnd_chain_ts2}
   - {name: dUKF, run: dukf, paper: 0.180 ± 0.023, paper_deg: 0.0799 ± 0.008}
   - {name: dEKF, run: dekf, paper: 0.168 ± 0.012, paper_deg: 0.0743 ± 0.007}
   - {name: dPF-M-lrn, run: dpf, paper: 0.190 ± 0.030, paper_deg: 0.0900 ± 0.014}
