@@ -85,6 +85,7 @@ add_library(dnd_filters STATIC
   src/filters/dnd_disk_filter.cpp
   src/filters/dnd_kitti_filter.cpp
   src/filters/filter.cpp
+  src/filters/heatmap_token_table.cpp
   src/filters/kalman.cpp
   src/filters/kalman_disk_filter.cpp
   src/filters/kitti_filter_math.cpp
@@ -167,6 +168,7 @@ if(DND_BUILD_TESTS)
     tests/experiments/test_disk_table.cpp
     tests/experiments/test_kitti_table.cpp
     tests/filters/test_filters.cpp
+    tests/filters/test_heatmap_table.cpp
     tests/filters/test_kitti_baselines.cpp
     tests/models/test_unet_golden.cpp
     tests/models/test_vint_golden.cpp

@@ -78,6 +78,20 @@ std::vector<BenchResult> disk_benchmarks(const Config& config, double min_second
         fmt::format("filter_step_b1_k{}_beside", config.diffusion.num_steps), [&] { beside.step(frame); },
         min_seconds));
   }
+  if (config.disk.use_prediction) {
+    // The heatmap's token looked up in the table of every heatmap (built once per checkpoint).
+    auto table = std::make_shared<filters::HeatmapTokenTable>(filters::HeatmapTokenTable::build(model, config));
+    out.push_back({"heatmap_token_table_build", table->build_seconds() * 1000, table->build_seconds() * 1000, 1});
+    filters::DiskDndFilter tabled(model, config, make_cpu_generator(config.seed));
+    tabled.use_heatmap_table(table);
+    tabled.reset(torch::tensor({{centre, centre, 0.0f, 0.0f}}));
+    for (int64_t t = 0; t < t0; ++t) tabled.step(frame);
+    out.push_back(time_calls(
+        fmt::format("filter_step_b1_k{}_table", config.diffusion.num_steps), [&] { tabled.step(frame); },
+        min_seconds));
+    const auto prior = torch::tensor({{centre, centre}});
+    out.push_back(time_calls("heatmap_token_lookup_b1", [&] { table->lookup(prior); }, min_seconds));
+  }
   const auto normalized = datasets::normalize_images(frame, config.disk.data).to(device);
   out.push_back(time_calls(
       "sensor_encode_image_b1", [&] { model->vision_encoder->encode_images(normalized); }, min_seconds));

@@ -8,6 +8,9 @@
 //                                       the transformer, K U-Net calls)
 //   filter_step_b1_kK_beside            the same with the heatmap encoded on a side thread while the frame
 //                                       is encoded (measured at one intra-op thread only, --threads 1)
+//   heatmap_token_table_build           building the table of every heatmap's token (one call, its time)
+//   filter_step_b1_kK_table             the step with the heatmap's token looked up in that table
+//   heatmap_token_lookup_b1             the look-up alone
 //   sensor_encode_image_b1              ViNT's per-image encoder on one image
 //   sensor_encode_frame_and_heatmap_b1  the same on two images in one call, as a step encodes them
 //   sensor_aggregate_b1                 ViNT's transformer over the tokens

@@ -222,6 +222,16 @@ DiskEvaluation evaluate_disk_checkpoint(const std::string& checkpoint_path, bool
   } catch (const Error& error) {
     throw Error(checkpoint_path + ": " + error.what());
   }
+  auto* dnd = dynamic_cast<filters::DiskDndFilter*>(filter.get());
+  if (config.disk.heatmap_token_table && dnd && config.disk.use_prediction) {
+    const auto path = filters::HeatmapTokenTable::path_beside(checkpoint_path);
+    bool rebuilt = false;
+    auto table = filters::HeatmapTokenTable::load_or_build(dnd->model(), config, path, &rebuilt);
+    std::fprintf(stderr, "heatmap tokens: %lld images, %.1f MB, %s %s\n", static_cast<long long>(table.images()),
+                 table.bytes() / 1e6, rebuilt ? fmt::format("built in {:.1f} s and written to", table.build_seconds()).c_str()
+                                              : "read from", path.c_str());
+    dnd->use_heatmap_table(std::make_shared<filters::HeatmapTokenTable>(std::move(table)));
+  }
   if (out_dir.empty())
     out_dir = (fs::path(checkpoint_path).parent_path().parent_path() / ("eval_" + split)).string();
   auto e = evaluate_disk(*filter, filters::disk_method_label(config), config, split, max_trajectories, 10, out_dir, 4);

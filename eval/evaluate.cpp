@@ -47,7 +47,9 @@ std::string evaluate_checkpoint_report(const std::string& checkpoint, const Eval
     return disk_table_markdown(e);
   }
   if (task == "kitti") {
-    const auto [result, out_dir] = evaluate_kitti_checkpoint(checkpoint, request.use_raw, request.out_dir);
+    DND_CHECK(request.split == "test" || request.split == "val", "kitti checkpoints are evaluated on the fold's "
+              "test or val sequences, not '", request.split, "'");
+    const auto [result, out_dir] = evaluate_kitti_checkpoint(checkpoint, request.use_raw, request.out_dir, request.split);
     return fmt::format("{}({} weights; report in {})\n", kitti_fold_markdown(result),
                        request.use_raw ? "raw" : "EMA", out_dir);
   }

@@ -1,7 +1,8 @@
 // Evaluation of a checkpoint of any task, rebuilt from the checkpoint alone (its stored config and weights).
 //   toy    sampled against true moments of the conditional distribution (train/toy_task.h)
 //   disk   the RMSE table of eval/disk_eval.h on a split, with report files
-//   kitti  the fold's held-out sequence: dead reckoning, the sensor alone and DnD (eval/kitti_eval.h)
+//   kitti  the fold's held-out (or validation) sequences: dead reckoning, the sensor alone and the checkpoint's
+//          method (eval/kitti_eval.h)
 #pragma once
 
 #include <cstdint>
@@ -28,7 +29,7 @@ std::string format_table(const std::vector<train::MetricRow>& rows);
 
 struct EvalRequest {
   bool use_raw = false;                // the raw weights instead of the EMA ones
-  std::string split = "test";          // disk: test, val or train (kitti: always the fold's held-out sequence)
+  std::string split = "test";          // disk: test, val or train; kitti: test (held out) or val
   int64_t max_trajectories = 0;        // disk: the first N sequences only; 0 = all
   std::string out_dir;                 // report folder; empty = the task's default beside the run folder
   std::vector<std::string> overrides;  // disk: key=value settings applied to the stored config

@@ -70,11 +70,11 @@ KittiFoldResult evaluate_kitti_fold(const Config& config, const std::string& sen
 // behind. Empty where the chain has no stage-0 ancestor on disk.
 std::string stage0_ancestor(const std::string& checkpoint);
 
-// A KITTI checkpoint on its fold's held-out sequence: dead reckoning, the sensor alone (of its stage-0
-// ancestor) and, from stage 1 on, DnD. Reports go to `out_dir` (empty = RUN_DIR/eval); returns the result
-// and that folder.
+// A KITTI checkpoint on its fold's held-out sequence (split "test") or validation sequences ("val"): dead
+// reckoning, the sensor alone (of its stage-0 ancestor) and, from stage 1 on, its method. Reports go to
+// `out_dir` (empty = RUN_DIR/eval or RUN_DIR/eval_val); returns the result and that folder.
 std::pair<KittiFoldResult, std::string> evaluate_kitti_checkpoint(const std::string& checkpoint, bool use_raw,
-                                                                  std::string out_dir);
+                                                                  std::string out_dir, const std::string& split = "test");
 
 // "DnD (3L, K = 10, after stage 2)": the U-Net size by its levels, K, the stage; a baseline's row name
 // ("dEKF", ...) for the other methods.

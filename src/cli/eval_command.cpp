@@ -21,7 +21,7 @@ Subcommand add_eval_command(CLI::App& app, const int64_t& threads) {
                       "disk task: key.path=value settings applied to the checkpoint's config, e.g. "
                       "diffusion.estimate_samples=8 (recorded in the report)");
   command->add_flag("--raw", r.use_raw, "use the raw weights instead of the EMA weights");
-  command->add_option("--split", r.split, "disk task: the split to evaluate (test, val or train)");
+  command->add_option("--split", r.split, "the split to evaluate: disk test, val or train; kitti test (the fold's held-out sequence) or val");
   command->add_option("--max-trajectories", r.max_trajectories,
                       "disk task: evaluate only the first N sequences (0 = all)");
   command->add_option("--out", r.out_dir, "report folder (default RUN_DIR/eval_SPLIT, kitti RUN_DIR/eval)");

@@ -42,15 +42,17 @@ Subcommand add_train_command(CLI::App& app, const int64_t& threads) {
                           outcome.checkpoint_path.c_str());
               return;
             }
-            // The task's evaluation of the final checkpoint; for the disk task on the val split where the
-            // data has one (the test split is for `dnd table` and `dnd eval`).
+            // The task's evaluation of the final checkpoint, on the validation data where there is some (the
+            // disk val split, a KITTI fold's validation sequences): the test split is for `dnd table` and
+            // `dnd eval`.
             eval::EvalRequest request;
-            request.split = eval::disk_watch_split(config);
+            request.split = config.task == "kitti" ? (config.kitti.data.val_sequences > 0 ? "val" : "test")
+                                                   : eval::disk_watch_split(config);
             request.max_trajectories = options->eval_trajectories;
             std::printf("trained %lld steps, final loss %.5f, checkpoint %s\n",
                         static_cast<long long>(outcome.steps_done), outcome.last_loss,
                         outcome.checkpoint_path.c_str());
-            if (config.task == "disk") std::printf("%s split:\n", request.split.c_str());
+            if (config.task == "disk" || config.task == "kitti") std::printf("%s split:\n", request.split.c_str());
             std::printf("%s", eval::evaluate_checkpoint_report(outcome.checkpoint_path, request).c_str());
           }};
 }

@@ -73,8 +73,9 @@ Belief DiskDndFilter::step(const torch::Tensor& frame) {
   auto& encoder = model_->vision_encoder;
   const auto images = datasets::normalize_images(frame.to(device_), config_.disk.data);
   torch::Tensor frame_tokens, heat_tokens;  // (B, E)
-  if (!heatmap) {
+  if (!heatmap || heatmap_table_) {
     frame_tokens = encoder->encode_images(images);
+    if (heatmap) heat_tokens = heatmap_table_->lookup(prior_);
   } else {
     const auto heat =
         datasets::normalize_images(prior_heatmap(config_, prior_, HeatmapKind::kBinary), config_.disk.data);

@@ -22,6 +22,7 @@
 #include "src/core/side_thread.h"
 #include "src/filters/disk_sensor.h"
 #include "src/filters/filter.h"
+#include "src/filters/heatmap_token_table.h"
 
 namespace dnd::filters {
 
@@ -62,6 +63,11 @@ class DiskDndFilter : public Filter {
   torch::Tensor run_with_priors(const torch::Tensor& frames, const torch::Tensor& initial_state,
                                 const torch::Tensor& priors);
 
+  // From now on the prediction heatmap's token comes from `table` (src/filters/heatmap_token_table.h; built
+  // from this filter's model and config) instead of the encoder: one image encoded per step.
+  void use_heatmap_table(std::shared_ptr<const HeatmapTokenTable> table) { heatmap_table_ = std::move(table); }
+  models::DiskModel& model() { return model_; }
+
   // Images passed through the ViNT encoder since construction: frames, and prediction heatmaps.
   int64_t frames_encoded() const { return frames_encoded_; }
   int64_t heatmaps_encoded() const { return heatmaps_encoded_; }
@@ -74,6 +80,7 @@ class DiskDndFilter : public Filter {
   torch::Device device_;
   std::unique_ptr<models::UnetInference> unet_;  // dnd: the U-Net at the weights of the last reset
   std::unique_ptr<SideThread> side_;              // set when the heatmap is encoded beside the frame
+  std::shared_ptr<const HeatmapTokenTable> heatmap_table_;
   FrameTokenWindow window_;
   torch::Tensor prior_, velocity_;
   int64_t time_ = 0;

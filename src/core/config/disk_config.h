@@ -129,6 +129,7 @@ struct DiskConfig {
   bool condition_on_prior = false;
   double prior_noise_std = 0.0;
   bool eval_prior_from_truth = false;
+  bool heatmap_token_table = false;
 
   void validate() const;  // throws ConfigError naming the key and what is allowed
 
@@ -165,6 +166,10 @@ struct DiskConfig {
             "evaluation: the prior of every frame (its heatmap) is the true position instead of the process "
             "model's x_{t-1} + v, as in the paper's 'DnD (10s with gt)' row (e.g. dnd eval CKPT "
             "disk.eval_prior_from_truth=true); false = the filter");
+    v.field("heatmap_token_table", heatmap_token_table,
+            "evaluation takes the prediction heatmap's ViNT token from a table of every heatmap, built once per "
+            "checkpoint and stored beside it as CHECKPOINT.heatmap_tokens (src/filters/heatmap_token_table.h): "
+            "one image encoded per step instead of two; the estimates agree to float rounding");
   }
 };
 

@@ -1,0 +1,119 @@
+#include "src/filters/heatmap_token_table.h"
+
+#include <fmt/format.h>
+#include <fmt/ranges.h>
+#include <torch/torch.h>
+
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+
+#include "datasets/disk_dataset.h"
+#include "src/core/check.h"
+#include "src/core/checkpoint.h"
+#include "src/core/fnv.h"
+#include "src/filters/disk_sensor.h"
+
+namespace dnd::filters {
+namespace {
+
+int64_t grid_offset(const Config& config) { return static_cast<int64_t>(std::floor(config.disk.data.heatmap_radius)); }
+
+}  // namespace
+
+uint64_t HeatmapTokenTable::key(models::DiskModel& model, const Config& config) {
+  uint64_t hash = kFnvOffsetBasis;
+  for (const auto& [name, tensor] : state_dict(*model->vision_encoder)) {
+    if (name.rfind("obs_encoder.", 0) != 0 && name.rfind("compress_obs_enc.", 0) != 0) continue;
+    hash = fnv1a64(name.data(), name.size(), hash);
+    const auto t = tensor.detach().to(torch::kCPU).contiguous();
+    hash = fnv1a64(t.data_ptr(), t.numel() * t.element_size(), hash);
+  }
+  const auto& d = config.disk.data;
+  const std::string settings = fmt::format("{} {:.17g} {} {}", config.disk.generator.image_size, d.heatmap_radius,
+                                           fmt::join(d.image_mean, ","), fmt::join(d.image_std, ","));
+  return fnv1a64(settings.data(), settings.size(), hash);
+}
+
+HeatmapTokenTable HeatmapTokenTable::build(models::DiskModel& model, const Config& config, int64_t batch) {
+  DND_CHECK(batch >= 1, "HeatmapTokenTable::build: batch must be >= 1");
+  const auto t0 = std::chrono::steady_clock::now();
+  HeatmapTokenTable table;
+  table.offset_ = grid_offset(config);
+  table.side_ = config.disk.generator.image_size + 2 * table.offset_;
+  table.key_ = key(model, config);
+  const auto device = model->parameters().front().device();
+  model->eval();
+  torch::NoGradGuard no_grad;
+  const int64_t count = table.side_ * table.side_ + 1;
+  std::vector<torch::Tensor> tokens;
+  for (int64_t start = 0; start < count; start += batch) {
+    const int64_t n = std::min(batch, count - start);
+    auto index = torch::arange(start, start + n, torch::kInt64);
+    auto centres = torch::stack({index.remainder(table.side_) - table.offset_,
+                                 index.div(table.side_, "floor") - table.offset_},
+                                1)
+                       .to(torch::kFloat32);
+    // The last row: a centre far outside the image, whose heatmap is empty.
+    const float far = -static_cast<float>(10 * (table.side_ + config.disk.data.heatmap_radius));
+    centres.masked_fill_((index == count - 1).unsqueeze(1), far);
+    const auto heat = prior_heatmap(config, centres.to(device), HeatmapKind::kBinary);
+    tokens.push_back(model->vision_encoder->encode_images(datasets::normalize_images(heat, config.disk.data)));
+  }
+  table.tokens_ = torch::cat(tokens, 0);
+  table.build_seconds_ = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return table;
+}
+
+std::string HeatmapTokenTable::path_beside(const std::string& checkpoint) { return checkpoint + ".heatmap_tokens"; }
+
+HeatmapTokenTable HeatmapTokenTable::load_or_build(models::DiskModel& model, const Config& config,
+                                                   const std::string& path, bool* rebuilt) {
+  const uint64_t wanted = key(model, config);
+  if (std::filesystem::is_regular_file(path)) {
+    try {
+      const auto file = load_tensor_file(path);
+      const auto k = file.find("key"), t = file.find("tokens"), l = file.find("layout");
+      if (k != file.end() && t != file.end() && l != file.end() && l->second.numel() == 2 &&
+          static_cast<uint64_t>(k->second.item<int64_t>()) == wanted) {
+        HeatmapTokenTable table;
+        table.offset_ = l->second[0].item<int64_t>();
+        table.side_ = l->second[1].item<int64_t>();
+        table.key_ = wanted;
+        table.tokens_ = t->second.to(model->parameters().front().device());
+        if (table.tokens_.dim() == 2 && table.tokens_.size(0) == table.side_ * table.side_ + 1) {
+          if (rebuilt) *rebuilt = false;
+          return table;
+        }
+      }
+    } catch (const Error& e) {
+      std::fprintf(stderr, "heatmap token table %s is unreadable (%s); rebuilding it\n", path.c_str(), e.what());
+    }
+  }
+  auto table = build(model, config);
+  if (rebuilt) *rebuilt = true;
+  try {
+    save_tensor_file({{"key", torch::tensor(static_cast<int64_t>(table.key_))},
+                      {"layout", torch::tensor({table.offset_, table.side_})},
+                      {"tokens", table.tokens_.to(torch::kCPU)}},
+                     path);
+  } catch (const Error& e) {
+    std::fprintf(stderr, "warning: the heatmap token table could not be written to %s: %s\n", path.c_str(), e.what());
+  }
+  return table;
+}
+
+torch::Tensor HeatmapTokenTable::lookup(const torch::Tensor& priors) const {
+  DND_CHECK(tokens_.defined(), "HeatmapTokenTable::lookup on an empty table");
+  DND_CHECK(priors.dim() == 2 && priors.size(1) == 2, "HeatmapTokenTable::lookup: priors must be (B, 2), got ",
+            priors.sizes());
+  // The binary heatmap rounds the centre (models/heatmap_fusion.h); the same rounding here.
+  const auto grid = priors.detach().to(torch::kFloat32).round().to(torch::kCPU) + static_cast<float>(offset_);
+  const auto inside = (grid >= 0).all(1) & (grid < static_cast<float>(side_)).all(1);
+  const auto cell = (grid.select(1, 1) * static_cast<float>(side_) + grid.select(1, 0)).to(torch::kInt64);
+  const auto row = torch::where(inside, cell, torch::full_like(cell, side_ * side_));
+  return tokens_.index_select(0, row.to(tokens_.device())).to(priors.device());
+}
+
+}  // namespace dnd::filters
