@@ -18,6 +18,7 @@
 #include "src/core/check.h"
 #include "src/core/rng.h"
 #include "models/kitti_model.h"
+#include "src/filters/disk_sensor.h"
 #include "src/filters/dnd_disk_filter.h"
 #include "src/filters/registry.h"
 #include "train/disk_task.h"
@@ -76,6 +77,24 @@ std::vector<BenchResult> disk_benchmarks(const Config& config, double min_second
     for (int64_t t = 0; t < t0; ++t) beside.step(frame);
     out.push_back(time_calls(
         fmt::format("filter_step_b1_k{}_beside", config.diffusion.num_steps), [&] { beside.step(frame); },
+        min_seconds));
+  }
+  if (config.disk.method == "dnd") {
+    // The reference's way of stepping (the official Python filter): every step re-encodes the C + 1 context
+    // frames and the heatmap, runs ViNT's transformer and calls the U-Net module K times.
+    const int64_t frames_per_step = config.disk.data.context_frames + 1;
+    const auto prior = torch::tensor({{centre, centre}}).to(device);
+    const auto images = datasets::normalize_images(frame, config.disk.data).to(device).expand(
+        {frames_per_step, 3, size, size});
+    const auto heat = datasets::normalize_images(prior_heatmap(config, prior, filters::HeatmapKind::kBinary),
+                                                 config.disk.data);
+    const auto all = config.disk.use_prediction ? torch::cat({images, heat}) : images.contiguous();
+    out.push_back(time_calls(
+        fmt::format("reference_step_b1_k{}", config.diffusion.num_steps),
+        [&] {
+          const auto tokens = model->vision_encoder->encode_images(all).unsqueeze(0);
+          model->update->sample(filters::disk_condition(model, config, tokens, prior), generator);
+        },
         min_seconds));
   }
   if (config.disk.use_prediction) {

@@ -8,6 +8,8 @@
 //                                       the transformer, K U-Net calls)
 //   filter_step_b1_kK_beside            the same with the heatmap encoded on a side thread while the frame
 //                                       is encoded (measured at one intra-op thread only, --threads 1)
+//   reference_step_b1_kK                the official Python filter's way of stepping: the C + 1 context frames
+//                                       and the heatmap re-encoded, the U-Net module called K times
 //   heatmap_token_table_build           building the table of every heatmap's token (one call, its time)
 //   filter_step_b1_kK_table             the step with the heatmap's token looked up in that table
 //   heatmap_token_lookup_b1             the look-up alone

@@ -20,7 +20,7 @@ Subcommand add_bench_command(CLI::App& app, const int64_t& threads) {
   auto* command = app.add_subcommand("bench", "time the U-Net, the K-step update, the filter and training steps");
   add_config_args(command, options->config, false);
   command->add_option("--what", options->what,
-                      "all, filter (disk), training (disk: stagewise against end-to-end epochs), unet_forward_b1, "
+                      "all, filter (disk and kitti filters at batch 1), training (disk: stagewise against end-to-end epochs), unet_forward_b1, "
                       "update_sample_b1 or train_step");
   command->add_option("--seconds", options->seconds, "measuring time per benchmark");
   command->add_option("--json", options->json, "also write the results as JSON to this file");
@@ -43,6 +43,17 @@ Subcommand add_bench_command(CLI::App& app, const int64_t& threads) {
               }
               return 0.0;
             };
+            // Steps per second of every filter step, and its speed-up over the reference's way measured here.
+            double reference = 0;
+            for (const auto& r : results) {
+              if (r.name.rfind("reference_step_b1", 0) == 0) reference = r.median_ms;
+            }
+            for (const auto& r : results) {
+              if (r.name.find("filter_step_b1") == std::string::npos || r.median_ms <= 0) continue;
+              std::printf("%-32s %8.1f steps/s", r.name.c_str(), 1000.0 / r.median_ms);
+              if (reference > 0) std::printf("  (%.1fx the reference's way of stepping)", reference / r.median_ms);
+              std::printf("\n");
+            }
             if (find("train_epoch_teacher_forcing") > 0) {
               std::printf("end-to-end (BPTT over whole trajectories) / stagewise (teacher forcing) epoch time: %.1fx\n",
                           find("train_epoch_bptt_whole_trajectory") / find("train_epoch_teacher_forcing"));

@@ -1,5 +1,7 @@
 #include "src/core/processes.h"
 
+#include <cerrno>
+
 #include <fcntl.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -27,7 +29,12 @@ pid_t spawn(const ProcessJob& job) {
     std::vector<char*> argv;
     for (const auto& a : job.args) argv.push_back(const_cast<char*>(a.c_str()));
     argv.push_back(nullptr);
-    execv(argv[0], argv.data());
+    // While a rebuild replaces the executable it is briefly missing or busy: retry for up to 30 s.
+    for (int attempt = 0; attempt < 60; ++attempt) {
+      execv(argv[0], argv.data());
+      if (errno != ENOENT && errno != ETXTBSY) break;
+      usleep(500000);
+    }
     std::perror("execv");
     _exit(127);
   }
@@ -75,6 +82,14 @@ std::vector<bool> run_processes(const std::vector<ProcessJob>& jobs, int64_t par
   return ok;
 }
 
-std::string this_executable() { return std::filesystem::read_symlink("/proc/self/exe").string(); }
+std::string this_executable() {
+  // A rebuild replaces the file while a long command runs: the link then reads "PATH (deleted)", and the new
+  // build at PATH is the one to start.
+  std::string path = std::filesystem::read_symlink("/proc/self/exe").string();
+  const std::string deleted = " (deleted)";
+  if (path.size() > deleted.size() && path.compare(path.size() - deleted.size(), deleted.size(), deleted) == 0)
+    path.resize(path.size() - deleted.size());
+  return path;
+}
 
 }  // namespace dnd
