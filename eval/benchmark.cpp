@@ -79,6 +79,20 @@ std::vector<BenchResult> disk_benchmarks(const Config& config, double min_second
         fmt::format("filter_step_b1_k{}_beside", config.diffusion.num_steps), [&] { beside.step(frame); },
         min_seconds));
   }
+  // Throughput over a recorded sequence of 60 frames, frame t + 1 encoded beside step t (run_pipelined):
+  // the time per frame.
+  const auto pipelined = [&](const std::string& name, std::shared_ptr<filters::HeatmapTokenTable> table) {
+    const int64_t frames = 60;
+    const auto sequence = frame.unsqueeze(0).expand({frames, 1, 3, size, size}).contiguous();
+    filters::DiskDndFilter piped(model, config, make_cpu_generator(config.seed));
+    if (table) piped.use_heatmap_table(table);
+    auto r = time_calls(name, [&] { piped.run_pipelined(sequence, torch::tensor({{centre, centre, 0.0f, 0.0f}})); },
+                        min_seconds, 1, 3);
+    r.median_ms /= frames;
+    r.min_ms /= frames;
+    return r;
+  };
+  out.push_back(pipelined(fmt::format("filter_pipelined_b1_k{}", config.diffusion.num_steps), nullptr));
   if (config.disk.method == "dnd") {
     // The reference's way of stepping (the official Python filter): every step re-encodes the C + 1 context
     // frames and the heatmap, runs ViNT's transformer and calls the U-Net module K times.
@@ -110,6 +124,7 @@ std::vector<BenchResult> disk_benchmarks(const Config& config, double min_second
         min_seconds));
     const auto prior = torch::tensor({{centre, centre}});
     out.push_back(time_calls("heatmap_token_lookup_b1", [&] { table->lookup(prior); }, min_seconds));
+    out.push_back(pipelined(fmt::format("filter_pipelined_b1_k{}_table", config.diffusion.num_steps), table));
   }
   const auto normalized = datasets::normalize_images(frame, config.disk.data).to(device);
   out.push_back(time_calls(

@@ -8,6 +8,9 @@
 //                                       the transformer, K U-Net calls)
 //   filter_step_b1_kK_beside            the same with the heatmap encoded on a side thread while the frame
 //                                       is encoded (measured at one intra-op thread only, --threads 1)
+//   filter_pipelined_b1_kK[_table]      per frame over a recorded 60-frame sequence with frame t + 1 encoded
+//                                       beside step t (DiskDndFilter::run_pipelined; one intra-op thread):
+//                                       the throughput, where filter_step_b1_kK is the latency
 //   reference_step_b1_kK                the official Python filter's way of stepping: the C + 1 context frames
 //                                       and the heatmap re-encoded, the U-Net module called K times
 //   heatmap_token_table_build           building the table of every heatmap's token (one call, its time)

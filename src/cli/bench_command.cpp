@@ -49,7 +49,9 @@ Subcommand add_bench_command(CLI::App& app, const int64_t& threads) {
               if (r.name.rfind("reference_step_b1", 0) == 0) reference = r.median_ms;
             }
             for (const auto& r : results) {
-              if (r.name.find("filter_step_b1") == std::string::npos || r.median_ms <= 0) continue;
+              const bool step = r.name.find("filter_step_b1") != std::string::npos ||
+                                r.name.find("filter_pipelined_b1") != std::string::npos;
+              if (!step || r.median_ms <= 0) continue;
               std::printf("%-32s %8.1f steps/s", r.name.c_str(), 1000.0 / r.median_ms);
               if (reference > 0) std::printf("  (%.1fx the reference's way of stepping)", reference / r.median_ms);
               std::printf("\n");

@@ -61,43 +61,83 @@ void DiskDndFilter::reset(const torch::Tensor& initial_state) {
   time_ = 0;
 }
 
+torch::Tensor DiskDndFilter::encode_frame(const torch::Tensor& frame) {
+  frames_encoded_ += frame.size(0);
+  return model_->vision_encoder->encode_images(datasets::normalize_images(frame.to(device_), config_.disk.data));
+}
+
 Belief DiskDndFilter::step(const torch::Tensor& frame) {
   DND_CHECK(prior_.defined(), "DiskDndFilter::step before reset");
   check_disk_frame("DiskDndFilter", frame, prior_.size(0));
   torch::NoGradGuard no_grad;
-  const int64_t t = time_++, batch = prior_.size(0);
-  const bool update = t >= first_time(), heatmap = update && config_.disk.use_prediction;
+  const int64_t batch = prior_.size(0);
+  const bool heatmap = time_ >= first_time() && config_.disk.use_prediction;
+  if (!heatmap || heatmap_table_) return advance(encode_frame(frame), {});
   // The heatmap depends only on the prior, known before the frame arrives, so the frame and the heatmap
   // go through the encoder together: in one call (one pass over its weights for both images), or side by
   // side on two threads.
   auto& encoder = model_->vision_encoder;
-  const auto images = datasets::normalize_images(frame.to(device_), config_.disk.data);
+  const auto heat =
+      datasets::normalize_images(prior_heatmap(config_, prior_, HeatmapKind::kBinary), config_.disk.data);
   torch::Tensor frame_tokens, heat_tokens;  // (B, E)
-  if (!heatmap || heatmap_table_) {
-    frame_tokens = encoder->encode_images(images);
-    if (heatmap) heat_tokens = heatmap_table_->lookup(prior_);
+  if (side_) {
+    side_->run_beside([&] { frame_tokens = encode_frame(frame); }, [&] { heat_tokens = encoder->encode_images(heat); });
   } else {
-    const auto heat =
-        datasets::normalize_images(prior_heatmap(config_, prior_, HeatmapKind::kBinary), config_.disk.data);
-    if (side_) {
-      side_->run_beside([&] { frame_tokens = encoder->encode_images(images); },
-                        [&] { heat_tokens = encoder->encode_images(heat); });
-    } else {
-      const auto tokens = encoder->encode_images(torch::cat({images, heat}));
-      frame_tokens = tokens.narrow(0, 0, batch);
-      heat_tokens = tokens.narrow(0, batch, batch);
-    }
-    heatmaps_encoded_ += batch;
+    const auto images = datasets::normalize_images(frame.to(device_), config_.disk.data);
+    const auto tokens = encoder->encode_images(torch::cat({images, heat}));
+    frame_tokens = tokens.narrow(0, 0, batch);
+    heat_tokens = tokens.narrow(0, batch, batch);
+    frames_encoded_ += batch;
   }
-  frames_encoded_ += batch;
+  heatmaps_encoded_ += batch;
+  return advance(frame_tokens, heat_tokens);
+}
+
+Belief DiskDndFilter::advance(const torch::Tensor& frame_tokens, torch::Tensor heat_tokens) {
+  const int64_t t = time_++;
+  const bool update = t >= first_time(), heatmap = update && config_.disk.use_prediction;
   window_.push(frame_tokens);
   if (!update) return {prior_.clone()};
   auto tokens = window_.context();
-  if (heatmap) tokens = torch::cat({tokens, heat_tokens.unsqueeze(1)}, 1);
+  if (heatmap) {
+    if (!heat_tokens.defined() && heatmap_table_) heat_tokens = heatmap_table_->lookup(prior_);
+    if (!heat_tokens.defined()) {
+      heat_tokens = model_->vision_encoder->encode_images(
+          datasets::normalize_images(prior_heatmap(config_, prior_, HeatmapKind::kBinary), config_.disk.data));
+      heatmaps_encoded_ += prior_.size(0);
+    }
+    tokens = torch::cat({tokens, heat_tokens.unsqueeze(1)}, 1);
+  }
   const auto estimate =
       disk_update(model_, config_, disk_condition(model_, config_, tokens, prior_), generator_, unet_.get());
   prior_ = ConstantVelocity::predict_position(estimate, velocity_);
   return {estimate};
+}
+
+torch::Tensor DiskDndFilter::run_pipelined(const torch::Tensor& frames, const torch::Tensor& initial_state) {
+  DND_CHECK(frames.dim() == 5 && frames.size(2) == 3, "DiskDndFilter::run_pipelined: frames must be (T, B, 3, S, S), "
+            "got ", frames.sizes());
+  reset(initial_state);
+  for (int64_t t = 0; t < frames.size(0); ++t) check_disk_frame("DiskDndFilter", frames[t], prior_.size(0));
+  torch::NoGradGuard no_grad;
+  if (!pipeline_ && at::get_num_threads() == 1) pipeline_ = std::make_unique<SideThread>();
+  std::vector<torch::Tensor> estimates;
+  torch::Tensor next = encode_frame(frames[0]);
+  for (int64_t t = 0; t < frames.size(0); ++t) {
+    const auto current = next;
+    Belief belief;
+    const auto here = [&] { belief = advance(current, {}); };
+    if (t + 1 == frames.size(0)) {
+      here();
+    } else if (pipeline_) {
+      pipeline_->run_beside(here, [&] { next = encode_frame(frames[t + 1]); });
+    } else {
+      here();
+      next = encode_frame(frames[t + 1]);
+    }
+    estimates.push_back(belief.mean);
+  }
+  return torch::stack(estimates, 0);
 }
 
 torch::Tensor DiskDndFilter::run_with_priors(const torch::Tensor& frames, const torch::Tensor& initial_state,

@@ -117,6 +117,16 @@ TEST_CASE("disk filter: online step equals offline run and encodes each frame on
     CHECK_FALSE(offline.encodes_beside());
   }
   {
+    // Pipelined over the recorded sequence: frame t + 1 encoded on the side thread while step t updates. The
+    // same filter up to the rounding of separate encoder calls, as beside; each frame and heatmap once.
+    dnd::filters::DiskDndFilter pipelined(model, config, dnd::make_cpu_generator(11));
+    const double diff = dnd::testing::max_abs_diff(pipelined.run_pipelined(frames, initial).slice(0, t0), run);
+    INFO("pipelined against one call: " << diff << " px");
+    CHECK(diff <= 0.1);
+    CHECK(pipelined.frames_encoded() == offline.frames_encoded());
+    CHECK(pipelined.heatmaps_encoded() == offline.heatmaps_encoded());
+  }
+  {
     // Priors given from outside (the paper's "with gt" ablation): the filter's own priors, the initial
     // position at t0 and x_{t-1} + v after it, reproduce the run; the true positions change the estimates.
     auto own = torch::zeros({frames.size(0), 2, 2});
