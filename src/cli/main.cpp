@@ -10,12 +10,14 @@
 
 #include "src/cli/commands.h"
 #include "src/core/check.h"
+#include "src/core/processes.h"
 
 #ifndef DND_VERSION
 #define DND_VERSION "unknown"
 #endif
 
 int main(int argc, char** argv) {
+  dnd::this_executable();  // resolved now, before a rebuild can replace the file (src/core/processes.h)
   CLI::App app{"dnd: the DnD filter (differentiable filtering with a diffusion-model update step)"};
   app.set_version_flag("--version", std::string("dnd ") + DND_VERSION);
   app.require_subcommand(1);

@@ -83,12 +83,16 @@ std::vector<bool> run_processes(const std::vector<ProcessJob>& jobs, int64_t par
 }
 
 std::string this_executable() {
-  // A rebuild replaces the file while a long command runs: the link then reads "PATH (deleted)", and the new
-  // build at PATH is the one to start.
-  std::string path = std::filesystem::read_symlink("/proc/self/exe").string();
-  const std::string deleted = " (deleted)";
-  if (path.size() > deleted.size() && path.compare(path.size() - deleted.size(), deleted.size(), deleted) == 0)
-    path.resize(path.size() - deleted.size());
+  // Read once, at the first call (main makes it at start-up): a rebuild replaces the file while a long command
+  // runs, and the link then names the old file under a temporary name, or reads "PATH (deleted)"; the build at
+  // the path the process was started from is the one to run.
+  static const std::string path = [] {
+    std::string p = std::filesystem::read_symlink("/proc/self/exe").string();
+    const std::string deleted = " (deleted)";
+    if (p.size() > deleted.size() && p.compare(p.size() - deleted.size(), deleted.size(), deleted) == 0)
+      p.resize(p.size() - deleted.size());
+    return p;
+  }();
   return path;
 }
 

@@ -40,7 +40,8 @@ class ProcessPool {
 std::vector<bool> run_processes(const std::vector<ProcessJob>& jobs, int64_t parallel,
                                 const std::function<void(size_t, bool, double)>& finished = {});
 
-// The path of the running executable (/proc/self/exe).
+// The path the running executable was started from (/proc/self/exe at the first call), also after a rebuild
+// has replaced the file.
 std::string this_executable();
 
 }  // namespace dnd
