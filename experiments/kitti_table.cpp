@@ -128,11 +128,12 @@ std::vector<KittiTableRow> run_kitti_table(const TablePreset& preset, const Tabl
       const double s = table_chain_seconds(preset, row.run, fold);
       seconds = (s < 0 || seconds < 0) ? -1 : seconds + s;
       if (fold == preset.folds.front()) {
-        Config model_config = parse_config(load_checkpoint(checkpoint).config_yaml, checkpoint + " [config]",
+        const Checkpoint stored = load_checkpoint(checkpoint);
+        Config model_config = parse_config(stored.config_yaml, checkpoint + " [config]",
                                            row.eval_overrides);
         model_config.kitti.data = config.kitti.data;
         models::KittiModel model(model_config);
-        load_checkpoint_weights(*model, load_checkpoint(checkpoint), false, checkpoint);
+        load_checkpoint_weights(*model, stored, false, checkpoint);
         r.parameters = models::count_parameters(*model);
         const auto filter = filters::make_kitti_filter(row.filter.empty() ? model_config.kitti.method : row.filter,
                                                        model, model_config, derive_seed(config.seed, "bench"));
