@@ -109,6 +109,7 @@ target_link_libraries(dnd_train PUBLIC dnd_filters)
 
 add_library(dnd_eval STATIC
   eval/benchmark.cpp
+  eval/disk_benchmark.cpp
   eval/disk_eval.cpp
   eval/evaluate.cpp
   eval/kitti_eval.cpp
@@ -165,6 +166,7 @@ if(DND_BUILD_TESTS)
     tests/core/test_side_thread.cpp
     tests/datasets/test_disk_data.cpp
     tests/datasets/test_kitti_data.cpp
+    tests/eval/test_benchmark.cpp
     tests/experiments/test_disk_table.cpp
     tests/experiments/test_kitti_table.cpp
     tests/filters/test_filters.cpp

@@ -6,214 +6,19 @@
 #include <nlohmann/json.hpp>
 
 #include <algorithm>
-#include <chrono>
-#include <filesystem>
-#include <fstream>
-#include <functional>
+#include <map>
 
-#include "datasets/disk_dataset.h"
-#include "models/heatmap_fusion.h"
+#include "eval/bench_timing.h"
+#include "eval/disk_benchmark.h"
 #include "models/diffusion_update.h"
-#include "models/disk_model.h"
+#include "models/kitti_model.h"
 #include "src/core/check.h"
 #include "src/core/rng.h"
-#include "models/kitti_model.h"
-#include "src/filters/disk_sensor.h"
-#include "src/filters/dnd_disk_filter.h"
+#include "src/core/runtime.h"
 #include "src/filters/registry.h"
-#include "train/disk_task.h"
 
 namespace dnd::eval {
 namespace {
-
-BenchResult time_calls(const std::string& name, const std::function<void()>& fn, double min_seconds,
-                       int warmup = 3, size_t min_calls = 5) {
-  for (int i = 0; i < warmup; ++i) fn();  // warm-up: allocator pools, oneDNN primitives
-  std::vector<double> ms;
-  const auto start = std::chrono::steady_clock::now();
-  while (ms.size() < min_calls ||
-         std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() < min_seconds) {
-    const auto t0 = std::chrono::steady_clock::now();
-    fn();
-    ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
-  }
-  std::sort(ms.begin(), ms.end());
-  return {name, ms[ms.size() / 2], ms.front(), static_cast<int64_t>(ms.size())};
-}
-
-// Peak resident memory of this process (VmHWM), MiB.
-double peak_rss_mib() {
-  std::ifstream status("/proc/self/status");
-  for (std::string line; std::getline(status, line);) {
-    if (line.rfind("VmHWM:", 0) == 0) return std::stod(line.substr(6)) / 1024.0;
-  }
-  return 0;
-}
-
-std::vector<BenchResult> disk_benchmarks(const Config& config, double min_seconds) {
-  const torch::Device device(config.runtime.device);
-  seed_torch(config.seed);
-  models::DiskModel model(config);
-  model->to(device);
-  model->eval();
-  torch::InferenceMode inference;
-  at::Generator generator = make_cpu_generator(config.seed);
-  const int64_t size = config.disk.generator.image_size, t0 = datasets::first_sample_time(config.disk.data);
-  filters::DiskDndFilter filter(model, config, generator);
-  const auto frame = torch::randint(0, 256, {1, 3, size, size}, generator, torch::kUInt8);
-  const float centre = static_cast<float>(size) / 2;
-  filter.reset(torch::tensor({{centre, centre, 0.0f, 0.0f}}));
-  for (int64_t t = 0; t < t0; ++t) filter.step(frame);  // fill the context window
-  std::vector<BenchResult> out;
-  // The online filter at batch 1: one new frame encoded, the heatmap token, ViNT's transformer, K U-Net
-  // calls.
-  out.push_back(time_calls(
-      fmt::format("filter_step_b1_k{}", config.diffusion.num_steps), [&] { filter.step(frame); },
-      min_seconds));
-  // The same with the heatmap encoded on a side thread (only at one intra-op thread, see DiskDndFilter).
-  filters::DiskDndFilter beside(model, config, make_cpu_generator(config.seed), /*encode_beside=*/true);
-  if (beside.encodes_beside()) {
-    beside.reset(torch::tensor({{centre, centre, 0.0f, 0.0f}}));
-    for (int64_t t = 0; t < t0; ++t) beside.step(frame);
-    out.push_back(time_calls(
-        fmt::format("filter_step_b1_k{}_beside", config.diffusion.num_steps), [&] { beside.step(frame); },
-        min_seconds));
-  }
-  // Throughput over a recorded sequence of 60 frames, frame t + 1 encoded beside step t (run_pipelined):
-  // the time per frame.
-  const auto pipelined = [&](const std::string& name, std::shared_ptr<filters::HeatmapTokenTable> table) {
-    const int64_t frames = 60;
-    const auto sequence = frame.unsqueeze(0).expand({frames, 1, 3, size, size}).contiguous();
-    filters::DiskDndFilter piped(model, config, make_cpu_generator(config.seed));
-    if (table) piped.use_heatmap_table(table);
-    auto r = time_calls(name, [&] { piped.run_pipelined(sequence, torch::tensor({{centre, centre, 0.0f, 0.0f}})); },
-                        min_seconds, 1, 3);
-    r.median_ms /= frames;
-    r.min_ms /= frames;
-    return r;
-  };
-  out.push_back(pipelined(fmt::format("filter_pipelined_b1_k{}", config.diffusion.num_steps), nullptr));
-  if (config.disk.method == "dnd") {
-    // The reference's way of stepping (the official Python filter): every step re-encodes the C + 1 context
-    // frames and the heatmap, runs ViNT's transformer and calls the U-Net module K times.
-    const int64_t frames_per_step = config.disk.data.context_frames + 1;
-    const auto prior = torch::tensor({{centre, centre}}).to(device);
-    const auto images = datasets::normalize_images(frame, config.disk.data).to(device).expand(
-        {frames_per_step, 3, size, size});
-    const auto heat = datasets::normalize_images(prior_heatmap(config, prior, filters::HeatmapKind::kBinary),
-                                                 config.disk.data);
-    const auto all = config.disk.use_prediction ? torch::cat({images, heat}) : images.contiguous();
-    out.push_back(time_calls(
-        fmt::format("reference_step_b1_k{}", config.diffusion.num_steps),
-        [&] {
-          const auto tokens = model->vision_encoder->encode_images(all).unsqueeze(0);
-          model->update->sample(filters::disk_condition(model, config, tokens, prior), generator);
-        },
-        min_seconds));
-  }
-  if (config.disk.use_prediction) {
-    // The heatmap's token looked up in the table of every heatmap (built once per checkpoint).
-    auto table = std::make_shared<filters::HeatmapTokenTable>(filters::HeatmapTokenTable::build(model, config));
-    out.push_back({"heatmap_token_table_build", table->build_seconds() * 1000, table->build_seconds() * 1000, 1});
-    filters::DiskDndFilter tabled(model, config, make_cpu_generator(config.seed));
-    tabled.use_heatmap_table(table);
-    tabled.reset(torch::tensor({{centre, centre, 0.0f, 0.0f}}));
-    for (int64_t t = 0; t < t0; ++t) tabled.step(frame);
-    out.push_back(time_calls(
-        fmt::format("filter_step_b1_k{}_table", config.diffusion.num_steps), [&] { tabled.step(frame); },
-        min_seconds));
-    const auto prior = torch::tensor({{centre, centre}});
-    out.push_back(time_calls("heatmap_token_lookup_b1", [&] { table->lookup(prior); }, min_seconds));
-    out.push_back(pipelined(fmt::format("filter_pipelined_b1_k{}_table", config.diffusion.num_steps), table));
-  }
-  const auto normalized = datasets::normalize_images(frame, config.disk.data).to(device);
-  out.push_back(time_calls(
-      "sensor_encode_image_b1", [&] { model->vision_encoder->encode_images(normalized); }, min_seconds));
-  const auto pair = torch::cat({normalized, normalized});
-  out.push_back(time_calls(
-      "sensor_encode_frame_and_heatmap_b1", [&] { model->vision_encoder->encode_images(pair); },
-      min_seconds));
-  const auto tokens =
-      torch::randn({1, model->vision_encoder->num_tokens(), config.model.vint.encoding_size}).to(device);
-  out.push_back(time_calls(
-      "sensor_aggregate_b1", [&] { model->vision_encoder->aggregate(tokens); }, min_seconds));
-  const auto sample = torch::randn({1, config.diffusion.horizon, 2}).to(device);
-  const auto cond = torch::randn({1, config.model.unet.global_cond_dim}).to(device);
-  const auto unet = model->update->inference();  // the filter's form of the U-Net
-  const auto film = unet.condition(cond);
-  out.push_back(time_calls(
-      "unet_call_b1", [&] { unet.forward(sample, 0, film); }, min_seconds));
-  if (std::filesystem::exists(std::filesystem::path(config.disk.data.dir) / "train" / "manifest.yaml")) {
-    // Data loading and training throughput need the generated train split; each call is one trajectory.
-    const datasets::DiskSequenceReader reader(config.disk.data.dir, "train");
-    int64_t next = 0;
-    out.push_back(time_calls(
-        "data_load_trajectory", [&] { reader.load(next++ % reader.size()); }, min_seconds));
-    for (const int64_t stage : {int64_t{1}, int64_t{3}}) {
-      c10::InferenceMode enable_grad(
-          false);  // training needs autograd inside this benchmark's inference scope
-      const Config c = parse_config(to_yaml(config), "bench", {fmt::format("train.stage={}", stage)});
-      train::DiskTask task(c);
-      task.start_at(0);
-      task.model().train();
-      torch::optim::AdamW optimizer(task.model().parameters(), torch::optim::AdamWOptions(c.optim.lr));
-      out.push_back(time_calls(
-          fmt::format("train_step_stage{}", stage),
-          [&] {
-            optimizer.zero_grad();
-            task.loss(generator).backward();
-            optimizer.step();
-          },
-          min_seconds));
-    }
-  }
-  const auto centres = torch::tensor({{centre, centre}}).to(device);
-  out.push_back(time_calls(
-      "heatmap_b1",
-      [&] {
-        datasets::normalize_images(models::binary_heatmap(centres, size, config.disk.data.heatmap_radius),
-                                   config.disk.data);
-      },
-      min_seconds));
-  return out;
-}
-
-// The paper's claim that stagewise training is 20x faster than end-to-end training: one optimiser step on
-// the same trajectory with teacher forcing (stage 2, parallel over its samples) and with backpropagation
-// through the whole trajectory (stage 3 with one window of T - t0 steps), and the epoch of the train split
-// each implies.
-std::vector<BenchResult> training_epoch_benchmarks(const Config& config, double min_seconds) {
-  const auto manifest = std::filesystem::path(config.disk.data.dir) / "train" / "manifest.yaml";
-  DND_CHECK(std::filesystem::exists(manifest), "bench --what training needs the train split at ",
-            config.disk.data.dir, ": run dnd generate-disks on the same config first");
-  const datasets::DiskSequenceReader reader(config.disk.data.dir, "train");
-  const int64_t whole = reader.frames() - datasets::first_sample_time(config.disk.data);
-  at::Generator generator = make_cpu_generator(config.seed);
-  std::vector<BenchResult> out;
-  for (const bool bptt : {false, true}) {
-    const Config c = parse_config(to_yaml(config), "bench",
-                                  bptt ? std::vector<std::string>{"train.stage=3", fmt::format("train.bptt_window={}", whole),
-                                                                  "train.bptt_windows=1"}
-                                       : std::vector<std::string>{"train.stage=2"});
-    train::DiskTask task(c);
-    task.start_at(0);
-    task.model().train();
-    torch::optim::AdamW optimizer(task.model().parameters(), torch::optim::AdamWOptions(c.optim.lr));
-    const std::string name = bptt ? "bptt_whole_trajectory" : "teacher_forcing";
-    auto step = time_calls(
-        "train_trajectory_" + name,
-        [&] {
-          optimizer.zero_grad();
-          task.loss(generator).backward();
-          optimizer.step();
-        },
-        min_seconds, 1, 3);
-    out.push_back(step);
-    out.push_back({"train_epoch_" + name, step.median_ms * static_cast<double>(reader.size()),
-                   step.min_ms * static_cast<double>(reader.size()), reader.size()});
-  }
-  return out;
-}
 
 // One step at batch 1 of every KITTI filter (the DnD filter of the config and each baseline, freshly
 // initialised: the speed does not depend on the weights), restarted every 20 steps so that the smoother,
@@ -249,6 +54,10 @@ std::vector<BenchResult> run_benchmarks(const Config& config, const std::string&
   if (what == "training") {
     DND_CHECK(config.task == "disk", "bench --what training is for the disk task");
     return training_epoch_benchmarks(config, min_seconds);
+  }
+  if (what == "train_steps") {
+    DND_CHECK(config.task == "disk", "bench --what train_steps is for the disk task");
+    return disk_training_benchmarks(config, min_seconds);
   }
   if ((config.task == "disk" || config.task == "kitti") && (what == "all" || what == "filter")) {
     auto results = config.task == "disk" ? disk_benchmarks(config, min_seconds) : kitti_benchmarks(config, min_seconds);
@@ -320,11 +129,71 @@ std::vector<BenchResult> run_benchmarks(const Config& config, const std::string&
 }
 
 std::string bench_json(const std::vector<BenchResult>& results, const std::string& runtime) {
-  nlohmann::json json{{"runtime", runtime}, {"peak_rss_mib", peak_rss_mib()}, {"results", nlohmann::json::array()}};
+  nlohmann::json json{{"runtime", runtime}, {"peak_rss_mib", peak_resident_mib()}, {"results", nlohmann::json::array()}};
   for (const auto& r : results) {
-    json["results"].push_back({{"name", r.name}, {"median_ms", r.median_ms}, {"min_ms", r.min_ms}, {"calls", r.calls}});
+    nlohmann::json row{{"name", r.name}, {"median_ms", r.median_ms}, {"min_ms", r.min_ms}, {"calls", r.calls}};
+    if (r.items_per_call > 0) {
+      row["items_per_call"] = r.items_per_call;
+      row["item"] = r.item;
+      row["items_per_s"] = r.items_per_call * 1000.0 / r.median_ms;
+    }
+    if (r.name.find("filter_step_b1") != std::string::npos || r.name.find("filter_pipelined_b1") != std::string::npos ||
+        r.name.find("reference_step_b1") != std::string::npos) {
+      row["steps_per_s"] = 1000.0 / r.median_ms;
+    }
+    if (r.peak_mib > 0) row["peak_rss_mib"] = r.peak_mib;
+    json["results"].push_back(row);
   }
   return json.dump(2) + "\n";
+}
+
+std::string bench_summary(const std::vector<BenchResult>& results) {
+  std::map<std::string, BenchResult> by_name;
+  for (const auto& r : results) by_name[r.name] = r;
+  const auto ms = [&](const std::string& name) {
+    const auto it = by_name.find(name);
+    return it == by_name.end() ? 0.0 : it->second.median_ms;
+  };
+  std::string out;
+  // Steps per second of every filter step, and its speed-up over the reference's way at the same K.
+  for (const auto& r : results) {
+    const bool step = r.name.find("filter_step_b1") != std::string::npos ||
+                      r.name.find("filter_pipelined_b1") != std::string::npos;
+    if (!step || r.median_ms <= 0) continue;
+    const auto k_at = r.name.find("_k");
+    const auto k_end = r.name.find('_', k_at + 1);
+    const std::string k = r.name.substr(k_at + 2, k_end == std::string::npos ? std::string::npos : k_end - k_at - 2);
+    out += fmt::format("{:<34} {:8.1f} steps/s  {:8.3f} ms", r.name, 1000.0 / r.median_ms, r.median_ms);
+    const double reference = ms("reference_step_b1_k" + k);
+    if (reference > 0) out += fmt::format("  {:.1f}x the reference's way of stepping", reference / r.median_ms);
+    out += "\n";
+    // The parts of the table step: frame encode, look-up, transformer, K U-Net calls, and the rest.
+    if (r.name == "filter_step_b1_k" + k + "_table" && ms("sensor_encode_image_b1") > 0) {
+      const double unet = std::stod(k) * ms("unet_call_b1");
+      const double parts = ms("sensor_encode_image_b1") + ms("heatmap_token_lookup_b1") + ms("sensor_aggregate_b1") + unet;
+      out += fmt::format(
+          "  parts: frame encode {:.3f} ms, table look-up {:.3f} ms, transformer {:.3f} ms, {} U-Net calls {:.3f} ms, "
+          "rest {:.3f} ms\n",
+          ms("sensor_encode_image_b1"), ms("heatmap_token_lookup_b1"), ms("sensor_aggregate_b1"), k, unet,
+          r.median_ms - parts);
+    }
+  }
+  for (const auto& r : results) {
+    if (r.items_per_call <= 0 || r.median_ms <= 0) continue;
+    if (r.name == "heatmap_token_table_build") {
+      out += fmt::format("heatmap token table: {} images built in {:.1f} s\n", r.items_per_call, r.median_ms / 1000);
+      continue;
+    }
+    out += fmt::format("{:<34} {:8.1f} {}/s  ({:.3f} ms per call of {} {})", r.name,
+                       r.items_per_call * 1000.0 / r.median_ms, r.item, r.median_ms, r.items_per_call, r.item);
+    if (r.peak_mib > 0) out += fmt::format(", peak resident memory {:.2f} GiB", r.peak_mib / 1024);
+    out += "\n";
+  }
+  if (ms("train_epoch_teacher_forcing") > 0) {
+    out += fmt::format("end-to-end (BPTT over whole trajectories) / stagewise (teacher forcing) epoch time: {:.1f}x\n",
+                       ms("train_epoch_bptt_whole_trajectory") / ms("train_epoch_teacher_forcing"));
+  }
+  return out;
 }
 
 }  // namespace dnd::eval

@@ -3,7 +3,8 @@
 //   update_sample_b1     DiffusionUpdate::sample at batch 1: K U-Net calls + scheduler steps
 //   train_step           one optimiser step of the DiffusionUpdate at train.batch_size (loss, backward,
 //   AdamW)
-// With task: disk (what = "all" or "filter"), first the filter at batch 1 and its parts:
+// With task: disk (what = "all" or "filter"), first the filter at batch 1 at K = 5, 10 and the config's K,
+// its parts and training (eval/disk_benchmark.h):
 //   filter_step_b1_kK                   one online DiskDndFilter::step (the frame and the heatmap encoded,
 //                                       the transformer, K U-Net calls)
 //   filter_step_b1_kK_beside            the same with the heatmap encoded on a side thread while the frame
@@ -21,6 +22,9 @@
 //   sensor_aggregate_b1                 ViNT's transformer over the tokens
 //   unet_call_b1                        one U-Net call as the filter makes it (UnetInference; K per step)
 //   heatmap_b1                          rendering and normalising the prediction heatmap
+//   data_load_trajectory                reading one trajectory of the train split (frames, labels)
+//   train_step_stageS                   one optimiser step of stage S = 1, 2, 3 on one trajectory, with its
+//                                       samples per step and the peak resident memory (needs the train split)
 // With task: kitti (what = "all" or "filter"), one filter step at batch 1 of the DnD filter and every
 // baseline (kitti_filter_step_b1_<method>, src/filters/registry.h), freshly initialised.
 // With task: disk and what = "training" (needs the generated train split), the paper's stagewise-versus-
@@ -43,12 +47,21 @@ struct BenchResult {
   double median_ms = 0;
   double min_ms = 0;
   int64_t calls = 0;
+  int64_t items_per_call = 0;  // what one call processes (training samples, trajectories, images); 0 = none
+  std::string item;            // the unit of items_per_call
+  double peak_mib = 0;         // the process's peak resident memory while the rows ran; 0 = not measured
 };
 
 // `what` is "all" or one of the names above; `min_seconds` is the measuring time per benchmark.
 std::vector<BenchResult> run_benchmarks(const Config& config, const std::string& what, double min_seconds);
 
-// {"runtime": "...", "results": [{"name": ..., "median_ms": ...}, ...]}
+// {"runtime": "...", "peak_rss_mib": ..., "results": [{"name": ..., "median_ms": ..., "min_ms": ..., "calls": ...,
+// and where they apply "steps_per_s", "items_per_call", "item", "items_per_s", "peak_rss_mib"}, ...]}
 std::string bench_json(const std::vector<BenchResult>& results, const std::string& runtime);
+
+// The derived lines printed after the rows: steps/s of every filter row with its speed-up over the
+// reference's way at the same K, the parts of the table step, items/s and peak memory of the training and
+// data rows, the table's build, and the end-to-end / stagewise epoch ratio.
+std::string bench_summary(const std::vector<BenchResult>& results);
 
 }  // namespace dnd::eval

@@ -57,9 +57,17 @@ torch::Tensor SelfAttentionImpl::forward(const torch::Tensor& x) {
                        .view({batch, tokens, 3, num_heads, head_dim})
                        .permute({2, 0, 3, 1, 4});
   const auto q = qkv[0] * (1.0 / std::sqrt(static_cast<double>(head_dim)));
-  auto weights = torch::softmax(torch::matmul(q, qkv[1].transpose(-2, -1)), -1);  // (B, heads, N, N)
+  // ViNT's sequences are a handful of tokens: there the products are broadcast multiply-and-sums, since
+  // LibTorch's CPU bmm loops over its B x heads tiny matrices one select at a time (forward and backward);
+  // longer sequences take the matrix products. Both are the same sums in another order.
+  const bool short_sequence = tokens <= 16;
+  auto scores = short_sequence ? (q.unsqueeze(3) * qkv[1].unsqueeze(2)).sum(-1)
+                               : torch::matmul(q, qkv[1].transpose(-2, -1));
+  auto weights = torch::softmax(scores, -1);  // (B, heads, N, N)
   if (dropout > 0 && is_training()) weights = torch::dropout(weights, dropout, /*train=*/true);
-  const auto context = torch::matmul(weights, qkv[2]).transpose(1, 2).reshape({batch, tokens, embed_dim});
+  const auto heads = short_sequence ? (weights.unsqueeze(-1) * qkv[2].unsqueeze(2)).sum(3)
+                                    : torch::matmul(weights, qkv[2]);  // (B, heads, N, head_dim)
+  const auto context = heads.transpose(1, 2).reshape({batch, tokens, embed_dim});
   return out_proj->forward(context);
 }
 

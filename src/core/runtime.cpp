@@ -93,6 +93,27 @@ void init_runtime(const RuntimeOptions& options) {
   }
 }
 
+double peak_resident_mib() {
+  std::ifstream status("/proc/self/status");
+  for (std::string line; std::getline(status, line);) {
+    if (line.rfind("VmHWM:", 0) == 0) return std::stod(line.substr(6)) / 1024.0;
+  }
+  return 0;
+}
+
+void reset_peak_resident() {
+  if (void* symbol = tcmalloc_instance_symbol()) {
+#ifdef DND_HAVE_TCMALLOC_HEADER
+    reinterpret_cast<MallocExtension* (*)()>(symbol)()->ReleaseFreeMemory();
+#else
+    (void)symbol;
+#endif
+  } else {
+    malloc_trim(0);
+  }
+  std::ofstream("/proc/self/clear_refs") << "5";  // Linux: resets VmHWM to the current resident size
+}
+
 std::string runtime_report() {
   return str_cat("threads=", at::get_num_threads(), " allocator=", allocator_name(), " blas=", loaded_blas(),
                  " kernels=", kernel_name());

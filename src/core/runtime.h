@@ -29,4 +29,11 @@ std::string allocator_name();
 // The BLAS library the dynamic loader resolved (from /proc/self/maps), e.g. "openblas-openmp".
 std::string loaded_blas();
 
+// Peak resident memory of this process since start-up or the last reset_peak_resident() (VmHWM), MiB.
+double peak_resident_mib();
+// Returns the allocator's free pages to the system (tcmalloc's ReleaseFreeMemory, glibc's malloc_trim) and
+// restarts the peak at the current resident size, so that peak_resident_mib() afterwards measures what the
+// code in between needed rather than what the allocator kept from before.
+void reset_peak_resident();
+
 }  // namespace dnd
