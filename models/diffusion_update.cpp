@@ -8,7 +8,8 @@ DiffusionUpdateImpl::DiffusionUpdateImpl(const UnetConfig& unet_config,
                                          const DiffusionConfig& diffusion_config)
     : scheduler_(diffusion_config),
       horizon_(diffusion_config.horizon),
-      estimate_samples_(diffusion_config.estimate_samples) {
+      estimate_samples_(diffusion_config.estimate_samples),
+      loss_noise_draws_(diffusion_config.loss_noise_draws) {
   unet = register_module("noise_pred_net", ConditionalUnet1D(unet_config));
 }
 
@@ -16,13 +17,19 @@ torch::Tensor DiffusionUpdateImpl::loss(const torch::Tensor& x0, const torch::Te
                                         at::Generator& generator) {
   DND_CHECK(x0.dim() == 3 && x0.size(1) == horizon_ && x0.size(2) == state_dim(),
             "DiffusionUpdate::loss: x0 must be (B, ", horizon_, ", ", state_dim(), "), got ", x0.sizes());
-  const int64_t batch = x0.size(0);
+  DND_CHECK(cond.dim() == 2 && cond.size(0) == x0.size(0), "DiffusionUpdate::loss: cond must be (", x0.size(0),
+            ", C), got ", cond.sizes());
+  // Each sample repeated loss_noise_draws times, each copy with its own diffusion step and noise.
+  const bool repeat = loss_noise_draws_ > 1;
+  const auto x = repeat ? x0.repeat_interleave(loss_noise_draws_, 0) : x0;
+  const auto c = repeat ? cond.repeat_interleave(loss_noise_draws_, 0) : cond;
+  const int64_t batch = x.size(0);
   const auto cpu = torch::TensorOptions().dtype(torch::kFloat32);
-  const auto noise = torch::randn(x0.sizes(), generator, cpu).to(x0.device());
+  const auto noise = torch::randn(x.sizes(), generator, cpu).to(x.device());
   const auto steps =
-      torch::randint(scheduler_.num_steps(), {batch}, generator, cpu.dtype(torch::kInt64)).to(x0.device());
-  const auto noisy = scheduler_.add_noise(x0, noise, steps);
-  return torch::mse_loss(unet->forward(noisy, steps, cond), noise);
+      torch::randint(scheduler_.num_steps(), {batch}, generator, cpu.dtype(torch::kInt64)).to(x.device());
+  const auto noisy = scheduler_.add_noise(x, noise, steps);
+  return torch::mse_loss(unet->forward(noisy, steps, c), noise);
 }
 
 torch::Tensor DiffusionUpdateImpl::sample(const torch::Tensor& cond, at::Generator& generator) {

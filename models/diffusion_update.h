@@ -1,6 +1,7 @@
 // The DnD update step: a conditional DDPM whose noise predictor is ConditionalUnet1D.
 //
 //   loss(x0, cond)   E || eps - eps_theta(x^(k), k, c) ||^2 with k ~ U{0..K-1}, eps ~ N(0, I) per sample
+//                    (diffusion.loss_noise_draws of them per sample, the mean over all)
 //   sample(cond)     x^(K-1) ~ N(0, I), then K reverse steps k = K-1 .. 0 -> x0 estimate
 //   sample(frozen, cond)  the same with the noise predicted by `frozen = inference()`, a snapshot of the
 //                    U-Net for fast inference (no autograd; same numbers up to float rounding)
@@ -51,6 +52,7 @@ struct DiffusionUpdateImpl : torch::nn::Module {
   DdpmScheduler scheduler_;
   int64_t horizon_;
   int64_t estimate_samples_;
+  int64_t loss_noise_draws_;
 };
 TORCH_MODULE(DiffusionUpdate);
 

@@ -192,6 +192,18 @@ TEST_CASE("ConditionalUnet1D options: shapes, scale FiLM, two levels, errors", "
       CHECK(ratio < 0.3);
       CHECK(max_abs_diff(mean.mean(0), single.mean(0)) < 0.25 * single.std(0).mean().item<double>());
     }
+    {
+      INFO("diffusion.loss_noise_draws: the loss of each sample repeated N times, one draw per copy");
+      dnd::DiffusionConfig drawn = diffusion;
+      drawn.loss_noise_draws = 3;
+      dnd::models::DiffusionUpdate three(c, drawn);
+      dnd::load_state_dict(*three, dnd::state_dict(*update), "the one-draw update");
+      const auto x0 = torch::rand({2, 4, 2}) * 2 - 1;
+      at::Generator a = dnd::make_cpu_generator(8), b = dnd::make_cpu_generator(8);
+      const auto repeated = update->loss(x0.repeat_interleave(3, 0), cond.repeat_interleave(3, 0), a);
+      CHECK(std::abs(three->loss(x0, cond, b).item<double>() - repeated.item<double>()) < 1e-7);
+      CHECK_THROWS_WITH(three->loss(x0, cond.slice(0, 0, 1), b), Catch::Contains("cond must be (2, C)"));
+    }
     dnd::DiffusionConfig other = diffusion;
     other.num_steps = steps + 1;
     CHECK_THROWS_WITH(dnd::models::DiffusionUpdate(c, other)->sample(update->inference(), cond, g2),

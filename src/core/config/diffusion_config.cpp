@@ -13,6 +13,7 @@ void DiffusionConfig::validate() const {
   if (!(clip_range > 0)) throw ConfigError("diffusion.clip_range", "must be > 0");
   if (horizon < 1) throw ConfigError("diffusion.horizon", "must be >= 1");
   if (estimate_samples < 1) throw ConfigError("diffusion.estimate_samples", "must be >= 1 (1 = one sample)");
+  if (loss_noise_draws < 1) throw ConfigError("diffusion.loss_noise_draws", "must be >= 1 (1 = the paper)");
 }
 
 }  // namespace dnd
