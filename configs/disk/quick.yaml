@@ -1,5 +1,8 @@
 # The README's main job: the cpu preset with shorter stages, so that data, stages 1-3 and their evaluations
-# finish in about 8 minutes on 2 cores. Stage 1 here; quick_ts2.yaml and quick_10s.yaml continue it.
+# finish in about 10 minutes on 2 cores. Stage 1 here; quick_ts2.yaml and quick_10s.yaml continue it.
+# Without the encoder's and the transformer's dropout: short runs end lower on val (docs/experiments.md).
 extends: cpu.yaml
 name: disk-quick-ts1
+model:
+  vint: {encoder_dropout: 0.0, transformer_dropout: 0.0}
 train: {steps: 1000, run_dir: runs/disk-quick/ts1}
