@@ -29,16 +29,22 @@ Config with_overrides(const Config& config, const std::vector<std::string>& over
   return parse_config(to_yaml(config), "bench", overrides);
 }
 
+// The model of the config, initialised from its seed (so every call gives the same weights), in eval mode.
+models::DiskModel seeded_eval_model(const Config& config) {
+  seed_torch(config.seed);
+  models::DiskModel model(config);
+  model->to(torch::Device(config.runtime.device));
+  model->eval();
+  return model;
+}
+
 // The filter rows at the config's K (named _kK): the latency step, with the heatmap beside the frame and
 // from the table, the pipelined throughput with and without the table, and the reference's way of stepping.
 // `table` was built for the same encoder weights (same seed, same image settings).
 void filter_rows(const Config& config, const std::shared_ptr<filters::HeatmapTokenTable>& table,
                  double min_seconds, std::vector<BenchResult>& out) {
   const torch::Device device(config.runtime.device);
-  seed_torch(config.seed);
-  models::DiskModel model(config);
-  model->to(device);
-  model->eval();
+  auto model = seeded_eval_model(config);
   torch::InferenceMode inference;
   at::Generator generator = make_cpu_generator(config.seed);
   const int64_t size = config.disk.generator.image_size, t0 = datasets::first_sample_time(config.disk.data);
@@ -99,10 +105,7 @@ void filter_rows(const Config& config, const std::shared_ptr<filters::HeatmapTok
 std::shared_ptr<filters::HeatmapTokenTable> part_rows(const Config& config, double min_seconds,
                                                       std::vector<BenchResult>& out) {
   const torch::Device device(config.runtime.device);
-  seed_torch(config.seed);
-  models::DiskModel model(config);
-  model->to(device);
-  model->eval();
+  auto model = seeded_eval_model(config);
   torch::InferenceMode inference;
   const int64_t size = config.disk.generator.image_size;
   const float centre = static_cast<float>(size) / 2;
