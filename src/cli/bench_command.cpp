@@ -41,8 +41,14 @@ Subcommand add_bench_command(CLI::App& app, const int64_t& threads) {
             if (options->profile.empty()) {
               results = eval::run_benchmarks(config, options->what, options->seconds);
             } else {
-              torch::autograd::profiler::RecordProfile profile(options->profile);
-              results = eval::run_benchmarks(config, options->what, options->seconds);
+              std::ofstream trace(options->profile);
+              DND_CHECK(trace.good(), "cannot write --profile '", options->profile, "' (is the folder writable?)");
+              {
+                torch::autograd::profiler::RecordProfile profile(trace);
+                results = eval::run_benchmarks(config, options->what, options->seconds);
+              }
+              trace.close();
+              DND_CHECK(trace.good(), "writing --profile '", options->profile, "' failed (is the disk full?)");
             }
             std::printf("%s\n", runtime.c_str());
             for (const auto& r : results) {
