@@ -44,6 +44,7 @@ std::vector<BenchResult> kitti_benchmarks(const Config& config, double min_secon
       if (steps++ % 20 == 0) filter->reset(initial);
       filter->step(observation);
     }, min_seconds));
+    out.back().filter_step = true;
   }
   return out;
 }
@@ -137,10 +138,7 @@ std::string bench_json(const std::vector<BenchResult>& results, const std::strin
       row["item"] = r.item;
       row["items_per_s"] = r.items_per_call * 1000.0 / r.median_ms;
     }
-    if (r.name.find("filter_step_b1") != std::string::npos || r.name.find("filter_pipelined_b1") != std::string::npos ||
-        r.name.find("reference_step_b1") != std::string::npos) {
-      row["steps_per_s"] = 1000.0 / r.median_ms;
-    }
+    if (r.filter_step) row["steps_per_s"] = 1000.0 / r.median_ms;
     if (r.peak_mib > 0) row["peak_rss_mib"] = r.peak_mib;
     json["results"].push_back(row);
   }
@@ -157,19 +155,16 @@ std::string bench_summary(const std::vector<BenchResult>& results) {
   std::string out;
   // Steps per second of every filter step, and its speed-up over the reference's way at the same K.
   for (const auto& r : results) {
-    const bool step = r.name.find("filter_step_b1") != std::string::npos ||
-                      r.name.find("filter_pipelined_b1") != std::string::npos;
-    if (!step || r.median_ms <= 0) continue;
-    const auto k_at = r.name.find("_k");
-    const auto k_end = r.name.find('_', k_at + 1);
-    const std::string k = r.name.substr(k_at + 2, k_end == std::string::npos ? std::string::npos : k_end - k_at - 2);
+    const std::string reference_name = fmt::format("reference_step_b1_k{}", r.diffusion_steps);
+    if (!r.filter_step || r.name == reference_name || r.median_ms <= 0) continue;
     out += fmt::format("{:<34} {:8.1f} steps/s  {:8.3f} ms", r.name, 1000.0 / r.median_ms, r.median_ms);
-    const double reference = ms("reference_step_b1_k" + k);
+    const double reference = r.diffusion_steps > 0 ? ms(reference_name) : 0.0;
     if (reference > 0) out += fmt::format("  {:.1f}x the reference's way of stepping", reference / r.median_ms);
     out += "\n";
     // The parts of the table step: frame encode, look-up, transformer, K U-Net calls, and the rest.
-    if (r.name == "filter_step_b1_k" + k + "_table" && ms("sensor_encode_image_b1") > 0) {
-      const double unet = std::stod(k) * ms("unet_call_b1");
+    const int64_t k = r.diffusion_steps;
+    if (r.name == fmt::format("filter_step_b1_k{}_table", k) && ms("sensor_encode_image_b1") > 0) {
+      const double unet = static_cast<double>(k) * ms("unet_call_b1");
       const double parts = ms("sensor_encode_image_b1") + ms("heatmap_token_lookup_b1") + ms("sensor_aggregate_b1") + unet;
       out += fmt::format(
           "  parts: frame encode {:.3f} ms, table look-up {:.3f} ms, transformer {:.3f} ms, {} U-Net calls {:.3f} ms, "

@@ -50,6 +50,8 @@ struct BenchResult {
   int64_t items_per_call = 0;  // what one call processes (training samples, trajectories, images); 0 = none
   std::string item;            // the unit of items_per_call
   double peak_mib = 0;         // the process's peak resident memory while the rows ran; 0 = not measured
+  bool filter_step = false;    // one call is one filter step (or, for the frame-averaged rows, per frame)
+  int64_t diffusion_steps = 0; // K of a disk filter row (its reference_step_b1_kK is the same K); 0 = none
 };
 
 // `what` is "all" or one of the names above; `min_seconds` is the measuring time per benchmark.

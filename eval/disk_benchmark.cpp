@@ -49,6 +49,7 @@ void filter_rows(const Config& config, const std::shared_ptr<filters::HeatmapTok
   at::Generator generator = make_cpu_generator(config.seed);
   const int64_t size = config.disk.generator.image_size, t0 = datasets::first_sample_time(config.disk.data);
   const int64_t k = config.diffusion.num_steps;
+  const size_t first_row = out.size();
   const auto frame = torch::randint(0, 256, {1, 3, size, size}, generator, torch::kUInt8);
   const float centre = static_cast<float>(size) / 2;
   const auto initial = torch::tensor({{centre, centre, 0.0f, 0.0f}});
@@ -98,6 +99,10 @@ void filter_rows(const Config& config, const std::shared_ptr<filters::HeatmapTok
           model->update->sample(filters::disk_condition(model, config, tokens, prior), generator);
         },
         min_seconds));
+  }
+  for (size_t i = first_row; i < out.size(); ++i) {
+    out[i].filter_step = true;
+    out[i].diffusion_steps = k;
   }
 }
 
@@ -161,15 +166,15 @@ void training_rows(const Config& config, double min_seconds, std::vector<BenchRe
   for (const int64_t stage : {int64_t{1}, int64_t{2}, int64_t{3}}) {
     const Config c = with_overrides(config, {fmt::format("train.stage={}", stage)});
     reset_peak_resident();
-    auto task = std::make_unique<train::DiskTask>(c);
-    task->start_at(0);
-    task->model().train();
-    torch::optim::AdamW optimizer(task->model().parameters(), torch::optim::AdamWOptions(c.optim.lr));
+    train::DiskTask task(c);
+    task.start_at(0);
+    task.model().train();
+    torch::optim::AdamW optimizer(task.model().parameters(), torch::optim::AdamWOptions(c.optim.lr));
     auto row = time_calls(
         fmt::format("train_step_stage{}", stage),
         [&] {
           optimizer.zero_grad();
-          task->loss(generator).backward();
+          task.loss(generator).backward();
           optimizer.step();
         },
         min_seconds, 2, 3);

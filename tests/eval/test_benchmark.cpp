@@ -22,6 +22,16 @@ dnd::eval::BenchResult row(const std::string& name, double ms, int64_t items = 0
   r.items_per_call = items;
   r.item = item;
   r.peak_mib = peak_mib;
+  // A filter row's K, as dnd bench sets it: filter_step_b1_kK[_...] and reference_step_b1_kK.
+  for (const int64_t k : {5, 10}) {
+    for (const std::string prefix : {"filter_step_b1_k", "reference_step_b1_k"}) {
+      const std::string stem = prefix + std::to_string(k);
+      if (name == stem || name.rfind(stem + "_", 0) == 0) {
+        r.filter_step = true;
+        r.diffusion_steps = k;
+      }
+    }
+  }
   return r;
 }
 }  // namespace
