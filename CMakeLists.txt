@@ -44,6 +44,7 @@ add_library(dnd_core STATIC
   src/core/config/validate.cpp
   src/core/ddpm_scheduler.cpp
   src/core/ema.cpp
+  src/core/jobs_ahead.cpp
   src/core/processes.cpp
   src/core/progress.cpp
   src/core/rng.cpp
@@ -61,6 +62,7 @@ add_library(dnd_models STATIC
   models/diffusion_update.cpp
   models/disk_model.cpp
   models/efficientnet_b0.cpp
+  models/group_norm_swish.cpp
   models/heatmap_fusion.cpp
   models/kitti_baselines.cpp
   models/kitti_cnn.cpp
@@ -69,6 +71,8 @@ add_library(dnd_models STATIC
   models/unet_inference.cpp
   models/vint.cpp)
 target_link_libraries(dnd_models PUBLIC dnd_core)
+# Lets the compiler vectorise the clamps and floor of its exponential (results unchanged: no FP traps are used).
+set_source_files_properties(models/group_norm_swish.cpp PROPERTIES COMPILE_OPTIONS -fno-trapping-math)
 
 add_library(dnd_datasets STATIC
   datasets/disk_dataset.cpp
@@ -172,6 +176,7 @@ if(DND_BUILD_TESTS)
     tests/filters/test_filters.cpp
     tests/filters/test_heatmap_table.cpp
     tests/filters/test_kitti_baselines.cpp
+    tests/models/test_group_norm_swish.cpp
     tests/models/test_unet_golden.cpp
     tests/models/test_vint_golden.cpp
     tests/train/test_disk_filter.cpp

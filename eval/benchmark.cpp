@@ -60,6 +60,10 @@ std::vector<BenchResult> run_benchmarks(const Config& config, const std::string&
     DND_CHECK(config.task == "disk", "bench --what train_steps is for the disk task");
     return disk_training_benchmarks(config, min_seconds);
   }
+  if (what == "sensor") {
+    DND_CHECK(config.task == "disk", "bench --what sensor is for the disk task");
+    return disk_sensor_benchmarks(config, min_seconds);
+  }
   if ((config.task == "disk" || config.task == "kitti") && (what == "all" || what == "filter")) {
     auto results = config.task == "disk" ? disk_benchmarks(config, min_seconds) : kitti_benchmarks(config, min_seconds);
     if (what == "filter") return results;
@@ -70,7 +74,7 @@ std::vector<BenchResult> run_benchmarks(const Config& config, const std::string&
   }
   const std::vector<std::string> names{"unet_forward_b1", "update_sample_b1", "train_step"};
   DND_CHECK(what == "all" || std::find(names.begin(), names.end(), what) != names.end(),
-            "unknown benchmark '", what, "': use all, unet_forward_b1, update_sample_b1 or train_step");
+            "unknown benchmark '", what, "': use all, filter, sensor, train_steps, training, unet_forward_b1, update_sample_b1 or train_step");
   auto wanted = [&](const std::string& n) { return what == "all" || what == n; };
   const torch::Device device(config.runtime.device);
   seed_torch(config.seed);

@@ -106,15 +106,13 @@ void filter_rows(const Config& config, const std::shared_ptr<filters::HeatmapTok
   }
 }
 
-// The parts of a step (independent of K) and the table's build, on the model of the config.
-std::shared_ptr<filters::HeatmapTokenTable> part_rows(const Config& config, double min_seconds,
-                                                      std::vector<BenchResult>& out) {
+// The sensor's parts on the model of the config: the image encoder on one image, on the frame and heatmap
+// as one batch and on a batch of 8, and the transformer over the tokens of a step.
+void sensor_rows(const Config& config, double min_seconds, std::vector<BenchResult>& out) {
   const torch::Device device(config.runtime.device);
   auto model = seeded_eval_model(config);
   torch::InferenceMode inference;
   const int64_t size = config.disk.generator.image_size;
-  const float centre = static_cast<float>(size) / 2;
-  const auto centres = torch::tensor({{centre, centre}}).to(device);
   const auto normalized = datasets::normalize_images(
       torch::randint(0, 256, {1, 3, size, size}, torch::kUInt8), config.disk.data).to(device);
   out.push_back(time_calls(
@@ -122,9 +120,26 @@ std::shared_ptr<filters::HeatmapTokenTable> part_rows(const Config& config, doub
   const auto pair = torch::cat({normalized, normalized});
   out.push_back(time_calls(
       "sensor_encode_frame_and_heatmap_b1", [&] { model->vision_encoder->encode_images(pair); }, min_seconds));
+  const auto batch = normalized.expand({8, -1, -1, -1}).contiguous();
+  out.push_back(time_calls(
+      "sensor_encode_images_b8", [&] { model->vision_encoder->encode_images(batch); }, min_seconds));
+  out.back().items_per_call = 8;
+  out.back().item = "images";
   const auto tokens =
       torch::randn({1, model->vision_encoder->num_tokens(), config.model.vint.encoding_size}).to(device);
   out.push_back(time_calls("sensor_aggregate_b1", [&] { model->vision_encoder->aggregate(tokens); }, min_seconds));
+}
+
+// The parts of a step (independent of K) and the table's build, on the model of the config.
+std::shared_ptr<filters::HeatmapTokenTable> part_rows(const Config& config, double min_seconds,
+                                                      std::vector<BenchResult>& out) {
+  sensor_rows(config, min_seconds, out);
+  const torch::Device device(config.runtime.device);
+  auto model = seeded_eval_model(config);
+  torch::InferenceMode inference;
+  const int64_t size = config.disk.generator.image_size;
+  const float centre = static_cast<float>(size) / 2;
+  const auto centres = torch::tensor({{centre, centre}}).to(device);
   const auto sample = torch::randn({1, config.diffusion.horizon, 2}).to(device);
   const auto cond = torch::randn({1, config.model.unet.global_cond_dim}).to(device);
   const auto unet = model->update->inference();  // the filter's form of the U-Net
@@ -193,6 +208,12 @@ std::vector<BenchResult> disk_training_benchmarks(const Config& config, double m
             ": run dnd generate-disks on the same config first");
   std::vector<BenchResult> out;
   training_rows(config, min_seconds, out);
+  return out;
+}
+
+std::vector<BenchResult> disk_sensor_benchmarks(const Config& config, double min_seconds) {
+  std::vector<BenchResult> out;
+  sensor_rows(config, min_seconds, out);
   return out;
 }
 

@@ -12,6 +12,9 @@ namespace dnd::eval {
 // training steps of stages 1, 2 and 3 (the last two need the generated train split).
 std::vector<BenchResult> disk_benchmarks(const Config& config, double min_seconds);
 
+// The image encoder on one image and on a frame-and-heatmap pair, and the transformer (what = "sensor").
+std::vector<BenchResult> disk_sensor_benchmarks(const Config& config, double min_seconds);
+
 // Data loading and the training steps of stages 1, 2 and 3 alone (what = "train_steps"; needs the train split).
 std::vector<BenchResult> disk_training_benchmarks(const Config& config, double min_seconds);
 

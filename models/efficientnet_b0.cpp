@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <string>
 
+#include "models/group_norm_swish.h"
 #include "src/core/check.h"
 
 namespace dnd::models {
@@ -23,6 +24,17 @@ constexpr int64_t kConstructionImageSize = 224;
 
 torch::Tensor swish(const torch::Tensor& x) {
   return torch::silu(x);
+}
+
+// norm(x), then Swish where `then_swish`; with `channel_means`, also the result's mean over space (B, C, 1, 1).
+// In inference on the CPU one fused pass (models/group_norm_swish.h), else the modules.
+torch::Tensor norm_swish(nn::GroupNorm norm, const torch::Tensor& x, bool then_swish,
+                         torch::Tensor* channel_means = nullptr) {
+  if (fused_group_norm_applies(x, norm)) return group_norm_swish(x, norm, then_swish, channel_means);
+  auto y = norm->forward(x);
+  if (then_swish) y = swish(y);
+  if (channel_means) *channel_means = y.mean({2, 3}, /*keepdim=*/true);
+  return y;
 }
 
 // TF "SAME" padding of a conv with kernel k and stride s for an input of size n: total, then split with the
@@ -102,15 +114,16 @@ MBConvBlockImpl::MBConvBlockImpl(const MBConvArgs& a) : args(a) {
 
 torch::Tensor MBConvBlockImpl::forward(const torch::Tensor& inputs, double drop_connect_rate) {
   torch::Tensor x = inputs;
-  if (_expand_conv) x = swish(_bn0->forward(_expand_conv->forward(x)));
+  if (_expand_conv) x = norm_swish(_bn0, _expand_conv->forward(x), true);
   if (!depthwise_pad.empty()) x = F::pad(x, F::PadFuncOptions(depthwise_pad));
-  x = swish(_bn1->forward(_depthwise_conv->forward(x)));
+  torch::Tensor squeezed;  // (B, C, 1, 1): the mean over space
+  x = norm_swish(_bn1, _depthwise_conv->forward(x), true, &squeezed);
 
-  auto squeezed = x.mean({2, 3}, /*keepdim=*/true);
-  squeezed = _se_expand->forward(swish(_se_reduce->forward(squeezed)));
-  x = torch::sigmoid(squeezed) * x;
+  const auto gate = torch::sigmoid(_se_expand->forward(swish(_se_reduce->forward(squeezed))));
+  // Without autograd x is this block's own temporary: gate it in place.
+  x = at::GradMode::is_enabled() ? gate * x : x.mul_(gate);
 
-  x = _bn2->forward(_project_conv->forward(x));
+  x = norm_swish(_bn2, _project_conv->forward(x), false);
   if (args.stride == 1 && args.in_filters == args.out_filters) {
     if (is_training() && drop_connect_rate > 0) {
       // Stochastic depth per sample: keep with probability 1 - rate and rescale the kept ones.
@@ -157,13 +170,13 @@ torch::Tensor EfficientNetB0Impl::forward(const torch::Tensor& x) {
   // Inference in channels-last layout: oneDNN's depthwise convolutions are 2-3x faster in it here
   // (docs/performance.md); the layout carries through the network. Training keeps the default layout.
   const auto input = is_training() ? x : x.contiguous(at::MemoryFormat::ChannelsLast);
-  auto h = swish(_bn0->forward(_conv_stem->forward(F::pad(input, F::PadFuncOptions(stem_pad)))));
+  auto h = norm_swish(_bn0, _conv_stem->forward(F::pad(input, F::PadFuncOptions(stem_pad))), true);
   const auto num_blocks = static_cast<double>(_blocks->size());
   for (size_t i = 0; i < _blocks->size(); ++i) {
     h = _blocks[i]->as<MBConvBlock>()->forward(
         h, options.drop_connect_rate * static_cast<double>(i) / num_blocks);
   }
-  return swish(_bn1->forward(_conv_head->forward(h)));
+  return norm_swish(_bn1, _conv_head->forward(h), true);
 }
 
 torch::Tensor EfficientNetB0Impl::forward_pooled(const torch::Tensor& x) {

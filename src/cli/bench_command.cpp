@@ -22,7 +22,7 @@ Subcommand add_bench_command(CLI::App& app, const int64_t& threads) {
   auto* command = app.add_subcommand("bench", "time the U-Net, the K-step update, the filter and training steps");
   add_config_args(command, options->config, false);
   command->add_option("--what", options->what,
-                      "all, filter (disk and kitti filters at batch 1, disk training steps), train_steps (disk training steps "
+                      "all, filter (disk and kitti filters at batch 1, disk training steps), sensor (the disk image encoder and transformer alone), train_steps (disk training steps "
                       "alone), training (disk: stagewise against end-to-end epochs), unet_forward_b1, update_sample_b1 or "
                       "train_step");
   command->add_option("--seconds", options->seconds, "measuring time per benchmark");

@@ -7,6 +7,7 @@
 
 #include "datasets/disk_dataset.h"
 #include "src/core/check.h"
+#include "src/core/jobs_ahead.h"
 #include "src/filters/process_models.h"
 
 namespace dnd::filters {
@@ -118,25 +119,39 @@ torch::Tensor DiskDndFilter::run_pipelined(const torch::Tensor& frames, const to
   DND_CHECK(frames.dim() == 5 && frames.size(2) == 3, "DiskDndFilter::run_pipelined: frames must be (T, B, 3, S, S), "
             "got ", frames.sizes());
   reset(initial_state);
-  for (int64_t t = 0; t < frames.size(0); ++t) check_disk_frame("DiskDndFilter", frames[t], prior_.size(0));
+  const int64_t length = frames.size(0);
+  for (int64_t t = 0; t < length; ++t) check_disk_frame("DiskDndFilter", frames[t], prior_.size(0));
   torch::NoGradGuard no_grad;
+  std::vector<torch::Tensor> tokens(static_cast<size_t>(length)), estimates;
+  const auto encode = [&](int64_t t) {
+    tokens[static_cast<size_t>(t)] = model_->vision_encoder->encode_images(
+        datasets::normalize_images(frames[t].to(device_), config_.disk.data));
+  };
   if (!pipeline_ && at::get_num_threads() == 1) pipeline_ = std::make_unique<SideThread>();
-  std::vector<torch::Tensor> estimates;
-  torch::Tensor next = encode_frame(frames[0]);
-  for (int64_t t = 0; t < frames.size(0); ++t) {
-    const auto current = next;
-    Belief belief;
-    const auto here = [&] { belief = advance(current, {}); };
-    if (t + 1 == frames.size(0)) {
-      here();
-    } else if (pipeline_) {
-      pipeline_->run_beside(here, [&] { next = encode_frame(frames[t + 1]); });
-    } else {
-      here();
-      next = encode_frame(frames[t + 1]);
+  if (pipeline_) {
+    // The frames are encoded ahead by the side thread, and by this one whenever the next step's frame is
+    // still being encoded there: the chain of updates waits only for its own frame.
+    JobsAhead encodes(length, encode);
+    pipeline_->run_beside(
+        [&] {
+          try {
+            for (int64_t t = 0; t < length; ++t) {
+              encodes.wait_for(t);
+              estimates.push_back(advance(tokens[static_cast<size_t>(t)], {}).mean);
+            }
+          } catch (...) {
+            encodes.cancel();
+            throw;
+          }
+        },
+        [&] { encodes.take_all(); });
+  } else {
+    for (int64_t t = 0; t < length; ++t) {
+      encode(t);
+      estimates.push_back(advance(tokens[static_cast<size_t>(t)], {}).mean);
     }
-    estimates.push_back(belief.mean);
   }
+  frames_encoded_ += length * prior_.size(0);
   return torch::stack(estimates, 0);
 }
 

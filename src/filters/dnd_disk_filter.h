@@ -58,10 +58,11 @@ class DiskDndFilter : public Filter {
   // before. Each frame is encoded once, together with the prior's heatmap (one encoder call of 2B images,
   // or two calls side by side); its token is reused while it stays in the context window.
   Belief step(const torch::Tensor& frame) override;
-  // `run` over a recorded sequence (frames (T, B, 3, S, S) uint8) with the frame t + 1 encoded on a second
-  // thread while step t runs its heatmap token, the transformer and the K U-Net calls (where LibTorch runs one
-  // intra-op thread; otherwise one after the other). The estimates equal `run`'s up to float rounding (the
-  // frame and the heatmap are encoded in separate calls).
+  // `run` over a recorded sequence (frames (T, B, 3, S, S) uint8) with its frames encoded ahead on two
+  // threads (src/core/jobs_ahead.h): a second thread encodes them in order while this one runs the steps
+  // (heatmap token, transformer, K U-Net calls) and encodes the next untaken frame whenever its step's frame
+  // is still being encoded there (where LibTorch runs one intra-op thread; otherwise one after the other).
+  // The estimates equal `run`'s up to float rounding (the frame and the heatmap are encoded in separate calls).
   torch::Tensor run_pipelined(const torch::Tensor& frames, const torch::Tensor& initial_state);
   // As `run`, with the prior of frame t taken from priors[t] (priors (T, B, 2) pixels; rows before t0 are
   // not used) instead of the process model's: the paper's "with gt" ablation passes the true positions.
@@ -89,7 +90,7 @@ class DiskDndFilter : public Filter {
   std::unique_ptr<models::UnetInference> unet_;  // dnd: the U-Net at the weights of the last reset
   std::unique_ptr<SideThread> side_;              // set when the heatmap is encoded beside the frame
   std::shared_ptr<const HeatmapTokenTable> heatmap_table_;
-  std::unique_ptr<SideThread> pipeline_;          // run_pipelined's encoder of the next frame
+  std::unique_ptr<SideThread> pipeline_;          // run_pipelined's second encoder of the frames
   FrameTokenWindow window_;
   torch::Tensor prior_, velocity_;
   int64_t time_ = 0;

@@ -1,0 +1,140 @@
+#include "models/group_norm_swish.h"
+
+#include <ATen/Parallel.h>
+#include <ATen/core/grad_mode.h>
+#include <torch/nn/modules/normalization.h>
+
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <vector>
+
+#include "src/core/check.h"
+
+// The two loops below are compiled for AVX-512, AVX2 and the baseline and the best one is picked at load
+// time (GCC's function multi-versioning). They vectorise because this file is built with -fno-trapping-math
+// (CMakeLists.txt), which lets the compiler turn the comparisons into selects.
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
+#define DND_CPU_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
+#else
+#define DND_CPU_CLONES
+#endif
+
+namespace dnd::models {
+namespace {
+
+// Per-channel sums of x and x^2 over `pixels` rows of `channels` floats.
+DND_CPU_CLONES void channel_sums(const float* __restrict x, int64_t pixels, int64_t channels,
+                                 double* __restrict sum, double* __restrict square_sum) {
+  for (int64_t p = 0; p < pixels; ++p) {
+    const float* row = x + p * channels;
+    for (int64_t c = 0; c < channels; ++c) {
+      const double v = row[c];
+      sum[c] += v;
+      square_sum[c] += v * v;
+    }
+  }
+}
+
+// y = x * scale + shift per channel, then Swish(y) = y / (1 + exp(-y)) where `swish`; out_sum[c] += y.
+DND_CPU_CLONES void scale_shift_swish(const float* __restrict x, float* __restrict y, int64_t pixels,
+                                      int64_t channels, const float* __restrict scale,
+                                      const float* __restrict shift, bool swish, float* __restrict out_sum) {
+  for (int64_t p = 0; p < pixels; ++p) {
+    const float* in = x + p * channels;
+    float* out = y + p * channels;
+    if (!swish) {
+      for (int64_t c = 0; c < channels; ++c) out[c] = in[c] * scale[c] + shift[c];
+    } else {
+      for (int64_t c = 0; c < channels; ++c) {
+        const float z = in[c] * scale[c] + shift[c];
+        // exp(-z) as 2^n * exp(r), n = round(-z / ln 2), |r| <= ln(2) / 2 (Cephes' expf).
+        float t = -z;
+        t = t < -87.33654f ? -87.33654f : t;
+        t = t > 88.37626f ? 88.37626f : t;
+        const float v = t * 1.44269504088896341f + 0.5f;
+        const int32_t truncated = static_cast<int32_t>(v);
+        const int32_t n = truncated - (v < static_cast<float>(truncated) ? 1 : 0);  // floor(v)
+        const float nf = static_cast<float>(n);
+        const float r = t - nf * 0.693359375f + nf * 2.12194440e-4f;
+        float q = 1.9875691500e-4f;
+        q = q * r + 1.3981999507e-3f;
+        q = q * r + 8.3334519073e-3f;
+        q = q * r + 4.1665795894e-2f;
+        q = q * r + 1.6666665459e-1f;
+        q = q * r + 5.0000001201e-1f;
+        q = q * (r * r) + r + 1.0f;
+        const int32_t bits = (n + 127) * (1 << 23);
+        float power;
+        std::memcpy(&power, &bits, sizeof power);
+        out[c] = z / (1.0f + q * power);
+      }
+    }
+    if (out_sum) {
+      for (int64_t c = 0; c < channels; ++c) out_sum[c] += out[c];
+    }
+  }
+}
+
+}  // namespace
+
+bool fused_group_norm_applies(const torch::Tensor& x, const torch::nn::GroupNorm& norm) {
+  return !at::GradMode::is_enabled() && x.dim() == 4 && x.device().is_cpu() &&
+         x.scalar_type() == torch::kFloat32 && x.is_contiguous(at::MemoryFormat::ChannelsLast) &&
+         norm->options.affine() && norm->weight.device().is_cpu() && norm->weight.scalar_type() == torch::kFloat32 &&
+         norm->bias.scalar_type() == torch::kFloat32;
+}
+
+torch::Tensor group_norm_swish(const torch::Tensor& x, const torch::nn::GroupNorm& norm, bool swish,
+                               torch::Tensor* channel_means) {
+  DND_CHECK(fused_group_norm_applies(x, norm), "group_norm_swish: needs no grad mode, a float32 channels-last CPU ",
+            "map (B, C, H, W) and an affine float32 CPU GroupNorm; got ", x.sizes(), " ", x.scalar_type(), " on ",
+            x.device());
+  const int64_t batch = x.size(0), channels = x.size(1), pixels = x.size(2) * x.size(3);
+  const int64_t groups = norm->options.num_groups();
+  DND_CHECK(norm->options.num_channels() == channels && channels % groups == 0, "group_norm_swish: the map has ",
+            channels, " channels, the GroupNorm ", norm->options.num_channels(), " in ", groups, " groups");
+  const int64_t per_group = channels / groups;
+  auto y = torch::empty_like(x, at::MemoryFormat::ChannelsLast);
+  torch::Tensor means;
+  if (channel_means) means = torch::zeros({batch, channels, 1, 1}, x.options());
+  const auto weight = norm->weight.contiguous(), bias = norm->bias.contiguous();
+  const float* gamma = weight.data_ptr<float>();
+  const float* beta = bias.data_ptr<float>();
+  const double eps = norm->options.eps();
+  const float* in = x.data_ptr<float>();
+  float* out = y.data_ptr<float>();
+  float* mean_out = channel_means ? means.data_ptr<float>() : nullptr;
+  at::parallel_for(0, batch, 1, [&](int64_t begin, int64_t end) {
+    std::vector<double> sum(static_cast<size_t>(channels)), square_sum(static_cast<size_t>(channels));
+    std::vector<float> scale(static_cast<size_t>(channels)), shift(static_cast<size_t>(channels));
+    for (int64_t b = begin; b < end; ++b) {
+      std::fill(sum.begin(), sum.end(), 0.0);
+      std::fill(square_sum.begin(), square_sum.end(), 0.0);
+      const float* xb = in + b * pixels * channels;
+      channel_sums(xb, pixels, channels, sum.data(), square_sum.data());
+      for (int64_t g = 0; g < groups; ++g) {
+        double s = 0, s2 = 0;
+        for (int64_t c = g * per_group; c < (g + 1) * per_group; ++c) {
+          s += sum[static_cast<size_t>(c)];
+          s2 += square_sum[static_cast<size_t>(c)];
+        }
+        const double n = static_cast<double>(per_group * pixels), mean = s / n;
+        const double rstd = 1.0 / std::sqrt(std::max(s2 / n - mean * mean, 0.0) + eps);
+        for (int64_t c = g * per_group; c < (g + 1) * per_group; ++c) {
+          scale[static_cast<size_t>(c)] = static_cast<float>(rstd * gamma[c]);
+          shift[static_cast<size_t>(c)] = static_cast<float>(beta[c] - mean * rstd * gamma[c]);
+        }
+      }
+      float* sums = mean_out ? mean_out + b * channels : nullptr;
+      scale_shift_swish(xb, out + b * pixels * channels, pixels, channels, scale.data(), shift.data(), swish, sums);
+      if (sums) {
+        for (int64_t c = 0; c < channels; ++c) sums[c] /= static_cast<float>(pixels);
+      }
+    }
+  });
+  if (channel_means) *channel_means = means;
+  return y;
+}
+
+}  // namespace dnd::models
