@@ -9,16 +9,18 @@
 //                                       the transformer, K U-Net calls)
 //   filter_step_b1_kK_beside            the same with the heatmap encoded on a side thread while the frame
 //                                       is encoded (measured at one intra-op thread only, --threads 1)
-//   filter_pipelined_b1_kK[_table]      per frame over a recorded 60-frame sequence with frame t + 1 encoded
-//                                       beside step t (DiskDndFilter::run_pipelined; one intra-op thread):
-//                                       the throughput, where filter_step_b1_kK is the latency
+//   filter_pipelined_b1_kK[_table]      per frame over a recorded 60-frame sequence whose frames are encoded
+//                                       ahead on both threads (DiskDndFilter::run_pipelined; one intra-op
+//                                       thread): the throughput, where filter_step_b1_kK is the latency
 //   reference_step_b1_kK                the official Python filter's way of stepping: the C + 1 context frames
-//                                       and the heatmap re-encoded, the U-Net module called K times
+//                                       and the heatmap re-encoded by the encoder's modules (default layout,
+//                                       no fused kernels), the U-Net module called K times
 //   heatmap_token_table_build           building the table of every heatmap's token (one call, its time)
 //   filter_step_b1_kK_table             the step with the heatmap's token looked up in that table
 //   heatmap_token_lookup_b1             the look-up alone
 //   sensor_encode_image_b1              ViNT's per-image encoder on one image
 //   sensor_encode_frame_and_heatmap_b1  the same on two images in one call, as a step encodes them
+//   sensor_encode_images_b8             the same on 8 images in one call (images/s)
 //   sensor_aggregate_b1                 ViNT's transformer over the tokens
 //   unet_call_b1                        one U-Net call as the filter makes it (UnetInference; K per step)
 //   heatmap_b1                          rendering and normalising the prediction heatmap

@@ -84,7 +84,8 @@ void filter_rows(const Config& config, const std::shared_ptr<filters::HeatmapTok
   if (table) pipelined(fmt::format("filter_pipelined_b1_k{}_table", k), table);
   if (config.disk.method == "dnd") {
     // The reference's way of stepping (the official Python filter): every step re-encodes the C + 1 context
-    // frames and the heatmap, runs ViNT's transformer and calls the U-Net module K times.
+    // frames and the heatmap with the encoder's modules as the official network runs them (default layout,
+    // LibTorch's GroupNorm and SiLU), runs ViNT's transformer and calls the U-Net module K times.
     const int64_t frames_per_step = config.disk.data.context_frames + 1;
     const auto prior = torch::tensor({{centre, centre}}).to(device);
     const auto images = datasets::normalize_images(frame, config.disk.data).to(device).expand(
@@ -92,6 +93,8 @@ void filter_rows(const Config& config, const std::shared_ptr<filters::HeatmapTok
     const auto heat = datasets::normalize_images(prior_heatmap(config, prior, filters::HeatmapKind::kBinary),
                                                  config.disk.data);
     const auto all = config.disk.use_prediction ? torch::cat({images, heat}) : images.contiguous();
+    auto& efficientnet = model->vision_encoder->efficientnet;
+    if (efficientnet) efficientnet->inference_kernels = false;
     out.push_back(time_calls(
         fmt::format("reference_step_b1_k{}", k),
         [&] {
@@ -99,6 +102,7 @@ void filter_rows(const Config& config, const std::shared_ptr<filters::HeatmapTok
           model->update->sample(filters::disk_condition(model, config, tokens, prior), generator);
         },
         min_seconds));
+    if (efficientnet) efficientnet->inference_kernels = true;
   }
   for (size_t i = first_row; i < out.size(); ++i) {
     out[i].filter_step = true;

@@ -168,8 +168,11 @@ torch::Tensor EfficientNetB0Impl::forward(const torch::Tensor& x) {
   DND_CHECK(x.size(2) >= 32 && x.size(3) >= 32, "EfficientNetB0: input must be at least 32x32, got ",
             x.sizes());
   // Inference in channels-last layout: oneDNN's depthwise convolutions are 2-3x faster in it here
-  // (docs/performance.md); the layout carries through the network. Training keeps the default layout.
-  const auto input = is_training() ? x : x.contiguous(at::MemoryFormat::ChannelsLast);
+  // (docs/performance.md), and the GroupNorms run fused with their Swish on it; the layout carries through
+  // the network. Training, and inference without inference_kernels, keep the input's layout (the fused
+  // GroupNorm applies only to channels-last maps).
+  const bool channels_last = !is_training() && inference_kernels;
+  const auto input = channels_last ? x.contiguous(at::MemoryFormat::ChannelsLast) : x;
   auto h = norm_swish(_bn0, _conv_stem->forward(F::pad(input, F::PadFuncOptions(stem_pad))), true);
   const auto num_blocks = static_cast<double>(_blocks->size());
   for (size_t i = 0; i < _blocks->size(); ++i) {
