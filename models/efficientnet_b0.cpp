@@ -117,7 +117,7 @@ torch::Tensor MBConvBlockImpl::forward(const torch::Tensor& inputs, double drop_
   if (_expand_conv) x = norm_swish(_bn0, _expand_conv->forward(x), true);
   if (!depthwise_pad.empty()) x = F::pad(x, F::PadFuncOptions(depthwise_pad));
   torch::Tensor squeezed;  // (B, C, 1, 1): the mean over space
-  x = norm_swish(_bn1, _depthwise_conv->forward(x), true, &squeezed);
+  x = norm_swish(_bn1, depthwise(x), true, &squeezed);
 
   const auto gate = torch::sigmoid(_se_expand->forward(swish(_se_reduce->forward(squeezed))));
   // Without autograd x is this block's own temporary: gate it in place.
@@ -134,6 +134,16 @@ torch::Tensor MBConvBlockImpl::forward(const torch::Tensor& inputs, double drop_
     x = x + inputs;
   }
   return x;
+}
+
+torch::Tensor MBConvBlockImpl::depthwise(const torch::Tensor& x) {
+  // LibTorch's CPU backward of a 5x5 depthwise convolution is slow on default-layout maps: in training the
+  // map goes through it channels-last, where oneDNN's forward and backward together take a third to a half
+  // of the time even with the two layout copies (EfficientNet-B0, batch 100 at 128x128: 230 ms less per
+  // forward and backward). 3x3 kernels gain less than the copies cost on the large early maps.
+  if (!(is_training() && x.is_cpu() && args.kernel_size == 5 && !x.is_contiguous(at::MemoryFormat::ChannelsLast)))
+    return _depthwise_conv->forward(x);
+  return _depthwise_conv->forward(x.contiguous(at::MemoryFormat::ChannelsLast)).contiguous();
 }
 
 EfficientNetB0Impl::EfficientNetB0Impl(const EfficientNetB0Options& o) : options(o) {

@@ -57,6 +57,7 @@ torch::nn::GroupNorm efficientnet_group_norm(int64_t channels);
 struct MBConvBlockImpl : torch::nn::Module {
   explicit MBConvBlockImpl(const MBConvArgs& args);
   torch::Tensor forward(const torch::Tensor& x, double drop_connect_rate);
+  torch::Tensor depthwise(const torch::Tensor& x);  // the depthwise conv, in the fastest layout for the mode
 
   MBConvArgs args;
   std::vector<int64_t> depthwise_pad;  // F::pad order (left, right, top, bottom); empty: padding in the conv
