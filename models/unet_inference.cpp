@@ -4,6 +4,7 @@
 
 #include <algorithm>
 
+#include "models/fused_group_norm.h"
 #include "src/core/check.h"
 
 namespace dnd::models {
@@ -107,15 +108,33 @@ torch::Tensor UnetInference::FlatConv::operator()(const torch::Tensor& x) const 
   return affine_rows(flat, matrix, bias).view({batch, out_channels, out_length});
 }
 
-torch::Tensor UnetInference::NormMish::operator()(const torch::Tensor& x) const {
+bool UnetInference::NormMish::fuses(const torch::Tensor& x) const {
+  return x.device().is_cpu() && x.scalar_type() == torch::kFloat32 && x.is_contiguous() && weight.defined() &&
+         bias.defined();
+}
+
+torch::Tensor UnetInference::NormMish::operator()(torch::Tensor x, const FilmOffsets& film) const {
+  if (fuses(x)) {
+    group_norm_mish_(x, {groups, eps, weight, bias}, film);
+    return x;
+  }
+  DND_CHECK(film.offsets == nullptr, "UnetInference: FiLM offsets are applied in the fused CPU kernel only");
   // native_group_norm: group_norm without its reshapes and checks (x is (B, C, L) here).
   auto y = std::get<0>(at::native_group_norm(x, weight, bias, x.size(0), x.size(1), x.size(2), groups, eps));
   return at::mish_(y);
 }
 
 torch::Tensor UnetInference::Block::operator()(const torch::Tensor& x, const Film& film, int64_t k) const {
-  auto h = norm0(conv0(x));
-  const auto film_k = film[static_cast<size_t>(film_index)][k];  // (B, W, 1)
+  const auto& offsets = film[static_cast<size_t>(film_index)];  // (K, B, W, 1)
+  auto h = conv0(x);
+  if (norm0.fuses(h) && offsets.device().is_cpu() && offsets.scalar_type() == torch::kFloat32 &&
+      offsets.stride(2) == 1) {
+    // GroupNorm, Mish and the FiLM of step k in one pass over h, the second GroupNorm and Mish in another.
+    h = norm0(h, {offsets.data_ptr<float>() + k * offsets.stride(0), offsets.stride(1), film_scale});
+    return norm1(conv1(h)).add_(residual(x));
+  }
+  h = norm0(h);
+  const auto film_k = offsets[k];  // (B, W, 1)
   if (film_scale) {
     h = at::addcmul(film_k.narrow(1, out_channels, out_channels), film_k.narrow(1, 0, out_channels), h);
   } else {

@@ -24,6 +24,7 @@
 #include <vector>
 
 #include "models/conditional_unet1d.h"
+#include "models/fused_group_norm.h"
 
 namespace dnd::models {
 
@@ -52,12 +53,15 @@ class UnetInference {
     int64_t out_channels = 0, out_length = 0;
     torch::Tensor operator()(const torch::Tensor& x) const;  // (B, C_in, L) -> (B, C_out, L_out)
   };
-  // GroupNorm's parameters; the Mish that follows it in every Conv1dBlock is applied with it.
+  // GroupNorm's parameters; the Mish that follows it in every Conv1dBlock is applied with it. On the CPU
+  // both run as one pass in place over x (a temporary of the forward), followed by a residual block's FiLM
+  // where `film` has offsets (models/fused_group_norm.h); elsewhere as LibTorch's ops.
   struct NormMish {
     int64_t groups = 1;
     double eps = 1e-5;
     torch::Tensor weight, bias;
-    torch::Tensor operator()(const torch::Tensor& x) const;
+    bool fuses(const torch::Tensor& x) const;  // whether x takes the fused pass
+    torch::Tensor operator()(torch::Tensor x, const FilmOffsets& film = {}) const;
   };
   struct Block {
     FlatConv conv0, conv1;

@@ -1,4 +1,4 @@
-#include "models/group_norm_swish.h"
+#include "models/fused_group_norm.h"
 
 #include <ATen/Parallel.h>
 #include <ATen/core/grad_mode.h>
@@ -36,6 +36,27 @@ DND_CPU_CLONES void channel_sums(const float* __restrict x, int64_t pixels, int6
   }
 }
 
+// exp(t) for t in [-87.3, 88.4] (callers clamp) as 2^n * exp(r), n = floor(t / ln 2 + 1/2), |r| <= ln(2) / 2:
+// Cephes' expf polynomial, relative error ~2 ulp. Inlined into the loops below, which it lets vectorise.
+inline __attribute__((always_inline)) float exp_poly(float t) {
+  const float v = t * 1.44269504088896341f + 0.5f;
+  const int32_t truncated = static_cast<int32_t>(v);
+  const int32_t n = truncated - (v < static_cast<float>(truncated) ? 1 : 0);  // floor(v)
+  const float nf = static_cast<float>(n);
+  const float r = t - nf * 0.693359375f + nf * 2.12194440e-4f;
+  float q = 1.9875691500e-4f;
+  q = q * r + 1.3981999507e-3f;
+  q = q * r + 8.3334519073e-3f;
+  q = q * r + 4.1665795894e-2f;
+  q = q * r + 1.6666665459e-1f;
+  q = q * r + 5.0000001201e-1f;
+  q = q * (r * r) + r + 1.0f;
+  const int32_t bits = (n + 127) * (1 << 23);
+  float power;
+  std::memcpy(&power, &bits, sizeof power);
+  return q * power;
+}
+
 // y = x * scale + shift per channel, then Swish(y) = y / (1 + exp(-y)) where `swish`; out_sum[c] += y.
 DND_CPU_CLONES void scale_shift_swish(const float* __restrict x, float* __restrict y, int64_t pixels,
                                       int64_t channels, const float* __restrict scale,
@@ -48,31 +69,28 @@ DND_CPU_CLONES void scale_shift_swish(const float* __restrict x, float* __restri
     } else {
       for (int64_t c = 0; c < channels; ++c) {
         const float z = in[c] * scale[c] + shift[c];
-        // exp(-z) as 2^n * exp(r), n = round(-z / ln 2), |r| <= ln(2) / 2 (Cephes' expf).
         float t = -z;
         t = t < -87.33654f ? -87.33654f : t;
         t = t > 88.37626f ? 88.37626f : t;
-        const float v = t * 1.44269504088896341f + 0.5f;
-        const int32_t truncated = static_cast<int32_t>(v);
-        const int32_t n = truncated - (v < static_cast<float>(truncated) ? 1 : 0);  // floor(v)
-        const float nf = static_cast<float>(n);
-        const float r = t - nf * 0.693359375f + nf * 2.12194440e-4f;
-        float q = 1.9875691500e-4f;
-        q = q * r + 1.3981999507e-3f;
-        q = q * r + 8.3334519073e-3f;
-        q = q * r + 4.1665795894e-2f;
-        q = q * r + 1.6666665459e-1f;
-        q = q * r + 5.0000001201e-1f;
-        q = q * (r * r) + r + 1.0f;
-        const int32_t bits = (n + 127) * (1 << 23);
-        float power;
-        std::memcpy(&power, &bits, sizeof power);
-        out[c] = z / (1.0f + q * power);
+        out[c] = z / (1.0f + exp_poly(t));
       }
     }
     if (out_sum) {
       for (int64_t c = 0; c < channels; ++c) out_sum[c] += out[c];
     }
+  }
+}
+
+// In place over n values: y = Mish(x * scale + shift) = z tanh(log(1 + e^z)) = z (e^2 + 2e) / (e^2 + 2e + 2)
+// with e = exp(z) (z clamped at 20 inside the exponential, where the ratio is 1 in float).
+DND_CPU_CLONES void scale_shift_mish(float* __restrict x, int64_t n, float scale, float shift) {
+  for (int64_t i = 0; i < n; ++i) {
+    const float z = x[i] * scale + shift;
+    float t = z < -87.33654f ? -87.33654f : z;
+    t = t > 20.0f ? 20.0f : t;
+    const float e = exp_poly(t);
+    const float m = e * (e + 2.0f);
+    x[i] = z * m / (m + 2.0f);
   }
 }
 
@@ -135,6 +153,45 @@ torch::Tensor group_norm_swish(const torch::Tensor& x, const torch::nn::GroupNor
   });
   if (channel_means) *channel_means = means;
   return y;
+}
+
+void group_norm_mish_(torch::Tensor& x, const GroupNormParameters& norm, const FilmOffsets& film) {
+  DND_CHECK(x.dim() == 3 && x.device().is_cpu() && x.scalar_type() == torch::kFloat32 && x.is_contiguous(),
+            "group_norm_mish_: needs a contiguous float32 CPU tensor (B, C, L), got ", x.sizes(), " ",
+            x.scalar_type(), " on ", x.device());
+  const int64_t batch = x.size(0), channels = x.size(1), length = x.size(2);
+  DND_CHECK(norm.groups > 0 && channels % norm.groups == 0 && norm.weight.numel() == channels &&
+                norm.bias.numel() == channels,
+            "group_norm_mish_: ", channels, " channels, ", norm.groups, " groups and ", norm.weight.numel(),
+            " weights do not fit");
+  const int64_t per_group = channels / norm.groups, group_size = per_group * length;
+  const float* gamma = norm.weight.data_ptr<float>();
+  const float* beta = norm.bias.data_ptr<float>();
+  float* data = x.data_ptr<float>();
+  for (int64_t b = 0; b < batch; ++b) {
+    const float* film_row = film.offsets ? film.offsets + b * film.batch_stride : nullptr;
+    for (int64_t g = 0; g < norm.groups; ++g) {
+      float* block = data + (b * channels + g * per_group) * length;
+      double s = 0, s2 = 0;
+      for (int64_t i = 0; i < group_size; ++i) {
+        s += block[i];
+        s2 += static_cast<double>(block[i]) * block[i];
+      }
+      const double mean = s / static_cast<double>(group_size);
+      const double rstd =
+          1.0 / std::sqrt(std::max(s2 / static_cast<double>(group_size) - mean * mean, 0.0) + norm.eps);
+      for (int64_t c = g * per_group; c < (g + 1) * per_group; ++c) {
+        float* row = data + (b * channels + c) * length;
+        const double scale = rstd * gamma[c];
+        scale_shift_mish(row, length, static_cast<float>(scale), static_cast<float>(beta[c] - mean * scale));
+        if (!film_row) continue;
+        // FiLM: y * scale + bias (scale in the first C offsets, bias in the next C) or y + bias.
+        const float add = film.with_scale ? film_row[channels + c] : film_row[c];
+        const float mul = film.with_scale ? film_row[c] : 1.0f;
+        for (int64_t i = 0; i < length; ++i) row[i] = row[i] * mul + add;
+      }
+    }
+  }
 }
 
 }  // namespace dnd::models

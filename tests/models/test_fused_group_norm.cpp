@@ -3,7 +3,7 @@
 #include <torch/torch.h>
 
 #include "models/efficientnet_b0.h"
-#include "models/group_norm_swish.h"
+#include "models/fused_group_norm.h"
 
 using dnd::testing::max_abs_diff;
 
@@ -16,7 +16,7 @@ torch::Tensor map(int64_t b, int64_t c, int64_t h, int64_t w, double scale, doub
 
 }  // namespace
 
-TEST_CASE("group_norm_swish equals GroupNorm + SiLU, its channel means the mean over space",
+TEST_CASE("fused GroupNorm kernels: group_norm_swish and group_norm_mish_ equal LibTorch's ops",
           "[efficientnet][kernels]") {
   torch::manual_seed(3);
   SECTION("EfficientNet's shapes, odd sizes, batches, with and without Swish") {
@@ -72,6 +72,38 @@ TEST_CASE("group_norm_swish equals GroupNorm + SiLU, its channel means the mean 
                       Catch::Contains("channels-last") && Catch::Contains("[1, 32, 8, 8]"));
     CHECK_THROWS_WITH(dnd::models::group_norm_swish(map(1, 48, 8, 8, 1, 0), norm, true),
                       Catch::Contains("48 channels"));
+  }
+  SECTION("group_norm_mish_ equals GroupNorm + Mish, then FiLM's bias or scale and bias") {
+    struct Case {
+      int64_t b, c, l, groups;
+      double scale, offset;
+    };
+    for (const auto& k : {Case{1, 256, 1, 8, 1, 0}, Case{2, 64, 4, 8, 5, 3}, Case{3, 128, 2, 8, 0.3, -1},
+                          Case{1, 16, 7, 4, 30, 200}}) {
+      const auto x = torch::randn({k.b, k.c, k.l}) * k.scale + k.offset;
+      const auto weight = torch::rand({k.c}) * 1.5 + 0.5, bias = torch::rand({k.c}) * 2 - 1;
+      const auto film = torch::randn({k.b, 2 * k.c});  // per sample: C scales, then C biases
+      const auto reference = torch::mish(torch::group_norm(x.to(torch::kFloat64), k.groups,
+                                                           weight.to(torch::kFloat64), bias.to(torch::kFloat64)));
+      const auto film64 = film.to(torch::kFloat64).unsqueeze(-1);
+      INFO("shape " << x.sizes() << " groups " << k.groups << " scale " << k.scale << " offset " << k.offset);
+      const dnd::models::GroupNormParameters norm{k.groups, 1e-5, weight, bias};
+      auto plain = x.clone();
+      dnd::models::group_norm_mish_(plain, norm);
+      CHECK(max_abs_diff(plain, reference) <= 1e-5);
+      auto with_bias = x.clone();  // the first C offsets as biases
+      dnd::models::group_norm_mish_(with_bias, norm, {film.data_ptr<float>(), 2 * k.c, false});
+      CHECK(max_abs_diff(with_bias, reference + film64.narrow(1, 0, k.c)) <= 1e-5);
+      auto with_scale = x.clone();
+      dnd::models::group_norm_mish_(with_scale, norm, {film.data_ptr<float>(), 2 * k.c, true});
+      CHECK(max_abs_diff(with_scale, reference * film64.narrow(1, 0, k.c) + film64.narrow(1, k.c, k.c)) <= 1e-5);
+    }
+    auto wrong = torch::randn({1, 24, 2});
+    CHECK_THROWS_WITH(dnd::models::group_norm_mish_(wrong, {5, 1e-5, torch::ones({24}), torch::zeros({24})}),
+                      Catch::Contains("24 channels, 5 groups"));
+    auto strided = torch::randn({1, 4, 16}).transpose(1, 2);
+    CHECK_THROWS_WITH(dnd::models::group_norm_mish_(strided, {1, 1e-5, torch::ones({16}), torch::zeros({16})}),
+                      Catch::Contains("contiguous"));
   }
   SECTION("EfficientNet-B0 in inference equals its modules' path (the same network with grad mode on)") {
     dnd::models::EfficientNetB0 net;

@@ -1,0 +1,42 @@
+// GroupNorm fused with the activation after it, for inference on the CPU, where LibTorch's two ops cost more
+// than the arithmetic at batch 1. No autograd. Statistics are accumulated in double; the exponential is
+// Cephes' polynomial (relative error ~2 ulp). Tests: tests/models/test_fused_group_norm.cpp.
+//
+// group_norm_swish: GroupNorm then Swish (x * sigmoid(x)) in one pass over a channels-last map. EfficientNet-B0
+// applies this pair 31 times per image (and GroupNorm alone 16 times).
+//   x (B, C, H, W) float32, channels-last contiguous, on the CPU; norm a GroupNorm of C channels (affine)
+//   -> (B, C, H, W) channels-last: GroupNorm(x), then Swish where `swish`; with `channel_means`, also the
+//   output's mean over space per channel (B, C, 1, 1), the squeeze of a squeeze-and-excitation that follows.
+//   Equal to GroupNorm + SiLU to ~3e-6 on unit-scale inputs. `fused_group_norm_applies` says when a caller may
+//   use it instead of the two modules.
+#pragma once
+
+#include <torch/nn/modules/normalization.h>
+#include <torch/types.h>
+
+namespace dnd::models {
+
+// Whether group_norm_swish may replace the modules here: no gradient recorded, x a float32 channels-last
+// CPU tensor of 4 dimensions, the norm's weights float32 on the CPU.
+bool fused_group_norm_applies(const torch::Tensor& x, const torch::nn::GroupNorm& norm);
+
+torch::Tensor group_norm_swish(const torch::Tensor& x, const torch::nn::GroupNorm& norm, bool swish,
+                               torch::Tensor* channel_means = nullptr);
+
+// The U-Net's GroupNorm + Mish for the inference snapshot (models/unet_inference.h), in place, optionally
+// followed by a residual block's FiLM: x (B, C, L) float32 contiguous on the CPU. The per-sample FiLM offsets
+// of sample b start at offsets + b * batch_stride: C biases, or with_scale C scales then C biases. Mish(z) =
+// z tanh(softplus(z)) is computed with one exponential; equal to LibTorch's group_norm + mish (+ FiLM) to ~1e-6.
+struct GroupNormParameters {
+  int64_t groups = 1;
+  double eps = 1e-5;
+  torch::Tensor weight, bias;  // (C) float32, contiguous
+};
+struct FilmOffsets {
+  const float* offsets = nullptr;  // nullptr: no FiLM
+  int64_t batch_stride = 0;
+  bool with_scale = false;
+};
+void group_norm_mish_(torch::Tensor& x, const GroupNormParameters& norm, const FilmOffsets& film = {});
+
+}  // namespace dnd::models
