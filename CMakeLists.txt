@@ -62,7 +62,7 @@ add_library(dnd_models STATIC
   models/diffusion_update.cpp
   models/disk_model.cpp
   models/efficientnet_b0.cpp
-  models/fused_group_norm.cpp
+  models/cpu_kernels.cpp
   models/heatmap_fusion.cpp
   models/kitti_baselines.cpp
   models/kitti_cnn.cpp
@@ -72,7 +72,7 @@ add_library(dnd_models STATIC
   models/vint.cpp)
 target_link_libraries(dnd_models PUBLIC dnd_core)
 # Lets the compiler vectorise the clamps and floor of its exponential (results unchanged: no FP traps are used).
-set_source_files_properties(models/fused_group_norm.cpp PROPERTIES COMPILE_OPTIONS -fno-trapping-math)
+set_source_files_properties(models/cpu_kernels.cpp PROPERTIES COMPILE_OPTIONS -fno-trapping-math)
 
 add_library(dnd_datasets STATIC
   datasets/disk_dataset.cpp
@@ -176,7 +176,7 @@ if(DND_BUILD_TESTS)
     tests/filters/test_filters.cpp
     tests/filters/test_heatmap_table.cpp
     tests/filters/test_kitti_baselines.cpp
-    tests/models/test_fused_group_norm.cpp
+    tests/models/test_cpu_kernels.cpp
     tests/models/test_unet_golden.cpp
     tests/models/test_vint_golden.cpp
     tests/train/test_disk_filter.cpp

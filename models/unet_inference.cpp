@@ -4,7 +4,7 @@
 
 #include <algorithm>
 
-#include "models/fused_group_norm.h"
+#include "models/cpu_kernels.h"
 #include "src/core/check.h"
 
 namespace dnd::models {
@@ -42,9 +42,9 @@ UnetInference::FlatConv flatten_conv(const std::function<torch::Tensor(const tor
     flat.layer = [conv](const torch::Tensor& x) { return conv(x, true); };
     return flat;
   }
-  // The layer's response to the j-th unit input is column j of the matrix.
+  // The layer's response to the j-th unit input is column j of the matrix: row j of `columns`.
   const auto basis = torch::eye(in_features, options).view({in_features, channels, length});
-  flat.matrix = conv(basis, false).reshape({in_features, out_features}).t().contiguous();
+  flat.columns = conv(basis, false).reshape({in_features, out_features}).contiguous();
   flat.bias = zero_response.reshape({out_features}).contiguous();
   return flat;
 }
@@ -102,10 +102,17 @@ std::pair<UnetInference::FlatConv, UnetInference::NormMish> flatten(Conv1dBlockI
 
 // The per-call work is a few dozen tiny ops, so each costs mostly its dispatch: views are kept to a minimum.
 torch::Tensor UnetInference::FlatConv::operator()(const torch::Tensor& x) const {
-  if (!matrix.defined()) return layer ? layer(x) : x;
+  if (!columns.defined()) return layer ? layer(x) : x;
   const int64_t batch = x.size(0);
+  if (batch == 1 && x.device().is_cpu() && x.scalar_type() == torch::kFloat32 && x.is_contiguous()) {
+    // One product written straight into the output: no views, no dispatch.
+    auto y = torch::empty({1, out_channels, out_length}, x.options());
+    affine_columns(x.data_ptr<float>(), columns.data_ptr<float>(), bias.data_ptr<float>(), y.data_ptr<float>(),
+                   columns.size(0), columns.size(1));
+    return y;
+  }
   const auto flat = x.is_contiguous() ? x.view({batch, -1}) : x.reshape({batch, -1});
-  return affine_rows(flat, matrix, bias).view({batch, out_channels, out_length});
+  return affine_rows(flat, columns.t(), bias).view({batch, out_channels, out_length});
 }
 
 bool UnetInference::NormMish::fuses(const torch::Tensor& x) const {

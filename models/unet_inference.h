@@ -24,7 +24,7 @@
 #include <vector>
 
 #include "models/conditional_unet1d.h"
-#include "models/fused_group_norm.h"
+#include "models/cpu_kernels.h"
 
 namespace dnd::models {
 
@@ -45,17 +45,19 @@ class UnetInference {
   int64_t horizon() const { return horizon_; }
   int64_t num_steps() const { return num_steps_; }
 
-  // A conv layer on inputs (B, C_in, L) of one length: matrix (C_out * L_out, C_in * L) and bias
-  // (C_out * L_out), or, where that matrix would be too large, the layer itself.
+  // A conv layer on inputs (B, C_in, L) of one length: the transposed matrix `columns` (C_in * L,
+  // C_out * L_out), row j the layer's response to input j, and bias (C_out * L_out), or, where that matrix
+  // would be too large, the layer itself. A CPU sample of batch 1 goes through affine_columns
+  // (models/cpu_kernels.h), anything else through LibTorch's product.
   struct FlatConv {
-    torch::Tensor matrix, bias;
-    std::function<torch::Tensor(const torch::Tensor&)> layer;  // set when matrix is not
+    torch::Tensor columns, bias;
+    std::function<torch::Tensor(const torch::Tensor&)> layer;  // set when columns is not
     int64_t out_channels = 0, out_length = 0;
     torch::Tensor operator()(const torch::Tensor& x) const;  // (B, C_in, L) -> (B, C_out, L_out)
   };
   // GroupNorm's parameters; the Mish that follows it in every Conv1dBlock is applied with it. On the CPU
   // both run as one pass in place over x (a temporary of the forward), followed by a residual block's FiLM
-  // where `film` has offsets (models/fused_group_norm.h); elsewhere as LibTorch's ops.
+  // where `film` has offsets (models/cpu_kernels.h); elsewhere as LibTorch's ops.
   struct NormMish {
     int64_t groups = 1;
     double eps = 1e-5;

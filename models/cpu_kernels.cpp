@@ -1,4 +1,4 @@
-#include "models/fused_group_norm.h"
+#include "models/cpu_kernels.h"
 
 #include <ATen/Parallel.h>
 #include <ATen/core/grad_mode.h>
@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <algorithm>
 #include <vector>
 
 #include "src/core/check.h"
@@ -92,6 +93,17 @@ DND_CPU_CLONES void scale_shift_mish(float* __restrict x, int64_t n, float scale
     const float m = e * (e + 2.0f);
     x[i] = z * m / (m + 2.0f);
   }
+}
+
+// y += x0 r0 + x1 r1 + x2 r2 + x3 r3 over `out` entries (four rows of the matrix per pass over y).
+DND_CPU_CLONES void add_four_rows(const float* __restrict r0, const float* __restrict r1,
+                                  const float* __restrict r2, const float* __restrict r3, float x0, float x1,
+                                  float x2, float x3, float* __restrict y, int64_t out) {
+  for (int64_t i = 0; i < out; ++i) y[i] += x0 * r0[i] + x1 * r1[i] + x2 * r2[i] + x3 * r3[i];
+}
+
+DND_CPU_CLONES void add_row(const float* __restrict r, float x, float* __restrict y, int64_t out) {
+  for (int64_t i = 0; i < out; ++i) y[i] += x * r[i];
 }
 
 }  // namespace
@@ -192,6 +204,20 @@ void group_norm_mish_(torch::Tensor& x, const GroupNormParameters& norm, const F
       }
     }
   }
+}
+
+void affine_columns(const float* x, const float* columns, const float* bias, float* y, int64_t in, int64_t out) {
+  if (bias) {
+    std::memcpy(y, bias, static_cast<size_t>(out) * sizeof(float));
+  } else {
+    std::fill(y, y + out, 0.0f);
+  }
+  int64_t j = 0;
+  for (; j + 4 <= in; j += 4) {
+    const float* r = columns + j * out;
+    add_four_rows(r, r + out, r + 2 * out, r + 3 * out, x[j], x[j + 1], x[j + 2], x[j + 3], y, out);
+  }
+  for (; j < in; ++j) add_row(columns + j * out, x[j], y, out);
 }
 
 }  // namespace dnd::models

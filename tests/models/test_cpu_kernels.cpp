@@ -2,8 +2,11 @@
 
 #include <torch/torch.h>
 
+#include <cmath>
+#include <utility>
+
 #include "models/efficientnet_b0.h"
-#include "models/fused_group_norm.h"
+#include "models/cpu_kernels.h"
 
 using dnd::testing::max_abs_diff;
 
@@ -16,7 +19,7 @@ torch::Tensor map(int64_t b, int64_t c, int64_t h, int64_t w, double scale, doub
 
 }  // namespace
 
-TEST_CASE("fused GroupNorm kernels: group_norm_swish and group_norm_mish_ equal LibTorch's ops",
+TEST_CASE("CPU kernels: group_norm_swish, group_norm_mish_ and affine_columns equal LibTorch's ops",
           "[efficientnet][kernels]") {
   torch::manual_seed(3);
   SECTION("EfficientNet's shapes, odd sizes, batches, with and without Swish") {
@@ -104,6 +107,21 @@ TEST_CASE("fused GroupNorm kernels: group_norm_swish and group_norm_mish_ equal 
     auto strided = torch::randn({1, 4, 16}).transpose(1, 2);
     CHECK_THROWS_WITH(dnd::models::group_norm_mish_(strided, {1, 1e-5, torch::ones({16}), torch::zeros({16})}),
                       Catch::Contains("contiguous"));
+  }
+  SECTION("affine_columns equals LibTorch's matrix-vector product, with and without the bias") {
+    for (const auto& [in, out] : {std::pair<int64_t, int64_t>{37, 19}, {256, 512}, {3, 1}, {1024, 64}}) {
+      const auto columns = torch::randn({in, out}), x = torch::randn({in}), bias = torch::randn({out});
+      auto y = torch::empty({out});
+      dnd::models::affine_columns(x.data_ptr<float>(), columns.data_ptr<float>(), bias.data_ptr<float>(),
+                                  y.data_ptr<float>(), in, out);
+      INFO("in " << in << " out " << out);
+      // Sums of up to 1024 products of unit normals: float rounding of the order, ~1e-6 relative to sqrt(in).
+      const double tolerance = 1e-5 * std::sqrt(static_cast<double>(in));
+      CHECK(max_abs_diff(y, at::addmv(bias, columns.t(), x)) <= tolerance);
+      dnd::models::affine_columns(x.data_ptr<float>(), columns.data_ptr<float>(), nullptr, y.data_ptr<float>(), in,
+                                  out);
+      CHECK(max_abs_diff(y, at::mv(columns.t(), x)) <= tolerance);
+    }
   }
   SECTION("EfficientNet-B0 in inference equals its modules' path (the same network with grad mode on)") {
     dnd::models::EfficientNetB0 net;

@@ -1,6 +1,8 @@
-// GroupNorm fused with the activation after it, for inference on the CPU, where LibTorch's two ops cost more
-// than the arithmetic at batch 1. No autograd. Statistics are accumulated in double; the exponential is
-// Cephes' polynomial (relative error ~2 ulp). Tests: tests/models/test_fused_group_norm.cpp.
+// Hand-vectorised CPU kernels for inference at batch 1, where LibTorch's per-op cost exceeds the arithmetic:
+// GroupNorm fused with the activation after it, and the snapshot U-Net's matrix-vector product. No autograd.
+// The loops are compiled for AVX-512, AVX2 and the baseline and the best is picked at load time. Statistics
+// are accumulated in double; the exponential is Cephes' polynomial (relative error ~2 ulp).
+// Tests: tests/models/test_cpu_kernels.cpp.
 //
 // group_norm_swish: GroupNorm then Swish (x * sigmoid(x)) in one pass over a channels-last map. EfficientNet-B0
 // applies this pair 31 times per image (and GroupNorm alone 16 times).
@@ -38,5 +40,10 @@ struct FilmOffsets {
   bool with_scale = false;
 };
 void group_norm_mish_(torch::Tensor& x, const GroupNormParameters& norm, const FilmOffsets& film = {});
+
+// y = bias + columns^T x for one sample: x (in), columns (in, out) row-major (row j: the response to input j),
+// bias (out) or nullptr, y (out). Streams the matrix once, row by row (the sums run in another order than
+// BLAS's: equal to float rounding).
+void affine_columns(const float* x, const float* columns, const float* bias, float* y, int64_t in, int64_t out);
 
 }  // namespace dnd::models
