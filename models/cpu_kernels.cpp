@@ -12,9 +12,9 @@
 
 #include "src/core/check.h"
 
-// The two loops below are compiled for AVX-512, AVX2 and the baseline and the best one is picked at load
-// time (GCC's function multi-versioning). They vectorise because this file is built with -fno-trapping-math
-// (CMakeLists.txt), which lets the compiler turn the comparisons into selects.
+// The loops below are compiled for AVX-512, AVX2 and the baseline and the best one is picked at load
+// time (GCC's function multi-versioning). Those with clamps vectorise because this file is built with
+// -fno-trapping-math (CMakeLists.txt), which lets the compiler turn the comparisons into selects.
 #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
 #define DND_CPU_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
 #else
