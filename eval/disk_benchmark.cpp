@@ -112,9 +112,8 @@ void filter_rows(const Config& config, const std::shared_ptr<filters::HeatmapTok
 
 // The sensor's parts on the model of the config: the image encoder on one image, on the frame and heatmap
 // as one batch and on a batch of 8, and the transformer over the tokens of a step.
-void sensor_rows(const Config& config, double min_seconds, std::vector<BenchResult>& out) {
+void sensor_rows(models::DiskModel& model, const Config& config, double min_seconds, std::vector<BenchResult>& out) {
   const torch::Device device(config.runtime.device);
-  auto model = seeded_eval_model(config);
   torch::InferenceMode inference;
   const int64_t size = config.disk.generator.image_size;
   const auto normalized = datasets::normalize_images(
@@ -137,9 +136,9 @@ void sensor_rows(const Config& config, double min_seconds, std::vector<BenchResu
 // The parts of a step (independent of K) and the table's build, on the model of the config.
 std::shared_ptr<filters::HeatmapTokenTable> part_rows(const Config& config, double min_seconds,
                                                       std::vector<BenchResult>& out) {
-  sensor_rows(config, min_seconds, out);
   const torch::Device device(config.runtime.device);
   auto model = seeded_eval_model(config);
+  sensor_rows(model, config, min_seconds, out);
   torch::InferenceMode inference;
   const int64_t size = config.disk.generator.image_size;
   const float centre = static_cast<float>(size) / 2;
@@ -217,7 +216,8 @@ std::vector<BenchResult> disk_training_benchmarks(const Config& config, double m
 
 std::vector<BenchResult> disk_sensor_benchmarks(const Config& config, double min_seconds) {
   std::vector<BenchResult> out;
-  sensor_rows(config, min_seconds, out);
+  auto model = seeded_eval_model(config);
+  sensor_rows(model, config, min_seconds, out);
   return out;
 }
 

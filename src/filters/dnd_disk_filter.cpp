@@ -64,7 +64,7 @@ void DiskDndFilter::reset(const torch::Tensor& initial_state) {
 
 torch::Tensor DiskDndFilter::encode_frame(const torch::Tensor& frame) {
   frames_encoded_ += frame.size(0);
-  return model_->vision_encoder->encode_images(datasets::normalize_images(frame.to(device_), config_.disk.data));
+  return encode_images(model_, config_, frame.to(device_));
 }
 
 Belief DiskDndFilter::step(const torch::Tensor& frame) {
@@ -103,8 +103,7 @@ Belief DiskDndFilter::advance(const torch::Tensor& frame_tokens, torch::Tensor h
   if (heatmap) {
     if (!heat_tokens.defined() && heatmap_table_) heat_tokens = heatmap_table_->lookup(prior_);
     if (!heat_tokens.defined()) {
-      heat_tokens = model_->vision_encoder->encode_images(
-          datasets::normalize_images(prior_heatmap(config_, prior_, HeatmapKind::kBinary), config_.disk.data));
+      heat_tokens = encode_images(model_, config_, prior_heatmap(config_, prior_, HeatmapKind::kBinary));
       heatmaps_encoded_ += prior_.size(0);
     }
     tokens = torch::cat({tokens, heat_tokens.unsqueeze(1)}, 1);
@@ -124,8 +123,7 @@ torch::Tensor DiskDndFilter::run_pipelined(const torch::Tensor& frames, const to
   torch::NoGradGuard no_grad;
   std::vector<torch::Tensor> tokens(static_cast<size_t>(length)), estimates;
   const auto encode = [&](int64_t t) {
-    tokens[static_cast<size_t>(t)] = model_->vision_encoder->encode_images(
-        datasets::normalize_images(frames[t].to(device_), config_.disk.data));
+    tokens[static_cast<size_t>(t)] = encode_images(model_, config_, frames[t].to(device_));
   };
   if (!pipeline_ && at::get_num_threads() == 1) pipeline_ = std::make_unique<SideThread>();
   if (pipeline_) {
