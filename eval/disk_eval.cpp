@@ -234,7 +234,8 @@ DiskEvaluation evaluate_disk_checkpoint(const std::string& checkpoint_path, bool
   }
   if (out_dir.empty())
     out_dir = (fs::path(checkpoint_path).parent_path().parent_path() / ("eval_" + split)).string();
-  auto e = evaluate_disk(*filter, filters::disk_method_label(config), config, split, max_trajectories, 10, out_dir, 4);
+  auto e = evaluate_disk(*filter, filters::disk_method_label(config), config, split, max_trajectories,
+                         kDiskEvalBatch, out_dir, 4);
   e.checkpoint = checkpoint_path;
   e.weights = use_raw ? "raw" : "ema";
   e.overrides = overrides;

@@ -52,6 +52,11 @@ struct DiskEvaluation {
 // target), but no filter that sees only the frames should expect to be much better on average.
 torch::Tensor occlusion_reference(const datasets::DiskTrajectory& trajectory, int64_t first);
 
+// Trajectories per batch in `dnd eval` and the evaluations during training: a filter steps its whole batch
+// at once, so a batch of a whole 50-sequence split spends each step's fixed work once (the cpu preset's DnD
+// evaluates 1.7x faster than in batches of 10).
+constexpr int64_t kDiskEvalBatch = 50;
+
 // Runs `filter` (batches of `batch` trajectories, each started from the truth [x, y, vx, vy] at t0) over
 // `max_trajectories` sequences of `split` (0 = all) and scores columns 0-1 of its means at t >= t0, beside
 // dead reckoning and the occlusion reference; `label` names the filter's row. With

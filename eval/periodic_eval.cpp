@@ -39,7 +39,7 @@ train::PeriodicEvaluation disk_evaluation(const Config& config) {
     if (watched.disk.method == "piecewise_kf") watched.disk.method = "vint";
     const auto split = disk_watch_split(config);
     const auto filter = filters::make_disk_filter(model, watched, {}, derive_seed(config.seed, "eval/" + split));
-    const auto e = evaluate_disk(*filter, "", watched, split, config.train.eval_max, 10, "", 0);
+    const auto e = evaluate_disk(*filter, "", watched, split, config.train.eval_max, kDiskEvalBatch, "", 0);
     return {{{"rmse_px", e.summary.front().rmse_mean},
              {"rmse_visible_px", e.rmse_visible_frames},
              {"rmse_occluded_px", e.rmse_occluded_frames}}};

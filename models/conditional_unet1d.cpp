@@ -75,6 +75,22 @@ Upsample1dImpl::Upsample1dImpl(int64_t channels) {
       "conv", nn::ConvTranspose1d(nn::ConvTranspose1dOptions(channels, channels, 4).stride(2).padding(1)));
 }
 
+torch::Tensor Upsample1dImpl::forward(const torch::Tensor& x) {
+  // Output 2m takes x[m - 1] through tap 3 and x[m] through tap 1, output 2m + 1 takes x[m] through tap 2 and
+  // x[m + 1] through tap 0: a kernel-3 correlation over x[m - 1], x[m], x[m + 1] per parity.
+  DND_CHECK(x.dim() == 3 && x.size(1) == conv->options.in_channels(), "Upsample1d: input must be (B, ",
+            conv->options.in_channels(), ", L), got ", x.sizes());
+  const auto taps = conv->weight.permute({1, 0, 2});  // (out, in, 4)
+  const auto zero = torch::zeros_like(taps.select(2, 0));
+  const auto weight = torch::cat({torch::stack({taps.select(2, 3), taps.select(2, 1), zero}, 2),
+                                  torch::stack({zero, taps.select(2, 2), taps.select(2, 0)}, 2)});
+  const int64_t batch = x.size(0), channels = taps.size(0), length = x.size(2);
+  namespace F = torch::nn::functional;
+  const auto bias = conv->bias.defined() ? torch::cat({conv->bias, conv->bias}) : torch::Tensor();
+  const auto both = F::conv1d(x, weight, F::Conv1dFuncOptions().bias(bias).padding(1));
+  return both.view({batch, 2, channels, length}).permute({0, 2, 3, 1}).reshape({batch, channels, 2 * length});
+}
+
 ConditionalUnet1DImpl::ConditionalUnet1DImpl(const UnetConfig& o) : options(o) {
   DND_CHECK(!o.down_dims.empty(), "ConditionalUnet1D needs at least one level in down_dims");
   const int64_t dsed = o.step_embed_dim;

@@ -61,10 +61,13 @@ struct Downsample1dImpl : torch::nn::Module {
 };
 TORCH_MODULE(Downsample1d);
 
-// ConvTranspose1d(4, 2, 1): (B, C, L) -> (B, C, 2L).
+// ConvTranspose1d(4, 2, 1): (B, C, L) -> (B, C, 2L). The parameters are the transposed convolution's (child
+// "conv"); forward computes it as one ordinary Conv1d(3, 1, 1) with 2C outputs, the even and the odd output
+// positions, interleaved: the same map, 3-5x faster forward + backward than LibTorch's CPU transposed
+// convolution at these lengths.
 struct Upsample1dImpl : torch::nn::Module {
   explicit Upsample1dImpl(int64_t channels);
-  torch::Tensor forward(const torch::Tensor& x) { return conv(x); }
+  torch::Tensor forward(const torch::Tensor& x);
   torch::nn::ConvTranspose1d conv{nullptr};
 };
 TORCH_MODULE(Upsample1d);

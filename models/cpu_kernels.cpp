@@ -82,16 +82,19 @@ DND_CPU_CLONES void scale_shift_swish(const float* __restrict x, float* __restri
   }
 }
 
-// In place over n values: y = Mish(x * scale + shift) = z tanh(log(1 + e^z)) = z (e^2 + 2e) / (e^2 + 2e + 2)
-// with e = exp(z) (z clamped at 20 inside the exponential, where the ratio is 1 in float).
-DND_CPU_CLONES void scale_shift_mish(float* __restrict x, int64_t n, float scale, float shift) {
+// In place over n values: y = Mish(x * scale[i] + shift[i]) * mul[i] + add[i], where
+// Mish(z) = z tanh(log(1 + e^z)) = z (e^2 + 2e) / (e^2 + 2e + 2) with e = exp(z) (z clamped at 20 inside the
+// exponential, where the ratio is 1 in float).
+DND_CPU_CLONES void affine_mish_affine(float* __restrict x, int64_t n, const float* __restrict scale,
+                                       const float* __restrict shift, const float* __restrict mul,
+                                       const float* __restrict add) {
   for (int64_t i = 0; i < n; ++i) {
-    const float z = x[i] * scale + shift;
+    const float z = x[i] * scale[i] + shift[i];
     float t = z < -87.33654f ? -87.33654f : z;
     t = t > 20.0f ? 20.0f : t;
     const float e = exp_poly(t);
     const float m = e * (e + 2.0f);
-    x[i] = z * m / (m + 2.0f);
+    x[i] = z * m / (m + 2.0f) * mul[i] + add[i];
   }
 }
 
@@ -176,34 +179,43 @@ void group_norm_mish_(torch::Tensor& x, const GroupNormParameters& norm, const F
                 norm.bias.numel() == channels,
             "group_norm_mish_: ", channels, " channels, ", norm.groups, " groups and ", norm.weight.numel(),
             " weights do not fit");
-  const int64_t per_group = channels / norm.groups, group_size = per_group * length;
+  const int64_t per_group = channels / norm.groups, group_size = per_group * length, values = channels * length;
   const float* gamma = norm.weight.data_ptr<float>();
   const float* beta = norm.bias.data_ptr<float>();
   float* data = x.data_ptr<float>();
-  for (int64_t b = 0; b < batch; ++b) {
-    const float* film_row = film.offsets ? film.offsets + b * film.batch_stride : nullptr;
-    for (int64_t g = 0; g < norm.groups; ++g) {
-      float* block = data + (b * channels + g * per_group) * length;
-      double s = 0, s2 = 0;
-      for (int64_t i = 0; i < group_size; ++i) {
-        s += block[i];
-        s2 += static_cast<double>(block[i]) * block[i];
+  // Per sample: the statistics per group, then the per-value affine maps around Mish spelled out, so that the
+  // whole sample is one vectorised pass (a channel's row is only L <= a few values long).
+  at::parallel_for(0, batch, std::max<int64_t>(1, 32768 / std::max<int64_t>(values, 1)), [&](int64_t begin,
+                                                                                            int64_t end) {
+    std::vector<float> scale(static_cast<size_t>(values)), shift(scale), mul(scale), add(scale);
+    for (int64_t b = begin; b < end; ++b) {
+      float* sample = data + b * values;
+      const float* film_row = film.offsets ? film.offsets + b * film.batch_stride : nullptr;
+      for (int64_t g = 0; g < norm.groups; ++g) {
+        const float* block = sample + g * group_size;
+        double s = 0, s2 = 0;
+        for (int64_t i = 0; i < group_size; ++i) {
+          s += block[i];
+          s2 += static_cast<double>(block[i]) * block[i];
+        }
+        const double mean = s / static_cast<double>(group_size);
+        const double rstd =
+            1.0 / std::sqrt(std::max(s2 / static_cast<double>(group_size) - mean * mean, 0.0) + norm.eps);
+        for (int64_t c = g * per_group; c < (g + 1) * per_group; ++c) {
+          const double channel_scale = rstd * gamma[c];
+          // FiLM: y * scale + bias (scale in the first C offsets, bias in the next C) or y + bias.
+          const float film_add = !film_row ? 0.0f : film.with_scale ? film_row[channels + c] : film_row[c];
+          const float film_mul = film_row && film.with_scale ? film_row[c] : 1.0f;
+          const auto at = static_cast<size_t>(c * length);
+          std::fill_n(scale.begin() + at, length, static_cast<float>(channel_scale));
+          std::fill_n(shift.begin() + at, length, static_cast<float>(beta[c] - mean * channel_scale));
+          std::fill_n(mul.begin() + at, length, film_mul);
+          std::fill_n(add.begin() + at, length, film_add);
+        }
       }
-      const double mean = s / static_cast<double>(group_size);
-      const double rstd =
-          1.0 / std::sqrt(std::max(s2 / static_cast<double>(group_size) - mean * mean, 0.0) + norm.eps);
-      for (int64_t c = g * per_group; c < (g + 1) * per_group; ++c) {
-        float* row = data + (b * channels + c) * length;
-        const double scale = rstd * gamma[c];
-        scale_shift_mish(row, length, static_cast<float>(scale), static_cast<float>(beta[c] - mean * scale));
-        if (!film_row) continue;
-        // FiLM: y * scale + bias (scale in the first C offsets, bias in the next C) or y + bias.
-        const float add = film.with_scale ? film_row[channels + c] : film_row[c];
-        const float mul = film.with_scale ? film_row[c] : 1.0f;
-        for (int64_t i = 0; i < length; ++i) row[i] = row[i] * mul + add;
-      }
+      affine_mish_affine(sample, values, scale.data(), shift.data(), mul.data(), add.data());
     }
-  }
+  });
 }
 
 void affine_columns(const float* x, const float* columns, const float* bias, float* y, int64_t in, int64_t out) {
