@@ -60,8 +60,8 @@ torch::Tensor DiffusionUpdateImpl::estimate(const UnetInference& frozen, const t
   return samples.view({estimate_samples_, cond.size(0), horizon_, state_dim()}).mean(0);
 }
 
-UnetInference DiffusionUpdateImpl::inference() {
-  return UnetInference(*unet, horizon_, scheduler_.num_steps());
+UnetInference DiffusionUpdateImpl::inference(bool differentiable) {
+  return UnetInference(*unet, horizon_, scheduler_.num_steps(), differentiable);
 }
 
 torch::Tensor DiffusionUpdateImpl::reverse_diffusion(

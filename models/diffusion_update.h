@@ -4,7 +4,8 @@
 //                    (diffusion.loss_noise_draws of them per sample, the mean over all)
 //   sample(cond)     x^(K-1) ~ N(0, I), then K reverse steps k = K-1 .. 0 -> x0 estimate
 //   sample(frozen, cond)  the same with the noise predicted by `frozen = inference()`, a snapshot of the
-//                    U-Net for fast inference (no autograd; same numbers up to float rounding)
+//                    U-Net for fast inference (no autograd; same numbers up to float rounding), or by
+//                    inference(true), a differentiable one (stage 3: built once per optimiser step)
 //   estimate(frozen, cond)  a filter's estimate: the mean of diffusion.estimate_samples such samples, drawn
 //                    in one batch (with 1, exactly sample(frozen, cond))
 //
@@ -35,7 +36,8 @@ struct DiffusionUpdateImpl : torch::nn::Module {
   torch::Tensor sample(const UnetInference& frozen, const torch::Tensor& cond, at::Generator& generator);
   torch::Tensor estimate(const UnetInference& frozen, const torch::Tensor& cond, at::Generator& generator);
   // The U-Net at its current weights, for this update's horizon and K; rebuild it after the weights change.
-  UnetInference inference();
+  // differentiable: built from the parameters (see UnetInference), else a copy without autograd.
+  UnetInference inference(bool differentiable = false);
 
   int64_t horizon() const { return horizon_; }
   int64_t state_dim() const { return unet->options.input_dim; }

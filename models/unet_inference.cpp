@@ -3,6 +3,7 @@
 #include <torch/torch.h>
 
 #include <algorithm>
+#include <optional>
 
 #include "models/cpu_kernels.h"
 #include "src/core/check.h"
@@ -29,6 +30,17 @@ torch::Tensor affine_rows(const torch::Tensor& x, const torch::Tensor& matrix, c
   return bias.defined() ? at::addmm(bias, x, matrix.t()) : at::mm(x, matrix.t());
 }
 
+// A parameter as the snapshot holds it: the parameter itself (differentiable) or a detached copy.
+torch::Tensor held(const torch::Tensor& parameter, bool differentiable) {
+  if (!parameter.defined() || differentiable) return parameter;
+  return parameter.detach().clone();
+}
+
+// Whether autograd records ops on these tensors (the snapshot's fused CPU kernels are not differentiable).
+bool tracked(const torch::Tensor& a, const torch::Tensor& b) {
+  return at::GradMode::is_enabled() && (a.requires_grad() || (b.defined() && b.requires_grad()));
+}
+
 // `conv(x, with_bias)` is a Conv1d-like layer; flattens it for inputs (B, channels, length).
 UnetInference::FlatConv flatten_conv(const std::function<torch::Tensor(const torch::Tensor&, bool)>& conv,
                                      int64_t kernel_numel, int64_t channels, int64_t length,
@@ -49,10 +61,9 @@ UnetInference::FlatConv flatten_conv(const std::function<torch::Tensor(const tor
   return flat;
 }
 
-UnetInference::FlatConv flatten(const nn::Conv1d& conv, int64_t channels, int64_t length) {
+UnetInference::FlatConv flatten(const nn::Conv1d& conv, int64_t channels, int64_t length, bool differentiable) {
   const auto& o = conv->options;
-  const auto weight = conv->weight.detach().clone(),
-             bias = conv->bias.defined() ? conv->bias.detach().clone() : torch::Tensor();
+  const auto weight = held(conv->weight, differentiable), bias = held(conv->bias, differentiable);
   const auto fn = [weight, bias, o](const torch::Tensor& x, bool with_bias) {
     return F::conv1d(x, weight,
                      F::Conv1dFuncOptions()
@@ -65,10 +76,10 @@ UnetInference::FlatConv flatten(const nn::Conv1d& conv, int64_t channels, int64_
   return flatten_conv(fn, weight.numel(), channels, length, weight.options());
 }
 
-UnetInference::FlatConv flatten(const nn::ConvTranspose1d& conv, int64_t channels, int64_t length) {
+UnetInference::FlatConv flatten(const nn::ConvTranspose1d& conv, int64_t channels, int64_t length,
+                                bool differentiable) {
   const auto& o = conv->options;
-  const auto weight = conv->weight.detach().clone(),
-             bias = conv->bias.defined() ? conv->bias.detach().clone() : torch::Tensor();
+  const auto weight = held(conv->weight, differentiable), bias = held(conv->bias, differentiable);
   const auto fn = [weight, bias, o](const torch::Tensor& x, bool with_bias) {
     return F::conv_transpose1d(x, weight,
                                F::ConvTranspose1dFuncOptions()
@@ -82,20 +93,20 @@ UnetInference::FlatConv flatten(const nn::ConvTranspose1d& conv, int64_t channel
   return flatten_conv(fn, weight.numel(), channels, length, weight.options());
 }
 
-UnetInference::NormMish norm_mish(const nn::GroupNorm& norm) {
+UnetInference::NormMish norm_mish(const nn::GroupNorm& norm, bool differentiable) {
   UnetInference::NormMish n;
   n.groups = norm->options.num_groups();
   n.eps = norm->options.eps();
-  if (norm->weight.defined()) n.weight = norm->weight.detach().clone();
-  if (norm->bias.defined()) n.bias = norm->bias.detach().clone();
+  n.weight = held(norm->weight, differentiable);
+  n.bias = held(norm->bias, differentiable);
   return n;
 }
 
 // Conv1dBlock = Sequential(Conv1d, GroupNorm, Mish).
 std::pair<UnetInference::FlatConv, UnetInference::NormMish> flatten(Conv1dBlockImpl& block, int64_t channels,
-                                                                    int64_t length) {
-  return {flatten(nn::Conv1d(block.block->ptr<nn::Conv1dImpl>(0)), channels, length),
-          norm_mish(nn::GroupNorm(block.block->ptr<nn::GroupNormImpl>(1)))};
+                                                                    int64_t length, bool differentiable) {
+  return {flatten(nn::Conv1d(block.block->ptr<nn::Conv1dImpl>(0)), channels, length, differentiable),
+          norm_mish(nn::GroupNorm(block.block->ptr<nn::GroupNormImpl>(1)), differentiable)};
 }
 
 }  // namespace
@@ -104,7 +115,8 @@ std::pair<UnetInference::FlatConv, UnetInference::NormMish> flatten(Conv1dBlockI
 torch::Tensor UnetInference::FlatConv::operator()(const torch::Tensor& x) const {
   if (!columns.defined()) return layer ? layer(x) : x;
   const int64_t batch = x.size(0);
-  if (batch == 1 && x.device().is_cpu() && x.scalar_type() == torch::kFloat32 && x.is_contiguous()) {
+  if (batch == 1 && x.device().is_cpu() && x.scalar_type() == torch::kFloat32 && x.is_contiguous() &&
+      !tracked(x, columns)) {
     // One product written straight into the output: no views, no dispatch.
     auto y = torch::empty({1, out_channels, out_length}, x.options());
     affine_columns(x.data_ptr<float>(), columns.data_ptr<float>(), bias.data_ptr<float>(), y.data_ptr<float>(),
@@ -117,7 +129,7 @@ torch::Tensor UnetInference::FlatConv::operator()(const torch::Tensor& x) const 
 
 bool UnetInference::NormMish::fuses(const torch::Tensor& x) const {
   return x.device().is_cpu() && x.scalar_type() == torch::kFloat32 && x.is_contiguous() && weight.defined() &&
-         bias.defined();
+         bias.defined() && !tracked(x, weight);
 }
 
 torch::Tensor UnetInference::NormMish::operator()(torch::Tensor x, const FilmOffsets& film) const {
@@ -128,7 +140,7 @@ torch::Tensor UnetInference::NormMish::operator()(torch::Tensor x, const FilmOff
   DND_CHECK(film.offsets == nullptr, "UnetInference: FiLM offsets are applied in the fused CPU kernel only");
   // native_group_norm: group_norm without its reshapes and checks (x is (B, C, L) here).
   auto y = std::get<0>(at::native_group_norm(x, weight, bias, x.size(0), x.size(1), x.size(2), groups, eps));
-  return at::mish_(y);
+  return tracked(y, weight) ? at::mish(y) : at::mish_(y);
 }
 
 torch::Tensor UnetInference::Block::operator()(const torch::Tensor& x, const Film& film, int64_t k) const {
@@ -151,17 +163,19 @@ torch::Tensor UnetInference::Block::operator()(const torch::Tensor& x, const Fil
   return h.add_(residual(x));
 }
 
-UnetInference::UnetInference(ConditionalUnet1DImpl& unet, int64_t horizon, int64_t num_steps)
+UnetInference::UnetInference(ConditionalUnet1DImpl& unet, int64_t horizon, int64_t num_steps, bool differentiable)
     : horizon_(horizon),
       num_steps_(num_steps),
       input_dim_(unet.options.input_dim),
-      global_cond_dim_(unet.options.global_cond_dim) {
+      global_cond_dim_(unet.options.global_cond_dim),
+      differentiable_(differentiable) {
   const auto& o = unet.options;
   DND_CHECK(num_steps >= 1, "UnetInference: num_steps must be >= 1, got ", num_steps);
   const int64_t factor = int64_t{1} << (o.down_dims.size() - 1);
   DND_CHECK(horizon >= 1 && horizon % factor == 0, "UnetInference: horizon ", horizon,
             " is not divisible by ", factor, " for ", o.down_dims.size(), " levels");
-  torch::NoGradGuard no_grad;
+  std::optional<torch::NoGradGuard> no_grad;
+  if (!differentiable) no_grad.emplace();
   const auto options = unet.parameters().front().options();
 
   // FiLM: Linear(Mish([e_k, c])) = W_step Mish(e_k) + b + W_cond Mish(c), stacked over all blocks.
@@ -170,10 +184,11 @@ UnetInference::UnetInference(ConditionalUnet1DImpl& unet, int64_t horizon, int64
   const int64_t step_dim = o.step_embed_dim;
   auto make_block = [&](ConditionalResidualBlock1DImpl& b, int64_t channels, int64_t length) {
     Block block;
-    std::tie(block.conv0, block.norm0) = flatten(*b.blocks[0]->as<Conv1dBlock>(), channels, length);
-    std::tie(block.conv1, block.norm1) =
-        flatten(*b.blocks[1]->as<Conv1dBlock>(), block.conv0.out_channels, block.conv0.out_length);
-    if (b.residual_conv) block.residual = flatten(b.residual_conv, channels, length);
+    std::tie(block.conv0, block.norm0) =
+        flatten(*b.blocks[0]->as<Conv1dBlock>(), channels, length, differentiable);
+    std::tie(block.conv1, block.norm1) = flatten(*b.blocks[1]->as<Conv1dBlock>(), block.conv0.out_channels,
+                                                 block.conv0.out_length, differentiable);
+    if (b.residual_conv) block.residual = flatten(b.residual_conv, channels, length, differentiable);
     block.out_channels = b.out_channels;
     block.film_scale = b.cond_predict_scale;
     block.film_index = static_cast<int64_t>(film_offsets_.size());
@@ -196,7 +211,7 @@ UnetInference::UnetInference(ConditionalUnet1DImpl& unet, int64_t horizon, int64
     down_blocks_.push_back(
         {make_block(first, in_channels, length), make_block(second, first.out_channels, length)});
     if (auto down = level[2]->as<Downsample1d>()) {
-      downsample_.push_back(flatten(down->conv, second.out_channels, length));
+      downsample_.push_back(flatten(down->conv, second.out_channels, length, differentiable));
       length = downsample_.back().out_length;
     }
   }
@@ -212,14 +227,15 @@ UnetInference::UnetInference(ConditionalUnet1DImpl& unet, int64_t horizon, int64
     const int64_t skip_channels = down_blocks_[down_blocks_.size() - 1 - j].back().out_channels;
     up_blocks_.push_back({make_block(first, channels + skip_channels, length),
                           make_block(second, first.out_channels, length)});
-    upsample_.push_back(flatten(level[2]->as<Upsample1d>()->conv, second.out_channels, length));
+    upsample_.push_back(flatten(level[2]->as<Upsample1d>()->conv, second.out_channels, length, differentiable));
     channels = upsample_.back().out_channels;
     length = upsample_.back().out_length;
   }
   DND_CHECK(length == horizon, "UnetInference: the up path ends at length ", length, ", not ", horizon);
-  std::tie(final_conv0_, final_norm_) = flatten(*unet.final_conv[0]->as<Conv1dBlock>(), channels, length);
-  final_conv1_ =
-      flatten(nn::Conv1d(unet.final_conv->ptr<nn::Conv1dImpl>(1)), final_conv0_.out_channels, length);
+  std::tie(final_conv0_, final_norm_) =
+      flatten(*unet.final_conv[0]->as<Conv1dBlock>(), channels, length, differentiable);
+  final_conv1_ = flatten(nn::Conv1d(unet.final_conv->ptr<nn::Conv1dImpl>(1)), final_conv0_.out_channels, length,
+                         differentiable);
 
   const auto steps = torch::arange(num_steps, options.dtype(torch::kInt64));
   const auto step_embedding = at::mish(unet.diffusion_step_encoder->forward(steps));  // (K, step_dim)

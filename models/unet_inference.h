@@ -1,7 +1,11 @@
 // Inference form of a ConditionalUnet1D for one horizon and K diffusion steps: the noise prediction of
 // the filter's update step, K calls per filter step, at batch 1 in the online filter.
 //
-// A snapshot of the U-Net's weights when it is built (rebuild it after the weights change); no autograd.
+// A snapshot of the U-Net's weights when it is built (rebuild it after the weights change). By default a
+// copy without autograd, for the filters. `differentiable` builds it from the parameters themselves instead:
+// its forward is then differentiable with respect to the weights and inputs, for training that calls the
+// U-Net many times per optimiser step at small batch (stage 3 unrolls K calls per filter step); built once
+// per step, it costs one pass of every layer over its unit basis (forward and backward).
 // It computes what ConditionalUnet1D::forward computes, up to float rounding (the order of the sums), with
 // two changes that matter at small batch, where a forward is dominated by reading weights and per-call
 // overhead rather than arithmetic:
@@ -32,7 +36,7 @@ class UnetInference {
  public:
   // Snapshot of `unet` (its device and current weights) for samples of `horizon` rows and steps
   // k = 0..num_steps-1.
-  UnetInference(ConditionalUnet1DImpl& unet, int64_t horizon, int64_t num_steps);
+  UnetInference(ConditionalUnet1DImpl& unet, int64_t horizon, int64_t num_steps, bool differentiable = false);
 
   // FiLM offsets for every step, one tensor per residual block in the order of the forward pass:
   // cond (B, global_cond_dim) -> (K, B, W_i, 1) each, W_i = C_out (bias) or 2 C_out (scale, bias).
@@ -44,11 +48,12 @@ class UnetInference {
 
   int64_t horizon() const { return horizon_; }
   int64_t num_steps() const { return num_steps_; }
+  bool differentiable() const { return differentiable_; }
 
   // A conv layer on inputs (B, C_in, L) of one length: the transposed matrix `columns` (C_in * L,
   // C_out * L_out), row j the layer's response to input j, and bias (C_out * L_out), or, where that matrix
-  // would be too large, the layer itself. A CPU sample of batch 1 goes through affine_columns
-  // (models/cpu_kernels.h), anything else through LibTorch's product.
+  // would be too large, the layer itself. A CPU sample of batch 1 without autograd goes through
+  // affine_columns (models/cpu_kernels.h), anything else through LibTorch's product.
   struct FlatConv {
     torch::Tensor columns, bias;
     std::function<torch::Tensor(const torch::Tensor&)> layer;  // set when columns is not
@@ -56,8 +61,8 @@ class UnetInference {
     torch::Tensor operator()(const torch::Tensor& x) const;  // (B, C_in, L) -> (B, C_out, L_out)
   };
   // GroupNorm's parameters; the Mish that follows it in every Conv1dBlock is applied with it. On the CPU
-  // both run as one pass in place over x (a temporary of the forward), followed by a residual block's FiLM
-  // where `film` has offsets (models/cpu_kernels.h); elsewhere as LibTorch's ops.
+  // without autograd both run as one pass in place over x (a temporary of the forward), followed by a
+  // residual block's FiLM where `film` has offsets (models/cpu_kernels.h); elsewhere as LibTorch's ops.
   struct NormMish {
     int64_t groups = 1;
     double eps = 1e-5;
@@ -76,6 +81,7 @@ class UnetInference {
 
  private:
   int64_t horizon_, num_steps_, input_dim_, global_cond_dim_;
+  bool differentiable_;
   std::vector<std::vector<Block>> down_blocks_, up_blocks_;
   std::vector<FlatConv> downsample_, upsample_;  // downsample_ has one fewer entry than down_blocks_
   std::vector<Block> mid_blocks_;

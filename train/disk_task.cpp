@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <functional>
+#include <optional>
 
 #include "src/core/check.h"
 #include "src/core/rng.h"
@@ -160,6 +161,10 @@ torch::Tensor DiskTask::filter_bptt_loss(const datasets::DiskTrajectory& t, at::
   const auto pos = t.position.to(device_);
   const auto v = t.velocity[first].to(device_).unsqueeze(0).expand({starts.size(0), 2});
   const auto heatmap = filters::stage3_heatmap_kind(config_);
+  // The U-Net runs window x K times per step at batch bptt_windows: as a differentiable snapshot its layers
+  // are small dense products instead of convolutions (same map; gradients reach the weights through it).
+  std::optional<models::UnetInference> unet;
+  if (config_.disk.method == "dnd") unet.emplace(model_->update->inference(/*differentiable=*/true));
   auto prior = pos.index_select(0, starts.to(device_));  // each window starts at the ground truth
   torch::Tensor total = torch::zeros({}, pos.options());
   for (int64_t j = 0; j < window; ++j) {
@@ -169,7 +174,8 @@ torch::Tensor DiskTask::filter_bptt_loss(const datasets::DiskTrajectory& t, at::
       context.push_back(frame_tokens.index_select(0, (times - k * data.frame_spacing).to(device_)));
     }
     const auto estimate =
-        filters::dnd_disk_update(model_, config_, torch::stack(context, 1), prior, heatmap, generator);
+        filters::dnd_disk_update(model_, config_, torch::stack(context, 1), prior, heatmap, generator,
+                                 unet ? &*unet : nullptr);
     const auto truth = pos.index_select(0, times.to(device_));
     total = total + torch::mse_loss(estimate / data.position_scale, truth / data.position_scale);
     prior = filters::ConstantVelocity::predict_position(estimate, v);

@@ -199,11 +199,13 @@ torch::Tensor KittiTask::bptt_loss(at::Generator& generator) {
   auto state = truth_states[0];
   torch::Tensor total = torch::zeros({}, state.options());
   const filters::Unicycle process(config_.kitti.data.dt);
+  // The U-Net runs (window - 1) x K times per step: as a differentiable snapshot (models/unet_inference.h).
+  const auto unet = model_->update->inference(/*differentiable=*/true);
   for (int64_t j = 1; j < window; ++j) {
     const auto predicted = process.predict(state);
     const auto feature = model_->encode(gather_observations(starts, j));
     const auto cond = model_->condition(feature, model_->normalize_state(predicted));
-    const auto velocity = model_->update->sample(cond, generator).select(1, 0);  // normalised (B, 2)
+    const auto velocity = model_->update->sample(unet, cond, generator).select(1, 0);  // normalised (B, 2)
     const auto truth = model_->normalize_velocities(truth_states[j].slice(1, 3, 5));
     total = total + torch::mse_loss(velocity, truth);
     state = torch::cat({predicted.slice(1, 0, 3), model_->denormalize_velocities(velocity)}, 1);

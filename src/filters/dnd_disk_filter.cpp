@@ -20,22 +20,25 @@ torch::Tensor disk_condition(models::DiskModel& model, const Config& config, con
 }
 
 torch::Tensor disk_update(models::DiskModel& model, const Config& config, const torch::Tensor& condition,
-                          at::Generator& generator, const models::UnetInference* frozen) {
+                          at::Generator& generator, const models::UnetInference* unet) {
   const double scale = config.disk.data.position_scale;
   if (config.disk.method != "dnd") return model->output_layer->forward(condition).slice(1, 0, 2) * scale;
-  const auto sample = frozen ? model->update->estimate(*frozen, condition, generator)
-                             : model->update->sample(condition, generator);
+  auto& update = model->update;
+  const auto sample = !unet                   ? update->sample(condition, generator)
+                      : unet->differentiable() ? update->sample(*unet, condition, generator)
+                                               : update->estimate(*unet, condition, generator);
   return sample.select(1, 0) * scale;
 }
 
 torch::Tensor dnd_disk_update(models::DiskModel& model, const Config& config, const torch::Tensor& frame_tokens,
-                              const torch::Tensor& prior, HeatmapKind heatmap, at::Generator& generator) {
+                              const torch::Tensor& prior, HeatmapKind heatmap, at::Generator& generator,
+                              const models::UnetInference* unet) {
   auto tokens = frame_tokens;
   if (config.disk.use_prediction) {
     const auto heat = encode_images(model, config, prior_heatmap(config, prior, heatmap));
     tokens = torch::cat({frame_tokens, heat.unsqueeze(1)}, 1);
   }
-  return disk_update(model, config, disk_condition(model, config, tokens, prior), generator, nullptr);
+  return disk_update(model, config, disk_condition(model, config, tokens, prior), generator, unet);
 }
 
 DiskDndFilter::DiskDndFilter(models::DiskModel model, Config config, at::Generator generator, bool encode_beside)

@@ -31,15 +31,18 @@ namespace dnd::filters {
 torch::Tensor disk_condition(models::DiskModel& model, const Config& config, const torch::Tensor& tokens,
                              const torch::Tensor& prior);
 
-// The update from a condition (B, C) -> estimate (B, 2) pixels: the reverse diffusion (with `frozen`, the
-// U-Net snapshot for inference; nullptr = the differentiable module) or the linear head.
+// The update from a condition (B, C) -> estimate (B, 2) pixels: the reverse diffusion or the linear head.
+// `unet` is the U-Net's form: nullptr = the module (one reparameterised sample), a frozen snapshot = the
+// filter's estimate (diffusion.estimate_samples), a differentiable snapshot = one reparameterised sample.
 torch::Tensor disk_update(models::DiskModel& model, const Config& config, const torch::Tensor& condition,
-                          at::Generator& generator, const models::UnetInference* frozen);
+                          at::Generator& generator, const models::UnetInference* unet);
 
 // One differentiable filter update from the tokens of the context frames (B, C+1, E) and the prior (B, 2)
-// pixels, the heatmap drawn as `heatmap` says (stage 3): estimate (B, 2) pixels.
+// pixels, the heatmap drawn as `heatmap` says (stage 3): estimate (B, 2) pixels. `unet` as in disk_update
+// (stage 3 passes a differentiable snapshot, built once per optimiser step).
 torch::Tensor dnd_disk_update(models::DiskModel& model, const Config& config, const torch::Tensor& frame_tokens,
-                              const torch::Tensor& prior, HeatmapKind heatmap, at::Generator& generator);
+                              const torch::Tensor& prior, HeatmapKind heatmap, at::Generator& generator,
+                              const models::UnetInference* unet = nullptr);
 
 class DiskDndFilter : public Filter {
  public:

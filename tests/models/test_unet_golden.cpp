@@ -160,6 +160,27 @@ TEST_CASE("ConditionalUnet1D options: shapes, scale FiLM, two levels, errors", "
         }
       }
     }
+    {
+      INFO("the differentiable snapshot: the same noise and the same gradients as the module");
+      torch::AutoGradMode with_grad(true);  // the test case runs without
+      const dnd::models::UnetInference tracked(*unet, 4, steps, /*differentiable=*/true);
+      const auto x = torch::randn({3, 4, 2}), cond = torch::randn({3, 24}, torch::requires_grad());
+      const auto weights = torch::randn({3, 4, 2});  // the loss sum(weights * eps) sees every output
+      const auto params = unet->parameters();
+      std::vector<torch::Tensor> inputs{cond};
+      inputs.insert(inputs.end(), params.begin(), params.end());
+      const auto expected = unet->forward(x, torch::tensor(int64_t{2}), cond);
+      const auto got = tracked.forward(x, 2, tracked.condition(cond));
+      CHECK(max_abs_diff(got, expected) <= 5e-5 * (1.0 + expected.abs().max().item<double>()));
+      const auto expected_grads = torch::autograd::grad({(weights * expected).sum()}, inputs);
+      const auto grads = torch::autograd::grad({(weights * got).sum()}, inputs);
+      for (size_t i = 0; i < inputs.size(); ++i) {
+        INFO("input " << i << " of " << inputs.size() << " (0: the condition, then the parameters)");
+        // float32 sums in another order, relative to each gradient's scale
+        const double scale = 1.0 + expected_grads[i].abs().max().item<double>();
+        CHECK(max_abs_diff(grads[i], expected_grads[i]) <= 1e-4 * scale);
+      }
+    }
     dnd::DiffusionConfig diffusion;
     diffusion.num_steps = steps;
     diffusion.horizon = 4;
