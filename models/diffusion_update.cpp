@@ -29,7 +29,10 @@ torch::Tensor DiffusionUpdateImpl::loss(const torch::Tensor& x0, const torch::Te
   const auto steps =
       torch::randint(scheduler_.num_steps(), {batch}, generator, cpu.dtype(torch::kInt64)).to(x.device());
   const auto noisy = scheduler_.add_noise(x, noise, steps);
-  return torch::mse_loss(unet->forward(noisy, steps, c), noise);
+  // The U-Net as a differentiable snapshot: at a horizon of a few rows its convolutions are small dense
+  // products, several times faster forward and backward than LibTorch's CPU convolutions at these sizes.
+  const auto snapshot = inference(/*differentiable=*/true);
+  return torch::mse_loss(snapshot.forward(noisy, 0, snapshot.condition(c, steps)), noise);
 }
 
 torch::Tensor DiffusionUpdateImpl::sample(const torch::Tensor& cond, at::Generator& generator) {

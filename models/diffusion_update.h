@@ -1,7 +1,8 @@
 // The DnD update step: a conditional DDPM whose noise predictor is ConditionalUnet1D.
 //
 //   loss(x0, cond)   E || eps - eps_theta(x^(k), k, c) ||^2 with k ~ U{0..K-1}, eps ~ N(0, I) per sample
-//                    (diffusion.loss_noise_draws of them per sample, the mean over all)
+//                    (diffusion.loss_noise_draws of them per sample, the mean over all); eps_theta runs as
+//                    a differentiable snapshot (inference(true)), the module's map to float rounding
 //   sample(cond)     x^(K-1) ~ N(0, I), then K reverse steps k = K-1 .. 0 -> x0 estimate
 //   sample(frozen, cond)  the same with the noise predicted by `frozen = inference()`, a snapshot of the
 //                    U-Net for fast inference (no autograd; same numbers up to float rounding), or by

@@ -3,7 +3,11 @@
 #include <torch/torch.h>
 
 #include <algorithm>
+#include <map>
+#include <mutex>
 #include <optional>
+#include <sstream>
+#include <string>
 
 #include "models/cpu_kernels.h"
 #include "src/core/check.h"
@@ -41,56 +45,103 @@ bool tracked(const torch::Tensor& a, const torch::Tensor& b) {
   return at::GradMode::is_enabled() && (a.requires_grad() || (b.defined() && b.requires_grad()));
 }
 
-// `conv(x, with_bias)` is a Conv1d-like layer; flattens it for inputs (B, channels, length).
-UnetInference::FlatConv flatten_conv(const std::function<torch::Tensor(const torch::Tensor&, bool)>& conv,
-                                     int64_t kernel_numel, int64_t channels, int64_t length,
-                                     const torch::TensorOptions& options) {
+// `apply(x, weight, bias)` is a Conv1d-like layer (bias may be undefined). Its dense matrix for inputs of one
+// length holds, at (input j, output i), one entry of the weight or zero. Where each entry goes depends on the
+// layer's shape alone, so it is found once per shape (`key`) and kept: the layer is applied, in double, to the
+// unit basis with every weight replaced by its flat index + 1. A snapshot then gathers its weights into the
+// matrix, which is exact, cheap enough to rebuild every optimiser step, and differentiable.
+using LayerFn = std::function<torch::Tensor(const torch::Tensor&, const torch::Tensor&, const torch::Tensor&)>;
+
+struct Placement {
+  int64_t out_channels = 0, out_length = 0;
+  torch::Tensor source;  // (in * out) int64: the flat weight index of each matrix entry, numel() = zero;
+                         // undefined where the matrix would be too large (the layer runs as itself)
+};
+
+const Placement& weight_placement(const std::string& key, const LayerFn& apply, const torch::Tensor& weight,
+                                  int64_t channels, int64_t length) {
+  static std::mutex mutex;
+  static std::map<std::string, Placement> placements;
+  const std::lock_guard<std::mutex> lock(mutex);
+  const auto found = placements.find(key);
+  if (found != placements.end()) return found->second;
+  const auto cpu = torch::TensorOptions().dtype(torch::kFloat64);
+  Placement p;
+  const auto shape = apply(torch::zeros({1, channels, length}, cpu), torch::zeros(weight.sizes(), cpu), {});
+  p.out_channels = shape.size(1);
+  p.out_length = shape.size(2);
+  const int64_t numel = weight.numel(), in_features = channels * length;
+  if (in_features * p.out_channels * p.out_length <= std::max(kMaxDenseEntries, kMaxDenseGrowth * numel)) {
+    const auto basis = torch::eye(in_features, cpu).view({in_features, channels, length});
+    const auto codes = apply(basis, torch::arange(1, numel + 1, cpu).view(weight.sizes()), {});
+    const auto hits = apply(basis, torch::ones(weight.sizes(), cpu), {});  // weights per entry
+    DND_CHECK(hits.le(1).all().item<bool>(), "UnetInference: layer ", key, " sums several weights into one "
+              "entry of its matrix; it cannot be flattened by placement");
+    const auto index = codes.round().to(torch::kInt64).reshape({-1});
+    p.source = torch::where(index > 0, index - 1, torch::full_like(index, numel)).to(weight.device());
+  }
+  return placements.emplace(key, std::move(p)).first->second;
+}
+
+UnetInference::FlatConv flatten_layer(const std::string& kind, const LayerFn& apply, const torch::Tensor& weight,
+                                      const torch::Tensor& bias, int64_t channels, int64_t length) {
+  std::ostringstream key;
+  key << kind << " weight " << weight.sizes() << " input " << channels << "x" << length << " on "
+      << weight.device();
+  const auto& placement = weight_placement(key.str(), apply, weight, channels, length);
   UnetInference::FlatConv flat;
-  const auto zero_response = conv(torch::zeros({1, channels, length}, options), true);  // the bias per output
-  flat.out_channels = zero_response.size(1);
-  flat.out_length = zero_response.size(2);
-  const int64_t in_features = channels * length, out_features = flat.out_channels * flat.out_length;
-  if (in_features * out_features > std::max(kMaxDenseEntries, kMaxDenseGrowth * kernel_numel)) {
-    flat.layer = [conv](const torch::Tensor& x) { return conv(x, true); };
+  flat.out_channels = placement.out_channels;
+  flat.out_length = placement.out_length;
+  if (!placement.source.defined()) {
+    flat.layer = [apply, weight, bias](const torch::Tensor& x) { return apply(x, weight, bias); };
     return flat;
   }
-  // The layer's response to the j-th unit input is column j of the matrix: row j of `columns`.
-  const auto basis = torch::eye(in_features, options).view({in_features, channels, length});
-  flat.columns = conv(basis, false).reshape({in_features, out_features}).contiguous();
-  flat.bias = zero_response.reshape({out_features}).contiguous();
+  // Row j of `columns` is the layer's response to the j-th unit input (column j of the matrix).
+  const int64_t in_features = channels * length, out_features = flat.out_channels * flat.out_length;
+  const auto weights_and_zero = torch::cat({weight.reshape({-1}), torch::zeros({1}, weight.options())});
+  flat.columns = weights_and_zero.index_select(0, placement.source).view({in_features, out_features});
+  flat.bias = bias.defined() ? bias.repeat_interleave(flat.out_length) : torch::zeros({out_features}, weight.options());
   return flat;
 }
 
 UnetInference::FlatConv flatten(const nn::Conv1d& conv, int64_t channels, int64_t length, bool differentiable) {
   const auto& o = conv->options;
-  const auto weight = held(conv->weight, differentiable), bias = held(conv->bias, differentiable);
-  const auto fn = [weight, bias, o](const torch::Tensor& x, bool with_bias) {
-    return F::conv1d(x, weight,
-                     F::Conv1dFuncOptions()
-                         .bias(with_bias ? bias : torch::Tensor())
-                         .stride(o.stride())
-                         .padding(o.padding())
-                         .dilation(o.dilation())
-                         .groups(o.groups()));
+  const auto apply = [o](const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias) {
+    return F::conv1d(
+        x, weight,
+        F::Conv1dFuncOptions().bias(bias).stride(o.stride()).padding(o.padding()).dilation(o.dilation()).groups(o.groups()));
   };
-  return flatten_conv(fn, weight.numel(), channels, length, weight.options());
+  std::ostringstream kind;
+  kind << "conv1d stride " << o.stride() << " padding ";
+  if (const auto* p = c10::get_if<torch::ExpandingArray<1>>(&o.padding())) {
+    kind << *p;
+  } else {
+    kind << "mode " << o.padding().index();  // valid or same
+  }
+  kind << " dilation " << o.dilation() << " groups " << o.groups();
+  return flatten_layer(kind.str(), apply, held(conv->weight, differentiable), held(conv->bias, differentiable),
+                       channels, length);
 }
 
 UnetInference::FlatConv flatten(const nn::ConvTranspose1d& conv, int64_t channels, int64_t length,
                                 bool differentiable) {
   const auto& o = conv->options;
-  const auto weight = held(conv->weight, differentiable), bias = held(conv->bias, differentiable);
-  const auto fn = [weight, bias, o](const torch::Tensor& x, bool with_bias) {
+  const auto padding = c10::get<torch::ExpandingArray<1>>(o.padding());
+  const auto apply = [o, padding](const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias) {
     return F::conv_transpose1d(x, weight,
                                F::ConvTranspose1dFuncOptions()
-                                   .bias(with_bias ? bias : torch::Tensor())
+                                   .bias(bias)
                                    .stride(o.stride())
-                                   .padding(c10::get<torch::ExpandingArray<1>>(o.padding()))
+                                   .padding(padding)
                                    .output_padding(o.output_padding())
                                    .dilation(o.dilation())
                                    .groups(o.groups()));
   };
-  return flatten_conv(fn, weight.numel(), channels, length, weight.options());
+  std::ostringstream kind;
+  kind << "conv_transpose1d stride " << o.stride() << " padding " << padding << " output_padding "
+       << o.output_padding() << " dilation " << o.dilation() << " groups " << o.groups();
+  return flatten_layer(kind.str(), apply, held(conv->weight, differentiable), held(conv->bias, differentiable),
+                       channels, length);
 }
 
 UnetInference::NormMish norm_mish(const nn::GroupNorm& norm, bool differentiable) {
@@ -244,10 +295,25 @@ UnetInference::UnetInference(ConditionalUnet1DImpl& unet, int64_t horizon, int64
 }
 
 UnetInference::Film UnetInference::condition(const torch::Tensor& cond) const {
+  return split_film(condition_part(cond).unsqueeze(0) + step_film_.unsqueeze(1));  // (K, B, F)
+}
+
+UnetInference::Film UnetInference::condition(const torch::Tensor& cond, const torch::Tensor& steps) const {
+  const auto part = condition_part(cond);
+  DND_CHECK(steps.dim() == 1 && steps.size(0) == cond.size(0) && steps.scalar_type() == torch::kInt64,
+            "UnetInference::condition: steps must be int64 (", cond.size(0), ") like the batch of cond, got ",
+            steps.sizes(), " ", steps.scalar_type());
+  return split_film((part + step_film_.index_select(0, steps.to(step_film_.device()))).unsqueeze(0));  // (1, B, F)
+}
+
+torch::Tensor UnetInference::condition_part(const torch::Tensor& cond) const {
   DND_CHECK(cond.dim() == 2 && cond.size(1) == global_cond_dim_,
             "UnetInference::condition: cond must be (B, ", global_cond_dim_, "), got ", cond.sizes());
-  const auto cond_film = affine_rows(at::mish(cond), cond_matrix_, torch::Tensor());  // (B, F)
-  const auto all = (step_film_.unsqueeze(1) + cond_film.unsqueeze(0)).unsqueeze(-1);  // (K, B, F, 1)
+  return affine_rows(at::mish(cond), cond_matrix_, torch::Tensor());  // (B, F)
+}
+
+UnetInference::Film UnetInference::split_film(const torch::Tensor& offsets) const {
+  const auto all = offsets.unsqueeze(-1);  // (K', B, F, 1)
   const int64_t total = step_film_.size(1);
   Film film;
   for (size_t i = 0; i < film_offsets_.size(); ++i) {

@@ -42,6 +42,9 @@ class UnetInference {
   // cond (B, global_cond_dim) -> (K, B, W_i, 1) each, W_i = C_out (bias) or 2 C_out (scale, bias).
   using Film = std::vector<torch::Tensor>;
   Film condition(const torch::Tensor& cond) const;
+  // The same for one step per sample, steps (B,) int64: entries (1, B, W_i, 1), for forward(x, 0, film)
+  // (the diffusion loss draws a step per sample).
+  Film condition(const torch::Tensor& cond, const torch::Tensor& steps) const;
 
   // Predicted noise for x (B, H, D) at step k in [0, K), with film = condition(cond) -> (B, H, D).
   torch::Tensor forward(const torch::Tensor& x, int64_t k, const Film& film) const;
@@ -89,6 +92,8 @@ class UnetInference {
   NormMish final_norm_;
   // All blocks' FiLM offsets side by side (F = sum of W_i): the step part, bias included, and the matrix of
   // the condition part.
+  torch::Tensor condition_part(const torch::Tensor& cond) const;  // (B, F)
+  Film split_film(const torch::Tensor& offsets) const;            // (K', B, F) -> per block (K', B, W_i, 1)
   torch::Tensor step_film_;            // (K, F)
   torch::Tensor cond_matrix_;          // (F, global_cond_dim)
   std::vector<int64_t> film_offsets_;  // per block: first column in F

@@ -174,6 +174,13 @@ TEST_CASE("ConditionalUnet1D options: shapes, scale FiLM, two levels, errors", "
       CHECK(max_abs_diff(got, expected) <= 5e-5 * (1.0 + expected.abs().max().item<double>()));
       const auto expected_grads = torch::autograd::grad({(weights * expected).sum()}, inputs);
       const auto grads = torch::autograd::grad({(weights * got).sum()}, inputs);
+      // One step per sample (the diffusion loss's form) equals the module at those steps.
+      const auto sample_steps = torch::tensor({int64_t{0}, steps - 1, int64_t{2}});
+      const auto per_sample = unet->forward(x, sample_steps, cond);
+      CHECK(max_abs_diff(tracked.forward(x, 0, tracked.condition(cond, sample_steps)), per_sample) <=
+            5e-5 * (1.0 + per_sample.abs().max().item<double>()));
+      CHECK_THROWS_WITH(tracked.condition(cond, sample_steps.slice(0, 0, 2)),
+                        Catch::Contains("steps must be int64 (3)"));
       for (size_t i = 0; i < inputs.size(); ++i) {
         INFO("input " << i << " of " << inputs.size() << " (0: the condition, then the parameters)");
         // float32 sums in another order, relative to each gradient's scale
