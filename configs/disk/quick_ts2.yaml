@@ -4,4 +4,5 @@ name: disk-quick-ts2
 model:
   vint: {encoder_dropout: 0.0, transformer_dropout: 0.0}
 disk: {prior_noise_std: 2.0}
-train: {steps: 1800, init_from: runs/disk-quick/ts1/checkpoints/latest.pt, run_dir: runs/disk-quick/ts2}
+train: {steps: 2600, init_from: runs/disk-quick/ts1/checkpoints/latest.pt, run_dir: runs/disk-quick/ts2,
+        eval_every: 0, checkpoint_every: 500}
