@@ -1,5 +1,6 @@
 #include "models/unet_inference.h"
 
+#include <c10/core/InferenceMode.h>
 #include <torch/torch.h>
 
 #include <algorithm>
@@ -65,6 +66,9 @@ const Placement& weight_placement(const std::string& key, const LayerFn& apply, 
   const std::lock_guard<std::mutex> lock(mutex);
   const auto found = placements.find(key);
   if (found != placements.end()) return found->second;
+  // Kept for differentiable snapshots too: made as normal tensors even where the first caller runs in
+  // inference mode (autograd cannot save inference tensors).
+  const c10::InferenceMode normal_tensors(false);
   const auto cpu = torch::TensorOptions().dtype(torch::kFloat64);
   Placement p;
   const auto shape = apply(torch::zeros({1, channels, length}, cpu), torch::zeros(weight.sizes(), cpu), {});

@@ -181,6 +181,21 @@ TEST_CASE("ConditionalUnet1D options: shapes, scale FiLM, two levels, errors", "
             5e-5 * (1.0 + per_sample.abs().max().item<double>()));
       CHECK_THROWS_WITH(tracked.condition(cond, sample_steps.slice(0, 0, 2)),
                         Catch::Contains("steps must be int64 (3)"));
+      {
+        INFO("layer shapes first flattened in inference mode serve a differentiable snapshot later");
+        dnd::UnetConfig small = c;
+        small.global_cond_dim = 7;
+        small.down_dims = {8, 24};
+        dnd::models::ConditionalUnet1D other(small);
+        {
+          c10::InferenceMode inference;
+          const dnd::models::UnetInference frozen(*other, 2, steps);
+        }
+        const dnd::models::UnetInference later(*other, 2, steps, /*differentiable=*/true);
+        const auto y = later.forward(torch::randn({2, 2, 2}), 1, later.condition(torch::randn({2, 7})));
+        const auto g = torch::autograd::grad({y.sum()}, {other->parameters().front()});
+        CHECK(g[0].abs().sum().item<double>() > 0);
+      }
       for (size_t i = 0; i < inputs.size(); ++i) {
         INFO("input " << i << " of " << inputs.size() << " (0: the condition, then the parameters)");
         // float32 sums in another order, relative to each gradient's scale
