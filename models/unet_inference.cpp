@@ -104,16 +104,21 @@ UnetInference::FlatConv flatten_layer(const std::string& kind, const LayerFn& ap
   const int64_t in_features = channels * length, out_features = flat.out_channels * flat.out_length;
   const auto weights_and_zero = torch::cat({weight.reshape({-1}), torch::zeros({1}, weight.options())});
   flat.columns = weights_and_zero.index_select(0, placement.source).view({in_features, out_features});
-  flat.bias = bias.defined() ? bias.repeat_interleave(flat.out_length) : torch::zeros({out_features}, weight.options());
+  flat.bias =
+      bias.defined() ? bias.repeat_interleave(flat.out_length) : torch::zeros({out_features}, weight.options());
   return flat;
 }
 
 UnetInference::FlatConv flatten(const nn::Conv1d& conv, int64_t channels, int64_t length, bool differentiable) {
   const auto& o = conv->options;
   const auto apply = [o](const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias) {
-    return F::conv1d(
-        x, weight,
-        F::Conv1dFuncOptions().bias(bias).stride(o.stride()).padding(o.padding()).dilation(o.dilation()).groups(o.groups()));
+    return F::conv1d(x, weight,
+                     F::Conv1dFuncOptions()
+                         .bias(bias)
+                         .stride(o.stride())
+                         .padding(o.padding())
+                         .dilation(o.dilation())
+                         .groups(o.groups()));
   };
   std::ostringstream kind;
   kind << "conv1d stride " << o.stride() << " padding ";
