@@ -87,8 +87,11 @@ const Placement& weight_placement(const std::string& key, const LayerFn& apply, 
   return placements.emplace(key, std::move(p)).first->second;
 }
 
+// The snapshot's form of a layer with these parameters: its matrix gathered from them (a copy of the weights
+// either way, tracked by autograd where `differentiable`), or the layer itself on held() parameters.
 UnetInference::FlatConv flatten_layer(const std::string& kind, const LayerFn& apply, const torch::Tensor& weight,
-                                      const torch::Tensor& bias, int64_t channels, int64_t length) {
+                                      const torch::Tensor& bias, int64_t channels, int64_t length,
+                                      bool differentiable) {
   std::ostringstream key;
   key << kind << " weight " << weight.sizes() << " input " << channels << "x" << length << " on "
       << weight.device();
@@ -97,15 +100,18 @@ UnetInference::FlatConv flatten_layer(const std::string& kind, const LayerFn& ap
   flat.out_channels = placement.out_channels;
   flat.out_length = placement.out_length;
   if (!placement.source.defined()) {
-    flat.layer = [apply, weight, bias](const torch::Tensor& x) { return apply(x, weight, bias); };
+    flat.layer = [apply, w = held(weight, differentiable), b = held(bias, differentiable)](const torch::Tensor& x) {
+      return apply(x, w, b);
+    };
     return flat;
   }
+  const auto w = differentiable ? weight : weight.detach();
+  const auto b = differentiable || !bias.defined() ? bias : bias.detach();
   // Row j of `columns` is the layer's response to the j-th unit input (column j of the matrix).
   const int64_t in_features = channels * length, out_features = flat.out_channels * flat.out_length;
-  const auto weights_and_zero = torch::cat({weight.reshape({-1}), torch::zeros({1}, weight.options())});
+  const auto weights_and_zero = torch::cat({w.reshape({-1}), torch::zeros({1}, w.options())});
   flat.columns = weights_and_zero.index_select(0, placement.source).view({in_features, out_features});
-  flat.bias =
-      bias.defined() ? bias.repeat_interleave(flat.out_length) : torch::zeros({out_features}, weight.options());
+  flat.bias = b.defined() ? b.repeat_interleave(flat.out_length) : torch::zeros({out_features}, w.options());
   return flat;
 }
 
@@ -128,8 +134,7 @@ UnetInference::FlatConv flatten(const nn::Conv1d& conv, int64_t channels, int64_
     kind << "mode " << o.padding().index();  // valid or same
   }
   kind << " dilation " << o.dilation() << " groups " << o.groups();
-  return flatten_layer(kind.str(), apply, held(conv->weight, differentiable), held(conv->bias, differentiable),
-                       channels, length);
+  return flatten_layer(kind.str(), apply, conv->weight, conv->bias, channels, length, differentiable);
 }
 
 UnetInference::FlatConv flatten(const nn::ConvTranspose1d& conv, int64_t channels, int64_t length,
@@ -149,8 +154,7 @@ UnetInference::FlatConv flatten(const nn::ConvTranspose1d& conv, int64_t channel
   std::ostringstream kind;
   kind << "conv_transpose1d stride " << o.stride() << " padding " << padding << " output_padding "
        << o.output_padding() << " dilation " << o.dilation() << " groups " << o.groups();
-  return flatten_layer(kind.str(), apply, held(conv->weight, differentiable), held(conv->bias, differentiable),
-                       channels, length);
+  return flatten_layer(kind.str(), apply, conv->weight, conv->bias, channels, length, differentiable);
 }
 
 UnetInference::NormMish norm_mish(const nn::GroupNorm& norm, bool differentiable) {
