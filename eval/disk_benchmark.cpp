@@ -85,7 +85,8 @@ void filter_rows(const Config& config, const std::shared_ptr<filters::HeatmapTok
   if (config.disk.method == "dnd") {
     // The reference's way of stepping (the official Python filter): every step re-encodes the C + 1 context
     // frames and the heatmap with the encoder's modules as the official network runs them (default layout,
-    // LibTorch's GroupNorm and SiLU), runs ViNT's transformer and calls the U-Net module K times.
+    // LibTorch's GroupNorm and SiLU), runs ViNT's transformer as LibTorch's ops and calls the U-Net module K
+    // times.
     const int64_t frames_per_step = config.disk.data.context_frames + 1;
     const auto prior = torch::tensor({{centre, centre}}).to(device);
     const auto images = datasets::normalize_images(frame, config.disk.data).to(device).expand(
@@ -93,8 +94,7 @@ void filter_rows(const Config& config, const std::shared_ptr<filters::HeatmapTok
     const auto heat = datasets::normalize_images(prior_heatmap(config, prior, filters::HeatmapKind::kBinary),
                                                  config.disk.data);
     const auto all = config.disk.use_prediction ? torch::cat({images, heat}) : images.contiguous();
-    auto& efficientnet = model->vision_encoder->efficientnet;
-    if (efficientnet) efficientnet->inference_kernels = false;
+    model->vision_encoder->use_inference_kernels(false);
     out.push_back(time_calls(
         fmt::format("reference_step_b1_k{}", k),
         [&] {
@@ -102,7 +102,7 @@ void filter_rows(const Config& config, const std::shared_ptr<filters::HeatmapTok
           model->update->sample(filters::disk_condition(model, config, tokens, prior), generator);
         },
         min_seconds));
-    if (efficientnet) efficientnet->inference_kernels = true;
+    model->vision_encoder->use_inference_kernels(true);
   }
   for (size_t i = first_row; i < out.size(); ++i) {
     out[i].filter_step = true;

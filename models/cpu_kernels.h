@@ -1,5 +1,6 @@
 // Hand-vectorised CPU kernels for inference at batch 1, where LibTorch's per-op cost exceeds the arithmetic:
-// GroupNorm fused with the activation after it, and the snapshot U-Net's matrix-vector product. No autograd.
+// GroupNorm fused with the activation after it, the snapshot U-Net's matrix-vector product, and linear layers
+// of a few rows (ViNT's transformer at batch 1). No autograd.
 // The loops are compiled for AVX-512, AVX2 and the baseline and the best is picked at load time. Statistics
 // are accumulated in double; the exponential is Cephes' polynomial (relative error ~2 ulp).
 // Tests: tests/models/test_cpu_kernels.cpp.
@@ -45,5 +46,15 @@ void group_norm_mish_(torch::Tensor& x, const GroupNormParameters& norm, const F
 // bias (out) or nullptr, y (out). Streams the matrix once, row by row (the sums run in another order than
 // BLAS's: equal to float rounding).
 void affine_columns(const float* x, const float* columns, const float* bias, float* y, int64_t in, int64_t out);
+
+// linear_for_inference(x, weight, bias) = F::linear(x, weight, bias): x (..., in), weight (out, in), bias (out)
+// or undefined -> (..., out). Where few_rows_linear_applies (no gradient recorded, float32 contiguous CPU
+// tensors, at most kFewRows rows in x's leading dimensions), one hand-vectorised pass over the weight that
+// reads each of its rows once for all rows of x (OpenBLAS repacks the whole weight for every product of so
+// few rows: at 6 rows and 256 x 768 about twice as slow); otherwise F::linear. The sums run in another order
+// than BLAS's: equal to float rounding.
+constexpr int64_t kFewRows = 16;
+bool few_rows_linear_applies(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias);
+torch::Tensor linear_for_inference(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias);
 
 }  // namespace dnd::models

@@ -4,6 +4,7 @@
 
 #include <cmath>
 
+#include "models/cpu_kernels.h"
 #include "src/core/check.h"
 
 namespace dnd::models {
@@ -53,7 +54,10 @@ SelfAttentionImpl::SelfAttentionImpl(int64_t embed_dim_, int64_t num_heads_, dou
 torch::Tensor SelfAttentionImpl::forward(const torch::Tensor& x) {
   const int64_t batch = x.size(0), tokens = x.size(1), head_dim = embed_dim / num_heads;
   // (B, N, 3E) -> (3, B, heads, N, head_dim): q, k, v without copies.
-  const auto qkv = F::linear(x, in_proj_weight, in_proj_bias)
+  const auto projection = [&](const torch::Tensor& in, const torch::Tensor& weight, const torch::Tensor& bias) {
+    return inference_kernels ? linear_for_inference(in, weight, bias) : F::linear(in, weight, bias);
+  };
+  const auto qkv = projection(x, in_proj_weight, in_proj_bias)
                        .view({batch, tokens, 3, num_heads, head_dim})
                        .permute({2, 0, 3, 1, 4});
   const auto q = qkv[0] * (1.0 / std::sqrt(static_cast<double>(head_dim)));
@@ -68,7 +72,7 @@ torch::Tensor SelfAttentionImpl::forward(const torch::Tensor& x) {
   const auto heads = short_sequence ? (weights.unsqueeze(-1) * qkv[2].unsqueeze(2)).sum(3)
                                     : torch::matmul(weights, qkv[2]);  // (B, heads, N, head_dim)
   const auto context = heads.transpose(1, 2).reshape({batch, tokens, embed_dim});
-  return out_proj->forward(context);
+  return projection(context, out_proj->weight, out_proj->bias);
 }
 
 PreNormEncoderLayerImpl::PreNormEncoderLayerImpl(int64_t d_model, int64_t num_heads, int64_t ff_dim,
@@ -87,9 +91,12 @@ torch::Tensor PreNormEncoderLayerImpl::forward(const torch::Tensor& x) {
   auto h = self_attn->forward(norm1->forward(x));
   if (train) h = torch::dropout(h, dropout, true);
   const auto y = x + h;
-  h = torch::gelu(linear1->forward(norm2->forward(y)));  // exact (erf) GELU, LibTorch's default
+  const auto linear = [&](nn::Linear& layer, const torch::Tensor& in) {
+    return inference_kernels ? linear_for_inference(in, layer->weight, layer->bias) : layer->forward(in);
+  };
+  h = torch::gelu(linear(linear1, norm2->forward(y)));  // exact (erf) GELU, LibTorch's default
   if (train) h = torch::dropout(h, dropout, true);
-  h = linear2->forward(h);
+  h = linear(linear2, h);
   if (train) h = torch::dropout(h, dropout, true);
   return y + h;
 }
@@ -187,6 +194,13 @@ torch::Tensor VintImpl::encode_images(const torch::Tensor& images) {
   if (config.encoder_dropout > 0 && is_training())
     features = torch::dropout(features, config.encoder_dropout, /*train=*/true);
   return compress_obs_enc->forward(features);
+}
+
+void VintImpl::use_inference_kernels(bool on) {
+  if (efficientnet) efficientnet->inference_kernels = on;
+  const auto set = [on](PreNormEncoderLayerImpl& layer) { layer.inference_kernels = layer.self_attn->inference_kernels = on; };
+  set(*sa_layer);
+  for (const auto& layer : *sa_encoder->layers) set(*layer->as<PreNormEncoderLayer>());
 }
 
 std::vector<torch::Tensor> VintImpl::image_encoder_parameters() {

@@ -44,12 +44,15 @@ TORCH_MODULE(PositionalEncoding);
 // Multi-head self-attention with torch.nn.MultiheadAttention's parameter names: in_proj_weight (3E, E) with
 // rows q; k; v, in_proj_bias (3E), out_proj (Linear E -> E). Scaled dot product, softmax over keys, dropout
 // on the attention weights in training. x (B, N, E) batch-first -> (B, N, E).
+// Where no gradient is recorded, the projections of a few tokens run as models/cpu_kernels.h's
+// linear_for_inference unless inference_kernels is false (the official module's way, for the bench).
 struct SelfAttentionImpl : torch::nn::Module {
   SelfAttentionImpl(int64_t embed_dim, int64_t num_heads, double dropout);
   torch::Tensor forward(const torch::Tensor& x);
 
   int64_t embed_dim, num_heads;
   double dropout;
+  bool inference_kernels = true;
   torch::Tensor in_proj_weight, in_proj_bias;
   torch::nn::Linear out_proj{nullptr};
 };
@@ -58,12 +61,14 @@ TORCH_MODULE(SelfAttention);
 // torch.nn.TransformerEncoderLayer(d, heads, ff, dropout, activation="gelu", batch_first=True,
 // norm_first=True) with its parameter names (self_attn, linear1, linear2, norm1, norm2). Pre-norm:
 //   x = x + dropout1(self_attn(norm1(x)));  x = x + dropout2(linear2(dropout(gelu(linear1(norm2(x))))))
-// GELU is the exact erf form, LayerNorm eps 1e-5. x (B, N, d) -> (B, N, d).
+// GELU is the exact erf form, LayerNorm eps 1e-5. x (B, N, d) -> (B, N, d). inference_kernels as in
+// SelfAttention, for linear1 and linear2.
 struct PreNormEncoderLayerImpl : torch::nn::Module {
   PreNormEncoderLayerImpl(int64_t d_model, int64_t num_heads, int64_t ff_dim, double dropout);
   torch::Tensor forward(const torch::Tensor& x);
 
   double dropout;
+  bool inference_kernels = true;
   SelfAttention self_attn{nullptr};
   torch::nn::Linear linear1{nullptr}, linear2{nullptr};
   torch::nn::LayerNorm norm1{nullptr}, norm2{nullptr};
@@ -100,6 +105,10 @@ struct VintImpl : torch::nn::Module {
   torch::Tensor aggregate(const torch::Tensor& tokens);
   // The parameters of encode_images (obs_encoder.*, compress_obs_enc.*), e.g. to keep them fixed.
   std::vector<torch::Tensor> image_encoder_parameters();
+  // Whether inference (no gradient recorded) uses the CPU kernels of models/cpu_kernels.h in the encoder
+  // (EfficientNetB0::inference_kernels) and the transformer (true by default); false runs every module as
+  // the official network does (the bench's reference way of stepping).
+  void use_inference_kernels(bool on);
 
   int64_t num_tokens() const { return config.context_size + 1; }
   int64_t encoding_size() const { return config.encoding_size; }

@@ -1,42 +1,56 @@
 #include "src/core/jobs_ahead.h"
 
+#include <algorithm>
 #include <stdexcept>
 #include <string>
 
 namespace dnd {
+namespace {
 
-JobsAhead::JobsAhead(int64_t count, std::function<void(int64_t)> job)
+void check_per_take(const char* where, int64_t per_take) {
+  if (per_take < 1)
+    throw std::invalid_argument(std::string("JobsAhead::") + where + ": per_take must be >= 1, got " +
+                                std::to_string(per_take));
+}
+
+}  // namespace
+
+JobsAhead::JobsAhead(int64_t count, std::function<void(int64_t, int64_t)> job)
     : job_(std::move(job)), done_(static_cast<size_t>(count < 0 ? 0 : count), 0) {
   if (count < 0) throw std::invalid_argument("JobsAhead: the job count must be >= 0, got " + std::to_string(count));
 }
 
-void JobsAhead::run(std::unique_lock<std::mutex>& lock, int64_t index) {
+void JobsAhead::take(std::unique_lock<std::mutex>& lock, int64_t per_take) {
+  const int64_t first = next_, count = std::min(per_take, static_cast<int64_t>(done_.size()) - first);
+  next_ += count;
   lock.unlock();
   std::exception_ptr error;
   try {
-    job_(index);
+    job_(first, count);
   } catch (...) {
     error = std::current_exception();
   }
   lock.lock();
   if (error && !error_) error_ = error;
-  done_[static_cast<size_t>(index)] = 1;
+  std::fill_n(done_.begin() + first, count, 1);
   changed_.notify_all();
 }
 
-void JobsAhead::take_all() {
+void JobsAhead::take_all(int64_t per_take) {
+  check_per_take("take_all", per_take);
   std::unique_lock<std::mutex> lock(mutex_);
-  while (!cancelled_ && !error_ && next_ < static_cast<int64_t>(done_.size())) run(lock, next_++);
+  while (!cancelled_ && !error_ && next_ < static_cast<int64_t>(done_.size())) take(lock, per_take);
 }
 
-void JobsAhead::wait_for(int64_t index) {
+void JobsAhead::wait_for(int64_t index, int64_t per_take) {
+  check_per_take("wait_for", per_take);
   if (index < 0 || index >= static_cast<int64_t>(done_.size()))
     throw std::out_of_range("JobsAhead::wait_for: job " + std::to_string(index) + " of " +
                             std::to_string(done_.size()));
   std::unique_lock<std::mutex> lock(mutex_);
   while (!done_[static_cast<size_t>(index)] && !error_) {
     if (!cancelled_ && next_ < static_cast<int64_t>(done_.size())) {
-      run(lock, next_++);
+      take(lock, per_take);
     } else if (index >= next_) {
       throw std::logic_error("JobsAhead::wait_for: job " + std::to_string(index) + " was cancelled");
     } else {

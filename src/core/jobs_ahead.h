@@ -1,12 +1,14 @@
 // Independent jobs 0 .. count-1 done ahead of a consumer that needs them in order, by two threads: a
-// SideThread takes them one after the other (`take_all`), and the consumer, when the job it needs next is
-// not done yet, takes the next untaken one itself instead of waiting (`wait_for`). The disk filter encodes
-// the frames of a recorded sequence this way while it steps through them (DiskDndFilter::run_pipelined):
-// both cores encode whenever the update's chain does not need one.
+// SideThread takes them one group after the other (`take_all`), and the consumer, when the job it needs next
+// is not done yet, takes the next untaken group itself instead of waiting (`wait_for`). A group is up to
+// `per_take` consecutive untaken jobs, run by one call of the job function (which may do them together, e.g.
+// encode several frames as one batch). The disk filter encodes the frames of a recorded sequence this way
+// while it steps through them (DiskDndFilter::run_pipelined): both cores encode whenever the update's chain
+// does not need one.
 //
-//   JobsAhead jobs(n, [&](int64_t i) { results[i] = work(i); });
+//   JobsAhead jobs(n, [&](int64_t first, int64_t count) { for (i in first .. first+count-1) results[i] = work(i); });
 //   side.run_beside([&] { for (int64_t i = 0; i < n; ++i) { jobs.wait_for(i); use(results[i]); } },
-//                   [&] { jobs.take_all(); });
+//                   [&] { jobs.take_all(4); });
 //
 // A job's exception is rethrown by the wait_for that needs that job (or by take_all's caller, for a job taken
 // there once the consumer stopped); after an error no new job is taken. A consumer that stops early calls
@@ -24,22 +26,25 @@ namespace dnd {
 
 class JobsAhead {
  public:
-  JobsAhead(int64_t count, std::function<void(int64_t)> job);
+  // job(first, count) does jobs first .. first + count - 1 (count >= 1).
+  JobsAhead(int64_t count, std::function<void(int64_t first, int64_t count)> job);
 
-  // Takes untaken jobs until none is left or cancel(); returns when its last one is done.
-  void take_all();
-  // Returns once job `index` is done, taking untaken jobs here while it is running elsewhere. Rethrows the
-  // exception of a failed job (any job: after an error the results are not all there); throws
-  // std::logic_error for a job that cancel() left untaken.
-  void wait_for(int64_t index);
+  // Takes groups of up to `per_take` (>= 1) untaken jobs until none is left or cancel(); returns when its
+  // last group is done.
+  void take_all(int64_t per_take = 1);
+  // Returns once job `index` is done, taking groups of up to `per_take` untaken jobs here while it is
+  // running elsewhere. Rethrows the exception of a failed job (any job: after an error the results are not
+  // all there); throws std::logic_error for a job that cancel() left untaken.
+  void wait_for(int64_t index, int64_t per_take = 1);
   // No job is taken after this (running ones finish).
   void cancel();
 
  private:
-  // Runs job `index` (taken under the lock, run without it), records its end, wakes the waiters.
-  void run(std::unique_lock<std::mutex>& lock, int64_t index);
+  // Takes the next group of up to `per_take` jobs (under the lock), runs it without the lock, records its
+  // end and wakes the waiters.
+  void take(std::unique_lock<std::mutex>& lock, int64_t per_take);
 
-  std::function<void(int64_t)> job_;
+  std::function<void(int64_t, int64_t)> job_;
   std::mutex mutex_;
   std::condition_variable changed_;
   std::vector<char> done_;

@@ -117,21 +117,28 @@ Belief DiskDndFilter::advance(const torch::Tensor& frame_tokens, torch::Tensor h
   return {estimate};
 }
 
-torch::Tensor DiskDndFilter::run_pipelined(const torch::Tensor& frames, const torch::Tensor& initial_state) {
+torch::Tensor DiskDndFilter::run_pipelined(const torch::Tensor& frames, const torch::Tensor& initial_state,
+                                           int64_t frames_per_call) {
   DND_CHECK(frames.dim() == 5 && frames.size(2) == 3, "DiskDndFilter::run_pipelined: frames must be (T, B, 3, S, S), "
             "got ", frames.sizes());
+  DND_CHECK(frames_per_call >= 1, "DiskDndFilter::run_pipelined: frames_per_call must be >= 1, got ",
+            frames_per_call);
   reset(initial_state);
-  const int64_t length = frames.size(0);
-  for (int64_t t = 0; t < length; ++t) check_disk_frame("DiskDndFilter", frames[t], prior_.size(0));
+  const int64_t length = frames.size(0), batch = frames.size(1);
+  for (int64_t t = 0; t < length; ++t) check_disk_frame("DiskDndFilter", frames[t], batch);
   torch::NoGradGuard no_grad;
   std::vector<torch::Tensor> tokens(static_cast<size_t>(length)), estimates;
-  const auto encode = [&](int64_t t) {
-    tokens[static_cast<size_t>(t)] = encode_images(model_, config_, frames[t].to(device_));
+  // Frames first .. first + count - 1 in one encoder call.
+  const auto encode = [&](int64_t first, int64_t count) {
+    const auto images = frames.narrow(0, first, count).flatten(0, 1).to(device_);
+    const auto encoded = encode_images(model_, config_, images).view({count, batch, -1});
+    for (int64_t i = 0; i < count; ++i) tokens[static_cast<size_t>(first + i)] = encoded[i];
   };
   if (!pipeline_ && at::get_num_threads() == 1) pipeline_ = std::make_unique<SideThread>();
   if (pipeline_) {
-    // The frames are encoded ahead by the side thread, and by this one whenever the next step's frame is
-    // still being encoded there: the chain of updates waits only for its own frame.
+    // The frames are encoded ahead by the side thread, and by this one (a frame at a time, to return to the
+    // chain soon) whenever the next step's frame is still being encoded there: the chain of updates waits
+    // only for its own frame.
     JobsAhead encodes(length, encode);
     pipeline_->run_beside(
         [&] {
@@ -145,14 +152,14 @@ torch::Tensor DiskDndFilter::run_pipelined(const torch::Tensor& frames, const to
             throw;
           }
         },
-        [&] { encodes.take_all(); });
+        [&] { encodes.take_all(frames_per_call); });
   } else {
     for (int64_t t = 0; t < length; ++t) {
-      encode(t);
+      encode(t, 1);
       estimates.push_back(advance(tokens[static_cast<size_t>(t)], {}).mean);
     }
   }
-  frames_encoded_ += length * prior_.size(0);
+  frames_encoded_ += length * batch;
   return torch::stack(estimates, 0);
 }
 

@@ -62,11 +62,14 @@ class DiskDndFilter : public Filter {
   // or two calls side by side); its token is reused while it stays in the context window.
   Belief step(const torch::Tensor& frame) override;
   // `run` over a recorded sequence (frames (T, B, 3, S, S) uint8) with its frames encoded ahead on two
-  // threads (src/core/jobs_ahead.h): a second thread encodes them in order while this one runs the steps
-  // (heatmap token, transformer, K U-Net calls) and encodes the next untaken frame whenever its step's frame
-  // is still being encoded there (where LibTorch runs one intra-op thread; otherwise one after the other).
-  // The estimates equal `run`'s up to float rounding (the frame and the heatmap are encoded in separate calls).
-  torch::Tensor run_pipelined(const torch::Tensor& frames, const torch::Tensor& initial_state);
+  // threads (src/core/jobs_ahead.h): a second thread encodes them in order, up to `frames_per_call` of them
+  // in one encoder call (a batch costs less per frame than single frames: one pass over the weights), while
+  // this one runs the steps (heatmap token, transformer, K U-Net calls) and encodes the next untaken frame
+  // whenever its step's frame is still being encoded there (where LibTorch runs one intra-op thread;
+  // otherwise one after the other). The estimates equal `run`'s up to float rounding (the frames are encoded
+  // in other batches).
+  torch::Tensor run_pipelined(const torch::Tensor& frames, const torch::Tensor& initial_state,
+                              int64_t frames_per_call = 4);
   // As `run`, with the prior of frame t taken from priors[t] (priors (T, B, 2) pixels; rows before t0 are
   // not used) instead of the process model's: the paper's "with gt" ablation passes the true positions.
   torch::Tensor run_with_priors(const torch::Tensor& frames, const torch::Tensor& initial_state,

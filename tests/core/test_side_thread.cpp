@@ -6,6 +6,7 @@
 #include <atomic>
 #include <stdexcept>
 #include <thread>
+#include <utility>
 #include <vector>
 
 #include "src/core/jobs_ahead.h"
@@ -52,15 +53,21 @@ TEST_CASE("SideThread: runs the job beside the caller, with its grad mode, and r
   }
 }
 
-TEST_CASE("JobsAhead: every job once, in the consumer's order, errors rethrown, cancel stops", "[core][parallel]") {
+TEST_CASE("JobsAhead: every job once, in the consumer's order, in groups, errors rethrown, cancel stops",
+          "[core][parallel]") {
   dnd::SideThread side;
-  SECTION("the consumer sees each result once it waited for it; each job ran exactly once") {
-    const int64_t count = 200;
+  SECTION("the consumer sees each result once it waited for it; each job ran exactly once, groups <= per_take") {
+    const int64_t count = 200, per_take = 3;
     std::vector<int64_t> results(count, -1);
     std::vector<std::atomic<int>> runs(count);
-    dnd::JobsAhead jobs(count, [&](int64_t i) {
-      runs[static_cast<size_t>(i)]++;
-      results[static_cast<size_t>(i)] = i * i;
+    std::atomic<int64_t> calls{0}, oversized{0};
+    dnd::JobsAhead jobs(count, [&](int64_t first, int64_t size) {
+      calls++;
+      if (size < 1 || size > per_take) oversized++;
+      for (int64_t i = first; i < first + size; ++i) {
+        runs[static_cast<size_t>(i)]++;
+        results[static_cast<size_t>(i)] = i * i;
+      }
     });
     int64_t sum = 0;
     side.run_beside(
@@ -70,15 +77,25 @@ TEST_CASE("JobsAhead: every job once, in the consumer's order, errors rethrown, 
             sum += results[static_cast<size_t>(i)];
           }
         },
-        [&] { jobs.take_all(); });
+        [&] { jobs.take_all(per_take); });
     CHECK(sum == (count - 1) * count * (2 * count - 1) / 6);  // sum of i^2 for i < count
     for (const auto& r : runs) CHECK(r.load() == 1);
+    CHECK(oversized.load() == 0);
+    CHECK(calls.load() >= count / per_take);
+  }
+  SECTION("one taker alone takes full groups, the last one shorter") {
+    std::vector<std::pair<int64_t, int64_t>> groups;
+    dnd::JobsAhead jobs(10, [&](int64_t first, int64_t size) { groups.emplace_back(first, size); });
+    jobs.take_all(4);
+    CHECK(groups == std::vector<std::pair<int64_t, int64_t>>{{0, 4}, {4, 4}, {8, 2}});
+    CHECK_THROWS_AS(jobs.take_all(0), std::invalid_argument);
+    CHECK_THROWS_AS(jobs.wait_for(0, 0), std::invalid_argument);
   }
   SECTION("a job's exception reaches the consumer that waits; no job starts after it") {
     std::atomic<int64_t> started{0};
-    dnd::JobsAhead jobs(50, [&](int64_t i) {
+    dnd::JobsAhead jobs(50, [&](int64_t first, int64_t) {
       started++;
-      if (i == 3) throw std::runtime_error("job 3 failed");
+      if (first == 3) throw std::runtime_error("job 3 failed");
     });
     jobs.take_all();  // on this thread: stops taking after job 3
     CHECK(started.load() == 4);
@@ -87,7 +104,7 @@ TEST_CASE("JobsAhead: every job once, in the consumer's order, errors rethrown, 
   }
   SECTION("after cancel no job is taken; waiting for an untaken one is an error, not a hang") {
     int64_t ran = 0;
-    dnd::JobsAhead jobs(5, [&](int64_t) { ran++; });
+    dnd::JobsAhead jobs(5, [&](int64_t, int64_t size) { ran += size; });
     jobs.wait_for(0);
     CHECK(ran == 1);
     jobs.cancel();
@@ -95,6 +112,6 @@ TEST_CASE("JobsAhead: every job once, in the consumer's order, errors rethrown, 
     CHECK(ran == 1);
     CHECK_THROWS_AS(jobs.wait_for(2), std::logic_error);
     CHECK_THROWS_AS(jobs.wait_for(5), std::out_of_range);
-    CHECK_THROWS_AS(dnd::JobsAhead(-1, [](int64_t) {}), std::invalid_argument);
+    CHECK_THROWS_AS(dnd::JobsAhead(-1, [](int64_t, int64_t) {}), std::invalid_argument);
   }
 }

@@ -19,7 +19,7 @@ torch::Tensor map(int64_t b, int64_t c, int64_t h, int64_t w, double scale, doub
 
 }  // namespace
 
-TEST_CASE("CPU kernels: group_norm_swish, group_norm_mish_ and affine_columns equal LibTorch's ops",
+TEST_CASE("CPU kernels: group_norm_swish, group_norm_mish_, affine_columns, linear_for_inference equal LibTorch's ops",
           "[efficientnet][kernels]") {
   torch::manual_seed(3);
   SECTION("EfficientNet's shapes, odd sizes, batches, with and without Swish") {
@@ -122,6 +122,35 @@ TEST_CASE("CPU kernels: group_norm_swish, group_norm_mish_ and affine_columns eq
                                   out);
       CHECK(max_abs_diff(y, at::mv(columns.t(), x)) <= tolerance);
     }
+  }
+  SECTION("linear_for_inference equals F::linear for 1..16 rows, odd sizes, with and without the bias") {
+    torch::NoGradGuard no_grad;
+    for (const auto& [in, out] : {std::pair<int64_t, int64_t>{256, 768}, {1024, 256}, {37, 19}, {5, 3}, {16, 4}}) {
+      const auto weight = torch::randn({out, in}), bias = torch::randn({out});
+      // Sums of `in` products of unit normals in another order than BLAS's: ~1e-6 relative to sqrt(in).
+      const double tolerance = 1e-5 * std::sqrt(static_cast<double>(in));
+      for (const int64_t rows : {1, 2, 3, 5, 6, 7, 13, 16}) {
+        INFO("in " << in << " out " << out << " rows " << rows);
+        const auto x = torch::randn({1, rows, in});
+        REQUIRE(dnd::models::few_rows_linear_applies(x, weight, bias));
+        CHECK(max_abs_diff(dnd::models::linear_for_inference(x, weight, bias),
+                           torch::nn::functional::linear(x, weight, bias)) <= tolerance);
+        CHECK(max_abs_diff(dnd::models::linear_for_inference(x, weight, {}),
+                           torch::nn::functional::linear(x, weight)) <= tolerance);
+      }
+    }
+    const auto weight = torch::randn({8, 32}), bias = torch::randn({8});
+    CHECK_FALSE(dnd::models::few_rows_linear_applies(torch::randn({17, 32}), weight, bias));  // BLAS's size
+    CHECK_FALSE(dnd::models::few_rows_linear_applies(torch::randn({32, 2}).t(), weight, bias));  // strided
+    CHECK_FALSE(dnd::models::few_rows_linear_applies(torch::randn({2, 32}, torch::kFloat64), weight, bias));
+    const auto many = torch::randn({40, 32});  // falls back to F::linear
+    CHECK(max_abs_diff(dnd::models::linear_for_inference(many, weight, bias),
+                       torch::nn::functional::linear(many, weight, bias)) == 0);
+  }
+  SECTION("linear_for_inference records no gradient: with grad mode on it is F::linear") {
+    const auto x = torch::randn({2, 32}, torch::requires_grad()), weight = torch::randn({8, 32});
+    CHECK_FALSE(dnd::models::few_rows_linear_applies(x, weight, {}));
+    CHECK(dnd::models::linear_for_inference(x, weight, {}).requires_grad());
   }
   SECTION("EfficientNet-B0 in inference equals its modules' path (the same network with grad mode on)") {
     dnd::models::EfficientNetB0 net;

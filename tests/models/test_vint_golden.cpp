@@ -3,6 +3,7 @@
 #include <torch/torch.h>
 
 #include "models/conditional_unet1d.h"
+#include "models/cpu_kernels.h"
 #include "models/efficientnet_b0.h"
 #include "models/vint.h"
 #include "src/core/checkpoint.h"
@@ -149,6 +150,11 @@ TEST_CASE("Vint equals the official DnDFilter ViNT (golden vint_dnd.pt)", "[vint
     REQUIRE(tokens.sizes() == torch::IntArrayRef({batch, n, config.encoding_size}));
     CHECK(max_abs_diff(vint->aggregate(tokens), golden.at("output/out_pert")) <= kOutputTolerance);
     CHECK(max_abs_diff(vint->aggregate(tokens), vint->forward(obs)) <= 1e-5);
+    // A filter's step: one sample, no gradient, the transformer's projections by the few-rows kernel.
+    torch::NoGradGuard no_grad;
+    REQUIRE(n <= dnd::models::kFewRows);
+    CHECK(max_abs_diff(vint->aggregate(tokens.narrow(0, 0, 1)), golden.at("output/out_pert").narrow(0, 0, 1)) <=
+          kOutputTolerance);
   }
 }
 
@@ -179,6 +185,10 @@ TEST_CASE("Vint with the small-cnn encoder: shapes, split forward, training mode
     CHECK(out.sizes() == torch::IntArrayRef({4, 32}));
     const auto tokens = vint->encode_images(slot_major_images(obs)).view({3, 4, 32}).transpose(0, 1);
     CHECK(max_abs_diff(vint->aggregate(tokens), out) <= 1e-6);
+    // The CPU kernels of inference (here the transformer's 12-row projections) against the modules.
+    vint->use_inference_kernels(false);
+    CHECK(max_abs_diff(vint->forward(obs), out) <= 1e-5);
+    vint->use_inference_kernels(true);
     // One image at a time (batch 1) gives the same tokens as the batch.
     CHECK(max_abs_diff(vint->encode_images(obs.narrow(0, 1, 1).narrow(1, 3, 3)),
                        tokens.select(1, 1).narrow(0, 1, 1)) <= 1e-6);
