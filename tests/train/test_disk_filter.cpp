@@ -117,14 +117,20 @@ TEST_CASE("disk filter: online step equals offline run and encodes each frame on
     CHECK_FALSE(offline.encodes_beside());
   }
   {
-    // Pipelined over the recorded sequence: frame t + 1 encoded on the side thread while step t updates. The
-    // same filter up to the rounding of separate encoder calls, as beside; each frame and heatmap once.
+    // Pipelined over the recorded sequence: the frames encoded ahead on the side thread (one, three or the
+    // default four per encoder call) while the steps update. The same filter up to the rounding of separate
+    // encoder calls, as beside; each frame and heatmap once per run.
+    for (const int64_t per_call : {1, 3, 4}) {
+      dnd::filters::DiskDndFilter pipelined(model, config, dnd::make_cpu_generator(11));
+      const double diff =
+          dnd::testing::max_abs_diff(pipelined.run_pipelined(frames, initial, per_call).slice(0, t0), run);
+      INFO("pipelined, " << per_call << " frames per call, against one call: " << diff << " px");
+      CHECK(diff <= 0.1);
+      CHECK(pipelined.frames_encoded() == offline.frames_encoded());
+      CHECK(pipelined.heatmaps_encoded() == offline.heatmaps_encoded());
+    }
     dnd::filters::DiskDndFilter pipelined(model, config, dnd::make_cpu_generator(11));
-    const double diff = dnd::testing::max_abs_diff(pipelined.run_pipelined(frames, initial).slice(0, t0), run);
-    INFO("pipelined against one call: " << diff << " px");
-    CHECK(diff <= 0.1);
-    CHECK(pipelined.frames_encoded() == offline.frames_encoded());
-    CHECK(pipelined.heatmaps_encoded() == offline.heatmaps_encoded());
+    CHECK_THROWS_WITH(pipelined.run_pipelined(frames, initial, 0), Catch::Contains("frames_per_call must be >= 1"));
   }
   {
     // Priors given from outside (the paper's "with gt" ablation): the filter's own priors, the initial
