@@ -113,7 +113,7 @@ DND_CPU_CLONES void add_row(const float* __restrict r, float x, float* __restric
 
 // y (rows, out) = x (rows, in) W^T (+ bias), W (out, in) row-major: blocks of `Rows` rows and 4 outputs, each
 // weight row read once per block of rows, the products accumulated in vectors of `Lanes` floats along `in`
-// and summed across lanes at the end. Inlined into one function per instruction set (few_rows_linear
+// and summed across lanes at the end. Inlined into one function per instruction set (few_rows_pass
 // below), whose registers hold the Rows x 4 accumulators.
 // The vectors are passed only between always-inline functions, compiled into each instruction set's
 // function: GCC's note that their ABI depends on the instruction set does not apply (GCC reports it at the
@@ -228,16 +228,11 @@ __attribute__((target("arch=x86-64-v3"))) void few_rows_linear_avx2(const float*
 }
 #endif
 
-void few_rows_linear(const float* x, int64_t rows, const float* w, const float* bias, float* y, int64_t in,
-                     int64_t out) {
+void few_rows_pass(const float* x, int64_t rows, const float* w, const float* bias, float* y, int64_t in,
+                   int64_t out, InstructionSet set) {
 #if defined(__GNUC__) && defined(__x86_64__)
-  static const int level = __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl") &&
-                                   __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx512dq")
-                               ? 2
-                           : __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") ? 1
-                                                                                              : 0;
-  if (level == 2) return few_rows_linear_avx512(x, rows, w, bias, y, in, out);
-  if (level == 1) return few_rows_linear_avx2(x, rows, w, bias, y, in, out);
+  if (set == InstructionSet::kAvx512) return few_rows_linear_avx512(x, rows, w, bias, y, in, out);
+  if (set == InstructionSet::kAvx2) return few_rows_linear_avx2(x, rows, w, bias, y, in, out);
 #endif
   few_rows_blocks<4, 3>(x, rows, w, bias, y, in, out);
 }
@@ -374,15 +369,48 @@ bool few_rows_linear_applies(const torch::Tensor& x, const torch::Tensor& weight
          (!bias.defined() || (cpu_float(bias) && bias.dim() == 1 && bias.size(0) == weight.size(0)));
 }
 
-torch::Tensor linear_for_inference(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias) {
-  if (!few_rows_linear_applies(x, weight, bias)) return torch::nn::functional::linear(x, weight, bias);
+bool cpu_supports(InstructionSet set) {
+#if defined(__GNUC__) && defined(__x86_64__)
+  switch (set) {
+    case InstructionSet::kAvx512:
+      return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl") &&
+             __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx512dq");
+    case InstructionSet::kAvx2:
+      return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+    case InstructionSet::kBaseline:
+      return true;
+  }
+  return false;
+#else
+  return set == InstructionSet::kBaseline;
+#endif
+}
+
+InstructionSet best_instruction_set() {
+  static const InstructionSet best = cpu_supports(InstructionSet::kAvx512) ? InstructionSet::kAvx512
+                                     : cpu_supports(InstructionSet::kAvx2) ? InstructionSet::kAvx2
+                                                                           : InstructionSet::kBaseline;
+  return best;
+}
+
+torch::Tensor few_rows_linear(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias,
+                              InstructionSet set) {
+  DND_CHECK(few_rows_linear_applies(x, weight, bias), "few_rows_linear: needs no grad mode, float32 contiguous CPU ",
+            "tensors, x (..., in) of at most ", kFewRows, " rows and weight (out, in); got x ", x.sizes(), " ",
+            x.scalar_type(), ", weight ", weight.sizes());
+  DND_CHECK(cpu_supports(set), "few_rows_linear: this CPU lacks the instruction set asked for");
   auto sizes = x.sizes().vec();
   sizes.back() = weight.size(0);
   auto y = torch::empty(sizes, x.options());
-  few_rows_linear(x.data_ptr<float>(), x.numel() / weight.size(1), weight.data_ptr<float>(),
-                  bias.defined() ? bias.data_ptr<float>() : nullptr, y.data_ptr<float>(), weight.size(1),
-                  weight.size(0));
+  few_rows_pass(x.data_ptr<float>(), x.numel() / weight.size(1), weight.data_ptr<float>(),
+                bias.defined() ? bias.data_ptr<float>() : nullptr, y.data_ptr<float>(), weight.size(1), weight.size(0),
+                set);
   return y;
+}
+
+torch::Tensor linear_for_inference(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias) {
+  if (!few_rows_linear_applies(x, weight, bias)) return torch::nn::functional::linear(x, weight, bias);
+  return few_rows_linear(x, weight, bias, best_instruction_set());
 }
 
 }  // namespace dnd::models

@@ -57,4 +57,14 @@ constexpr int64_t kFewRows = 16;
 bool few_rows_linear_applies(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias);
 torch::Tensor linear_for_inference(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias);
 
+// The instruction sets the few-rows pass is compiled for (x86-64; elsewhere only kBaseline, the compiler's
+// default vectors), whether this CPU has one, and the best it has (what linear_for_inference uses).
+enum class InstructionSet { kBaseline, kAvx2, kAvx512 };
+bool cpu_supports(InstructionSet set);
+InstructionSet best_instruction_set();
+// linear_for_inference's pass in a given instruction set (tests run each one the CPU has). Throws unless
+// few_rows_linear_applies and cpu_supports(set).
+torch::Tensor few_rows_linear(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias,
+                              InstructionSet set);
+
 }  // namespace dnd::models

@@ -193,10 +193,12 @@ torch::Tensor VintImpl::encode_images(const torch::Tensor& images) {
   auto features = efficientnet ? efficientnet->forward_pooled(images) : small_cnn->forward_pooled(images);
   if (config.encoder_dropout > 0 && is_training())
     features = torch::dropout(features, config.encoder_dropout, /*train=*/true);
-  return compress_obs_enc->forward(features);
+  return inference_kernels_ ? linear_for_inference(features, compress_obs_enc->weight, compress_obs_enc->bias)
+                            : compress_obs_enc->forward(features);
 }
 
 void VintImpl::use_inference_kernels(bool on) {
+  inference_kernels_ = on;
   if (efficientnet) efficientnet->inference_kernels = on;
   const auto set = [on](PreNormEncoderLayerImpl& layer) { layer.inference_kernels = layer.self_attn->inference_kernels = on; };
   set(*sa_layer);

@@ -106,8 +106,8 @@ struct VintImpl : torch::nn::Module {
   // The parameters of encode_images (obs_encoder.*, compress_obs_enc.*), e.g. to keep them fixed.
   std::vector<torch::Tensor> image_encoder_parameters();
   // Whether inference (no gradient recorded) uses the CPU kernels of models/cpu_kernels.h in the encoder
-  // (EfficientNetB0::inference_kernels) and the transformer (true by default); false runs every module as
-  // the official network does (the bench's reference way of stepping).
+  // (EfficientNetB0::inference_kernels), compress_obs_enc and the transformer (true by default); false runs
+  // every module as the official network does (the bench's reference way of stepping).
   void use_inference_kernels(bool on);
 
   int64_t num_tokens() const { return config.context_size + 1; }
@@ -125,6 +125,7 @@ struct VintImpl : torch::nn::Module {
 
  private:
   int64_t encoder_width_;
+  bool inference_kernels_ = true;  // for compress_obs_enc (use_inference_kernels)
 };
 TORCH_MODULE(Vint);
 

@@ -4,6 +4,7 @@
 
 #include <cmath>
 #include <utility>
+#include <vector>
 
 #include "models/efficientnet_b0.h"
 #include "models/cpu_kernels.h"
@@ -123,22 +124,34 @@ TEST_CASE("CPU kernels: group_norm_swish, group_norm_mish_, affine_columns, line
       CHECK(max_abs_diff(y, at::mv(columns.t(), x)) <= tolerance);
     }
   }
-  SECTION("linear_for_inference equals F::linear for 1..16 rows, odd sizes, with and without the bias") {
+  SECTION("the few-rows linear pass equals F::linear for 1..16 rows, odd sizes, with and without the bias, in "
+          "every instruction set this CPU has") {
     torch::NoGradGuard no_grad;
+    using dnd::models::InstructionSet;
+    std::vector<InstructionSet> sets;
+    for (const auto set : {InstructionSet::kBaseline, InstructionSet::kAvx2, InstructionSet::kAvx512})
+      if (dnd::models::cpu_supports(set)) sets.push_back(set);
+    REQUIRE(dnd::models::cpu_supports(dnd::models::best_instruction_set()));
     for (const auto& [in, out] : {std::pair<int64_t, int64_t>{256, 768}, {1024, 256}, {37, 19}, {5, 3}, {16, 4}}) {
       const auto weight = torch::randn({out, in}), bias = torch::randn({out});
       // Sums of `in` products of unit normals in another order than BLAS's: ~1e-6 relative to sqrt(in).
       const double tolerance = 1e-5 * std::sqrt(static_cast<double>(in));
       for (const int64_t rows : {1, 2, 3, 5, 6, 7, 13, 16}) {
-        INFO("in " << in << " out " << out << " rows " << rows);
         const auto x = torch::randn({1, rows, in});
         REQUIRE(dnd::models::few_rows_linear_applies(x, weight, bias));
-        CHECK(max_abs_diff(dnd::models::linear_for_inference(x, weight, bias),
-                           torch::nn::functional::linear(x, weight, bias)) <= tolerance);
-        CHECK(max_abs_diff(dnd::models::linear_for_inference(x, weight, {}),
-                           torch::nn::functional::linear(x, weight)) <= tolerance);
+        const auto expected = torch::nn::functional::linear(x, weight, bias);
+        const auto expected_no_bias = torch::nn::functional::linear(x, weight);
+        CHECK(max_abs_diff(dnd::models::linear_for_inference(x, weight, bias), expected) <= tolerance);
+        for (const auto set : sets) {
+          INFO("in " << in << " out " << out << " rows " << rows << " instruction set " << static_cast<int>(set));
+          CHECK(max_abs_diff(dnd::models::few_rows_linear(x, weight, bias, set), expected) <= tolerance);
+          CHECK(max_abs_diff(dnd::models::few_rows_linear(x, weight, {}, set), expected_no_bias) <= tolerance);
+        }
       }
     }
+    CHECK_THROWS_WITH(dnd::models::few_rows_linear(torch::randn({17, 32}), torch::randn({8, 32}), {},
+                                                   InstructionSet::kBaseline),
+                      Catch::Contains("at most 16 rows"));
     const auto weight = torch::randn({8, 32}), bias = torch::randn({8});
     CHECK_FALSE(dnd::models::few_rows_linear_applies(torch::randn({17, 32}), weight, bias));  // BLAS's size
     CHECK_FALSE(dnd::models::few_rows_linear_applies(torch::randn({32, 2}).t(), weight, bias));  // strided
