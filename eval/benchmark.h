@@ -12,6 +12,8 @@
 //   filter_pipelined_b1_kK[_table]      per frame over a recorded 60-frame sequence whose frames are encoded
 //                                       ahead on both threads (DiskDndFilter::run_pipelined; one intra-op
 //                                       thread): the throughput, where filter_step_b1_kK is the latency
+//   filter_pipelined_b1_kK_table_single_frames  the same with one frame per encoder call on the side thread
+//                                       (run_pipelined's frames_per_call 1; the rows above encode up to 4)
 //   reference_step_b1_kK                the official Python filter's way of stepping: the C + 1 context frames
 //                                       and the heatmap re-encoded by the encoder's modules (default layout,
 //                                       no fused kernels), the U-Net module called K times
@@ -22,6 +24,7 @@
 //   sensor_encode_frame_and_heatmap_b1  the same on two images in one call, as a step encodes them
 //   sensor_encode_images_b8             the same on 8 images in one call (images/s)
 //   sensor_aggregate_b1                 ViNT's transformer over the tokens
+//   sensor_aggregate_b1_modules         the same with LibTorch's linear layers (no few-rows kernel)
 //   unet_call_b1                        one U-Net call as the filter makes it (UnetInference; K per step)
 //   heatmap_b1                          rendering and normalising the prediction heatmap
 //   data_load_trajectory                reading one trajectory of the train split (frames, labels)

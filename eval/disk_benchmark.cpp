@@ -68,20 +68,24 @@ void filter_rows(const Config& config, const std::shared_ptr<filters::HeatmapTok
     tabled.use_heatmap_table(table);
     step_row(fmt::format("filter_step_b1_k{}_table", k), tabled);
   }
-  // Throughput over a recorded sequence of 60 frames, frame t + 1 encoded beside step t (run_pipelined):
-  // the time per frame.
-  const auto pipelined = [&](const std::string& name, const std::shared_ptr<filters::HeatmapTokenTable>& with) {
+  // Throughput over a recorded sequence of 60 frames encoded ahead on both threads (run_pipelined, up to
+  // `frames_per_call` frames per encoder call on the side thread): the time per frame.
+  const auto pipelined = [&](const std::string& name, const std::shared_ptr<filters::HeatmapTokenTable>& with,
+                             int64_t frames_per_call = 4) {
     const int64_t frames = 60;
     const auto sequence = frame.unsqueeze(0).expand({frames, 1, 3, size, size}).contiguous();
     filters::DiskDndFilter piped(model, config, make_cpu_generator(config.seed));
     if (with) piped.use_heatmap_table(with);
-    auto r = time_calls(name, [&] { piped.run_pipelined(sequence, initial); }, min_seconds, 1, 3);
+    auto r = time_calls(name, [&] { piped.run_pipelined(sequence, initial, frames_per_call); }, min_seconds, 1, 3);
     r.median_ms /= frames;
     r.min_ms /= frames;
     out.push_back(r);
   };
   pipelined(fmt::format("filter_pipelined_b1_k{}", k), nullptr);
-  if (table) pipelined(fmt::format("filter_pipelined_b1_k{}_table", k), table);
+  if (table) {
+    pipelined(fmt::format("filter_pipelined_b1_k{}_table", k), table);
+    pipelined(fmt::format("filter_pipelined_b1_k{}_table_single_frames", k), table, 1);
+  }
   if (config.disk.method == "dnd") {
     // The reference's way of stepping (the official Python filter): every step re-encodes the C + 1 context
     // frames and the heatmap with the encoder's modules as the official network runs them (default layout,
@@ -131,6 +135,10 @@ void sensor_rows(models::DiskModel& model, const Config& config, double min_seco
   const auto tokens =
       torch::randn({1, model->vision_encoder->num_tokens(), config.model.vint.encoding_size}).to(device);
   out.push_back(time_calls("sensor_aggregate_b1", [&] { model->vision_encoder->aggregate(tokens); }, min_seconds));
+  model->vision_encoder->use_inference_kernels(false);  // LibTorch's linear layers, as the official module
+  out.push_back(
+      time_calls("sensor_aggregate_b1_modules", [&] { model->vision_encoder->aggregate(tokens); }, min_seconds));
+  model->vision_encoder->use_inference_kernels(true);
 }
 
 // The parts of a step (independent of K) and the table's build, on the model of the config.
