@@ -110,7 +110,6 @@ DND_CPU_CLONES void add_row(const float* __restrict r, float x, float* __restric
   for (int64_t i = 0; i < out; ++i) y[i] += x * r[i];
 }
 
-
 // y (rows, out) = x (rows, in) W^T (+ bias), W (out, in) row-major: blocks of `Rows` rows and 4 outputs, each
 // weight row read once per block of rows, the products accumulated in vectors of `Lanes` floats along `in`
 // and summed across lanes at the end. Inlined into one function per instruction set (few_rows_pass
@@ -235,6 +234,18 @@ void few_rows_pass(const float* x, int64_t rows, const float* w, const float* bi
   if (set == InstructionSet::kAvx2) return few_rows_linear_avx2(x, rows, w, bias, y, in, out);
 #endif
   few_rows_blocks<4, 3>(x, rows, w, bias, y, in, out);
+}
+
+// The pass on tensors for which few_rows_linear_applies, into a new (..., out).
+torch::Tensor few_rows_output(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias,
+                              InstructionSet set) {
+  auto sizes = x.sizes().vec();
+  sizes.back() = weight.size(0);
+  auto y = torch::empty(sizes, x.options());
+  few_rows_pass(x.data_ptr<float>(), x.numel() / weight.size(1), weight.data_ptr<float>(),
+                bias.defined() ? bias.data_ptr<float>() : nullptr, y.data_ptr<float>(), weight.size(1), weight.size(0),
+                set);
+  return y;
 }
 
 }  // namespace
@@ -399,18 +410,12 @@ torch::Tensor few_rows_linear(const torch::Tensor& x, const torch::Tensor& weigh
             "tensors, x (..., in) of at most ", kFewRows, " rows and weight (out, in); got x ", x.sizes(), " ",
             x.scalar_type(), ", weight ", weight.sizes());
   DND_CHECK(cpu_supports(set), "few_rows_linear: this CPU lacks the instruction set asked for");
-  auto sizes = x.sizes().vec();
-  sizes.back() = weight.size(0);
-  auto y = torch::empty(sizes, x.options());
-  few_rows_pass(x.data_ptr<float>(), x.numel() / weight.size(1), weight.data_ptr<float>(),
-                bias.defined() ? bias.data_ptr<float>() : nullptr, y.data_ptr<float>(), weight.size(1), weight.size(0),
-                set);
-  return y;
+  return few_rows_output(x, weight, bias, set);
 }
 
 torch::Tensor linear_for_inference(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias) {
   if (!few_rows_linear_applies(x, weight, bias)) return torch::nn::functional::linear(x, weight, bias);
-  return few_rows_linear(x, weight, bias, best_instruction_set());
+  return few_rows_output(x, weight, bias, best_instruction_set());
 }
 
 }  // namespace dnd::models

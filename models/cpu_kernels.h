@@ -51,7 +51,7 @@ void affine_columns(const float* x, const float* columns, const float* bias, flo
 // or undefined -> (..., out). Where few_rows_linear_applies (no gradient recorded, float32 contiguous CPU
 // tensors, at most kFewRows rows in x's leading dimensions), one hand-vectorised pass over the weight that
 // reads each of its rows once for all rows of x (OpenBLAS repacks the whole weight for every product of so
-// few rows: at 6 rows and 256 x 768 about twice as slow); otherwise F::linear. The sums run in another order
+// few rows: at 6 rows and 256 x 768 1.7 times as slow); otherwise F::linear. The sums run in another order
 // than BLAS's: equal to float rounding.
 constexpr int64_t kFewRows = 16;
 bool few_rows_linear_applies(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias);

@@ -14,7 +14,12 @@ namespace F = torch::nn::functional;
 
 namespace {
 constexpr int64_t kImageChannels = 3;
+
+// F::linear, by models/cpu_kernels.h's few-rows pass where it applies and `kernels` (inference_kernels).
+torch::Tensor linear(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias, bool kernels) {
+  return kernels ? linear_for_inference(x, weight, bias) : F::linear(x, weight, bias);
 }
+}  // namespace
 
 PositionalEncodingImpl::PositionalEncodingImpl(int64_t dim, int64_t max_len) {
   DND_CHECK(dim > 0 && dim % 2 == 0, "PositionalEncoding: dim must be even and positive, got ", dim);
@@ -54,10 +59,7 @@ SelfAttentionImpl::SelfAttentionImpl(int64_t embed_dim_, int64_t num_heads_, dou
 torch::Tensor SelfAttentionImpl::forward(const torch::Tensor& x) {
   const int64_t batch = x.size(0), tokens = x.size(1), head_dim = embed_dim / num_heads;
   // (B, N, 3E) -> (3, B, heads, N, head_dim): q, k, v without copies.
-  const auto projection = [&](const torch::Tensor& in, const torch::Tensor& weight, const torch::Tensor& bias) {
-    return inference_kernels ? linear_for_inference(in, weight, bias) : F::linear(in, weight, bias);
-  };
-  const auto qkv = projection(x, in_proj_weight, in_proj_bias)
+  const auto qkv = linear(x, in_proj_weight, in_proj_bias, inference_kernels)
                        .view({batch, tokens, 3, num_heads, head_dim})
                        .permute({2, 0, 3, 1, 4});
   const auto q = qkv[0] * (1.0 / std::sqrt(static_cast<double>(head_dim)));
@@ -72,7 +74,7 @@ torch::Tensor SelfAttentionImpl::forward(const torch::Tensor& x) {
   const auto heads = short_sequence ? (weights.unsqueeze(-1) * qkv[2].unsqueeze(2)).sum(3)
                                     : torch::matmul(weights, qkv[2]);  // (B, heads, N, head_dim)
   const auto context = heads.transpose(1, 2).reshape({batch, tokens, embed_dim});
-  return projection(context, out_proj->weight, out_proj->bias);
+  return linear(context, out_proj->weight, out_proj->bias, inference_kernels);
 }
 
 PreNormEncoderLayerImpl::PreNormEncoderLayerImpl(int64_t d_model, int64_t num_heads, int64_t ff_dim,
@@ -91,12 +93,10 @@ torch::Tensor PreNormEncoderLayerImpl::forward(const torch::Tensor& x) {
   auto h = self_attn->forward(norm1->forward(x));
   if (train) h = torch::dropout(h, dropout, true);
   const auto y = x + h;
-  const auto linear = [&](nn::Linear& layer, const torch::Tensor& in) {
-    return inference_kernels ? linear_for_inference(in, layer->weight, layer->bias) : layer->forward(in);
-  };
-  h = torch::gelu(linear(linear1, norm2->forward(y)));  // exact (erf) GELU, LibTorch's default
+  // exact (erf) GELU, LibTorch's default
+  h = torch::gelu(linear(norm2->forward(y), linear1->weight, linear1->bias, inference_kernels));
   if (train) h = torch::dropout(h, dropout, true);
-  h = linear(linear2, h);
+  h = linear(h, linear2->weight, linear2->bias, inference_kernels);
   if (train) h = torch::dropout(h, dropout, true);
   return y + h;
 }
@@ -193,14 +193,15 @@ torch::Tensor VintImpl::encode_images(const torch::Tensor& images) {
   auto features = efficientnet ? efficientnet->forward_pooled(images) : small_cnn->forward_pooled(images);
   if (config.encoder_dropout > 0 && is_training())
     features = torch::dropout(features, config.encoder_dropout, /*train=*/true);
-  return inference_kernels_ ? linear_for_inference(features, compress_obs_enc->weight, compress_obs_enc->bias)
-                            : compress_obs_enc->forward(features);
+  return linear(features, compress_obs_enc->weight, compress_obs_enc->bias, inference_kernels_);
 }
 
 void VintImpl::use_inference_kernels(bool on) {
   inference_kernels_ = on;
   if (efficientnet) efficientnet->inference_kernels = on;
-  const auto set = [on](PreNormEncoderLayerImpl& layer) { layer.inference_kernels = layer.self_attn->inference_kernels = on; };
+  const auto set = [on](PreNormEncoderLayerImpl& layer) {
+    layer.inference_kernels = layer.self_attn->inference_kernels = on;
+  };
   set(*sa_layer);
   for (const auto& layer : *sa_encoder->layers) set(*layer->as<PreNormEncoderLayer>());
 }

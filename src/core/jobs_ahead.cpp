@@ -7,10 +7,9 @@
 namespace dnd {
 namespace {
 
-void check_per_take(const char* where, int64_t per_take) {
+void check_per_take(int64_t per_take) {
   if (per_take < 1)
-    throw std::invalid_argument(std::string("JobsAhead::") + where + ": per_take must be >= 1, got " +
-                                std::to_string(per_take));
+    throw std::invalid_argument("JobsAhead::take_all: per_take must be >= 1, got " + std::to_string(per_take));
 }
 
 }  // namespace
@@ -37,20 +36,19 @@ void JobsAhead::take(std::unique_lock<std::mutex>& lock, int64_t per_take) {
 }
 
 void JobsAhead::take_all(int64_t per_take) {
-  check_per_take("take_all", per_take);
+  check_per_take(per_take);
   std::unique_lock<std::mutex> lock(mutex_);
   while (!cancelled_ && !error_ && next_ < static_cast<int64_t>(done_.size())) take(lock, per_take);
 }
 
-void JobsAhead::wait_for(int64_t index, int64_t per_take) {
-  check_per_take("wait_for", per_take);
+void JobsAhead::wait_for(int64_t index) {
   if (index < 0 || index >= static_cast<int64_t>(done_.size()))
     throw std::out_of_range("JobsAhead::wait_for: job " + std::to_string(index) + " of " +
                             std::to_string(done_.size()));
   std::unique_lock<std::mutex> lock(mutex_);
   while (!done_[static_cast<size_t>(index)] && !error_) {
     if (!cancelled_ && next_ < static_cast<int64_t>(done_.size())) {
-      take(lock, per_take);
+      take(lock, 1);
     } else if (index >= next_) {
       throw std::logic_error("JobsAhead::wait_for: job " + std::to_string(index) + " was cancelled");
     } else {

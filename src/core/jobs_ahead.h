@@ -1,12 +1,12 @@
 // Independent jobs 0 .. count-1 done ahead of a consumer that needs them in order, by two threads: a
 // SideThread takes them one group after the other (`take_all`), and the consumer, when the job it needs next
-// is not done yet, takes the next untaken group itself instead of waiting (`wait_for`). A group is up to
+// is not done yet, takes the next untaken job itself instead of waiting (`wait_for`). A group is up to
 // `per_take` consecutive untaken jobs, run by one call of the job function (which may do them together, e.g.
 // encode several frames as one batch). The disk filter encodes the frames of a recorded sequence this way
 // while it steps through them (DiskDndFilter::run_pipelined): both cores encode whenever the update's chain
 // does not need one.
 //
-//   JobsAhead jobs(n, [&](int64_t first, int64_t count) { for (i in first .. first+count-1) results[i] = work(i); });
+//   JobsAhead jobs(n, [&](int64_t first, int64_t count) { results[first .. first+count-1] = work(...); });
 //   side.run_beside([&] { for (int64_t i = 0; i < n; ++i) { jobs.wait_for(i); use(results[i]); } },
 //                   [&] { jobs.take_all(4); });
 //
@@ -32,10 +32,10 @@ class JobsAhead {
   // Takes groups of up to `per_take` (>= 1) untaken jobs until none is left or cancel(); returns when its
   // last group is done.
   void take_all(int64_t per_take = 1);
-  // Returns once job `index` is done, taking groups of up to `per_take` untaken jobs here while it is
-  // running elsewhere. Rethrows the exception of a failed job (any job: after an error the results are not
-  // all there); throws std::logic_error for a job that cancel() left untaken.
-  void wait_for(int64_t index, int64_t per_take = 1);
+  // Returns once job `index` is done, taking untaken jobs here one at a time while it is running elsewhere.
+  // Rethrows the exception of a failed job (any job: after an error the results are not all there); throws
+  // std::logic_error for a job that cancel() left untaken.
+  void wait_for(int64_t index);
   // No job is taken after this (running ones finish).
   void cancel();
 

@@ -89,7 +89,6 @@ TEST_CASE("JobsAhead: every job once, in the consumer's order, in groups, errors
     jobs.take_all(4);
     CHECK(groups == std::vector<std::pair<int64_t, int64_t>>{{0, 4}, {4, 4}, {8, 2}});
     CHECK_THROWS_AS(jobs.take_all(0), std::invalid_argument);
-    CHECK_THROWS_AS(jobs.wait_for(0, 0), std::invalid_argument);
   }
   SECTION("a job's exception reaches the consumer that waits; no job starts after it") {
     std::atomic<int64_t> started{0};
