@@ -29,104 +29,40 @@ include(third_party/dependencies.cmake)
 
 add_compile_options(-Wall -Wextra)
 
-# One library per folder; dependencies point one way: core <- models, datasets <- filters <- train <- eval
-# <- experiments <- dnd.
-add_library(dnd_core STATIC
-  src/core/atomic_file.cpp
-  src/core/checkpoint.cpp
-  src/core/config.cpp
-  src/core/config/diffusion_config.cpp
-  src/core/config/disk_config.cpp
-  src/core/config/kitti_config.cpp
-  src/core/config/model_config.cpp
-  src/core/config/runtime_config.cpp
-  src/core/config/toy_config.cpp
-  src/core/config/validate.cpp
-  src/core/ddpm_scheduler.cpp
-  src/core/ema.cpp
-  src/core/jobs_ahead.cpp
-  src/core/processes.cpp
-  src/core/progress.cpp
-  src/core/rng.cpp
-  src/core/run_lock.cpp
-  src/core/runtime.cpp
-  src/core/side_thread.cpp)
+# One library per folder, of every source in it (a new file needs no line here); dependencies point one way:
+# core <- models, datasets <- filters <- train <- eval <- experiments <- dnd (checked by .ci/check_includes).
+file(GLOB dnd_core_sources CONFIGURE_DEPENDS src/core/*.cpp src/core/config/*.cpp)
+add_library(dnd_core STATIC ${dnd_core_sources})
 target_include_directories(dnd_core PUBLIC ${CMAKE_SOURCE_DIR})
 target_link_libraries(dnd_core PUBLIC torch yaml-cpp::yaml-cpp fmt::fmt PRIVATE ${CMAKE_DL_LIBS})
 if(DND_TCMALLOC_INCLUDE)
   target_include_directories(dnd_core PRIVATE ${DND_TCMALLOC_INCLUDE})
 endif()
 
-add_library(dnd_models STATIC
-  models/conditional_unet1d.cpp
-  models/diffusion_update.cpp
-  models/disk_model.cpp
-  models/efficientnet_b0.cpp
-  models/cpu_kernels.cpp
-  models/heatmap_fusion.cpp
-  models/kitti_baselines.cpp
-  models/kitti_cnn.cpp
-  models/kitti_model.cpp
-  models/state_fusion.cpp
-  models/unet_inference.cpp
-  models/vint.cpp)
+file(GLOB dnd_models_sources CONFIGURE_DEPENDS models/*.cpp)
+add_library(dnd_models STATIC ${dnd_models_sources})
 target_link_libraries(dnd_models PUBLIC dnd_core)
 # Lets the compiler vectorise the clamps and floor of its exponential (results unchanged: no FP traps are used).
 set_source_files_properties(models/cpu_kernels.cpp PROPERTIES COMPILE_OPTIONS -fno-trapping-math)
 
-add_library(dnd_datasets STATIC
-  datasets/disk_dataset.cpp
-  datasets/disk_generator.cpp
-  datasets/kitti_dataset.cpp
-  datasets/kitti_reader.cpp
-  datasets/kitti_generator.cpp
-  datasets/toy_conditional.cpp)
+file(GLOB dnd_datasets_sources CONFIGURE_DEPENDS datasets/*.cpp)
+add_library(dnd_datasets STATIC ${dnd_datasets_sources})
 target_link_libraries(dnd_datasets PUBLIC dnd_core ${OpenCV_LIBS})
 
-add_library(dnd_filters STATIC
-  src/filters/dead_reckoning.cpp
-  src/filters/disk_sensor.cpp
-  src/filters/dnd_disk_filter.cpp
-  src/filters/dnd_kitti_filter.cpp
-  src/filters/filter.cpp
-  src/filters/heatmap_token_table.cpp
-  src/filters/kalman.cpp
-  src/filters/kalman_disk_filter.cpp
-  src/filters/kitti_filter_math.cpp
-  src/filters/kitti_gaussian_filters.cpp
-  src/filters/kitti_learned_filter.cpp
-  src/filters/kitti_lstm_filters.cpp
-  src/filters/kitti_particle_filter.cpp
-  src/filters/kitti_smoother.cpp
-  src/filters/process_models.cpp
-  src/filters/registry.cpp
-  src/filters/sequence_disk_filter.cpp)
+file(GLOB dnd_filters_sources CONFIGURE_DEPENDS src/filters/*.cpp)
+add_library(dnd_filters STATIC ${dnd_filters_sources})
 target_link_libraries(dnd_filters PUBLIC dnd_models dnd_datasets)
 
-add_library(dnd_train STATIC
-  train/disk_task.cpp
-  train/kitti_task.cpp
-  train/task_registry.cpp
-  train/toy_task.cpp
-  train/trainer.cpp)
+file(GLOB dnd_train_sources CONFIGURE_DEPENDS train/*.cpp)
+add_library(dnd_train STATIC ${dnd_train_sources})
 target_link_libraries(dnd_train PUBLIC dnd_filters)
 
-add_library(dnd_eval STATIC
-  eval/benchmark.cpp
-  eval/disk_benchmark.cpp
-  eval/disk_eval.cpp
-  eval/evaluate.cpp
-  eval/kitti_eval.cpp
-  eval/periodic_eval.cpp
-  eval/plots.cpp)
+file(GLOB dnd_eval_sources CONFIGURE_DEPENDS eval/*.cpp)
+add_library(dnd_eval STATIC ${dnd_eval_sources})
 target_link_libraries(dnd_eval PUBLIC dnd_train nlohmann_json::nlohmann_json)
 
-add_library(dnd_experiments STATIC
-  experiments/crossval.cpp
-  experiments/disk_table.cpp
-  experiments/kitti_table.cpp
-  experiments/table_preset.cpp
-  experiments/table_runs.cpp)
+file(GLOB dnd_experiments_sources CONFIGURE_DEPENDS experiments/*.cpp)
+add_library(dnd_experiments STATIC ${dnd_experiments_sources})
 target_link_libraries(dnd_experiments PUBLIC dnd_eval)
 
 # Every executable links tcmalloc first (so it interposes malloc) and keeps it even though no symbol is
@@ -137,15 +73,8 @@ function(dnd_link_allocator target)
   endif()
 endfunction()
 
-add_library(dnd_cli_main OBJECT
-  src/cli/bench_command.cpp
-  src/cli/cli_support.cpp
-  src/cli/crossval_command.cpp
-  src/cli/eval_command.cpp
-  src/cli/generate_commands.cpp
-  src/cli/main.cpp
-  src/cli/table_command.cpp
-  src/cli/train_command.cpp)
+file(GLOB dnd_cli_main_sources CONFIGURE_DEPENDS src/cli/*.cpp)
+add_library(dnd_cli_main OBJECT ${dnd_cli_main_sources})
 target_link_libraries(dnd_cli_main PUBLIC dnd_experiments CLI11::CLI11)
 target_compile_definitions(dnd_cli_main PRIVATE DND_VERSION="${PROJECT_VERSION}")
 
@@ -161,28 +90,8 @@ endif()
 if(DND_BUILD_TESTS)
   include(CTest)
   include(Catch)
-  add_executable(dnd_tests
-    tests/main.cpp
-    tests/core/test_checkpoint.cpp
-    tests/core/test_config.cpp
-    tests/core/test_mutations.cpp
-    tests/core/test_ddpm_ema.cpp
-    tests/core/test_side_thread.cpp
-    tests/datasets/test_disk_data.cpp
-    tests/datasets/test_kitti_data.cpp
-    tests/eval/test_benchmark.cpp
-    tests/experiments/test_disk_table.cpp
-    tests/experiments/test_kitti_table.cpp
-    tests/filters/test_filters.cpp
-    tests/filters/test_heatmap_table.cpp
-    tests/filters/test_kitti_baselines.cpp
-    tests/models/test_cpu_kernels.cpp
-    tests/models/test_unet_golden.cpp
-    tests/models/test_vint_golden.cpp
-    tests/train/test_disk_filter.cpp
-    tests/train/test_kitti_filter.cpp
-    tests/train/test_kitti_training.cpp
-    tests/train/test_training.cpp)
+  file(GLOB dnd_test_sources CONFIGURE_DEPENDS tests/main.cpp tests/*/*.cpp)
+  add_executable(dnd_tests ${dnd_test_sources})
   dnd_link_allocator(dnd_tests)
   target_link_libraries(dnd_tests PRIVATE dnd_experiments Catch2::Catch2)
   target_compile_definitions(dnd_tests PRIVATE
@@ -190,4 +99,6 @@ if(DND_BUILD_TESTS)
     DND_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
   # A test that cannot run here (e.g. no golden folder) prints this tag and is reported as skipped.
   catch_discover_tests(dnd_tests PROPERTIES SKIP_REGULAR_EXPRESSION "\\[dnd-skipped\\]")
+  # The layers include one way only (each layer folder's README.md says what it may include).
+  add_test(NAME include_directions COMMAND bash ${CMAKE_SOURCE_DIR}/.ci/check_includes)
 endif()

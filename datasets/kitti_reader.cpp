@@ -185,8 +185,7 @@ bool is_kitti_sequence_id(const std::string& name) {
 // --- reader -----------------------------------------------------------------------------------------
 
 KittiReader::KittiReader(const KittiDataConfig& config) : config_(config) {
-  const bool dpf = config.layout == "dpf";
-  DND_CHECK(config.layout == "raw" || dpf, "kitti.data.layout must be raw or dpf, got '", config.layout, "'");
+  const bool dpf = config.layout == KittiLayout::kDpf;
   const fs::path root(config.dir);
   const fs::path seq_root = dpf ? root : root / "sequences";
   DND_CHECK(fs::is_directory(seq_root), "no KITTI data at '", seq_root.string(),

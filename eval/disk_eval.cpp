@@ -16,9 +16,9 @@
 #include "src/core/checkpoint.h"
 #include "src/core/rng.h"
 #include "src/filters/dead_reckoning.h"
-#include "src/filters/dnd_disk_filter.h"
+#include "src/filters/disk_dnd_filter.h"
 #include "src/filters/process_models.h"
-#include "src/filters/registry.h"
+#include "src/filters/disk_methods.h"
 
 namespace dnd::eval {
 namespace {
@@ -160,7 +160,7 @@ DiskEvaluation evaluate_disk(filters::Filter& filter, const std::string& label, 
   return e;
 }
 
-std::string disk_table_markdown(const DiskEvaluation& e) {
+std::string disk_evaluation_markdown(const DiskEvaluation& e) {
   std::string out = fmt::format(
       "| method | RMSE (px) | ± (mean within-trajectory std) | standard error |\n"
       "| --- | --- | --- | --- |\n");
@@ -179,7 +179,7 @@ std::string disk_table_markdown(const DiskEvaluation& e) {
 
 void write_disk_report(const DiskEvaluation& e, const std::string& out_dir) {
   fs::create_directories(out_dir);
-  std::ofstream(fs::path(out_dir) / "eval.md") << disk_table_markdown(e);
+  std::ofstream(fs::path(out_dir) / "eval.md") << disk_evaluation_markdown(e);
   std::ofstream csv(fs::path(out_dir) / "trajectories.csv");
   csv << "trajectory,rmse,spread,dead_reckoning_rmse,occlusion_reference_rmse,occluded_frames\n";
   for (const auto& t : e.trajectories) {
@@ -211,14 +211,16 @@ void write_disk_report(const DiskEvaluation& e, const std::string& out_dir) {
 
 DiskEvaluation evaluate_disk_checkpoint(const std::string& checkpoint_path, bool use_raw,
                                         const std::string& split, int64_t max_trajectories,
-                                        std::string out_dir, const std::vector<std::string>& overrides) {
+                                        std::string out_dir, const std::vector<std::string>& overrides,
+                                        const std::string& filter_name) {
   const Checkpoint c = load_checkpoint(checkpoint_path);
   const Config config = parse_config(c.config_yaml, checkpoint_path + " [config]", overrides);
-  DND_CHECK(config.task == "disk", checkpoint_path, " is a checkpoint of task '", config.task, "', not disk");
+  require_task(config, Task::kDisk, checkpoint_path);
   seed_torch(config.seed);
   std::unique_ptr<filters::Filter> filter;
   try {
-    filter = filters::make_filter(config.disk.method, config, &c, use_raw, derive_seed(config.seed, "eval/" + split));
+    filter = filters::make_disk_filter(filter_name.empty() ? name_of(config.disk.method) : filter_name, config, &c,
+                                       use_raw, derive_seed(config.seed, "eval/" + split));
   } catch (const Error& error) {
     throw Error(checkpoint_path + ": " + error.what());
   }
@@ -234,7 +236,8 @@ DiskEvaluation evaluate_disk_checkpoint(const std::string& checkpoint_path, bool
   }
   if (out_dir.empty())
     out_dir = (fs::path(checkpoint_path).parent_path().parent_path() / ("eval_" + split)).string();
-  auto e = evaluate_disk(*filter, filters::disk_method_label(config), config, split, max_trajectories,
+  const auto label = filter_name.empty() ? filters::disk_method_label(config) : filters::disk_filter_label(filter_name);
+  auto e = evaluate_disk(*filter, label, config, split, max_trajectories,
                          kDiskEvalBatch, out_dir, 4);
   e.checkpoint = checkpoint_path;
   e.weights = use_raw ? "raw" : "ema";

@@ -1,7 +1,7 @@
 // Evaluation of the disk-tracking filter (docs/design.md §6): per test trajectory the RMSE over frames
 // t0..T-1 and both coordinates (pixels), reported as the mean over trajectories with the paper's "+-" (mean
 // within-trajectory std of the per-frame error sqrt((ex^2 + ey^2)/2)) and the standard error across
-// trajectories. Any disk filter (src/filters/registry.h) is scored; the process model alone (dead reckoning
+// trajectories. Any disk filter (src/filters/disk_methods.h) is scored; the process model alone (dead reckoning
 // x_t = x_t0 + v (t - t0)) and the occlusion reference are evaluated alongside.
 #pragma once
 
@@ -70,12 +70,14 @@ DiskEvaluation evaluate_disk(filters::Filter& filter, const std::string& label, 
 // trajectories.csv, frames.csv (every estimate) and plots/ into `out_dir` (default: the checkpoint's run
 // folder /eval_<split>). `overrides` (key.path=value) change the stored config before the model is built,
 // e.g. for inference settings such as diffusion.estimate_samples=8; they are recorded in the report.
+// `filter` names the filter to build from it (src/filters/disk_methods.h; empty: the checkpoint's method's).
 DiskEvaluation evaluate_disk_checkpoint(const std::string& checkpoint_path, bool use_raw,
                                         const std::string& split, int64_t max_trajectories,
-                                        std::string out_dir, const std::vector<std::string>& overrides = {});
+                                        std::string out_dir, const std::vector<std::string>& overrides = {},
+                                        const std::string& filter = "");
 
 // The Markdown table of the summary.
-std::string disk_table_markdown(const DiskEvaluation& e);
+std::string disk_evaluation_markdown(const DiskEvaluation& e);
 
 void write_disk_report(const DiskEvaluation& e, const std::string& out_dir);
 

@@ -16,8 +16,8 @@
 #include "src/core/constants.h"
 #include "src/core/rng.h"
 #include "src/filters/dead_reckoning.h"
-#include "src/filters/dnd_kitti_filter.h"
-#include "src/filters/registry.h"
+#include "src/filters/kitti_dnd_filter.h"
+#include "src/filters/kitti_methods.h"
 
 namespace dnd::eval {
 namespace {
@@ -28,8 +28,8 @@ models::KittiModel load_kitti_model(const std::string& path, bool use_raw, Confi
                                     const std::vector<std::string>& overrides = {}) {
   const Checkpoint c = load_checkpoint(path);
   const Config config = parse_config(c.config_yaml, path + " [config]", overrides);
-  DND_CHECK(config.task == "kitti", path, " is a checkpoint of task '", config.task, "', not kitti");
-  models::KittiModel model(config);
+  require_task(config, Task::kKitti, path);
+  auto model = filters::make_kitti_model(config);
   load_checkpoint_weights(*model, c, use_raw, path);
   model->to(torch::Device(config.runtime.device));
   if (config_out) *config_out = config;
@@ -126,7 +126,7 @@ std::vector<KittiWindowError> evaluate_kitti_windows(filters::Filter& filter,
 }
 
 std::string kitti_dnd_label(const Config& config) {
-  if (config.kitti.method != "dnd") return filters::kitti_method_label(config);
+  if (!filters::kitti_method(config.kitti.method).parts.diffusion_update) return filters::kitti_method_label(config);
   return fmt::format("DnD ({}L, K = {}, after stage {})", config.model.unet.down_dims.size(),
                      config.diffusion.num_steps, config.train.stage);
 }
@@ -158,7 +158,7 @@ KittiFoldResult evaluate_kitti_fold(const Config& config, const std::string& sen
     Config model_config = config;
     models::KittiModel model = load_kitti_model(checkpoint, use_raw, &model_config, overrides);
     model_config.kitti.data.dt = config.kitti.data.dt;
-    const auto filter = filters::make_kitti_filter(name.empty() ? model_config.kitti.method : name, model,
+    const auto filter = filters::make_kitti_filter(name.empty() ? name_of(model_config.kitti.method) : name, model,
                                                    model_config, derive_seed(config.seed, "eval/kitti"));
     run_filter(label, *filter);
   };
@@ -167,7 +167,7 @@ KittiFoldResult evaluate_kitti_fold(const Config& config, const std::string& sen
   if (!sensor_checkpoint.empty()) {
     run_method("sensor alone (CNN velocities integrated)", sensor_checkpoint, "sensor", {});
   }
-  for (const auto& c : dnd_checkpoints) run_method(c.label, c.path, "", c.overrides);
+  for (const auto& c : dnd_checkpoints) run_method(c.label, c.path, c.filter, c.overrides);
 
   KittiFoldResult result;
   result.fold = fold.index;
@@ -216,7 +216,7 @@ std::string stage0_ancestor(const std::string& checkpoint) {
 std::pair<KittiFoldResult, std::string> evaluate_kitti_checkpoint(const std::string& checkpoint, bool use_raw,
                                                                   std::string out_dir, const std::string& split) {
   const Config config = parse_config(load_checkpoint(checkpoint).config_yaml, checkpoint + " [config]");
-  DND_CHECK(config.task == "kitti", checkpoint, " is a checkpoint of task '", config.task, "', not kitti");
+  require_task(config, Task::kKitti, checkpoint);
   if (out_dir.empty())
     out_dir = (fs::path(checkpoint).parent_path().parent_path() / (split == "test" ? "eval" : "eval_" + split)).string();
   const std::string sensor = stage0_ancestor(checkpoint);

@@ -54,11 +54,12 @@ struct KittiFoldResult {
 struct LabelledCheckpoint {
   std::string label, path;
   std::vector<std::string> overrides;  // key=value evaluation settings applied to the checkpoint's config
+  std::string filter;                  // the filter to build from it (src/filters/kitti_methods.h); empty: its method's
 };
 
 // Evaluates on the held-out sequence of fold kitti.data.fold of `config` (split "test"; "val": its
 // validation sequences): dead reckoning, the sensor alone (velocity head of `sensor_checkpoint`, skipped when
-// empty) and each checkpoint with the filter of its kitti.method (EMA weights unless use_raw). Writes `out_dir`/windows.csv (per method and window), result.json, result.md and
+// empty) and each checkpoint with its filter (default: that of its kitti.method) (EMA weights unless use_raw). Writes `out_dir`/windows.csv (per method and window), result.json, result.md and
 // trajectories.{csv,gp,png} (the first window of each method against the truth, in metres; eval/plots.h)
 // when out_dir is not empty.
 KittiFoldResult evaluate_kitti_fold(const Config& config, const std::string& sensor_checkpoint,

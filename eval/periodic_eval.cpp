@@ -9,7 +9,8 @@
 #include "eval/plots.h"
 #include "src/core/check.h"
 #include "src/core/rng.h"
-#include "src/filters/registry.h"
+#include "src/filters/disk_methods.h"
+#include "src/filters/kitti_methods.h"
 
 namespace dnd::eval {
 namespace {
@@ -30,23 +31,23 @@ std::shared_ptr<Impl> as(torch::nn::Module& module, const char* what) {
   return typed;
 }
 
-train::PeriodicEvaluation disk_evaluation(const Config& config) {
+}  // namespace
+
+train::PeriodicEvaluation disk_periodic_evaluation(const Config& config) {
+  if (config.train.eval_every == 0) return {};
   return [config](torch::nn::Module& module) -> std::vector<train::MetricRow> {
     models::DiskModel model(as<models::DiskModelImpl>(module, "DiskModel"));
-    // The Piecewise KF's noise is fitted when training ends: until then its sensor alone is watched, which is
-    // VinT (w.o. pred).
-    Config watched = config;
-    if (watched.disk.method == "piecewise_kf") watched.disk.method = "vint";
     const auto split = disk_watch_split(config);
-    const auto filter = filters::make_disk_filter(model, watched, {}, derive_seed(config.seed, "eval/" + split));
-    const auto e = evaluate_disk(*filter, "", watched, split, config.train.eval_max, kDiskEvalBatch, "", 0);
+    const auto filter = filters::make_disk_watch_filter(model, config, derive_seed(config.seed, "eval/" + split));
+    const auto e = evaluate_disk(*filter, "", config, split, config.train.eval_max, kDiskEvalBatch, "", 0);
     return {{{"rmse_px", e.summary.front().rmse_mean},
              {"rmse_visible_px", e.rmse_visible_frames},
              {"rmse_occluded_px", e.rmse_occluded_frames}}};
   };
 }
 
-train::PeriodicEvaluation kitti_evaluation(const Config& config) {
+train::PeriodicEvaluation kitti_periodic_evaluation(const Config& config) {
+  if (config.train.eval_every == 0) return {};
   const auto fold = datasets::kitti_fold(config.kitti.data.folds, config.kitti.data.fold,
                                          config.kitti.data.val_sequences);
   if (fold.val.empty()) return {};  // the held-out sequence is the test split: never watched
@@ -58,29 +59,21 @@ train::PeriodicEvaluation kitti_evaluation(const Config& config) {
             "); set train.eval_every 0");
   return [config, val, windows](torch::nn::Module& module) -> std::vector<train::MetricRow> {
     models::KittiModel model(as<models::KittiModelImpl>(module, "KittiModel"));
-    const auto name = config.train.stage == 0 ? std::string("sensor") : config.kitti.method;
+    const auto name = config.train.stage == 0 ? std::string("sensor") : std::string(name_of(config.kitti.method));
     auto filter = filters::make_kitti_filter(name, model, config, derive_seed(config.seed, "eval/kitti"));
     const auto score = kitti_method_score("", evaluate_kitti_windows(*filter, *val, windows));
     return {{{"val_m_per_m", score.m_per_m}, {"val_deg_per_m", score.deg_per_m}}};
   };
 }
 
-}  // namespace
-
 std::string disk_watch_split(const Config& config) {
   return config.disk.generator.validation_sequences > 0 ? "val" : "test";
 }
 
-train::PeriodicEvaluation make_periodic_evaluation(const Config& config) {
-  if (config.train.eval_every == 0) return {};
-  if (config.task == "disk") return disk_evaluation(config);
-  if (config.task == "kitti") return kitti_evaluation(config);
-  return {};
-}
-
 train::TrainOutcome train_with_evaluations(const Config& config, train::TrainingTask& task,
-                                           int64_t max_steps_this_call, bool quiet) {
-  auto outcome = train::run_training(config, task, max_steps_this_call, quiet, make_periodic_evaluation(config));
+                                           const train::PeriodicEvaluation& periodic, int64_t max_steps_this_call,
+                                           bool quiet) {
+  auto outcome = train::run_training(config, task, max_steps_this_call, quiet, periodic);
   plot_training_curves(config.train.run_dir, config.name + " (" + config.train.run_dir + ")");
   return outcome;
 }

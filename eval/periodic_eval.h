@@ -16,12 +16,15 @@ namespace dnd::eval {
 // The disk split those evaluations use: "val" when disk.generator.validation_sequences > 0, else "test".
 std::string disk_watch_split(const Config& config);
 
-// Empty (no evaluation during training) for the toy task or when train.eval_every is 0.
-train::PeriodicEvaluation make_periodic_evaluation(const Config& config);
+// The evaluations during training of each task (above); empty when train.eval_every is 0 (and for KITTI
+// without validation sequences).
+train::PeriodicEvaluation disk_periodic_evaluation(const Config& config);
+train::PeriodicEvaluation kitti_periodic_evaluation(const Config& config);
 
-// train::run_training with these evaluations, then the run's training curves (loss, learning rate and the
-// periodic evaluation's metrics) as RUN_DIR/training.{gp,png} (eval/plots.h). What every front end trains with.
+// train::run_training with `periodic`, then the run's training curves (loss, learning rate and the periodic
+// evaluation's metrics) as RUN_DIR/training.{gp,png} (eval/plots.h). What every front end trains with.
 train::TrainOutcome train_with_evaluations(const Config& config, train::TrainingTask& task,
-                                           int64_t max_steps_this_call, bool quiet);
+                                           const train::PeriodicEvaluation& periodic, int64_t max_steps_this_call,
+                                           bool quiet);
 
 }  // namespace dnd::eval

@@ -10,10 +10,10 @@
 #include <thread>
 
 #include "eval/periodic_eval.h"
+#include "experiments/tasks.h"
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
 #include "src/core/processes.h"
-#include "train/kitti_task.h"
 #include "train/trainer.h"
 
 namespace dnd::experiments {
@@ -61,8 +61,7 @@ KittiFoldResult run_crossval_fold(const CrossvalOptions& options, int64_t fold) 
       std::fprintf(stderr, "fold %lld: stage %lld, %lld steps -> %s\n", static_cast<long long>(fold),
                    static_cast<long long>(stage.train.stage), static_cast<long long>(stage.train.steps),
                    stage.train.run_dir.c_str());
-      train::KittiTask task(stage);
-      const auto outcome = train_with_evaluations(stage, task, 0, options.quiet);
+      const auto outcome = train_config(stage, 0, options.quiet);
       DND_CHECK(outcome.finished, "crossval: fold ", fold, " stage ", stage.train.stage, " did not finish");
     }
     const auto checkpoint = train::latest_checkpoint_path(stage.train.run_dir);

@@ -17,7 +17,9 @@
 #include "eval/disk_eval.h"
 #include "eval/periodic_eval.h"
 #include "eval/plots.h"
+#include "experiments/table_writer.h"
 #include "models/disk_model.h"
+#include "src/filters/disk_methods.h"
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
 #include "src/core/progress.h"
@@ -32,7 +34,7 @@ using namespace eval;
 
 // The table's RMSE per row beside the paper's number, with error bars of two standard errors:
 // table_bars.{csv,gp,png}.
-void write_bar_chart(const TablePreset& preset, const std::vector<TableResultRow>& rows) {
+void write_bar_chart(const TablePreset& preset, const std::vector<DiskTableRow>& rows) {
   std::vector<std::string> names;
   BarPanel panel{"RMSE (pixels)", {{}, {}}, {{}, {}}};
   for (const auto& r : rows) {
@@ -49,7 +51,7 @@ void write_bar_chart(const TablePreset& preset, const std::vector<TableResultRow
 }
 
 // Every row's estimates of the first `count` test trajectories overlaid: trajectories/trajectory_NNN.*.
-void write_trajectory_overlays(const TablePreset& preset, const std::vector<TableResultRow>& rows,
+void write_trajectory_overlays(const TablePreset& preset, const std::vector<DiskTableRow>& rows,
                                const std::vector<DiskEvaluation>& evaluations, int64_t count) {
   if (evaluations.empty()) return;
   const auto& frames = evaluations.front().frames;
@@ -82,41 +84,80 @@ void write_trajectory_overlays(const TablePreset& preset, const std::vector<Tabl
   }
 }
 
+// Every column of the table, once: table.md, table.json and table.csv are written from this list.
+std::vector<TableColumn> disk_table_columns(const std::vector<DiskTableRow>& rows) {
+  const auto row = [&rows](size_t r) -> const DiskTableRow& { return rows[r]; };
+  const auto learned = [&rows](size_t r) { return rows[r].parameters > 0; };
+  return {
+      {"method", "name", [=](size_t r) { return text_cell(row(r).name); }},
+      {"kind", "kind", [=](size_t r) { return text_cell(row(r).kind); }},
+      {"test RMSE (px)", "rmse_px", [=](size_t r) { return number_cell(row(r).rmse, "{:.3f}"); }},
+      {"±", "spread_px", [=](size_t r) { return number_cell(row(r).spread, "{:.3f}"); }},
+      {"standard error", "standard_error_px", [=](size_t r) { return number_cell(row(r).se, "{:.3f}"); }},
+      {"visible", "rmse_visible_px",
+       [=](size_t r) { return number_cell(row(r).rmse_visible, "{:.3f}", !learned(r)); }},
+      {"occluded", "rmse_occluded_px",
+       [=](size_t r) { return number_cell(row(r).rmse_occluded, "{:.3f}", !learned(r)); }},
+      {"val RMSE", "val_rmse_px", [=](size_t r) { return number_cell(row(r).val_rmse, "{:.3f}"); }},
+      {"parameters", "parameters",
+       [=](size_t r) {
+         return learned(r) ? TableCell{row(r).parameters, std::to_string(row(r).parameters)} : TableCell{nullptr, ""};
+       }},
+      {"training", "train_seconds",
+       [=](size_t r) {
+         const double s = row(r).train_seconds;
+         return s >= 0 ? TableCell{s, format_duration(s)} : TableCell{nullptr, ""};
+       }},
+      {"paper", "paper", [=](size_t r) { return text_cell(row(r).paper); }},
+  };
+}
+
+std::string disk_table_note(const TablePreset& preset) {
+  return fmt::format(
+      "Test split, every row evaluated once with the same evaluation seed; `dnd table {}`. The val RMSE is the "
+      "same evaluation on the validation split, on which every choice was made. ± is the mean within-trajectory "
+      "std of the per-frame error (the paper's), the standard error is across trajectories; visible / occluded: "
+      "the RMSE over the frames where the target is visible / occluded; training time sums the row's chain of "
+      "runs. A reference row is no filter: the sensor alone, the process model alone, the truth where visible.",
+      preset.path);
+}
+
 }  // namespace
 
-std::vector<TableResultRow> run_table(const TablePreset& preset, const TableOptions& options) {
+std::vector<DiskTableRow> run_disk_table(const TablePreset& preset, const TableOptions& options) {
   const auto rows = select_rows(preset, options.rows);
   train_table_jobs(preset, needed_runs(preset, rows), {-1}, {options.parallel, options.threads, options.quiet});
   for (const auto& r : needed_runs(preset, rows)) {
     const auto folder = table_run_folder(preset, r).string();
     plot_training_curves(folder, preset.name + ": run " + r);
   }
-  std::vector<TableResultRow> results;
+  std::vector<DiskTableRow> results;
   std::vector<DiskEvaluation> evaluations;
   std::vector<MethodSummary> references, val_references;
   for (const auto& row : rows) {
     const auto config = table_run_config(preset, preset.run(row.run));
     const auto checkpoint = train::latest_checkpoint_path(config.train.run_dir);
     const auto row_dir = fs::path(preset.run_dir) / "rows" / slug(row.name);
-    TableResultRow r;
+    DiskTableRow r;
     if (disk_watch_split(config) == "val") {  // the split every choice was made on, for reference
       std::fprintf(stderr, "table: evaluating '%s' on val (%s)\n", row.name.c_str(), checkpoint.c_str());
       const auto val = evaluate_disk_checkpoint(checkpoint, false, "val", preset.eval_trajectories,
-                                                (row_dir / "val").string(), row.eval_overrides);
+                                                (row_dir / "val").string(), row.eval_overrides, row.filter);
       r.val_rmse = val.summary.front().rmse_mean;
       if (val_references.empty()) val_references.assign(val.summary.begin() + 1, val.summary.end());
     }
     std::fprintf(stderr, "table: evaluating '%s' (%s)\n", row.name.c_str(), checkpoint.c_str());
     const auto e = evaluate_disk_checkpoint(checkpoint, false, "test", preset.eval_trajectories, row_dir.string(),
-                                            row.eval_overrides);
+                                            row.eval_overrides, row.filter);
     r.name = row.name;
+    r.kind = !row.filter.empty() && filters::disk_filter_is_reference(row.filter) ? "reference" : "filter";
     r.paper = row.paper;
     r.rmse = e.summary.front().rmse_mean;
     r.spread = e.summary.front().spread_mean;
     r.se = e.summary.front().rmse_se;
     r.rmse_visible = e.rmse_visible_frames;
     r.rmse_occluded = e.rmse_occluded_frames;
-    models::DiskModel model(config);
+    auto model = filters::make_disk_model(config);
     r.parameters = models::count_parameters(*model);
     r.train_seconds = table_chain_seconds(preset, row.run, -1);
     results.push_back(r);
@@ -124,10 +165,11 @@ std::vector<TableResultRow> run_table(const TablePreset& preset, const TableOpti
     evaluations.push_back(e);
   }
   // Dead reckoning; and the truth where the target is visible with dead reckoning through occlusions.
-  const std::vector<std::string> reference_names{"Process model (dead reckoning)", "Truth where visible (reference)"};
+  const std::vector<std::string> reference_names{"Process model (dead reckoning)", "Truth where visible"};
   for (size_t i = 0; i < references.size() && i < reference_names.size(); ++i) {
-    TableResultRow r;
+    DiskTableRow r;
     r.name = reference_names[i];
+    r.kind = "reference";
     r.rmse = references[i].rmse_mean;
     r.spread = references[i].spread_mean;
     r.se = references[i].rmse_se;
@@ -135,57 +177,15 @@ std::vector<TableResultRow> run_table(const TablePreset& preset, const TableOpti
     results.push_back(r);
   }
 
-  const fs::path dir(preset.run_dir);
-  fs::create_directories(dir);
-  write_file_atomically((dir / "table.md").string(), [&](std::ostream& os) { os << table_markdown(preset, results); });
-  nlohmann::json json{{"table", preset.name}, {"preset", preset.path}, {"split", "test"}, {"rows", nlohmann::json::array()}};
-  for (const auto& r : results) {
-    json["rows"].push_back({{"name", r.name},
-                            {"rmse_px", r.rmse},
-                            {"spread_px", r.spread},
-                            {"standard_error_px", r.se},
-                            {"rmse_visible_px", r.rmse_visible},
-                            {"rmse_occluded_px", r.rmse_occluded},
-                            {"val_rmse_px", std::isnan(r.val_rmse) ? nlohmann::json() : nlohmann::json(r.val_rmse)},
-                            {"parameters", r.parameters},
-                            {"train_seconds", r.train_seconds},
-                            {"paper", r.paper}});
-  }
-  write_file_atomically((dir / "table.json").string(), [&](std::ostream& os) { os << json.dump(2) << "\n"; });
-  write_file_atomically((dir / "table.csv").string(), [&](std::ostream& csv) {
-    csv << "row,rmse_px,spread_px,standard_error_px,rmse_visible_px,rmse_occluded_px,val_rmse_px,parameters,"
-           "train_seconds,paper\n";
-    for (const auto& r : results) {
-      csv << fmt::format("\"{}\",{:.6f},{:.6f},{:.6f},{:.6f},{:.6f},{},{},{:.1f},\"{}\"\n", r.name, r.rmse, r.spread,
-                       r.se, r.rmse_visible, r.rmse_occluded,
-                         std::isnan(r.val_rmse) ? std::string() : fmt::format("{:.6f}", r.val_rmse), r.parameters,
-                         r.train_seconds, r.paper);
-    }
-  });
+  write_table_files(preset.run_dir, disk_table_columns(results), results.size(),
+                    {{"table", preset.name}, {"preset", preset.path}, {"split", "test"}}, disk_table_note(preset));
   write_bar_chart(preset, results);
   write_trajectory_overlays(preset, results, evaluations, 3);
   return results;
 }
 
-std::string table_markdown(const TablePreset& preset, const std::vector<TableResultRow>& rows) {
-  std::string out = fmt::format(
-      "| method | test RMSE (px) | ± | standard error | visible / occluded | val RMSE | parameters | training | "
-      "paper |\n"
-      "| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
-  for (const auto& r : rows) {
-    const bool learned = r.parameters > 0;
-    out += fmt::format("| {} | {:.3f} | {:.3f} | {:.3f} | {} | {} | {} | {} | {} |\n", r.name, r.rmse, r.spread, r.se,
-                       learned ? fmt::format("{:.3f} / {:.3f}", r.rmse_visible, r.rmse_occluded) : "",
-                       std::isnan(r.val_rmse) ? std::string() : fmt::format("{:.3f}", r.val_rmse),
-                       learned ? std::to_string(r.parameters) : "",
-                       r.train_seconds >= 0 ? format_duration(r.train_seconds) : "",
-                       r.paper);
-  }
-  return out + fmt::format("\nTest split, every row evaluated once with the same evaluation seed; `dnd table {}`. The val "
-                           "RMSE is the same evaluation on the validation split, on which every choice was made. "
-                           "± is the mean within-trajectory std of the per-frame error (the paper's), the standard "
-                           "error is across trajectories; training time sums the row's chain of runs.\n",
-                           preset.path);
+std::string disk_table_markdown(const TablePreset& preset, const std::vector<DiskTableRow>& rows) {
+  return table_markdown(disk_table_columns(rows), rows.size(), disk_table_note(preset));
 }
 
 }  // namespace dnd::experiments

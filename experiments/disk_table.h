@@ -16,19 +16,13 @@
 #include <string>
 #include <vector>
 
-#include "experiments/table_preset.h"
+#include "experiments/table_runs.h"
 
 namespace dnd::experiments {
 
-struct TableOptions {
-  std::vector<std::string> rows;  // names of the rows to produce; empty = all
-  int64_t parallel = 0;           // 0 = table.parallel
-  int64_t threads = -1;           // intra-op threads per run process; -1 = cores / parallel
-  bool quiet = false;
-};
-
-struct TableResultRow {
+struct DiskTableRow {
   std::string name, paper;
+  std::string kind = "filter";  // "filter", or "reference" (the sensor alone, dead reckoning, the truth)
   double rmse = 0, spread = 0, se = 0, rmse_visible = 0, rmse_occluded = 0;  // test split, pixels
   double val_rmse = std::nan("");  // the same on the val split; NaN where the data has none
   int64_t parameters = 0;
@@ -36,8 +30,8 @@ struct TableResultRow {
 };
 
 // Trains what the selected rows need, evaluates them and writes the table; returns its rows.
-std::vector<TableResultRow> run_table(const TablePreset& preset, const TableOptions& options);
+std::vector<DiskTableRow> run_disk_table(const TablePreset& preset, const TableOptions& options);
 
-std::string table_markdown(const TablePreset& preset, const std::vector<TableResultRow>& rows);
+std::string disk_table_markdown(const TablePreset& preset, const std::vector<DiskTableRow>& rows);
 
 }  // namespace dnd::experiments

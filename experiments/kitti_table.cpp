@@ -15,6 +15,7 @@
 #include "eval/kitti_eval.h"
 #include "eval/plots.h"
 #include "experiments/table_runs.h"
+#include "experiments/table_writer.h"
 #include "models/conditional_unet1d.h"
 #include "models/kitti_model.h"
 #include "src/core/atomic_file.h"
@@ -23,7 +24,7 @@
 #include "src/core/progress.h"
 #include "src/core/rng.h"
 #include "src/core/slug.h"
-#include "src/filters/registry.h"
+#include "src/filters/kitti_methods.h"
 #include "train/trainer.h"
 
 namespace dnd::experiments {
@@ -83,10 +84,59 @@ void write_bar_chart(const TablePreset& preset, const std::vector<KittiTableRow>
                           {"this run", "paper (real KITTI)"}, {translation, rotation});
 }
 
+// Every column of the table, once: table.md, table.json and table.csv are written from this list.
+std::vector<TableColumn> kitti_table_columns(const std::vector<KittiTableRow>& rows) {
+  const auto row = [&rows](size_t r) -> const KittiTableRow& { return rows[r]; };
+  const auto mean_se = [](double mean, double se) {
+    return TableCell{mean, std::isnan(mean) ? "" : fmt::format("{:.4f} ± {:.4f}", mean, se)};
+  };
+  return {
+      {"method", "name", [=](size_t r) { return text_cell(row(r).name); }},
+      {"kind", "kind", [=](size_t r) { return text_cell(row(r).kind); }},
+      {"m/m", "m_per_m", [=](size_t r) { return mean_se(row(r).mean_m_per_m, row(r).se_m_per_m); }},
+      {"", "m_per_m_standard_error", [=](size_t r) { return number_cell(row(r).se_m_per_m, "{}"); }},
+      {"deg/m", "deg_per_m", [=](size_t r) { return mean_se(row(r).mean_deg_per_m, row(r).se_deg_per_m); }},
+      {"", "deg_per_m_standard_error", [=](size_t r) { return number_cell(row(r).se_deg_per_m, "{}"); }},
+      {"val m/m", "val_m_per_m", [=](size_t r) { return number_cell(row(r).val_mean_m_per_m, "{:.4f}"); }},
+      {"val deg/m", "val_deg_per_m", [=](size_t r) { return number_cell(row(r).val_mean_deg_per_m, "{:.4f}"); }},
+      {"", "per_fold",
+       [=](size_t r) {
+         const auto& x = row(r);
+         return TableCell{{{"m_per_m", x.m_per_m}, {"deg_per_m", x.deg_per_m}, {"val_m_per_m", x.val_m_per_m},
+                           {"val_deg_per_m", x.val_deg_per_m}},
+                          ""};
+       },
+       false},
+      {"parameters", "parameters",
+       [=](size_t r) {
+         const auto p = row(r).parameters;
+         return p > 0 ? TableCell{p, std::to_string(p)} : TableCell{nullptr, ""};
+       }},
+      {"steps/s", "steps_per_second_batch_1",
+       [=](size_t r) { return number_cell(row(r).steps_per_second, "{:.0f}", row(r).steps_per_second <= 0); }},
+      {"training", "train_seconds",
+       [=](size_t r) {
+         const double s = row(r).train_seconds;
+         return s >= 0 ? TableCell{s, format_duration(s)} : TableCell{nullptr, ""};
+       }},
+      {"paper m/m", "paper_m_per_m", [=](size_t r) { return text_cell(row(r).paper); }},
+      {"paper deg/m", "paper_deg_per_m", [=](size_t r) { return text_cell(row(r).paper_deg); }},
+  };
+}
+
+std::string kitti_table_note(const TablePreset& preset) {
+  return fmt::format(
+      "Mean over the {} test folds ± the standard error over folds; each fold's held-out sequence scored once, "
+      "with windows of kitti.data.eval_window samples from the truth of their first. The val columns are the "
+      "same on each fold's validation sequences, on which every choice was made. A smoother sees the whole "
+      "window; a reference row is no learned filter. steps/s: one filter step at batch 1 on one thread. "
+      "`dnd table {}`.",
+      preset.folds.size(), preset.path);
+}
+
 }  // namespace
 
 std::vector<KittiTableRow> run_kitti_table(const TablePreset& preset, const TableOptions& options) {
-  DND_CHECK(preset.task == "kitti", preset.path, ": not a KITTI table (table.data is of task ", preset.task, ")");
   const auto rows = select_rows(preset, options.rows);
   train_table_jobs(preset, needed_runs(preset, rows), preset.folds, {options.parallel, options.threads, options.quiet});
   for (const auto& r : needed_runs(preset, rows)) {
@@ -97,26 +147,24 @@ std::vector<KittiTableRow> run_kitti_table(const TablePreset& preset, const Tabl
   }
   std::vector<KittiTableRow> results;
   KittiTableRow dead{"Dead reckoning (process model alone)"};
+  dead.kind = "reference";
   for (const auto& row : rows) {
     KittiTableRow r;
     r.name = row.name;
+    if (!row.filter.empty() && filters::kitti_filter_is_reference(row.filter)) r.kind = "reference";
     r.paper = row.paper;
     r.paper_deg = row.paper_deg;
     double seconds = 0;
     for (const int64_t fold : preset.folds) {
       const auto config = table_run_config(preset, preset.run(row.run), fold);
-      r.smoother = config.kitti.method == "smoother" && row.filter.empty();
       const auto checkpoint = train::latest_checkpoint_path(config.train.run_dir);
       const auto dir = fs::path(preset.run_dir) / "rows" / slug(row.name) / fmt::format("fold_{}", fold);
       for (const std::string split : {"val", "test"}) {
         if (split == "val" && config.kitti.data.val_sequences == 0) continue;
         std::fprintf(stderr, "table: evaluating '%s' fold %lld on %s (%s)\n", row.name.c_str(),
                      static_cast<long long>(fold), split.c_str(), checkpoint.c_str());
-        const bool sensor = row.filter == "sensor";
-        std::vector<eval::LabelledCheckpoint> checkpoints;
-        if (!sensor) checkpoints.push_back({row.name, checkpoint, row.eval_overrides});
-        const auto result = eval::evaluate_kitti_fold(config, sensor ? checkpoint : "", checkpoints, false,
-                                                      (dir / split).string(), split);
+        const auto result = eval::evaluate_kitti_fold(config, "", {{row.name, checkpoint, row.eval_overrides, row.filter}},
+                                                      false, (dir / split).string(), split);
         const auto& scored = result.methods.back();
         (split == "test" ? r.m_per_m : r.val_m_per_m).push_back(scored.m_per_m);
         (split == "test" ? r.deg_per_m : r.val_deg_per_m).push_back(scored.deg_per_m);
@@ -132,11 +180,12 @@ std::vector<KittiTableRow> run_kitti_table(const TablePreset& preset, const Tabl
         Config model_config = parse_config(stored.config_yaml, checkpoint + " [config]",
                                            row.eval_overrides);
         model_config.kitti.data = config.kitti.data;
-        models::KittiModel model(model_config);
+        auto model = filters::make_kitti_model(model_config);
         load_checkpoint_weights(*model, stored, false, checkpoint);
         r.parameters = models::count_parameters(*model);
-        const auto filter = filters::make_kitti_filter(row.filter.empty() ? model_config.kitti.method : row.filter,
+        const auto filter = filters::make_kitti_filter(row.filter.empty() ? name_of(model_config.kitti.method) : row.filter,
                                                        model, model_config, derive_seed(config.seed, "bench"));
+        if (filter->is_smoother()) r.kind = "smoother";
         r.steps_per_second = steps_per_second(*filter, model_config);
       }
     }
@@ -151,64 +200,15 @@ std::vector<KittiTableRow> run_kitti_table(const TablePreset& preset, const Tabl
     r.val_mean_deg_per_m = mean_and_se(r.val_deg_per_m).first;
   }
 
-  const fs::path dir(preset.run_dir);
-  fs::create_directories(dir);
-  write_file_atomically((dir / "table.md").string(), [&](std::ostream& os) { os << kitti_table_markdown(preset, results); });
-  const auto number = [](double v) { return std::isnan(v) ? nlohmann::json() : nlohmann::json(v); };
-  nlohmann::json json{{"table", preset.name}, {"preset", preset.path}, {"folds", preset.folds},
-                      {"rows", nlohmann::json::array()}};
-  for (const auto& r : results) {
-    json["rows"].push_back({{"name", r.name},
-                            {"smoother", r.smoother},
-                            {"m_per_m", number(r.mean_m_per_m)},
-                            {"m_per_m_standard_error", number(r.se_m_per_m)},
-                            {"deg_per_m", number(r.mean_deg_per_m)},
-                            {"deg_per_m_standard_error", number(r.se_deg_per_m)},
-                            {"val_m_per_m", number(r.val_mean_m_per_m)},
-                            {"val_deg_per_m", number(r.val_mean_deg_per_m)},
-                            {"per_fold", {{"m_per_m", r.m_per_m}, {"deg_per_m", r.deg_per_m},
-                                          {"val_m_per_m", r.val_m_per_m}, {"val_deg_per_m", r.val_deg_per_m}}},
-                            {"parameters", r.parameters},
-                            {"steps_per_second_batch_1", r.steps_per_second},
-                            {"train_seconds", r.train_seconds},
-                            {"paper_m_per_m", r.paper},
-                            {"paper_deg_per_m", r.paper_deg}});
-  }
-  write_file_atomically((dir / "table.json").string(), [&](std::ostream& os) { os << json.dump(2) << "\n"; });
-  write_file_atomically((dir / "table.csv").string(), [&](std::ostream& csv) {
-    csv << "row,smoother,m_per_m,m_per_m_se,deg_per_m,deg_per_m_se,val_m_per_m,val_deg_per_m,parameters,"
-           "steps_per_second,train_seconds,paper_m_per_m,paper_deg_per_m\n";
-    for (const auto& r : results) {
-      csv << fmt::format("\"{}\",{},{:.6f},{:.6f},{:.6f},{:.6f},{:.6f},{:.6f},{},{:.1f},{:.1f},\"{}\",\"{}\"\n", r.name,
-                         r.smoother ? 1 : 0, r.mean_m_per_m, r.se_m_per_m, r.mean_deg_per_m, r.se_deg_per_m,
-                         r.val_mean_m_per_m, r.val_mean_deg_per_m, r.parameters, r.steps_per_second, r.train_seconds,
-                         r.paper, r.paper_deg);
-    }
-  });
+  write_table_files(preset.run_dir, kitti_table_columns(results), results.size(),
+                    {{"table", preset.name}, {"preset", preset.path}, {"folds", preset.folds}},
+                    kitti_table_note(preset));
   write_bar_chart(preset, results);
   return results;
 }
 
 std::string kitti_table_markdown(const TablePreset& preset, const std::vector<KittiTableRow>& rows) {
-  std::string out =
-      "| method | m/m | deg/m | val m/m | val deg/m | parameters | steps/s | training | paper m/m | paper deg/m |\n"
-      "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n";
-  const auto val = [](double v) { return std::isnan(v) ? std::string() : fmt::format("{:.4f}", v); };
-  for (const auto& r : rows) {
-    out += fmt::format("| {}{} | {:.4f} ± {:.4f} | {:.4f} ± {:.4f} | {} | {} | {} | {} | {} | {} | {} |\n", r.name,
-                       r.smoother ? " (smoother)" : "", r.mean_m_per_m, r.se_m_per_m, r.mean_deg_per_m, r.se_deg_per_m,
-                       val(r.val_mean_m_per_m), val(r.val_mean_deg_per_m),
-                       r.parameters > 0 ? std::to_string(r.parameters) : "",
-                       r.steps_per_second > 0 ? fmt::format("{:.0f}", r.steps_per_second) : "",
-                       r.train_seconds >= 0 ? format_duration(r.train_seconds) : "", r.paper, r.paper_deg);
-  }
-  return out + fmt::format(
-                   "\nMean over the {} test folds ± the standard error over folds; each fold's held-out sequence "
-                   "scored once, with windows of kitti.data.eval_window samples from the truth of their first. The "
-                   "val columns are the same on each fold's validation sequences, on which every choice was made. "
-                   "A smoother sees the whole window. steps/s: one filter step at batch 1 on one thread. "
-                   "`dnd table {}`.\n",
-                   preset.folds.size(), preset.path);
+  return table_markdown(kitti_table_columns(rows), rows.size(), kitti_table_note(preset));
 }
 
 }  // namespace dnd::experiments

@@ -13,14 +13,14 @@
 #include <string>
 #include <vector>
 
-#include "experiments/disk_table.h"
-#include "experiments/table_preset.h"
+#include "experiments/table_runs.h"
 
 namespace dnd::experiments {
 
 struct KittiTableRow {
   std::string name, paper, paper_deg;
-  bool smoother = false;  // sees the whole window
+  std::string kind = "filter";  // "filter", "smoother" (sees the whole window) or "reference" (the sensor alone,
+                                // dead reckoning)
   std::vector<double> m_per_m, deg_per_m;          // test, per fold (in preset.folds order)
   std::vector<double> val_m_per_m, val_deg_per_m;  // val, per fold
   double mean_m_per_m = 0, se_m_per_m = 0, mean_deg_per_m = 0, se_deg_per_m = 0;

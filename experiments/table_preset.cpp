@@ -4,7 +4,7 @@
 
 #include <set>
 
-#include "datasets/kitti_dataset.h"
+#include "experiments/tasks.h"
 #include "src/core/check.h"
 #include "train/trainer.h"
 
@@ -80,10 +80,10 @@ TablePreset load_table_preset(const std::string& path) {
     }
     const auto data = load_config(p.data_config);
     p.task = data.task;
-    DND_CHECK(p.task == "disk" || p.task == "kitti", path, ": table.data is a config of task ", p.task,
-              "; tables are of disk or kitti");
-    if (p.task == "kitti") {
-      const int64_t count = datasets::kitti_fold_count(data.kitti.data.folds);
+    const auto& task = task_spec(p.task);
+    DND_CHECK(task.run_table, path, ": table.data is a config of task ", p.task, ", which has no table");
+    if (task.fold_count) {
+      const int64_t count = task.fold_count(data);
       if (table["folds"]) {
         DND_CHECK(table["folds"].IsSequence(), path, ": table.folds must be a list of fold indices");
         for (const auto& f : table["folds"]) p.folds.push_back(f.as<int64_t>());
@@ -94,7 +94,7 @@ TablePreset load_table_preset(const std::string& path) {
       for (const int64_t f : p.folds)
         DND_CHECK(0 <= f && f < count, path, ": table.folds holds ", f, ", outside 0..", count - 1);
     } else {
-      DND_CHECK(!table["folds"], path, ": table.folds is for KITTI tables");
+      DND_CHECK(!table["folds"], path, ": table.folds is for tables of a task with folds (kitti)");
       p.folds = {-1};
     }
     const auto runs = root["runs"];
@@ -146,8 +146,9 @@ TablePreset load_table_preset(const std::string& path) {
 }
 
 Config table_run_config(const TablePreset& preset, const TableRun& run, int64_t fold) {
-  DND_CHECK((preset.task == "kitti") == (fold >= 0), preset.path, ": runs.", run.name,
-            preset.task == "kitti" ? " needs a fold (--fold K)" : " has no folds (disk)");
+  const bool folded = preset.folds.front() >= 0;
+  DND_CHECK(folded == (fold >= 0), preset.path, ": runs.", run.name,
+            folded ? " needs a fold (--fold K)" : " has no folds (disk)");
   auto overrides = preset.overrides;
   overrides.insert(overrides.end(), run.overrides.begin(), run.overrides.end());
   if (fold >= 0) overrides.push_back("kitti.data.fold=" + std::to_string(fold));

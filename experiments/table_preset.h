@@ -6,8 +6,8 @@
 //   runs:  NAME: {config: FILE (relative to the preset), after: RUN (its checkpoint is train.init_from),
 //                 set: [key=value, ...] (overrides)}
 //   rows:  - {name: the paper's row name, run: RUN, set: [key=value evaluation overrides], paper: "0.678 ± 0.050",
-//            kitti also paper_deg: the paper's deg/m, filter: the registry filter to evaluate (default the
-//            checkpoint's kitti.method; "sensor": the CNN's velocities alone)}
+//            kitti also paper_deg: the paper's deg/m; filter: the filter to build from the run's checkpoint
+//            (default its method's; "sensor": the sensor alone; src/filters/{disk,kitti}_methods.h)}
 #pragma once
 
 #include <cstdint>
@@ -30,7 +30,8 @@ struct TableRowSpec {
 };
 
 struct TablePreset {
-  std::string path, name, run_dir, data_config, task;
+  std::string path, name, run_dir, data_config;
+  Task task = Task::kDisk;
   int64_t eval_trajectories = 0, parallel = 1;
   std::vector<int64_t> folds;  // kitti: the cross-validation folds; disk: {-1}
   std::vector<std::string> overrides;  // table.set: applied to every run first

@@ -11,11 +11,10 @@
 #include <set>
 #include <thread>
 
-#include "eval/periodic_eval.h"
+#include "experiments/tasks.h"
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
 #include "src/core/processes.h"
-#include "train/task_registry.h"
 #include "train/trainer.h"
 
 namespace dnd::experiments {
@@ -47,8 +46,7 @@ void train_table_job(const TablePreset& preset, const TableJob& job, bool quiet)
   }
   const auto config = table_run_config(preset, run, job.fold);
   const auto t0 = std::chrono::steady_clock::now();
-  const auto task = train::make_training_task(config);
-  const auto outcome = eval::train_with_evaluations(config, *task, 0, quiet);
+  const auto outcome = train_config(config, 0, quiet);
   DND_CHECK(outcome.finished, "table: run '", job.name(), "' did not finish");
   const fs::path seconds_file = fs::path(config.train.run_dir) / "train_seconds.txt";
   const double before = std::max(0.0, read_seconds(seconds_file));

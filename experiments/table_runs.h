@@ -13,6 +13,14 @@
 namespace dnd::experiments {
 
 // One training job: a run of the preset, on fold `fold` (KITTI) or -1 (disk).
+// What `dnd table` is asked for, for the tables of both tasks.
+struct TableOptions {
+  std::vector<std::string> rows;  // names of the rows to produce; empty = all
+  int64_t parallel = 0;           // 0 = table.parallel
+  int64_t threads = -1;           // intra-op threads per run process; -1 = cores / parallel
+  bool quiet = false;
+};
+
 struct TableJob {
   std::string run;
   int64_t fold = -1;

@@ -2,37 +2,35 @@
 
 #include <cmath>
 
-#include "src/core/check.h"
-
 namespace dnd::models {
 
-DiskModelImpl::DiskModelImpl(const Config& config) : method(config.disk.method) {
+DiskModelImpl::DiskModelImpl(const Config& config, const DiskParts& parts) {
   // Construction order as the reference (vision encoder first) keeps seeded initialisation comparable.
   vision_encoder = register_module("vision_encoder", Vint(config.model.vint));
   const int64_t e = config.model.vint.encoding_size;
   const auto& b = config.disk.baseline;
-  if (method == "dnd") {
+  if (parts.diffusion_update) {
     update = DiffusionUpdate(config.model.unet, config.diffusion);
     register_module("noise_pred_net", update->unet);
-  } else if (method == "vint" || method == "piecewise_kf") {
-    output_layer = register_module("output_layer", torch::nn::Linear(e, 2));
-  } else if (method == "backprop_kf") {
-    output_layer = register_module("output_layer", torch::nn::Linear(e, 5));
-    process_noise_log_std = register_parameter(
-        "process_noise_log_std", torch::full({4}, std::log(b.kf_process_std), torch::kFloat32));
-  } else if (method == "lstm") {
+  }
+  if (parts.lstm) {
     lstm = register_module("lstm", torch::nn::LSTM(torch::nn::LSTMOptions(e + 2, b.lstm_hidden).num_layers(b.lstm_layers)));
-    output_layer = register_module("output_layer", torch::nn::Linear(b.lstm_hidden, 2));
-  } else if (method == "transformer") {
+  }
+  if (parts.transformer) {
     sequence_input = register_module("sequence_input", torch::nn::Linear(e + 2, e));
     sequence_position = register_module("sequence_position", PositionalEncoding(e, b.transformer_frames));
     sequence_encoder = register_module(
         "sequence_encoder", PreNormTransformerEncoder(b.transformer_layers, e, b.transformer_heads,
                                                       config.model.vint.ff_dim_factor * e,
                                                       config.model.vint.transformer_dropout));
-    output_layer = register_module("output_layer", torch::nn::Linear(e, 2));
-  } else {
-    throw Error("disk.method '" + method + "' has no model");
+  }
+  if (parts.head_outputs > 0) {
+    const int64_t in = parts.lstm ? b.lstm_hidden : e;
+    output_layer = register_module("output_layer", torch::nn::Linear(in, parts.head_outputs));
+  }
+  if (parts.process_noise) {
+    process_noise_log_std = register_parameter(
+        "process_noise_log_std", torch::full({4}, std::log(b.kf_process_std), torch::kFloat32));
   }
 }
 

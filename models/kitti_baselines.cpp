@@ -42,15 +42,14 @@ torch::Tensor variance_bias(const std::vector<double>& stds, double floor) {
 
 }  // namespace
 
-KittiBaselineHeadsImpl::KittiBaselineHeadsImpl(const KittiConfig& config, int64_t feature_dim)
+KittiBaselineHeadsImpl::KittiBaselineHeadsImpl(const KittiConfig& config, int64_t feature_dim,
+                                               const KittiBaselineParts& parts)
     : heteroscedastic_r(config.baseline.heteroscedastic_r),
-      heteroscedastic_q(config.baseline.heteroscedastic_q),
-      learned_process(config.baseline.learned_process),
+      heteroscedastic_q(config.baseline.heteroscedastic_q && parts.state_dependent_q),
+      learned_process(config.baseline.learned_process && parts.process_residual),
       noise_floor(config.baseline.noise_floor) {
   const auto& b = config.baseline;
-  const auto& method = config.method;
-  const bool gaussian = method == "dekf" || method == "dukf" || method == "dmcukf" || method == "dpf";
-  if (gaussian || method == "smoother") {
+  if (parts.noise_models) {
     if (heteroscedastic_r) {
       observation_noise = register_module("observation_noise", nn::Linear(feature_dim, 2));
       torch::NoGradGuard no_grad;
@@ -58,27 +57,23 @@ KittiBaselineHeadsImpl::KittiBaselineHeadsImpl(const KittiConfig& config, int64_
       observation_noise->bias.fill_(1e-3);
     }
     observation_bias = register_parameter("observation_bias", variance_bias(b.r_init_std, noise_floor));
-    if (method == "smoother") heteroscedastic_q = false;
     if (heteroscedastic_q) process_noise = register_module("process_noise", mlp(2, {32, 32}, 5, 1e-3, 1e-3));
     process_bias = register_parameter("process_bias", variance_bias(b.q_init_std, noise_floor));
-    if (learned_process && gaussian) {
-      process_residual = register_module("process_residual", mlp(4, {32, 64, 64}, 5, 0.0, 0.0));
-    } else {
-      learned_process = false;
-    }
-    if (method == "dpf") likelihood = register_module("likelihood", mlp(feature_dim + 2, {128, 128}, 1, 0.01, 0.0));
-  } else if (method == "lstm_dy") {
+    if (learned_process) process_residual = register_module("process_residual", mlp(4, {32, 64, 64}, 5, 0.0, 0.0));
+    if (parts.likelihood) likelihood = register_module("likelihood", mlp(feature_dim + 2, {128, 128}, 1, 0.01, 0.0));
+  }
+  if (parts.lstm == KittiLstm::kDynamics) {
     lstm_cell = register_module("lstm_cell", nn::LSTMCell(feature_dim + 9, b.lstm_units));
     decoder = register_module("decoder", mlp(b.lstm_units, {128, 64}, 20, 1e-3, 0.0));
     covariance_bias = register_parameter("covariance_bias", torch::ones({5}));
-  } else if (method == "lstm_uni") {
+  } else if (parts.lstm == KittiLstm::kUnidirectional) {
     lstm_cell = register_module("lstm_cell", nn::LSTMCell(feature_dim, b.lstm_uni_units));
     decoder = register_module("decoder", mlp(b.lstm_uni_units, {64}, 4, 0.01, 0.0));
     torch::NoGradGuard no_grad;  // the heading atan2(s, c) starts at 0: c = 1
     decoder->ptr<nn::LinearImpl>(decoder->size() - 1)->bias[3].fill_(1.0);
-  } else {
-    throw Error("KittiBaselineHeads: kitti.method " + method + " has no baseline heads");
   }
+  DND_CHECK(parts.noise_models || parts.lstm != KittiLstm::kNone,
+            "KittiBaselineHeads: kitti.method ", config.method, " has no baseline parts");
 }
 
 torch::Tensor KittiBaselineHeadsImpl::observation_variances(const torch::Tensor& feature) {

@@ -1,10 +1,12 @@
 // The learned parts of the KITTI baseline filters (Kloss et al. 2021; Yi et al. 2021), beside the shared
-// sensor CNN of models/kitti_model.h. Which parts exist depends on kitti.method (docs/design.md §16):
-//   dekf, dukf, dmcukf   observation_noise, process_noise (+ process_residual with learned_process)
-//   dpf                  the same and `likelihood`
-//   smoother             observation_noise and a constant process_noise
-//   lstm_dy              lstm_cell (input F + 9), decoder F_LSTM -> 128 -> 64 -> 20, covariance_bias (5)
-//   lstm_uni             lstm_cell (input F), decoder 64 -> 64 -> 4
+// sensor CNN of models/kitti_model.h. Which parts exist is the method's (its entry in
+// src/filters/kitti_methods.h; docs/design.md §16):
+//   noise_models      observation_noise, observation_bias, process_noise (state-dependent Q where
+//                     kitti.baseline.heteroscedastic_q and state_dependent_q), process_bias
+//   process_residual  the learned correction of the unicycle, where kitti.baseline.learned_process
+//   likelihood        the particle filter's learned observation likelihood
+//   lstm              kDynamics: lstm_cell (input F + 9), decoder F_LSTM -> 128 -> 64 -> 20, covariance_bias (5);
+//                     kUnidirectional: lstm_cell (input F), decoder 64 -> 64 -> 4
 // Variances are in K units (m, m, deg, m/s, deg/s; see src/filters/kitti_filter_math.h).
 #pragma once
 
@@ -17,9 +19,20 @@
 
 namespace dnd::models {
 
+enum class KittiLstm { kNone, kDynamics, kUnidirectional };
+
+// The parts of a KITTI baseline (see above).
+struct KittiBaselineParts {
+  bool noise_models = false;
+  bool state_dependent_q = true;  // with noise_models; false: Q is a learned constant (the smoother)
+  bool process_residual = false;
+  bool likelihood = false;
+  KittiLstm lstm = KittiLstm::kNone;
+};
+
 struct KittiBaselineHeadsImpl : torch::nn::Module {
   // feature_dim: the sensor CNN's F.
-  KittiBaselineHeadsImpl(const KittiConfig& config, int64_t feature_dim);
+  KittiBaselineHeadsImpl(const KittiConfig& config, int64_t feature_dim, const KittiBaselineParts& parts);
 
   // R: the variances of (v, omega) (B, 2) in K units, from the feature (B, F) (or constant):
   // (a + b)^2 + noise_floor, a = a linear layer of the feature (small initial weights), b learned.

@@ -7,17 +7,18 @@
 
 namespace dnd::models {
 
-KittiModelImpl::KittiModelImpl(const Config& config)
-    : method_(config.kitti.method), condition_on_pose_(config.kitti.condition_on_pose) {
+KittiModelImpl::KittiModelImpl(const Config& config, const KittiParts& parts)
+    : condition_on_pose_(config.kitti.condition_on_pose) {
   const auto& data = config.kitti.data;
   sensor = register_module("sensor", KittiSensorCnn(config.model.kitti_cnn, data.image_height,
                                                     data.image_width));
-  if (method_ == "dnd") {
+  if (parts.diffusion_update) {
     fusion = register_module("fusion", StateFusion(config.model.fusion, config.model.kitti_cnn.feature_dim, 5));
     update = DiffusionUpdate(config.model.unet, config.diffusion);
     register_module("noise_pred_net", update->unet);
   } else {
-    heads = register_module("filter", KittiBaselineHeads(config.kitti, config.model.kitti_cnn.feature_dim));
+    heads = register_module("filter", KittiBaselineHeads(config.kitti, config.model.kitti_cnn.feature_dim,
+                                                         parts.baseline));
   }
   observation_mean = register_buffer("observation_mean", torch::zeros({6}));
   observation_std = register_buffer("observation_std", torch::ones({6}));
@@ -60,7 +61,7 @@ torch::Tensor KittiModelImpl::encode(const torch::Tensor& observations) {
 }
 
 torch::Tensor KittiModelImpl::condition(const torch::Tensor& feature, const torch::Tensor& normalized_state) {
-  DND_CHECK(fusion, "KittiModel::condition: kitti.method ", method_, " has no diffusion update");
+  DND_CHECK(fusion, "KittiModel::condition: this model (a baseline's) has no diffusion update");
   if (condition_on_pose_) return fusion->forward(feature, normalized_state);
   DND_CHECK(normalized_state.dim() == 2 && normalized_state.size(1) == 5,
             "KittiModel::condition: the normalised state must be (B, 5), got ", normalized_state.sizes());
@@ -85,7 +86,7 @@ std::string kitti_parameter_report(KittiModelImpl& model) {
   const int64_t cnn = count_parameters(*model.sensor);
   if (!model.update) {
     const int64_t heads = count_parameters(*model.heads);
-    return fmt::format("parameters: sensor CNN {} | {} {} | total {}", with_thousands(cnn), model.method(),
+    return fmt::format("parameters: sensor CNN {} | filter {} | total {}", with_thousands(cnn),
                        with_thousands(heads), with_thousands(cnn + heads));
   }
   const int64_t fusion = count_parameters(*model.fusion), unet = count_parameters(*model.update->unet);

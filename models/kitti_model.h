@@ -22,8 +22,14 @@
 
 namespace dnd::models {
 
+// What a KITTI model holds besides the sensor CNN (its method's entry in src/filters/kitti_methods.h says).
+struct KittiParts {
+  bool diffusion_update = false;  // DnD: `fusion.*` and `noise_pred_net.*`
+  KittiBaselineParts baseline;    // a baseline: `filter.*`
+};
+
 struct KittiModelImpl : torch::nn::Module {
-  explicit KittiModelImpl(const Config& config);
+  KittiModelImpl(const Config& config, const KittiParts& parts);
 
   // Sets the normalisation buffers: observation mean/std (6 each) and state mean/std (5 each).
   void set_statistics(const torch::Tensor& observation_mean, const torch::Tensor& observation_std,
@@ -43,8 +49,6 @@ struct KittiModelImpl : torch::nn::Module {
   // kitti.condition_on_pose, the state's pose columns (x, y, theta) enter as zeros.
   torch::Tensor condition(const torch::Tensor& feature, const torch::Tensor& normalized_state);
 
-  const std::string& method() const { return method_; }
-
   KittiSensorCnn sensor{nullptr};
   StateFusion fusion{nullptr};      // DnD
   DiffusionUpdate update{nullptr};  // DnD; registered under "noise_pred_net" through its U-Net
@@ -52,7 +56,6 @@ struct KittiModelImpl : torch::nn::Module {
   torch::Tensor observation_mean, observation_std, state_mean, state_std;
 
  private:
-  std::string method_;
   bool condition_on_pose_;
 };
 TORCH_MODULE(KittiModel);

@@ -9,10 +9,11 @@
 #include "src/core/check.h"
 #include "src/core/rng.h"
 #include "src/filters/disk_sensor.h"
-#include "src/filters/dnd_disk_filter.h"
-#include "src/filters/kalman_disk_filter.h"
+#include "src/filters/disk_dnd_filter.h"
+#include "src/filters/disk_methods.h"
+#include "src/filters/disk_kalman_filter.h"
 #include "src/filters/process_models.h"
-#include "src/filters/sequence_disk_filter.h"
+#include "src/filters/disk_sequence_filter.h"
 
 namespace dnd::train {
 
@@ -44,9 +45,9 @@ torch::Tensor teacher_forcing_heatmap_rows(const datasets::DiskTrajectory& traje
 }
 
 DiskTask::DiskTask(const Config& config) : config_(config), device_(config.runtime.device) {
-  DND_CHECK(config.task == "disk", "DiskTask needs task: disk");
+  loss_ = filters::disk_stage_loss(config);  // the method trains in this stage
   seed_torch(config.seed);
-  model_ = models::DiskModel(config);
+  model_ = filters::make_disk_model(config);
   model_->to(device_);
   reader_ = std::make_unique<datasets::DiskSequenceReader>(config.disk.data.dir, "train");
   DND_CHECK(reader_->size() > 0, "the train split at '", reader_->root(), "' has no sequences");
@@ -60,13 +61,13 @@ DiskTask::DiskTask(const Config& config) : config_(config), device_(config.runti
 }
 
 std::shared_ptr<torch::nn::Module> DiskTask::make_model_copy() const {
-  auto copy = models::DiskModel(config_);
+  auto copy = filters::make_disk_model(config_);
   copy->to(device_);
   return copy.ptr();
 }
 
 TensorMap DiskTask::fit_after_training(torch::nn::Module& model) {
-  if (config_.disk.method != "piecewise_kf") return {};
+  if (!filters::disk_method(config_.disk.method).fitted_after_training) return {};
   auto typed = std::dynamic_pointer_cast<models::DiskModelImpl>(model.shared_from_this());
   DND_CHECK(typed, "DiskTask::fit_after_training: the model is not a DiskModel");
   models::DiskModel disk_model(typed);
@@ -98,11 +99,20 @@ datasets::DiskTrajectory DiskTask::next_trajectory() {
 
 torch::Tensor DiskTask::loss(at::Generator& generator) {
   const auto trajectory = next_trajectory();
-  if (config_.train.stage != 3) return teacher_forcing_loss(trajectory, generator);
-  const auto& method = config_.disk.method;
-  if (method == "backprop_kf") return kalman_bptt_loss(trajectory, generator);
-  if (method == "lstm" || method == "transformer") return sequence_bptt_loss(trajectory, generator);
-  return filter_bptt_loss(trajectory, generator);
+  switch (loss_) {
+    case filters::DiskLoss::kDiffusion:
+    case filters::DiskLoss::kHeadRmse:
+      return teacher_forcing_loss(trajectory, generator);
+    case filters::DiskLoss::kFilterBptt:
+      return filter_bptt_loss(trajectory, generator);
+    case filters::DiskLoss::kKalmanBptt:
+      return kalman_bptt_loss(trajectory, generator);
+    case filters::DiskLoss::kSequenceBptt:
+      return sequence_bptt_loss(trajectory, generator);
+    case filters::DiskLoss::kNone:
+      break;
+  }
+  throw Error("DiskTask: no loss for this stage");
 }
 
 torch::Tensor DiskTask::teacher_forcing_loss(const datasets::DiskTrajectory& t, at::Generator& generator) {
@@ -134,7 +144,7 @@ torch::Tensor DiskTask::teacher_forcing_loss(const datasets::DiskTrajectory& t, 
   }
   const auto cond = filters::disk_condition(model_, config_, tokens, prior);
   const auto target = t.position.slice(0, first).to(device_) / data.position_scale;  // (S, 2)
-  if (config_.disk.method == "dnd") {
+  if (loss_ == filters::DiskLoss::kDiffusion) {
     return model_->update->loss(
         target.unsqueeze(1).expand({samples, config_.diffusion.horizon, 2}).contiguous(), cond, generator);
   }
@@ -164,7 +174,7 @@ torch::Tensor DiskTask::filter_bptt_loss(const datasets::DiskTrajectory& t, at::
   // The U-Net runs window x K times per step at batch bptt_windows: as a differentiable snapshot its layers
   // are small dense products instead of convolutions (same map; gradients reach the weights through it).
   std::optional<models::UnetInference> unet;
-  if (config_.disk.method == "dnd") unet.emplace(model_->update->inference(/*differentiable=*/true));
+  if (model_->update) unet.emplace(model_->update->inference(/*differentiable=*/true));
   auto prior = pos.index_select(0, starts.to(device_));  // each window starts at the ground truth
   torch::Tensor total = torch::zeros({}, pos.options());
   for (int64_t j = 0; j < window; ++j) {

@@ -6,10 +6,10 @@
 //                    sensor pretraining before stage 3); piecewise_kf then fits R and Q (fit_after_training)
 //   stage 3, backpropagation through time over train.bptt_windows windows of train.bptt_window steps, each
 //     starting at the ground truth:
-//     dnd, vint      the filter's recursion (src/filters/dnd_disk_filter.h), the sampled prior's heatmap as
+//     dnd, vint      the filter's recursion (src/filters/disk_dnd_filter.h), the sampled prior's heatmap as
 //                    disk.stage3_heatmap says, MSE of the estimates
-//     backprop_kf    the Kalman recursion (src/filters/kalman_disk_filter.h), MSE of the posterior means
-//     lstm, transformer   their recursion (src/filters/sequence_disk_filter.h), MSE of the estimates
+//     backprop_kf    the Kalman recursion (src/filters/disk_kalman_filter.h), MSE of the posterior means
+//     lstm, transformer   their recursion (src/filters/disk_sequence_filter.h), MSE of the estimates
 // Positions enter every loss divided by disk.data.position_scale.
 #pragma once
 
@@ -20,6 +20,7 @@
 
 #include "datasets/disk_dataset.h"
 #include "models/disk_model.h"
+#include "src/filters/disk_methods.h"
 #include "train/trainer.h"
 
 namespace dnd::train {
@@ -49,7 +50,6 @@ class DiskTask : public TrainingTask {
   int64_t batch_size() const override { return samples_per_step_; }
   void start_at(int64_t step) override;
   torch::Tensor loss(at::Generator& generator) override;
-  std::vector<MetricRow> evaluate(torch::nn::Module&, at::Generator&) override { return {}; }  // see eval/
   std::shared_ptr<torch::nn::Module> make_model_copy() const override;
   TensorMap fit_after_training(torch::nn::Module& model) override;
 
@@ -72,6 +72,7 @@ class DiskTask : public TrainingTask {
   models::DiskModel model_{nullptr};
   std::unique_ptr<datasets::DiskSequenceReader> reader_;
   std::unique_ptr<datasets::DiskTrajectoryStream> stream_;
+  filters::DiskLoss loss_ = filters::DiskLoss::kNone;  // of the method in this stage
   int64_t step_ = 0, epoch_ = -1;
   int64_t samples_per_step_ = 0;
 };

@@ -7,10 +7,10 @@
 #include "src/core/check.h"
 #include "src/core/rng.h"
 #include "src/filters/kitti_filter_math.h"
-#include "src/filters/kitti_learned_filter.h"
+#include "src/filters/kitti_baseline_filter.h"
 #include "src/filters/kitti_smoother.h"
 #include "src/filters/process_models.h"
-#include "src/filters/registry.h"
+#include "src/filters/kitti_methods.h"
 
 namespace dnd::train {
 
@@ -21,9 +21,9 @@ torch::Tensor teacher_forcing_prior(models::KittiModel& model, const torch::Tens
 }
 
 KittiTask::KittiTask(const Config& config)
-    : config_(config), device_(torch::Device(config.runtime.device)) {
+    : config_(config), device_(torch::Device(config.runtime.device)), loss_(filters::kitti_stage_loss(config)) {
   seed_torch(derive_seed(config.seed, "init"));
-  model_ = models::KittiModel(config);
+  model_ = filters::make_kitti_model(config);
   const auto fold = datasets::kitti_fold(config.kitti.data.folds, config.kitti.data.fold,
                                          config.kitti.data.val_sequences);
   const datasets::KittiReader reader(config.kitti.data);
@@ -43,8 +43,9 @@ KittiTask::KittiTask(const Config& config)
   if (config.train.stage == 3) {
     // DnD: the fusion and the U-Net train, the CNN stays unless bptt_trains_encoder; the smoother learns its
     // noise models only (the sensor's velocities stay as stage 0 trained them).
-    const bool dnd = config.kitti.method == "dnd";
-    if ((dnd && !config.train.bptt_trains_encoder) || config.kitti.method == "smoother") {
+    const auto sensor = filters::kitti_method(config.kitti.method).sensor_in_stage3;
+    if (sensor == filters::SensorInStage3::kFrozen ||
+        (sensor == filters::SensorInStage3::kAsConfigured && !config.train.bptt_trains_encoder)) {
       for (auto& p : model_->sensor->parameters()) p.set_requires_grad(false);
     }
     windows_ = datasets::training_windows(train_, config.kitti.data.train_window, config.kitti.data.train_stride);
@@ -59,7 +60,7 @@ int64_t KittiTask::batch_size() const {
 }
 
 std::shared_ptr<torch::nn::Module> KittiTask::make_model_copy() const {
-  models::KittiModel copy(config_);
+  auto copy = filters::make_kitti_model(config_);
   copy->to(device_);
   return copy.ptr();
 }
@@ -100,14 +101,22 @@ torch::Tensor KittiTask::gather_states(const torch::Tensor& samples, int64_t off
 }
 
 torch::Tensor KittiTask::loss(at::Generator& generator) {
-  switch (config_.train.stage) {
-    case 0:
+  switch (loss_) {
+    case filters::KittiLoss::kSensor:
       return sensor_loss(generator);
-    case 3:
-      return config_.kitti.method == "dnd" ? bptt_loss(generator) : filter_loss(generator);
-    default:
+    case filters::KittiLoss::kDiffusion:
       return teacher_forcing_loss(generator);
+    case filters::KittiLoss::kDndBptt:
+      return bptt_loss(generator);
+    case filters::KittiLoss::kFilterRollout:
+    case filters::KittiLoss::kMixtureRollout:
+    case filters::KittiLoss::kPoseRollout:
+    case filters::KittiLoss::kSmootherSolve:
+      return filter_loss(generator);
+    case filters::KittiLoss::kNone:
+      break;
   }
+  throw Error("KittiTask: no loss for this stage");
 }
 
 torch::Tensor KittiTask::sensor_loss(at::Generator& generator) {
@@ -167,27 +176,26 @@ torch::Tensor KittiTask::filter_loss(at::Generator& generator) {
     initial = initial + noise;
   }
   const uint64_t seed = static_cast<uint64_t>(torch::randint(int64_t{1} << 62, {1}, generator).item<int64_t>());
-  auto filter = filters::make_kitti_filter(config_.kitti.method, model_, config_, seed);
-  auto& learned = dynamic_cast<filters::KittiLearnedFilter&>(*filter);
+  auto filter = filters::make_kitti_filter(model_, config_, seed);
+  auto& learned = dynamic_cast<filters::KittiBaselineFilter&>(*filter);
   const auto target = truth.narrow(0, 1, window - 1);
-  const auto& method = config_.kitti.method;
-  if (method == "smoother") {
+  if (loss_ == filters::KittiLoss::kSmootherSolve) {
     auto& smoother = dynamic_cast<filters::KittiSmoother&>(learned);
     const auto solved = smoother.solve(features, initial, target, b.smoother_iterations_train);
     const auto d = filters::state_difference(target, solved) * filters::kitti_k_units(solved.options());
-    return (b.smoother_loss == "vel" ? d.narrow(2, 3, 2) : d.narrow(2, 0, 2)).pow(2).sum(-1).mean();
+    return (b.smoother_loss == SmootherLoss::kVel ? d.narrow(2, 3, 2) : d.narrow(2, 0, 2)).pow(2).sum(-1).mean();
   }
   const auto out = learned.rollout(features, initial, true);
   const auto error = filters::squared_error_k_units(out.means, target);
-  if (method == "lstm_uni") {  // Yi et al.: the pose alone
+  if (loss_ == filters::KittiLoss::kPoseRollout) {  // Yi et al.: the pose alone
     const auto d = filters::state_difference(target, out.means) * filters::kitti_k_units(target.options());
     return d.narrow(2, 0, 3).pow(2).sum(-1).mean();
   }
-  if (b.loss == "error") return error.mean().to(torch::kFloat32);
-  const auto nll = method == "dpf"
+  if (b.loss == FilterLoss::kError) return error.mean().to(torch::kFloat32);
+  const auto nll = loss_ == filters::KittiLoss::kMixtureRollout
                        ? filters::mixture_nll_k_units(out.particles, out.log_weights, target, b.mixture_std)
                        : filters::gaussian_nll_k_units(out.means, out.covariances, target);
-  if (b.loss == "like") return nll.mean().to(torch::kFloat32);
+  if (b.loss == FilterLoss::kLike) return nll.mean().to(torch::kFloat32);
   return (0.5 * (error.mean() + nll.mean())).to(torch::kFloat32);
 }
 

@@ -1,5 +1,5 @@
 // Task "kitti": the training stages of the DnD filter of the paper's KITTI visual-odometry experiment
-// (docs/design.md §9). The filters themselves are in src/filters/ (dnd_kitti_filter.h).
+// (docs/design.md §9). The filters themselves are in src/filters/ (kitti_dnd_filter.h).
 #pragma once
 
 #include <ATen/core/Generator.h>
@@ -11,6 +11,7 @@
 
 #include "datasets/kitti_dataset.h"
 #include "models/kitti_model.h"
+#include "src/filters/kitti_methods.h"
 #include "train/trainer.h"
 
 namespace dnd::train {
@@ -28,7 +29,7 @@ torch::Tensor teacher_forcing_prior(models::KittiModel& model, const torch::Tens
 //   3: backpropagation through time over train.bptt_windows training windows per step (kitti.data.train_window
 //      samples, starts every train_stride): DnD each step K reverse-diffusion steps with reparameterised
 //      noise, the next step predicted from the sampled state; a baseline (kitti.method) end to end through
-//      its filter (src/filters/kitti_learned_filter.h) with the loss kitti.baseline.loss (the smoother its
+//      its filter (src/filters/kitti_baseline_filter.h) with the loss kitti.baseline.loss (the smoother its
 //      surrogate loss, LSTM (uni.) the squared pose error).
 // A baseline trains with stages 0 and 3 only.
 // The normalisation statistics are computed on the training trajectories at construction.
@@ -39,7 +40,6 @@ class KittiTask : public TrainingTask {
   torch::nn::Module& model() override { return *model_; }
   int64_t batch_size() const override;
   torch::Tensor loss(at::Generator& generator) override;
-  std::vector<MetricRow> evaluate(torch::nn::Module&, at::Generator&) override { return {}; }  // see eval/
   std::shared_ptr<torch::nn::Module> make_model_copy() const override;
 
   const std::vector<datasets::KittiTrajectory>& trajectories() const { return train_; }
@@ -58,6 +58,7 @@ class KittiTask : public TrainingTask {
 
   Config config_;
   torch::Device device_;
+  filters::KittiLoss loss_;  // of the method in this stage
   models::KittiModel model_{nullptr};
   std::vector<datasets::KittiTrajectory> train_;
   std::vector<datasets::KittiWindow> windows_;  // stage 3

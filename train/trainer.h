@@ -40,8 +40,9 @@ class TrainingTask {
   virtual void start_at(int64_t /*step*/) {}
   // Draws one batch with `generator` and returns the scalar loss of `model()` on it.
   virtual torch::Tensor loss(at::Generator& generator) = 0;
-  // Evaluates `model` (the EMA copy) and returns named values; printed and written to eval.csv.
-  virtual std::vector<MetricRow> evaluate(torch::nn::Module& model, at::Generator& generator) = 0;
+  // Evaluates `model` (the EMA copy) when training ends and returns named values, written to eval.csv (the toy
+  // task's moments; the disk and KITTI tasks are evaluated from their checkpoints, eval/).
+  virtual std::vector<MetricRow> evaluate(torch::nn::Module& /*model*/, at::Generator& /*generator*/) { return {}; }
   // A freshly built module of the same architecture (receives the EMA weights for evaluation).
   virtual std::shared_ptr<torch::nn::Module> make_model_copy() const = 0;
   // Fits, once the last step is done, what gradients do not train (the Piecewise KF's noise covariances)

@@ -38,3 +38,4 @@ rows:
   - {name: Backprop KF, run: backprop_kf, paper: 1.217 ± 0.094}
   - {name: LSTM, run: lstm, paper: 1.028 ± 0.079}
   - {name: Transformer, run: transformer, paper: 1.077 ± 0.077}
+  - {name: Sensor alone, run: vint_wo_pred, filter: sensor}

@@ -48,6 +48,6 @@ rows:
   - {name: dMCUKF, run: dmcukf, paper: 0.200 ± 0.030, paper_deg: 0.0820 ± 0.013}
   - {name: LSTM (uni.), run: lstm_uni, paper: 0.757 ± 0.012 (10-frame windows), paper_deg: 0.3779 ± 0.054}
   - {name: LSTM (dy.), run: lstm_dy, paper: 0.538 ± 0.057, paper_deg: 0.0788 ± 0.008}
-  - {name: "E2E loss, Vel", run: smoother_vel, paper: 0.148 ± 0.009, paper_deg: 0.0720 ± 0.006}
-  - {name: "E2E loss, Pos", run: smoother_pos, paper: 0.146 ± 0.010, paper_deg: 0.0762 ± 0.007}
-  - {name: Sensor alone (reference), run: sensor, filter: sensor}
+  - {name: "E2E Loss, Vel", run: smoother_vel, paper: 0.148 ± 0.009, paper_deg: 0.0720 ± 0.006}
+  - {name: "E2E Loss, Pos", run: smoother_pos, paper: 0.146 ± 0.010, paper_deg: 0.0762 ± 0.007}
+  - {name: Sensor alone, run: sensor, filter: sensor}

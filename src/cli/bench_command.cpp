@@ -4,7 +4,7 @@
 
 #include <torch/csrc/autograd/profiler_legacy.h>
 
-#include "eval/benchmark.h"
+#include "experiments/benchmark.h"
 #include "src/cli/commands.h"
 #include "src/core/check.h"
 #include "src/core/runtime.h"
@@ -37,15 +37,15 @@ Subcommand add_bench_command(CLI::App& app, const int64_t& threads) {
             start_runtime(threads, config, !options->untuned);
             const std::string runtime =
                 options->untuned ? "untuned (" + runtime_report() + ")" : runtime_report();
-            std::vector<eval::BenchResult> results;
+            std::vector<experiments::BenchResult> results;
             if (options->profile.empty()) {
-              results = eval::run_benchmarks(config, options->what, options->seconds);
+              results = experiments::run_benchmarks(config, options->what, options->seconds);
             } else {
               std::ofstream trace(options->profile);
               DND_CHECK(trace.good(), "cannot write --profile '", options->profile, "' (is the folder writable?)");
               {
                 torch::autograd::profiler::RecordProfile profile(trace);
-                results = eval::run_benchmarks(config, options->what, options->seconds);
+                results = experiments::run_benchmarks(config, options->what, options->seconds);
               }
               trace.close();
               DND_CHECK(trace.good(), "writing --profile '", options->profile, "' failed (is the disk full?)");
@@ -55,10 +55,10 @@ Subcommand add_bench_command(CLI::App& app, const int64_t& threads) {
               std::printf("%-36s median %9.3f ms  min %9.3f ms  (%lld calls)\n", r.name.c_str(), r.median_ms,
                           r.min_ms, static_cast<long long>(r.calls));
             }
-            std::printf("%s", eval::bench_summary(results).c_str());
+            std::printf("%s", experiments::bench_summary(results).c_str());
             if (!options->json.empty()) {
               std::ofstream out(options->json);
-              out << eval::bench_json(results, runtime);
+              out << experiments::bench_json(results, runtime);
               out.close();
               DND_CHECK(out.good(), "cannot write --json '", options->json, "' (is the folder writable?)");
             }

@@ -2,6 +2,7 @@
 #include <memory>
 
 #include "eval/evaluate.h"
+#include "experiments/tasks.h"
 #include "src/cli/commands.h"
 #include "src/core/runtime.h"
 
@@ -27,7 +28,7 @@ Subcommand add_eval_command(CLI::App& app, const int64_t& threads) {
   command->add_option("--out", r.out_dir, "report folder (default RUN_DIR/eval_SPLIT, kitti RUN_DIR/eval)");
   return {command, [options, &threads] {
             init_runtime({threads >= 0 ? threads : 0});
-            std::printf("%s", eval::evaluate_checkpoint_report(options->checkpoint, options->request).c_str());
+            std::printf("%s", experiments::evaluate_checkpoint_report(options->checkpoint, options->request).c_str());
           }};
 }
 

@@ -2,9 +2,8 @@
 #include <cstdio>
 #include <memory>
 
-#include "experiments/disk_table.h"
-#include "experiments/kitti_table.h"
 #include "experiments/table_runs.h"
+#include "experiments/tasks.h"
 #include "src/cli/commands.h"
 #include "src/core/runtime.h"
 
@@ -46,9 +45,7 @@ Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
             table.parallel = options->parallel;
             table.threads = threads;
             table.quiet = options->quiet;
-            const auto markdown = preset.task == "kitti"
-                                      ? experiments::kitti_table_markdown(preset, experiments::run_kitti_table(preset, table))
-                                      : experiments::table_markdown(preset, experiments::run_table(preset, table));
+            const auto markdown = experiments::task_spec(preset.task).run_table(preset, table);
             std::printf("%s\ntable, JSON, CSV and plots in %s\n", markdown.c_str(), preset.run_dir.c_str());
           }};
 }

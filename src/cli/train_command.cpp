@@ -3,9 +3,9 @@
 
 #include "eval/evaluate.h"
 #include "eval/periodic_eval.h"
+#include "experiments/tasks.h"
 #include "src/cli/commands.h"
 #include "src/core/runtime.h"
-#include "train/task_registry.h"
 
 #ifndef DND_VERSION
 #define DND_VERSION "unknown"
@@ -33,9 +33,11 @@ Subcommand add_train_command(CLI::App& app, const int64_t& threads) {
             start_runtime(threads, config);
             std::fprintf(stderr, "dnd %s | %s | run folder %s\n", DND_VERSION, runtime_report().c_str(),
                          config.train.run_dir.c_str());
-            const auto task = train::make_training_task(config);
-            std::fprintf(stderr, "%s\n", train::describe_model(config, *task).c_str());
-            const auto outcome = eval::train_with_evaluations(config, *task, options->stop_after, options->quiet);
+            const auto& spec = experiments::task_spec(config.task);
+            const auto task = spec.make_training_task(config);
+            std::fprintf(stderr, "%s\n", spec.describe_model(*task).c_str());
+            const auto outcome = eval::train_with_evaluations(config, *task, spec.periodic_evaluation(config),
+                                                              options->stop_after, options->quiet);
             if (!outcome.finished) {
               std::printf("stopped at step %lld of %lld; checkpoint %s (run the same command to continue)\n",
                           static_cast<long long>(outcome.steps_done), static_cast<long long>(config.train.steps),
@@ -46,14 +48,13 @@ Subcommand add_train_command(CLI::App& app, const int64_t& threads) {
             // disk val split, a KITTI fold's validation sequences): the test split is for `dnd table` and
             // `dnd eval`.
             eval::EvalRequest request;
-            request.split = config.task == "kitti" ? (config.kitti.data.val_sequences > 0 ? "val" : "test")
-                                                   : eval::disk_watch_split(config);
+            request.split = spec.final_split(config);
             request.max_trajectories = options->eval_trajectories;
             std::printf("trained %lld steps, final loss %.5f, checkpoint %s\n",
                         static_cast<long long>(outcome.steps_done), outcome.last_loss,
                         outcome.checkpoint_path.c_str());
-            if (config.task == "disk" || config.task == "kitti") std::printf("%s split:\n", request.split.c_str());
-            std::printf("%s", eval::evaluate_checkpoint_report(outcome.checkpoint_path, request).c_str());
+            if (!request.split.empty()) std::printf("%s split:\n", request.split.c_str());
+            std::printf("%s", spec.evaluate_report(outcome.checkpoint_path, request).c_str());
           }};
 }
 

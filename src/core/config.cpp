@@ -88,6 +88,18 @@ class YamlReader {
     }
   }
 
+  template <class E>
+  void choice(const char* key, E& value, const char* /*doc*/) {
+    known_.push_back(key);
+    const YAML::Node child = node_[key];
+    if (!child) return;
+    std::string name;
+    read_value(child, join_path(prefix_, key), name);
+    const auto parsed = choice_from_name<E>(name);
+    if (!parsed) throw ConfigError(join_path(prefix_, key), str_cat("'", name, "' is not one of: ", choice_names<E>()));
+    value = *parsed;
+  }
+
   template <class S>
   void section(const char* key, S& value) {
     known_.push_back(key);
@@ -138,6 +150,11 @@ class YamlWriter {
     d += " (";
     for (const char* a : allowed) d += std::string(a) + (a == *(allowed.end() - 1) ? ")" : " | ");
     field(key, value, d.c_str());
+  }
+  template <class E>
+  void choice(const char* key, const E& value, const char* doc) {
+    const std::string d = str_cat(doc, " (", choice_names<E>(" | "), ")");
+    field(key, std::string(name_of(value)), d.c_str());
   }
   template <class S>
   void section(const char* key, S& value) {
@@ -371,6 +388,10 @@ std::string to_yaml(const Config& config, bool with_docs) {
   const_cast<Config&>(config).visit(writer);  // the writer only reads
   out << YAML::EndMap;
   return std::string(out.c_str()) + "\n";
+}
+
+void require_task(const Config& config, Task task, const std::string& what) {
+  if (config.task != task) throw Error(str_cat(what, " is a checkpoint of task '", config.task, "', not ", task));
 }
 
 }  // namespace dnd

@@ -18,6 +18,7 @@
 #include <string>
 #include <vector>
 
+#include "src/core/config/choices.h"
 #include "src/core/config/diffusion_config.h"
 #include "src/core/config/disk_config.h"
 #include "src/core/config/kitti_config.h"
@@ -29,7 +30,7 @@ namespace dnd {
 
 struct Config {
   std::string name = "default";
-  std::string task = "toy";
+  Task task = Task::kToy;
   uint64_t seed = 0;
   RuntimeConfig runtime;
   ModelConfig model;
@@ -44,7 +45,7 @@ struct Config {
   template <class V>
   void visit(V& v) {
     v.field("name", name, "run name");
-    v.choice("task", task, {"toy", "disk", "kitti"}, "what is trained");
+    v.choice("task", task, "what is trained");
     v.field("seed", seed, "the one seed that drives initialisation, data and sampling");
     v.section("runtime", runtime);
     v.section("model", model);
@@ -68,6 +69,9 @@ Config parse_config(const std::string& yaml_text, const std::string& origin,
 // Throws ConfigError naming the first impossible value or combination: each section's validate(), then the
 // checks that span sections (e.g. a horizon the U-Net cannot halve).
 void validate(const Config& config);
+
+// Throws dnd::Error "<what> is a checkpoint of task T, not <task>" unless config.task is `task`.
+void require_task(const Config& config, Task task, const std::string& what);
 
 // The resolved config as YAML (with one comment per field when `with_docs`); parse_config(to_yaml(c))
 // gives back c.

@@ -1,7 +1,7 @@
 // A persistent second thread that runs one job beside the caller's own work: latency at batch 1, where a
 // single intra-op thread per job uses two cores better than two intra-op threads on one job (each small op
 // then pays OpenMP's fork and join). The online disk filter encodes the prediction heatmap here while the
-// caller encodes the frame (eval/benchmark.h, filter_step_b1_kK_beside).
+// caller encodes the frame (experiments/benchmark.h, filter_step_b1_kK_beside).
 //
 // The job runs with the caller's grad mode and inference mode. The side thread's intra-op thread count is
 // LibTorch's process-wide setting, so use it where that is 1 (`runtime.threads: 1`); otherwise both would

@@ -64,7 +64,7 @@ void check_disk_frame(const std::string& who, const torch::Tensor& frame, int64_
 class DiskFeatureFilter : public Filter {
  public:
   DiskFeatureFilter(models::DiskModel model, Config config);
-  std::string name() const override { return config_.disk.method; }
+  std::string name() const override { return name_of(config_.disk.method); }
   int64_t first_time() const override;
   void reset(const torch::Tensor& initial_state) final;  // (B, 4) [x, y, vx, vy]
   Belief step(const torch::Tensor& frame) final;          // (B, 3, S, S) uint8

@@ -1,6 +1,6 @@
 // The interface every state estimator implements: the DnD filters of both tasks, their baselines and the
 // process model alone. Training, evaluation, `dnd table` and `dnd bench` treat them alike through it, and
-// `make_filter` (src/filters/registry.h) builds any of them by name.
+// each task's method list (src/filters/disk_methods.h, kitti_methods.h) builds any of them by name.
 //
 // Tensors are time-major: a sequence is (T, B, ...), one time step (B, ...). D is the state dimension of the
 // filter's belief. For the disk task columns 0-1 of every mean are the target position (x, y) in pixels

@@ -78,7 +78,7 @@ Gaussian sigma_point_update(const Gaussian& prior, const torch::Tensor& observat
 
 KittiGaussianFilter::KittiGaussianFilter(models::KittiModel model, Config config, GaussianFilterKind kind,
                                          at::Generator generator)
-    : KittiLearnedFilter(std::move(model), std::move(config), std::move(generator)), kind_(kind) {}
+    : KittiBaselineFilter(std::move(model), std::move(config), std::move(generator)), kind_(kind) {}
 
 void KittiGaussianFilter::begin(const torch::Tensor& initial_state, bool training) {
   const auto& b = config_.kitti.baseline;

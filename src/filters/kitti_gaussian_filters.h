@@ -13,7 +13,7 @@
 
 #include "src/filters/kalman.h"
 #include "src/filters/kitti_filter_math.h"
-#include "src/filters/kitti_learned_filter.h"
+#include "src/filters/kitti_baseline_filter.h"
 
 namespace dnd::filters {
 
@@ -35,7 +35,7 @@ Gaussian sigma_point_update(const Gaussian& prior, const torch::Tensor& observat
 
 enum class GaussianFilterKind { kExtended, kUnscented, kMonteCarlo };
 
-class KittiGaussianFilter : public KittiLearnedFilter {
+class KittiGaussianFilter : public KittiBaselineFilter {
  public:
   KittiGaussianFilter(models::KittiModel model, Config config, GaussianFilterKind kind, at::Generator generator);
 

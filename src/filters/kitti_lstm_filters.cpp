@@ -8,7 +8,7 @@
 namespace dnd::filters {
 
 KittiLstmFilter::KittiLstmFilter(models::KittiModel model, Config config, bool dynamics, at::Generator generator)
-    : KittiLearnedFilter(std::move(model), std::move(config), std::move(generator)), dynamics_(dynamics) {}
+    : KittiBaselineFilter(std::move(model), std::move(config), std::move(generator)), dynamics_(dynamics) {}
 
 void KittiLstmFilter::begin(const torch::Tensor& initial_state, bool /*training*/) {
   const int64_t batch = initial_state.size(0), units = model_->heads->lstm_cell->options.hidden_size();

@@ -12,11 +12,11 @@
 // Both are causal: the estimate at t depends on the features up to t only.
 #pragma once
 
-#include "src/filters/kitti_learned_filter.h"
+#include "src/filters/kitti_baseline_filter.h"
 
 namespace dnd::filters {
 
-class KittiLstmFilter : public KittiLearnedFilter {
+class KittiLstmFilter : public KittiBaselineFilter {
  public:
   // `dynamics`: LSTM (dy.) (kitti.method lstm_dy), else LSTM (uni.) (lstm_uni).
   KittiLstmFilter(models::KittiModel model, Config config, bool dynamics, at::Generator generator);

@@ -7,7 +7,7 @@
 namespace dnd::filters {
 
 KittiParticleFilter::KittiParticleFilter(models::KittiModel model, Config config, at::Generator generator)
-    : KittiLearnedFilter(std::move(model), std::move(config), std::move(generator)) {}
+    : KittiBaselineFilter(std::move(model), std::move(config), std::move(generator)) {}
 
 void KittiParticleFilter::begin(const torch::Tensor& initial_state, bool training) {
   const auto& b = config_.kitti.baseline;

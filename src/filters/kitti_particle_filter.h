@@ -10,11 +10,11 @@
 #pragma once
 
 #include "src/filters/kitti_filter_math.h"
-#include "src/filters/kitti_learned_filter.h"
+#include "src/filters/kitti_baseline_filter.h"
 
 namespace dnd::filters {
 
-class KittiParticleFilter : public KittiLearnedFilter {
+class KittiParticleFilter : public KittiBaselineFilter {
  public:
   KittiParticleFilter(models::KittiModel model, Config config, at::Generator generator);
 

@@ -10,7 +10,7 @@ namespace dnd::filters {
 using torch::indexing::Slice;
 
 KittiSmoother::KittiSmoother(models::KittiModel model, Config config, at::Generator generator)
-    : KittiLearnedFilter(std::move(model), std::move(config), std::move(generator)) {}
+    : KittiBaselineFilter(std::move(model), std::move(config), std::move(generator)) {}
 
 void KittiSmoother::begin(const torch::Tensor& initial_state, bool /*training*/) {
   initial_ = initial_state;

@@ -13,11 +13,11 @@
 
 #include <vector>
 
-#include "src/filters/kitti_learned_filter.h"
+#include "src/filters/kitti_baseline_filter.h"
 
 namespace dnd::filters {
 
-class KittiSmoother : public KittiLearnedFilter {
+class KittiSmoother : public KittiBaselineFilter {
  public:
   KittiSmoother(models::KittiModel model, Config config, at::Generator generator);
   bool is_smoother() const override { return true; }

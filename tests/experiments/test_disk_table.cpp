@@ -16,7 +16,8 @@
 #include "experiments/disk_table.h"
 #include "models/disk_model.h"
 #include "src/core/checkpoint.h"
-#include "src/filters/registry.h"
+#include "src/filters/disk_methods.h"
+#include "src/filters/kitti_methods.h"
 #include "train/trainer.h"
 
 TEST_CASE("dnd table: a 2-row smoke table trains, evaluates, writes its files and continues where it stopped",
@@ -48,7 +49,7 @@ TEST_CASE("dnd table: a 2-row smoke table trains, evaluates, writes its files an
   dnd::experiments::TableOptions options;
   options.rows = {"DnD (ts2)", "Piecewise KF"};
   options.quiet = true;
-  const auto rows = dnd::experiments::run_table(preset, options);
+  const auto rows = dnd::experiments::run_disk_table(preset, options);
   REQUIRE(rows.size() == 4);  // the two rows, dead reckoning, the occlusion reference
   CHECK(rows[0].name == "DnD (ts2)");
   CHECK(rows[1].name == "Piecewise KF");
@@ -104,13 +105,12 @@ TEST_CASE("dnd table: a 2-row smoke table trains, evaluates, writes its files an
   CHECK(overlay_values[4] == Approx(frame_values[4]).margin(1e-3));  // DnD (ts2)'s x estimate
   CHECK(overlay_values[5] == Approx(frame_values[5]).margin(1e-3));
 
-  // The Piecewise KF's R is the second moment of its sensor's errors on the val split: the same model as
-  // VinT (w.o. pred), whose estimates are the sensor's observations.
+  // The Piecewise KF's R is the second moment of its sensor's errors on the val split: the estimates of its
+  // sensor alone are the sensor's observations.
   const auto pkf_path = dnd::train::latest_checkpoint_path(dir.file("out/runs/pkf"));
   const auto pkf = dnd::load_checkpoint(pkf_path);
-  auto sensor_config = dnd::parse_config(pkf.config_yaml, pkf_path);
-  sensor_config.disk.method = "vint";
-  const auto sensor = dnd::filters::make_filter("vint", sensor_config, &pkf, false, 0);
+  const auto sensor_config = dnd::parse_config(pkf.config_yaml, pkf_path);
+  const auto sensor = dnd::filters::make_disk_filter("sensor", sensor_config, &pkf, false, 0);
   const dnd::datasets::DiskSequenceReader val(sensor_config.disk.data.dir, "val");
   auto moment = torch::zeros({2, 2}, torch::kFloat64);
   int64_t count = 0;
@@ -128,9 +128,9 @@ TEST_CASE("dnd table: a 2-row smoke table trains, evaluates, writes its files an
 
   // A second call trains nothing (the checkpoints stay as they are) and gives the same table.
   const auto written = std::filesystem::last_write_time(pkf_path);
-  const auto again = dnd::experiments::run_table(preset, options);
+  const auto again = dnd::experiments::run_disk_table(preset, options);
   CHECK(std::filesystem::last_write_time(pkf_path) == written);
   CHECK(again[0].rmse == rows[0].rmse);
   CHECK(again[1].rmse == rows[1].rmse);
-  CHECK_THROWS_WITH(dnd::experiments::run_table(preset, {{"LSTM"}, 0, -1, true}), Catch::Contains("no row named 'LSTM'"));
+  CHECK_THROWS_WITH(dnd::experiments::run_disk_table(preset, {{"LSTM"}, 0, -1, true}), Catch::Contains("no row named 'LSTM'"));
 }

@@ -17,7 +17,7 @@ TEST_CASE("dnd table for KITTI: every row of the smoke preset trains, evaluates 
   namespace fs = std::filesystem;
   dnd::testing::ScratchDir dir("kitti_table");
   auto preset = dnd::experiments::load_table_preset(dnd::testing::source_path("configs/kitti/table_smoke.yaml"));
-  REQUIRE(preset.task == "kitti");
+  REQUIRE(preset.task == dnd::Task::kKitti);
   CHECK(preset.folds == std::vector<int64_t>{0, 1});
   preset.folds = {0};
   preset.run_dir = dir.file("out");
@@ -39,7 +39,7 @@ TEST_CASE("dnd table for KITTI: every row of the smoke preset trains, evaluates 
     CHECK(std::isfinite(r.val_mean_m_per_m));
     CHECK(r.mean_m_per_m == r.m_per_m[0]);
     CHECK(r.se_m_per_m == 0.0);  // one fold
-    CHECK(r.smoother == (r.name.rfind("E2E", 0) == 0));
+    CHECK((r.kind == "smoother") == (r.name.rfind("E2E", 0) == 0));
     if (&r != &rows.back()) {
       CHECK(r.parameters > 0);
       CHECK(r.steps_per_second > 0);

@@ -9,7 +9,8 @@
 #include "src/core/rng.h"
 #include "src/filters/kalman.h"
 #include "src/filters/process_models.h"
-#include "src/filters/registry.h"
+#include "src/filters/disk_methods.h"
+#include "src/filters/kitti_methods.h"
 
 namespace {
 
@@ -17,8 +18,10 @@ using dnd::testing::max_abs_diff;
 
 // The smoke preset with `method`'s settings (the filter baselines see the frames only).
 dnd::Config method_config(const std::string& method) {
-  std::vector<std::string> overrides{"disk.method=" + method};
-  if (method != "dnd" && method != "vint") {
+  // The sensor alone reads a VinT (w.o. pred) checkpoint.
+  if (method == "sensor") return method_config("vint_wo_pred");
+  std::vector<std::string> overrides{"disk.method=" + (method == "vint_wo_pred" ? std::string("vint") : method)};
+  if (method != "dnd" && method != "vint") {  // the frames only
     overrides.insert(overrides.end(), {"disk.use_prediction=false", "model.vint.context_size=3"});
   }
   if (method == "lstm" || method == "transformer") overrides.push_back("train.stage=3");
@@ -28,12 +31,12 @@ dnd::Config method_config(const std::string& method) {
 // A checkpoint of a freshly initialised model of `config` (raw = EMA weights).
 dnd::Checkpoint fresh_checkpoint(const dnd::Config& config) {
   dnd::seed_torch(4);
-  dnd::models::DiskModel model(config);
+  auto model = dnd::filters::make_disk_model(config);
   dnd::Checkpoint c;
   c.config_yaml = dnd::to_yaml(config);
   c.model = dnd::state_dict(*model);
   c.ema = c.model;
-  if (config.disk.method == "piecewise_kf") {
+  if (dnd::filters::disk_method(config.disk.method).fitted_after_training) {
     c.extra = {{"measurement_covariance", torch::eye(2) * 4}, {"process_covariance", torch::eye(4) * 0.5}};
   }
   return c;
@@ -97,13 +100,13 @@ TEST_CASE("disk filters: every registered method builds, steps and keeps the run
   const int64_t size = smoke.disk.generator.image_size, t0 = 6;
   const auto frames = torch::randint(0, 256, {T, B, 3, size, size}, dnd::make_cpu_generator(1), torch::kUInt8);
   const auto initial = torch::tensor({{10.0f, 12.0f, 0.5f, -0.25f}, {20.0f, 5.0f, -0.5f, 0.5f}});
-  for (const auto& name : dnd::filters::filter_names("disk")) {
+  for (const auto& name : dnd::filters::disk_filter_names()) {
     DYNAMIC_SECTION(name) {
       const auto config = name == "dead_reckoning" ? smoke : method_config(name);
       const auto checkpoint = fresh_checkpoint(config);
-      const auto filter = dnd::filters::make_filter(name, config, name == "dead_reckoning" ? nullptr : &checkpoint,
+      const auto filter = dnd::filters::make_disk_filter(name, config, name == "dead_reckoning" ? nullptr : &checkpoint,
                                                     false, 9);
-      const auto twin = dnd::filters::make_filter(name, config, name == "dead_reckoning" ? nullptr : &checkpoint,
+      const auto twin = dnd::filters::make_disk_filter(name, config, name == "dead_reckoning" ? nullptr : &checkpoint,
                                                   false, 9);
       CHECK(filter->name() == name);
       REQUIRE(filter->first_time() == t0);
@@ -150,15 +153,15 @@ TEST_CASE("disk filters: every registered method builds, steps and keeps the run
   SECTION("make_filter names what does not fit") {
     const auto config = method_config("lstm");
     const auto checkpoint = fresh_checkpoint(config);
-    CHECK_THROWS_WITH(dnd::filters::make_filter("kalman", config, &checkpoint, false, 0),
+    CHECK_THROWS_WITH(dnd::filters::make_disk_filter("kalman", config, &checkpoint, false, 0),
                       Catch::Contains("no filter 'kalman'") && Catch::Contains("backprop_kf"));
-    CHECK_THROWS_WITH(dnd::filters::make_filter("transformer", config, &checkpoint, false, 0),
+    CHECK_THROWS_WITH(dnd::filters::make_disk_filter("transformer", config, &checkpoint, false, 0),
                       Catch::Contains("disk.method lstm"));
-    CHECK_THROWS_WITH(dnd::filters::make_filter("lstm", config, nullptr, false, 0), Catch::Contains("needs a checkpoint"));
+    CHECK_THROWS_WITH(dnd::filters::make_disk_filter("lstm", config, nullptr, false, 0), Catch::Contains("needs a checkpoint"));
     auto pkf = method_config("piecewise_kf");
     auto unfitted = fresh_checkpoint(pkf);
     unfitted.extra.clear();
-    CHECK_THROWS_WITH(dnd::filters::make_filter("piecewise_kf", pkf, &unfitted, false, 0),
+    CHECK_THROWS_WITH(dnd::filters::make_disk_filter("piecewise_kf", pkf, &unfitted, false, 0),
                       Catch::Contains("measurement_covariance"));
     CHECK_THROWS_WITH(dnd::load_config(dnd::testing::source_path("configs/disk/smoke.yaml"), {"disk.method=lstm"}),
                       Catch::Contains("disk.use_prediction"));

@@ -9,7 +9,8 @@
 #include "models/disk_model.h"
 #include "src/core/rng.h"
 #include "src/filters/disk_sensor.h"
-#include "src/filters/dnd_disk_filter.h"
+#include "src/filters/disk_dnd_filter.h"
+#include "src/filters/disk_methods.h"
 #include "src/filters/heatmap_token_table.h"
 
 TEST_CASE("heatmap token table: every heatmap's token, exact look-ups, the same filter, rebuilt when stale",
@@ -18,7 +19,7 @@ TEST_CASE("heatmap token table: every heatmap's token, exact look-ups, the same 
   using dnd::testing::max_abs_diff;
   const auto config = dnd::load_config(dnd::testing::source_path("configs/disk/smoke.yaml"));
   dnd::seed_torch(2);
-  dnd::models::DiskModel model(config);
+  auto model = dnd::filters::make_disk_model(config);
   model->eval();
   torch::NoGradGuard no_grad;
   const auto table = f::HeatmapTokenTable::build(model, config, 64);

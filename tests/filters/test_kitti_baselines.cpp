@@ -10,9 +10,10 @@
 #include "src/filters/kalman.h"
 #include "src/filters/kitti_filter_math.h"
 #include "src/filters/kitti_gaussian_filters.h"
-#include "src/filters/kitti_learned_filter.h"
+#include "src/filters/kitti_baseline_filter.h"
 #include "src/filters/process_models.h"
-#include "src/filters/registry.h"
+#include "src/filters/disk_methods.h"
+#include "src/filters/kitti_methods.h"
 
 namespace {
 
@@ -210,7 +211,7 @@ TEST_CASE("KITTI baseline filters: every one builds from the registry and keeps 
           {"kitti.method=" + method, "train.stage=3", "kitti.baseline.samples_test=32",
            "kitti.baseline.lstm_units=16", "kitti.baseline.learned_process=" + std::string(method == "dpf" ? "true" : "false")});
       dnd::seed_torch(5);
-      dnd::models::KittiModel model(config);
+      auto model = f::make_kitti_model(config);
       model->set_statistics(torch::full({6}, 100.0), torch::full({6}, 50.0), torch::zeros({5}),
                             torch::tensor({50.0, 50.0, 1.0, 3.0, 0.2}));
       dnd::Checkpoint checkpoint;
@@ -222,7 +223,7 @@ TEST_CASE("KITTI baseline filters: every one builds from the registry and keeps 
       const auto observations = torch::rand({steps, batch, 6, d.image_height, d.image_width}) * 255;
       const auto initial = torch::tensor({{0.0, 0.0, 0.3, 8.0, 0.1}, {5.0, -2.0, -2.0, 6.0, -0.2}});
 
-      auto filter = f::make_filter(method, config, &checkpoint, false, 21);
+      auto filter = f::make_kitti_filter(method, config, &checkpoint, false, 21);
       CHECK(filter->name() == method);
       const auto estimates = filter->run(observations, initial);
       REQUIRE(estimates.sizes() == torch::IntArrayRef({steps, batch, 5}));
@@ -231,7 +232,7 @@ TEST_CASE("KITTI baseline filters: every one builds from the registry and keeps 
 
       // Step by step with the same noise seed: the same estimates (run only batches the sensor). The smoother's
       // step is the estimate of the window so far, so only its last one is the whole window's.
-      auto stepped = f::make_filter(method, config, &checkpoint, false, 21);
+      auto stepped = f::make_kitti_filter(method, config, &checkpoint, false, 21);
       CHECK(stepped->is_smoother() == (method == "smoother"));
       stepped->reset(initial);
       for (int64_t t = 0; t < steps; ++t) {
@@ -243,7 +244,7 @@ TEST_CASE("KITTI baseline filters: every one builds from the registry and keeps 
       // Causal filters ignore the future; the smoother does not (it sees the whole window).
       auto changed = observations.clone();
       changed[4].uniform_(0, 255);
-      const auto again = f::make_filter(method, config, &checkpoint, false, 21)->run(changed, initial);
+      const auto again = f::make_kitti_filter(method, config, &checkpoint, false, 21)->run(changed, initial);
       if (method == "smoother") {
         CHECK(max_abs_diff(again.slice(0, 0, 4), estimates.slice(0, 0, 4)) > 0);
       } else {
@@ -254,7 +255,7 @@ TEST_CASE("KITTI baseline filters: every one builds from the registry and keeps 
       // The rollout is differentiable into the method's own parameters.
       model->train();
       auto learned = f::make_kitti_filter(method, model, config, 3);
-      auto& rollout_filter = dynamic_cast<f::KittiLearnedFilter&>(*learned);
+      auto& rollout_filter = dynamic_cast<f::KittiBaselineFilter&>(*learned);
       const auto features = model->encode(observations.flatten(0, 1)).view({steps, batch, -1});
       const auto out = rollout_filter.rollout(features, initial, true);
       out.means.narrow(2, 0, 2).sum().backward();
@@ -267,7 +268,7 @@ TEST_CASE("KITTI baseline filters: every one builds from the registry and keeps 
 
       // A checkpoint of another method is refused, naming both.
       const auto other = method == "dekf" ? std::string("dukf") : std::string("dekf");
-      CHECK_THROWS_WITH(f::make_filter(other, config, &checkpoint, false, 1), Catch::Contains(method));
+      CHECK_THROWS_WITH(f::make_kitti_filter(other, config, &checkpoint, false, 1), Catch::Contains(method));
     }
   }
 }

@@ -10,7 +10,8 @@
 #include "eval/disk_eval.h"
 #include "eval/periodic_eval.h"
 #include "src/core/rng.h"
-#include "src/filters/dnd_disk_filter.h"
+#include "src/filters/disk_dnd_filter.h"
+#include "src/filters/disk_methods.h"
 #include "train/disk_task.h"
 #include "train/trainer.h"
 
@@ -50,7 +51,7 @@ TEST_CASE("disk filter: online step equals offline run and encodes each frame on
       {torch::cat({a.position[t0], a.velocity[t0]}), torch::cat({b.position[t0], b.velocity[t0]})});
 
   dnd::seed_torch(3);
-  dnd::models::DiskModel model(config);
+  auto model = dnd::filters::make_disk_model(config);
   dnd::filters::DiskDndFilter online(model, config, dnd::make_cpu_generator(11));
   dnd::filters::DiskDndFilter offline(model, config, dnd::make_cpu_generator(11));
 
@@ -165,7 +166,7 @@ TEST_CASE("disk update: with disk.condition_on_prior the prior itself enters the
                                                             fmt::format("model.unet.global_cond_dim={}", on ? 34 : 32),
                                                             "diffusion.clip_sample=false"});
     dnd::seed_torch(5);
-    dnd::models::DiskModel model(config);
+    auto model = dnd::filters::make_disk_model(config);
     model->eval();
     const auto estimate = [&](const torch::Tensor& p) {
       at::Generator g = dnd::make_cpu_generator(3);
@@ -262,7 +263,7 @@ TEST_CASE("disk training: stage 1 lowers the loss, a stopped run resumes bit for
     resumed.insert(resumed.end(), {"train.run_dir=" + dir.file("resumed"), "train.eval_every=2", "train.eval_max=3"});
     const auto c1 = smoke_config(dir.path().string(), straight),
                c2 = smoke_config(dir.path().string(), resumed);
-    const auto periodic = dnd::eval::make_periodic_evaluation(c2);
+    const auto periodic = dnd::eval::disk_periodic_evaluation(c2);
     REQUIRE(periodic);
     CHECK(dnd::eval::disk_watch_split(c2) == "test");  // no val split in the smoke preset
     auto with_val = c2;

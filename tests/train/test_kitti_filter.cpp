@@ -7,9 +7,9 @@
 #include "eval/kitti_eval.h"
 #include "models/kitti_model.h"
 #include "src/core/rng.h"
-#include "src/filters/dnd_kitti_filter.h"
+#include "src/filters/kitti_dnd_filter.h"
 #include "src/filters/process_models.h"
-#include "src/filters/registry.h"
+#include "src/filters/kitti_methods.h"
 #include "train/kitti_task.h"
 
 namespace {
@@ -92,7 +92,7 @@ TEST_CASE("kitti: sensor CNN sizes, stage-2 prior and the filters", "[kitti][fil
   }
   const auto config = kitti_smoke_config();
   dnd::seed_torch(7);
-  dnd::models::KittiModel model(config);
+  auto model = dnd::filters::make_kitti_model(config);
   model->set_statistics(torch::full({6}, 10.0), torch::full({6}, 50.0),
                         torch::tensor({1.0, 2.0, 0.0, 8.0, 0.0}), torch::tensor({10.0, 10.0, 1.0, 2.0, 0.2}));
   SECTION("stage-2 prior: the ground truth's prediction where chosen, the zero state elsewhere") {
@@ -107,7 +107,7 @@ TEST_CASE("kitti: sensor CNN sizes, stage-2 prior and the filters", "[kitti][fil
   const auto initial = torch::tensor({{0.0, 0.0, 0.1, 8.0, 0.05}, {1.0, 2.0, -3.1, 5.0, -0.3},
                                       {0.0, 0.0, 0.0, 0.0, 0.0}});
   SECTION("dead reckoning integrates the initial velocities") {
-    const auto filter = dnd::filters::make_filter("dead_reckoning", config, nullptr, false, 0);
+    const auto filter = dnd::filters::make_kitti_filter("dead_reckoning", config, nullptr, false, 0);
     CHECK(filter->first_time() == 0);
     const auto out = filter->run(observations, initial);
     auto expected = initial.to(torch::kFloat64);
@@ -115,7 +115,7 @@ TEST_CASE("kitti: sensor CNN sizes, stage-2 prior and the filters", "[kitti][fil
     CHECK(dnd::testing::max_abs_diff(out[T - 1], expected) < 1e-4);
   }
   SECTION("the sensor alone takes the velocity head's (denormalised) output") {
-    dnd::filters::KittiFilter filter(model, config, dnd::filters::KittiVelocitySource::kSensorHead,
+    dnd::filters::KittiDndFilter filter(model, config, dnd::filters::KittiVelocitySource::kSensorHead,
                                    dnd::make_cpu_generator(0));
     filter.reset(initial);
     const auto out = filter.step(observations[0]).mean;
@@ -128,9 +128,9 @@ TEST_CASE("kitti: sensor CNN sizes, stage-2 prior and the filters", "[kitti][fil
                                      dnd::filters::Unicycle(config.kitti.data.dt).predict(initial).slice(1, 0, 3)) < 1e-6);
   }
   SECTION("DnD: online step equals offline run with the same noise") {
-    dnd::filters::KittiFilter online(model, config, dnd::filters::KittiVelocitySource::kDiffusion,
+    dnd::filters::KittiDndFilter online(model, config, dnd::filters::KittiVelocitySource::kDiffusion,
                                    dnd::make_cpu_generator(11));
-    dnd::filters::KittiFilter offline(model, config, dnd::filters::KittiVelocitySource::kDiffusion,
+    dnd::filters::KittiDndFilter offline(model, config, dnd::filters::KittiVelocitySource::kDiffusion,
                                     dnd::make_cpu_generator(11));
     online.reset(initial);
     std::vector<torch::Tensor> steps;
@@ -138,13 +138,13 @@ TEST_CASE("kitti: sensor CNN sizes, stage-2 prior and the filters", "[kitti][fil
     const auto run = offline.run(observations, initial);
     CHECK(dnd::testing::max_abs_diff(torch::stack(steps, 0), run) < 1e-5);
     // different noise gives different velocities (the update is stochastic)
-    dnd::filters::KittiFilter other(model, config, dnd::filters::KittiVelocitySource::kDiffusion,
+    dnd::filters::KittiDndFilter other(model, config, dnd::filters::KittiVelocitySource::kDiffusion,
                                   dnd::make_cpu_generator(12));
     CHECK(dnd::testing::max_abs_diff(other.run(observations, initial), run) > 1e-4);
   }
   SECTION("kitti.condition_on_pose false: the condition ignores the predicted pose, not the velocities") {
     dnd::seed_torch(7);
-    dnd::models::KittiModel no_pose(kitti_smoke_config({"kitti.condition_on_pose=false"}));
+    auto no_pose = dnd::filters::make_kitti_model(kitti_smoke_config({"kitti.condition_on_pose=false"}));
     const auto feature = torch::randn({2, config.model.kitti_cnn.feature_dim});
     const auto state = torch::randn({2, 5});
     auto moved = state.clone();

@@ -5,7 +5,7 @@
 #include <filesystem>
 #include <fstream>
 
-#include "eval/evaluate.h"
+#include "experiments/tasks.h"
 #include "src/core/config.h"
 #include "src/filters/filter.h"
 #include "src/core/rng.h"
@@ -57,7 +57,7 @@ TEST_CASE("DiffusionUpdate learns a bimodal conditional distribution: mean, std 
   SECTION("metrics rows and the evaluation rebuilt from the checkpoint alone") {
     CHECK(count_lines(dir.file("metrics.csv")) == 1 + 12);  // header + one row per 100 steps
     CHECK(count_lines(dir.file("eval.csv")) == 1 + 3);
-    const auto e = dnd::eval::evaluate_checkpoint(outcome.checkpoint_path, false);
+    const auto e = dnd::experiments::evaluate_toy_checkpoint(outcome.checkpoint_path, false);
     CHECK(e.step == 1200);
     REQUIRE(e.rows.size() == 3);
     // Same weights (EMA) and the same evaluation seed: the same numbers as the trainer's final evaluation.

@@ -60,12 +60,12 @@ void DiskConfig::validate() const {
   }
   if (!(prior_noise_std >= 0))
     throw ConfigError("disk.prior_noise_std", "must be >= 0 (pixels per axis; 0 = off)");
-  const bool filter_baseline = method != "dnd" && method != "vint";
+  const bool filter_baseline = method != DiskMethod::kDnd && method != DiskMethod::kVint;
   if (filter_baseline && use_prediction) {
     throw ConfigError("disk.use_prediction",
                       str_cat("disk.method ", method, " sees the frames only: set it to false"));
   }
-  if (condition_on_prior && (method != "dnd" || !use_prediction))
+  if (condition_on_prior && (method != DiskMethod::kDnd || !use_prediction))
     throw ConfigError("disk.condition_on_prior", "applies to disk.method dnd with use_prediction only");
 }
 

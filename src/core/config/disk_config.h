@@ -5,6 +5,8 @@
 #include <string>
 #include <vector>
 
+#include "src/core/config/choices.h"
+
 namespace dnd {
 
 // Synthetic disk-tracking sequences (docs/design.md §3): a pure-red target drawn first, then distractors
@@ -122,7 +124,7 @@ struct DiskConfig {
   DiskGeneratorConfig generator;
   DiskDataConfig data;
   DiskBaselineConfig baseline;
-  std::string method = "dnd";
+  DiskMethod method = DiskMethod::kDnd;
   bool use_prediction = true;
   std::string stage3_heatmap = "straight_through";
   bool stage2_heatmap_always = false;
@@ -138,7 +140,7 @@ struct DiskConfig {
     v.section("generator", generator);
     v.section("data", data);
     v.section("baseline", baseline);
-    v.choice("method", method, {"dnd", "vint", "backprop_kf", "piecewise_kf", "lstm", "transformer"},
+    v.choice("method", method,
              "the method: dnd, vint (DnD with a linear head instead of the diffusion update), backprop_kf, "
              "piecewise_kf, lstm, transformer");
     v.field("use_prediction", use_prediction,

@@ -5,6 +5,8 @@
 #include <string>
 #include <vector>
 
+#include "src/core/config/choices.h"
+
 namespace dnd {
 
 // Synthetic sequences in the raw KITTI odometry layout (docs/design.md §12, `dnd generate-kitti`): a
@@ -64,7 +66,7 @@ struct KittiGeneratorConfig {
 // State (x, y, theta, v, omega): m, m, rad, m/s, rad/s.
 struct KittiDataConfig {
   std::string dir = "data/kitti";
-  std::string layout = "raw";
+  KittiLayout layout = KittiLayout::kRaw;
   std::string folds = "kitti10";
   int64_t fold = 0;
   int64_t image_height = 50;
@@ -84,7 +86,7 @@ struct KittiDataConfig {
   template <class V>
   void visit(V& v) {
     v.field("dir", dir, "dataset root");
-    v.choice("layout", layout, {"raw", "dpf"},
+    v.choice("layout", layout,
              "raw (sequences/NN/image_{2,3}, poses/NN.txt) or dpf (the 50x150 layout "
              "NN/image_{2,3}/*_%07d.png, NN_image1.txt)");
     v.choice("folds", folds, {"kitti10", "kitti11"}, "kitti10 (00, 02-10; 01 never used) or kitti11 (00-10)");
@@ -146,11 +148,11 @@ struct KittiBaselineConfig {
   double ukf_alpha = 1.0;
   double ukf_kappa = 0.5;
   double ukf_beta = 0.0;
-  std::string loss = "mixed";
+  FilterLoss loss = FilterLoss::kMixed;
   int64_t lstm_units = 512;
   int64_t lstm_uni_units = 64;
   std::vector<double> lstm_uni_position_scale = {294.42, 316.99};
-  std::string smoother_loss = "vel";
+  SmootherLoss smoother_loss = SmootherLoss::kVel;
   int64_t smoother_iterations_train = 1;
   int64_t smoother_iterations_eval = 5;
 
@@ -178,14 +180,14 @@ struct KittiBaselineConfig {
     v.field("ukf_alpha", ukf_alpha, "dUKF sigma-point spread alpha (Kloss: 1)");
     v.field("ukf_kappa", ukf_kappa, "dUKF kappa (Kloss: 0.5)");
     v.field("ukf_beta", ukf_beta, "dUKF beta (Kloss: 0)");
-    v.choice("loss", loss, {"mixed", "error", "like"},
+    v.choice("loss", loss,
              "filter training loss on the states of the window: mixed = (MSE + NLL) / 2 (Kloss' default), "
              "error = MSE, like = NLL (K units; the dPF's NLL is its mixture likelihood)");
     v.field("lstm_units", lstm_units, "LSTM (dy.): units of its LSTM cell (Kloss: 512)");
     v.field("lstm_uni_units", lstm_uni_units, "LSTM (uni.): units of its LSTM (Yi et al.: 64)");
     v.field("lstm_uni_position_scale", lstm_uni_position_scale,
             "LSTM (uni.): metres per unit of its two displacement outputs (Yi et al.: 294.42, 316.99)");
-    v.choice("smoother_loss", smoother_loss, {"vel", "pos"},
+    v.choice("smoother_loss", smoother_loss,
              "E2E smoother: surrogate loss on the velocities (v, omega) or the positions (x, y) (Yi et al.)");
     v.field("smoother_iterations_train", smoother_iterations_train,
             "E2E smoother: Gauss-Newton steps unrolled in training, from the truth (Yi et al.: 1)");
@@ -199,7 +201,7 @@ struct KittiConfig {
   KittiDataConfig data;
   CrossvalConfig crossval;
   KittiBaselineConfig baseline;
-  std::string method = "dnd";
+  KittiMethod method = KittiMethod::kDnd;
   double prior_ground_truth_probability = 0.5;
   double prior_noise_std = 0.0;
   bool condition_on_pose = true;
@@ -211,7 +213,7 @@ struct KittiConfig {
     v.section("generator", generator);
     v.section("data", data);
     v.section("crossval", crossval);
-    v.choice("method", method, {"dnd", "dekf", "dukf", "dmcukf", "dpf", "lstm_dy", "lstm_uni", "smoother"},
+    v.choice("method", method,
              "the filter trained: DnD (stages 0-3) or a row of the paper's table, trained by stage 0 (the sensor) "
              "and stage 3 (end to end through the filter over training windows): dEKF, dUKF, dMCUKF, "
              "dPF-M-lrn, LSTM (dy.), LSTM (uni.), the E2E smoother");

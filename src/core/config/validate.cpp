@@ -1,5 +1,4 @@
 // validate(Config): every section's own checks, then the combinations that span sections.
-#include <algorithm>
 #include <string>
 #include <vector>
 
@@ -10,7 +9,8 @@ namespace dnd {
 
 namespace {
 
-// The disk task's combinations of method, stage, ViNT and U-Net.
+// The disk task's combinations of method, ViNT and U-Net (the stages a method trains in are its method
+// list's: src/filters/disk_methods.h).
 void validate_disk_task(const Config& c) {
   const auto& k = c.disk;
   const auto& u = c.model.unet;
@@ -28,18 +28,8 @@ void validate_disk_task(const Config& c) {
         str_cat(k.baseline.transformer_heads,
                 " heads do not divide model.vint.encoding_size = ", c.model.vint.encoding_size));
   }
-  const std::vector<int64_t> stages = k.method == "dnd" || k.method == "vint" ? std::vector<int64_t>{1, 2, 3}
-                                      : k.method == "backprop_kf"             ? std::vector<int64_t>{1, 3}
-                                      : k.method == "piecewise_kf"            ? std::vector<int64_t>{1}
-                                                                              : std::vector<int64_t>{3};
-  if (std::find(stages.begin(), stages.end(), c.train.stage) == stages.end()) {
-    std::string list;
-    for (const auto s : stages) list += (list.empty() ? "" : ", ") + std::to_string(s);
-    throw ConfigError("train.stage",
-                      str_cat("disk.method ", k.method, " trains in stage ", list, ", got ", c.train.stage));
-  }
   const int64_t cond = c.model.vint.encoding_size + (k.condition_on_prior ? 2 : 0);
-  if (k.method == "dnd" && u.global_cond_dim != cond) {
+  if (k.method == DiskMethod::kDnd && u.global_cond_dim != cond) {
     throw ConfigError(
         "model.unet.global_cond_dim",
         str_cat("must equal model.vint.encoding_size", k.condition_on_prior ? " + 2" : "", " = ", cond,
@@ -72,15 +62,11 @@ void validate(const Config& c) {
                               " = 2^(len(model.unet.down_dims) - 1) for ", u.down_dims.size(),
                               " U-Net levels; use a multiple of ", factor, " or fewer levels"));
   }
-  if (t.stage < (c.task == "kitti" ? 0 : 1)) {
+  if (t.stage < (c.task == Task::kKitti ? 0 : 1)) {
     throw ConfigError("train.stage", str_cat("must be 1, 2 or 3 (kitti also 0), got ", t.stage));
   }
-  if (c.task == "disk") validate_disk_task(c);
-  if (c.task == "kitti" && c.kitti.method != "dnd" && (t.stage == 1 || t.stage == 2)) {
-    throw ConfigError("train.stage", str_cat("kitti.method ", c.kitti.method, " trains with stage 0 (the sensor) "
-                                             "and stage 3 (end to end); stages 1 and 2 are DnD's"));
-  }
-  if (c.task == "kitti" && c.kitti.method == "dnd") {
+  if (c.task == Task::kDisk) validate_disk_task(c);
+  if (c.task == Task::kKitti && c.kitti.method == KittiMethod::kDnd) {
     const auto& f = c.model.fusion.hidden_dims;
     const int64_t cond = f.empty() ? c.model.kitti_cnn.feature_dim + 5 : f.back();
     if (u.global_cond_dim != cond) {

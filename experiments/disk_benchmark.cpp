@@ -1,0 +1,284 @@
+#include "experiments/disk_benchmark.h"
+
+#include <fmt/format.h>
+#include <torch/torch.h>
+
+#include <filesystem>
+#include <memory>
+#include <set>
+
+#include "datasets/disk_dataset.h"
+#include "experiments/bench_timing.h"
+#include "models/disk_model.h"
+#include "models/heatmap_fusion.h"
+#include "src/core/check.h"
+#include "src/core/rng.h"
+#include "src/core/runtime.h"
+#include "src/filters/disk_sensor.h"
+#include "src/filters/disk_dnd_filter.h"
+#include "src/filters/disk_methods.h"
+#include "train/disk_task.h"
+
+namespace dnd::experiments {
+namespace {
+
+bool has_train_split(const Config& config) {
+  return std::filesystem::exists(std::filesystem::path(config.disk.data.dir) / "train" / "manifest.yaml");
+}
+
+Config with_overrides(const Config& config, const std::vector<std::string>& overrides) {
+  return parse_config(to_yaml(config), "bench", overrides);
+}
+
+// The model of the config, initialised from its seed (so every call gives the same weights), in eval mode.
+models::DiskModel seeded_eval_model(const Config& config) {
+  seed_torch(config.seed);
+  auto model = filters::make_disk_model(config);
+  model->to(torch::Device(config.runtime.device));
+  model->eval();
+  return model;
+}
+
+// The filter rows at the config's K (named _kK): the latency step, with the heatmap beside the frame and
+// from the table, the pipelined throughput with and without the table, and the reference's way of stepping.
+// `table` was built for the same encoder weights (same seed, same image settings).
+void filter_rows(const Config& config, const std::shared_ptr<filters::HeatmapTokenTable>& table,
+                 double min_seconds, std::vector<BenchResult>& out) {
+  const torch::Device device(config.runtime.device);
+  auto model = seeded_eval_model(config);
+  torch::InferenceMode inference;
+  at::Generator generator = make_cpu_generator(config.seed);
+  const int64_t size = config.disk.generator.image_size, t0 = datasets::first_sample_time(config.disk.data);
+  const int64_t k = config.diffusion.num_steps;
+  const size_t first_row = out.size();
+  const auto frame = torch::randint(0, 256, {1, 3, size, size}, generator, torch::kUInt8);
+  const float centre = static_cast<float>(size) / 2;
+  const auto initial = torch::tensor({{centre, centre, 0.0f, 0.0f}});
+  // A filter past its first t0 frames (the context window full), stepped once per call.
+  const auto step_row = [&](const std::string& name, filters::DiskDndFilter& filter) {
+    filter.reset(initial);
+    for (int64_t t = 0; t < t0; ++t) filter.step(frame);
+    out.push_back(time_calls(name, [&] { filter.step(frame); }, min_seconds));
+  };
+  filters::DiskDndFilter plain(model, config, generator);
+  step_row(fmt::format("filter_step_b1_k{}", k), plain);
+  filters::DiskDndFilter beside(model, config, make_cpu_generator(config.seed), /*encode_beside=*/true);
+  if (beside.encodes_beside()) step_row(fmt::format("filter_step_b1_k{}_beside", k), beside);
+  if (table) {
+    filters::DiskDndFilter tabled(model, config, make_cpu_generator(config.seed));
+    tabled.use_heatmap_table(table);
+    step_row(fmt::format("filter_step_b1_k{}_table", k), tabled);
+  }
+  // Throughput over a recorded sequence of 60 frames encoded ahead on both threads (run_pipelined, up to
+  // `frames_per_call` frames per encoder call on the side thread): the time per frame.
+  const auto pipelined = [&](const std::string& name, const std::shared_ptr<filters::HeatmapTokenTable>& with,
+                             int64_t frames_per_call = 4) {
+    const int64_t frames = 60;
+    const auto sequence = frame.unsqueeze(0).expand({frames, 1, 3, size, size}).contiguous();
+    filters::DiskDndFilter piped(model, config, make_cpu_generator(config.seed));
+    if (with) piped.use_heatmap_table(with);
+    auto r = time_calls(name, [&] { piped.run_pipelined(sequence, initial, frames_per_call); }, min_seconds, 1, 3);
+    r.median_ms /= frames;
+    r.min_ms /= frames;
+    out.push_back(r);
+  };
+  pipelined(fmt::format("filter_pipelined_b1_k{}", k), nullptr);
+  if (table) {
+    pipelined(fmt::format("filter_pipelined_b1_k{}_table", k), table);
+    pipelined(fmt::format("filter_pipelined_b1_k{}_table_single_frames", k), table, 1);
+  }
+  if (model->update) {
+    // The reference's way of stepping (the official Python filter): every step re-encodes the C + 1 context
+    // frames and the heatmap with the encoder's modules as the official network runs them (default layout,
+    // LibTorch's GroupNorm and SiLU), runs ViNT's transformer as LibTorch's ops and calls the U-Net module K
+    // times.
+    const int64_t frames_per_step = config.disk.data.context_frames + 1;
+    const auto prior = torch::tensor({{centre, centre}}).to(device);
+    const auto images = datasets::normalize_images(frame, config.disk.data).to(device).expand(
+        {frames_per_step, 3, size, size});
+    const auto heat = datasets::normalize_images(prior_heatmap(config, prior, filters::HeatmapKind::kBinary),
+                                                 config.disk.data);
+    const auto all = config.disk.use_prediction ? torch::cat({images, heat}) : images.contiguous();
+    model->vision_encoder->use_inference_kernels(false);
+    out.push_back(time_calls(
+        fmt::format("reference_step_b1_k{}", k),
+        [&] {
+          const auto tokens = model->vision_encoder->encode_images(all).unsqueeze(0);
+          model->update->sample(filters::disk_condition(model, config, tokens, prior), generator);
+        },
+        min_seconds));
+    model->vision_encoder->use_inference_kernels(true);
+  }
+  for (size_t i = first_row; i < out.size(); ++i) {
+    out[i].filter_step = true;
+    out[i].diffusion_steps = k;
+  }
+}
+
+// The sensor's parts on the model of the config: the image encoder on one image, on the frame and heatmap
+// as one batch and on a batch of 8, and the transformer over the tokens of a step.
+void sensor_rows(models::DiskModel& model, const Config& config, double min_seconds, std::vector<BenchResult>& out) {
+  const torch::Device device(config.runtime.device);
+  torch::InferenceMode inference;
+  const int64_t size = config.disk.generator.image_size;
+  const auto normalized = datasets::normalize_images(
+      torch::randint(0, 256, {1, 3, size, size}, torch::kUInt8), config.disk.data).to(device);
+  out.push_back(time_calls(
+      "sensor_encode_image_b1", [&] { model->vision_encoder->encode_images(normalized); }, min_seconds));
+  const auto pair = torch::cat({normalized, normalized});
+  out.push_back(time_calls(
+      "sensor_encode_frame_and_heatmap_b1", [&] { model->vision_encoder->encode_images(pair); }, min_seconds));
+  const auto batch = normalized.expand({8, -1, -1, -1}).contiguous();
+  out.push_back(time_calls(
+      "sensor_encode_images_b8", [&] { model->vision_encoder->encode_images(batch); }, min_seconds));
+  out.back().items_per_call = 8;
+  out.back().item = "images";
+  const auto tokens =
+      torch::randn({1, model->vision_encoder->num_tokens(), config.model.vint.encoding_size}).to(device);
+  out.push_back(time_calls("sensor_aggregate_b1", [&] { model->vision_encoder->aggregate(tokens); }, min_seconds));
+  model->vision_encoder->use_inference_kernels(false);  // LibTorch's linear layers, as the official module
+  out.push_back(
+      time_calls("sensor_aggregate_b1_modules", [&] { model->vision_encoder->aggregate(tokens); }, min_seconds));
+  model->vision_encoder->use_inference_kernels(true);
+}
+
+// The parts of a step (independent of K) and the table's build, on the model of the config.
+std::shared_ptr<filters::HeatmapTokenTable> part_rows(const Config& config, double min_seconds,
+                                                      std::vector<BenchResult>& out) {
+  const torch::Device device(config.runtime.device);
+  auto model = seeded_eval_model(config);
+  sensor_rows(model, config, min_seconds, out);
+  torch::InferenceMode inference;
+  const int64_t size = config.disk.generator.image_size;
+  const float centre = static_cast<float>(size) / 2;
+  const auto centres = torch::tensor({{centre, centre}}).to(device);
+  const auto sample = torch::randn({1, config.diffusion.horizon, 2}).to(device);
+  const auto cond = torch::randn({1, config.model.unet.global_cond_dim}).to(device);
+  const auto unet = model->update->inference();  // the filter's form of the U-Net
+  const auto film = unet.condition(cond);
+  out.push_back(time_calls("unet_call_b1", [&] { unet.forward(sample, 0, film); }, min_seconds));
+  out.push_back(time_calls(
+      "heatmap_b1",
+      [&] {
+        datasets::normalize_images(models::binary_heatmap(centres, size, config.disk.data.heatmap_radius),
+                                   config.disk.data);
+      },
+      min_seconds));
+  if (!config.disk.use_prediction) return nullptr;
+  // The heatmap's token looked up in the table of every heatmap (built once per checkpoint).
+  auto table = std::make_shared<filters::HeatmapTokenTable>(filters::HeatmapTokenTable::build(model, config));
+  BenchResult build;
+  build.name = "heatmap_token_table_build";
+  build.median_ms = build.min_ms = table->build_seconds() * 1000;
+  build.calls = 1;
+  build.items_per_call = table->images();
+  build.item = "images";
+  out.push_back(build);
+  const auto prior = torch::tensor({{centre, centre}});
+  out.push_back(time_calls("heatmap_token_lookup_b1", [&] { table->lookup(prior); }, min_seconds));
+  return table;
+}
+
+// Loading one trajectory from disk, and one optimiser step (one trajectory) of stages 1, 2 and 3 with its
+// samples per step and the process's peak resident memory during the step.
+void training_rows(const Config& config, double min_seconds, std::vector<BenchResult>& out) {
+  const datasets::DiskSequenceReader reader(config.disk.data.dir, "train");
+  int64_t next = 0;
+  auto load = time_calls("data_load_trajectory", [&] { reader.load(next++ % reader.size()); }, min_seconds);
+  load.items_per_call = 1;
+  load.item = "trajectories";
+  out.push_back(load);
+  const int64_t samples = reader.frames() - datasets::first_sample_time(config.disk.data);
+  at::Generator generator = make_cpu_generator(config.seed);
+  for (const int64_t stage : {int64_t{1}, int64_t{2}, int64_t{3}}) {
+    const Config c = with_overrides(config, {fmt::format("train.stage={}", stage)});
+    reset_peak_resident();
+    train::DiskTask task(c);
+    task.start_at(0);
+    task.model().train();
+    torch::optim::AdamW optimizer(task.model().parameters(), torch::optim::AdamWOptions(c.optim.lr));
+    auto row = time_calls(
+        fmt::format("train_step_stage{}", stage),
+        [&] {
+          optimizer.zero_grad();
+          task.loss(generator).backward();
+          optimizer.step();
+        },
+        min_seconds, 2, 3);
+    row.peak_mib = peak_resident_mib();
+    row.items_per_call =
+        stage == 3 ? c.train.bptt_windows * std::min(c.train.bptt_window, samples) : samples;
+    row.item = "samples";
+    out.push_back(row);
+  }
+}
+
+}  // namespace
+
+std::vector<BenchResult> disk_training_benchmarks(const Config& config, double min_seconds) {
+  DND_CHECK(has_train_split(config), "bench --what train_steps needs the train split at ", config.disk.data.dir,
+            ": run dnd generate-disks on the same config first");
+  std::vector<BenchResult> out;
+  training_rows(config, min_seconds, out);
+  return out;
+}
+
+std::vector<BenchResult> disk_sensor_benchmarks(const Config& config, double min_seconds) {
+  std::vector<BenchResult> out;
+  auto model = seeded_eval_model(config);
+  sensor_rows(model, config, min_seconds, out);
+  return out;
+}
+
+std::vector<BenchResult> disk_benchmarks(const Config& config, double min_seconds) {
+  std::vector<BenchResult> out;
+  const auto table = part_rows(config, min_seconds, out);
+  std::set<int64_t> ks{5, 10, config.diffusion.num_steps};
+  for (const int64_t k : ks) {
+    filter_rows(with_overrides(config, {fmt::format("diffusion.num_steps={}", k)}), table, min_seconds, out);
+  }
+  if (has_train_split(config)) training_rows(config, min_seconds, out);
+  return out;
+}
+
+// The paper's claim that stagewise training is 20x faster than end-to-end training: one optimiser step on
+// the same trajectory with teacher forcing (stage 2, parallel over its samples) and with backpropagation
+// through the whole trajectory (stage 3 with one window of T - t0 steps), and the epoch of the train split
+// each implies.
+std::vector<BenchResult> training_epoch_benchmarks(const Config& config, double min_seconds) {
+  DND_CHECK(has_train_split(config), "bench --what training needs the train split at ", config.disk.data.dir,
+            ": run dnd generate-disks on the same config first");
+  const datasets::DiskSequenceReader reader(config.disk.data.dir, "train");
+  const int64_t whole = reader.frames() - datasets::first_sample_time(config.disk.data);
+  at::Generator generator = make_cpu_generator(config.seed);
+  std::vector<BenchResult> out;
+  for (const bool bptt : {false, true}) {
+    const Config c = with_overrides(config, bptt ? std::vector<std::string>{"train.stage=3",
+                                                                          fmt::format("train.bptt_window={}", whole),
+                                                                          "train.bptt_windows=1"}
+                                                 : std::vector<std::string>{"train.stage=2"});
+    train::DiskTask task(c);
+    task.start_at(0);
+    task.model().train();
+    torch::optim::AdamW optimizer(task.model().parameters(), torch::optim::AdamWOptions(c.optim.lr));
+    const std::string name = bptt ? "bptt_whole_trajectory" : "teacher_forcing";
+    auto step = time_calls(
+        "train_trajectory_" + name,
+        [&] {
+          optimizer.zero_grad();
+          task.loss(generator).backward();
+          optimizer.step();
+        },
+        min_seconds, 1, 3);
+    out.push_back(step);
+    BenchResult epoch;
+    epoch.name = "train_epoch_" + name;
+    epoch.median_ms = step.median_ms * static_cast<double>(reader.size());
+    epoch.min_ms = step.min_ms * static_cast<double>(reader.size());
+    epoch.calls = reader.size();
+    out.push_back(epoch);
+  }
+  return out;
+}
+
+}  // namespace dnd::experiments

@@ -1,0 +1,115 @@
+#include "experiments/tasks.h"
+
+#include <fmt/format.h>
+#include <torch/torch.h>
+
+#include "eval/disk_eval.h"
+#include "eval/kitti_eval.h"
+#include "eval/periodic_eval.h"
+#include "experiments/disk_benchmark.h"
+#include "experiments/disk_table.h"
+#include "experiments/kitti_benchmark.h"
+#include "experiments/kitti_table.h"
+#include "models/conditional_unet1d.h"
+#include "models/kitti_model.h"
+#include "src/core/check.h"
+#include "src/core/rng.h"
+#include "train/disk_task.h"
+#include "train/kitti_task.h"
+#include "train/toy_task.h"
+
+namespace dnd::experiments {
+namespace {
+
+template <class Task>
+std::unique_ptr<train::TrainingTask> make_task(const Config& config) {
+  return std::make_unique<Task>(config);
+}
+
+std::string parameter_count(train::TrainingTask& task) {
+  return fmt::format("parameters: {}", models::count_parameters(task.model()));
+}
+
+std::string toy_report(const std::string& checkpoint, const eval::EvalRequest& request) {
+  DND_CHECK(request.overrides.empty(), "config overrides are supported for disk checkpoints only; '", checkpoint,
+            "' is of task toy");
+  const auto e = evaluate_toy_checkpoint(checkpoint, request.use_raw);
+  return fmt::format("{} (step {}, {} weights)\n{}", e.checkpoint, e.step, e.weights, eval::format_table(e.rows));
+}
+
+std::string disk_report(const std::string& checkpoint, const eval::EvalRequest& request) {
+  const auto e = eval::evaluate_disk_checkpoint(checkpoint, request.use_raw, request.split, request.max_trajectories,
+                                                request.out_dir, request.overrides);
+  return eval::disk_evaluation_markdown(e);
+}
+
+std::string kitti_report(const std::string& checkpoint, const eval::EvalRequest& request) {
+  DND_CHECK(request.overrides.empty(), "config overrides are supported for disk checkpoints only; '", checkpoint,
+            "' is of task kitti");
+  DND_CHECK(request.split == "test" || request.split == "val", "kitti checkpoints are evaluated on the fold's "
+            "test or val sequences, not '", request.split, "'");
+  const auto [result, out_dir] = eval::evaluate_kitti_checkpoint(checkpoint, request.use_raw, request.out_dir,
+                                                                 request.split);
+  return fmt::format("{}({} weights; report in {})\n", eval::kitti_fold_markdown(result),
+                     request.use_raw ? "raw" : "EMA", out_dir);
+}
+
+const std::vector<TaskSpec> kTasks = {
+    {Task::kToy, make_task<train::ToyTask>, parameter_count,
+     [](const Config&) { return train::PeriodicEvaluation{}; }, [](const Config&) { return std::string(); },
+     toy_report, nullptr, {}, nullptr},
+    {Task::kDisk, make_task<train::DiskTask>, parameter_count, eval::disk_periodic_evaluation,
+     eval::disk_watch_split, disk_report,
+     [](const TablePreset& preset, const TableOptions& options) {
+       return disk_table_markdown(preset, run_disk_table(preset, options));
+     },
+     {{"filter", disk_benchmarks},
+      {"sensor", disk_sensor_benchmarks},
+      {"train_steps", disk_training_benchmarks},
+      {"training", training_epoch_benchmarks}},
+     nullptr},
+    {Task::kKitti, make_task<train::KittiTask>,
+     [](train::TrainingTask& task) {
+       return models::kitti_parameter_report(dynamic_cast<models::KittiModelImpl&>(task.model()));
+     },
+     eval::kitti_periodic_evaluation,
+     [](const Config& config) { return std::string(config.kitti.data.val_sequences > 0 ? "val" : "test"); },
+     kitti_report,
+     [](const TablePreset& preset, const TableOptions& options) {
+       return kitti_table_markdown(preset, run_kitti_table(preset, options));
+     },
+     {{"filter", kitti_benchmarks}},
+     [](const Config& config) { return datasets::kitti_fold_count(config.kitti.data.folds); }},
+};
+
+}  // namespace
+
+const TaskSpec& task_spec(Task task) {
+  for (const auto& t : kTasks)
+    if (t.task == task) return t;
+  throw Error(str_cat("task '", task, "' has no entry in experiments/tasks.cpp"));
+}
+
+train::TrainOutcome train_config(const Config& config, int64_t max_steps_this_call, bool quiet) {
+  const auto& spec = task_spec(config.task);
+  const auto task = spec.make_training_task(config);
+  return eval::train_with_evaluations(config, *task, spec.periodic_evaluation(config), max_steps_this_call, quiet);
+}
+
+std::string evaluate_checkpoint_report(const std::string& checkpoint, const eval::EvalRequest& request) {
+  const auto config = parse_config(load_checkpoint(checkpoint).config_yaml, checkpoint + " [config]");
+  return task_spec(config.task).evaluate_report(checkpoint, request);
+}
+
+ToyEvaluation evaluate_toy_checkpoint(const std::string& checkpoint_path, bool use_raw) {
+  const Checkpoint c = load_checkpoint(checkpoint_path);
+  const Config config = parse_config(c.config_yaml, checkpoint_path + " [config]");
+  require_task(config, Task::kToy, checkpoint_path);
+  train::ToyTask task(config);
+  load_checkpoint_weights(task.model(), c, use_raw, checkpoint_path);
+  task.model().eval();
+  at::Generator generator = make_cpu_generator(derive_seed(config.seed, "eval"));
+  return {checkpoint_path, use_raw ? "raw" : "ema", c.step, task.evaluate(task.model(), generator)};
+}
+
+}  // namespace dnd::experiments

@@ -1,0 +1,182 @@
+#include "src/filters/disk_dnd_filter.h"
+
+#include <ATen/Parallel.h>
+#include <torch/torch.h>
+
+#include <vector>
+
+#include "datasets/disk_dataset.h"
+#include "src/core/check.h"
+#include "src/core/jobs_ahead.h"
+#include "src/filters/process_models.h"
+
+namespace dnd::filters {
+
+torch::Tensor disk_condition(models::DiskModel& model, const Config& config, const torch::Tensor& tokens,
+                             const torch::Tensor& prior) {
+  const auto features = model->vision_encoder->aggregate(tokens);
+  if (!config.disk.condition_on_prior) return features;
+  return torch::cat({features, prior.to(features.dtype()) / config.disk.data.position_scale}, 1);
+}
+
+torch::Tensor disk_update(models::DiskModel& model, const Config& config, const torch::Tensor& condition,
+                          at::Generator& generator, const models::UnetInference* unet) {
+  const double scale = config.disk.data.position_scale;
+  if (!model->update) return model->output_layer->forward(condition).slice(1, 0, 2) * scale;
+  auto& update = model->update;
+  const auto sample = !unet                   ? update->sample(condition, generator)
+                      : unet->differentiable() ? update->sample(*unet, condition, generator)
+                                               : update->estimate(*unet, condition, generator);
+  return sample.select(1, 0) * scale;
+}
+
+torch::Tensor dnd_disk_update(models::DiskModel& model, const Config& config, const torch::Tensor& frame_tokens,
+                              const torch::Tensor& prior, HeatmapKind heatmap, at::Generator& generator,
+                              const models::UnetInference* unet) {
+  auto tokens = frame_tokens;
+  if (config.disk.use_prediction) {
+    const auto heat = encode_images(model, config, prior_heatmap(config, prior, heatmap));
+    tokens = torch::cat({frame_tokens, heat.unsqueeze(1)}, 1);
+  }
+  return disk_update(model, config, disk_condition(model, config, tokens, prior), generator, unet);
+}
+
+DiskDndFilter::DiskDndFilter(models::DiskModel model, Config config, at::Generator generator, bool encode_beside)
+    : model_(std::move(model)),
+      config_(std::move(config)),
+      generator_(std::move(generator)),
+      device_(model_->parameters().front().device()),
+      window_(config_.disk.data) {
+  DND_CHECK(model_->update || model_->output_layer, "DiskDndFilter needs a model with a diffusion update or a "
+            "linear head (disk.method dnd or vint), not one of disk.method ", config_.disk.method);
+  if (encode_beside && config_.disk.use_prediction && at::get_num_threads() == 1)
+    side_ = std::make_unique<SideThread>();
+}
+
+int64_t DiskDndFilter::first_time() const { return datasets::first_sample_time(config_.disk.data); }
+
+void DiskDndFilter::reset(const torch::Tensor& initial_state) {
+  check_disk_initial_state("DiskDndFilter", initial_state);
+  model_->eval();  // once per sequence, not per step
+  if (model_->update) unet_ = std::make_unique<models::UnetInference>(model_->update->inference());
+  prior_ = initial_state.slice(1, 0, 2).to(device_, torch::kFloat32);
+  velocity_ = initial_state.slice(1, 2, 4).to(device_, torch::kFloat32);
+  window_.clear();
+  time_ = 0;
+}
+
+torch::Tensor DiskDndFilter::encode_frame(const torch::Tensor& frame) {
+  frames_encoded_ += frame.size(0);
+  return encode_images(model_, config_, frame.to(device_));
+}
+
+Belief DiskDndFilter::step(const torch::Tensor& frame) {
+  DND_CHECK(prior_.defined(), "DiskDndFilter::step before reset");
+  check_disk_frame("DiskDndFilter", frame, prior_.size(0));
+  torch::NoGradGuard no_grad;
+  const int64_t batch = prior_.size(0);
+  const bool heatmap = time_ >= first_time() && config_.disk.use_prediction;
+  if (!heatmap || heatmap_table_) return advance(encode_frame(frame), {});
+  // The heatmap depends only on the prior, known before the frame arrives, so the frame and the heatmap
+  // go through the encoder together: in one call (one pass over its weights for both images), or side by
+  // side on two threads.
+  auto& encoder = model_->vision_encoder;
+  const auto heat =
+      datasets::normalize_images(prior_heatmap(config_, prior_, HeatmapKind::kBinary), config_.disk.data);
+  torch::Tensor frame_tokens, heat_tokens;  // (B, E)
+  if (side_) {
+    side_->run_beside([&] { frame_tokens = encode_frame(frame); }, [&] { heat_tokens = encoder->encode_images(heat); });
+  } else {
+    const auto images = datasets::normalize_images(frame.to(device_), config_.disk.data);
+    const auto tokens = encoder->encode_images(torch::cat({images, heat}));
+    frame_tokens = tokens.narrow(0, 0, batch);
+    heat_tokens = tokens.narrow(0, batch, batch);
+    frames_encoded_ += batch;
+  }
+  heatmaps_encoded_ += batch;
+  return advance(frame_tokens, heat_tokens);
+}
+
+Belief DiskDndFilter::advance(const torch::Tensor& frame_tokens, torch::Tensor heat_tokens) {
+  const int64_t t = time_++;
+  const bool update = t >= first_time(), heatmap = update && config_.disk.use_prediction;
+  window_.push(frame_tokens);
+  if (!update) return {prior_.clone()};
+  auto tokens = window_.context();
+  if (heatmap) {
+    if (!heat_tokens.defined() && heatmap_table_) heat_tokens = heatmap_table_->lookup(prior_);
+    if (!heat_tokens.defined()) {
+      heat_tokens = encode_images(model_, config_, prior_heatmap(config_, prior_, HeatmapKind::kBinary));
+      heatmaps_encoded_ += prior_.size(0);
+    }
+    tokens = torch::cat({tokens, heat_tokens.unsqueeze(1)}, 1);
+  }
+  const auto estimate =
+      disk_update(model_, config_, disk_condition(model_, config_, tokens, prior_), generator_, unet_.get());
+  prior_ = ConstantVelocity::predict_position(estimate, velocity_);
+  return {estimate};
+}
+
+torch::Tensor DiskDndFilter::run_pipelined(const torch::Tensor& frames, const torch::Tensor& initial_state,
+                                           int64_t frames_per_call) {
+  DND_CHECK(frames.dim() == 5 && frames.size(2) == 3, "DiskDndFilter::run_pipelined: frames must be (T, B, 3, S, S), "
+            "got ", frames.sizes());
+  DND_CHECK(frames_per_call >= 1, "DiskDndFilter::run_pipelined: frames_per_call must be >= 1, got ",
+            frames_per_call);
+  reset(initial_state);
+  const int64_t length = frames.size(0), batch = frames.size(1);
+  for (int64_t t = 0; t < length; ++t) check_disk_frame("DiskDndFilter", frames[t], batch);
+  torch::NoGradGuard no_grad;
+  std::vector<torch::Tensor> tokens(static_cast<size_t>(length)), estimates;
+  // Frames first .. first + count - 1 in one encoder call.
+  const auto encode = [&](int64_t first, int64_t count) {
+    const auto images = frames.narrow(0, first, count).flatten(0, 1).to(device_);
+    const auto encoded = encode_images(model_, config_, images).view({count, batch, -1});
+    for (int64_t i = 0; i < count; ++i) tokens[static_cast<size_t>(first + i)] = encoded[i];
+  };
+  if (!pipeline_ && at::get_num_threads() == 1) pipeline_ = std::make_unique<SideThread>();
+  if (pipeline_) {
+    // The frames are encoded ahead by the side thread, and by this one (a frame at a time, to return to the
+    // chain soon) whenever the next step's frame is still being encoded there: the chain of updates waits
+    // only for its own frame.
+    JobsAhead encodes(length, encode);
+    pipeline_->run_beside(
+        [&] {
+          try {
+            for (int64_t t = 0; t < length; ++t) {
+              encodes.wait_for(t);
+              estimates.push_back(advance(tokens[static_cast<size_t>(t)], {}).mean);
+            }
+          } catch (...) {
+            encodes.cancel();
+            throw;
+          }
+        },
+        [&] { encodes.take_all(frames_per_call); });
+  } else {
+    for (int64_t t = 0; t < length; ++t) {
+      encode(t, 1);
+      estimates.push_back(advance(tokens[static_cast<size_t>(t)], {}).mean);
+    }
+  }
+  frames_encoded_ += length * batch;
+  return torch::stack(estimates, 0);
+}
+
+torch::Tensor DiskDndFilter::run_with_priors(const torch::Tensor& frames, const torch::Tensor& initial_state,
+                                             const torch::Tensor& priors) {
+  DND_CHECK(frames.dim() == 5 && frames.size(2) == 3, "DiskDndFilter::run: frames must be (T, B, 3, S, S), got ",
+            frames.sizes());
+  DND_CHECK(priors.sizes() == torch::IntArrayRef({frames.size(0), frames.size(1), 2}),
+            "DiskDndFilter::run_with_priors: priors must be (T, B, 2) = (", frames.size(0), ", ", frames.size(1),
+            ", 2) like the frames, got ", priors.sizes());
+  reset(initial_state);
+  std::vector<torch::Tensor> estimates;
+  for (int64_t t = 0; t < frames.size(0); ++t) {
+    if (t >= first_time()) prior_ = priors[t].to(device_, torch::kFloat32);
+    estimates.push_back(step(frames[t]).mean);
+  }
+  return torch::stack(estimates, 0);
+}
+
+}  // namespace dnd::filters

@@ -1,0 +1,106 @@
+// The DnD filter of the disk task, and the ablations of the paper's disk table that keep its recursion:
+//   disk.method dnd, use_prediction true    DnD (ts1, ts2, 5s, 10s; "with gt" through run_with_priors)
+//   disk.method dnd, use_prediction false   DnD (no pred): ViNT sees the 4 frames only
+//   disk.method vint                        VinT / VinT (w.o. pred): a linear head instead of the diffusion update
+//
+// State: the target position (x, y) in pixels. Each step t >= t0 (t0 = disk.data.context_frames *
+// frame_spacing, the reference's t = 6):
+//   x_hat_t = x_{t-1} + v                         ConstantVelocity, v the sequence's velocity (given)
+//   c_t     = ViNT(frames t-6, t-4, t-2, t [, heatmap of x_hat_t])   (with disk.condition_on_prior,
+//             x_hat_t / position_scale is appended)
+//   x_t     = K reverse-diffusion steps of the U-Net conditioned on c_t (dnd), row 0 times position_scale;
+//             or output_layer(c_t) times position_scale (vint)
+#pragma once
+
+#include <ATen/core/Generator.h>
+
+#include <memory>
+
+#include "models/disk_model.h"
+#include "models/unet_inference.h"
+#include "src/core/config.h"
+#include "src/core/side_thread.h"
+#include "src/filters/disk_sensor.h"
+#include "src/filters/filter.h"
+#include "src/filters/heatmap_token_table.h"
+
+namespace dnd::filters {
+
+// ViNT's output for one sample from its tokens (B, N, E) (the heatmap's last where used) and the prior
+// (B, 2) pixels: the condition c_t (B, C) of the update (the head's input for vint).
+torch::Tensor disk_condition(models::DiskModel& model, const Config& config, const torch::Tensor& tokens,
+                             const torch::Tensor& prior);
+
+// The update from a condition (B, C) -> estimate (B, 2) pixels: the reverse diffusion or the linear head.
+// `unet` is the U-Net's form: nullptr = the module (one reparameterised sample), a frozen snapshot = the
+// filter's estimate (diffusion.estimate_samples), a differentiable snapshot = one reparameterised sample.
+torch::Tensor disk_update(models::DiskModel& model, const Config& config, const torch::Tensor& condition,
+                          at::Generator& generator, const models::UnetInference* unet);
+
+// One differentiable filter update from the tokens of the context frames (B, C+1, E) and the prior (B, 2)
+// pixels, the heatmap drawn as `heatmap` says (stage 3): estimate (B, 2) pixels. `unet` as in disk_update
+// (stage 3 passes a differentiable snapshot, built once per optimiser step).
+torch::Tensor dnd_disk_update(models::DiskModel& model, const Config& config, const torch::Tensor& frame_tokens,
+                              const torch::Tensor& prior, HeatmapKind heatmap, at::Generator& generator,
+                              const models::UnetInference* unet = nullptr);
+
+class DiskDndFilter : public Filter {
+ public:
+  // `model` is used in eval mode under NoGradGuard; `generator` draws the sampling noise. The U-Net runs as
+  // a UnetInference snapshot taken at every reset: the weights must not change during a sequence.
+  // With `encode_beside`, and where LibTorch runs one intra-op thread (runtime.threads: 1), a step encodes
+  // the heatmap on a SideThread while it encodes the frame (the same numbers up to float rounding; faster
+  // at batch 1 on two cores); otherwise both go through the encoder in one call.
+  DiskDndFilter(models::DiskModel model, Config config, at::Generator generator, bool encode_beside = false);
+
+  std::string name() const override { return name_of(config_.disk.method); }
+  int64_t first_time() const override;
+  // initial_state (B, 4): [x, y, vx, vy] at t0 (pixels, pixels/frame); clears the frame tokens.
+  void reset(const torch::Tensor& initial_state) override;
+  // frame (B, 3, S, S) uint8 RGB -> mean (B, 2) pixels: the estimate for t >= t0, the initial position
+  // before. Each frame is encoded once, together with the prior's heatmap (one encoder call of 2B images,
+  // or two calls side by side); its token is reused while it stays in the context window.
+  Belief step(const torch::Tensor& frame) override;
+  // `run` over a recorded sequence (frames (T, B, 3, S, S) uint8) with its frames encoded ahead on two
+  // threads (src/core/jobs_ahead.h): a second thread encodes them in order, up to `frames_per_call` of them
+  // in one encoder call (a batch costs less per frame than single frames: one pass over the weights), while
+  // this one runs the steps (heatmap token, transformer, K U-Net calls) and encodes the next untaken frame
+  // whenever its step's frame is still being encoded there (where LibTorch runs one intra-op thread;
+  // otherwise one after the other). The estimates equal `run`'s up to float rounding (the frames are encoded
+  // in other batches).
+  torch::Tensor run_pipelined(const torch::Tensor& frames, const torch::Tensor& initial_state,
+                              int64_t frames_per_call = 4);
+  // As `run`, with the prior of frame t taken from priors[t] (priors (T, B, 2) pixels; rows before t0 are
+  // not used) instead of the process model's: the paper's "with gt" ablation passes the true positions.
+  torch::Tensor run_with_priors(const torch::Tensor& frames, const torch::Tensor& initial_state,
+                                const torch::Tensor& priors);
+
+  // From now on the prediction heatmap's token comes from `table` (src/filters/heatmap_token_table.h; built
+  // from this filter's model and config) instead of the encoder: one image encoded per step.
+  void use_heatmap_table(std::shared_ptr<const HeatmapTokenTable> table) { heatmap_table_ = std::move(table); }
+  models::DiskModel& model() { return model_; }
+
+  // Images passed through the ViNT encoder since construction: frames, and prediction heatmaps.
+  int64_t frames_encoded() const { return frames_encoded_; }
+  int64_t heatmaps_encoded() const { return heatmaps_encoded_; }
+  bool encodes_beside() const { return side_ != nullptr; }
+
+ private:
+  torch::Tensor encode_frame(const torch::Tensor& frame);                // (B, 3, S, S) uint8 -> (B, E)
+  Belief advance(const torch::Tensor& frame_tokens, torch::Tensor heat_tokens);  // step t from its tokens
+
+  models::DiskModel model_;
+  Config config_;
+  at::Generator generator_;
+  torch::Device device_;
+  std::unique_ptr<models::UnetInference> unet_;  // dnd: the U-Net at the weights of the last reset
+  std::unique_ptr<SideThread> side_;              // set when the heatmap is encoded beside the frame
+  std::shared_ptr<const HeatmapTokenTable> heatmap_table_;
+  std::unique_ptr<SideThread> pipeline_;          // run_pipelined's second encoder of the frames
+  FrameTokenWindow window_;
+  torch::Tensor prior_, velocity_;
+  int64_t time_ = 0;
+  int64_t frames_encoded_ = 0, heatmaps_encoded_ = 0;
+};
+
+}  // namespace dnd::filters

@@ -1,0 +1,69 @@
+#include "src/filters/kitti_dnd_filter.h"
+
+#include <torch/torch.h>
+
+#include <vector>
+
+#include "src/core/check.h"
+
+namespace dnd::filters {
+
+KittiDndFilter::KittiDndFilter(models::KittiModel model, Config config, KittiVelocitySource source,
+                         at::Generator generator)
+    : model_(std::move(model)),
+      config_(std::move(config)),
+      source_(source),
+      generator_(std::move(generator)),
+      device_(model_->parameters().front().device()),
+      process_(config_.kitti.data.dt) {}
+
+void KittiDndFilter::reset(const torch::Tensor& initial_state) {
+  DND_CHECK(initial_state.dim() == 2 && initial_state.size(1) == 5,
+            "KittiDndFilter::reset: initial state must be (B, 5) = [x, y, theta, v, omega], got ",
+            initial_state.sizes());
+  model_->eval();
+  if (source_ == KittiVelocitySource::kDiffusion) {
+    unet_ = std::make_unique<models::UnetInference>(model_->update->inference());
+  }
+  state_ = initial_state.to(device_, torch::kFloat32);
+}
+
+torch::Tensor KittiDndFilter::velocities(const torch::Tensor& feature, const torch::Tensor& predicted) {
+  if (source_ == KittiVelocitySource::kSensorHead) {
+    return model_->denormalize_velocities(model_->sensor->velocities(feature));
+  }
+  const auto cond = model_->condition(feature, model_->normalize_state(predicted));
+  return model_->denormalize_velocities(model_->update->estimate(*unet_, cond, generator_).select(1, 0));
+}
+
+torch::Tensor KittiDndFilter::advance(const torch::Tensor& feature) {
+  const auto predicted = process_.predict(state_);
+  state_ = torch::cat({predicted.slice(1, 0, 3), velocities(feature, predicted)}, 1);
+  return state_;
+}
+
+Belief KittiDndFilter::step(const torch::Tensor& observation) {
+  DND_CHECK(state_.defined(), "KittiDndFilter::step before reset");
+  torch::NoGradGuard no_grad;
+  DND_CHECK(observation.dim() == 4 && observation.size(0) == state_.size(0) && observation.size(1) == 6,
+            "KittiDndFilter::step: observation must be (", state_.size(0), ", 6, H, W), got ",
+            observation.sizes());
+  return {advance(model_->encode(observation.to(device_, torch::kFloat32)))};
+}
+
+torch::Tensor KittiDndFilter::run(const torch::Tensor& observations, const torch::Tensor& initial_state) {
+  DND_CHECK(observations.dim() == 5 && observations.size(2) == 6,
+            "KittiDndFilter::run: observations must be (T, B, 6, H, W), got ", observations.sizes());
+  reset(initial_state);
+  torch::NoGradGuard no_grad;
+  const int64_t length = observations.size(0), batch = observations.size(1);
+  DND_CHECK(batch == state_.size(0), "KittiDndFilter::run: ", batch, " sequences but an initial state for ",
+            state_.size(0));
+  const auto features =
+      model_->encode(observations.flatten(0, 1).to(device_, torch::kFloat32)).view({length, batch, -1});
+  std::vector<torch::Tensor> states;
+  for (int64_t t = 0; t < length; ++t) states.push_back(advance(features[t]));
+  return torch::stack(states, 0);
+}
+
+}  // namespace dnd::filters
