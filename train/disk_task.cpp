@@ -3,17 +3,13 @@
 #include <torch/torch.h>
 
 #include <algorithm>
-#include <functional>
-#include <optional>
 
 #include "src/core/check.h"
 #include "src/core/rng.h"
-#include "src/filters/disk_sensor.h"
 #include "src/filters/disk_dnd_filter.h"
 #include "src/filters/disk_methods.h"
-#include "src/filters/disk_kalman_filter.h"
+#include "src/filters/disk_sensor.h"
 #include "src/filters/process_models.h"
-#include "src/filters/disk_sequence_filter.h"
 
 namespace dnd::train {
 
@@ -67,11 +63,12 @@ std::shared_ptr<torch::nn::Module> DiskTask::make_model_copy() const {
 }
 
 TensorMap DiskTask::fit_after_training(torch::nn::Module& model) {
-  if (!filters::disk_method(config_.disk.method).fitted_after_training) return {};
+  const auto fit = filters::disk_method(config_.disk.method).fit_after_training;
+  if (!fit) return {};
   auto typed = std::dynamic_pointer_cast<models::DiskModelImpl>(model.shared_from_this());
   DND_CHECK(typed, "DiskTask::fit_after_training: the model is not a DiskModel");
   models::DiskModel disk_model(typed);
-  return filters::fit_piecewise_noise(disk_model, config_);
+  return fit(disk_model, config_);
 }
 
 void DiskTask::start_at(int64_t step) {
@@ -103,12 +100,8 @@ torch::Tensor DiskTask::loss(at::Generator& generator) {
     case filters::DiskLoss::kDiffusion:
     case filters::DiskLoss::kHeadRmse:
       return teacher_forcing_loss(trajectory, generator);
-    case filters::DiskLoss::kFilterBptt:
-      return filter_bptt_loss(trajectory, generator);
-    case filters::DiskLoss::kKalmanBptt:
-      return kalman_bptt_loss(trajectory, generator);
-    case filters::DiskLoss::kSequenceBptt:
-      return sequence_bptt_loss(trajectory, generator);
+    case filters::DiskLoss::kRollout:
+      return bptt_loss(trajectory, generator);
     case filters::DiskLoss::kNone:
       break;
   }
@@ -158,76 +151,26 @@ torch::Tensor DiskTask::window_starts(const datasets::DiskTrajectory& t, at::Gen
   return torch::randint(first, t.length() - window + 1, {config_.train.bptt_windows}, generator, torch::kInt64);
 }
 
-torch::Tensor DiskTask::filter_bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator) {
-  // Stage 3: the filter unrolled over windows of W steps, each step K reverse-diffusion steps with
-  // reparameterised noise (dnd) and the prior's heatmap as disk.stage3_heatmap says, the next step
-  // conditioned on the sampled state; gradients flow through the whole chain into the update, ViNT and the
-  // heatmap's centre.
-  const auto& data = config_.disk.data;
-  const int64_t first = datasets::first_sample_time(data);
-  const auto starts = window_starts(t, generator);
-  const int64_t window = std::min(config_.train.bptt_window, t.length() - first);
-  const auto frame_tokens = filters::encode_images(model_, config_, t.frames.to(device_));  // (T, E)
-  const auto pos = t.position.to(device_);
-  const auto v = t.velocity[first].to(device_).unsqueeze(0).expand({starts.size(0), 2});
-  const auto heatmap = filters::stage3_heatmap_kind(config_);
-  // The U-Net runs window x K times per step at batch bptt_windows: as a differentiable snapshot its layers
-  // are small dense products instead of convolutions (same map; gradients reach the weights through it).
-  std::optional<models::UnetInference> unet;
-  if (model_->update) unet.emplace(model_->update->inference(/*differentiable=*/true));
-  auto prior = pos.index_select(0, starts.to(device_));  // each window starts at the ground truth
-  torch::Tensor total = torch::zeros({}, pos.options());
-  for (int64_t j = 0; j < window; ++j) {
-    std::vector<torch::Tensor> context;
-    const auto times = starts + j;
-    for (int64_t k = data.context_frames; k >= 0; --k) {
-      context.push_back(frame_tokens.index_select(0, (times - k * data.frame_spacing).to(device_)));
-    }
-    const auto estimate =
-        filters::dnd_disk_update(model_, config_, torch::stack(context, 1), prior, heatmap, generator,
-                                 unet ? &*unet : nullptr);
-    const auto truth = pos.index_select(0, times.to(device_));
-    total = total + torch::mse_loss(estimate / data.position_scale, truth / data.position_scale);
-    prior = filters::ConstantVelocity::predict_position(estimate, v);
-  }
-  return total / static_cast<double>(window);
-}
-
-torch::Tensor DiskTask::recursion_bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator,
-                                           const RecursionStep& advance) {
+torch::Tensor DiskTask::bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator) {
+  // Stage 3: the method's filter unrolled over windows of W steps from the truth at their first frame, through
+  // its own recursion with gradients (DiskRollout), the MSE of its estimates.
   const auto& data = config_.disk.data;
   const int64_t first = datasets::first_sample_time(data);
   const auto starts = window_starts(t, generator).to(device_);
-  const int64_t window = std::min(config_.train.bptt_window, t.length() - first);
-  const auto features = filters::context_features(model_, config_, t.frames.to(device_));  // (T - t0, E)
   const auto pos = t.position.to(device_);
   const auto v = t.velocity[first].to(device_).unsqueeze(0).expand({starts.size(0), 2});
-  // Each window starts at the ground truth [x, y, vx, vy] of its first frame.
-  auto prior = torch::cat({pos.index_select(0, starts), v}, 1);
+  filters::DiskWindows windows{t.frames.to(device_), starts, std::min(config_.train.bptt_window, t.length() - first),
+                               torch::cat({pos.index_select(0, starts), v}, 1)};
+  const auto filter = filters::make_disk_filter(model_, config_, {}, 0);
+  auto* recursion = dynamic_cast<filters::DiskRollout*>(filter.get());
+  DND_CHECK(recursion, "disk.method ", config_.disk.method, ": its filter has no rollout to train through");
+  const auto estimates = recursion->rollout(windows, generator);  // (W steps, windows, 2) pixels
   torch::Tensor total = torch::zeros({}, pos.options());
-  for (int64_t j = 0; j < window; ++j) {
-    const auto times = starts + j;
-    const auto estimate = advance(features.index_select(0, times - first), prior, j == 0);  // (W, 2) pixels
-    total = total + torch::mse_loss(estimate / data.position_scale, pos.index_select(0, times) / data.position_scale);
-    prior = torch::cat({filters::ConstantVelocity::predict_position(estimate, v), v}, 1);
+  for (int64_t j = 0; j < windows.length; ++j) {
+    total = total + torch::mse_loss(estimates[j] / data.position_scale,
+                                    pos.index_select(0, starts + j) / data.position_scale);
   }
-  return total / static_cast<double>(window);
-}
-
-torch::Tensor DiskTask::kalman_bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator) {
-  filters::DiskKalmanRecursion recursion(model_, config_);
-  return recursion_bptt_loss(t, generator, [&](const torch::Tensor& feature, const torch::Tensor& prior, bool first) {
-    if (first) recursion.reset(prior);  // the Kalman filter carries its own belief after the first step
-    return recursion.advance(feature).mean.slice(1, 0, 2);
-  });
-}
-
-torch::Tensor DiskTask::sequence_bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator) {
-  filters::DiskSequenceRecursion recursion(model_, config_);
-  recursion.reset();
-  return recursion_bptt_loss(t, generator, [&](const torch::Tensor& feature, const torch::Tensor& prior, bool) {
-    return recursion.advance(feature, prior.slice(1, 0, 2));
-  });
+  return total / static_cast<double>(windows.length);
 }
 
 }  // namespace dnd::train

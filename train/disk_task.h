@@ -1,21 +1,19 @@
 // Task "disk": the training of every method of the paper's disk table (disk.method), one trajectory per
-// optimiser step, as small stage functions of the one trainer (train/trainer.h):
-//   stages 1-2, teacher forcing in parallel over the trajectory's samples (docs/design.md §5):
-//     dnd            the diffusion loss E|eps - eps_theta(x^(k), k, c_t)|^2
-//     vint, piecewise_kf, backprop_kf   the RMSE of the linear head's position (backprop_kf: its z_t; the
-//                    sensor pretraining before stage 3); piecewise_kf then fits R and Q (fit_after_training)
-//   stage 3, backpropagation through time over train.bptt_windows windows of train.bptt_window steps, each
-//     starting at the ground truth:
-//     dnd, vint      the filter's recursion (src/filters/disk_dnd_filter.h), the sampled prior's heatmap as
-//                    disk.stage3_heatmap says, MSE of the estimates
-//     backprop_kf    the Kalman recursion (src/filters/disk_kalman_filter.h), MSE of the posterior means
-//     lstm, transformer   their recursion (src/filters/disk_sequence_filter.h), MSE of the estimates
+// optimiser step, as small stage functions of the one trainer (train/trainer.h). Which loss a stage has is the
+// method's entry in src/filters/disk_methods.h:
+//   kDiffusion  (stages 1-2, teacher forcing in parallel over the trajectory's samples, docs/design.md §5)
+//               the diffusion loss E|eps - eps_theta(x^(k), k, c_t)|^2 (dnd)
+//   kHeadRmse   the same samples, the RMSE of the linear head's position (vint; backprop_kf's z_t as the
+//               sensor pretraining before stage 3; piecewise_kf, which then fits R and Q: fit_after_training)
+//   kRollout    (stage 3, backpropagation through time over train.bptt_windows windows of train.bptt_window
+//               steps, each from the truth at its first frame) the MSE of the method's filter's own
+//               recursion, DiskRollout::rollout (the DnD filter with its K-step update, the Kalman filter, the
+//               LSTM and the transformer)
 // Positions enter every loss divided by disk.data.position_scale.
 #pragma once
 
 #include <ATen/core/Generator.h>
 
-#include <functional>
 #include <memory>
 
 #include "datasets/disk_dataset.h"
@@ -56,14 +54,7 @@ class DiskTask : public TrainingTask {
  private:
   datasets::DiskTrajectory next_trajectory();
   torch::Tensor teacher_forcing_loss(const datasets::DiskTrajectory& t, at::Generator& generator);
-  torch::Tensor filter_bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator);
-  // One step of a baseline's recursion in BPTT: the feature (W, E) of each window's frame, the prior
-  // [x_hat, v] (W, 4) pixels, whether it is the window's first step -> the estimate (W, 2) pixels.
-  using RecursionStep = std::function<torch::Tensor(const torch::Tensor&, const torch::Tensor&, bool)>;
-  torch::Tensor recursion_bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator,
-                                    const RecursionStep& advance);
-  torch::Tensor kalman_bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator);
-  torch::Tensor sequence_bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator);
+  torch::Tensor bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator);
   // The windows of stage 3: start times (windows,) int64 in [t0, T - window].
   torch::Tensor window_starts(const datasets::DiskTrajectory& t, at::Generator& generator) const;
 

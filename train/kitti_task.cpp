@@ -8,6 +8,7 @@
 #include "src/core/rng.h"
 #include "src/filters/kitti_filter_math.h"
 #include "src/filters/kitti_baseline_filter.h"
+#include "src/filters/kitti_dnd_filter.h"
 #include "src/filters/kitti_smoother.h"
 #include "src/filters/process_models.h"
 #include "src/filters/kitti_methods.h"
@@ -200,23 +201,21 @@ torch::Tensor KittiTask::filter_loss(at::Generator& generator) {
 }
 
 torch::Tensor KittiTask::bptt_loss(at::Generator& generator) {
-  // The filter unrolled over whole training windows from the ground truth of their first sample; every
-  // step's K-step reverse chain is differentiable, and the next prediction starts from the sampled state.
+  // DnD's filter unrolled over whole training windows from the ground truth of their first sample through its
+  // own recursion (KittiDndFilter::rollout): every step's K-step reverse chain is differentiable, and the next
+  // prediction starts from the sampled state. The MSE of the normalised velocities.
   const int64_t window = config_.kitti.data.train_window;
   const auto [starts, truth_states] = draw_windows(generator);
-  auto state = truth_states[0];
-  torch::Tensor total = torch::zeros({}, state.options());
-  const filters::Unicycle process(config_.kitti.data.dt);
-  // The U-Net runs (window - 1) x K times per step: as a differentiable snapshot (models/unet_inference.h).
-  const auto unet = model_->update->inference(/*differentiable=*/true);
+  std::vector<torch::Tensor> observations;
+  for (int64_t j = 1; j < window; ++j) observations.push_back(gather_observations(starts, j));
+  const auto filter = filters::make_kitti_filter(model_, config_, 0);
+  auto* dnd = dynamic_cast<filters::KittiDndFilter*>(filter.get());
+  DND_CHECK(dnd, "kitti.method ", config_.kitti.method, ": its filter has no DnD rollout");
+  const auto out = dnd->rollout(torch::stack(observations, 0), truth_states[0], generator);
+  torch::Tensor total = torch::zeros({}, truth_states.options());
   for (int64_t j = 1; j < window; ++j) {
-    const auto predicted = process.predict(state);
-    const auto feature = model_->encode(gather_observations(starts, j));
-    const auto cond = model_->condition(feature, model_->normalize_state(predicted));
-    const auto velocity = model_->update->sample(unet, cond, generator).select(1, 0);  // normalised (B, 2)
     const auto truth = model_->normalize_velocities(truth_states[j].slice(1, 3, 5));
-    total = total + torch::mse_loss(velocity, truth);
-    state = torch::cat({predicted.slice(1, 0, 3), model_->denormalize_velocities(velocity)}, 1);
+    total = total + torch::mse_loss(out.normalized_velocities[j - 1], truth);
   }
   return total / static_cast<double>(window - 1);
 }

@@ -3,6 +3,7 @@
 #include <ATen/Parallel.h>
 #include <torch/torch.h>
 
+#include <optional>
 #include <vector>
 
 #include "datasets/disk_dataset.h"
@@ -115,6 +116,29 @@ Belief DiskDndFilter::advance(const torch::Tensor& frame_tokens, torch::Tensor h
       disk_update(model_, config_, disk_condition(model_, config_, tokens, prior_), generator_, unet_.get());
   prior_ = ConstantVelocity::predict_position(estimate, velocity_);
   return {estimate};
+}
+
+torch::Tensor DiskDndFilter::rollout(const DiskWindows& windows, at::Generator& generator) {
+  const auto& data = config_.disk.data;
+  const auto frame_tokens = encode_images(model_, config_, windows.frames);  // (T, E)
+  const auto heatmap = stage3_heatmap_kind(config_);
+  // The U-Net runs length x K times at batch W: as a differentiable snapshot its layers are small dense
+  // products instead of convolutions (the same map; gradients reach the weights through it).
+  std::optional<models::UnetInference> unet;
+  if (model_->update) unet.emplace(model_->update->inference(/*differentiable=*/true));
+  auto prior = windows.initial.slice(1, 0, 2);
+  const auto velocity = windows.initial.slice(1, 2, 4);
+  std::vector<torch::Tensor> estimates;
+  for (int64_t j = 0; j < windows.length; ++j) {
+    std::vector<torch::Tensor> context;
+    for (int64_t k = data.context_frames; k >= 0; --k) {
+      context.push_back(frame_tokens.index_select(0, windows.starts + (j - k * data.frame_spacing)));
+    }
+    estimates.push_back(dnd_disk_update(model_, config_, torch::stack(context, 1), prior, heatmap, generator,
+                                        unet ? &*unet : nullptr));
+    prior = ConstantVelocity::predict_position(estimates.back(), velocity);
+  }
+  return torch::stack(estimates, 0);
 }
 
 torch::Tensor DiskDndFilter::run_pipelined(const torch::Tensor& frames, const torch::Tensor& initial_state,

@@ -44,7 +44,7 @@ torch::Tensor dnd_disk_update(models::DiskModel& model, const Config& config, co
                               const torch::Tensor& prior, HeatmapKind heatmap, at::Generator& generator,
                               const models::UnetInference* unet = nullptr);
 
-class DiskDndFilter : public Filter {
+class DiskDndFilter : public Filter, public DiskRollout {
  public:
   // `model` is used in eval mode under NoGradGuard; `generator` draws the sampling noise. The U-Net runs as
   // a UnetInference snapshot taken at every reset: the weights must not change during a sequence.
@@ -74,6 +74,12 @@ class DiskDndFilter : public Filter {
   // not used) instead of the process model's: the paper's "with gt" ablation passes the true positions.
   torch::Tensor run_with_priors(const torch::Tensor& frames, const torch::Tensor& initial_state,
                                 const torch::Tensor& priors);
+
+  // Stage 3: the same recursion over the windows with gradients, each step K reverse-diffusion steps of a
+  // differentiable U-Net snapshot (built once per call) with reparameterised noise from `generator`, the
+  // sampled prior's heatmap as disk.stage3_heatmap says; the next step is conditioned on the sampled state.
+  // Every frame of the trajectory is encoded once.
+  torch::Tensor rollout(const DiskWindows& windows, at::Generator& generator) override;
 
   // From now on the prediction heatmap's token comes from `table` (src/filters/heatmap_token_table.h; built
   // from this filter's model and config) instead of the encoder: one image encoded per step.

@@ -26,23 +26,24 @@ std::unique_ptr<Filter> sequence_filter(models::DiskModel model, const Config& c
   return std::make_unique<DiskSequenceFilter>(std::move(model), config);
 }
 
-constexpr DiskLoss kNone = DiskLoss::kNone, kDiffusion = DiskLoss::kDiffusion, kHeadRmse = DiskLoss::kHeadRmse;
+constexpr DiskLoss kNone = DiskLoss::kNone, kDiffusion = DiskLoss::kDiffusion, kHeadRmse = DiskLoss::kHeadRmse,
+                   kRollout = DiskLoss::kRollout;
 
-// method, label; parts (diffusion, head outputs, Q, lstm, transformer); loss of stages 1, 2, 3; fitted after
-// training; prediction optional; filter
+// method, label; parts (diffusion, head outputs, Q, lstm, transformer); loss of stages 1, 2, 3; what is fitted
+// after training; prediction optional; filter
 const std::vector<DiskMethodSpec> kMethods = {
-    {DiskMethod::kDnd, "DnD", {true, 0, false, false, false}, {kDiffusion, kDiffusion, DiskLoss::kFilterBptt},
-     false, true, dnd_filter},
-    {DiskMethod::kVint, "VinT", {false, 2, false, false, false}, {kHeadRmse, kHeadRmse, DiskLoss::kFilterBptt},
-     false, true, dnd_filter},
+    {DiskMethod::kDnd, "DnD", {true, 0, false, false, false}, {kDiffusion, kDiffusion, kRollout},
+     nullptr, true, dnd_filter},
+    {DiskMethod::kVint, "VinT", {false, 2, false, false, false}, {kHeadRmse, kHeadRmse, kRollout},
+     nullptr, true, dnd_filter},
     {DiskMethod::kBackpropKf, "Backprop KF", {false, 5, true, false, false},
-     {kHeadRmse, kNone, DiskLoss::kKalmanBptt}, false, false, kalman_filter},
-    {DiskMethod::kPiecewiseKf, "Piecewise KF", {false, 2, false, false, false}, {kHeadRmse, kNone, kNone}, true,
-     false, kalman_filter},
-    {DiskMethod::kLstm, "LSTM", {false, 2, false, true, false}, {kNone, kNone, DiskLoss::kSequenceBptt}, false,
+     {kHeadRmse, kNone, kRollout}, nullptr, false, kalman_filter},
+    {DiskMethod::kPiecewiseKf, "Piecewise KF", {false, 2, false, false, false}, {kHeadRmse, kNone, kNone},
+     fit_piecewise_noise, false, kalman_filter},
+    {DiskMethod::kLstm, "LSTM", {false, 2, false, true, false}, {kNone, kNone, kRollout}, nullptr,
      false, sequence_filter},
     {DiskMethod::kTransformer, "Transformer", {false, 2, false, false, true},
-     {kNone, kNone, DiskLoss::kSequenceBptt}, false, false, sequence_filter},
+     {kNone, kNone, kRollout}, nullptr, false, sequence_filter},
 };
 
 // The reference filters, built from a checkpoint of another method or from none.
@@ -102,7 +103,7 @@ std::string disk_method_label(const Config& config) {
   const auto& spec = disk_method(config.disk.method);
   std::vector<std::string> details;
   if (spec.parts.diffusion_update) details.push_back(str_cat("K = ", config.diffusion.num_steps));
-  if (!spec.fitted_after_training) details.push_back(str_cat("after stage ", config.train.stage));
+  if (!spec.fit_after_training) details.push_back(str_cat("after stage ", config.train.stage));
   if (spec.prediction_optional && !config.disk.use_prediction) details.push_back("w.o. pred");
   if (config.disk.eval_prior_from_truth) details.push_back("prior = the truth");
   if ((spec.parts.lstm || spec.parts.transformer) && config.disk.baseline.residual)
@@ -149,7 +150,7 @@ std::unique_ptr<Filter> make_disk_filter(const std::string& name, const Config& 
 }
 
 std::unique_ptr<Filter> make_disk_watch_filter(models::DiskModel model, const Config& config, uint64_t noise_seed) {
-  if (disk_method(config.disk.method).fitted_after_training) return find_reference("sensor")->make(model, config);
+  if (disk_method(config.disk.method).fit_after_training) return find_reference("sensor")->make(model, config);
   return make_disk_filter(std::move(model), config, {}, noise_seed);
 }
 

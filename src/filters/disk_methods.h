@@ -26,9 +26,7 @@ enum class DiskLoss {
   kNone,          // the method does not train in this stage
   kDiffusion,     // teacher forcing: E|eps - eps_theta(x^(k), k, c_t)|^2 of the update
   kHeadRmse,      // teacher forcing: the RMSE of the linear head's normalised position
-  kFilterBptt,    // through time: the filter's recursion with its update (src/filters/disk_dnd_filter.h)
-  kKalmanBptt,    // through time: the Kalman recursion (src/filters/disk_kalman_filter.h)
-  kSequenceBptt,  // through time: the LSTM or transformer recursion (src/filters/disk_sequence_filter.h)
+  kRollout,       // through time: MSE of the filter's own recursion over windows (DiskRollout, disk_sensor.h)
 };
 
 // The learned filter of a method over `model` (its current weights) and `fitted` (a checkpoint's extra).
@@ -40,7 +38,9 @@ struct DiskMethodSpec {
   const char* label;                 // its row in the paper's Table II
   models::DiskParts parts;           // what its model holds (state-dict names in models/disk_model.h)
   std::array<DiskLoss, 3> stage_loss;  // train.stage 1, 2, 3
-  bool fitted_after_training;        // its filter needs what training fits at the end (Piecewise KF's R, Q)
+  // What training fits when it ends, stored in the checkpoint's extra for the filter (the Piecewise KF's R and
+  // Q); null: nothing.
+  TensorMap (*fit_after_training)(models::DiskModel& model, const Config& config);
   bool prediction_optional;          // runs with or without the prediction heatmap (disk.use_prediction)
   DiskFilterFactory make_filter;
 };

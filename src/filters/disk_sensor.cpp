@@ -100,4 +100,15 @@ Belief DiskFeatureFilter::step(const torch::Tensor& frame) {
   return update(model_->vision_encoder->aggregate(window_.context()));
 }
 
+torch::Tensor DiskFeatureFilter::rollout(const DiskWindows& windows, at::Generator& /*generator*/) {
+  const int64_t first = first_time();
+  const auto features = context_features(model_, config_, windows.frames);  // (T - t0, E)
+  start(windows.initial);
+  std::vector<torch::Tensor> estimates;
+  for (int64_t j = 0; j < windows.length; ++j) {
+    estimates.push_back(update(features.index_select(0, windows.starts + (j - first))).mean.slice(1, 0, 2));
+  }
+  return torch::stack(estimates, 0);
+}
+
 }  // namespace dnd::filters

@@ -6,6 +6,8 @@
 // E = model.vint.encoding_size; a sample's tokens (B, N, E) with N = model.vint.context_size + 1.
 #pragma once
 
+#include <ATen/core/Generator.h>
+
 #include <torch/types.h>
 
 #include <cstdint>
@@ -53,6 +55,25 @@ class FrameTokenWindow {
   int64_t newest_ = -1;
 };
 
+// Windows of one trajectory for a differentiable rollout (stage 3): each of the W windows starts from the
+// truth at its first frame and runs `length` steps.
+struct DiskWindows {
+  torch::Tensor frames;   // (T, 3, S, S) uint8, the whole trajectory, on the model's device
+  torch::Tensor starts;   // (W,) int64 on the model's device: each window's first time index, >= t0
+  int64_t length = 0;     // steps per window; starts + length <= T
+  torch::Tensor initial;  // (W, 4) [x, y, vx, vy] at each window's first frame (pixels, pixels/frame)
+};
+
+// A disk filter that trains through time: `rollout` runs its own recursion over the windows with gradients
+// (the model in whatever mode the caller set), `generator` drawing the update's noise, and returns the
+// estimates (length, W, 2) in pixels, step j of window w at frame starts[w] + j. It is the same recursion as
+// `run`'s (tests/train/test_disk_filter.cpp runs one window through both).
+class DiskRollout {
+ public:
+  virtual ~DiskRollout() = default;
+  virtual torch::Tensor rollout(const DiskWindows& windows, at::Generator& generator) = 0;
+};
+
 // Throws unless initial_state is (B, 4) = [x, y, vx, vy] (`who` names the filter).
 void check_disk_initial_state(const std::string& who, const torch::Tensor& initial_state);
 // Throws unless frame is (batch, 3, S, S).
@@ -61,13 +82,15 @@ void check_disk_frame(const std::string& who, const torch::Tensor& frame, int64_
 // What the disk baselines that see the frames only share: the checks, the frame-token window and the time
 // index. A subclass turns ViNT's feature of frame t >= first_time() into a belief; before that, `step`
 // returns the initial state's first state_columns() columns.
-class DiskFeatureFilter : public Filter {
+class DiskFeatureFilter : public Filter, public DiskRollout {
  public:
   DiskFeatureFilter(models::DiskModel model, Config config);
   std::string name() const override { return name_of(config_.disk.method); }
   int64_t first_time() const override;
   void reset(const torch::Tensor& initial_state) final;  // (B, 4) [x, y, vx, vy]
   Belief step(const torch::Tensor& frame) final;          // (B, 3, S, S) uint8
+  // start() at the windows' initial states, then update() on each step's feature: columns 0-1 of the means.
+  torch::Tensor rollout(const DiskWindows& windows, at::Generator& generator) override;
 
  protected:
   virtual void start(const torch::Tensor& initial_state) = 0;  // (B, 4) on the model's device

@@ -33,14 +33,22 @@ KalmanUpdate kalman_update(const Gaussian& prior, const torch::Tensor& observati
   const auto p = prior.covariance;
   const auto pht = torch::matmul(p, h.t());  // (B, D, M)
   const auto s = torch::matmul(h, pht) + r + jitter * torch::eye(m, prior.mean.options());
-  // K = P H^T S^-1, through S^T K^T = H P^T (S symmetric): one solve, no explicit inverse.
-  const auto gain = torch::linalg::solve(s, pht.transpose(1, 2), /*left=*/true).transpose(1, 2);  // (B, D, M)
+  const auto gain = kalman_gain(pht, s);  // (B, D, M)
   const auto innovation = observation - torch::matmul(prior.mean, h.t());
   const auto mean = prior.mean + torch::matmul(gain, innovation.unsqueeze(2)).squeeze(2);
-  const auto i_kh = torch::eye(d, prior.mean.options()) - torch::matmul(gain, h);
-  const auto covariance = torch::matmul(torch::matmul(i_kh, p), i_kh.transpose(1, 2)) +
-                          torch::matmul(torch::matmul(gain, r), gain.transpose(1, 2));
-  return {Gaussian{mean, covariance}, gain};
+  return {Gaussian{mean, joseph_covariance(p, gain, h, r)}, gain};
+}
+
+torch::Tensor kalman_gain(const torch::Tensor& pht, const torch::Tensor& innovation_covariance) {
+  // K = P H^T S^-1, through S^T K^T = H P^T (S symmetric): one solve.
+  return torch::linalg::solve(innovation_covariance, pht.transpose(1, 2), /*left=*/true).transpose(1, 2);
+}
+
+torch::Tensor joseph_covariance(const torch::Tensor& covariance, const torch::Tensor& gain,
+                                const torch::Tensor& observation_matrix, const torch::Tensor& observation_noise) {
+  const auto i_kh = torch::eye(covariance.size(-1), covariance.options()) - torch::matmul(gain, observation_matrix);
+  return torch::matmul(torch::matmul(i_kh, covariance), i_kh.transpose(1, 2)) +
+         torch::matmul(torch::matmul(gain, observation_noise), gain.transpose(1, 2));
 }
 
 torch::Tensor cholesky_covariance(const torch::Tensor& raw) {

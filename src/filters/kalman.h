@@ -22,6 +22,14 @@ struct KalmanUpdate {
   torch::Tensor gain;  // (B, D, M)
 };
 
+// The two halves of every Kalman update here (the disk filters' below, and the KITTI EKF's and sigma-point
+// updates in kitti_gaussian_filters.h, which form S and the innovation their own way):
+// K = P H^T S^-1 through one solve (no explicit inverse): pht = P H^T (B, D, M), S (B, M, M) -> (B, D, M).
+torch::Tensor kalman_gain(const torch::Tensor& pht, const torch::Tensor& innovation_covariance);
+// Joseph's form (I - K H) P (I - K H)^T + K R K^T: P (B, D, D), K (B, D, M), H (M, D), R (B, M, M).
+torch::Tensor joseph_covariance(const torch::Tensor& covariance, const torch::Tensor& gain,
+                                const torch::Tensor& observation_matrix, const torch::Tensor& observation_noise);
+
 // z (B, M), R (M, M) or (B, M, M), H (M, D); `jitter` is added to the diagonal of S.
 KalmanUpdate kalman_update(const Gaussian& prior, const torch::Tensor& observation,
                            const torch::Tensor& observation_noise, const torch::Tensor& observation_matrix,

@@ -15,15 +15,10 @@
 #include "models/kitti_model.h"
 #include "src/core/config.h"
 #include "src/filters/filter.h"
+#include "src/filters/kitti_filter_math.h"
 #include "src/filters/process_models.h"
 
 namespace dnd::filters {
-
-// What a filter believed at every step of a window: means (T, B, 5) and where the filter has them
-// covariances (T, B, 5, 5), particles (T, B, N, 5) and their log weights (T, B, N).
-struct KittiRollout {
-  torch::Tensor means, covariances, particles, log_weights;
-};
 
 class KittiBaselineFilter : public Filter {
  public:

@@ -51,6 +51,31 @@ Belief KittiDndFilter::step(const torch::Tensor& observation) {
   return {advance(model_->encode(observation.to(device_, torch::kFloat32)))};
 }
 
+KittiRollout KittiDndFilter::rollout(const torch::Tensor& observations, const torch::Tensor& initial_state,
+                                     at::Generator& generator) {
+  DND_CHECK(source_ == KittiVelocitySource::kDiffusion, "KittiDndFilter::rollout: the sensor alone does not train "
+            "through time");
+  DND_CHECK(observations.dim() == 5 && observations.size(1) == initial_state.size(0),
+            "KittiDndFilter::rollout: observations must be (T, B, 6, H, W) for B = ", initial_state.size(0),
+            " initial states, got ", observations.sizes());
+  // The U-Net runs T x K times per call: as a differentiable snapshot (models/unet_inference.h).
+  const auto unet = model_->update->inference(/*differentiable=*/true);
+  auto state = initial_state;
+  std::vector<torch::Tensor> means, velocities;
+  for (int64_t t = 0; t < observations.size(0); ++t) {
+    const auto predicted = process_.predict(state);
+    const auto feature = model_->encode(observations[t]);
+    const auto cond = model_->condition(feature, model_->normalize_state(predicted));
+    velocities.push_back(model_->update->sample(unet, cond, generator).select(1, 0));  // normalised (B, 2)
+    state = torch::cat({predicted.slice(1, 0, 3), model_->denormalize_velocities(velocities.back())}, 1);
+    means.push_back(state);
+  }
+  KittiRollout out;
+  out.means = torch::stack(means, 0);
+  out.normalized_velocities = torch::stack(velocities, 0);
+  return out;
+}
+
 torch::Tensor KittiDndFilter::run(const torch::Tensor& observations, const torch::Tensor& initial_state) {
   DND_CHECK(observations.dim() == 5 && observations.size(2) == 6,
             "KittiDndFilter::run: observations must be (T, B, 6, H, W), got ", observations.sizes());

@@ -17,6 +17,7 @@
 #include "models/unet_inference.h"
 #include "src/core/config.h"
 #include "src/filters/filter.h"
+#include "src/filters/kitti_filter_math.h"
 #include "src/filters/process_models.h"
 
 namespace dnd::filters {
@@ -41,6 +42,14 @@ class KittiDndFilter : public Filter {
   // observations (T, B, 6, H, W) -> (T, B, 5): the sensor encodes all T x B observations in one batch first,
   // then the recursion runs; equals `step` over the same observations with the same generator state.
   torch::Tensor run(const torch::Tensor& observations, const torch::Tensor& initial_state) override;
+
+  // Stage 3 (kDiffusion only): the same recursion with gradients over observations (T, B, 6, H, W) raw of
+  // samples 1..T from initial_state (B, 5) of sample 0, each step's observations encoded as the filter
+  // encodes them online, K reverse-diffusion steps of a differentiable U-Net snapshot (built once per call)
+  // with reparameterised noise from `generator`; the next prediction starts from the sampled state. The model
+  // stays in the caller's mode. Returns the means and the normalised velocities.
+  KittiRollout rollout(const torch::Tensor& observations, const torch::Tensor& initial_state,
+                       at::Generator& generator);
 
  private:
   torch::Tensor velocities(const torch::Tensor& feature, const torch::Tensor& predicted);

@@ -9,6 +9,13 @@
 
 namespace dnd::filters {
 
+// What a filter believed at every step of a window (a differentiable rollout): means (T, B, 5) and where the
+// filter has them covariances (T, B, 5, 5), particles (T, B, N, 5) and their log weights (T, B, N); DnD also
+// the update's samples of the normalised (v, omega) (T, B, 2), which its stage-3 loss compares.
+struct KittiRollout {
+  torch::Tensor means, covariances, particles, log_weights, normalized_velocities;
+};
+
 // Per-dimension factor from the filter's units to K units: (1, 1, 180/pi, 1, 180/pi), (5,) in `options`.
 torch::Tensor kitti_k_units(const torch::TensorOptions& options);
 

@@ -30,10 +30,7 @@ Gaussian joseph_posterior(const Gaussian& prior, const torch::Tensor& gain, cons
                           const torch::Tensor& observation_noise) {
   const auto h = observation_matrix(prior.mean.options());
   const auto mean = wrap_state(prior.mean + torch::matmul(gain, innovation.unsqueeze(2)).squeeze(2));
-  const auto i_kh = torch::eye(5, prior.mean.options()) - torch::matmul(gain, h);
-  const auto p = torch::matmul(torch::matmul(i_kh, prior.covariance), i_kh.transpose(1, 2)) +
-                 torch::matmul(torch::matmul(gain, observation_noise), gain.transpose(1, 2));
-  return {mean, make_valid_covariance(p, kJitter)};
+  return {mean, make_valid_covariance(joseph_covariance(prior.covariance, gain, h, observation_noise), kJitter)};
 }
 
 }  // namespace
@@ -57,8 +54,7 @@ Gaussian ekf_update(const Gaussian& prior, const torch::Tensor& observation, con
   const auto innovation = velocity_difference(observation, prior.mean.narrow(1, 3, 2));
   const auto pht = torch::matmul(prior.covariance, h.t());  // (B, 5, 2)
   const auto s = make_valid_covariance(torch::matmul(h, pht) + observation_noise, kJitter);
-  const auto gain = torch::linalg::solve(s, pht.transpose(1, 2), /*left=*/true).transpose(1, 2);
-  return joseph_posterior(prior, gain, innovation, observation_noise);
+  return joseph_posterior(prior, kalman_gain(pht, s), innovation, observation_noise);
 }
 
 Gaussian sigma_point_update(const Gaussian& prior, const torch::Tensor& observation,
@@ -72,8 +68,7 @@ Gaussian sigma_point_update(const Gaussian& prior, const torch::Tensor& observat
   const auto wc = sp.covariance_weights.unsqueeze(-1);
   const auto s = make_valid_covariance(torch::matmul((dz * wc).transpose(1, 2), dz) + observation_noise, kJitter);
   const auto pxz = torch::matmul((dx * wc).transpose(1, 2), dz);  // (B, 5, 2)
-  const auto gain = torch::linalg::solve(s, pxz.transpose(1, 2), /*left=*/true).transpose(1, 2);
-  return joseph_posterior(prior, gain, velocity_difference(observation, predicted), observation_noise);
+  return joseph_posterior(prior, kalman_gain(pxz, s), velocity_difference(observation, predicted), observation_noise);
 }
 
 KittiGaussianFilter::KittiGaussianFilter(models::KittiModel model, Config config, GaussianFilterKind kind,

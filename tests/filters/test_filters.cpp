@@ -36,7 +36,7 @@ dnd::Checkpoint fresh_checkpoint(const dnd::Config& config) {
   c.config_yaml = dnd::to_yaml(config);
   c.model = dnd::state_dict(*model);
   c.ema = c.model;
-  if (dnd::filters::disk_method(config.disk.method).fitted_after_training) {
+  if (dnd::filters::disk_method(config.disk.method).fit_after_training) {
     c.extra = {{"measurement_covariance", torch::eye(2) * 4}, {"process_covariance", torch::eye(4) * 0.5}};
   }
   return c;

@@ -54,7 +54,7 @@ TEST_CASE("method lists: one entry per method, stages and parts as declared", "[
     auto bkf = dnd::load_config(path, {"disk.method=backprop_kf", wo[0], wo[1], "train.stage=2"});
     CHECK_THROWS_WITH(dnd::filters::disk_stage_loss(bkf), Contains("stage 1, 3, got 2"));
     bkf.train.stage = 3;
-    CHECK(dnd::filters::disk_stage_loss(bkf) == dnd::filters::DiskLoss::kKalmanBptt);
+    CHECK(dnd::filters::disk_stage_loss(bkf) == dnd::filters::DiskLoss::kRollout);
     const auto kitti = dnd::load_config(dnd::testing::source_path("configs/kitti/smoke.yaml"),
                                         {"kitti.method=dekf", "train.stage=1"});
     CHECK_THROWS_WITH(dnd::filters::kitti_stage_loss(kitti), Contains("kitti.method dekf trains in stage 0, 3"));
