@@ -39,11 +39,12 @@ if(DND_TCMALLOC_INCLUDE)
   target_include_directories(dnd_core PRIVATE ${DND_TCMALLOC_INCLUDE})
 endif()
 
-file(GLOB dnd_models_sources CONFIGURE_DEPENDS models/*.cpp)
+file(GLOB dnd_models_sources CONFIGURE_DEPENDS models/*.cpp models/fast/*.cpp)
 add_library(dnd_models STATIC ${dnd_models_sources})
 target_link_libraries(dnd_models PUBLIC dnd_core)
 # Lets the compiler vectorise the clamps and floor of its exponential (results unchanged: no FP traps are used).
-set_source_files_properties(models/cpu_kernels.cpp PROPERTIES COMPILE_OPTIONS -fno-trapping-math)
+set_source_files_properties(models/fast/group_norm_kernels.cpp models/fast/linear_kernels.cpp PROPERTIES
+                            COMPILE_OPTIONS -fno-trapping-math)
 
 file(GLOB dnd_datasets_sources CONFIGURE_DEPENDS datasets/*.cpp)
 add_library(dnd_datasets STATIC ${dnd_datasets_sources})

@@ -23,7 +23,7 @@
 #include <functional>
 
 #include "models/conditional_unet1d.h"
-#include "models/unet_inference.h"
+#include "models/fast/unet_inference.h"
 #include "src/core/config.h"
 #include "src/core/ddpm_scheduler.h"
 

@@ -5,7 +5,7 @@
 #include <algorithm>
 #include <string>
 
-#include "models/cpu_kernels.h"
+#include "models/fast/cpu_kernels.h"
 #include "src/core/check.h"
 
 namespace dnd::models {
@@ -27,7 +27,7 @@ torch::Tensor swish(const torch::Tensor& x) {
 }
 
 // norm(x), then Swish where `then_swish`; with `channel_means`, also the result's mean over space (B, C, 1, 1).
-// In inference on the CPU one fused pass (models/cpu_kernels.h), else the modules.
+// In inference on the CPU one fused pass (models/fast/cpu_kernels.h), else the modules.
 torch::Tensor norm_swish(nn::GroupNorm norm, const torch::Tensor& x, bool then_swish,
                          torch::Tensor* channel_means = nullptr) {
   if (fused_group_norm_applies(x, norm)) return group_norm_swish(x, norm, then_swish, channel_means);

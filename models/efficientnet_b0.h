@@ -80,7 +80,7 @@ struct EfficientNetB0Impl : torch::nn::Module {
   torch::Tensor forward_pooled(const torch::Tensor& x);  // (B, C, H, W) -> (B, 1280)
 
   EfficientNetB0Options options;
-  // Eval mode runs channels-last with GroupNorm and Swish fused (models/cpu_kernels.h) where no gradient
+  // Eval mode runs channels-last with GroupNorm and Swish fused (models/fast/cpu_kernels.h) where no gradient
   // is recorded; false runs the modules as the official network does (the bench's reference way of stepping).
   bool inference_kernels = true;
   std::vector<int64_t> stem_pad;  // F::pad order (left, right, top, bottom)

@@ -4,7 +4,7 @@
 
 #include <cmath>
 
-#include "models/cpu_kernels.h"
+#include "models/fast/cpu_kernels.h"
 #include "src/core/check.h"
 
 namespace dnd::models {
@@ -15,7 +15,7 @@ namespace F = torch::nn::functional;
 namespace {
 constexpr int64_t kImageChannels = 3;
 
-// F::linear, by models/cpu_kernels.h's few-rows pass where it applies and `kernels` (inference_kernels).
+// F::linear, by models/fast/cpu_kernels.h's few-rows pass where it applies and `kernels` (inference_kernels).
 torch::Tensor linear(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias, bool kernels) {
   return kernels ? linear_for_inference(x, weight, bias) : F::linear(x, weight, bias);
 }

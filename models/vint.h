@@ -44,7 +44,7 @@ TORCH_MODULE(PositionalEncoding);
 // Multi-head self-attention with torch.nn.MultiheadAttention's parameter names: in_proj_weight (3E, E) with
 // rows q; k; v, in_proj_bias (3E), out_proj (Linear E -> E). Scaled dot product, softmax over keys, dropout
 // on the attention weights in training. x (B, N, E) batch-first -> (B, N, E).
-// Where no gradient is recorded, the projections of a few tokens run as models/cpu_kernels.h's
+// Where no gradient is recorded, the projections of a few tokens run as models/fast/cpu_kernels.h's
 // linear_for_inference unless inference_kernels is false (the official module's way, for the bench).
 struct SelfAttentionImpl : torch::nn::Module {
   SelfAttentionImpl(int64_t embed_dim, int64_t num_heads, double dropout);
@@ -105,7 +105,7 @@ struct VintImpl : torch::nn::Module {
   torch::Tensor aggregate(const torch::Tensor& tokens);
   // The parameters of encode_images (obs_encoder.*, compress_obs_enc.*), e.g. to keep them fixed.
   std::vector<torch::Tensor> image_encoder_parameters();
-  // Whether inference (no gradient recorded) uses the CPU kernels of models/cpu_kernels.h in the encoder
+  // Whether inference (no gradient recorded) uses the CPU kernels of models/fast/cpu_kernels.h in the encoder
   // (EfficientNetB0::inference_kernels), compress_obs_enc and the transformer (true by default); false runs
   // every module as the official network does (the bench's reference way of stepping).
   void use_inference_kernels(bool on);

@@ -17,7 +17,7 @@
 #include <memory>
 
 #include "models/disk_model.h"
-#include "models/unet_inference.h"
+#include "models/fast/unet_inference.h"
 #include "src/core/config.h"
 #include "src/core/side_thread.h"
 #include "src/filters/disk_sensor.h"

@@ -58,7 +58,7 @@ KittiRollout KittiDndFilter::rollout(const torch::Tensor& observations, const to
   DND_CHECK(observations.dim() == 5 && observations.size(1) == initial_state.size(0),
             "KittiDndFilter::rollout: observations must be (T, B, 6, H, W) for B = ", initial_state.size(0),
             " initial states, got ", observations.sizes());
-  // The U-Net runs T x K times per call: as a differentiable snapshot (models/unet_inference.h).
+  // The U-Net runs T x K times per call: as a differentiable snapshot (models/fast/unet_inference.h).
   const auto unet = model_->update->inference(/*differentiable=*/true);
   auto state = initial_state;
   std::vector<torch::Tensor> means, velocities;

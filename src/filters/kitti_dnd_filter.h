@@ -14,7 +14,7 @@
 #include <string>
 
 #include "models/kitti_model.h"
-#include "models/unet_inference.h"
+#include "models/fast/unet_inference.h"
 #include "src/core/config.h"
 #include "src/filters/filter.h"
 #include "src/filters/kitti_filter_math.h"
@@ -35,7 +35,7 @@ class KittiDndFilter : public Filter {
   std::string name() const override { return source_ == KittiVelocitySource::kDiffusion ? "dnd" : "sensor"; }
 
   // initial_state (B, 5): the ground-truth state of the window's first sample. Snapshots the U-Net's
-  // weights for fast sampling (models/unet_inference.h): the weights must not change during a sequence.
+  // weights for fast sampling (models/fast/unet_inference.h): the weights must not change during a sequence.
   void reset(const torch::Tensor& initial_state) override;
   // observation (B, 6, H, W) of the next sample -> its state estimate (B, 5).
   Belief step(const torch::Tensor& observation) override;

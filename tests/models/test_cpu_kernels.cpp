@@ -7,7 +7,7 @@
 #include <vector>
 
 #include "models/efficientnet_b0.h"
-#include "models/cpu_kernels.h"
+#include "models/fast/cpu_kernels.h"
 
 using dnd::testing::max_abs_diff;
 

@@ -6,7 +6,7 @@
 
 #include "models/conditional_unet1d.h"
 #include "models/diffusion_update.h"
-#include "models/unet_inference.h"
+#include "models/fast/unet_inference.h"
 #include "src/core/checkpoint.h"
 #include "src/core/rng.h"
 

@@ -3,7 +3,7 @@
 #include <torch/torch.h>
 
 #include "models/conditional_unet1d.h"
-#include "models/cpu_kernels.h"
+#include "models/fast/cpu_kernels.h"
 #include "models/efficientnet_b0.h"
 #include "models/vint.h"
 #include "src/core/checkpoint.h"

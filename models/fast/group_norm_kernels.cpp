@@ -1,29 +1,21 @@
-#include "models/cpu_kernels.h"
+// The fused GroupNorm passes and the flattened convolution of models/fast/cpu_kernels.h.
+#include "models/fast/cpu_kernels.h"
 
 #include <ATen/Parallel.h>
-#include <ATen/core/grad_mode.h>
-#include <torch/nn/functional/linear.h>
 #include <torch/nn/modules/normalization.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
-#include <algorithm>
 #include <vector>
 
+#include "models/fast/cpu_clones.h"
 #include "src/core/check.h"
-
-// The loops below are compiled for AVX-512, AVX2 and the baseline and the best one is picked at load
-// time (GCC's function multi-versioning). Those with clamps vectorise because this file is built with
-// -fno-trapping-math (CMakeLists.txt), which lets the compiler turn the comparisons into selects.
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
-#define DND_CPU_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
-#else
-#define DND_CPU_CLONES
-#endif
 
 namespace dnd::models {
 namespace {
+
 
 // Per-channel sums of x and x^2 over `pixels` rows of `channels` floats.
 DND_CPU_CLONES void channel_sums(const float* __restrict x, int64_t pixels, int64_t channels,
@@ -108,144 +100,6 @@ DND_CPU_CLONES void add_four_rows(const float* __restrict r0, const float* __res
 
 DND_CPU_CLONES void add_row(const float* __restrict r, float x, float* __restrict y, int64_t out) {
   for (int64_t i = 0; i < out; ++i) y[i] += x * r[i];
-}
-
-// y (rows, out) = x (rows, in) W^T (+ bias), W (out, in) row-major: blocks of `Rows` rows and 4 outputs, each
-// weight row read once per block of rows, the products accumulated in vectors of `Lanes` floats along `in`
-// and summed across lanes at the end. Inlined into one function per instruction set (few_rows_pass
-// below), whose registers hold the Rows x 4 accumulators.
-// The vectors are passed only between always-inline functions, compiled into each instruction set's
-// function: GCC's note that their ABI depends on the instruction set does not apply (GCC reports it at the
-// end of the file, so it is off for the whole file).
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC diagnostic ignored "-Wpsabi"
-#endif
-typedef float Float4 __attribute__((vector_size(16)));
-typedef float Float8 __attribute__((vector_size(32)));
-typedef float Float16 __attribute__((vector_size(64)));
-template <int Lanes>
-struct FloatVectorOf;
-template <>
-struct FloatVectorOf<4> {
-  using type = Float4;
-};
-template <>
-struct FloatVectorOf<8> {
-  using type = Float8;
-};
-template <>
-struct FloatVectorOf<16> {
-  using type = Float16;
-};
-template <int Lanes>
-using FloatVector = typename FloatVectorOf<Lanes>::type;
-
-// The sums of the lanes of a, b, c, d (4, 8 or 16 lanes) as one 4-vector: the upper halves added onto the
-// lower ones down to 4 lanes, then a 4 x 4 transpose-and-add.
-inline __attribute__((always_inline)) Float4 lane_sums(Float4 a, Float4 b, Float4 c, Float4 d) {
-  const Float4 ab = __builtin_shufflevector(a, b, 0, 4, 2, 6) + __builtin_shufflevector(a, b, 1, 5, 3, 7);
-  const Float4 cd = __builtin_shufflevector(c, d, 0, 4, 2, 6) + __builtin_shufflevector(c, d, 1, 5, 3, 7);
-  return __builtin_shufflevector(ab, cd, 0, 1, 4, 5) + __builtin_shufflevector(ab, cd, 2, 3, 6, 7);
-}
-inline __attribute__((always_inline)) Float4 halves_added(Float8 v) {
-  return __builtin_shufflevector(v, v, 0, 1, 2, 3) + __builtin_shufflevector(v, v, 4, 5, 6, 7);
-}
-inline __attribute__((always_inline)) Float8 halves_added(Float16 v) {
-  return __builtin_shufflevector(v, v, 0, 1, 2, 3, 4, 5, 6, 7) +
-         __builtin_shufflevector(v, v, 8, 9, 10, 11, 12, 13, 14, 15);
-}
-template <typename V>
-inline __attribute__((always_inline)) Float4 lane_sums(V a, V b, V c, V d) {
-  return lane_sums(halves_added(a), halves_added(b), halves_added(c), halves_added(d));
-}
-
-template <int Lanes, int Rows>
-inline __attribute__((always_inline)) void few_rows_block(const float* __restrict x, const float* __restrict w,
-                                                          const float* __restrict bias, float* __restrict y,
-                                                          int64_t in, int64_t out) {
-  using V = FloatVector<Lanes>;
-  const int64_t vector_in = in - in % Lanes;
-  int64_t o = 0;
-  for (; o + 4 <= out; o += 4) {
-    V acc[Rows][4] = {};
-    const float* w0 = w + o * in;
-    for (int64_t i = 0; i < vector_in; i += Lanes) {
-      V wv[4];
-      for (int k = 0; k < 4; ++k) std::memcpy(&wv[k], w0 + k * in + i, sizeof(V));
-      for (int r = 0; r < Rows; ++r) {
-        V xv;
-        std::memcpy(&xv, x + r * in + i, sizeof(V));
-        for (int k = 0; k < 4; ++k) acc[r][k] += xv * wv[k];
-      }
-    }
-    for (int r = 0; r < Rows; ++r) {
-      const Float4 sums = lane_sums(acc[r][0], acc[r][1], acc[r][2], acc[r][3]);
-      for (int k = 0; k < 4; ++k) {
-        float sum = sums[k];
-        for (int64_t i = vector_in; i < in; ++i) sum += x[r * in + i] * w0[k * in + i];
-        y[r * out + o + k] = sum + (bias ? bias[o + k] : 0.0f);
-      }
-    }
-  }
-  for (; o < out; ++o) {  // the last out % 4 outputs
-    for (int r = 0; r < Rows; ++r) {
-      float sum = bias ? bias[o] : 0.0f;
-      for (int64_t i = 0; i < in; ++i) sum += x[r * in + i] * w[o * in + i];
-      y[r * out + o] = sum;
-    }
-  }
-}
-
-// Rows in blocks of up to MaxRows (the accumulators of a block fit the instruction set's registers).
-template <int Lanes, int MaxRows>
-inline __attribute__((always_inline)) void few_rows_blocks(const float* x, int64_t rows, const float* w,
-                                                           const float* bias, float* y, int64_t in, int64_t out) {
-  for (int64_t first = 0; first < rows; first += MaxRows) {
-    const float* xb = x + first * in;
-    float* yb = y + first * out;
-    switch (std::min<int64_t>(MaxRows, rows - first)) {
-      case 1: few_rows_block<Lanes, 1>(xb, w, bias, yb, in, out); break;
-      case 2: few_rows_block<Lanes, 2>(xb, w, bias, yb, in, out); break;
-      case 3: few_rows_block<Lanes, 3>(xb, w, bias, yb, in, out); break;
-      case 4: if constexpr (MaxRows >= 4) few_rows_block<Lanes, 4>(xb, w, bias, yb, in, out); break;
-      case 5: if constexpr (MaxRows >= 5) few_rows_block<Lanes, 5>(xb, w, bias, yb, in, out); break;
-      default: if constexpr (MaxRows >= 6) few_rows_block<Lanes, 6>(xb, w, bias, yb, in, out); break;
-    }
-  }
-}
-
-#if defined(__GNUC__) && defined(__x86_64__)
-__attribute__((target("arch=x86-64-v4"))) void few_rows_linear_avx512(const float* x, int64_t rows, const float* w,
-                                                                     const float* bias, float* y, int64_t in,
-                                                                     int64_t out) {
-  few_rows_blocks<16, 6>(x, rows, w, bias, y, in, out);  // 24 accumulators of the 32 registers
-}
-__attribute__((target("arch=x86-64-v3"))) void few_rows_linear_avx2(const float* x, int64_t rows, const float* w,
-                                                                   const float* bias, float* y, int64_t in,
-                                                                   int64_t out) {
-  few_rows_blocks<8, 3>(x, rows, w, bias, y, in, out);  // 12 accumulators of the 16 registers
-}
-#endif
-
-void few_rows_pass(const float* x, int64_t rows, const float* w, const float* bias, float* y, int64_t in,
-                   int64_t out, InstructionSet set) {
-#if defined(__GNUC__) && defined(__x86_64__)
-  if (set == InstructionSet::kAvx512) return few_rows_linear_avx512(x, rows, w, bias, y, in, out);
-  if (set == InstructionSet::kAvx2) return few_rows_linear_avx2(x, rows, w, bias, y, in, out);
-#endif
-  few_rows_blocks<4, 3>(x, rows, w, bias, y, in, out);
-}
-
-// The pass on tensors for which few_rows_linear_applies, into a new (..., out).
-torch::Tensor few_rows_output(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias,
-                              InstructionSet set) {
-  auto sizes = x.sizes().vec();
-  sizes.back() = weight.size(0);
-  auto y = torch::empty(sizes, x.options());
-  few_rows_pass(x.data_ptr<float>(), x.numel() / weight.size(1), weight.data_ptr<float>(),
-                bias.defined() ? bias.data_ptr<float>() : nullptr, y.data_ptr<float>(), weight.size(1), weight.size(0),
-                set);
-  return y;
 }
 
 }  // namespace
@@ -369,53 +223,6 @@ void affine_columns(const float* x, const float* columns, const float* bias, flo
     add_four_rows(r, r + out, r + 2 * out, r + 3 * out, x[j], x[j + 1], x[j + 2], x[j + 3], y, out);
   }
   for (; j < in; ++j) add_row(columns + j * out, x[j], y, out);
-}
-
-bool few_rows_linear_applies(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias) {
-  const auto cpu_float = [](const torch::Tensor& t) {
-    return t.device().is_cpu() && t.scalar_type() == torch::kFloat32 && t.is_contiguous();
-  };
-  return !at::GradMode::is_enabled() && x.dim() >= 1 && cpu_float(x) && weight.dim() == 2 && cpu_float(weight) &&
-         weight.size(1) > 0 && x.size(-1) == weight.size(1) && x.numel() / weight.size(1) <= kFewRows &&
-         (!bias.defined() || (cpu_float(bias) && bias.dim() == 1 && bias.size(0) == weight.size(0)));
-}
-
-bool cpu_supports(InstructionSet set) {
-#if defined(__GNUC__) && defined(__x86_64__)
-  switch (set) {
-    case InstructionSet::kAvx512:
-      return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl") &&
-             __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx512dq");
-    case InstructionSet::kAvx2:
-      return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
-    case InstructionSet::kBaseline:
-      return true;
-  }
-  return false;
-#else
-  return set == InstructionSet::kBaseline;
-#endif
-}
-
-InstructionSet best_instruction_set() {
-  static const InstructionSet best = cpu_supports(InstructionSet::kAvx512) ? InstructionSet::kAvx512
-                                     : cpu_supports(InstructionSet::kAvx2) ? InstructionSet::kAvx2
-                                                                           : InstructionSet::kBaseline;
-  return best;
-}
-
-torch::Tensor few_rows_linear(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias,
-                              InstructionSet set) {
-  DND_CHECK(few_rows_linear_applies(x, weight, bias), "few_rows_linear: needs no grad mode, float32 contiguous CPU ",
-            "tensors, x (..., in) of at most ", kFewRows, " rows and weight (out, in); got x ", x.sizes(), " ",
-            x.scalar_type(), ", weight ", weight.sizes());
-  DND_CHECK(cpu_supports(set), "few_rows_linear: this CPU lacks the instruction set asked for");
-  return few_rows_output(x, weight, bias, set);
-}
-
-torch::Tensor linear_for_inference(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias) {
-  if (!few_rows_linear_applies(x, weight, bias)) return torch::nn::functional::linear(x, weight, bias);
-  return few_rows_output(x, weight, bias, best_instruction_set());
 }
 
 }  // namespace dnd::models

@@ -26,7 +26,7 @@ bool fused_group_norm_applies(const torch::Tensor& x, const torch::nn::GroupNorm
 torch::Tensor group_norm_swish(const torch::Tensor& x, const torch::nn::GroupNorm& norm, bool swish,
                                torch::Tensor* channel_means = nullptr);
 
-// The U-Net's GroupNorm + Mish for the inference snapshot (models/unet_inference.h), in place, optionally
+// The U-Net's GroupNorm + Mish for the inference snapshot (models/fast/unet_inference.h), in place, optionally
 // followed by a residual block's FiLM: x (B, C, L) float32 contiguous on the CPU. The per-sample FiLM offsets
 // of sample b start at offsets + b * batch_stride: C biases, or with_scale C scales then C biases. Mish(z) =
 // z tanh(softplus(z)) is computed with one exponential; equal to LibTorch's group_norm + mish (+ FiLM) to ~1e-6.

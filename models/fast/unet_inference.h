@@ -28,7 +28,7 @@
 #include <vector>
 
 #include "models/conditional_unet1d.h"
-#include "models/cpu_kernels.h"
+#include "models/fast/cpu_kernels.h"
 
 namespace dnd::models {
 
@@ -56,7 +56,7 @@ class UnetInference {
   // A conv layer on inputs (B, C_in, L) of one length: the transposed matrix `columns` (C_in * L,
   // C_out * L_out), row j the layer's response to input j, and bias (C_out * L_out), or, where that matrix
   // would be too large, the layer itself. A CPU sample of batch 1 without autograd goes through
-  // affine_columns (models/cpu_kernels.h), anything else through LibTorch's product.
+  // affine_columns (models/fast/cpu_kernels.h), anything else through LibTorch's product.
   struct FlatConv {
     torch::Tensor columns, bias;
     std::function<torch::Tensor(const torch::Tensor&)> layer;  // set when columns is not
@@ -65,7 +65,7 @@ class UnetInference {
   };
   // GroupNorm's parameters; the Mish that follows it in every Conv1dBlock is applied with it. On the CPU
   // without autograd both run as one pass in place over x (a temporary of the forward), followed by a
-  // residual block's FiLM where `film` has offsets (models/cpu_kernels.h); elsewhere as LibTorch's ops.
+  // residual block's FiLM where `film` has offsets (models/fast/cpu_kernels.h); elsewhere as LibTorch's ops.
   struct NormMish {
     int64_t groups = 1;
     double eps = 1e-5;

@@ -1,4 +1,4 @@
-#include "models/unet_inference.h"
+#include "models/fast/unet_inference.h"
 
 #include <c10/core/InferenceMode.h>
 #include <torch/torch.h>
@@ -10,7 +10,7 @@
 #include <sstream>
 #include <string>
 
-#include "models/cpu_kernels.h"
+#include "models/fast/cpu_kernels.h"
 #include "src/core/check.h"
 
 namespace dnd::models {
