@@ -99,15 +99,8 @@ std::vector<TableColumn> disk_table_columns(const std::vector<DiskTableRow>& row
       {"occluded", "rmse_occluded_px",
        [=](size_t r) { return number_cell(row(r).rmse_occluded, "{:.3f}", !learned(r)); }},
       {"val RMSE", "val_rmse_px", [=](size_t r) { return number_cell(row(r).val_rmse, "{:.3f}"); }},
-      {"parameters", "parameters",
-       [=](size_t r) {
-         return learned(r) ? TableCell{row(r).parameters, std::to_string(row(r).parameters)} : TableCell{nullptr, ""};
-       }},
-      {"training", "train_seconds",
-       [=](size_t r) {
-         const double s = row(r).train_seconds;
-         return s >= 0 ? TableCell{s, format_duration(s)} : TableCell{nullptr, ""};
-       }},
+      {"parameters", "parameters", [=](size_t r) { return count_cell(row(r).parameters, !learned(r)); }},
+      {"training", "train_seconds", [=](size_t r) { return duration_cell(row(r).train_seconds); }},
       {"paper", "paper", [=](size_t r) { return text_cell(row(r).paper); }},
   };
 }

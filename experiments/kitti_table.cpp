@@ -107,18 +107,10 @@ std::vector<TableColumn> kitti_table_columns(const std::vector<KittiTableRow>& r
                           ""};
        },
        false},
-      {"parameters", "parameters",
-       [=](size_t r) {
-         const auto p = row(r).parameters;
-         return p > 0 ? TableCell{p, std::to_string(p)} : TableCell{nullptr, ""};
-       }},
+      {"parameters", "parameters", [=](size_t r) { return count_cell(row(r).parameters, row(r).parameters <= 0); }},
       {"steps/s", "steps_per_second_batch_1",
        [=](size_t r) { return number_cell(row(r).steps_per_second, "{:.0f}", row(r).steps_per_second <= 0); }},
-      {"training", "train_seconds",
-       [=](size_t r) {
-         const double s = row(r).train_seconds;
-         return s >= 0 ? TableCell{s, format_duration(s)} : TableCell{nullptr, ""};
-       }},
+      {"training", "train_seconds", [=](size_t r) { return duration_cell(row(r).train_seconds); }},
       {"paper m/m", "paper_m_per_m", [=](size_t r) { return text_cell(row(r).paper); }},
       {"paper deg/m", "paper_deg_per_m", [=](size_t r) { return text_cell(row(r).paper_deg); }},
   };

@@ -7,6 +7,7 @@
 #include <ostream>
 
 #include "src/core/atomic_file.h"
+#include "src/core/progress.h"
 
 namespace dnd::experiments {
 namespace {
@@ -27,6 +28,14 @@ std::string csv_field(const nlohmann::json& value) {
 TableCell number_cell(double value, const char* format, bool blank) {
   if (blank || std::isnan(value)) return {nullptr, ""};
   return {value, fmt::format(fmt::runtime(format), value)};
+}
+
+TableCell duration_cell(double seconds) {
+  return seconds >= 0 ? TableCell{seconds, format_duration(seconds)} : TableCell{nullptr, ""};
+}
+
+TableCell count_cell(int64_t value, bool blank) {
+  return blank ? TableCell{nullptr, ""} : TableCell{value, std::to_string(value)};
 }
 
 TableCell text_cell(const std::string& value) { return {value, value}; }

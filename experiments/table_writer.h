@@ -8,6 +8,7 @@
 #include <nlohmann/json.hpp>
 
 #include <cstddef>
+#include <cstdint>
 #include <functional>
 #include <string>
 #include <vector>
@@ -28,6 +29,10 @@ struct TableColumn {
 
 // A number with its Markdown text in `format` (fmt syntax); NaN (or `blank`) gives null and "".
 TableCell number_cell(double value, const char* format, bool blank = false);
+// A duration in seconds shown as "1h06m"; negative (unknown) gives null and "".
+TableCell duration_cell(double seconds);
+// A count shown as it is; `blank` gives null and "".
+TableCell count_cell(int64_t value, bool blank);
 // A string shown as it is.
 TableCell text_cell(const std::string& value);
 

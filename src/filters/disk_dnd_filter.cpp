@@ -47,11 +47,10 @@ DiskDndFilter::DiskDndFilter(models::DiskModel model, Config config, at::Generat
       config_(std::move(config)),
       generator_(std::move(generator)),
       device_(model_->parameters().front().device()),
+      encoder_(model_, config_, encode_beside),
       window_(config_.disk.data) {
   DND_CHECK(model_->update || model_->output_layer, "DiskDndFilter needs a model with a diffusion update or a "
             "linear head (disk.method dnd or vint), not one of disk.method ", config_.disk.method);
-  if (encode_beside && config_.disk.use_prediction && at::get_num_threads() == 1)
-    side_ = std::make_unique<SideThread>();
 }
 
 int64_t DiskDndFilter::first_time() const { return datasets::first_sample_time(config_.disk.data); }
@@ -66,54 +65,30 @@ void DiskDndFilter::reset(const torch::Tensor& initial_state) {
   time_ = 0;
 }
 
-torch::Tensor DiskDndFilter::encode_frame(const torch::Tensor& frame) {
-  frames_encoded_ += frame.size(0);
-  return encode_images(model_, config_, frame.to(device_));
-}
-
 Belief DiskDndFilter::step(const torch::Tensor& frame) {
   DND_CHECK(prior_.defined(), "DiskDndFilter::step before reset");
   check_disk_frame("DiskDndFilter", frame, prior_.size(0));
   torch::NoGradGuard no_grad;
-  const int64_t batch = prior_.size(0);
+  // Encode: the frame, and the prior's heatmap where this step's update uses it.
   const bool heatmap = time_ >= first_time() && config_.disk.use_prediction;
-  if (!heatmap || heatmap_table_) return advance(encode_frame(frame), {});
-  // The heatmap depends only on the prior, known before the frame arrives, so the frame and the heatmap
-  // go through the encoder together: in one call (one pass over its weights for both images), or side by
-  // side on two threads.
-  auto& encoder = model_->vision_encoder;
-  const auto heat =
-      datasets::normalize_images(prior_heatmap(config_, prior_, HeatmapKind::kBinary), config_.disk.data);
-  torch::Tensor frame_tokens, heat_tokens;  // (B, E)
-  if (side_) {
-    side_->run_beside([&] { frame_tokens = encode_frame(frame); }, [&] { heat_tokens = encoder->encode_images(heat); });
-  } else {
-    const auto images = datasets::normalize_images(frame.to(device_), config_.disk.data);
-    const auto tokens = encoder->encode_images(torch::cat({images, heat}));
-    frame_tokens = tokens.narrow(0, 0, batch);
-    heat_tokens = tokens.narrow(0, batch, batch);
-    frames_encoded_ += batch;
-  }
-  heatmaps_encoded_ += batch;
-  return advance(frame_tokens, heat_tokens);
+  const auto tokens = encoder_.encode(frame, heatmap ? prior_ : torch::Tensor());
+  return advance(tokens.frame, tokens.heatmap);
 }
 
 Belief DiskDndFilter::advance(const torch::Tensor& frame_tokens, torch::Tensor heat_tokens) {
   const int64_t t = time_++;
-  const bool update = t >= first_time(), heatmap = update && config_.disk.use_prediction;
   window_.push(frame_tokens);
-  if (!update) return {prior_.clone()};
+  if (t < first_time()) return {prior_.clone()};
+  // Fuse: the context frames' tokens, and the prior's heatmap as ViNT's last token.
   auto tokens = window_.context();
-  if (heatmap) {
-    if (!heat_tokens.defined() && heatmap_table_) heat_tokens = heatmap_table_->lookup(prior_);
-    if (!heat_tokens.defined()) {
-      heat_tokens = encode_images(model_, config_, prior_heatmap(config_, prior_, HeatmapKind::kBinary));
-      heatmaps_encoded_ += prior_.size(0);
-    }
+  if (config_.disk.use_prediction) {
+    if (!heat_tokens.defined()) heat_tokens = encoder_.heatmap(prior_);
     tokens = torch::cat({tokens, heat_tokens.unsqueeze(1)}, 1);
   }
+  // Update: K reverse-diffusion steps conditioned on ViNT's output (or the linear head).
   const auto estimate =
       disk_update(model_, config_, disk_condition(model_, config_, tokens, prior_), generator_, unet_.get());
+  // Predict the next step's prior.
   prior_ = ConstantVelocity::predict_position(estimate, velocity_);
   return {estimate};
 }
@@ -154,17 +129,15 @@ torch::Tensor DiskDndFilter::run_pipelined(const torch::Tensor& frames, const to
   std::vector<torch::Tensor> tokens(static_cast<size_t>(length)), estimates;
   // Frames first .. first + count - 1 in one encoder call.
   const auto encode = [&](int64_t first, int64_t count) {
-    const auto images = frames.narrow(0, first, count).flatten(0, 1).to(device_);
-    const auto encoded = encode_images(model_, config_, images).view({count, batch, -1});
+    const auto encoded = encoder_.frames(frames.narrow(0, first, count).flatten(0, 1)).view({count, batch, -1});
     for (int64_t i = 0; i < count; ++i) tokens[static_cast<size_t>(first + i)] = encoded[i];
   };
-  if (!pipeline_ && at::get_num_threads() == 1) pipeline_ = std::make_unique<SideThread>();
-  if (pipeline_) {
+  if (at::get_num_threads() == 1) {
     // The frames are encoded ahead by the side thread, and by this one (a frame at a time, to return to the
     // chain soon) whenever the next step's frame is still being encoded there: the chain of updates waits
     // only for its own frame.
     JobsAhead encodes(length, encode);
-    pipeline_->run_beside(
+    encoder_.pipeline().run_beside(
         [&] {
           try {
             for (int64_t t = 0; t < length; ++t) {
@@ -183,7 +156,6 @@ torch::Tensor DiskDndFilter::run_pipelined(const torch::Tensor& frames, const to
       estimates.push_back(advance(tokens[static_cast<size_t>(t)], {}).mean);
     }
   }
-  frames_encoded_ += length * batch;
   return torch::stack(estimates, 0);
 }
 

@@ -19,7 +19,7 @@
 #include "models/disk_model.h"
 #include "models/fast/unet_inference.h"
 #include "src/core/config.h"
-#include "src/core/side_thread.h"
+#include "src/filters/disk_frame_encoder.h"
 #include "src/filters/disk_sensor.h"
 #include "src/filters/filter.h"
 #include "src/filters/heatmap_token_table.h"
@@ -48,9 +48,7 @@ class DiskDndFilter : public Filter, public DiskRollout {
  public:
   // `model` is used in eval mode under NoGradGuard; `generator` draws the sampling noise. The U-Net runs as
   // a UnetInference snapshot taken at every reset: the weights must not change during a sequence.
-  // With `encode_beside`, and where LibTorch runs one intra-op thread (runtime.threads: 1), a step encodes
-  // the heatmap on a SideThread while it encodes the frame (the same numbers up to float rounding; faster
-  // at batch 1 on two cores); otherwise both go through the encoder in one call.
+  // `encode_beside` selects the encoder's beside mode (src/filters/disk_frame_encoder.h).
   DiskDndFilter(models::DiskModel model, Config config, at::Generator generator, bool encode_beside = false);
 
   std::string name() const override { return name_of(config_.disk.method); }
@@ -58,8 +56,9 @@ class DiskDndFilter : public Filter, public DiskRollout {
   // initial_state (B, 4): [x, y, vx, vy] at t0 (pixels, pixels/frame); clears the frame tokens.
   void reset(const torch::Tensor& initial_state) override;
   // frame (B, 3, S, S) uint8 RGB -> mean (B, 2) pixels: the estimate for t >= t0, the initial position
-  // before. Each frame is encoded once, together with the prior's heatmap (one encoder call of 2B images,
-  // or two calls side by side); its token is reused while it stays in the context window.
+  // before. The method's step: encode the frame (and the prior's heatmap), fuse the tokens of the context
+  // window with the heatmap's, K reverse-diffusion steps (or the linear head), predict the next prior. Each
+  // frame is encoded once; its token is reused while it stays in the context window.
   Belief step(const torch::Tensor& frame) override;
   // `run` over a recorded sequence (frames (T, B, 3, S, S) uint8) with its frames encoded ahead on two
   // threads (src/core/jobs_ahead.h): a second thread encodes them in order, up to `frames_per_call` of them
@@ -83,30 +82,27 @@ class DiskDndFilter : public Filter, public DiskRollout {
 
   // From now on the prediction heatmap's token comes from `table` (src/filters/heatmap_token_table.h; built
   // from this filter's model and config) instead of the encoder: one image encoded per step.
-  void use_heatmap_table(std::shared_ptr<const HeatmapTokenTable> table) { heatmap_table_ = std::move(table); }
+  void use_heatmap_table(std::shared_ptr<const HeatmapTokenTable> table) { encoder_.use_table(std::move(table)); }
   models::DiskModel& model() { return model_; }
 
   // Images passed through the ViNT encoder since construction: frames, and prediction heatmaps.
-  int64_t frames_encoded() const { return frames_encoded_; }
-  int64_t heatmaps_encoded() const { return heatmaps_encoded_; }
-  bool encodes_beside() const { return side_ != nullptr; }
+  int64_t frames_encoded() const { return encoder_.frames_encoded(); }
+  int64_t heatmaps_encoded() const { return encoder_.heatmaps_encoded(); }
+  bool encodes_beside() const { return encoder_.beside(); }
 
  private:
-  torch::Tensor encode_frame(const torch::Tensor& frame);                // (B, 3, S, S) uint8 -> (B, E)
-  Belief advance(const torch::Tensor& frame_tokens, torch::Tensor heat_tokens);  // step t from its tokens
+  // Step t from the tokens (B, E) of its frame and of the prior's heatmap (undefined: from the encoder).
+  Belief advance(const torch::Tensor& frame_tokens, torch::Tensor heat_tokens);
 
   models::DiskModel model_;
   Config config_;
   at::Generator generator_;
   torch::Device device_;
   std::unique_ptr<models::UnetInference> unet_;  // dnd: the U-Net at the weights of the last reset
-  std::unique_ptr<SideThread> side_;              // set when the heatmap is encoded beside the frame
-  std::shared_ptr<const HeatmapTokenTable> heatmap_table_;
-  std::unique_ptr<SideThread> pipeline_;          // run_pipelined's second encoder of the frames
+  DiskFrameEncoder encoder_;
   FrameTokenWindow window_;
   torch::Tensor prior_, velocity_;
   int64_t time_ = 0;
-  int64_t frames_encoded_ = 0, heatmaps_encoded_ = 0;
 };
 
 }  // namespace dnd::filters

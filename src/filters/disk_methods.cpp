@@ -10,6 +10,7 @@
 #include "src/filters/disk_kalman_filter.h"
 #include "src/filters/disk_sensor_filter.h"
 #include "src/filters/disk_sequence_filter.h"
+#include "src/filters/method_list.h"
 #include "src/filters/process_models.h"
 
 namespace dnd::filters {
@@ -66,33 +67,17 @@ const std::vector<ReferenceSpec> kReferences = {
      }},
 };
 
-const ReferenceSpec* find_reference(const std::string& name) {
-  for (const auto& r : kReferences)
-    if (name == r.name) return &r;
-  return nullptr;
-}
+const ReferenceSpec* find_reference(const std::string& name) { return find_named(kReferences, name); }
 
 }  // namespace
 
 const std::vector<DiskMethodSpec>& disk_methods() { return kMethods; }
 
-const DiskMethodSpec& disk_method(DiskMethod method) {
-  for (const auto& m : kMethods)
-    if (m.method == method) return m;
-  throw Error(str_cat("disk.method ", method, " has no entry in src/filters/disk_methods.cpp"));
-}
+const DiskMethodSpec& disk_method(DiskMethod method) { return find_method(kMethods, method, "disk.method"); }
 
 DiskLoss disk_stage_loss(const Config& config) {
-  const auto& spec = disk_method(config.disk.method);
-  const int64_t stage = config.train.stage;
-  if (stage >= 1 && stage <= 3 && spec.stage_loss[static_cast<size_t>(stage - 1)] != DiskLoss::kNone)
-    return spec.stage_loss[static_cast<size_t>(stage - 1)];
-  std::string stages;
-  for (int64_t s = 1; s <= 3; ++s)
-    if (spec.stage_loss[static_cast<size_t>(s - 1)] != DiskLoss::kNone)
-      stages += (stages.empty() ? "" : ", ") + std::to_string(s);
-  throw ConfigError("train.stage", str_cat("disk.method ", config.disk.method, " trains in stage ", stages, ", got ",
-                                           stage));
+  return stage_loss(disk_method(config.disk.method).stage_loss, 1, config.train.stage, DiskLoss::kNone,
+                    "disk.method", config.disk.method);
 }
 
 models::DiskModel make_disk_model(const Config& config) {
@@ -113,12 +98,7 @@ std::string disk_method_label(const Config& config) {
   return details.empty() ? out : out + ")";
 }
 
-std::vector<std::string> disk_filter_names() {
-  std::vector<std::string> names;
-  for (const auto& m : kMethods) names.push_back(name_of(m.method));
-  for (const auto& r : kReferences) names.push_back(r.name);
-  return names;
-}
+std::vector<std::string> disk_filter_names() { return filter_names(kMethods, kReferences); }
 
 bool disk_filter_is_reference(const std::string& name) { return find_reference(name) != nullptr; }
 

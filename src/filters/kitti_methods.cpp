@@ -10,6 +10,7 @@
 #include "src/filters/kitti_lstm_filters.h"
 #include "src/filters/kitti_particle_filter.h"
 #include "src/filters/kitti_smoother.h"
+#include "src/filters/method_list.h"
 #include "src/filters/process_models.h"
 
 namespace dnd::filters {
@@ -77,33 +78,17 @@ const std::vector<ReferenceSpec> kReferences = {
      }},
 };
 
-const ReferenceSpec* find_reference(const std::string& name) {
-  for (const auto& r : kReferences)
-    if (name == r.name) return &r;
-  return nullptr;
-}
+const ReferenceSpec* find_reference(const std::string& name) { return find_named(kReferences, name); }
 
 }  // namespace
 
 const std::vector<KittiMethodSpec>& kitti_methods() { return kMethods; }
 
-const KittiMethodSpec& kitti_method(KittiMethod method) {
-  for (const auto& m : kMethods)
-    if (m.method == method) return m;
-  throw Error(str_cat("kitti.method ", method, " has no entry in src/filters/kitti_methods.cpp"));
-}
+const KittiMethodSpec& kitti_method(KittiMethod method) { return find_method(kMethods, method, "kitti.method"); }
 
 KittiLoss kitti_stage_loss(const Config& config) {
-  const auto& spec = kitti_method(config.kitti.method);
-  const int64_t stage = config.train.stage;
-  if (stage >= 0 && stage <= 3 && spec.stage_loss[static_cast<size_t>(stage)] != KittiLoss::kNone)
-    return spec.stage_loss[static_cast<size_t>(stage)];
-  std::string stages;
-  for (int64_t s = 0; s <= 3; ++s)
-    if (spec.stage_loss[static_cast<size_t>(s)] != KittiLoss::kNone)
-      stages += (stages.empty() ? "" : ", ") + std::to_string(s);
-  throw ConfigError("train.stage", str_cat("kitti.method ", config.kitti.method, " trains in stage ", stages,
-                                           ", got ", stage));
+  return stage_loss(kitti_method(config.kitti.method).stage_loss, 0, config.train.stage, KittiLoss::kNone,
+                    "kitti.method", config.kitti.method);
 }
 
 models::KittiModel make_kitti_model(const Config& config) {
@@ -116,12 +101,7 @@ std::string kitti_method_label(const Config& config) {
   return str_cat(spec.label, config.kitti.baseline.smoother_loss == SmootherLoss::kVel ? ", Vel" : ", Pos");
 }
 
-std::vector<std::string> kitti_filter_names() {
-  std::vector<std::string> names;
-  for (const auto& m : kMethods) names.push_back(name_of(m.method));
-  for (const auto& r : kReferences) names.push_back(r.name);
-  return names;
-}
+std::vector<std::string> kitti_filter_names() { return filter_names(kMethods, kReferences); }
 
 bool kitti_filter_is_reference(const std::string& name) { return find_reference(name) != nullptr; }
 
