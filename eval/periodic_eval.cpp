@@ -71,9 +71,10 @@ std::string disk_watch_split(const Config& config) {
 }
 
 train::TrainOutcome train_with_evaluations(const Config& config, train::TrainingTask& task,
-                                           const train::PeriodicEvaluation& periodic, int64_t max_steps_this_call,
-                                           bool quiet) {
-  auto outcome = train::run_training(config, task, max_steps_this_call, quiet, periodic);
+                                           const train::PeriodicEvaluation& periodic,
+                                           const train::FinalEvaluation& final_evaluation,
+                                           int64_t max_steps_this_call, bool quiet) {
+  auto outcome = train::run_training(config, task, max_steps_this_call, quiet, periodic, final_evaluation);
   plot_training_curves(config.train.run_dir, config.name + " (" + config.train.run_dir + ")");
   return outcome;
 }

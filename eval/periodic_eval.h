@@ -21,10 +21,11 @@ std::string disk_watch_split(const Config& config);
 train::PeriodicEvaluation disk_periodic_evaluation(const Config& config);
 train::PeriodicEvaluation kitti_periodic_evaluation(const Config& config);
 
-// train::run_training with `periodic`, then the run's training curves (loss, learning rate and the periodic
+// train::run_training with `periodic` and `final_evaluation`, then the run's training curves (loss, learning rate and the periodic
 // evaluation's metrics) as RUN_DIR/training.{gp,png} (eval/plots.h). What every front end trains with.
 train::TrainOutcome train_with_evaluations(const Config& config, train::TrainingTask& task,
-                                           const train::PeriodicEvaluation& periodic, int64_t max_steps_this_call,
-                                           bool quiet);
+                                           const train::PeriodicEvaluation& periodic,
+                                           const train::FinalEvaluation& final_evaluation,
+                                           int64_t max_steps_this_call, bool quiet);
 
 }  // namespace dnd::eval

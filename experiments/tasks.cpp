@@ -54,11 +54,19 @@ std::string kitti_report(const std::string& checkpoint, const eval::EvalRequest&
                      request.use_raw ? "raw" : "EMA", out_dir);
 }
 
+train::FinalEvaluation no_final_evaluation(const Config&) { return {}; }
+
 const std::vector<TaskSpec> kTasks = {
     {Task::kToy, make_task<train::ToyTask>, parameter_count,
-     [](const Config&) { return train::PeriodicEvaluation{}; }, [](const Config&) { return std::string(); },
+     [](const Config&) { return train::PeriodicEvaluation{}; },
+     [](const Config& config) {
+       return train::FinalEvaluation([config](torch::nn::Module& model, at::Generator& generator) {
+         return train::toy_moment_rows(model, config, generator);
+       });
+     },
+     [](const Config&) { return std::string(); },
      toy_report, nullptr, {}, nullptr},
-    {Task::kDisk, make_task<train::DiskTask>, parameter_count, eval::disk_periodic_evaluation,
+    {Task::kDisk, make_task<train::DiskTask>, parameter_count, eval::disk_periodic_evaluation, no_final_evaluation,
      eval::disk_watch_split, disk_report,
      [](const TablePreset& preset, const TableOptions& options) {
        return disk_table_markdown(preset, run_disk_table(preset, options));
@@ -72,7 +80,7 @@ const std::vector<TaskSpec> kTasks = {
      [](train::TrainingTask& task) {
        return models::kitti_parameter_report(dynamic_cast<models::KittiModelImpl&>(task.model()));
      },
-     eval::kitti_periodic_evaluation,
+     eval::kitti_periodic_evaluation, no_final_evaluation,
      [](const Config& config) { return std::string(config.kitti.data.val_sequences > 0 ? "val" : "test"); },
      kitti_report,
      [](const TablePreset& preset, const TableOptions& options) {
@@ -93,7 +101,8 @@ const TaskSpec& task_spec(Task task) {
 train::TrainOutcome train_config(const Config& config, int64_t max_steps_this_call, bool quiet) {
   const auto& spec = task_spec(config.task);
   const auto task = spec.make_training_task(config);
-  return eval::train_with_evaluations(config, *task, spec.periodic_evaluation(config), max_steps_this_call, quiet);
+  return eval::train_with_evaluations(config, *task, spec.periodic_evaluation(config), spec.final_evaluation(config),
+                                      max_steps_this_call, quiet);
 }
 
 std::string evaluate_checkpoint_report(const std::string& checkpoint, const eval::EvalRequest& request) {
@@ -109,7 +118,7 @@ ToyEvaluation evaluate_toy_checkpoint(const std::string& checkpoint_path, bool u
   load_checkpoint_weights(task.model(), c, use_raw, checkpoint_path);
   task.model().eval();
   at::Generator generator = make_cpu_generator(derive_seed(config.seed, "eval"));
-  return {checkpoint_path, use_raw ? "raw" : "ema", c.step, task.evaluate(task.model(), generator)};
+  return {checkpoint_path, use_raw ? "raw" : "ema", c.step, train::toy_moment_rows(task.model(), config, generator)};
 }
 
 }  // namespace dnd::experiments

@@ -32,6 +32,7 @@ struct TaskSpec {
   std::unique_ptr<train::TrainingTask> (*make_training_task)(const Config& config);  // seeds, model, data
   std::string (*describe_model)(train::TrainingTask& task);  // e.g. its parameter counts
   train::PeriodicEvaluation (*periodic_evaluation)(const Config& config);  // empty: none
+  train::FinalEvaluation (*final_evaluation)(const Config& config);        // empty: none
   // The split `dnd train` evaluates the final checkpoint on ("" = the task's own final evaluation).
   std::string (*final_split)(const Config& config);
   // Evaluates a checkpoint of the task as `dnd eval` asks, writes its report files, returns the report.

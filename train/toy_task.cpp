@@ -41,12 +41,12 @@ torch::Tensor ToyTask::loss(at::Generator& generator) {
   return update_->loss(x0, batch.cond.to(device_), generator);
 }
 
-std::vector<MetricRow> ToyTask::evaluate(torch::nn::Module& model, at::Generator& generator) {
+std::vector<MetricRow> toy_moment_rows(torch::nn::Module& model, const Config& config, at::Generator& generator) {
   auto* impl = dynamic_cast<models::DiffusionUpdateImpl*>(&model);
-  DND_CHECK(impl != nullptr, "ToyTask::evaluate needs a DiffusionUpdate");
+  DND_CHECK(impl != nullptr, "toy_moment_rows needs a DiffusionUpdate");
   models::DiffusionUpdate update(std::shared_ptr<models::DiffusionUpdateImpl>(impl, [](auto*) {}));
   std::vector<MetricRow> rows;
-  for (const auto& m : sample_moments(update, config_, generator)) {
+  for (const auto& m : sample_moments(update, config, generator)) {
     rows.push_back({{"cond", m.cond},
                     {"mean", m.mean},
                     {"true_mean", m.true_mean},

@@ -17,6 +17,10 @@ struct ConditionalMoments {
 std::vector<ConditionalMoments> sample_moments(models::DiffusionUpdate& update, const Config& config,
                                                at::Generator& generator);
 
+// The toy task's evaluation of `model` (a DiffusionUpdate, e.g. the EMA copy): sample_moments as rows of
+// cond, mean, true_mean, std, true_std, mode_fraction. Its run's final evaluation (FinalEvaluation).
+std::vector<MetricRow> toy_moment_rows(torch::nn::Module& model, const Config& config, at::Generator& generator);
+
 class ToyTask : public TrainingTask {
  public:
   // Seeds LibTorch with config.seed before building the model, so initialisation is repeatable.
@@ -25,7 +29,6 @@ class ToyTask : public TrainingTask {
   torch::nn::Module& model() override { return *update_; }
   int64_t batch_size() const override { return config_.train.batch_size; }
   torch::Tensor loss(at::Generator& generator) override;
-  std::vector<MetricRow> evaluate(torch::nn::Module& model, at::Generator& generator) override;
   std::shared_ptr<torch::nn::Module> make_model_copy() const override;
 
   models::DiffusionUpdate& update() { return update_; }

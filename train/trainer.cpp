@@ -69,7 +69,7 @@ std::string latest_checkpoint_path(const std::string& run_dir) {
 }
 
 TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_steps_this_call, bool quiet,
-                          const PeriodicEvaluation& periodic) {
+                          const PeriodicEvaluation& periodic, const FinalEvaluation& final_evaluation) {
   const fs::path run_dir(config.train.run_dir);
   fs::create_directories(run_dir);
   const RunLock lock(run_dir.string());  // held until this call returns
@@ -231,7 +231,7 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
       if (!fitted.empty()) save();
     }
     at::Generator eval_generator = make_cpu_generator(derive_seed(config.seed, "eval"));
-    outcome.evaluation = task.evaluate(*eval_model, eval_generator);
+    if (final_evaluation) outcome.evaluation = final_evaluation(*eval_model, eval_generator);
     for (const char* ext : {".csv", ".jsonl"})
       fs::remove(run_dir / (std::string("eval") + ext));  // one evaluation per file
     MetricsWriter eval_rows((run_dir / "eval").string());

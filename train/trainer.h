@@ -40,9 +40,6 @@ class TrainingTask {
   virtual void start_at(int64_t /*step*/) {}
   // Draws one batch with `generator` and returns the scalar loss of `model()` on it.
   virtual torch::Tensor loss(at::Generator& generator) = 0;
-  // Evaluates `model` (the EMA copy) when training ends and returns named values, written to eval.csv (the toy
-  // task's moments; the disk and KITTI tasks are evaluated from their checkpoints, eval/).
-  virtual std::vector<MetricRow> evaluate(torch::nn::Module& /*model*/, at::Generator& /*generator*/) { return {}; }
   // A freshly built module of the same architecture (receives the EMA weights for evaluation).
   virtual std::shared_ptr<torch::nn::Module> make_model_copy() const = 0;
   // Fits, once the last step is done, what gradients do not train (the Piecewise KF's noise covariances)
@@ -63,12 +60,19 @@ struct TrainOutcome {
 // global generator's state is restored after it), so that a resumed run stays bit-for-bit.
 using PeriodicEvaluation = std::function<std::vector<MetricRow>(torch::nn::Module& ema_model)>;
 
+// The evaluation when training ends: a fresh copy of the model with the EMA weights, in eval mode, and a
+// generator seeded from config.seed; its rows go to eval.csv/.jsonl and TrainOutcome::evaluation (the toy
+// task's moments; the disk and KITTI tasks are evaluated from their checkpoints, eval/).
+using FinalEvaluation = std::function<std::vector<MetricRow>(torch::nn::Module& ema_model, at::Generator& generator)>;
+
 // Trains `task` as `config` says. Resumes from <run_dir>/checkpoints/latest.pt when present. Stops after
 // `max_steps_this_call` optimiser steps (0 = until config.train.steps), saving a checkpoint first, so that a
 // later call continues exactly where this one stopped. `quiet` suppresses the progress display. `periodic`
-// (when set and train.eval_every > 0) is the evaluation during training; its rows go to eval_progress.*.
+// (when set and train.eval_every > 0) is the evaluation during training; its rows go to eval_progress.*;
+// `final_evaluation` (when set) the one when training ends.
 TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_steps_this_call = 0,
-                          bool quiet = false, const PeriodicEvaluation& periodic = {});
+                          bool quiet = false, const PeriodicEvaluation& periodic = {},
+                          const FinalEvaluation& final_evaluation = {});
 
 // The path of the latest checkpoint in a run folder.
 std::string latest_checkpoint_path(const std::string& run_dir);

@@ -36,8 +36,9 @@ Subcommand add_train_command(CLI::App& app, const int64_t& threads) {
             const auto& spec = experiments::task_spec(config.task);
             const auto task = spec.make_training_task(config);
             std::fprintf(stderr, "%s\n", spec.describe_model(*task).c_str());
-            const auto outcome = eval::train_with_evaluations(config, *task, spec.periodic_evaluation(config),
-                                                              options->stop_after, options->quiet);
+            const auto outcome =
+                eval::train_with_evaluations(config, *task, spec.periodic_evaluation(config),
+                                             spec.final_evaluation(config), options->stop_after, options->quiet);
             if (!outcome.finished) {
               std::printf("stopped at step %lld of %lld; checkpoint %s (run the same command to continue)\n",
                           static_cast<long long>(outcome.steps_done), static_cast<long long>(config.train.steps),

@@ -37,7 +37,10 @@ TEST_CASE("DiffusionUpdate learns a bimodal conditional distribution: mean, std 
   dnd::testing::ScratchDir dir("learning");
   const auto config = toy_config(dir.path().string(), {"train.steps=1200", "train.log_every=100"});
   dnd::train::ToyTask task(config);
-  const auto outcome = dnd::train::run_training(config, task, 0, /*quiet=*/true);
+  const auto outcome = dnd::train::run_training(
+      config, task, 0, /*quiet=*/true, {}, [&](torch::nn::Module& model, at::Generator& generator) {
+        return dnd::train::toy_moment_rows(model, config, generator);
+      });
   REQUIRE(outcome.finished);
   REQUIRE(outcome.evaluation.size() == 3);
   for (const auto& row : outcome.evaluation) {
