@@ -20,10 +20,13 @@ BenchResult filter_row(const std::string& name, const Config& config, double min
   const auto initial = torch::tensor({{0.0f, 0.0f, 0.0f, 8.0f, 0.1f}});
   int64_t steps = 0;
   torch::NoGradGuard no_grad;
-  auto row = time_calls(fmt::format("kitti_filter_step_b1_{}", name), [&] {
-    if (steps++ % 20 == 0) filter->reset(initial);
-    filter->step(observation);
-  }, min_seconds);
+  auto row = time_calls(
+      fmt::format("kitti_filter_step_b1_{}", name),
+      [&] {
+        if (steps++ % 20 == 0) filter->reset(initial);
+        filter->step(observation);
+      },
+      min_seconds);
   row.filter_step = true;
   return row;
 }
@@ -37,9 +40,9 @@ std::vector<BenchResult> kitti_benchmarks(const Config& config, double min_secon
     int64_t stage = 3;
     const int64_t own = config.train.stage;
     if (own <= 3 && method.stage_loss[static_cast<size_t>(own)] != filters::KittiLoss::kNone) stage = own;
-    const auto c = parse_config(to_yaml(config), "bench",
-                                {std::string("kitti.method=") + name_of(method.method),
-                                 "train.stage=" + std::to_string(stage)});
+    const auto c = parse_config(
+        to_yaml(config), "bench",
+        {std::string("kitti.method=") + name_of(method.method), "train.stage=" + std::to_string(stage)});
     out.push_back(filter_row(name_of(method.method), c, min_seconds));
   }
   out.push_back(filter_row("sensor", config, min_seconds));  // the CNN's velocity head alone

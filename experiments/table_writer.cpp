@@ -16,7 +16,8 @@ std::string csv_field(const nlohmann::json& value) {
   if (value.is_null()) return "";
   if (value.is_string()) {
     std::string quoted = "\"";
-    for (const char c : value.get<std::string>()) quoted += c == '"' ? std::string("\"\"") : std::string(1, c);
+    for (const char c : value.get<std::string>())
+      quoted += c == '"' ? std::string("\"\"") : std::string(1, c);
     return quoted + "\"";
   }
   if (value.is_boolean()) return value.get<bool>() ? "1" : "0";
@@ -38,7 +39,9 @@ TableCell count_cell(int64_t value, bool blank) {
   return blank ? TableCell{nullptr, ""} : TableCell{value, std::to_string(value)};
 }
 
-TableCell text_cell(const std::string& value) { return {value, value}; }
+TableCell text_cell(const std::string& value) {
+  return {value, value};
+}
 
 std::string table_markdown(const std::vector<TableColumn>& columns, size_t rows, const std::string& note) {
   std::string header = "|", rule = "|";
@@ -70,7 +73,8 @@ void write_table_files(const std::string& dir, const std::vector<TableColumn>& c
     for (const auto& c : columns) row[c.key] = c.cell(r).value;
     json["rows"].push_back(row);
   }
-  write_file_atomically((fs::path(dir) / "table.json").string(), [&](std::ostream& os) { os << json.dump(2) << "\n"; });
+  write_file_atomically((fs::path(dir) / "table.json").string(),
+                        [&](std::ostream& os) { os << json.dump(2) << "\n"; });
   write_file_atomically((fs::path(dir) / "table.csv").string(), [&](std::ostream& os) {
     std::string line;
     for (const auto& c : columns)

@@ -24,7 +24,7 @@ struct TableColumn {
   std::string header;  // Markdown; empty: JSON (and CSV) only
   std::string key;     // JSON and CSV
   std::function<TableCell(size_t row)> cell;
-  bool csv = true;     // false: a value that is no scalar (JSON only)
+  bool csv = true;  // false: a value that is no scalar (JSON only)
 };
 
 // A number with its Markdown text in `format` (fmt syntax); NaN (or `blank`) gives null and "".

@@ -3,6 +3,7 @@
 #include <fmt/format.h>
 #include <torch/torch.h>
 
+#include "datasets/kitti_dataset.h"
 #include "eval/disk_eval.h"
 #include "eval/kitti_eval.h"
 #include "eval/periodic_eval.h"
@@ -31,33 +32,40 @@ std::string parameter_count(train::TrainingTask& task) {
 }
 
 std::string toy_report(const std::string& checkpoint, const eval::EvalRequest& request) {
-  DND_CHECK(request.overrides.empty(), "config overrides are supported for disk checkpoints only; '", checkpoint,
-            "' is of task toy");
+  DND_CHECK(request.overrides.empty(), "config overrides are supported for disk checkpoints only; '",
+            checkpoint, "' is of task toy");
   const auto e = evaluate_toy_checkpoint(checkpoint, request.use_raw);
-  return fmt::format("{} (step {}, {} weights)\n{}", e.checkpoint, e.step, e.weights, eval::format_table(e.rows));
+  return fmt::format("{} (step {}, {} weights)\n{}", e.checkpoint, e.step, e.weights,
+                     eval::format_table(e.rows));
 }
 
 std::string disk_report(const std::string& checkpoint, const eval::EvalRequest& request) {
-  const auto e = eval::evaluate_disk_checkpoint(checkpoint, request.use_raw, request.split, request.max_trajectories,
-                                                request.out_dir, request.overrides);
+  const auto e = eval::evaluate_disk_checkpoint(checkpoint, request.use_raw, request.split,
+                                                request.max_trajectories, request.out_dir, request.overrides);
   return eval::disk_evaluation_markdown(e);
 }
 
 std::string kitti_report(const std::string& checkpoint, const eval::EvalRequest& request) {
-  DND_CHECK(request.overrides.empty(), "config overrides are supported for disk checkpoints only; '", checkpoint,
-            "' is of task kitti");
-  DND_CHECK(request.split == "test" || request.split == "val", "kitti checkpoints are evaluated on the fold's "
-            "test or val sequences, not '", request.split, "'");
-  const auto [result, out_dir] = eval::evaluate_kitti_checkpoint(checkpoint, request.use_raw, request.out_dir,
-                                                                 request.split);
+  DND_CHECK(request.overrides.empty(), "config overrides are supported for disk checkpoints only; '",
+            checkpoint, "' is of task kitti");
+  DND_CHECK(request.split == "test" || request.split == "val",
+            "kitti checkpoints are evaluated on the fold's "
+            "test or val sequences, not '",
+            request.split, "'");
+  const auto [result, out_dir] =
+      eval::evaluate_kitti_checkpoint(checkpoint, request.use_raw, request.out_dir, request.split);
   return fmt::format("{}({} weights; report in {})\n", eval::kitti_fold_markdown(result),
                      request.use_raw ? "raw" : "EMA", out_dir);
 }
 
-train::FinalEvaluation no_final_evaluation(const Config&) { return {}; }
+train::FinalEvaluation no_final_evaluation(const Config&) {
+  return {};
+}
 
 const std::vector<TaskSpec> kTasks = {
-    {Task::kToy, make_task<train::ToyTask>, parameter_count,
+    {Task::kToy,
+     make_task<train::ToyTask>,
+     parameter_count,
      [](const Config&) { return train::PeriodicEvaluation{}; },
      [](const Config& config) {
        return train::FinalEvaluation([config](torch::nn::Module& model, at::Generator& generator) {
@@ -65,9 +73,17 @@ const std::vector<TaskSpec> kTasks = {
        });
      },
      [](const Config&) { return std::string(); },
-     toy_report, nullptr, {}, nullptr},
-    {Task::kDisk, make_task<train::DiskTask>, parameter_count, eval::disk_periodic_evaluation, no_final_evaluation,
-     eval::disk_watch_split, disk_report,
+     toy_report,
+     nullptr,
+     {},
+     nullptr},
+    {Task::kDisk,
+     make_task<train::DiskTask>,
+     parameter_count,
+     eval::disk_periodic_evaluation,
+     no_final_evaluation,
+     eval::disk_watch_split,
+     disk_report,
      [](const TablePreset& preset, const TableOptions& options) {
        return disk_table_markdown(preset, run_disk_table(preset, options));
      },
@@ -76,11 +92,13 @@ const std::vector<TaskSpec> kTasks = {
       {"train_steps", disk_training_benchmarks},
       {"training", training_epoch_benchmarks}},
      nullptr},
-    {Task::kKitti, make_task<train::KittiTask>,
+    {Task::kKitti,
+     make_task<train::KittiTask>,
      [](train::TrainingTask& task) {
        return models::kitti_parameter_report(dynamic_cast<models::KittiModelImpl&>(task.model()));
      },
-     eval::kitti_periodic_evaluation, no_final_evaluation,
+     eval::kitti_periodic_evaluation,
+     no_final_evaluation,
      [](const Config& config) { return std::string(config.kitti.data.val_sequences > 0 ? "val" : "test"); },
      kitti_report,
      [](const TablePreset& preset, const TableOptions& options) {
@@ -101,8 +119,8 @@ const TaskSpec& task_spec(Task task) {
 train::TrainOutcome train_config(const Config& config, int64_t max_steps_this_call, bool quiet) {
   const auto& spec = task_spec(config.task);
   const auto task = spec.make_training_task(config);
-  return eval::train_with_evaluations(config, *task, spec.periodic_evaluation(config), spec.final_evaluation(config),
-                                      max_steps_this_call, quiet);
+  return eval::train_with_evaluations(config, *task, spec.periodic_evaluation(config),
+                                      spec.final_evaluation(config), max_steps_this_call, quiet);
 }
 
 std::string evaluate_checkpoint_report(const std::string& checkpoint, const eval::EvalRequest& request) {
@@ -118,7 +136,8 @@ ToyEvaluation evaluate_toy_checkpoint(const std::string& checkpoint_path, bool u
   load_checkpoint_weights(task.model(), c, use_raw, checkpoint_path);
   task.model().eval();
   at::Generator generator = make_cpu_generator(derive_seed(config.seed, "eval"));
-  return {checkpoint_path, use_raw ? "raw" : "ema", c.step, train::toy_moment_rows(task.model(), config, generator)};
+  return {checkpoint_path, use_raw ? "raw" : "ema", c.step,
+          train::toy_moment_rows(task.model(), config, generator)};
 }
 
 }  // namespace dnd::experiments

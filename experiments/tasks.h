@@ -30,7 +30,7 @@ struct BenchGroup {
 struct TaskSpec {
   Task task;
   std::unique_ptr<train::TrainingTask> (*make_training_task)(const Config& config);  // seeds, model, data
-  std::string (*describe_model)(train::TrainingTask& task);  // e.g. its parameter counts
+  std::string (*describe_model)(train::TrainingTask& task);                // e.g. its parameter counts
   train::PeriodicEvaluation (*periodic_evaluation)(const Config& config);  // empty: none
   train::FinalEvaluation (*final_evaluation)(const Config& config);        // empty: none
   // The split `dnd train` evaluates the final checkpoint on ("" = the task's own final evaluation).
@@ -49,8 +49,8 @@ const TaskSpec& task_spec(Task task);
 // The task's TrainingTask for `config`, trained with its evaluation during training (eval/periodic_eval.h).
 train::TrainOutcome train_config(const Config& config, int64_t max_steps_this_call, bool quiet);
 
-// `dnd eval`: the report of `checkpoint` by its stored task. Throws dnd::Error naming the checkpoint where the
-// request does not fit its task.
+// `dnd eval`: the report of `checkpoint` by its stored task. Throws dnd::Error naming the checkpoint where
+// the request does not fit its task.
 std::string evaluate_checkpoint_report(const std::string& checkpoint, const eval::EvalRequest& request);
 
 // The toy task's evaluation of a checkpoint, rebuilt from it alone: sampled against true moments.

@@ -37,7 +37,8 @@ DiskFrameEncoder::Tokens DiskFrameEncoder::encode(const torch::Tensor& frame, co
       datasets::normalize_images(prior_heatmap(config_, prior, HeatmapKind::kBinary), config_.disk.data);
   Tokens tokens;
   if (side_) {
-    side_->run_beside([&] { tokens.frame = frames(frame); }, [&] { tokens.heatmap = encoder->encode_images(heat); });
+    side_->run_beside([&] { tokens.frame = frames(frame); },
+                      [&] { tokens.heatmap = encoder->encode_images(heat); });
   } else {
     const auto images = datasets::normalize_images(frame.to(device_), config_.disk.data);
     const auto both = encoder->encode_images(torch::cat({images, heat}));

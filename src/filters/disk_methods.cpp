@@ -16,35 +16,75 @@
 namespace dnd::filters {
 namespace {
 
-std::unique_ptr<Filter> dnd_filter(models::DiskModel model, const Config& config, const TensorMap&, uint64_t seed) {
+std::unique_ptr<Filter> dnd_filter(models::DiskModel model, const Config& config, const TensorMap&,
+                                   uint64_t seed) {
   return std::make_unique<DiskDndFilter>(std::move(model), config, make_cpu_generator(seed));
 }
 std::unique_ptr<Filter> kalman_filter(models::DiskModel model, const Config& config, const TensorMap& fitted,
                                       uint64_t) {
   return std::make_unique<DiskKalmanFilter>(std::move(model), config, fitted);
 }
-std::unique_ptr<Filter> sequence_filter(models::DiskModel model, const Config& config, const TensorMap&, uint64_t) {
+std::unique_ptr<Filter> sequence_filter(models::DiskModel model, const Config& config, const TensorMap&,
+                                        uint64_t) {
   return std::make_unique<DiskSequenceFilter>(std::move(model), config);
 }
 
-constexpr DiskLoss kNone = DiskLoss::kNone, kDiffusion = DiskLoss::kDiffusion, kHeadRmse = DiskLoss::kHeadRmse,
-                   kRollout = DiskLoss::kRollout;
+constexpr DiskLoss kNone = DiskLoss::kNone, kDiffusion = DiskLoss::kDiffusion,
+                   kHeadRmse = DiskLoss::kHeadRmse, kRollout = DiskLoss::kRollout;
 
-// method, label; parts (diffusion, head outputs, Q, lstm, transformer); loss of stages 1, 2, 3; what is fitted
-// after training; prediction optional; filter
+// The parts (models/disk_model.h): diffusion update, head outputs, learned Q, LSTM, transformer.
+constexpr models::DiskParts kDiffusionUpdate{true, 0, false, false, false};
+constexpr models::DiskParts kPositionHead{false, 2, false, false, false};
+constexpr models::DiskParts kKalmanHead{false, 5, true, false, false};  // z_t, R_t's Cholesky factor; Q
+constexpr models::DiskParts kLstmParts{false, 2, false, true, false};
+constexpr models::DiskParts kTransformerParts{false, 2, false, false, true};
+constexpr bool kPredictionOptional = true;
+
+// method, label, parts, loss of stages 1, 2, 3, what is fitted after training, whether the prediction
+// heatmap is optional, filter
 const std::vector<DiskMethodSpec> kMethods = {
-    {DiskMethod::kDnd, "DnD", {true, 0, false, false, false}, {kDiffusion, kDiffusion, kRollout},
-     nullptr, true, dnd_filter},
-    {DiskMethod::kVint, "VinT", {false, 2, false, false, false}, {kHeadRmse, kHeadRmse, kRollout},
-     nullptr, true, dnd_filter},
-    {DiskMethod::kBackpropKf, "Backprop KF", {false, 5, true, false, false},
-     {kHeadRmse, kNone, kRollout}, nullptr, false, kalman_filter},
-    {DiskMethod::kPiecewiseKf, "Piecewise KF", {false, 2, false, false, false}, {kHeadRmse, kNone, kNone},
-     fit_piecewise_noise, false, kalman_filter},
-    {DiskMethod::kLstm, "LSTM", {false, 2, false, true, false}, {kNone, kNone, kRollout}, nullptr,
-     false, sequence_filter},
-    {DiskMethod::kTransformer, "Transformer", {false, 2, false, false, true},
-     {kNone, kNone, kRollout}, nullptr, false, sequence_filter},
+    {DiskMethod::kDnd,
+     "DnD",
+     kDiffusionUpdate,
+     {kDiffusion, kDiffusion, kRollout},
+     nullptr,
+     kPredictionOptional,
+     dnd_filter},
+    {DiskMethod::kVint,
+     "VinT",
+     kPositionHead,
+     {kHeadRmse, kHeadRmse, kRollout},
+     nullptr,
+     kPredictionOptional,
+     dnd_filter},
+    {DiskMethod::kBackpropKf,
+     "Backprop KF",
+     kKalmanHead,
+     {kHeadRmse, kNone, kRollout},
+     nullptr,
+     !kPredictionOptional,
+     kalman_filter},
+    {DiskMethod::kPiecewiseKf,
+     "Piecewise KF",
+     kPositionHead,
+     {kHeadRmse, kNone, kNone},
+     fit_piecewise_noise,
+     !kPredictionOptional,
+     kalman_filter},
+    {DiskMethod::kLstm,
+     "LSTM",
+     kLstmParts,
+     {kNone, kNone, kRollout},
+     nullptr,
+     !kPredictionOptional,
+     sequence_filter},
+    {DiskMethod::kTransformer,
+     "Transformer",
+     kTransformerParts,
+     {kNone, kNone, kRollout},
+     nullptr,
+     !kPredictionOptional,
+     sequence_filter},
 };
 
 // The reference filters, built from a checkpoint of another method or from none.
@@ -67,13 +107,19 @@ const std::vector<ReferenceSpec> kReferences = {
      }},
 };
 
-const ReferenceSpec* find_reference(const std::string& name) { return find_named(kReferences, name); }
+const ReferenceSpec* find_reference(const std::string& name) {
+  return find_named(kReferences, name);
+}
 
 }  // namespace
 
-const std::vector<DiskMethodSpec>& disk_methods() { return kMethods; }
+const std::vector<DiskMethodSpec>& disk_methods() {
+  return kMethods;
+}
 
-const DiskMethodSpec& disk_method(DiskMethod method) { return find_method(kMethods, method, "disk.method"); }
+const DiskMethodSpec& disk_method(DiskMethod method) {
+  return find_method(kMethods, method, "disk.method");
+}
 
 DiskLoss disk_stage_loss(const Config& config) {
   return stage_loss(disk_method(config.disk.method).stage_loss, 1, config.train.stage, DiskLoss::kNone,
@@ -98,9 +144,13 @@ std::string disk_method_label(const Config& config) {
   return details.empty() ? out : out + ")";
 }
 
-std::vector<std::string> disk_filter_names() { return filter_names(kMethods, kReferences); }
+std::vector<std::string> disk_filter_names() {
+  return filter_names(kMethods, kReferences);
+}
 
-bool disk_filter_is_reference(const std::string& name) { return find_reference(name) != nullptr; }
+bool disk_filter_is_reference(const std::string& name) {
+  return find_reference(name) != nullptr;
+}
 
 std::string disk_filter_label(const std::string& name) {
   if (const auto* reference = find_reference(name)) return reference->label;
@@ -109,8 +159,8 @@ std::string disk_filter_label(const std::string& name) {
   return disk_method(*method).label;
 }
 
-std::unique_ptr<Filter> make_disk_filter(const std::string& name, const Config& config, const Checkpoint* checkpoint,
-                                         bool use_raw, uint64_t noise_seed) {
+std::unique_ptr<Filter> make_disk_filter(const std::string& name, const Config& config,
+                                         const Checkpoint* checkpoint, bool use_raw, uint64_t noise_seed) {
   const auto* reference = find_reference(name);
   const auto method = choice_from_name<DiskMethod>(name);
   if (!reference && !method) {
@@ -129,13 +179,15 @@ std::unique_ptr<Filter> make_disk_filter(const std::string& name, const Config& 
   return make_disk_filter(model, config, checkpoint->extra, noise_seed);
 }
 
-std::unique_ptr<Filter> make_disk_watch_filter(models::DiskModel model, const Config& config, uint64_t noise_seed) {
-  if (disk_method(config.disk.method).fit_after_training) return find_reference("sensor")->make(model, config);
+std::unique_ptr<Filter> make_disk_watch_filter(models::DiskModel model, const Config& config,
+                                               uint64_t noise_seed) {
+  if (disk_method(config.disk.method).fit_after_training)
+    return find_reference("sensor")->make(model, config);
   return make_disk_filter(std::move(model), config, {}, noise_seed);
 }
 
-std::unique_ptr<Filter> make_disk_filter(models::DiskModel model, const Config& config, const TensorMap& fitted,
-                                         uint64_t noise_seed) {
+std::unique_ptr<Filter> make_disk_filter(models::DiskModel model, const Config& config,
+                                         const TensorMap& fitted, uint64_t noise_seed) {
   return disk_method(config.disk.method).make_filter(std::move(model), config, fitted, noise_seed);
 }
 

@@ -23,10 +23,10 @@ namespace dnd::filters {
 
 // What a training stage optimises for a method (train/disk_task.cpp has one function per loss).
 enum class DiskLoss {
-  kNone,          // the method does not train in this stage
-  kDiffusion,     // teacher forcing: E|eps - eps_theta(x^(k), k, c_t)|^2 of the update
-  kHeadRmse,      // teacher forcing: the RMSE of the linear head's normalised position
-  kRollout,       // through time: MSE of the filter's own recursion over windows (DiskRollout, disk_sensor.h)
+  kNone,       // the method does not train in this stage
+  kDiffusion,  // teacher forcing: E|eps - eps_theta(x^(k), k, c_t)|^2 of the update
+  kHeadRmse,   // teacher forcing: the RMSE of the linear head's normalised position
+  kRollout,    // through time: MSE of the filter's own recursion over windows (DiskRollout, disk_sensor.h)
 };
 
 // The learned filter of a method over `model` (its current weights) and `fitted` (a checkpoint's extra).
@@ -35,20 +35,21 @@ using DiskFilterFactory = std::unique_ptr<Filter> (*)(models::DiskModel model, c
 
 struct DiskMethodSpec {
   DiskMethod method;
-  const char* label;                 // its row in the paper's Table II
-  models::DiskParts parts;           // what its model holds (state-dict names in models/disk_model.h)
+  const char* label;                   // its row in the paper's Table II
+  models::DiskParts parts;             // what its model holds (state-dict names in models/disk_model.h)
   std::array<DiskLoss, 3> stage_loss;  // train.stage 1, 2, 3
-  // What training fits when it ends, stored in the checkpoint's extra for the filter (the Piecewise KF's R and
-  // Q); null: nothing.
+  // What training fits when it ends, stored in the checkpoint's extra for the filter (the Piecewise KF's R
+  // and Q); null: nothing.
   TensorMap (*fit_after_training)(models::DiskModel& model, const Config& config);
-  bool prediction_optional;          // runs with or without the prediction heatmap (disk.use_prediction)
+  bool prediction_optional;  // runs with or without the prediction heatmap (disk.use_prediction)
   DiskFilterFactory make_filter;
 };
 
 // Every method, in the order of DiskMethod.
 const std::vector<DiskMethodSpec>& disk_methods();
 const DiskMethodSpec& disk_method(DiskMethod method);
-// The loss of config.disk.method in train.stage; throws ConfigError (train.stage) where it does not train then.
+// The loss of config.disk.method in train.stage; throws ConfigError (train.stage) where it does not train
+// then.
 DiskLoss disk_stage_loss(const Config& config);
 // A fresh model with the parts of config.disk.method.
 models::DiskModel make_disk_model(const Config& config);
@@ -68,13 +69,14 @@ std::string disk_filter_label(const std::string& name);
 // pred), Piecewise KF, Backprop KF); "dead_reckoning" none. `checkpoint` gives the weights (EMA unless
 // `use_raw`) and fitted parameters; `noise_seed` seeds the sampling noise. Throws dnd::Error naming the
 // filter and the checkpoint's method where they do not fit.
-std::unique_ptr<Filter> make_disk_filter(const std::string& name, const Config& config, const Checkpoint* checkpoint,
-                                         bool use_raw, uint64_t noise_seed);
+std::unique_ptr<Filter> make_disk_filter(const std::string& name, const Config& config,
+                                         const Checkpoint* checkpoint, bool use_raw, uint64_t noise_seed);
 // What the evaluation during training runs over `model`: the method's filter, or its sensor alone where the
 // filter needs parameters fitted when training ends (the Piecewise KF's).
-std::unique_ptr<Filter> make_disk_watch_filter(models::DiskModel model, const Config& config, uint64_t noise_seed);
+std::unique_ptr<Filter> make_disk_watch_filter(models::DiskModel model, const Config& config,
+                                               uint64_t noise_seed);
 // The filter of config.disk.method over `model` (its current weights): disk_method(...).make_filter.
-std::unique_ptr<Filter> make_disk_filter(models::DiskModel model, const Config& config, const TensorMap& fitted,
-                                         uint64_t noise_seed);
+std::unique_ptr<Filter> make_disk_filter(models::DiskModel model, const Config& config,
+                                         const TensorMap& fitted, uint64_t noise_seed);
 
 }  // namespace dnd::filters

@@ -37,26 +37,66 @@ std::unique_ptr<Filter> smoother(models::KittiModel model, const Config& config,
 
 using L = KittiLoss;
 using models::KittiLstm;
-// noise models, state-dependent Q, process residual, likelihood, LSTM
-constexpr models::KittiBaselineParts kGaussianParts{true, true, true, false, KittiLstm::kNone};
+// The parts (models/kitti_model.h, kitti_baselines.h): the diffusion update, or a baseline's noise models,
+// state-dependent Q, process residual, likelihood, LSTM.
+constexpr models::KittiParts kDiffusionUpdate{true, {}};
+constexpr models::KittiParts kGaussianParts{false, {true, true, true, false, KittiLstm::kNone}};
+constexpr models::KittiParts kParticleParts{false, {true, true, true, true, KittiLstm::kNone}};
+constexpr models::KittiParts kLstmDynamicsParts{false, {false, true, false, false, KittiLstm::kDynamics}};
+constexpr models::KittiParts kLstmParts{false, {false, true, false, false, KittiLstm::kUnidirectional}};
+constexpr models::KittiParts kSmootherParts{false, {true, false, false, false, KittiLstm::kNone}};
+
+// method, label, parts, loss of stages 0, 1, 2, 3, whether stage 3 trains the sensor, filter
 
 const std::vector<KittiMethodSpec> kMethods = {
-    {KittiMethod::kDnd, "DnD", {true, {}}, {L::kSensor, L::kDiffusion, L::kDiffusion, L::kDndBptt},
-     SensorInStage3::kAsConfigured, dnd},
-    {KittiMethod::kDekf, "dEKF", {false, kGaussianParts}, {L::kSensor, L::kNone, L::kNone, L::kFilterRollout},
-     SensorInStage3::kTrains, gaussian<GaussianFilterKind::kExtended>},
-    {KittiMethod::kDukf, "dUKF", {false, kGaussianParts}, {L::kSensor, L::kNone, L::kNone, L::kFilterRollout},
-     SensorInStage3::kTrains, gaussian<GaussianFilterKind::kUnscented>},
-    {KittiMethod::kDmcukf, "dMCUKF", {false, kGaussianParts}, {L::kSensor, L::kNone, L::kNone, L::kFilterRollout},
-     SensorInStage3::kTrains, gaussian<GaussianFilterKind::kMonteCarlo>},
-    {KittiMethod::kDpf, "dPF-M-lrn", {false, {true, true, true, true, KittiLstm::kNone}},
-     {L::kSensor, L::kNone, L::kNone, L::kMixtureRollout}, SensorInStage3::kTrains, particle},
-    {KittiMethod::kLstmDy, "LSTM (dy.)", {false, {false, true, false, false, KittiLstm::kDynamics}},
-     {L::kSensor, L::kNone, L::kNone, L::kFilterRollout}, SensorInStage3::kTrains, lstm<true>},
-    {KittiMethod::kLstmUni, "LSTM (uni.)", {false, {false, true, false, false, KittiLstm::kUnidirectional}},
-     {L::kSensor, L::kNone, L::kNone, L::kPoseRollout}, SensorInStage3::kTrains, lstm<false>},
-    {KittiMethod::kSmoother, "E2E Loss", {false, {true, false, false, false, KittiLstm::kNone}},
-     {L::kSensor, L::kNone, L::kNone, L::kSmootherSolve}, SensorInStage3::kFrozen, smoother},
+    {KittiMethod::kDnd,
+     "DnD",
+     kDiffusionUpdate,
+     {L::kSensor, L::kDiffusion, L::kDiffusion, L::kDndBptt},
+     SensorInStage3::kAsConfigured,
+     dnd},
+    {KittiMethod::kDekf,
+     "dEKF",
+     kGaussianParts,
+     {L::kSensor, L::kNone, L::kNone, L::kFilterRollout},
+     SensorInStage3::kTrains,
+     gaussian<GaussianFilterKind::kExtended>},
+    {KittiMethod::kDukf,
+     "dUKF",
+     kGaussianParts,
+     {L::kSensor, L::kNone, L::kNone, L::kFilterRollout},
+     SensorInStage3::kTrains,
+     gaussian<GaussianFilterKind::kUnscented>},
+    {KittiMethod::kDmcukf,
+     "dMCUKF",
+     kGaussianParts,
+     {L::kSensor, L::kNone, L::kNone, L::kFilterRollout},
+     SensorInStage3::kTrains,
+     gaussian<GaussianFilterKind::kMonteCarlo>},
+    {KittiMethod::kDpf,
+     "dPF-M-lrn",
+     kParticleParts,
+     {L::kSensor, L::kNone, L::kNone, L::kMixtureRollout},
+     SensorInStage3::kTrains,
+     particle},
+    {KittiMethod::kLstmDy,
+     "LSTM (dy.)",
+     kLstmDynamicsParts,
+     {L::kSensor, L::kNone, L::kNone, L::kFilterRollout},
+     SensorInStage3::kTrains,
+     lstm<true>},
+    {KittiMethod::kLstmUni,
+     "LSTM (uni.)",
+     kLstmParts,
+     {L::kSensor, L::kNone, L::kNone, L::kPoseRollout},
+     SensorInStage3::kTrains,
+     lstm<false>},
+    {KittiMethod::kSmoother,
+     "E2E Loss",
+     kSmootherParts,
+     {L::kSensor, L::kNone, L::kNone, L::kSmootherSolve},
+     SensorInStage3::kFrozen,
+     smoother},
 };
 
 // The reference filters: the sensor alone (from any checkpoint) and the process model alone (none).
@@ -78,13 +118,19 @@ const std::vector<ReferenceSpec> kReferences = {
      }},
 };
 
-const ReferenceSpec* find_reference(const std::string& name) { return find_named(kReferences, name); }
+const ReferenceSpec* find_reference(const std::string& name) {
+  return find_named(kReferences, name);
+}
 
 }  // namespace
 
-const std::vector<KittiMethodSpec>& kitti_methods() { return kMethods; }
+const std::vector<KittiMethodSpec>& kitti_methods() {
+  return kMethods;
+}
 
-const KittiMethodSpec& kitti_method(KittiMethod method) { return find_method(kMethods, method, "kitti.method"); }
+const KittiMethodSpec& kitti_method(KittiMethod method) {
+  return find_method(kMethods, method, "kitti.method");
+}
 
 KittiLoss kitti_stage_loss(const Config& config) {
   return stage_loss(kitti_method(config.kitti.method).stage_loss, 0, config.train.stage, KittiLoss::kNone,
@@ -101,12 +147,16 @@ std::string kitti_method_label(const Config& config) {
   return str_cat(spec.label, config.kitti.baseline.smoother_loss == SmootherLoss::kVel ? ", Vel" : ", Pos");
 }
 
-std::vector<std::string> kitti_filter_names() { return filter_names(kMethods, kReferences); }
+std::vector<std::string> kitti_filter_names() {
+  return filter_names(kMethods, kReferences);
+}
 
-bool kitti_filter_is_reference(const std::string& name) { return find_reference(name) != nullptr; }
+bool kitti_filter_is_reference(const std::string& name) {
+  return find_reference(name) != nullptr;
+}
 
-std::unique_ptr<Filter> make_kitti_filter(const std::string& name, models::KittiModel model, const Config& config,
-                                          uint64_t noise_seed) {
+std::unique_ptr<Filter> make_kitti_filter(const std::string& name, models::KittiModel model,
+                                          const Config& config, uint64_t noise_seed) {
   if (const auto* reference = find_reference(name)) {
     DND_CHECK(!reference->needs_model || model, "filter '", name, "' needs a model with its weights");
     return reference->make(std::move(model), config, noise_seed);
@@ -117,18 +167,19 @@ std::unique_ptr<Filter> make_kitti_filter(const std::string& name, models::Kitti
     for (const auto& n : kitti_filter_names()) list += (list.empty() ? "" : ", ") + n;
     throw Error("no filter '" + name + "' for task kitti (there are: " + list + ")");
   }
-  DND_CHECK(*method == config.kitti.method, "filter '", name, "': the checkpoint holds a model of kitti.method ",
-            config.kitti.method);
+  DND_CHECK(*method == config.kitti.method, "filter '", name,
+            "': the checkpoint holds a model of kitti.method ", config.kitti.method);
   DND_CHECK(model, "filter '", name, "' needs a model with its weights");
   return make_kitti_filter(std::move(model), config, noise_seed);
 }
 
-std::unique_ptr<Filter> make_kitti_filter(models::KittiModel model, const Config& config, uint64_t noise_seed) {
+std::unique_ptr<Filter> make_kitti_filter(models::KittiModel model, const Config& config,
+                                          uint64_t noise_seed) {
   return kitti_method(config.kitti.method).make_filter(std::move(model), config, noise_seed);
 }
 
-std::unique_ptr<Filter> make_kitti_filter(const std::string& name, const Config& config, const Checkpoint* checkpoint,
-                                          bool use_raw, uint64_t noise_seed) {
+std::unique_ptr<Filter> make_kitti_filter(const std::string& name, const Config& config,
+                                          const Checkpoint* checkpoint, bool use_raw, uint64_t noise_seed) {
   const auto* reference = find_reference(name);
   if (reference && !reference->needs_model) return reference->make(nullptr, config, noise_seed);
   DND_CHECK(checkpoint != nullptr, "filter '", name, "' needs a checkpoint with its weights");

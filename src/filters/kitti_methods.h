@@ -24,14 +24,14 @@ namespace dnd::filters {
 
 // What a training stage optimises for a method (train/kitti_task.cpp has one function per loss).
 enum class KittiLoss {
-  kNone,             // the method does not train in this stage
-  kSensor,           // stage 0: MSE of the CNN's velocity head against the true (v, omega)
-  kDiffusion,        // teacher forcing: the diffusion loss of the update
-  kDndBptt,          // through time: DnD's recursion with its K-step update
-  kFilterRollout,    // through time: the filter's rollout, kitti.baseline.loss (MSE, Gaussian NLL or both)
-  kMixtureRollout,   // the same with the particle mixture's NLL
-  kPoseRollout,      // the rollout's pose error alone (LSTM (uni.), Yi et al.)
-  kSmootherSolve,    // the smoother's Gauss-Newton solution, kitti.baseline.smoother_loss
+  kNone,            // the method does not train in this stage
+  kSensor,          // stage 0: MSE of the CNN's velocity head against the true (v, omega)
+  kDiffusion,       // teacher forcing: the diffusion loss of the update
+  kDndBptt,         // through time: DnD's recursion with its K-step update
+  kFilterRollout,   // through time: the filter's rollout, kitti.baseline.loss (MSE, Gaussian NLL or both)
+  kMixtureRollout,  // the same with the particle mixture's NLL
+  kPoseRollout,     // the rollout's pose error alone (LSTM (uni.), Yi et al.)
+  kSmootherSolve,   // the smoother's Gauss-Newton solution, kitti.baseline.smoother_loss
 };
 
 // Whether stage 3 trains the sensor CNN.
@@ -52,7 +52,8 @@ struct KittiMethodSpec {
 // Every method, in the order of KittiMethod.
 const std::vector<KittiMethodSpec>& kitti_methods();
 const KittiMethodSpec& kitti_method(KittiMethod method);
-// The loss of config.kitti.method in train.stage; throws ConfigError (train.stage) where it does not train then.
+// The loss of config.kitti.method in train.stage; throws ConfigError (train.stage) where it does not train
+// then.
 KittiLoss kitti_stage_loss(const Config& config);
 // A fresh model with the parts of config.kitti.method.
 models::KittiModel make_kitti_model(const Config& config);
@@ -66,12 +67,14 @@ bool kitti_filter_is_reference(const std::string& name);
 // Filter `name` over `model` (its current weights; a method's filter needs a model of that kitti.method,
 // "sensor" any, "dead_reckoning" none: `model` may then be null). Throws dnd::Error naming the filter and the
 // model's method where they do not fit.
-std::unique_ptr<Filter> make_kitti_filter(const std::string& name, models::KittiModel model, const Config& config,
-                                          uint64_t noise_seed);
+std::unique_ptr<Filter> make_kitti_filter(const std::string& name, models::KittiModel model,
+                                          const Config& config, uint64_t noise_seed);
 // The filter of config.kitti.method over `model`.
-std::unique_ptr<Filter> make_kitti_filter(models::KittiModel model, const Config& config, uint64_t noise_seed);
-// The same from a checkpoint (EMA weights unless `use_raw`), for `config` (its stored config, overrides applied).
-std::unique_ptr<Filter> make_kitti_filter(const std::string& name, const Config& config, const Checkpoint* checkpoint,
-                                          bool use_raw, uint64_t noise_seed);
+std::unique_ptr<Filter> make_kitti_filter(models::KittiModel model, const Config& config,
+                                          uint64_t noise_seed);
+// The same from a checkpoint (EMA weights unless `use_raw`), for `config` (its stored config, overrides
+// applied).
+std::unique_ptr<Filter> make_kitti_filter(const std::string& name, const Config& config,
+                                          const Checkpoint* checkpoint, bool use_raw, uint64_t noise_seed);
 
 }  // namespace dnd::filters

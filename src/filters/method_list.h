@@ -32,20 +32,22 @@ const Spec* find_named(const std::vector<Spec>& list, const std::string& name) {
 // losses[s - first_stage] for `stage`; throws ConfigError (train.stage) naming the stages whose loss is not
 // `none`, for the method `method` of config key `key`.
 template <class Loss, size_t N, class Method>
-Loss stage_loss(const std::array<Loss, N>& losses, int64_t first_stage, int64_t stage, Loss none, const char* key,
-                Method method) {
+Loss stage_loss(const std::array<Loss, N>& losses, int64_t first_stage, int64_t stage, Loss none,
+                const char* key, Method method) {
   const int64_t i = stage - first_stage;
   if (i >= 0 && i < static_cast<int64_t>(N) && losses[static_cast<size_t>(i)] != none)
     return losses[static_cast<size_t>(i)];
   std::string stages;
   for (size_t s = 0; s < N; ++s)
-    if (losses[s] != none) stages += (stages.empty() ? "" : ", ") + std::to_string(first_stage + static_cast<int64_t>(s));
+    if (losses[s] != none)
+      stages += (stages.empty() ? "" : ", ") + std::to_string(first_stage + static_cast<int64_t>(s));
   throw ConfigError("train.stage", str_cat(key, " ", method, " trains in stage ", stages, ", got ", stage));
 }
 
 // The names of the methods of `methods`, then those of `references`.
 template <class Spec, class Reference>
-std::vector<std::string> filter_names(const std::vector<Spec>& methods, const std::vector<Reference>& references) {
+std::vector<std::string> filter_names(const std::vector<Spec>& methods,
+                                      const std::vector<Reference>& references) {
   std::vector<std::string> names;
   for (const auto& m : methods) names.push_back(name_of(m.method));
   for (const auto& r : references) names.push_back(r.name);

@@ -50,14 +50,16 @@ TEST_CASE("method lists: one entry per method, stages and parts as declared", "[
     const auto path = dnd::testing::source_path("configs/disk/smoke.yaml");
     const std::string wo[] = {"disk.use_prediction=false", "model.vint.context_size=3"};
     const auto lstm = dnd::load_config(path, {"disk.method=lstm", wo[0], wo[1]});  // stage 1 loads ...
-    CHECK_THROWS_WITH(dnd::filters::disk_stage_loss(lstm), Contains("train.stage") && Contains("stage 3, got 1"));
+    CHECK_THROWS_WITH(dnd::filters::disk_stage_loss(lstm),
+                      Contains("train.stage") && Contains("stage 3, got 1"));
     auto bkf = dnd::load_config(path, {"disk.method=backprop_kf", wo[0], wo[1], "train.stage=2"});
     CHECK_THROWS_WITH(dnd::filters::disk_stage_loss(bkf), Contains("stage 1, 3, got 2"));
     bkf.train.stage = 3;
     CHECK(dnd::filters::disk_stage_loss(bkf) == dnd::filters::DiskLoss::kRollout);
     const auto kitti = dnd::load_config(dnd::testing::source_path("configs/kitti/smoke.yaml"),
                                         {"kitti.method=dekf", "train.stage=1"});
-    CHECK_THROWS_WITH(dnd::filters::kitti_stage_loss(kitti), Contains("kitti.method dekf trains in stage 0, 3"));
+    CHECK_THROWS_WITH(dnd::filters::kitti_stage_loss(kitti),
+                      Contains("kitti.method dekf trains in stage 0, 3"));
   }
   SECTION("each model holds its method's parts only") {
     const auto path = dnd::testing::source_path("configs/disk/smoke.yaml");
@@ -74,7 +76,8 @@ TEST_CASE("method lists: one entry per method, stages and parts as declared", "[
   }
 }
 
-TEST_CASE("method lists: a checkpoint of every method written before them loads into its filter", "[filters]") {
+TEST_CASE("method lists: a checkpoint of every method written before them loads into its filter",
+          "[filters]") {
   const fs::path folder = dnd::testing::source_path("tests/fixtures/checkpoints");
   int64_t files = 0;
   for (const auto& entry : fs::directory_iterator(folder)) {
@@ -92,19 +95,23 @@ TEST_CASE("method lists: a checkpoint of every method written before them loads 
       if (disk) {
         const auto filter = dnd::filters::make_disk_filter(method, config, &checkpoint, false, 3);
         const int64_t size = config.disk.generator.image_size, t = filter->first_time() + 3;
-        const auto frames = torch::randint(0, 256, {t, 2, 3, size, size}, dnd::make_cpu_generator(1), torch::kUInt8);
-        const auto out = filter->run(frames, torch::tensor({{10.0f, 12.0f, 0.5f, -0.25f}, {20.0f, 5.0f, -0.5f, 0.5f}}));
+        const auto frames =
+            torch::randint(0, 256, {t, 2, 3, size, size}, dnd::make_cpu_generator(1), torch::kUInt8);
+        const auto out =
+            filter->run(frames, torch::tensor({{10.0f, 12.0f, 0.5f, -0.25f}, {20.0f, 5.0f, -0.5f, 0.5f}}));
         CHECK(out.size(0) == t);
         CHECK(torch::isfinite(out).all().item<bool>());
       } else {
         const auto filter = dnd::filters::make_kitti_filter(method, config, &checkpoint, false, 3);
         const auto& d = config.kitti.data;
         const auto observations = torch::rand({4, 2, 6, d.image_height, d.image_width}) * 255;
-        const auto out = filter->run(observations, torch::tensor({{0.0, 0.0, 0.3, 8.0, 0.1}, {5.0, -2.0, -2.0, 6.0, -0.2}}));
+        const auto out = filter->run(
+            observations, torch::tensor({{0.0, 0.0, 0.3, 8.0, 0.1}, {5.0, -2.0, -2.0, 6.0, -0.2}}));
         CHECK(out.sizes() == torch::IntArrayRef({4, 2, 5}));
         CHECK(torch::isfinite(out).all().item<bool>());
       }
     }
   }
-  CHECK(files == static_cast<int64_t>(dnd::filters::disk_methods().size() + dnd::filters::kitti_methods().size()));
+  CHECK(files ==
+        static_cast<int64_t>(dnd::filters::disk_methods().size() + dnd::filters::kitti_methods().size()));
 }

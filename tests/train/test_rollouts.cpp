@@ -1,6 +1,6 @@
-// One recursion per filter: what stage 3 trains through (DiskRollout::rollout, KittiDndFilter::rollout) is the
-// recursion that `run` evaluates. The same window through both, without gradients and with the same noise,
-// gives the same estimates; with gradients the rollout reaches the method's own parameters.
+// One recursion per filter: what stage 3 trains through (DiskRollout::rollout, KittiDndFilter::rollout) is
+// the recursion that `run` evaluates. The same window through both, without gradients and with the same
+// noise, gives the same estimates; with gradients the rollout reaches the method's own parameters.
 #include "tests/test_support.h"
 
 #include <torch/torch.h>
@@ -35,7 +35,8 @@ TEST_CASE("rollout: each disk filter's rollout is its run, and it trains its own
       dnd::seed_torch(3);
       auto model = dnd::filters::make_disk_model(config);
       const int64_t size = config.disk.generator.image_size, T = 14;
-      const auto frames = torch::randint(0, 256, {T, 1, 3, size, size}, dnd::make_cpu_generator(5), torch::kUInt8);
+      const auto frames =
+          torch::randint(0, 256, {T, 1, 3, size, size}, dnd::make_cpu_generator(5), torch::kUInt8);
       const auto initial = torch::tensor({{12.0f, 14.0f, 0.5f, -0.25f}});
       const auto filter = dnd::filters::make_disk_filter(model, config, {}, 9);
       const int64_t t0 = filter->first_time();
@@ -66,11 +67,12 @@ TEST_CASE("rollout: each disk filter's rollout is its run, and it trains its own
 }
 
 TEST_CASE("rollout: the KITTI DnD filter's rollout is its run", "[filters][train]") {
-  const auto config = dnd::load_config(dnd::testing::source_path("configs/kitti/smoke.yaml"), {"train.stage=3"});
+  const auto config =
+      dnd::load_config(dnd::testing::source_path("configs/kitti/smoke.yaml"), {"train.stage=3"});
   dnd::seed_torch(7);
   auto model = dnd::filters::make_kitti_model(config);
-  model->set_statistics(torch::full({6}, 10.0), torch::full({6}, 50.0), torch::tensor({1.0, 2.0, 0.0, 8.0, 0.0}),
-                        torch::tensor({10.0, 10.0, 1.0, 2.0, 0.2}));
+  model->set_statistics(torch::full({6}, 10.0), torch::full({6}, 50.0),
+                        torch::tensor({1.0, 2.0, 0.0, 8.0, 0.0}), torch::tensor({10.0, 10.0, 1.0, 2.0, 0.2}));
   const auto& d = config.kitti.data;
   torch::manual_seed(9);
   const auto observations = torch::rand({6, 2, 6, d.image_height, d.image_width}) * 255;

@@ -36,24 +36,30 @@ template <class E>
 struct ChoiceNames;
 template <>
 struct ChoiceNames<Task> {
-  static constexpr NamedValue<Task> list[] = {{Task::kToy, "toy"}, {Task::kDisk, "disk"}, {Task::kKitti, "kitti"}};
+  static constexpr NamedValue<Task> list[] = {
+      {Task::kToy, "toy"}, {Task::kDisk, "disk"}, {Task::kKitti, "kitti"}};
 };
 template <>
 struct ChoiceNames<DiskMethod> {
-  static constexpr NamedValue<DiskMethod> list[] = {
-      {DiskMethod::kDnd, "dnd"},     {DiskMethod::kVint, "vint"},         {DiskMethod::kBackpropKf, "backprop_kf"},
-      {DiskMethod::kPiecewiseKf, "piecewise_kf"}, {DiskMethod::kLstm, "lstm"}, {DiskMethod::kTransformer, "transformer"}};
+  static constexpr NamedValue<DiskMethod> list[] = {{DiskMethod::kDnd, "dnd"},
+                                                    {DiskMethod::kVint, "vint"},
+                                                    {DiskMethod::kBackpropKf, "backprop_kf"},
+                                                    {DiskMethod::kPiecewiseKf, "piecewise_kf"},
+                                                    {DiskMethod::kLstm, "lstm"},
+                                                    {DiskMethod::kTransformer, "transformer"}};
 };
 template <>
 struct ChoiceNames<KittiMethod> {
   static constexpr NamedValue<KittiMethod> list[] = {
-      {KittiMethod::kDnd, "dnd"},     {KittiMethod::kDekf, "dekf"},       {KittiMethod::kDukf, "dukf"},
-      {KittiMethod::kDmcukf, "dmcukf"}, {KittiMethod::kDpf, "dpf"},       {KittiMethod::kLstmDy, "lstm_dy"},
+      {KittiMethod::kDnd, "dnd"},          {KittiMethod::kDekf, "dekf"},
+      {KittiMethod::kDukf, "dukf"},        {KittiMethod::kDmcukf, "dmcukf"},
+      {KittiMethod::kDpf, "dpf"},          {KittiMethod::kLstmDy, "lstm_dy"},
       {KittiMethod::kLstmUni, "lstm_uni"}, {KittiMethod::kSmoother, "smoother"}};
 };
 template <>
 struct ChoiceNames<SmootherLoss> {
-  static constexpr NamedValue<SmootherLoss> list[] = {{SmootherLoss::kVel, "vel"}, {SmootherLoss::kPos, "pos"}};
+  static constexpr NamedValue<SmootherLoss> list[] = {{SmootherLoss::kVel, "vel"},
+                                                      {SmootherLoss::kPos, "pos"}};
 };
 template <>
 struct ChoiceNames<FilterLoss> {
