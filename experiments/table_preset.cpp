@@ -141,7 +141,20 @@ TablePreset load_table_preset(const std::string& path) {
       DND_CHECK(chain.insert(a).second, path, ": runs.", r.name, " starts from itself through 'after'");
     }
   }
-  for (const auto& row : p.rows) p.run(row.run);  // every row names a run
+  // Every row names a run, and its evaluation settings and its filter fit that run's config (on the first
+  // fold), so that a wrong row is refused before anything trains.
+  const auto& task = task_spec(p.task);
+  for (const auto& row : p.rows) {
+    const auto config = table_run_config(p, p.run(row.run), p.folds.front());
+    const auto where = path + " row '" + row.name + "'";
+    const auto evaluated = parse_config(to_yaml(config), where + " set", row.eval_overrides);
+    if (row.filter.empty()) continue;
+    try {
+      task.check_filter(row.filter, evaluated);
+    } catch (const Error& e) {
+      throw Error(where + ": " + e.what() + " (of runs." + row.run + ")");
+    }
+  }
   return p;
 }
 

@@ -43,7 +43,8 @@ struct TablePreset {
 // Whether `path` is a YAML file with a top-level `table:` key.
 bool is_table_preset(const std::string& path);
 
-// Reads a table preset; errors name the file and the key.
+// Reads a table preset; errors name the file and the key. Each row's `set:` and `filter:` are checked against
+// its run's config (on the first fold) here, before anything trains.
 TablePreset load_table_preset(const std::string& path);
 
 // The resolved config of a run on `fold` (kitti; -1 for disk): its file, its overrides, kitti.data.fold,

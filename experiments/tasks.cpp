@@ -15,6 +15,8 @@
 #include "models/kitti_model.h"
 #include "src/core/check.h"
 #include "src/core/rng.h"
+#include "src/filters/disk_methods.h"
+#include "src/filters/kitti_methods.h"
 #include "train/disk_task.h"
 #include "train/kitti_task.h"
 #include "train/toy_task.h"
@@ -76,6 +78,7 @@ const std::vector<TaskSpec> kTasks = {
      toy_report,
      nullptr,
      {},
+     nullptr,
      nullptr},
     {Task::kDisk,
      make_task<train::DiskTask>,
@@ -91,6 +94,7 @@ const std::vector<TaskSpec> kTasks = {
       {"sensor", disk_sensor_benchmarks},
       {"train_steps", disk_training_benchmarks},
       {"training", training_epoch_benchmarks}},
+     filters::check_disk_filter,
      nullptr},
     {Task::kKitti,
      make_task<train::KittiTask>,
@@ -105,6 +109,7 @@ const std::vector<TaskSpec> kTasks = {
        return kitti_table_markdown(preset, run_kitti_table(preset, options));
      },
      {{"filter", kitti_benchmarks}},
+     filters::check_kitti_filter,
      [](const Config& config) { return datasets::kitti_fold_count(config.kitti.data.folds); }},
 };
 

@@ -40,6 +40,8 @@ struct TaskSpec {
   // Runs a table preset of the task (trains what is missing) and returns table.md; null: the task has none.
   std::string (*run_table)(const TablePreset& preset, const TableOptions& options);
   std::vector<BenchGroup> bench;  // "filter" also runs with --what all
+  // Throws unless a table row may name filter `name` for a run of `config` (src/filters/*_methods.h).
+  void (*check_filter)(const std::string& name, const Config& config);
   // The cross-validation folds of a config's data (a table runs each row on each); null: the task has none.
   int64_t (*fold_count)(const Config& config);
 };

@@ -159,8 +159,7 @@ std::string disk_filter_label(const std::string& name) {
   return disk_method(*method).label;
 }
 
-std::unique_ptr<Filter> make_disk_filter(const std::string& name, const Config& config,
-                                         const Checkpoint* checkpoint, bool use_raw, uint64_t noise_seed) {
+void check_disk_filter(const std::string& name, const Config& config) {
   const auto* reference = find_reference(name);
   const auto method = choice_from_name<DiskMethod>(name);
   if (!reference && !method) {
@@ -168,10 +167,22 @@ std::unique_ptr<Filter> make_disk_filter(const std::string& name, const Config& 
     for (const auto& n : disk_filter_names()) list += (list.empty() ? "" : ", ") + n;
     throw Error("no filter '" + name + "' for task disk (there are: " + list + ")");
   }
-  if (reference && !reference->needs_checkpoint) return reference->make(nullptr, config);
-  DND_CHECK(checkpoint != nullptr, "filter '", name, "' needs a checkpoint with its weights");
   DND_CHECK(reference || *method == config.disk.method, "filter '", name,
             "': the checkpoint holds a model of disk.method ", config.disk.method);
+  if (reference && reference->needs_checkpoint) {
+    DND_CHECK(disk_method(config.disk.method).parts.head_outputs > 0 && !config.disk.use_prediction, "filter '",
+              name, "' reads the linear head of a model that sees the frames only, which disk.method ",
+              config.disk.method, config.disk.use_prediction ? " with disk.use_prediction true" : "",
+              " has not (use a VinT (w.o. pred), Piecewise KF or Backprop KF run)");
+  }
+}
+
+std::unique_ptr<Filter> make_disk_filter(const std::string& name, const Config& config,
+                                         const Checkpoint* checkpoint, bool use_raw, uint64_t noise_seed) {
+  check_disk_filter(name, config);
+  const auto* reference = find_reference(name);
+  if (reference && !reference->needs_checkpoint) return reference->make(nullptr, config);
+  DND_CHECK(checkpoint != nullptr, "filter '", name, "' needs a checkpoint with its weights");
   auto model = make_disk_model(config);
   model->to(torch::Device(config.runtime.device));
   load_checkpoint_weights(*model, *checkpoint, use_raw, "checkpoint");

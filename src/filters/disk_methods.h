@@ -64,6 +64,9 @@ std::vector<std::string> disk_filter_names();
 bool disk_filter_is_reference(const std::string& name);
 // The paper's words for a filter name ("Backprop KF", "Sensor alone", ...).
 std::string disk_filter_label(const std::string& name);
+// Throws dnd::Error naming the filter and config.disk.method unless make_disk_filter(name, config, ...) can
+// build filter `name` from a checkpoint of `config` (the table preset's check of a row's `filter:`).
+void check_disk_filter(const std::string& name, const Config& config);
 // Filter `name` for `config` (the checkpoint's stored config, overrides applied): a method's filter needs a
 // checkpoint of that method; "sensor" one whose model has a linear head and sees the frames only (VinT (w.o.
 // pred), Piecewise KF, Backprop KF); "dead_reckoning" none. `checkpoint` gives the weights (EMA unless

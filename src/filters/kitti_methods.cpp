@@ -155,12 +155,8 @@ bool kitti_filter_is_reference(const std::string& name) {
   return find_reference(name) != nullptr;
 }
 
-std::unique_ptr<Filter> make_kitti_filter(const std::string& name, models::KittiModel model,
-                                          const Config& config, uint64_t noise_seed) {
-  if (const auto* reference = find_reference(name)) {
-    DND_CHECK(!reference->needs_model || model, "filter '", name, "' needs a model with its weights");
-    return reference->make(std::move(model), config, noise_seed);
-  }
+void check_kitti_filter(const std::string& name, const Config& config) {
+  if (find_reference(name)) return;
   const auto method = choice_from_name<KittiMethod>(name);
   if (!method) {
     std::string list;
@@ -169,6 +165,15 @@ std::unique_ptr<Filter> make_kitti_filter(const std::string& name, models::Kitti
   }
   DND_CHECK(*method == config.kitti.method, "filter '", name,
             "': the checkpoint holds a model of kitti.method ", config.kitti.method);
+}
+
+std::unique_ptr<Filter> make_kitti_filter(const std::string& name, models::KittiModel model,
+                                          const Config& config, uint64_t noise_seed) {
+  check_kitti_filter(name, config);
+  if (const auto* reference = find_reference(name)) {
+    DND_CHECK(!reference->needs_model || model, "filter '", name, "' needs a model with its weights");
+    return reference->make(std::move(model), config, noise_seed);
+  }
   DND_CHECK(model, "filter '", name, "' needs a model with its weights");
   return make_kitti_filter(std::move(model), config, noise_seed);
 }

@@ -64,6 +64,9 @@ std::string kitti_method_label(const Config& config);
 std::vector<std::string> kitti_filter_names();
 // Whether filter `name` is a reference ("sensor", "dead_reckoning"), not a method.
 bool kitti_filter_is_reference(const std::string& name);
+// Throws dnd::Error naming the filter and config.kitti.method unless filter `name` can be built from a model
+// of `config` (the table preset's check of a row's `filter:`).
+void check_kitti_filter(const std::string& name, const Config& config);
 // Filter `name` over `model` (its current weights; a method's filter needs a model of that kitti.method,
 // "sensor" any, "dead_reckoning" none: `model` may then be null). Throws dnd::Error naming the filter and the
 // model's method where they do not fit.

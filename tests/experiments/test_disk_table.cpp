@@ -134,3 +134,35 @@ TEST_CASE("dnd table: a 2-row smoke table trains, evaluates, writes its files an
   CHECK(again[1].rmse == rows[1].rmse);
   CHECK_THROWS_WITH(dnd::experiments::run_disk_table(preset, {{"LSTM"}, 0, -1, true}), Catch::Contains("no row named 'LSTM'"));
 }
+
+TEST_CASE("table presets: a row's filter and evaluation settings are checked against its run when loaded",
+          "[table]") {
+  dnd::testing::ScratchDir dir("table_rows");
+  const auto smoke = dnd::testing::source_path("configs/disk/smoke_table.yaml");
+  const auto preset_with = [&](const std::string& row) {
+    std::ofstream(dir.file("table.yaml")) << fmt::format(
+        "table: {{name: rows, run_dir: {}, data: {}}}\n"
+        "runs:\n"
+        "  ts1: {{config: {}}}\n"
+        "  wo: {{config: {}, set: [disk.method=vint, disk.use_prediction=false, model.vint.context_size=3]}}\n"
+        "rows:\n"
+        "  - {}\n",
+        dir.file("out"), smoke, smoke, smoke, row);
+    return dir.file("table.yaml");
+  };
+  // Rows that fit their runs load (nothing is trained to check them).
+  CHECK(dnd::experiments::load_table_preset(preset_with("{name: Sensor alone, run: wo, filter: sensor}")).rows.size() ==
+        1);
+  CHECK(dnd::experiments::load_table_preset(preset_with("{name: DnD, run: ts1, filter: dnd}")).rows.size() == 1);
+  // A method's filter on another method's run, the sensor alone of a model without a frames-only head, an
+  // unknown filter and a wrong evaluation setting are refused, naming the row.
+  CHECK_THROWS_WITH(dnd::experiments::load_table_preset(preset_with("{name: Backprop KF, run: wo, filter: backprop_kf}")),
+                    Catch::Contains("row 'Backprop KF'") && Catch::Contains("disk.method vint"));
+  CHECK_THROWS_WITH(dnd::experiments::load_table_preset(preset_with("{name: S, run: ts1, filter: sensor}")),
+                    Catch::Contains("row 'S'") && Catch::Contains("frames only"));
+  CHECK_THROWS_WITH(dnd::experiments::load_table_preset(preset_with("{name: K, run: ts1, filter: kalman}")),
+                    Catch::Contains("no filter 'kalman'"));
+  CHECK_THROWS_WITH(
+      dnd::experiments::load_table_preset(preset_with("{name: G, run: ts1, set: [disk.eval_prior_from_truht=true]}")),
+      Catch::Contains("row 'G'") && Catch::Contains("eval_prior_from_truht"));
+}
