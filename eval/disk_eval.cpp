@@ -64,6 +64,43 @@ void plot_trajectory(const datasets::DiskTrajectory& t, const std::string& label
   plot_disk_track(dir, fmt::format("trajectory_{:03d}", t.index), plot);
 }
 
+// Whether the target is occluded, (T, B) bool, for a batch of trajectories.
+torch::Tensor occluded_tb(const std::vector<datasets::DiskTrajectory>& group) {
+  std::vector<torch::Tensor> occluded;
+  for (const auto& t : group) occluded.push_back(t.occluded.to(torch::kBool));
+  return torch::stack(occluded, 1);
+}
+
+// `filter` stepped over frames (T, B, ...) from initial (B, S): its means (T, B, D); the Gaussians of its
+// beliefs at t >= first scored against the truth (T, B, 2), split by occlusion (T, B) into e's scores.
+torch::Tensor run_scoring_beliefs(filters::Filter& filter, const torch::Tensor& frames, const torch::Tensor& initial,
+                                  const torch::Tensor& truth, const torch::Tensor& occluded, int64_t first,
+                                  DiskEvaluation& e) {
+  filter.reset(initial);
+  std::vector<torch::Tensor> means;
+  for (int64_t t = 0; t < frames.size(0); ++t) {
+    const auto belief = filter.step(frames[t]);
+    means.push_back(belief.mean);
+    if (t < first) continue;
+    torch::Tensor mean = belief.mean.slice(1, 0, 2), covariance;
+    if (belief.covariance.defined()) {
+      covariance = belief.covariance.slice(1, 0, 2).slice(2, 0, 2);
+    } else {
+      DND_CHECK(belief.particles.defined(), "evaluate_disk: filter '", filter.name(), "' has a belief but its step ",
+                t, " returned neither a covariance nor particles");
+      std::tie(mean, covariance) = eval::particle_gaussian(belief.particles.slice(2, 0, 2), belief.log_weights);
+    }
+    const auto occ = occluded[t].to(mean.device());
+    for (const bool hidden : {false, true}) {
+      const auto rows = (hidden ? occ : occ.logical_not()).nonzero().view(-1);
+      score_gaussian_beliefs(mean.index_select(0, rows), covariance.index_select(0, rows),
+                             truth[t].to(mean.device()).index_select(0, rows),
+                             hidden ? e.belief_occluded : e.belief_visible);
+    }
+  }
+  return torch::stack(means, 0);
+}
+
 }  // namespace
 
 torch::Tensor occlusion_reference(const datasets::DiskTrajectory& trajectory, int64_t first) {
@@ -93,6 +130,7 @@ DiskEvaluation evaluate_disk(filters::Filter& filter, const std::string& label, 
 
   DiskEvaluation e;
   e.split = split;
+  e.has_belief = filter.has_belief() && !config.disk.eval_prior_from_truth;
   std::vector<double> rmse, spread, dead_rmse, dead_spread, reference_rmse, reference_spread;
   int64_t filter_steps = 0, visible_count = 0, occluded_count = 0;
   double visible_sq = 0, occluded_sq = 0;
@@ -108,9 +146,15 @@ DiskEvaluation evaluate_disk(filters::Filter& filter, const std::string& label, 
     }
     const auto f0 = std::chrono::steady_clock::now();
     const auto frames_tb = torch::stack(frames, 1), initial_b = torch::stack(initial, 0);
-    const auto means = config.disk.eval_prior_from_truth
-                           ? with_priors->run_with_priors(frames_tb, initial_b, torch::stack(truth, 1))
-                           : filter.run(frames_tb, initial_b);  // (T, B, D)
+    const auto truth_tb = torch::stack(truth, 1);  // (T, B, 2)
+    torch::Tensor means;                            // (T, B, D)
+    if (config.disk.eval_prior_from_truth) {
+      means = with_priors->run_with_priors(frames_tb, initial_b, truth_tb);
+    } else if (e.has_belief) {
+      means = run_scoring_beliefs(filter, frames_tb, initial_b, truth_tb, occluded_tb(group), first, e);
+    } else {
+      means = filter.run(frames_tb, initial_b);
+    }
     const auto estimates = means.slice(0, first).slice(2, 0, 2).cpu();  // (F, B, 2) positions
     filter_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - f0).count();
     filter_steps += estimates.size(0);
@@ -174,7 +218,26 @@ std::string disk_evaluation_markdown(const DiskEvaluation& e) {
              "frames with the target visible: {:.3f} px, occluded: {:.3f} px.\n",
              e.trajectories.size(), e.split, e.checkpoint, e.step, e.weights, e.rmse_visible_frames,
              e.rmse_occluded_frames) +
-         (e.overrides.empty() ? "" : fmt::format("Config overrides: {}.\n", fmt::join(e.overrides, " ")));
+         (e.overrides.empty() ? "" : fmt::format("Config overrides: {}.\n", fmt::join(e.overrides, " "))) +
+         (!e.has_belief ? ""
+                        : fmt::format("Belief (eval/belief_scores.h), visible / occluded frames: NLL {:.3f} / {:.3f}, "
+                                      "1-sigma coverage {:.1f} % / {:.1f} % (ideal 39.3 %), 2-sigma {:.1f} % / "
+                                      "{:.1f} % (ideal 86.5 %).\n",
+                                      e.belief_visible.nll(), e.belief_occluded.nll(),
+                                      100 * e.belief_visible.coverage_1sigma(), 100 * e.belief_occluded.coverage_1sigma(),
+                                      100 * e.belief_visible.coverage_2sigma(),
+                                      100 * e.belief_occluded.coverage_2sigma()));
+}
+
+nlohmann::json belief_json(const BeliefScores& s) {
+  std::vector<double> coverage;
+  for (size_t l = 0; l < kCoverageLevels.size(); ++l) coverage.push_back(s.coverage(l));
+  return {{"steps", s.steps},
+          {"nll", s.nll()},
+          {"coverage_1sigma", s.coverage_1sigma()},
+          {"coverage_2sigma", s.coverage_2sigma()},
+          {"coverage_levels", kCoverageLevels},
+          {"coverage", coverage}};
 }
 
 void write_disk_report(const DiskEvaluation& e, const std::string& out_dir) {
@@ -202,6 +265,9 @@ void write_disk_report(const DiskEvaluation& e, const std::string& out_dir) {
                       {"rmse_occluded_frames", e.rmse_occluded_frames},
                       {"overrides", e.overrides},
                       {"methods", nlohmann::json::array()}};
+  if (e.has_belief) {
+    json["belief"] = {{"visible", belief_json(e.belief_visible)}, {"occluded", belief_json(e.belief_occluded)}};
+  }
   for (const auto& m : e.summary) {
     json["methods"].push_back(
         {{"method", m.method}, {"rmse", m.rmse_mean}, {"spread", m.spread_mean}, {"rmse_se", m.rmse_se}});

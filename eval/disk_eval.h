@@ -5,10 +5,13 @@
 // x_t = x_t0 + v (t - t0)) and the occlusion reference are evaluated alongside.
 #pragma once
 
+#include <nlohmann/json.hpp>
+
 #include <string>
 #include <vector>
 
 #include "datasets/disk_dataset.h"
+#include "eval/belief_scores.h"
 #include "src/filters/filter.h"
 #include "src/core/config.h"
 
@@ -43,6 +46,10 @@ struct DiskEvaluation {
   std::vector<MethodSummary> summary;  // the filter, dead reckoning, the occlusion reference
   // Filter RMSE pooled over all frames where the target is visible / occluded (a diagnostic, pixels).
   double rmse_visible_frames = 0, rmse_occluded_frames = 0;
+  // The filter's stated uncertainty (eval/belief_scores.h) over the visible / occluded frames, where it has
+  // a belief (filters::Filter::has_belief; not with disk.eval_prior_from_truth).
+  bool has_belief = false;
+  BeliefScores belief_visible, belief_occluded;
   double seconds = 0, filter_steps_per_s = 0;
 };
 
@@ -59,7 +66,8 @@ constexpr int64_t kDiskEvalBatch = 50;
 
 // Runs `filter` (batches of `batch` trajectories, each started from the truth [x, y, vx, vy] at t0) over
 // `max_trajectories` sequences of `split` (0 = all) and scores columns 0-1 of its means at t >= t0, beside
-// dead reckoning and the occlusion reference; `label` names the filter's row. With
+// dead reckoning and the occlusion reference; `label` names the filter's row. A filter with a belief runs
+// step by step (the same estimates as `run`, its contract) and its beliefs are scored. With
 // config.disk.eval_prior_from_truth the filter (dnd or vint) gets the true positions as its priors. Writes
 // plots of the first `plots` trajectories into `out_dir`/plots when out_dir is not empty.
 DiskEvaluation evaluate_disk(filters::Filter& filter, const std::string& label, const Config& config,
@@ -75,6 +83,9 @@ DiskEvaluation evaluate_disk_checkpoint(const std::string& checkpoint_path, bool
                                         const std::string& split, int64_t max_trajectories,
                                         std::string out_dir, const std::vector<std::string>& overrides = {},
                                         const std::string& filter = "");
+
+// A belief's scores as JSON: steps, nll, coverage_1sigma, coverage_2sigma, coverage_levels, coverage.
+nlohmann::json belief_json(const BeliefScores& scores);
 
 // The Markdown table of the summary.
 std::string disk_evaluation_markdown(const DiskEvaluation& e);

@@ -377,4 +377,38 @@ void plot_grouped_bars(const std::string& dir, const std::string& name, const st
   render_gnuplot(dir, name, gp);
 }
 
+void plot_reliability(const std::string& dir, const std::string& name, const std::string& title,
+                      const std::vector<double>& expected, const std::vector<PlotSeries>& series) {
+  std::string csv = "expected";
+  for (const auto& s : series) {
+    DND_CHECK(s.y.size() == expected.size(), "plot_reliability ", name, ": series '", s.label, "' has ", s.y.size(),
+              " values for ", expected.size(), " levels");
+    csv += "," + column_name(s.label);
+  }
+  csv += "\n";
+  for (size_t i = 0; i < expected.size(); ++i) {
+    csv += csv_number(expected[i]);
+    for (const auto& s : series) csv += "," + csv_number(s.y[i]);
+    csv += "\n";
+  }
+  fs::create_directories(dir);
+  write_text(fs::path(dir) / (name + ".csv"), csv);
+  std::string gp = fmt::format(
+      "# {}: observed against expected coverage from {}.csv (gnuplot {}.gp)\n"
+      "set terminal pngcairo size 640,560 font 'Sans,10'\nset output '{}.png'\n",
+      title, name, name, name);
+  gp += kPreamble;
+  gp += fmt::format(
+      "set title {} noenhanced\nset xlabel 'expected coverage (probability of the central region)'\n"
+      "set ylabel 'observed coverage (fraction of steps)'\nset xrange [0:1]\nset yrange [0:1]\n"
+      "set key left top\nplot x with lines dt 2 lc rgb 'black' title 'calibrated'",
+      quoted(title));
+  for (size_t s = 0; s < series.size(); ++s) {
+    gp += fmt::format(", \\\n     {} every ::1 using 1:{} with linespoints lc rgb '{}' title {}", quoted(name + ".csv"),
+                      s + 2, colour(s), quoted(series[s].label));
+  }
+  gp += "\n";
+  render_gnuplot(dir, name, gp);
+}
+
 }  // namespace dnd::eval

@@ -40,6 +40,11 @@ void plot_training_curves(const std::string& run_dir, const std::string& title);
 void plot_paths_metres(const std::string& dir, const std::string& name, const std::string& title,
                        const PlotSeries& truth, const std::vector<PlotSeries>& methods);
 
+// A reliability diagram: per series the observed coverage (y) of the belief's central region of each
+// expected probability (x, the same for every series), beside the diagonal of a calibrated belief.
+void plot_reliability(const std::string& dir, const std::string& name, const std::string& title,
+                      const std::vector<double>& expected, const std::vector<PlotSeries>& series);
+
 // Grouped bar charts, one panel per entry of `panels`: values[p][s][c] is series s (a method) at category c
 // (e.g. a fold) in panel p, with optional error bars errors[p][s][c] (empty = none).
 struct BarPanel {

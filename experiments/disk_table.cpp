@@ -88,74 +88,205 @@ void write_trajectory_overlays(const TablePreset& preset, const std::vector<Disk
 std::vector<TableColumn> disk_table_columns(const std::vector<DiskTableRow>& rows) {
   const auto row = [&rows](size_t r) -> const DiskTableRow& { return rows[r]; };
   const auto learned = [&rows](size_t r) { return rows[r].parameters > 0; };
+  const auto nll = [=](size_t r, bool occluded) {
+    const auto& x = row(r);
+    return number_cell((occluded ? x.belief_occluded : x.belief_visible).nll(), "{:.2f}", !x.has_belief);
+  };
+  const auto coverage = [=](size_t r, bool occluded, bool two_sigma) {
+    const auto& b = occluded ? row(r).belief_occluded : row(r).belief_visible;
+    return number_cell(100 * (two_sigma ? b.coverage_2sigma() : b.coverage_1sigma()), "{:.0f} %", !row(r).has_belief);
+  };
   return {
-      {"method", "name", [=](size_t r) { return text_cell(row(r).name); }},
+      {"method", "name", [=](size_t r) { return text_cell(row(r).name + (row(r).warning.empty() ? "" : " ⚠")); }},
       {"kind", "kind", [=](size_t r) { return text_cell(row(r).kind); }},
       {"test RMSE (px)", "rmse_px", [=](size_t r) { return number_cell(row(r).rmse, "{:.3f}"); }},
       {"±", "spread_px", [=](size_t r) { return number_cell(row(r).spread, "{:.3f}"); }},
-      {"standard error", "standard_error_px", [=](size_t r) { return number_cell(row(r).se, "{:.3f}"); }},
+      {"SE", "standard_error_px", [=](size_t r) { return number_cell(row(r).se, "{:.3f}"); }},
+      {"", "seed_standard_error_px", [=](size_t r) { return number_cell(row(r).seed_se, "{}"); }},
+      {"", "trajectory_standard_error_px", [=](size_t r) { return number_cell(row(r).trajectory_se, "{}"); }},
+      {"seeds", "seeds", [=](size_t r) { return count_cell(static_cast<int64_t>(row(r).test_scores.size()), false); }},
       {"visible", "rmse_visible_px",
        [=](size_t r) { return number_cell(row(r).rmse_visible, "{:.3f}", !learned(r)); }},
       {"occluded", "rmse_occluded_px",
        [=](size_t r) { return number_cell(row(r).rmse_occluded, "{:.3f}", !learned(r)); }},
       {"val RMSE", "val_rmse_px", [=](size_t r) { return number_cell(row(r).val_rmse, "{:.3f}"); }},
+      {"NLL vis", "belief_nll_visible", [=](size_t r) { return nll(r, false); }},
+      {"1σ vis", "belief_coverage_1sigma_visible", [=](size_t r) { return coverage(r, false, false); }},
+      {"2σ vis", "belief_coverage_2sigma_visible", [=](size_t r) { return coverage(r, false, true); }},
+      {"NLL occ", "belief_nll_occluded", [=](size_t r) { return nll(r, true); }},
+      {"1σ occ", "belief_coverage_1sigma_occluded", [=](size_t r) { return coverage(r, true, false); }},
+      {"2σ occ", "belief_coverage_2sigma_occluded", [=](size_t r) { return coverage(r, true, true); }},
       {"parameters", "parameters", [=](size_t r) { return count_cell(row(r).parameters, !learned(r)); }},
       {"training", "train_seconds", [=](size_t r) { return duration_cell(row(r).train_seconds); }},
       {"paper", "paper", [=](size_t r) { return text_cell(row(r).paper); }},
+      {"", "per_seed",
+       [=](size_t r) {
+         const auto& x = row(r);
+         std::vector<double> test, val;
+         for (const auto& s : x.test_scores) test.push_back(summarize_seeds({s}).mean);
+         for (const auto& s : x.val_scores) val.push_back(summarize_seeds({s}).mean);
+         return TableCell{{{"rmse_px", test}, {"val_rmse_px", val}}, ""};
+       },
+       false},
+      {"", "warning", [=](size_t r) { return text_cell(row(r).warning); }},
   };
 }
 
-std::string disk_table_note(const TablePreset& preset) {
-  return fmt::format(
-      "Test split, every row evaluated once with the same evaluation seed; `dnd table {}`. The val RMSE is the "
-      "same evaluation on the validation split, on which every choice was made. ± is the mean within-trajectory "
-      "std of the per-frame error (the paper's), the standard error is across trajectories; visible / occluded: "
-      "the RMSE over the frames where the target is visible / occluded; training time sums the row's chain of "
-      "runs. A reference row is no filter: the sensor alone, the process model alone, the truth where visible.",
-      preset.path);
+std::string disk_table_note(const TablePreset& preset, const std::vector<DiskTableRow>& rows) {
+  std::string note = fmt::format(
+      "Test split, every row evaluated once per seed ({} seed(s)) with the same evaluation seed; `dnd table {}`. "
+      "RMSE: the mean over seeds and test trajectories; SE: sqrt(seed SE^2 + trajectory SE^2) "
+      "(experiments/table_statistics.h). The val RMSE is the same evaluation on the validation split, on which "
+      "every choice was made. ± is the mean within-trajectory std of the per-frame error (the paper's); visible / "
+      "occluded: the RMSE over the frames where the target is visible / occluded. NLL and the 1σ / 2σ coverage "
+      "(ideal 39 % / 86 %) score the Gaussian of the row's belief on visible (vis) and occluded (occ) frames "
+      "(DnD: {} reverse-diffusion samples per step; eval/belief_scores.h); a row without a belief has none. "
+      "Training time sums the row's chain of runs, every grid point and seed. A reference row is no filter: the "
+      "sensor alone, the process model alone, the truth where visible.\n",
+      preset.run_seeds().size(), preset.path, preset.belief_samples);
+  const auto claims = disk_claim_lines(preset, rows);
+  if (!claims.empty()) note += "\n## Claimed orderings: paired differences (per seed and test trajectory)\n\n" + claims;
+  std::string warnings;
+  for (const auto& r : rows)
+    if (!r.warning.empty()) warnings += fmt::format("- ⚠ {}: {}\n", r.name, r.warning);
+  if (!warnings.empty()) note += "\n## Suspect rows (a bug to find, not a result)\n\n" + warnings;
+  // The grids of the runs the rows (those of the preset that were produced) train.
+  std::vector<TableRowSpec> produced;
+  for (const auto& spec : preset.rows) {
+    if (std::any_of(rows.begin(), rows.end(), [&](const DiskTableRow& r) { return r.name == spec.name; }))
+      produced.push_back(spec);
+  }
+  return note + table_grid_markdown(preset, needed_runs(preset, produced), {-1});
+}
+
+// The row's final checkpoint of each seed evaluated on val (where the data has it) and test into `r`;
+// the first seed's test evaluation is returned for the references and the overlays.
+// `val_references` gets the references of the first val evaluation.
+DiskEvaluation evaluate_row_seeds(const TablePreset& preset, const TableRowSpec& row, DiskTableRow& r,
+                                  std::vector<MethodSummary>& val_references) {
+  DiskEvaluation first;
+  const auto seeds = preset.run_seeds();
+  std::vector<double> spread, visible, occluded;
+  for (const int64_t seed : seeds) {
+    const auto config = table_job_config(preset, table_final_job(row.run, seed, -1));
+    const auto checkpoint = train::latest_checkpoint_path(config.train.run_dir);
+    auto row_dir = fs::path(preset.run_dir) / "rows" / slug(row.name);
+    if (seed >= 0 && !preset.seeds.empty()) row_dir /= fmt::format("seed_{}", seed);
+    if (disk_watch_split(config) == "val") {  // the split every choice was made on, for reference
+      std::fprintf(stderr, "table: evaluating '%s' on val (%s)\n", row.name.c_str(), checkpoint.c_str());
+      const auto val = evaluate_disk_checkpoint(checkpoint, false, "val", preset.eval_trajectories,
+                                                (row_dir / "val").string(), row.eval_overrides, row.filter);
+      if (val_references.empty()) val_references.assign(val.summary.begin() + 1, val.summary.end());
+      r.val_scores.emplace_back();
+      for (const auto& t : val.trajectories) r.val_scores.back().push_back(t.rmse);
+    }
+    auto test_overrides = row.eval_overrides;
+    if (preset.belief_samples > 0)
+      test_overrides.push_back("diffusion.belief_samples=" + std::to_string(preset.belief_samples));
+    std::fprintf(stderr, "table: evaluating '%s' (%s)\n", row.name.c_str(), checkpoint.c_str());
+    auto e = evaluate_disk_checkpoint(checkpoint, false, "test", preset.eval_trajectories, row_dir.string(),
+                                      test_overrides, row.filter);
+    r.test_scores.emplace_back();
+    for (const auto& t : e.trajectories) r.test_scores.back().push_back(t.rmse);
+    spread.push_back(e.summary.front().spread_mean);
+    visible.push_back(e.rmse_visible_frames);
+    occluded.push_back(e.rmse_occluded_frames);
+    r.has_belief = e.has_belief;
+    r.belief_visible.add(e.belief_visible);
+    r.belief_occluded.add(e.belief_occluded);
+    if (r.test_scores.size() == 1) first = std::move(e);
+  }
+  const auto mean = [](const std::vector<double>& v) { return summarize_seeds({v}).mean; };
+  const auto test = summarize_seeds(r.test_scores);
+  r.rmse = test.mean;
+  r.se = test.se;
+  r.seed_se = test.seed_se;
+  r.trajectory_se = test.unit_se;
+  r.spread = mean(spread);
+  r.rmse_visible = mean(visible);
+  r.rmse_occluded = mean(occluded);
+  if (!r.val_scores.empty()) r.val_rmse = summarize_seeds(r.val_scores).mean;
+  return first;
+}
+
+// reliability.{csv,gp,png}: the coverage of every row with a belief, visible and occluded frames together.
+void write_reliability(const TablePreset& preset, const std::vector<DiskTableRow>& rows) {
+  std::vector<PlotSeries> series;
+  for (const auto& r : rows) {
+    if (!r.has_belief) continue;
+    BeliefScores all = r.belief_visible;
+    all.add(r.belief_occluded);
+    PlotSeries s{r.name, {}, {}};
+    for (size_t l = 0; l < kCoverageLevels.size(); ++l) s.y.push_back(all.coverage(l));
+    series.push_back(std::move(s));
+  }
+  if (series.empty()) return;
+  plot_reliability(preset.run_dir, "reliability", preset.name + " (test split): belief coverage",
+                   {kCoverageLevels.begin(), kCoverageLevels.end()}, series);
 }
 
 }  // namespace
 
+double disk_table_val_score(const TablePreset& preset, const Config& config, const std::string& checkpoint,
+                            const std::string& out_dir) {
+  DND_CHECK(disk_watch_split(config) == "val", preset.path, ": a grid is chosen on the val split, and the data of ",
+            checkpoint, " has none (disk.generator.validation_sequences)");
+  return evaluate_disk_checkpoint(checkpoint, false, "val", preset.eval_trajectories, out_dir).summary.front().rmse_mean;
+}
+
+void flag_rows_worse_than_sensor(std::vector<DiskTableRow>& rows) {
+  const auto sensor = std::find_if(rows.begin(), rows.end(), [](const DiskTableRow& r) { return r.filter == "sensor"; });
+  if (sensor == rows.end() || std::isnan(sensor->val_rmse)) return;
+  for (auto& r : rows) {
+    if (r.kind != "filter" || r.parameters <= 0 || std::isnan(r.val_rmse) || r.val_rmse <= sensor->val_rmse) continue;
+    r.warning = fmt::format("val RMSE {:.3f} px is worse than {}'s {:.3f} px", r.val_rmse, sensor->name,
+                            sensor->val_rmse);
+  }
+}
+
+std::string disk_claim_lines(const TablePreset& preset, const std::vector<DiskTableRow>& rows) {
+  std::string out;
+  const auto find = [&rows](const std::string& name) -> const DiskTableRow* {
+    for (const auto& r : rows)
+      if (r.name == name) return &r;
+    return nullptr;
+  };
+  for (const auto& claim : preset.claims) {
+    const auto* better = find(claim.better);
+    const auto* worse = find(claim.worse);
+    if (!better || !worse) continue;  // a row not produced (--rows)
+    const auto d = paired_difference(better->test_scores, worse->test_scores);
+    out += claim_line(claim.text(), "test RMSE, px", d, "trajectories", claim_holds(d, claim.strict));
+  }
+  return out;
+}
+
 std::vector<DiskTableRow> run_disk_table(const TablePreset& preset, const TableOptions& options) {
   const auto rows = select_rows(preset, options.rows);
-  train_table_jobs(preset, needed_runs(preset, rows), {-1}, {options.parallel, options.threads, options.quiet});
-  for (const auto& r : needed_runs(preset, rows)) {
-    const auto folder = table_run_folder(preset, r).string();
-    plot_training_curves(folder, preset.name + ": run " + r);
+  const auto runs = needed_runs(preset, rows);
+  train_table_jobs(preset, runs, {-1}, {options.parallel, options.threads, options.quiet, {}});
+  for (const auto& r : runs) {
+    for (const auto& job : table_run_jobs(preset, r, -1)) {
+      plot_training_curves(table_job_folder(preset, job).string(), preset.name + ": run " + job.name());
+    }
   }
   std::vector<DiskTableRow> results;
   std::vector<DiskEvaluation> evaluations;
   std::vector<MethodSummary> references, val_references;
   for (const auto& row : rows) {
-    const auto config = table_run_config(preset, preset.run(row.run));
-    const auto checkpoint = train::latest_checkpoint_path(config.train.run_dir);
-    const auto row_dir = fs::path(preset.run_dir) / "rows" / slug(row.name);
     DiskTableRow r;
-    if (disk_watch_split(config) == "val") {  // the split every choice was made on, for reference
-      std::fprintf(stderr, "table: evaluating '%s' on val (%s)\n", row.name.c_str(), checkpoint.c_str());
-      const auto val = evaluate_disk_checkpoint(checkpoint, false, "val", preset.eval_trajectories,
-                                                (row_dir / "val").string(), row.eval_overrides, row.filter);
-      r.val_rmse = val.summary.front().rmse_mean;
-      if (val_references.empty()) val_references.assign(val.summary.begin() + 1, val.summary.end());
-    }
-    std::fprintf(stderr, "table: evaluating '%s' (%s)\n", row.name.c_str(), checkpoint.c_str());
-    const auto e = evaluate_disk_checkpoint(checkpoint, false, "test", preset.eval_trajectories, row_dir.string(),
-                                            row.eval_overrides, row.filter);
     r.name = row.name;
+    r.filter = row.filter;
     r.kind = !row.filter.empty() && filters::disk_filter_is_reference(row.filter) ? "reference" : "filter";
     r.paper = row.paper;
-    r.rmse = e.summary.front().rmse_mean;
-    r.spread = e.summary.front().spread_mean;
-    r.se = e.summary.front().rmse_se;
-    r.rmse_visible = e.rmse_visible_frames;
-    r.rmse_occluded = e.rmse_occluded_frames;
+    auto e = evaluate_row_seeds(preset, row, r, val_references);
+    const auto config = table_job_config(preset, table_final_job(row.run, preset.run_seeds().front(), -1));
     auto model = filters::make_disk_model(config);
     r.parameters = models::count_parameters(*model);
     r.train_seconds = table_chain_seconds(preset, row.run, -1);
     results.push_back(r);
     if (references.empty()) references.assign(e.summary.begin() + 1, e.summary.end());
-    evaluations.push_back(e);
+    evaluations.push_back(std::move(e));
   }
   // Dead reckoning; and the truth where the target is visible with dead reckoning through occlusions.
   const std::vector<std::string> reference_names{"Process model (dead reckoning)", "Truth where visible"};
@@ -166,19 +297,32 @@ std::vector<DiskTableRow> run_disk_table(const TablePreset& preset, const TableO
     r.rmse = references[i].rmse_mean;
     r.spread = references[i].spread_mean;
     r.se = references[i].rmse_se;
+    r.trajectory_se = references[i].rmse_se;
     if (i < val_references.size()) r.val_rmse = val_references[i].rmse_mean;
+    r.test_scores.emplace_back();
+    for (const auto& t : evaluations.front().trajectories)
+      r.test_scores.back().push_back(i == 0 ? t.dead_reckoning_rmse : t.reference_rmse);
     results.push_back(r);
   }
+  flag_rows_worse_than_sensor(results);
 
+  const auto note = disk_table_note(preset, results);
   write_table_files(preset.run_dir, disk_table_columns(results), results.size(),
-                    {{"table", preset.name}, {"preset", preset.path}, {"split", "test"}}, disk_table_note(preset));
+                    {{"table", preset.name},
+                     {"preset", preset.path},
+                     {"split", "test"},
+                     {"seeds", preset.run_seeds()},
+                     {"claims", disk_claim_lines(preset, results)},
+                     {"grids", table_grid_json(preset, runs, {-1})}},
+                    note);
   write_bar_chart(preset, results);
+  write_reliability(preset, results);
   write_trajectory_overlays(preset, results, evaluations, 3);
   return results;
 }
 
 std::string disk_table_markdown(const TablePreset& preset, const std::vector<DiskTableRow>& rows) {
-  return table_markdown(disk_table_columns(rows), rows.size(), disk_table_note(preset));
+  return table_markdown(disk_table_columns(rows), rows.size(), disk_table_note(preset, rows));
 }
 
 }  // namespace dnd::experiments

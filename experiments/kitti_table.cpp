@@ -6,6 +6,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdlib>
@@ -97,6 +98,8 @@ std::vector<TableColumn> kitti_table_columns(const std::vector<KittiTableRow>& r
       {"", "m_per_m_standard_error", [=](size_t r) { return number_cell(row(r).se_m_per_m, "{}"); }},
       {"deg/m", "deg_per_m", [=](size_t r) { return mean_se(row(r).mean_deg_per_m, row(r).se_deg_per_m); }},
       {"", "deg_per_m_standard_error", [=](size_t r) { return number_cell(row(r).se_deg_per_m, "{}"); }},
+      {"", "m_per_m_seed_standard_error", [=](size_t r) { return number_cell(row(r).seed_se_m_per_m, "{}"); }},
+      {"", "deg_per_m_seed_standard_error", [=](size_t r) { return number_cell(row(r).seed_se_deg_per_m, "{}"); }},
       {"val m/m", "val_m_per_m", [=](size_t r) { return number_cell(row(r).val_mean_m_per_m, "{:.4f}"); }},
       {"val deg/m", "val_deg_per_m", [=](size_t r) { return number_cell(row(r).val_mean_deg_per_m, "{:.4f}"); }},
       {"", "per_fold",
@@ -116,27 +119,63 @@ std::vector<TableColumn> kitti_table_columns(const std::vector<KittiTableRow>& r
   };
 }
 
-std::string kitti_table_note(const TablePreset& preset) {
-  return fmt::format(
-      "Mean over the {} test folds ± the standard error over folds; each fold's held-out sequence scored once, "
-      "with windows of kitti.data.eval_window samples from the truth of their first. The val columns are the "
-      "same on each fold's validation sequences, on which every choice was made. A smoother sees the whole "
-      "window; a reference row is no learned filter. steps/s: one filter step at batch 1 on one thread. "
-      "`dnd table {}`.",
-      preset.folds.size(), preset.path);
+std::string kitti_table_note(const TablePreset& preset, const std::vector<KittiTableRow>& rows) {
+  std::string note = fmt::format(
+      "Mean over {} seed(s) and the {} test folds ± the standard error over folds; each fold's held-out sequence "
+      "scored once per seed, with windows of kitti.data.eval_window samples from the truth of their first. The val "
+      "columns are the same on each fold's validation sequences, on which every choice of that fold was made. A "
+      "smoother sees the whole window; a reference row is no learned filter. steps/s: one filter step at batch 1 "
+      "on one thread. `dnd table {}`.\n",
+      preset.run_seeds().size(), preset.folds.size(), preset.path);
+  std::string claims;
+  const auto find = [&rows](const std::string& name) -> const KittiTableRow* {
+    for (const auto& r : rows)
+      if (r.name == name) return &r;
+    return nullptr;
+  };
+  for (const auto& claim : preset.claims) {
+    const auto* better = find(claim.better);
+    const auto* worse = find(claim.worse);
+    if (!better || !worse) continue;  // a row not produced (--rows)
+    for (const bool rotation : {false, true}) {
+      const auto d = rotation ? paired_difference(better->test_deg_scores, worse->test_deg_scores)
+                              : paired_difference(better->test_m_scores, worse->test_m_scores);
+      claims += claim_line(claim.text(), rotation ? "deg/m" : "m/m", d, "folds", claim_holds(d, claim.strict));
+    }
+  }
+  if (!claims.empty()) note += "\n## Claimed orderings: paired differences (per seed and test fold)\n\n" + claims;
+  std::vector<TableRowSpec> produced;
+  for (const auto& spec : preset.rows) {
+    if (std::any_of(rows.begin(), rows.end(), [&](const KittiTableRow& r) { return r.name == spec.name; }))
+      produced.push_back(spec);
+  }
+  return note + table_grid_markdown(preset, needed_runs(preset, produced), preset.folds);
 }
 
 }  // namespace
 
+double kitti_table_val_score(const TablePreset& preset, const Config& config, const std::string& checkpoint,
+                             const std::string& out_dir) {
+  DND_CHECK(config.kitti.data.val_sequences > 0, preset.path, ": a grid is chosen on each fold's validation "
+            "sequences, and kitti.data.val_sequences is 0");
+  return eval::evaluate_kitti_fold(config, "", {{"grid point", checkpoint, {}, ""}}, false, out_dir, "val")
+      .methods.back()
+      .m_per_m;
+}
+
 std::vector<KittiTableRow> run_kitti_table(const TablePreset& preset, const TableOptions& options) {
   const auto rows = select_rows(preset, options.rows);
-  train_table_jobs(preset, needed_runs(preset, rows), preset.folds, {options.parallel, options.threads, options.quiet});
-  for (const auto& r : needed_runs(preset, rows)) {
+  const auto runs = needed_runs(preset, rows);
+  train_table_jobs(preset, runs, preset.folds, {options.parallel, options.threads, options.quiet, {}});
+  for (const auto& r : runs) {
     for (const int64_t fold : preset.folds) {
-      const auto folder = table_run_folder(preset, r, fold).string();
-      eval::plot_training_curves(folder, fmt::format("{}: run {}, fold {}", preset.name, r, fold));
+      for (const auto& job : table_run_jobs(preset, r, fold)) {
+        eval::plot_training_curves(table_job_folder(preset, job).string(),
+                                   fmt::format("{}: run {}", preset.name, job.name()));
+      }
     }
   }
+  const auto seeds = preset.run_seeds();
   std::vector<KittiTableRow> results;
   KittiTableRow dead{"Dead reckoning (process model alone)"};
   dead.kind = "reference";
@@ -147,24 +186,55 @@ std::vector<KittiTableRow> run_kitti_table(const TablePreset& preset, const Tabl
     r.paper = row.paper;
     r.paper_deg = row.paper_deg;
     double seconds = 0;
-    for (const int64_t fold : preset.folds) {
-      const auto config = table_run_config(preset, preset.run(row.run), fold);
-      const auto checkpoint = train::latest_checkpoint_path(config.train.run_dir);
-      const auto dir = fs::path(preset.run_dir) / "rows" / slug(row.name) / fmt::format("fold_{}", fold);
-      for (const std::string split : {"val", "test"}) {
-        if (split == "val" && config.kitti.data.val_sequences == 0) continue;
-        std::fprintf(stderr, "table: evaluating '%s' fold %lld on %s (%s)\n", row.name.c_str(),
-                     static_cast<long long>(fold), split.c_str(), checkpoint.c_str());
-        const auto result = eval::evaluate_kitti_fold(config, "", {{row.name, checkpoint, row.eval_overrides, row.filter}},
-                                                      false, (dir / split).string(), split);
-        const auto& scored = result.methods.back();
-        (split == "test" ? r.m_per_m : r.val_m_per_m).push_back(scored.m_per_m);
-        (split == "test" ? r.deg_per_m : r.val_deg_per_m).push_back(scored.deg_per_m);
-        if (&row == &rows.front()) {
-          (split == "test" ? dead.m_per_m : dead.val_m_per_m).push_back(result.methods.front().m_per_m);
-          (split == "test" ? dead.deg_per_m : dead.val_deg_per_m).push_back(result.methods.front().deg_per_m);
+    const size_t folds = preset.folds.size();
+    r.m_per_m.assign(folds, 0.0);
+    r.deg_per_m.assign(folds, 0.0);
+    std::vector<double> val_m(folds, 0.0), val_deg(folds, 0.0);
+    bool has_val = false;
+    for (const int64_t seed : seeds) {
+      r.test_m_scores.emplace_back();
+      r.test_deg_scores.emplace_back();
+      for (size_t k = 0; k < folds; ++k) {
+        const int64_t fold = preset.folds[k];
+        const auto config = table_job_config(preset, table_final_job(row.run, seed, fold));
+        const auto checkpoint = train::latest_checkpoint_path(config.train.run_dir);
+        auto dir = fs::path(preset.run_dir) / "rows" / slug(row.name);
+        if (!preset.seeds.empty()) dir /= fmt::format("seed_{}", seed);
+        dir /= fmt::format("fold_{}", fold);
+        for (const std::string split : {"val", "test"}) {
+          if (split == "val" && config.kitti.data.val_sequences == 0) continue;
+          std::fprintf(stderr, "table: evaluating '%s' fold %lld on %s (%s)\n", row.name.c_str(),
+                       static_cast<long long>(fold), split.c_str(), checkpoint.c_str());
+          const auto result = eval::evaluate_kitti_fold(
+              config, "", {{row.name, checkpoint, row.eval_overrides, row.filter}}, false, (dir / split).string(), split);
+          const auto& scored = result.methods.back();
+          const double share = 1.0 / static_cast<double>(seeds.size());
+          if (split == "test") {
+            r.m_per_m[k] += share * scored.m_per_m;
+            r.deg_per_m[k] += share * scored.deg_per_m;
+            r.test_m_scores.back().push_back(scored.m_per_m);
+            r.test_deg_scores.back().push_back(scored.deg_per_m);
+          } else {
+            has_val = true;
+            val_m[k] += share * scored.m_per_m;
+            val_deg[k] += share * scored.deg_per_m;
+          }
+          if (&row == &rows.front() && seed == seeds.front()) {
+            (split == "test" ? dead.m_per_m : dead.val_m_per_m).push_back(result.methods.front().m_per_m);
+            (split == "test" ? dead.deg_per_m : dead.val_deg_per_m).push_back(result.methods.front().deg_per_m);
+          }
         }
       }
+    }
+    if (has_val) {
+      r.val_m_per_m = val_m;
+      r.val_deg_per_m = val_deg;
+    }
+    r.seed_se_m_per_m = summarize_seeds(r.test_m_scores).seed_se;
+    r.seed_se_deg_per_m = summarize_seeds(r.test_deg_scores).seed_se;
+    for (const int64_t fold : preset.folds) {
+      const auto config = table_job_config(preset, table_final_job(row.run, seeds.front(), fold));
+      const auto checkpoint = train::latest_checkpoint_path(config.train.run_dir);
       const double s = table_chain_seconds(preset, row.run, fold);
       seconds = (s < 0 || seconds < 0) ? -1 : seconds + s;
       if (fold == preset.folds.front()) {
@@ -193,14 +263,18 @@ std::vector<KittiTableRow> run_kitti_table(const TablePreset& preset, const Tabl
   }
 
   write_table_files(preset.run_dir, kitti_table_columns(results), results.size(),
-                    {{"table", preset.name}, {"preset", preset.path}, {"folds", preset.folds}},
-                    kitti_table_note(preset));
+                    {{"table", preset.name},
+                     {"preset", preset.path},
+                     {"folds", preset.folds},
+                     {"seeds", preset.run_seeds()},
+                     {"grids", table_grid_json(preset, runs, preset.folds)}},
+                    kitti_table_note(preset, results));
   write_bar_chart(preset, results);
   return results;
 }
 
 std::string kitti_table_markdown(const TablePreset& preset, const std::vector<KittiTableRow>& rows) {
-  return table_markdown(kitti_table_columns(rows), rows.size(), kitti_table_note(preset));
+  return table_markdown(kitti_table_columns(rows), rows.size(), kitti_table_note(preset, rows));
 }
 
 }  // namespace dnd::experiments

@@ -2,11 +2,11 @@
 
 #include <yaml-cpp/yaml.h>
 
+#include <algorithm>
 #include <set>
 
 #include "experiments/tasks.h"
 #include "src/core/check.h"
-#include "train/trainer.h"
 
 namespace dnd::experiments {
 namespace {
@@ -28,10 +28,9 @@ std::string required_string(const YAML::Node& node, const std::string& key, cons
 
 }  // namespace
 
-fs::path table_run_folder(const TablePreset& preset, const std::string& run, int64_t fold) {
-  const auto folder = fs::path(preset.run_dir) / "runs" / run;
-  return fold < 0 ? folder : folder / ("fold_" + std::to_string(fold));
-}
+std::string TableClaim::text() const { return better + (strict ? " < " : " <= ") + worse; }
+
+std::vector<int64_t> TablePreset::run_seeds() const { return seeds.empty() ? std::vector<int64_t>{-1} : seeds; }
 
 const TableRun& TablePreset::run(const std::string& name) const {
   for (const auto& r : runs) {
@@ -72,11 +71,33 @@ TablePreset load_table_preset(const std::string& path) {
     if (table["parallel"]) p.parallel = table["parallel"].as<int64_t>();
     DND_CHECK(p.eval_trajectories >= 0 && p.parallel >= 1, path,
               ": table.eval_trajectories must be >= 0 and table.parallel >= 1");
+    if (table["seeds"]) {
+      DND_CHECK(table["seeds"].IsSequence() && table["seeds"].size() > 0, path,
+                ": table.seeds must be a non-empty list of seeds, e.g. [0, 1, 2]");
+      for (const auto& s : table["seeds"]) {
+        const auto seed = s.as<int64_t>();
+        DND_CHECK(seed >= 0, path, ": table.seeds holds ", seed, "; seeds are >= 0");
+        DND_CHECK(std::find(p.seeds.begin(), p.seeds.end(), seed) == p.seeds.end(), path, ": table.seeds lists ",
+                  seed, " twice");
+        p.seeds.push_back(seed);
+      }
+    }
+    if (table["grid_points"]) p.grid_points = table["grid_points"].as<int64_t>();
+    if (table["grid_fraction"]) p.grid_fraction = table["grid_fraction"].as<double>();
+    if (table["belief_samples"]) p.belief_samples = table["belief_samples"].as<int64_t>();
+    DND_CHECK(p.belief_samples == 0 || (p.belief_samples >= 2 && p.belief_samples <= 4096), path,
+              ": table.belief_samples must be 0 (no belief scored) or 2..4096");
+    DND_CHECK(p.grid_points >= 0, path, ": table.grid_points must be >= 0 (0: no grids)");
+    DND_CHECK(p.grid_fraction > 0 && p.grid_fraction <= 1, path, ": table.grid_fraction must be in (0, 1], not ",
+              p.grid_fraction);
     for (const auto& key : table) {
       const auto k = key.first.as<std::string>();
       DND_CHECK(k == "name" || k == "run_dir" || k == "data" || k == "set" || k == "eval_trajectories" ||
-                    k == "parallel" || k == "folds",
-                path, ": unknown key table.", k, " (known: name, run_dir, data, set, eval_trajectories, parallel, folds)");
+                    k == "parallel" || k == "folds" || k == "seeds" || k == "grid_points" || k == "grid_fraction" ||
+                    k == "belief_samples",
+                path, ": unknown key table.", k,
+                " (known: name, run_dir, data, set, eval_trajectories, parallel, folds, seeds, grid_points, "
+                "grid_fraction, belief_samples)");
     }
     const auto data = load_config(p.data_config);
     p.task = data.task;
@@ -103,15 +124,20 @@ TablePreset load_table_preset(const std::string& path) {
       TableRun r;
       r.name = item.first.as<std::string>();
       const auto where = path + " runs." + r.name;
-      DND_CHECK(item.second.IsMap(), where, " must be a map {config, after, set}");
+      DND_CHECK(item.second.IsMap(), where, " must be a map {config, after, set, grid}");
       for (const auto& key : item.second) {
         const auto k = key.first.as<std::string>();
-        DND_CHECK(k == "config" || k == "after" || k == "set", where, ": unknown key '", k,
-                  "' (known: config, after, set)");
+        DND_CHECK(k == "config" || k == "after" || k == "set" || k == "grid", where, ": unknown key '", k,
+                  "' (known: config, after, set, grid)");
       }
       r.config_path = (base / required_string(item.second, "config", where)).string();
       if (item.second["after"]) r.after = item.second["after"].as<std::string>();
       r.overrides = string_list(item.second["set"], where + ".set");
+      if (const auto grid = item.second["grid"]) {
+        DND_CHECK(grid.IsSequence(), where, ".grid must be a list of points, each a list of key=value strings");
+        for (size_t g = 0; g < grid.size(); ++g)
+          r.grid.push_back(string_list(grid[g], where + ".grid[" + std::to_string(g) + "]"));
+      }
       p.runs.push_back(std::move(r));
     }
     const auto rows = root["rows"];
@@ -132,6 +158,33 @@ TablePreset load_table_preset(const std::string& path) {
       row.eval_overrides = string_list(item["set"], where + ".set");
       p.rows.push_back(std::move(row));
     }
+    if (const auto claims = root["claims"]) {
+      DND_CHECK(claims.IsSequence(), path, ": claims must be a list of \"ROW A < ROW B\" strings");
+      for (const auto& item : claims) {
+        const auto text = item.as<std::string>();
+        TableClaim claim;
+        auto at = text.find(" <= ");
+        size_t width = 4;
+        if (at == std::string::npos) {
+          at = text.find(" < ");
+          width = 3;
+        }
+        DND_CHECK(at != std::string::npos, path, ": claim '", text, "' is not \"ROW A < ROW B\" or \"ROW A <= ROW B\"");
+        claim.strict = width == 3;
+        claim.better = text.substr(0, at);
+        claim.worse = text.substr(at + width);
+        for (const auto& name : {claim.better, claim.worse}) {
+          DND_CHECK(std::any_of(p.rows.begin(), p.rows.end(), [&](const TableRowSpec& r) { return r.name == name; }),
+                    path, ": claim '", text, "' names '", name, "', which is no row");
+        }
+        p.claims.push_back(claim);
+      }
+    }
+    for (const auto& key : root) {
+      const auto k = key.first.as<std::string>();
+      DND_CHECK(k == "table" || k == "runs" || k == "rows" || k == "claims", path, ": unknown top-level key '", k,
+                "' (known: table, runs, rows, claims)");
+    }
   } catch (const YAML::Exception& e) {
     throw Error(path + ": " + e.what());
   }
@@ -141,11 +194,26 @@ TablePreset load_table_preset(const std::string& path) {
       DND_CHECK(chain.insert(a).second, path, ": runs.", r.name, " starts from itself through 'after'");
     }
   }
+  // The same search budget for every run that trains: table.grid_points points each.
+  for (const auto& r : p.runs) {
+    const auto where = path + " runs." + r.name;
+    const auto config = table_run_base_config(p, r, -1, p.folds.front());
+    if (p.grid_points == 0) {
+      DND_CHECK(r.grid.empty(), where, " has a grid but table.grid_points is 0; set table.grid_points to the number "
+                "of points every run searches");
+    } else if (config.train.steps > 0 || !r.grid.empty()) {
+      DND_CHECK(static_cast<int64_t>(r.grid.size()) == p.grid_points, where, ".grid has ", r.grid.size(),
+                " point(s); table.grid_points asks every run that trains for ", p.grid_points,
+                " (the same search budget for every row)");
+    }
+    for (size_t g = 0; g < r.grid.size(); ++g) table_run_base_config(p, r, static_cast<int64_t>(g), p.folds.front());
+  }
   // Every row names a run, and its evaluation settings and its filter fit that run's config (on the first
   // fold), so that a wrong row is refused before anything trains.
   const auto& task = task_spec(p.task);
   for (const auto& row : p.rows) {
-    const auto config = table_run_config(p, p.run(row.run), p.folds.front());
+    const auto& run = p.run(row.run);
+    const auto config = table_run_base_config(p, run, run.grid.empty() ? -1 : 0, p.folds.front());
     const auto where = path + " row '" + row.name + "'";
     const auto evaluated = parse_config(to_yaml(config), where + " set", row.eval_overrides);
     if (row.filter.empty()) continue;
@@ -158,22 +226,32 @@ TablePreset load_table_preset(const std::string& path) {
   return p;
 }
 
-Config table_run_config(const TablePreset& preset, const TableRun& run, int64_t fold) {
-  const bool folded = preset.folds.front() >= 0;
-  DND_CHECK(folded == (fold >= 0), preset.path, ": runs.", run.name,
-            folded ? " needs a fold (--fold K)" : " has no folds (disk)");
+std::vector<std::string> table_run_overrides(const TablePreset& preset, const TableRun& run, int64_t grid_point,
+                                             int64_t fold) {
   auto overrides = preset.overrides;
   overrides.insert(overrides.end(), run.overrides.begin(), run.overrides.end());
-  if (fold >= 0) overrides.push_back("kitti.data.fold=" + std::to_string(fold));
-  overrides.push_back("train.run_dir=" + table_run_folder(preset, run.name, fold).string());
-  if (!run.after.empty()) {
-    overrides.push_back("train.init_from=" +
-                        train::latest_checkpoint_path(table_run_folder(preset, run.after, fold).string()));
+  if (grid_point >= 0) {
+    DND_CHECK(grid_point < static_cast<int64_t>(run.grid.size()), preset.path, ": runs.", run.name,
+              " has no grid point ", grid_point);
+    const auto& point = run.grid[static_cast<size_t>(grid_point)];
+    overrides.insert(overrides.end(), point.begin(), point.end());
   }
+  if (fold >= 0) overrides.push_back("kitti.data.fold=" + std::to_string(fold));
+  return overrides;
+}
+
+Config table_run_config_with(const TablePreset& preset, const TableRun& run, std::vector<std::string> overrides) {
   const auto config = load_config(run.config_path, overrides);
   DND_CHECK(config.task == preset.task, preset.path, ": runs.", run.name, " is of task ", config.task, ", not ",
             preset.task, " as table.data");
   return config;
+}
+
+Config table_run_base_config(const TablePreset& preset, const TableRun& run, int64_t grid_point, int64_t fold) {
+  auto overrides = table_run_overrides(preset, run, grid_point, fold);
+  // Where the run it starts from trains (its jobs' checkpoints are resolved in experiments/table_runs.h).
+  if (!run.after.empty()) overrides.push_back("train.init_from=" + (fs::path(preset.run_dir) / "runs" / run.after).string());
+  return table_run_config_with(preset, run, overrides);
 }
 
 }  // namespace dnd::experiments

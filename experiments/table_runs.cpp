@@ -2,16 +2,22 @@
 
 #include <ATen/Parallel.h>
 #include <fmt/format.h>
+#include <fmt/ranges.h>
+
+#include <nlohmann/json.hpp>
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <map>
 #include <set>
 #include <thread>
 
 #include "experiments/tasks.h"
+#include "src/core/atomic_file.h"
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
 #include "src/core/processes.h"
@@ -28,12 +34,160 @@ double read_seconds(const fs::path& path) {
   return (in >> s) ? s : -1;
 }
 
+int64_t first_seed(const TablePreset& preset) { return preset.run_seeds().front(); }
+
+// A final job that is its run's chosen grid point: the first seed's, where grid points train the full budget.
+bool is_grid_point_alias(const TablePreset& preset, const TableJob& job) {
+  return job.grid_point < 0 && !preset.run(job.run).grid.empty() && preset.grid_fraction == 1 &&
+         job.seed == first_seed(preset);
+}
+
+fs::path with_fold(const fs::path& folder, int64_t fold) {
+  return fold < 0 ? folder : folder / fmt::format("fold_{}", fold);
+}
+
+fs::path run_folder(const TablePreset& preset, const std::string& run) {
+  return fs::path(preset.run_dir) / "runs" / run;
+}
+
+fs::path choice_path(const TablePreset& preset, const std::string& run, int64_t fold) {
+  return run_folder(preset, run) / (fold < 0 ? std::string("choice.json") : fmt::format("choice_fold_{}.json", fold));
+}
+
+// Scores every finished point of the run's grid on validation (cached in the point's val_score.json for its
+// checkpoint's step) and records the lowest in choice[_fold_K].json.
+GridChoice make_grid_choice(const TablePreset& preset, const std::string& run_name, int64_t fold,
+                            const ValScore& score) {
+  const auto& run = preset.run(run_name);
+  GridChoice choice{run.grid, {}, -1};
+  for (int64_t g = 0; g < static_cast<int64_t>(run.grid.size()); ++g) {
+    const TableJob job{run_name, fold, g, -1};
+    const auto folder = table_job_folder(preset, job);
+    const auto config = table_job_config(preset, job);
+    const auto checkpoint = train::latest_checkpoint_path(config.train.run_dir);
+    const int64_t step = load_checkpoint(checkpoint).step;
+    const auto cache = folder / "val_score.json";
+    double value = std::nan("");
+    if (fs::exists(cache)) {
+      try {
+        std::ifstream in(cache);
+        const auto j = nlohmann::json::parse(in);
+        if (j.at("step").get<int64_t>() == step) value = j.at("score").get<double>();
+      } catch (const std::exception&) {
+        value = std::nan("");  // unreadable: scored again below
+      }
+    }
+    if (std::isnan(value)) {
+      std::fprintf(stderr, "table: scoring grid point '%s' on validation\n", job.name().c_str());
+      value = score(config, checkpoint, (folder / "eval_val").string());
+      write_file_atomically(cache.string(), [&](std::ostream& out) {
+        out << nlohmann::json{{"score", value}, {"step", step}, {"checkpoint", checkpoint}}.dump(2) << "\n";
+      });
+    }
+    choice.scores.push_back(value);
+  }
+  choice.chosen = lowest_score(choice.scores, preset.path + " runs." + run_name + " grid");
+  write_file_atomically(choice_path(preset, run_name, fold).string(), [&](std::ostream& out) {
+    out << nlohmann::json{{"grid", choice.grid},
+                          {"val_scores", choice.scores},
+                          {"chosen", choice.chosen},
+                          {"split", "val"}}
+               .dump(2)
+        << "\n";
+  });
+  std::fprintf(stderr, "table: run '%s'%s chooses grid point %lld (val %.4f)\n", run_name.c_str(),
+               fold < 0 ? "" : fmt::format(" fold {}", fold).c_str(), static_cast<long long>(choice.chosen),
+               choice.scores[static_cast<size_t>(choice.chosen)]);
+  return choice;
+}
+
 }  // namespace
 
-std::string TableJob::name() const { return fold < 0 ? run : fmt::format("{}/fold_{}", run, fold); }
+std::string TableJob::name() const {
+  std::string out = run;
+  if (grid_point >= 0) out += fmt::format("/grid_{}", grid_point);
+  if (grid_point < 0 && seed >= 0) out += fmt::format("/seed_{}", seed);
+  if (fold >= 0) out += fmt::format("/fold_{}", fold);
+  return out;
+}
+
+std::vector<TableJob> table_run_jobs(const TablePreset& preset, const std::string& run, int64_t fold) {
+  std::vector<TableJob> jobs;
+  for (int64_t g = 0; g < static_cast<int64_t>(preset.run(run).grid.size()); ++g) jobs.push_back({run, fold, g, -1});
+  for (const int64_t seed : preset.run_seeds()) jobs.push_back(table_final_job(run, seed, fold));
+  return jobs;
+}
+
+TableJob table_final_job(const std::string& run, int64_t seed, int64_t fold) { return {run, fold, -1, seed}; }
+
+int64_t lowest_score(const std::vector<double>& scores, const std::string& where) {
+  int64_t best = -1;
+  for (size_t i = 0; i < scores.size(); ++i) {
+    if (std::isfinite(scores[i]) && (best < 0 || scores[i] < scores[static_cast<size_t>(best)]))
+      best = static_cast<int64_t>(i);
+  }
+  DND_CHECK(best >= 0, where, ": no grid point has a finite validation score");
+  return best;
+}
+
+std::optional<GridChoice> recorded_grid_choice(const TablePreset& preset, const std::string& run, int64_t fold) {
+  const auto& grid = preset.run(run).grid;
+  const auto path = choice_path(preset, run, fold);
+  if (grid.empty() || !fs::exists(path)) return std::nullopt;
+  try {
+    std::ifstream in(path);
+    const auto j = nlohmann::json::parse(in);
+    GridChoice c{j.at("grid").get<std::vector<std::vector<std::string>>>(), j.at("val_scores").get<std::vector<double>>(),
+                 j.at("chosen").get<int64_t>()};
+    // A choice made for another grid is no choice for this one: the grid is searched again.
+    if (c.grid != grid || c.chosen < 0 || c.chosen >= static_cast<int64_t>(grid.size())) return std::nullopt;
+    return c;
+  } catch (const std::exception&) {
+    return std::nullopt;
+  }
+}
+
+fs::path table_job_folder(const TablePreset& preset, const TableJob& job) {
+  const auto folder = run_folder(preset, job.run);
+  if (job.grid_point >= 0) return with_fold(folder / fmt::format("grid_{}", job.grid_point), job.fold);
+  if (is_grid_point_alias(preset, job)) {
+    const auto choice = recorded_grid_choice(preset, job.run, job.fold);
+    DND_CHECK(choice, "table: run '", job.name(), "' is its grid's chosen point, and no choice is recorded yet (",
+              choice_path(preset, job.run, job.fold).string(), ")");
+    return with_fold(folder / fmt::format("grid_{}", choice->chosen), job.fold);
+  }
+  return with_fold(job.seed >= 0 ? folder / fmt::format("seed_{}", job.seed) : folder, job.fold);
+}
+
+Config table_job_config(const TablePreset& preset, const TableJob& job) {
+  const auto& run = preset.run(job.run);
+  int64_t point = job.grid_point;
+  if (point < 0 && !run.grid.empty()) {
+    const auto choice = recorded_grid_choice(preset, job.run, job.fold);
+    DND_CHECK(choice, "table: run '", job.name(), "' trains at its grid's chosen point, and no choice is recorded "
+              "yet (", choice_path(preset, job.run, job.fold).string(), ")");
+    point = choice->chosen;
+  }
+  auto overrides = table_run_overrides(preset, run, point, job.fold);
+  const int64_t seed = job.grid_point >= 0 ? first_seed(preset) : job.seed;
+  if (seed >= 0) overrides.push_back("seed=" + std::to_string(seed));
+  if (!run.after.empty()) {
+    const auto from = table_final_job(run.after, seed, job.fold);
+    overrides.push_back("train.init_from=" + train::latest_checkpoint_path(table_job_folder(preset, from).string()));
+  }
+  if (job.grid_point >= 0 && preset.grid_fraction < 1) {
+    const int64_t steps = table_run_config_with(preset, run, overrides).train.steps;
+    if (steps > 0) {
+      overrides.push_back("train.steps=" + std::to_string(std::max<int64_t>(
+                                               1, std::llround(static_cast<double>(steps) * preset.grid_fraction))));
+    }
+  }
+  overrides.push_back("train.run_dir=" + table_job_folder(preset, job).string());
+  return table_run_config_with(preset, run, overrides);
+}
 
 bool table_job_finished(const TablePreset& preset, const TableJob& job) {
-  const auto config = table_run_config(preset, preset.run(job.run), job.fold);
+  const auto config = table_job_config(preset, job);
   const auto path = train::latest_checkpoint_path(config.train.run_dir);
   return fs::exists(path) && load_checkpoint(path).step >= config.train.steps;
 }
@@ -41,17 +195,18 @@ bool table_job_finished(const TablePreset& preset, const TableJob& job) {
 void train_table_job(const TablePreset& preset, const TableJob& job, bool quiet) {
   const auto& run = preset.run(job.run);
   if (!run.after.empty()) {
-    DND_CHECK(table_job_finished(preset, {run.after, job.fold}), "table: run '", job.name(), "' starts from '",
-              TableJob{run.after, job.fold}.name(), "', which has not finished");
+    const auto from = table_final_job(run.after, job.grid_point >= 0 ? first_seed(preset) : job.seed, job.fold);
+    DND_CHECK(table_job_finished(preset, from), "table: run '", job.name(), "' starts from '", from.name(),
+              "', which has not finished");
   }
-  const auto config = table_run_config(preset, run, job.fold);
+  const auto config = table_job_config(preset, job);
   const auto t0 = std::chrono::steady_clock::now();
   const auto outcome = train_config(config, 0, quiet);
   DND_CHECK(outcome.finished, "table: run '", job.name(), "' did not finish");
   const fs::path seconds_file = fs::path(config.train.run_dir) / "train_seconds.txt";
   const double before = std::max(0.0, read_seconds(seconds_file));
-  std::ofstream(seconds_file) << fmt::format(
-      "{:.1f}\n", before + std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+  const double seconds = before + std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  write_file_atomically(seconds_file.string(), [&](std::ostream& out) { out << fmt::format("{:.1f}\n", seconds); });
 }
 
 std::vector<std::string> needed_runs(const TablePreset& preset, const std::vector<TableRowSpec>& rows) {
@@ -82,73 +237,153 @@ std::vector<TableRowSpec> select_rows(const TablePreset& preset, const std::vect
 double table_chain_seconds(const TablePreset& preset, const std::string& run, int64_t fold) {
   double total = 0;
   for (std::string r = run; !r.empty(); r = preset.run(r).after) {
-    const double s = read_seconds(table_run_folder(preset, r, fold) / "train_seconds.txt");
-    if (s < 0) return -1;
-    total += s;
+    for (const auto& job : table_run_jobs(preset, r, fold)) {
+      if (is_grid_point_alias(preset, job)) continue;  // its time is its grid point's
+      const auto folder = job.grid_point < 0 && !preset.run(r).grid.empty() &&
+                                  !recorded_grid_choice(preset, r, fold)
+                              ? fs::path()
+                              : table_job_folder(preset, job);
+      const double s = folder.empty() ? -1 : read_seconds(folder / "train_seconds.txt");
+      if (s < 0) return -1;
+      total += s;
+    }
   }
   return total;
 }
 
 void train_table_jobs(const TablePreset& preset, const std::vector<std::string>& runs,
                       const std::vector<int64_t>& folds, const TableTrainingOptions& options) {
-  std::vector<TableJob> todo;  // fold-major, every run after the one it starts from (needed_runs' order)
+  std::vector<TableJob> jobs;  // fold-major, every run after the one it starts from (needed_runs' order)
   for (const int64_t fold : folds) {
     for (const auto& r : runs) {
-      if (!table_job_finished(preset, {r, fold})) todo.push_back({r, fold});
+      for (const auto& j : table_run_jobs(preset, r, fold)) jobs.push_back(j);
     }
   }
+  const ValScore score = options.val_score ? options.val_score : [&preset](const Config& config, const std::string& checkpoint,
+                                                                           const std::string& out_dir) {
+    const auto& task = task_spec(preset.task);
+    DND_CHECK(task.table_val_score, preset.path, ": task ", preset.task, " has no validation score for grids");
+    return task.table_val_score(preset, config, checkpoint, out_dir);
+  };
   const int64_t parallel = options.parallel > 0 ? options.parallel : preset.parallel;
   const int64_t cores = std::max<int64_t>(1, std::thread::hardware_concurrency());
   const int64_t threads = options.threads >= 0 ? options.threads : std::max<int64_t>(1, cores / parallel);
-  std::fprintf(stderr, "table %s: %zu run(s) to train, %lld at a time; logs in %s/runs/NAME/log.txt\n",
-               preset.name.c_str(), todo.size(), static_cast<long long>(parallel), preset.run_dir.c_str());
-  std::set<std::string> unfinished;
-  for (const auto& j : todo) unfinished.insert(j.name());
-  const auto waiting = [&](const TableJob& j) {
-    const auto& after = preset.run(j.run).after;
-    return !after.empty() && unfinished.count(TableJob{after, j.fold}.name()) > 0;
+  enum class State { kUnknown, kReady, kRunning, kDone, kFailed };
+  std::map<std::string, State> state;
+  for (const auto& j : jobs) state[j.name()] = State::kUnknown;
+  const auto is_done = [&](const TableJob& j) {
+    const auto it = state.find(j.name());
+    if (it != state.end()) return it->second == State::kDone;
+    return table_job_finished(preset, j);  // a job outside this call (another fold's or row's)
   };
-  if (parallel <= 1) {
-    const int64_t caller_threads = at::get_num_threads();  // each run sets its own; restored below
-    for (const auto& j : todo) {
-      std::fprintf(stderr, "table: training run '%s'\n", j.name().c_str());
-      const int64_t run_threads = table_run_config(preset, preset.run(j.run), j.fold).runtime.threads;
-      at::set_num_threads(options.threads >= 0 ? std::max<int64_t>(1, options.threads)
-                                               : (run_threads > 0 ? run_threads : cores));
-      train_table_job(preset, j, options.quiet);
+  // Updates a job's state from what it waits for: the jobs it starts from, and (a final job of a run with a
+  // grid) the grid's choice, made here once every point has finished.
+  const auto update = [&](const TableJob& j) {
+    auto& s = state[j.name()];
+    if (s != State::kUnknown) return;
+    const auto& run = preset.run(j.run);
+    if (!run.after.empty() &&
+        !is_done(table_final_job(run.after, j.grid_point >= 0 ? first_seed(preset) : j.seed, j.fold)))
+      return;
+    if (j.grid_point < 0 && !run.grid.empty() && !recorded_grid_choice(preset, j.run, j.fold)) {
+      for (int64_t g = 0; g < static_cast<int64_t>(run.grid.size()); ++g)
+        if (!is_done({j.run, j.fold, g, -1})) return;
+      make_grid_choice(preset, j.run, j.fold, score);
     }
-    at::set_num_threads(caller_threads);
-    return;
+    if (is_grid_point_alias(preset, j)) {
+      s = State::kDone;
+      return;
+    }
+    s = table_job_finished(preset, j) ? State::kDone : State::kReady;
+  };
+  int64_t to_train = 0;
+  for (const auto& j : jobs) {
+    update(j);
+    if (state[j.name()] != State::kDone && !is_grid_point_alias(preset, j)) ++to_train;
   }
+  std::fprintf(stderr, "table %s: %lld job(s) to train, %lld at a time; logs in %s/runs/RUN/.../log.txt\n",
+               preset.name.c_str(), static_cast<long long>(to_train), static_cast<long long>(parallel),
+               preset.run_dir.c_str());
   ProcessPool pool;
   std::vector<std::string> failed;
-  std::set<std::string> started;
+  const int64_t caller_threads = at::get_num_threads();  // in this process each job sets its own; restored below
   while (true) {
-    for (size_t i = 0; i < todo.size() && static_cast<int64_t>(pool.running()) < parallel; ++i) {
-      const auto& j = todo[i];
-      if (started.count(j.name()) || waiting(j)) continue;
+    for (const auto& j : jobs) update(j);
+    bool started = false;
+    for (size_t i = 0; i < jobs.size(); ++i) {
+      const auto& j = jobs[i];
+      if (state[j.name()] != State::kReady) continue;
+      if (parallel > 1 && static_cast<int64_t>(pool.running()) >= parallel) break;
       std::fprintf(stderr, "table: training run '%s'\n", j.name().c_str());
+      started = true;
+      if (parallel <= 1) {
+        const int64_t run_threads = table_job_config(preset, j).runtime.threads;
+        at::set_num_threads(options.threads >= 0 ? std::max<int64_t>(1, options.threads)
+                                                 : (run_threads > 0 ? run_threads : cores));
+        train_table_job(preset, j, options.quiet);
+        at::set_num_threads(caller_threads);
+        state[j.name()] = State::kDone;
+        break;  // what this job unblocks is updated first
+      }
       std::vector<std::string> args{this_executable(), "table", preset.path, "--run", j.run,
                                     "--threads", std::to_string(threads), "--quiet"};
       if (j.fold >= 0) args.insert(args.end(), {"--fold", std::to_string(j.fold)});
-      pool.start({args, (table_run_folder(preset, j.run, j.fold) / "log.txt").string()}, static_cast<int64_t>(i));
-      started.insert(j.name());
+      if (j.grid_point >= 0) args.insert(args.end(), {"--grid-point", std::to_string(j.grid_point)});
+      if (j.grid_point < 0 && j.seed >= 0) args.insert(args.end(), {"--seed", std::to_string(j.seed)});
+      pool.start({args, (table_job_folder(preset, j) / "log.txt").string()}, static_cast<int64_t>(i));
+      state[j.name()] = State::kRunning;
     }
+    if (started && parallel <= 1) continue;
     if (pool.running() == 0) break;
     const auto ended = pool.wait_one();
-    const auto& j = todo[static_cast<size_t>(ended.id)];
+    const auto& j = jobs[static_cast<size_t>(ended.id)];
     std::fprintf(stderr, "table: run '%s' %s (%.1f min)\n", j.name().c_str(), ended.ok ? "finished" : "FAILED",
                  ended.seconds / 60);
-    if (ended.ok) {
-      unfinished.erase(j.name());
-    } else {
-      failed.push_back((table_run_folder(preset, j.run, j.fold) / "log.txt").string());
-    }
+    state[j.name()] = ended.ok ? State::kDone : State::kFailed;
+    if (!ended.ok) failed.push_back((table_job_folder(preset, j) / "log.txt").string());
   }
   DND_CHECK(failed.empty(), "table: ", failed.size(), " run(s) failed; see ", failed.front(),
             " and rerun the same command (finished runs are kept)");
-  DND_CHECK(unfinished.empty(), "table: ", unfinished.size(), " run(s) could not start: the runs they start "
-            "from failed");
+  int64_t waiting = 0;
+  for (const auto& j : jobs) waiting += state[j.name()] != State::kDone;
+  DND_CHECK(waiting == 0, "table: ", waiting, " run(s) could not start: the runs they start from failed");
+}
+
+std::string table_grid_markdown(const TablePreset& preset, const std::vector<std::string>& runs,
+                                const std::vector<int64_t>& folds) {
+  std::string out;
+  for (const auto& r : runs) {
+    const auto& grid = preset.run(r).grid;
+    if (grid.empty()) continue;
+    out += fmt::format("\nruns.{} ({} points, {} of the steps, first seed):\n", r, grid.size(), preset.grid_fraction);
+    for (const int64_t fold : folds) {
+      const auto choice = recorded_grid_choice(preset, r, fold);
+      out += fold < 0 ? std::string() : fmt::format("- fold {}:", fold);
+      for (size_t g = 0; g < grid.size(); ++g) {
+        const std::string score = choice ? fmt::format("{:.4f}", choice->scores[g]) : std::string("not scored");
+        const bool chosen = choice && choice->chosen == static_cast<int64_t>(g);
+        out += fold < 0 ? fmt::format("- [{}]: val {}{}\n", fmt::join(grid[g], ", "), score, chosen ? " (chosen)" : "")
+                        : fmt::format(" [{}] {}{}", fmt::join(grid[g], ", "), score, chosen ? " (chosen)" : "");
+      }
+      if (fold >= 0) out += "\n";
+    }
+  }
+  return out.empty() ? out : "\n## Grids: every point's validation score, the lowest chosen\n" + out;
+}
+
+nlohmann::json table_grid_json(const TablePreset& preset, const std::vector<std::string>& runs,
+                               const std::vector<int64_t>& folds) {
+  auto out = nlohmann::json::object();
+  for (const auto& r : runs) {
+    if (preset.run(r).grid.empty()) continue;
+    for (const int64_t fold : folds) {
+      const auto choice = recorded_grid_choice(preset, r, fold);
+      out[r][fold < 0 ? std::string("all") : std::to_string(fold)] =
+          choice ? nlohmann::json{{"grid", choice->grid}, {"val_scores", choice->scores}, {"chosen", choice->chosen}}
+                 : nlohmann::json{{"grid", preset.run(r).grid}, {"chosen", nullptr}};
+    }
+  }
+  return out;
 }
 
 }  // namespace dnd::experiments

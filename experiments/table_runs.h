@@ -1,18 +1,34 @@
-// Training the runs of a table preset (experiments/table_preset.h), for `dnd table` of both tasks: every run
-// a table's rows need, each after the run it starts from (per fold for KITTI), in this process or as child
-// processes (`dnd table PRESET --run NAME [--fold K]`, which a cluster can also start as one job each). A run
-// whose checkpoint has reached train.steps is finished and skipped; an interrupted one resumes.
+// Training the runs of a table preset (experiments/table_preset.h), for `dnd table` of both tasks: every job a
+// table's rows need, each after the jobs it starts from (per fold for KITTI), in this process or as child
+// processes (`dnd table PRESET --run NAME [--fold K] [--grid-point G | --seed S]`, which a cluster can also
+// start as one job each). A job whose checkpoint has reached train.steps is finished and skipped; an
+// interrupted one resumes.
+//
+// The jobs of a run on a fold:
+//   grid point G (where the run has a grid)  <run_dir>/runs/RUN/grid_G[/fold_K]: the run's overrides, then
+//       its grid point G, on the first seed, train.steps x table.grid_fraction, from the first seed's final
+//       job of `after`. When every point has finished, each is scored on validation (TaskSpec's
+//       table_val_score: disk val RMSE, KITTI the fold's validation m/m), cached in the point's
+//       val_score.json, and the lowest is chosen: <run_dir>/runs/RUN/choice[_fold_K].json.
+//   final, seed S                           <run_dir>/runs/RUN[/seed_S][/fold_K] (seed_S with table.seeds):
+//       the chosen point at the full budget with seed=S, from the same seed's final job of `after`. With
+//       table.grid_fraction 1 the first seed's final job is its chosen grid point (trained once).
+// Rows evaluate final jobs only: the test split never sees an unchosen point.
 #pragma once
 
 #include <cstdint>
+#include <filesystem>
+#include <functional>
+#include <optional>
 #include <string>
 #include <vector>
+
+#include <nlohmann/json.hpp>
 
 #include "experiments/table_preset.h"
 
 namespace dnd::experiments {
 
-// One training job: a run of the preset, on fold `fold` (KITTI) or -1 (disk).
 // What `dnd table` is asked for, for the tables of both tasks.
 struct TableOptions {
   std::vector<std::string> rows;  // names of the rows to produce; empty = all
@@ -23,15 +39,43 @@ struct TableOptions {
 
 struct TableJob {
   std::string run;
-  int64_t fold = -1;
-  std::string name() const;  // "run" or "run/fold_K"
+  int64_t fold = -1;        // KITTI: the fold; disk: -1
+  int64_t grid_point = -1;  // >= 0: this point of the run's grid; -1: a final job
+  int64_t seed = -1;        // a final job's seed (a value of table.seeds); -1: the config's own (no table.seeds)
+  std::string name() const;  // "RUN[/grid_G][/seed_S][/fold_K]"
 };
+
+// The validation score of a grid point's checkpoint (lower is better); `out_dir` is for its report files.
+using ValScore = std::function<double(const Config& job_config, const std::string& checkpoint,
+                                      const std::string& out_dir)>;
 
 struct TableTrainingOptions {
   int64_t parallel = 0;  // jobs at once; 0 = table.parallel
   int64_t threads = -1;  // intra-op threads per job; -1 = cores / parallel
   bool quiet = false;
+  ValScore val_score;  // empty: the task's (experiments/tasks.h)
 };
+
+// The jobs of `run` on `fold`: its grid points (if any), then one final job per seed of preset.run_seeds().
+std::vector<TableJob> table_run_jobs(const TablePreset& preset, const std::string& run, int64_t fold);
+// The final job of `run` for `seed` (a value of preset.run_seeds()) on `fold`.
+TableJob table_final_job(const std::string& run, int64_t seed, int64_t fold);
+
+// The chosen point of a run's grid on a fold: every point's validation score and the index of the lowest.
+struct GridChoice {
+  std::vector<std::vector<std::string>> grid;
+  std::vector<double> scores;
+  int64_t chosen = -1;
+};
+// The choice recorded for the run's current grid; nullopt where the run has no grid or none is recorded.
+std::optional<GridChoice> recorded_grid_choice(const TablePreset& preset, const std::string& run, int64_t fold);
+// The index of the lowest finite score; throws naming `where` when none is finite.
+int64_t lowest_score(const std::vector<double>& scores, const std::string& where);
+
+// The folder a job trains in (see above); a final job that is a grid point needs the recorded choice.
+std::filesystem::path table_job_folder(const TablePreset& preset, const TableJob& job);
+// The resolved config of a job (see above); a final job of a run with a grid needs the recorded choice.
+Config table_job_config(const TablePreset& preset, const TableJob& job);
 
 // Whether the job's last checkpoint has reached train.steps.
 bool table_job_finished(const TablePreset& preset, const TableJob& job);
@@ -42,13 +86,21 @@ void train_table_job(const TablePreset& preset, const TableJob& job, bool quiet)
 // The runs the rows need, each after the runs it starts from.
 std::vector<std::string> needed_runs(const TablePreset& preset, const std::vector<TableRowSpec>& rows);
 
-// Trains every unfinished job of `runs` x `folds` ({-1} for disk), each after its run's `after` on the same
-// fold; throws naming the logs of failed jobs.
+// Trains every unfinished job of `runs` x `folds` ({-1} for disk), each after the jobs it starts from, and
+// makes every grid choice; throws naming the logs of failed jobs.
 void train_table_jobs(const TablePreset& preset, const std::vector<std::string>& runs,
                       const std::vector<int64_t>& folds, const TableTrainingOptions& options);
 
-// The training seconds of a run and the runs it starts from on `fold`; -1 when one of them is unknown.
+// The training seconds of a run and the runs it starts from on `fold`, every job of each (grid points and
+// every seed): what the row cost to train; -1 when one of them is unknown.
 double table_chain_seconds(const TablePreset& preset, const std::string& run, int64_t fold);
+
+// Every grid of `runs` on `folds` as a section of table.md (each point's overrides, val score, the choice)
+// and as JSON ({run: {fold or "all": {grid, val_scores, chosen}}}); empty where no run has a grid.
+std::string table_grid_markdown(const TablePreset& preset, const std::vector<std::string>& runs,
+                                const std::vector<int64_t>& folds);
+nlohmann::json table_grid_json(const TablePreset& preset, const std::vector<std::string>& runs,
+                               const std::vector<int64_t>& folds);
 
 // The rows of `preset` named in `names` (all when empty); an unknown name is an error naming the preset.
 std::vector<TableRowSpec> select_rows(const TablePreset& preset, const std::vector<std::string>& names);

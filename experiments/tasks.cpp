@@ -77,6 +77,7 @@ const std::vector<TaskSpec> kTasks = {
      [](const Config&) { return std::string(); },
      toy_report,
      nullptr,
+     nullptr,
      {},
      nullptr,
      nullptr},
@@ -90,6 +91,7 @@ const std::vector<TaskSpec> kTasks = {
      [](const TablePreset& preset, const TableOptions& options) {
        return disk_table_markdown(preset, run_disk_table(preset, options));
      },
+     disk_table_val_score,
      {{"filter", disk_benchmarks},
       {"sensor", disk_sensor_benchmarks},
       {"train_steps", disk_training_benchmarks},
@@ -108,6 +110,7 @@ const std::vector<TaskSpec> kTasks = {
      [](const TablePreset& preset, const TableOptions& options) {
        return kitti_table_markdown(preset, run_kitti_table(preset, options));
      },
+     kitti_table_val_score,
      {{"filter", kitti_benchmarks}},
      filters::check_kitti_filter,
      [](const Config& config) { return datasets::kitti_fold_count(config.kitti.data.folds); }},

@@ -39,6 +39,9 @@ struct TaskSpec {
   std::string (*evaluate_report)(const std::string& checkpoint, const eval::EvalRequest& request);
   // Runs a table preset of the task (trains what is missing) and returns table.md; null: the task has none.
   std::string (*run_table)(const TablePreset& preset, const TableOptions& options);
+  // A table grid point's validation score (lower is better), its reports in out_dir; null: no grids.
+  double (*table_val_score)(const TablePreset& preset, const Config& config, const std::string& checkpoint,
+                            const std::string& out_dir);
   std::vector<BenchGroup> bench;  // "filter" also runs with --what all
   // Throws unless a table row may name filter `name` for a run of `config` (src/filters/*_methods.h).
   void (*check_filter)(const std::string& name, const Config& config);

@@ -50,7 +50,7 @@ Subcommand add_config_command(CLI::App& app) {
             // first fold of the table).
             const auto preset = experiments::load_table_preset(options->config.file);
             for (const auto& run : preset.runs) {
-              auto config = experiments::table_run_config(preset, run, preset.folds.front());
+              auto config = experiments::table_run_base_config(preset, run, run.grid.empty() ? -1 : 0, preset.folds.front());
               if (!options->config.overrides.empty()) {
                 config = parse_config(to_yaml(config), options->config.file + " runs." + run.name,
                                       options->config.overrides);

@@ -5,6 +5,7 @@
 #include "experiments/table_runs.h"
 #include "experiments/tasks.h"
 #include "src/cli/commands.h"
+#include "src/core/check.h"
 #include "src/core/runtime.h"
 
 namespace dnd::cli {
@@ -12,7 +13,7 @@ namespace dnd::cli {
 Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
   struct Options {
     std::string preset, run, rows;
-    int64_t parallel = 0, fold = -1;
+    int64_t parallel = 0, fold = -1, grid_point = -1, seed = -1;
     bool quiet = false;
   };
   auto options = std::make_shared<Options>();
@@ -25,12 +26,18 @@ Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
                       "runs trained at once, each its own process (default table.parallel)");
   command->add_option("--run", options->run, "train only this run, in this process (e.g. one cluster job)");
   command->add_option("--fold", options->fold, "with --run: the fold (KITTI tables)");
+  command->add_option("--grid-point", options->grid_point, "with --run: train this point of the run's grid");
+  command->add_option("--seed", options->seed, "with --run: train the run's final job of this seed (of table.seeds)");
   command->add_flag("--quiet", options->quiet, "no progress display");
   return {command, [options, &threads] {
             const auto preset = experiments::load_table_preset(options->preset);
             if (!options->run.empty()) {
-              const experiments::TableJob job{options->run, options->fold};
-              start_runtime(threads, experiments::table_run_config(preset, preset.run(job.run), job.fold));
+              const experiments::TableJob job{options->run, options->fold, options->grid_point, options->seed};
+              const auto seeds = preset.run_seeds();
+              DND_CHECK(job.grid_point >= 0 || std::find(seeds.begin(), seeds.end(), job.seed) != seeds.end(),
+                        options->preset, ": --run ", job.run, " needs --grid-point G or --seed S with S one of "
+                        "table.seeds");
+              start_runtime(threads, experiments::table_job_config(preset, job));
               experiments::train_table_job(preset, job, options->quiet);
               return;
             }

@@ -9,6 +9,7 @@
 #include "datasets/disk_dataset.h"
 #include "src/core/check.h"
 #include "src/core/jobs_ahead.h"
+#include "src/core/rng.h"
 #include "src/filters/process_models.h"
 
 namespace dnd::filters {
@@ -46,12 +47,16 @@ DiskDndFilter::DiskDndFilter(models::DiskModel model, Config config, at::Generat
     : model_(std::move(model)),
       config_(std::move(config)),
       generator_(std::move(generator)),
+      belief_generator_(generator_.clone()),
       device_(model_->parameters().front().device()),
       encoder_(model_, config_, encode_beside),
       window_(config_.disk.data) {
   DND_CHECK(model_->update || model_->output_layer, "DiskDndFilter needs a model with a diffusion update or a "
             "linear head (disk.method dnd or vint), not one of disk.method ", config_.disk.method);
+  belief_generator_.set_current_seed(derive_seed(generator_.current_seed(), "belief"));
 }
+
+bool DiskDndFilter::has_belief() const { return model_->update && config_.diffusion.belief_samples > 0; }
 
 int64_t DiskDndFilter::first_time() const { return datasets::first_sample_time(config_.disk.data); }
 
@@ -86,11 +91,17 @@ Belief DiskDndFilter::advance(const torch::Tensor& frame_tokens, torch::Tensor h
     tokens = torch::cat({tokens, heat_tokens.unsqueeze(1)}, 1);
   }
   // Update: K reverse-diffusion steps conditioned on ViNT's output (or the linear head).
-  const auto estimate =
-      disk_update(model_, config_, disk_condition(model_, config_, tokens, prior_), generator_, unet_.get());
+  const auto condition = disk_condition(model_, config_, tokens, prior_);
+  const auto estimate = disk_update(model_, config_, condition, generator_, unet_.get());
+  Belief belief{estimate};
+  if (has_belief()) {  // N more samples of the same update, for the belief alone
+    const int64_t n = config_.diffusion.belief_samples;
+    const auto samples = model_->update->sample(*unet_, condition.repeat_interleave(n, 0), belief_generator_);
+    belief.particles = (samples.select(1, 0) * config_.disk.data.position_scale).view({-1, n, 2});
+  }
   // Predict the next step's prior.
   prior_ = ConstantVelocity::predict_position(estimate, velocity_);
-  return {estimate};
+  return belief;
 }
 
 torch::Tensor DiskDndFilter::rollout(const DiskWindows& windows, at::Generator& generator) {

@@ -53,6 +53,10 @@ class DiskDndFilter : public Filter, public DiskRollout {
 
   std::string name() const override { return name_of(config_.disk.method); }
   int64_t first_time() const override;
+  // With diffusion.belief_samples N > 0 (dnd), every belief from t0 on carries N particles (B, N, 2) pixels:
+  // reverse-diffusion samples from the step's condition with noise of their own, so the estimate (and the
+  // recursion) is the same as without them.
+  bool has_belief() const override;
   // initial_state (B, 4): [x, y, vx, vy] at t0 (pixels, pixels/frame); clears the frame tokens.
   void reset(const torch::Tensor& initial_state) override;
   // frame (B, 3, S, S) uint8 RGB -> mean (B, 2) pixels: the estimate for t >= t0, the initial position
@@ -97,6 +101,7 @@ class DiskDndFilter : public Filter, public DiskRollout {
   models::DiskModel model_;
   Config config_;
   at::Generator generator_;
+  at::Generator belief_generator_;  // diffusion.belief_samples' noise
   torch::Device device_;
   std::unique_ptr<models::UnetInference> unet_;  // dnd: the U-Net at the weights of the last reset
   DiskFrameEncoder encoder_;

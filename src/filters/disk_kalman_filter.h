@@ -56,7 +56,8 @@ class DiskKalmanFilter : public DiskFeatureFilter {
  private:
   void start(const torch::Tensor& initial_state) override;
   Belief update(const torch::Tensor& feature) override;
-  int64_t state_columns() const override { return 4; }  // mean (B, 4), covariance (B, 4, 4)
+  int64_t state_columns() const override { return 4; }
+  bool has_belief() const override { return true; }  // mean (B, 4), covariance (B, 4, 4)
 
   DiskKalmanRecursion recursion_;
 };

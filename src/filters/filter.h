@@ -36,6 +36,8 @@ class Filter {
   virtual std::string name() const = 0;
   // Whether `run` sees the whole sequence (see the contract above).
   virtual bool is_smoother() const { return false; }
+  // Whether `step`'s belief carries a covariance or particles besides its mean (eval/belief_scores.h).
+  virtual bool has_belief() const { return false; }
   // The first time index whose row of `run` is an estimate (see the contract above).
   virtual int64_t first_time() const { return 0; }
   // Starts a new batch of sequences from the initial state (B, S): disk [x, y, vx, vy] at first_time()

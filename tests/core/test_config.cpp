@@ -205,7 +205,8 @@ TEST_CASE("config: defaults, errors naming the key, extends and overrides", "[co
         CHECK_NOTHROW(dnd::load_config(preset.data_config));
         for (const auto& run : preset.runs) {
           INFO("run " << run.name);
-          CHECK_NOTHROW(dnd::experiments::table_run_config(preset, run, preset.folds.front()));
+          for (int64_t g = run.grid.empty() ? -1 : 0; g < static_cast<int64_t>(run.grid.size()); ++g)
+            CHECK_NOTHROW(dnd::experiments::table_run_base_config(preset, run, g, preset.folds.front()));
         }
         continue;
       }

@@ -101,6 +101,25 @@ TEST_CASE("method lists: a checkpoint of every method written before them loads 
             filter->run(frames, torch::tensor({{10.0f, 12.0f, 0.5f, -0.25f}, {20.0f, 5.0f, -0.5f, 0.5f}}));
         CHECK(out.size(0) == t);
         CHECK(torch::isfinite(out).all().item<bool>());
+        // A belief where the filter states one (eval/belief_scores.h): a Kalman filter's covariance; DnD's
+        // diffusion.belief_samples particles, drawn beside its estimate without changing it.
+        const bool kalman = method == "piecewise_kf" || method == "backprop_kf";
+        CHECK(filter->has_belief() == kalman);
+        if (method == "dnd") {
+          auto with_belief = config;
+          with_belief.diffusion.belief_samples = 5;
+          const auto believer = dnd::filters::make_disk_filter(method, with_belief, &checkpoint, false, 3);
+          REQUIRE(believer->has_belief());
+          const auto initial = torch::tensor({{10.0f, 12.0f, 0.5f, -0.25f}, {20.0f, 5.0f, -0.5f, 0.5f}});
+          believer->reset(initial);
+          dnd::filters::Belief last;
+          for (int64_t i = 0; i < t; ++i) last = believer->step(frames[i]);
+          REQUIRE(last.particles.defined());
+          CHECK(last.particles.sizes() == torch::IntArrayRef({2, 5, 2}));
+          CHECK(torch::isfinite(last.particles).all().item<bool>());
+          CHECK(last.particles.std(1).min().item<float>() > 0);  // N different samples
+          CHECK(dnd::testing::max_abs_diff(last.mean, out[t - 1].slice(1, 0, 2)) < 1e-4);
+        }
       } else {
         const auto filter = dnd::filters::make_kitti_filter(method, config, &checkpoint, false, 3);
         const auto& d = config.kitti.data;

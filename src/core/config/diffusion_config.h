@@ -18,6 +18,7 @@ struct DiffusionConfig {
   double clip_range = 1.0;
   int64_t horizon = 4;
   int64_t estimate_samples = 1;
+  int64_t belief_samples = 0;
   int64_t loss_noise_draws = 1;
 
   void validate() const;  // throws ConfigError naming the key and what is allowed
@@ -39,6 +40,10 @@ struct DiffusionConfig {
         "estimate_samples", estimate_samples,
         "a filter's estimate per update: the mean of this many reverse-diffusion samples (1 = the paper's "
         "single sample); training, stage 3 included, always draws one");
+    v.field("belief_samples", belief_samples,
+            "a DnD filter's belief per update: this many more reverse-diffusion samples from the same condition "
+            "(their own noise; the estimate is unchanged), scored by their mean and covariance "
+            "(eval/belief_scores.h); 0 = none (the paper's filter has no stated belief)");
     v.field("loss_noise_draws", loss_noise_draws,
             "teacher forcing: diffusion steps and noises drawn per sample and condition in the denoising loss "
             "(1 = the paper); more average the encoder's gradient over noise levels at the cost of that many "

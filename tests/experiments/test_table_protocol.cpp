@@ -1,0 +1,221 @@
+#include "tests/test_support.h"
+
+#include <fmt/format.h>
+#include <torch/torch.h>
+
+#include <nlohmann/json.hpp>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <set>
+#include <string>
+#include <vector>
+
+#include "datasets/disk_generator.h"
+#include "datasets/kitti_dataset.h"
+#include "eval/belief_scores.h"
+#include "experiments/disk_table.h"
+#include "experiments/table_runs.h"
+#include "experiments/table_statistics.h"
+#include "src/core/checkpoint.h"
+#include "train/trainer.h"
+
+namespace ex = dnd::experiments;
+namespace fs = std::filesystem;
+
+TEST_CASE("table statistics and belief scores against hand computations", "[table][statistics]") {
+  SECTION("paired difference over seeds and units") {
+    // d = a - b = [[-1, 0, -2], [-2, -1, -3]]: seed means -1, -2 (seed SE 0.5); unit means -1.5, -0.5, -2.5
+    // (sample std 1, unit SE 1/sqrt(3)); SE = sqrt(0.25 + 1/3).
+    const ex::SeedScores b{{2, 2, 5}, {3, 4, 6}};
+    const ex::SeedScores a{{1, 2, 3}, {1, 3, 3}};
+    const auto d = ex::paired_difference(a, b);
+    CHECK(d.mean == Approx(-1.5));
+    CHECK(d.seed_se == Approx(0.5));
+    CHECK(d.unit_se == Approx(1 / std::sqrt(3.0)));
+    CHECK(d.se == Approx(std::sqrt(0.25 + 1.0 / 3)));
+    CHECK(d.seeds == 2);
+    CHECK(d.units == 3);
+    // 1.5 < 2 SE = 1.528: "a < b" does not hold, "a <= b" does; "b <= a" does not (b is worse by 1.5 < 2 SE: it
+    // holds too), and a difference of 2 with no noise holds.
+    CHECK_FALSE(ex::claim_holds(d, true));
+    CHECK(ex::claim_holds(d, false));
+    CHECK(ex::claim_holds(ex::paired_difference({{0, 0}}, {{2, 2}}), true));
+    CHECK_FALSE(ex::claim_holds(ex::paired_difference({{3, 3}}, {{1, 1}}), false));
+    // One seed: no seed SE; the unit SE alone.
+    const auto one = ex::summarize_seeds({{1, 2, 3, 4}});
+    CHECK(one.seed_se == 0);
+    CHECK(one.unit_se == Approx(std::sqrt(5.0 / 3 / 4)));
+    CHECK_THROWS_WITH(ex::paired_difference({{1, 2}}, {{1, 2, 3}}), Catch::Contains("units"));
+    CHECK_THROWS_WITH(ex::summarize_seeds({{1, 2}, {1}}), Catch::Contains("same units"));
+  }
+
+  SECTION("a 2-D Gaussian belief: NLL and coverage") {
+    // Mean 0, P = diag(4, 1). Truth (2, 1): d^2 = 2, NLL = 1 + log(2 pi) + log(4)/2, outside 1 sigma, inside
+    // 2 sigma and inside the regions of p >= 0.7 (-2 log(0.3) = 2.41 >= 2 > -2 log(0.4) = 1.83). Truth (0.5, 0.5):
+    // d^2 = 0.3125, inside 1 sigma and the regions of p >= 0.2 (-2 log(0.8) = 0.446).
+    dnd::eval::BeliefScores s;
+    const auto means = torch::zeros({2, 2}, torch::kFloat64);
+    const auto cov = torch::diag(torch::tensor({4.0, 1.0}, torch::kFloat64)).expand({2, 2, 2});
+    const auto truth = torch::tensor({2.0, 1.0, 0.5, 0.5}, torch::kFloat64).view({2, 2});
+    dnd::eval::score_gaussian_beliefs(means, cov, truth, s, 0.0);
+    REQUIRE(s.steps == 2);
+    const double nll0 = 1 + std::log(2 * M_PI) + 0.5 * std::log(4.0);
+    const double nll1 = 0.15625 + std::log(2 * M_PI) + 0.5 * std::log(4.0);
+    CHECK(s.nll() == Approx((nll0 + nll1) / 2));
+    CHECK(s.coverage_1sigma() == Approx(0.5));
+    CHECK(s.coverage_2sigma() == Approx(1.0));
+    const std::vector<double> expected{0, 0.5, 0.5, 0.5, 0.5, 0.5, 1, 1, 1};  // p = 0.1 .. 0.9
+    for (size_t l = 0; l < expected.size(); ++l) CHECK(s.coverage(l) == Approx(expected[l]));
+  }
+
+  SECTION("particles: their sample Gaussian") {
+    const auto particles = torch::tensor({0.0, 0.0, 2.0, 0.0, 0.0, 2.0, 2.0, 2.0}).view({1, 4, 2});
+    const auto [mean, cov] = dnd::eval::particle_gaussian(particles);
+    CHECK(dnd::testing::max_abs_diff(mean, torch::tensor({{1.0, 1.0}}, torch::kFloat64)) < 1e-12);
+    // Deviations +-1 in each coordinate, uncorrelated: the sample variance 4 / 3.
+    CHECK(dnd::testing::max_abs_diff(cov, torch::diag(torch::tensor({4.0 / 3, 4.0 / 3}, torch::kFloat64)).unsqueeze(0)) <
+          1e-12);
+    // Weighted: all weight on the first two particles -> mean (1, 0), variance 1 in x and 0 in y.
+    const auto log_w = torch::tensor({std::log(0.5), std::log(0.5), -1e9, -1e9}).view({1, 4});
+    const auto [wm, wc] = dnd::eval::particle_gaussian(particles, log_w);
+    CHECK(dnd::testing::max_abs_diff(wm, torch::tensor({{1.0, 0.0}}, torch::kFloat64)) < 1e-6);
+    CHECK(dnd::testing::max_abs_diff(wc, torch::diag(torch::tensor({1.0, 0.0}, torch::kFloat64)).unsqueeze(0)) < 1e-6);
+  }
+
+  SECTION("the sanity flag: a learned row worse than the sensor alone on val") {
+    std::vector<ex::DiskTableRow> rows(4);
+    rows[0].name = "Sensor alone";
+    rows[0].filter = "sensor";
+    rows[0].kind = "reference";
+    rows[0].val_rmse = 2.0;
+    rows[0].parameters = 10;
+    rows[1].name = "LSTM";
+    rows[1].val_rmse = 2.5;
+    rows[1].parameters = 10;
+    rows[2].name = "DnD";
+    rows[2].val_rmse = 1.5;
+    rows[2].parameters = 10;
+    rows[3].name = "Process model";
+    rows[3].kind = "reference";
+    rows[3].val_rmse = 9.0;
+    ex::flag_rows_worse_than_sensor(rows);
+    CHECK(rows[0].warning.empty());
+    CHECK_THAT(rows[1].warning, Catch::Contains("2.500") && Catch::Contains("Sensor alone"));
+    CHECK(rows[2].warning.empty());
+    CHECK(rows[3].warning.empty());  // no learned filter
+  }
+
+  SECTION("nested KITTI validation: no fold validates on its own test sequence") {
+    for (const std::string scheme : {"kitti10", "kitti11"}) {
+      for (int64_t k = 0; k < dnd::datasets::kitti_fold_count(scheme); ++k) {
+        const auto f = dnd::datasets::kitti_fold(scheme, k, 1);
+        INFO(scheme << " fold " << k);
+        REQUIRE(f.val.size() == 1);
+        CHECK(f.val.front() != f.test);
+        CHECK(std::find(f.train.begin(), f.train.end(), f.test) == f.train.end());
+        CHECK(std::find(f.train.begin(), f.train.end(), f.val.front()) == f.train.end());
+      }
+    }
+  }
+}
+
+TEST_CASE("table grids and seeds: every point trains, the lowest val score is chosen, the seeds train at it",
+          "[table]") {
+  dnd::testing::ScratchDir dir("table_grid");
+  const auto smoke = dnd::testing::source_path("configs/disk/smoke_table.yaml");
+  std::ofstream(dir.file("data.yaml")) << fmt::format("extends: {}\ndisk: {{data: {{dir: {}}}}}\n", smoke,
+                                                      dir.file("data"));
+  const auto write_preset = [&](const std::string& extra_run) {
+    std::ofstream(dir.file("table.yaml")) << fmt::format(
+        "table: {{name: grid, run_dir: {}, data: data.yaml, seeds: [0, 1], grid_points: 2, grid_fraction: 0.5}}\n"
+        "runs:\n"
+        "  ts1: {{config: data.yaml, set: [train.steps=8], grid: [[optim.lr=1e-3], [optim.lr=3e-4]]}}\n"
+        "  ts2: {{config: data.yaml, after: ts1, set: [train.stage=2, train.steps=6],\n"
+        "        grid: [[optim.lr=1e-4], [optim.lr=2e-4]]}}\n"
+        "{}"
+        "rows:\n"
+        "  - {{name: DnD (ts2), run: ts2}}\n"
+        "  - {{name: DnD (ts1), run: ts1}}\n"
+        "claims:\n"
+        "  - DnD (ts2) < DnD (ts1)\n",
+        dir.file("out"), extra_run);
+  };
+  // The same budget for every run that trains: a run without its grid is refused when the preset is loaded.
+  write_preset("  pkf: {config: data.yaml, set: [disk.method=vint]}\n");
+  CHECK_THROWS_WITH(ex::load_table_preset(dir.file("table.yaml")),
+                    Catch::Contains("runs.pkf.grid has 0 point(s)") && Catch::Contains("grid_points asks"));
+  write_preset("");
+  const auto preset = ex::load_table_preset(dir.file("table.yaml"));
+  const auto data = dnd::load_config(preset.data_config);
+  for (const std::string split : {"train", "val", "test"}) {
+    const auto& g = data.disk.generator;
+    const int64_t n = split == "train" ? g.train_sequences : split == "val" ? g.validation_sequences : g.test_sequences;
+    dnd::datasets::generate_disk_split(g, data.seed, data.disk.data.dir, split, n, 1, true);
+  }
+
+  // A fake validation score: the point's learning rate, lowest for ts1's second point and ts2's first.
+  std::vector<std::string> scored;
+  const ex::ValScore fake = [&](const dnd::Config& config, const std::string& checkpoint, const std::string&) {
+    scored.push_back(checkpoint);
+    return config.train.stage == 1 ? -config.optim.lr : config.optim.lr;
+  };
+  ex::train_table_jobs(preset, {"ts1", "ts2"}, {-1}, {1, -1, true, fake});
+  REQUIRE(scored.size() == 4);  // each grid point once, no final job
+  for (const auto& s : scored) CHECK_THAT(s, Catch::Contains("/grid_"));
+  const auto choice1 = ex::recorded_grid_choice(preset, "ts1", -1);
+  const auto choice2 = ex::recorded_grid_choice(preset, "ts2", -1);
+  REQUIRE(choice1);
+  REQUIRE(choice2);
+  CHECK(choice1->chosen == 0);  // -lr lowest at lr 1e-3
+  CHECK(choice2->chosen == 0);  // lr 1e-4
+  // The grid points trained half the steps on the first seed; the finals the chosen point, every seed.
+  const auto step_of = [&](const std::string& folder) {
+    return dnd::load_checkpoint(dnd::train::latest_checkpoint_path(dir.file("out/runs/" + folder))).step;
+  };
+  CHECK(step_of("ts1/grid_0") == 4);
+  CHECK(step_of("ts1/grid_1") == 4);
+  CHECK(step_of("ts2/grid_1") == 3);
+  for (const int64_t seed : {0, 1}) {
+    const auto config = ex::table_job_config(preset, ex::table_final_job("ts2", seed, -1));
+    CHECK(config.seed == static_cast<uint64_t>(seed));
+    CHECK(config.optim.lr == Approx(1e-4));
+    CHECK(config.train.steps == 6);
+    CHECK_THAT(config.train.init_from, Catch::Contains(fmt::format("ts1/seed_{}/", seed)));
+    CHECK(step_of(fmt::format("ts1/seed_{}", seed)) == 8);
+    CHECK(step_of(fmt::format("ts2/seed_{}", seed)) == 6);
+  }
+  // ts2's grid points start from ts1's final job of the first seed.
+  CHECK_THAT(ex::table_job_config(preset, {"ts2", -1, 1, -1}).train.init_from, Catch::Contains("ts1/seed_0/"));
+  // Two seeds give different weights.
+  const auto w0 = dnd::load_checkpoint(dnd::train::latest_checkpoint_path(dir.file("out/runs/ts1/seed_0")));
+  const auto w1 = dnd::load_checkpoint(dnd::train::latest_checkpoint_path(dir.file("out/runs/ts1/seed_1")));
+  CHECK(dnd::testing::max_abs_diff(w0.model.begin()->second, w1.model.begin()->second) > 0);
+
+  // The table evaluates only the final jobs (the choices are recorded: nothing is scored again) and writes
+  // the rows per seed, the claim line and the grids.
+  dnd::experiments::TableOptions options;
+  options.quiet = true;
+  const auto rows = ex::run_disk_table(preset, options);
+  REQUIRE(rows.size() >= 2);
+  CHECK(rows[0].test_scores.size() == 2);
+  for (const int64_t seed : {0, 1}) {
+    std::ifstream in(dir.file(fmt::format("out/rows/dnd_ts2/seed_{}/eval.json", seed)));
+    const auto json = nlohmann::json::parse(in);
+    CHECK_THAT(json["checkpoint"].get<std::string>(), Catch::Contains(fmt::format("ts2/seed_{}/", seed)));
+  }
+  CHECK_FALSE(fs::exists(dir.file("out/runs/ts1/grid_0/eval_test")));
+  std::ifstream md_file(dir.file("out/table.md"));
+  const std::string md((std::istreambuf_iterator<char>(md_file)), std::istreambuf_iterator<char>());
+  CHECK_THAT(md, Catch::Contains("- DnD (ts2) < DnD (ts1) (test RMSE, px): difference"));
+  CHECK_THAT(md, Catch::Contains("[optim.lr=1e-3]: val -0.0010 (chosen)"));
+  const auto d = ex::paired_difference(rows[0].test_scores, rows[1].test_scores);
+  CHECK_THAT(md, Catch::Contains(fmt::format("{:+.4f}, SE {:.4f}", d.mean, d.se)));
+
+  // A changed grid is searched again: its recorded choice no longer counts.
+  std::ofstream(dir.file("table.yaml"), std::ios::app) << "";
+  auto changed = preset;
+  changed.runs[0].grid[1] = {"optim.lr=5e-4"};
+  CHECK_FALSE(ex::recorded_grid_choice(changed, "ts1", -1));
+}
