@@ -17,6 +17,7 @@
 #include "eval/disk_eval.h"
 #include "eval/periodic_eval.h"
 #include "eval/plots.h"
+#include "experiments/table_checks.h"
 #include "experiments/table_writer.h"
 #include "models/disk_model.h"
 #include "src/filters/disk_methods.h"
@@ -234,16 +235,6 @@ double disk_table_val_score(const TablePreset& preset, const Config& config, con
   return evaluate_disk_checkpoint(checkpoint, false, "val", preset.eval_trajectories, out_dir).summary.front().rmse_mean;
 }
 
-void flag_rows_worse_than_sensor(std::vector<DiskTableRow>& rows) {
-  const auto sensor = std::find_if(rows.begin(), rows.end(), [](const DiskTableRow& r) { return r.filter == "sensor"; });
-  if (sensor == rows.end() || std::isnan(sensor->val_rmse)) return;
-  for (auto& r : rows) {
-    if (r.kind != "filter" || r.parameters <= 0 || std::isnan(r.val_rmse) || r.val_rmse <= sensor->val_rmse) continue;
-    r.warning = fmt::format("val RMSE {:.3f} px is worse than {}'s {:.3f} px", r.val_rmse, sensor->name,
-                            sensor->val_rmse);
-  }
-}
-
 std::string disk_claim_lines(const TablePreset& preset, const std::vector<DiskTableRow>& rows) {
   std::string out;
   const auto find = [&rows](const std::string& name) -> const DiskTableRow* {
@@ -304,7 +295,7 @@ std::vector<DiskTableRow> run_disk_table(const TablePreset& preset, const TableO
       r.test_scores.back().push_back(i == 0 ? t.dead_reckoning_rmse : t.reference_rmse);
     results.push_back(r);
   }
-  flag_rows_worse_than_sensor(results);
+  flag_rows_worse_than_sensor(results, [](const DiskTableRow& r) { return r.val_rmse; }, "px (RMSE)");
 
   const auto note = disk_table_note(preset, results);
   write_table_files(preset.run_dir, disk_table_columns(results), results.size(),

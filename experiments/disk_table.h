@@ -48,10 +48,6 @@ std::vector<DiskTableRow> run_disk_table(const TablePreset& preset, const TableO
 double disk_table_val_score(const TablePreset& preset, const Config& config, const std::string& checkpoint,
                             const std::string& out_dir);
 
-// The learned rows whose val RMSE is above that of the row with filter: sensor (the sensor alone): each
-// gets its `warning`. A learned filter worse than its own sensor is a bug to find, not a result.
-void flag_rows_worse_than_sensor(std::vector<DiskTableRow>& rows);
-
 // The claims of the preset as lines of table.md: each paired difference (per seed and test trajectory)
 // with its SE and whether the ordering holds (experiments/table_statistics.h).
 std::string disk_claim_lines(const TablePreset& preset, const std::vector<DiskTableRow>& rows);

@@ -16,6 +16,7 @@
 #include "eval/kitti_eval.h"
 #include "eval/plots.h"
 #include "experiments/table_runs.h"
+#include "experiments/table_checks.h"
 #include "experiments/table_writer.h"
 #include "models/conditional_unet1d.h"
 #include "models/kitti_model.h"
@@ -92,7 +93,7 @@ std::vector<TableColumn> kitti_table_columns(const std::vector<KittiTableRow>& r
     return TableCell{mean, std::isnan(mean) ? "" : fmt::format("{:.4f} ± {:.4f}", mean, se)};
   };
   return {
-      {"method", "name", [=](size_t r) { return text_cell(row(r).name); }},
+      {"method", "name", [=](size_t r) { return text_cell(row(r).name + (row(r).warning.empty() ? "" : " ⚠")); }},
       {"kind", "kind", [=](size_t r) { return text_cell(row(r).kind); }},
       {"m/m", "m_per_m", [=](size_t r) { return mean_se(row(r).mean_m_per_m, row(r).se_m_per_m); }},
       {"", "m_per_m_standard_error", [=](size_t r) { return number_cell(row(r).se_m_per_m, "{}"); }},
@@ -116,6 +117,7 @@ std::vector<TableColumn> kitti_table_columns(const std::vector<KittiTableRow>& r
       {"training", "train_seconds", [=](size_t r) { return duration_cell(row(r).train_seconds); }},
       {"paper m/m", "paper_m_per_m", [=](size_t r) { return text_cell(row(r).paper); }},
       {"paper deg/m", "paper_deg_per_m", [=](size_t r) { return text_cell(row(r).paper_deg); }},
+      {"", "warning", [=](size_t r) { return text_cell(row(r).warning); }},
   };
 }
 
@@ -144,6 +146,10 @@ std::string kitti_table_note(const TablePreset& preset, const std::vector<KittiT
     }
   }
   if (!claims.empty()) note += "\n## Claimed orderings: paired differences (per seed and test fold)\n\n" + claims;
+  std::string warnings;
+  for (const auto& r : rows)
+    if (!r.warning.empty()) warnings += fmt::format("- ⚠ {}: {}\n", r.name, r.warning);
+  if (!warnings.empty()) note += "\n## Suspect rows (a bug to find, not a result)\n\n" + warnings;
   std::vector<TableRowSpec> produced;
   for (const auto& spec : preset.rows) {
     if (std::any_of(rows.begin(), rows.end(), [&](const KittiTableRow& r) { return r.name == spec.name; }))
@@ -182,6 +188,7 @@ std::vector<KittiTableRow> run_kitti_table(const TablePreset& preset, const Tabl
   for (const auto& row : rows) {
     KittiTableRow r;
     r.name = row.name;
+    r.filter = row.filter;
     if (!row.filter.empty() && filters::kitti_filter_is_reference(row.filter)) r.kind = "reference";
     r.paper = row.paper;
     r.paper_deg = row.paper_deg;
@@ -261,6 +268,7 @@ std::vector<KittiTableRow> run_kitti_table(const TablePreset& preset, const Tabl
     r.val_mean_m_per_m = mean_and_se(r.val_m_per_m).first;
     r.val_mean_deg_per_m = mean_and_se(r.val_deg_per_m).first;
   }
+  flag_rows_worse_than_sensor(results, [](const KittiTableRow& r) { return r.val_m_per_m.empty() ? std::nan("") : r.val_mean_m_per_m; }, "m/m");
 
   write_table_files(preset.run_dir, kitti_table_columns(results), results.size(),
                     {{"table", preset.name},

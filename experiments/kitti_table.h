@@ -22,6 +22,8 @@ namespace dnd::experiments {
 
 struct KittiTableRow {
   std::string name, paper, paper_deg;
+  std::string filter;   // the row's `filter:` ("" = its run's method's)
+  std::string warning;  // why the row is suspect (worse than the sensor alone on val m/m); "" = none
   std::string kind = "filter";  // "filter", "smoother" (sees the whole window) or "reference" (the sensor alone,
                                 // dead reckoning)
   std::vector<double> m_per_m, deg_per_m;          // test, per fold (in preset.folds order), mean over seeds

@@ -3,28 +3,43 @@
 # Budgets: every DnD and VinT chain trains 1500 + 9000 teacher-forcing steps (stage 3: 200 at lr 1e-5);
 # VinT (w.o. pred) trains its sensor for the same 10500 steps; the Piecewise KF fits R and Q on that sensor
 # (val and train splits), the Backprop KF, LSTM and Transformer start from that sensor and train 3000 steps
-# end to end by BPTT over 4 windows of 32 steps. None of these settings was chosen on the test split.
-table: {name: disk table (cpu preset), run_dir: runs/disk-cpu-table, data: cpu.yaml, parallel: 2}
+# end to end by BPTT over 4 windows of 32 steps.
+# Protocol (experiments/table_runs.h): every run that trains searches the same 3-point grid (its learning rate
+# at half, once and twice its preset value) at a fifth of its steps on seed 0; the point with the lowest val
+# RMSE is chosen; then the run trains at that point at its full budget on seeds 0, 1 and 2, each from the same
+# seed's run it starts from. Test is evaluated only for those, once per seed. The Piecewise KF trains nothing
+# and has no grid.
+# Cost on a 2-core machine (--parallel 2, one thread per run): the grid adds 3 x 0.2 = 0.6 of a run and the
+# seeds 3, i.e. 3.6 times the single-seed table's 4.7 h of run time at one thread, about 8.5 h of wall time,
+# plus about 1.5 h of evaluations (every grid point on val, every row and seed on val and test): about 10 h.
+# The table is resumable: a stopped `dnd table` continues with the unfinished jobs, and every finished job,
+# grid score and choice is kept.
+table: {name: disk table (cpu preset), run_dir: runs/disk-cpu-table, data: cpu.yaml, parallel: 2,
+        seeds: [0, 1, 2], grid_points: 3, grid_fraction: 0.2, belief_samples: 16}
 runs:
-  ts1: {config: cpu.yaml}
-  ts2: {config: cpu_ts2.yaml, after: ts1}
-  10s: {config: cpu_10s.yaml, after: ts2}
-  5s_ts1: {config: cpu_5s_ts1.yaml}
-  5s_ts2: {config: cpu_5s_ts2.yaml, after: 5s_ts1}
-  5s: {config: cpu_5s.yaml, after: 5s_ts2}
-  nopred_ts1: {config: cpu.yaml, set: [disk.use_prediction=false, model.vint.context_size=3]}
-  nopred_ts2: {config: cpu_ts2.yaml, after: nopred_ts1, set: [disk.use_prediction=false, model.vint.context_size=3]}
-  nopred: {config: cpu_10s.yaml, after: nopred_ts2, set: [disk.use_prediction=false, model.vint.context_size=3]}
-  vint_ts1: {config: cpu.yaml, set: [disk.method=vint]}
-  vint: {config: cpu_ts2.yaml, after: vint_ts1, set: [disk.method=vint]}
+  ts1: {config: cpu.yaml, grid: &lr [[optim.lr=2.5e-4], [optim.lr=5.0e-4], [optim.lr=1.0e-3]]}
+  ts2: {config: cpu_ts2.yaml, after: ts1, grid: *lr}
+  10s: {config: cpu_10s.yaml, after: ts2, grid: &lr3 [[optim.lr=5.0e-6], [optim.lr=1.0e-5], [optim.lr=2.0e-5]]}
+  5s_ts1: {config: cpu_5s_ts1.yaml, grid: *lr}
+  5s_ts2: {config: cpu_5s_ts2.yaml, after: 5s_ts1, grid: *lr}
+  5s: {config: cpu_5s.yaml, after: 5s_ts2, grid: *lr3}
+  nopred_ts1: {config: cpu.yaml, set: [disk.use_prediction=false, model.vint.context_size=3], grid: *lr}
+  nopred_ts2: {config: cpu_ts2.yaml, after: nopred_ts1, set: [disk.use_prediction=false, model.vint.context_size=3],
+               grid: *lr}
+  nopred: {config: cpu_10s.yaml, after: nopred_ts2, set: [disk.use_prediction=false, model.vint.context_size=3],
+           grid: *lr3}
+  vint_ts1: {config: cpu.yaml, set: [disk.method=vint], grid: *lr}
+  vint: {config: cpu_ts2.yaml, after: vint_ts1, set: [disk.method=vint], grid: *lr}
   vint_wo_pred: {config: cpu.yaml,
-                 set: [disk.method=vint, disk.use_prediction=false, model.vint.context_size=3, train.steps=10500]}
+                 set: [disk.method=vint, disk.use_prediction=false, model.vint.context_size=3, train.steps=10500],
+                 grid: *lr}
   piecewise_kf: {config: cpu.yaml, after: vint_wo_pred,
                  set: [disk.method=piecewise_kf, disk.use_prediction=false, model.vint.context_size=3,
                        train.steps=0, train.init_from_weights=ema]}
-  backprop_kf: {config: cpu_baseline_bptt.yaml, after: vint_wo_pred, set: [disk.method=backprop_kf]}
-  lstm: {config: cpu_baseline_bptt.yaml, after: vint_wo_pred, set: [disk.method=lstm]}
-  transformer: {config: cpu_baseline_bptt.yaml, after: vint_wo_pred, set: [disk.method=transformer]}
+  backprop_kf: {config: cpu_baseline_bptt.yaml, after: vint_wo_pred, set: [disk.method=backprop_kf],
+                grid: &lr_baseline [[optim.lr=1.0e-4], [optim.lr=2.0e-4], [optim.lr=4.0e-4]]}
+  lstm: {config: cpu_baseline_bptt.yaml, after: vint_wo_pred, set: [disk.method=lstm], grid: *lr_baseline}
+  transformer: {config: cpu_baseline_bptt.yaml, after: vint_wo_pred, set: [disk.method=transformer], grid: *lr_baseline}
 rows:
   - {name: DnD (5s), run: 5s, paper: 0.715 ± 0.048}
   - {name: DnD (10s), run: 10s, paper: 0.678 ± 0.050}
@@ -39,3 +54,13 @@ rows:
   - {name: LSTM, run: lstm, paper: 1.028 ± 0.079}
   - {name: Transformer, run: transformer, paper: 1.077 ± 0.077}
   - {name: Sensor alone, run: vint_wo_pred, filter: sensor}
+claims:
+  - DnD (10s) < DnD (5s)
+  - DnD (ts2) < DnD (ts1)
+  - DnD (10s) < DnD (no pred)
+  - DnD (10s with gt) < DnD (10s)
+  - VinT < VinT (w.o. pred)
+  - DnD (10s) < Piecewise KF
+  - DnD (10s) < Backprop KF
+  - DnD (10s) < LSTM
+  - DnD (10s) < Transformer

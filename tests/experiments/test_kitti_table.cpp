@@ -20,6 +20,12 @@ TEST_CASE("dnd table for KITTI: every row of the smoke preset trains, evaluates 
   REQUIRE(preset.task == dnd::Task::kKitti);
   CHECK(preset.folds == std::vector<int64_t>{0, 1});
   preset.folds = {0};
+  // One seed and no grids here (the protocol of grids and seeds is tested on the disk table,
+  // tests/experiments/test_table_protocol.cpp): one run folder per run and fold.
+  CHECK(preset.seeds == std::vector<int64_t>{0, 1});
+  preset.seeds.clear();
+  preset.grid_points = 0;
+  for (auto& run : preset.runs) run.grid.clear();
   preset.run_dir = dir.file("out");
   preset.overrides.push_back("kitti.data.dir=" + dir.file("data"));
   const auto data = dnd::load_config(preset.data_config, {"kitti.data.dir=" + dir.file("data")});

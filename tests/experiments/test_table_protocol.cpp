@@ -16,6 +16,7 @@
 #include "datasets/kitti_dataset.h"
 #include "eval/belief_scores.h"
 #include "experiments/disk_table.h"
+#include "experiments/table_checks.h"
 #include "experiments/table_runs.h"
 #include "experiments/table_statistics.h"
 #include "src/core/checkpoint.h"
@@ -100,9 +101,9 @@ TEST_CASE("table statistics and belief scores against hand computations", "[tabl
     rows[3].name = "Process model";
     rows[3].kind = "reference";
     rows[3].val_rmse = 9.0;
-    ex::flag_rows_worse_than_sensor(rows);
+    ex::flag_rows_worse_than_sensor(rows, [](const ex::DiskTableRow& r) { return r.val_rmse; }, "px");
     CHECK(rows[0].warning.empty());
-    CHECK_THAT(rows[1].warning, Catch::Contains("2.500") && Catch::Contains("Sensor alone"));
+    CHECK_THAT(rows[1].warning, Catch::Contains("val 2.5 px is worse than Sensor alone's 2 px"));
     CHECK(rows[2].warning.empty());
     CHECK(rows[3].warning.empty());  // no learned filter
   }

@@ -1,0 +1,26 @@
+// The sanity check of a table (both tasks): a learned filter whose validation score is worse than the sensor
+// alone (the row with filter: sensor) is a bug to find, not a result; its row gets a warning that table.md
+// lists. A Row has name, filter, kind ("filter" for a learned filter), parameters and warning.
+#pragma once
+
+#include <fmt/format.h>
+
+#include <algorithm>
+#include <cmath>
+#include <string>
+#include <vector>
+
+namespace dnd::experiments {
+
+// `val(row)` is the row's validation score (lower is better; NaN: none), in `unit`.
+template <class Row, class Val>
+void flag_rows_worse_than_sensor(std::vector<Row>& rows, Val val, const std::string& unit) {
+  const auto sensor = std::find_if(rows.begin(), rows.end(), [](const Row& r) { return r.filter == "sensor"; });
+  if (sensor == rows.end() || std::isnan(val(*sensor))) return;
+  for (auto& r : rows) {
+    if (r.kind != "filter" || r.parameters <= 0 || std::isnan(val(r)) || val(r) <= val(*sensor)) continue;
+    r.warning = fmt::format("val {:.4g} {} is worse than {}'s {:.4g} {}", val(r), unit, sensor->name, val(*sensor), unit);
+  }
+}
+
+}  // namespace dnd::experiments
