@@ -20,6 +20,12 @@ const torch::Tensor& fitted_entry(const TensorMap& fitted, const std::string& ke
 
 }  // namespace
 
+torch::Tensor innovation_distance(const Gaussian& prior, const torch::Tensor& z, const torch::Tensor& r, double jitter) {
+  const auto y = (z - prior.mean.slice(1, 0, 2)).unsqueeze(2);  // (B, 2, 1)
+  const auto s = prior.covariance.slice(1, 0, 2).slice(2, 0, 2) + r + jitter * torch::eye(2, z.options());
+  return torch::matmul(y.transpose(1, 2), torch::linalg::solve(s, y, /*left=*/true)).view(-1);
+}
+
 DiskKalmanRecursion::DiskKalmanRecursion(models::DiskModel model, const Config& config, const TensorMap& fitted)
     : model_(std::move(model)), config_(config) {
   DND_CHECK(model_->output_layer, "DiskKalmanRecursion needs a model with a sensor head (disk.method backprop_kf "
@@ -33,9 +39,11 @@ DiskKalmanRecursion::DiskKalmanRecursion(models::DiskModel model, const Config& 
 void DiskKalmanRecursion::reset(const torch::Tensor& initial) {
   DND_CHECK(initial.dim() == 2 && initial.size(1) == 4, "Kalman filter: initial state must be (B, 4), got ",
             initial.sizes());
-  const double s = config_.disk.baseline.kf_initial_std;
+  const auto& b = config_.disk.baseline;
+  const double s = b.kf_initial_std, sv = b.kf_initial_velocity_std < 0 ? s : b.kf_initial_velocity_std;
   belief_.mean = initial.to(torch::kFloat32);
-  belief_.covariance = (s * s * torch::eye(4, belief_.mean.options())).expand({initial.size(0), 4, 4});
+  belief_.covariance =
+      torch::diag(torch::tensor({s * s, s * s, sv * sv, sv * sv}, belief_.mean.options())).expand({initial.size(0), 4, 4});
   started_ = false;
 }
 
@@ -50,7 +58,14 @@ Gaussian DiskKalmanRecursion::advance(const torch::Tensor& feature) {
   }
   started_ = true;
   const auto r = learned ? cholesky_covariance(out.slice(1, 2, 5)) : measurement_covariance_.to(device);
-  belief_ = kalman_update(belief_, z, r, observation_matrix().to(device), config_.disk.baseline.kf_jitter).posterior;
+  const double jitter = config_.disk.baseline.kf_jitter;
+  auto posterior = kalman_update(belief_, z, r, observation_matrix().to(device), jitter).posterior;
+  if (const double gate = config_.disk.baseline.kf_gate; gate > 0) {
+    const auto keep = innovation_distance(belief_, z, r, jitter) <= gate;  // (B,)
+    posterior.mean = torch::where(keep.unsqueeze(1), posterior.mean, belief_.mean);
+    posterior.covariance = torch::where(keep.view({-1, 1, 1}), posterior.covariance, belief_.covariance);
+  }
+  belief_ = posterior;
   return belief_;
 }
 
@@ -71,7 +86,10 @@ TensorMap fit_piecewise_noise(models::DiskModel& model, const Config& config) {
     const auto t = val.load(i);
     const auto z = model->output_layer->forward(context_features(model, config, t.frames.to(device))).slice(1, 0, 2) *
                    data.position_scale;
-    const auto e = (z.cpu() - t.position.slice(0, first)).to(torch::kFloat64);
+    auto e = (z.cpu() - t.position.slice(0, first)).to(torch::kFloat64);
+    if (config.disk.baseline.pkf_fit_visible_only) {
+      e = e.index_select(0, t.occluded.slice(0, first).to(torch::kBool).logical_not().nonzero().view(-1));
+    }
     error_moment += torch::matmul(e.t(), e);
     errors += e.size(0);
   }

@@ -4,12 +4,15 @@
 //                 Cholesky factor; Q = diag(exp(2 process_noise_log_std)) is learned; trained end to end
 //                 through this recursion (stage 3).
 //   piecewise_kf  the parts trained apart: z_t from the VinT (w.o. pred) head; R one constant, the second
-//                 moment of the sensor's errors on the val split; Q from the training split's ground-truth
+//                 moment of the sensor's errors on the val split (disk.baseline.pkf_fit_visible_only: on the
+//                 frames where the target is visible only); Q from the training split's ground-truth
 //                 motion residuals (fit_piecewise_noise; stored in the checkpoint's extra).
+// Both: P0 = diag(kf_initial_std^2 (position), kf_initial_velocity_std^2 (velocity)); with disk.baseline.kf_gate
+// > 0 a measurement whose innovation_distance exceeds the gate is skipped (the prior stays), the robust
+// treatment of occlusions, where the sensor reports a distractor.
 // The sensor is ViNT over the context frames (no heatmap): feature f_t (B, E), then output_layer:
 // z_t = out[:, 0:2] * position_scale pixels, and for backprop_kf R_t = cholesky_covariance(out[:, 2:5]) px^2.
-// P0 = disk.baseline.kf_initial_std^2 I. At t0 the initial belief is updated with z_t0; later steps predict
-// first.
+// At t0 the initial belief is updated with z_t0; later steps predict first.
 #pragma once
 
 #include <string>
@@ -22,6 +25,10 @@
 #include "src/filters/kalman.h"
 
 namespace dnd::filters {
+
+// The squared Mahalanobis distance of measurements z (B, 2) from the prior's position (B, 4 | B, 4, 4) under
+// the innovation covariance H P H^T + R + jitter I (R (2, 2) or (B, 2, 2)): (B,).
+torch::Tensor innovation_distance(const Gaussian& prior, const torch::Tensor& z, const torch::Tensor& r, double jitter);
 
 // The recursion on encoded features, differentiable (training) or not (the filter).
 class DiskKalmanRecursion {

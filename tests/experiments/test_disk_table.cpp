@@ -16,6 +16,7 @@
 #include "experiments/disk_table.h"
 #include "models/disk_model.h"
 #include "src/core/checkpoint.h"
+#include "src/filters/disk_kalman_filter.h"
 #include "src/filters/disk_methods.h"
 #include "src/filters/kitti_methods.h"
 #include "train/trainer.h"
@@ -125,6 +126,30 @@ TEST_CASE("dnd table: a 2-row smoke table trains, evaluates, writes its files an
   CHECK(dnd::testing::max_abs_diff(pkf.extra.at("measurement_covariance"), moment / static_cast<double>(count)) <
         1e-3 * (moment / static_cast<double>(count)).abs().max().item<double>());
   CHECK(pkf.extra.at("process_covariance").sizes() == torch::IntArrayRef({4, 4}));
+  // With disk.baseline.pkf_fit_visible_only R is the moment over the frames where the target is visible.
+  {
+    auto visible_config = sensor_config;
+    visible_config.disk.baseline.pkf_fit_visible_only = true;
+    auto model = dnd::filters::make_disk_model(visible_config);
+    dnd::load_checkpoint_weights(*model, pkf, false, pkf_path);
+    auto visible_moment = torch::zeros({2, 2}, torch::kFloat64);
+    int64_t visible = 0;
+    for (int64_t i = 0; i < val.size(); ++i) {
+      const auto t = val.load(i);
+      const int64_t t0 = sensor->first_time();
+      const auto z = sensor->run(t.frames.unsqueeze(1), torch::cat({t.position[t0], t.velocity[t0]}).unsqueeze(0));
+      const auto e = (z.slice(0, t0).select(1, 0) - t.position.slice(0, t0)).to(torch::kFloat64);
+      const auto rows = t.occluded.slice(0, t0).to(torch::kBool).logical_not().nonzero().view(-1);
+      const auto ev = e.index_select(0, rows);
+      visible_moment += torch::matmul(ev.t(), ev);
+      visible += ev.size(0);
+    }
+    REQUIRE(visible > 0);
+    const auto fitted = dnd::filters::fit_piecewise_noise(model, visible_config);
+    const auto expected = visible_moment / static_cast<double>(visible);
+    CHECK(dnd::testing::max_abs_diff(fitted.at("measurement_covariance"), expected) <
+          1e-3 * expected.abs().max().item<double>());
+  }
 
   // A second call trains nothing (the checkpoints stay as they are) and gives the same table.
   const auto written = std::filesystem::last_write_time(pkf_path);

@@ -7,6 +7,7 @@
 #include "models/heatmap_fusion.h"
 #include "src/core/checkpoint.h"
 #include "src/core/rng.h"
+#include "src/filters/disk_kalman_filter.h"
 #include "src/filters/kalman.h"
 #include "src/filters/process_models.h"
 #include "src/filters/disk_methods.h"
@@ -184,4 +185,35 @@ TEST_CASE("straight-through heatmap: the binary disk forward, the soft disk's gr
       torch::autograd::grad({(dnd::models::soft_heatmap(centre, 32, 3.0, 0.5) * weights).sum()}, {centre})[0];
   CHECK(max_abs_diff(st_grad, soft_grad) < 1e-12);
   CHECK(soft_grad.abs().sum().item<double>() > 1e-3);
+}
+
+TEST_CASE("disk Kalman filters: the innovation gate and the initial velocity covariance", "[filters]") {
+  SECTION("the innovation's Mahalanobis distance by hand") {
+    // Prior at the origin with P = I, R = I: S = 2 I, z = (2, 0) -> d^2 = 4 / 2.
+    dnd::filters::Gaussian prior{torch::zeros({1, 4}), torch::eye(4).unsqueeze(0)};
+    const auto d2 = dnd::filters::innovation_distance(prior, torch::tensor({{2.0f, 0.0f}}), torch::eye(2), 0.0);
+    CHECK(d2.item<float>() == Approx(2.0f));
+  }
+  SECTION("a gate that refuses every measurement leaves the constant-velocity prior") {
+    const auto path = dnd::testing::source_path("tests/fixtures/checkpoints/disk_piecewise_kf.pt");
+    const auto checkpoint = dnd::load_checkpoint(path);
+    auto config = dnd::parse_config(checkpoint.config_yaml, path);
+    config.disk.baseline.kf_gate = 1e-12;
+    config.disk.baseline.kf_initial_velocity_std = 0.25;
+    const auto filter = dnd::filters::make_disk_filter("piecewise_kf", config, &checkpoint, false, 0);
+    const int64_t size = config.disk.generator.image_size, t0 = filter->first_time();
+    const auto frames = torch::randint(0, 256, {t0 + 4, 1, 3, size, size}, dnd::make_cpu_generator(2), torch::kUInt8);
+    const auto initial = torch::tensor({{10.0f, 12.0f, 0.5f, -0.25f}});
+    filter->reset(initial);
+    dnd::filters::Belief b;
+    for (int64_t t = 0; t <= t0 + 3; ++t) {
+      b = filter->step(frames[t]);
+      if (t < t0) continue;
+      const float k = static_cast<float>(t - t0);
+      CHECK(b.mean[0][0].item<float>() == Approx(10.0f + 0.5f * k));
+      CHECK(b.mean[0][1].item<float>() == Approx(12.0f - 0.25f * k));
+    }
+    // P0's velocity block is 0.25^2 I; three predictions add the fitted Q's velocity block (1e-6) only.
+    CHECK(b.covariance[0][2][2].item<float>() == Approx(0.0625f + 3e-6f).epsilon(1e-4));
+  }
 }

@@ -1,5 +1,7 @@
 #include "src/core/config/disk_config.h"
 
+#include <cmath>
+
 #include "src/core/check.h"
 
 namespace dnd {
@@ -44,6 +46,10 @@ void DiskBaselineConfig::validate() const {
     throw ConfigError("disk.baseline.transformer_frames",
                       "transformer_frames and transformer_layers must be >= 1");
   if (transformer_heads < 1) throw ConfigError("disk.baseline.transformer_heads", "must be >= 1");
+  if (!(kf_gate >= 0) || !std::isfinite(kf_gate))
+    throw ConfigError("disk.baseline.kf_gate", "must be >= 0 and finite (0 = no gate)");
+  if (std::isnan(kf_initial_velocity_std) || kf_initial_velocity_std == 0)
+    throw ConfigError("disk.baseline.kf_initial_velocity_std", "must be > 0 (pixels/frame) or < 0 (= kf_initial_std)");
   if (!(kf_initial_std > 0) || !(kf_jitter >= 0) || !(kf_process_std > 0))
     throw ConfigError("disk.baseline.kf_initial_std",
                       "kf_initial_std and kf_process_std must be > 0, kf_jitter >= 0");

@@ -96,6 +96,9 @@ struct DiskBaselineConfig {
   double kf_initial_std = 1.0;
   double kf_jitter = 1e-4;
   double kf_process_std = 1.0;
+  double kf_initial_velocity_std = -1;
+  double kf_gate = 0;
+  bool pkf_fit_visible_only = false;
 
   void validate() const;  // throws ConfigError naming the key and what is allowed
 
@@ -117,6 +120,16 @@ struct DiskBaselineConfig {
             "Kalman filters: added to the innovation covariance's diagonal (pixels^2)");
     v.field("kf_process_std", kf_process_std,
             "backprop_kf: initial value of the learned process-noise std (pixels)");
+    v.field("kf_initial_velocity_std", kf_initial_velocity_std,
+            "Kalman filters: P0's velocity std (pixels/frame; the velocity starts at the sequence's, as every "
+            "filter's); < 0 = kf_initial_std");
+    v.field("kf_gate", kf_gate,
+            "Kalman filters: a measurement whose squared Mahalanobis innovation exceeds this is skipped (the "
+            "prior is the posterior; chi^2 with 2 degrees of freedom: 13.8 rejects 0.1 % of consistent ones); "
+            "0 = every measurement is used");
+    v.field("pkf_fit_visible_only", pkf_fit_visible_only,
+            "piecewise_kf: R from the val frames where the target is visible only (false: every frame, the "
+            "occlusions' outliers included)");
   }
 };
 
