@@ -20,22 +20,48 @@ namespace {
 
 namespace fs = std::filesystem;
 
+// AdamW over the model's parameters: group 0 those that no optim.lr_scales entry names, then one group per
+// entry (the first entry whose prefix a parameter's name starts with).
 torch::optim::AdamW make_optimizer(const OptimConfig& o, torch::nn::Module& model) {
-  return torch::optim::AdamW(
-      model.parameters(),
-      torch::optim::AdamWOptions(o.lr).betas({o.beta1, o.beta2}).eps(o.eps).weight_decay(o.weight_decay));
+  const auto scales = o.parsed_lr_scales();
+  std::vector<std::vector<torch::Tensor>> groups(scales.size() + 1);
+  for (const auto& p : model.named_parameters()) {
+    size_t g = 0;
+    for (size_t i = 0; i < scales.size() && g == 0; ++i)
+      if (p.key().rfind(scales[i].prefix, 0) == 0) g = i + 1;
+    groups[g].push_back(p.value());
+  }
+  for (size_t i = 0; i < scales.size(); ++i) {
+    DND_CHECK(!groups[i + 1].empty(), "optim.lr_scales: no parameter's name starts with '", scales[i].prefix,
+              "' (the model's state-dict names, e.g. vision_encoder.*)");
+  }
+  const auto options = torch::optim::AdamWOptions(o.lr).betas({o.beta1, o.beta2}).eps(o.eps).weight_decay(o.weight_decay);
+  std::vector<torch::optim::OptimizerParamGroup> param_groups;
+  for (auto& g : groups) {
+    param_groups.emplace_back(std::move(g), std::make_unique<torch::optim::AdamWOptions>(options));
+  }
+  return torch::optim::AdamW(std::move(param_groups), options);
 }
 
-void set_lr(torch::optim::Optimizer& optimizer, double lr) {
-  for (auto& group : optimizer.param_groups()) group.options().set_lr(lr);
+// The schedule's rate `lr` at optimiser step `step` for every group, times its optim.lr_scales entry's scale.
+void set_lr(torch::optim::Optimizer& optimizer, const std::vector<LrScale>& scales, double lr, int64_t step) {
+  auto& groups = optimizer.param_groups();
+  for (size_t g = 0; g < groups.size(); ++g) {
+    double scale = 1;
+    if (g > 0) {
+      const auto& s = scales[g - 1];
+      if (s.until == 0 || step < s.until) scale = s.scale;
+    }
+    groups[g].options().set_lr(lr * scale);
+  }
 }
 
 double global_grad_norm(torch::nn::Module& model) {
-  double sq = 0.0;
+  std::vector<torch::Tensor> norms;
   for (const auto& p : model.parameters()) {
-    if (p.grad().defined()) sq += p.grad().pow(2).sum().item<double>();
+    if (p.grad().defined()) norms.push_back(p.grad().detach().norm().to(torch::kFloat64));
   }
-  return std::sqrt(sq);
+  return norms.empty() ? 0.0 : torch::stack(norms).norm().item<double>();
 }
 
 void write_text(const fs::path& path, const std::string& text) {
@@ -88,6 +114,7 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
 
   torch::nn::Module& model = task.model();
   auto optimizer = make_optimizer(config.optim, model);
+  const auto lr_scales = config.optim.parsed_lr_scales();
   Ema ema(config.ema, model);
   at::Generator generator = make_cpu_generator(derive_seed(config.seed, "train"));
   int64_t step = 0;
@@ -178,22 +205,23 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
 
   while (step < stop) {
     const double lr = warmup_cosine_lr(config.optim.lr, step, config.optim.warmup_steps, total);
-    set_lr(optimizer, lr);
+    set_lr(optimizer, lr_scales, lr, step);
     optimizer.zero_grad();
     const torch::Tensor loss = task.loss(generator);
     DND_CHECK(loss.dim() == 0, "task loss must be a scalar, got ", loss.sizes());
     loss.backward();
-    if (config.optim.grad_clip_norm > 0) {
-      last_grad_norm = torch::nn::utils::clip_grad_norm_(model.parameters(), config.optim.grad_clip_norm);
-    } else if ((step + 1) % config.train.log_every == 0) {
-      last_grad_norm = global_grad_norm(model);
-    }
+    // A non-finite loss or gradient stops the run before the optimiser and the EMA touch the weights (the
+    // last checkpoint stays as it was).
+    const double loss_value = loss.item<double>();
+    last_grad_norm = config.optim.grad_clip_norm > 0
+                         ? torch::nn::utils::clip_grad_norm_(model.parameters(), config.optim.grad_clip_norm)
+                         : global_grad_norm(model);
+    DND_CHECK(std::isfinite(loss_value) && std::isfinite(last_grad_norm), "at step ", step + 1, " the loss is ",
+              loss_value, " and the gradient norm ", last_grad_norm,
+              ": the step is not taken; lower optim.lr or set optim.grad_clip_norm");
     optimizer.step();
     ema.update(model);
     ++step;
-    const double loss_value = loss.item<double>();
-    DND_CHECK(std::isfinite(loss_value), "loss became ", loss_value, " at step ", step,
-              ": lower optim.lr or set optim.grad_clip_norm");
     loss_sum += loss_value;
     ++loss_count;
 

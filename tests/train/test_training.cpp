@@ -6,6 +6,7 @@
 #include <fstream>
 
 #include "experiments/tasks.h"
+#include "src/core/checkpoint.h"
 #include "src/core/config.h"
 #include "src/filters/filter.h"
 #include "src/core/rng.h"
@@ -166,4 +167,67 @@ TEST_CASE("trainer: a second training of the same run folder fails at once, nami
   }
   dnd::train::ToyTask task(config);  // released: the run goes ahead
   CHECK(dnd::train::run_training(config, task, 0, true).finished);
+}
+
+TEST_CASE("trainer: optim.lr_scales per parameter group; a non-finite step is refused before the optimiser",
+          "[train]") {
+  dnd::testing::ScratchDir dir("lr_scales");
+  const auto smoke = dnd::testing::source_path("configs/toy/smoke.yaml");
+  const auto config_for = [&](const std::string& run, std::vector<std::string> overrides) {
+    overrides.push_back("train.run_dir=" + dir.file(run));
+    overrides.push_back("train.checkpoint_every=1");
+    return dnd::load_config(smoke, overrides);
+  };
+  SECTION("entries are checked") {
+    CHECK_THROWS_WITH(config_for("x", {"optim.lr_scales=[vision_encoder]"}), Catch::Contains("PREFIX=SCALE"));
+    CHECK_THROWS_WITH(config_for("x", {"optim.lr_scales=[a=-1]"}), Catch::Contains("SCALE must be finite and >= 0"));
+    CHECK_THROWS_WITH(config_for("x", {"optim.lr_scales=[a=1@x]"}), Catch::Contains("PREFIX=SCALE@STEPS"));
+    const auto parsed = config_for("x", {"optim.lr_scales=[a.b=0.5@20, c=0]"}).optim.parsed_lr_scales();
+    REQUIRE(parsed.size() == 2);
+    CHECK(parsed[0].prefix == "a.b");
+    CHECK(parsed[0].scale == 0.5);
+    CHECK(parsed[0].until == 20);
+    CHECK(parsed[1].until == 0);
+    const auto unknown = config_for("unknown", {"optim.lr_scales=[no_such_module=0]", "train.steps=1"});
+    dnd::train::ToyTask task(unknown);
+    CHECK_THROWS_WITH(dnd::train::run_training(unknown, task, 0, true), Catch::Contains("no_such_module"));
+  }
+  SECTION("a scale of 0 freezes the named parameters, for STEPS steps where given") {
+    const auto base = config_for("base", {"train.steps=2"});
+    dnd::train::ToyTask base_task(base);
+    REQUIRE(dnd::train::run_training(base, base_task, 0, true).finished);
+    const auto start = dnd::load_checkpoint(dnd::train::latest_checkpoint_path(dir.file("base")));
+    // The prefix: the first parameter's name up to its last dot (a module of the toy model).
+    const auto first = start.model.begin()->first;
+    const auto prefix = first.substr(0, first.rfind('.'));
+    const auto trained = [&](const std::string& run, const std::string& scale) {
+      const auto config = config_for(run, {"train.steps=3", "train.init_from=" + dnd::train::latest_checkpoint_path(dir.file("base")),
+                                           "optim.lr_scales=[" + prefix + "=" + scale + "]"});
+      dnd::train::ToyTask task(config);
+      REQUIRE(dnd::train::run_training(config, task, 0, true).finished);
+      return dnd::load_checkpoint(dnd::train::latest_checkpoint_path(dir.file(run))).model;
+    };
+    const auto frozen = trained("frozen", "0");
+    const auto thawed = trained("thawed", "0@2");
+    int64_t named = 0, others_moved = 0;
+    for (const auto& [name, value] : start.model) {
+      if (name.rfind(prefix, 0) == 0) {
+        ++named;
+        CHECK(dnd::testing::max_abs_diff(frozen.at(name), value) == 0);
+        CHECK(dnd::testing::max_abs_diff(thawed.at(name), value) > 0);  // step 3 trains them
+      } else {
+        others_moved += dnd::testing::max_abs_diff(frozen.at(name), value) > 0;
+      }
+    }
+    CHECK(named > 0);
+    CHECK(others_moved > 0);
+  }
+  SECTION("a loss that is not finite stops the run before the step") {
+    const auto config = config_for("nan", {"train.steps=6", "optim.lr=1e30"});
+    dnd::train::ToyTask task(config);
+    CHECK_THROWS_WITH(dnd::train::run_training(config, task, 0, true), Catch::Contains("the step is not taken"));
+    // Every checkpoint written holds finite weights.
+    const auto last = dnd::load_checkpoint(dnd::train::latest_checkpoint_path(dir.file("nan")));
+    for (const auto& [name, value] : last.model) CHECK(torch::isfinite(value).all().item<bool>());
+  }
 }

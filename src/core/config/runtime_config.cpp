@@ -1,5 +1,8 @@
 #include "src/core/config/runtime_config.h"
 
+#include <cmath>
+#include <stdexcept>
+
 #include "src/core/check.h"
 
 namespace dnd {
@@ -20,8 +23,37 @@ void EmaConfig::validate() const {
   if (update_after_step < 0) throw ConfigError("ema.update_after_step", "must be >= 0");
 }
 
+std::vector<LrScale> OptimConfig::parsed_lr_scales() const {
+  std::vector<LrScale> out;
+  for (const auto& entry : lr_scales) {
+    const auto eq = entry.find('=');
+    const auto at = entry.find('@');
+    LrScale s;
+    try {
+      if (eq == std::string::npos || eq == 0) throw std::invalid_argument("no PREFIX=");
+      s.prefix = entry.substr(0, eq);
+      size_t used = 0;
+      const auto scale_text = entry.substr(eq + 1, at == std::string::npos ? std::string::npos : at - eq - 1);
+      s.scale = std::stod(scale_text, &used);
+      if (used != scale_text.size()) throw std::invalid_argument("trailing text");
+      if (at != std::string::npos) {
+        const auto steps_text = entry.substr(at + 1);
+        s.until = std::stoll(steps_text, &used);
+        if (used != steps_text.size()) throw std::invalid_argument("trailing text");
+      }
+    } catch (const std::exception&) {
+      throw ConfigError("optim.lr_scales", "entry '" + entry + "' is not PREFIX=SCALE or PREFIX=SCALE@STEPS");
+    }
+    if (!(s.scale >= 0) || !std::isfinite(s.scale) || s.until < 0)
+      throw ConfigError("optim.lr_scales", "entry '" + entry + "': SCALE must be finite and >= 0, STEPS >= 0");
+    out.push_back(s);
+  }
+  return out;
+}
+
 void OptimConfig::validate() const {
   if (!(lr > 0)) throw ConfigError("optim.lr", "must be > 0");
+  parsed_lr_scales();
   if (!(weight_decay >= 0)) throw ConfigError("optim.weight_decay", "must be >= 0");
   if (!(0 <= beta1 && beta1 < 1)) throw ConfigError("optim.beta1", "must be in [0, 1)");
   if (!(0 <= beta2 && beta2 < 1)) throw ConfigError("optim.beta2", "must be in [0, 1)");

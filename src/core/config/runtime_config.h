@@ -42,6 +42,14 @@ struct EmaConfig {
   }
 };
 
+// One entry of optim.lr_scales: the parameters whose name starts with `prefix` train at `scale` times the
+// schedule's learning rate, for the first `until` optimiser steps (0: throughout).
+struct LrScale {
+  std::string prefix;
+  double scale = 1;
+  int64_t until = 0;
+};
+
 // AdamW and the per-step learning-rate schedule (linear warm-up, then cosine to zero).
 struct OptimConfig {
   double lr = 1e-4;
@@ -51,8 +59,11 @@ struct OptimConfig {
   double eps = 1e-8;
   int64_t warmup_steps = 0;
   double grad_clip_norm = 0.0;
+  std::vector<std::string> lr_scales;
 
   void validate() const;  // throws ConfigError naming the key and what is allowed
+  // lr_scales parsed ("PREFIX=SCALE" or "PREFIX=SCALE@STEPS"); throws ConfigError naming the entry.
+  std::vector<LrScale> parsed_lr_scales() const;
 
   template <class V>
   void visit(V& v) {
@@ -64,6 +75,10 @@ struct OptimConfig {
     v.field("warmup_steps", warmup_steps, "optimiser steps of linear warm-up before the cosine decay");
     v.field("grad_clip_norm", grad_clip_norm,
             "clip the global gradient norm to this; 0 = off (the reference)");
+    v.field("lr_scales", lr_scales,
+            "PREFIX=SCALE[@STEPS]: parameters whose name starts with PREFIX (e.g. vision_encoder, "
+            "process_noise_log_std) train at SCALE times the learning rate, for the first STEPS optimiser steps "
+            "only where given; 0 freezes them; the first matching entry counts; empty = one rate (the paper's)");
   }
 };
 
