@@ -147,17 +147,8 @@ std::string disk_table_note(const TablePreset& preset, const std::vector<DiskTab
       preset.run_seeds().size(), preset.path, preset.belief_samples);
   const auto claims = disk_claim_lines(preset, rows);
   if (!claims.empty()) note += "\n## Claimed orderings: paired differences (per seed and test trajectory)\n\n" + claims;
-  std::string warnings;
-  for (const auto& r : rows)
-    if (!r.warning.empty()) warnings += fmt::format("- ⚠ {}: {}\n", r.name, r.warning);
-  if (!warnings.empty()) note += "\n## Suspect rows (a bug to find, not a result)\n\n" + warnings;
-  // The grids of the runs the rows (those of the preset that were produced) train.
-  std::vector<TableRowSpec> produced;
-  for (const auto& spec : preset.rows) {
-    if (std::any_of(rows.begin(), rows.end(), [&](const DiskTableRow& r) { return r.name == spec.name; }))
-      produced.push_back(spec);
-  }
-  return note + table_grid_markdown(preset, needed_runs(preset, produced), {-1});
+  return note + suspect_rows_markdown(rows) +
+         table_grid_markdown(preset, needed_runs(preset, produced_row_specs(preset, rows)), {-1});
 }
 
 // The row's final checkpoint of each seed evaluated on val (where the data has it) and test into `r`;

@@ -146,16 +146,8 @@ std::string kitti_table_note(const TablePreset& preset, const std::vector<KittiT
     }
   }
   if (!claims.empty()) note += "\n## Claimed orderings: paired differences (per seed and test fold)\n\n" + claims;
-  std::string warnings;
-  for (const auto& r : rows)
-    if (!r.warning.empty()) warnings += fmt::format("- ⚠ {}: {}\n", r.name, r.warning);
-  if (!warnings.empty()) note += "\n## Suspect rows (a bug to find, not a result)\n\n" + warnings;
-  std::vector<TableRowSpec> produced;
-  for (const auto& spec : preset.rows) {
-    if (std::any_of(rows.begin(), rows.end(), [&](const KittiTableRow& r) { return r.name == spec.name; }))
-      produced.push_back(spec);
-  }
-  return note + table_grid_markdown(preset, needed_runs(preset, produced), preset.folds);
+  return note + suspect_rows_markdown(rows) +
+         table_grid_markdown(preset, needed_runs(preset, produced_row_specs(preset, rows)), preset.folds);
 }
 
 }  // namespace

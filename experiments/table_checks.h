@@ -10,6 +10,8 @@
 #include <string>
 #include <vector>
 
+#include "experiments/table_preset.h"
+
 namespace dnd::experiments {
 
 // `val(row)` is the row's validation score (lower is better; NaN: none), in `unit`.
@@ -21,6 +23,25 @@ void flag_rows_worse_than_sensor(std::vector<Row>& rows, Val val, const std::str
     if (r.kind != "filter" || r.parameters <= 0 || std::isnan(val(r)) || val(r) <= val(*sensor)) continue;
     r.warning = fmt::format("val {:.4g} {} is worse than {}'s {:.4g} {}", val(r), unit, sensor->name, val(*sensor), unit);
   }
+}
+
+// The section of table.md that lists the flagged rows; "" where none is.
+template <class Row>
+std::string suspect_rows_markdown(const std::vector<Row>& rows) {
+  std::string lines;
+  for (const auto& r : rows)
+    if (!r.warning.empty()) lines += fmt::format("- ⚠ {}: {}\n", r.name, r.warning);
+  return lines.empty() ? lines : "\n## Suspect rows (a bug to find, not a result)\n\n" + lines;
+}
+
+// The preset's row specs of the rows a table produced (their names), for the runs they train.
+template <class Row>
+std::vector<TableRowSpec> produced_row_specs(const TablePreset& preset, const std::vector<Row>& rows) {
+  std::vector<TableRowSpec> out;
+  for (const auto& spec : preset.rows) {
+    if (std::any_of(rows.begin(), rows.end(), [&](const Row& r) { return r.name == spec.name; })) out.push_back(spec);
+  }
+  return out;
 }
 
 }  // namespace dnd::experiments
