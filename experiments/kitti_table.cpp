@@ -156,7 +156,9 @@ double kitti_table_val_score(const TablePreset& preset, const Config& config, co
                              const std::string& out_dir) {
   DND_CHECK(config.kitti.data.val_sequences > 0, preset.path, ": a grid is chosen on each fold's validation "
             "sequences, and kitti.data.val_sequences is 0");
-  return eval::evaluate_kitti_fold(config, "", {{"grid point", checkpoint, {}, ""}}, false, out_dir, "val")
+  // A stage-0 run trains the sensor alone: its grid is scored as the sensor, not as an untrained filter.
+  const std::string filter = config.train.stage == 0 ? "sensor" : "";
+  return eval::evaluate_kitti_fold(config, "", {{"grid point", checkpoint, {}, filter}}, false, out_dir, "val")
       .methods.back()
       .m_per_m;
 }

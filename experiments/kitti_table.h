@@ -40,7 +40,8 @@ struct KittiTableRow {
 // Trains what the selected rows need on every fold, evaluates them and writes the table; returns its rows.
 std::vector<KittiTableRow> run_kitti_table(const TablePreset& preset, const TableOptions& options);
 
-// A grid point's validation score for the table: its m/m on its fold's validation sequences.
+// A grid point's validation score for the table: its m/m on its fold's validation sequences, with its
+// method's filter (a stage-0 run: the sensor alone).
 double kitti_table_val_score(const TablePreset& preset, const Config& config, const std::string& checkpoint,
                              const std::string& out_dir);
 

@@ -77,7 +77,8 @@ std::filesystem::path table_job_folder(const TablePreset& preset, const TableJob
 // The resolved config of a job (see above); a final job of a run with a grid needs the recorded choice.
 Config table_job_config(const TablePreset& preset, const TableJob& job);
 
-// Whether the job's last checkpoint has reached train.steps.
+// Whether the job's last checkpoint has reached train.steps; throws, naming the folder and the differing
+// settings, when that checkpoint was trained with another config than the job's.
 bool table_job_finished(const TablePreset& preset, const TableJob& job);
 
 // Trains one job in this process (resumes; records its training time in RUN_DIR/train_seconds.txt).

@@ -214,6 +214,15 @@ TEST_CASE("table grids and seeds: every point trains, the lowest val score is ch
   const auto d = ex::paired_difference(rows[0].test_scores, rows[1].test_scores);
   CHECK_THAT(md, Catch::Contains(fmt::format("{:+.4f}, SE {:.4f}", d.mean, d.se)));
 
+  // A run folder trained with other settings is refused, never reused: here ts1's seed-1 run against a
+  // preset that trains ts1 with more steps.
+  auto longer = preset;
+  longer.runs[0].overrides = {"train.steps=9"};
+  CHECK_THROWS_WITH(ex::table_job_finished(longer, ex::table_final_job("ts1", 1, -1)),
+                    Catch::Contains("trained with other settings") && Catch::Contains("steps: 8") &&
+                        Catch::Contains("steps: 9"));
+  CHECK(ex::table_job_finished(preset, ex::table_final_job("ts1", 1, -1)));
+
   // A changed grid is searched again: its recorded choice no longer counts.
   std::ofstream(dir.file("table.yaml"), std::ios::app) << "";
   auto changed = preset;
