@@ -227,20 +227,7 @@ double disk_table_val_score(const TablePreset& preset, const Config& config, con
 }
 
 std::string disk_claim_lines(const TablePreset& preset, const std::vector<DiskTableRow>& rows) {
-  std::string out;
-  const auto find = [&rows](const std::string& name) -> const DiskTableRow* {
-    for (const auto& r : rows)
-      if (r.name == name) return &r;
-    return nullptr;
-  };
-  for (const auto& claim : preset.claims) {
-    const auto* better = find(claim.better);
-    const auto* worse = find(claim.worse);
-    if (!better || !worse) continue;  // a row not produced (--rows)
-    const auto d = paired_difference(better->test_scores, worse->test_scores);
-    out += claim_line(claim.text(), "test RMSE, px", d, "trajectories", claim_holds(d, claim.strict));
-  }
-  return out;
+  return claim_lines<DiskTableRow>(preset, rows, {{"test RMSE, px", &DiskTableRow::test_scores}}, "trajectories");
 }
 
 std::vector<DiskTableRow> run_disk_table(const TablePreset& preset, const TableOptions& options) {

@@ -129,22 +129,8 @@ std::string kitti_table_note(const TablePreset& preset, const std::vector<KittiT
       "smoother sees the whole window; a reference row is no learned filter. steps/s: one filter step at batch 1 "
       "on one thread. `dnd table {}`.\n",
       preset.run_seeds().size(), preset.folds.size(), preset.path);
-  std::string claims;
-  const auto find = [&rows](const std::string& name) -> const KittiTableRow* {
-    for (const auto& r : rows)
-      if (r.name == name) return &r;
-    return nullptr;
-  };
-  for (const auto& claim : preset.claims) {
-    const auto* better = find(claim.better);
-    const auto* worse = find(claim.worse);
-    if (!better || !worse) continue;  // a row not produced (--rows)
-    for (const bool rotation : {false, true}) {
-      const auto d = rotation ? paired_difference(better->test_deg_scores, worse->test_deg_scores)
-                              : paired_difference(better->test_m_scores, worse->test_m_scores);
-      claims += claim_line(claim.text(), rotation ? "deg/m" : "m/m", d, "folds", claim_holds(d, claim.strict));
-    }
-  }
+  const auto claims = claim_lines<KittiTableRow>(
+      preset, rows, {{"m/m", &KittiTableRow::test_m_scores}, {"deg/m", &KittiTableRow::test_deg_scores}}, "folds");
   if (!claims.empty()) note += "\n## Claimed orderings: paired differences (per seed and test fold)\n\n" + claims;
   return note + suspect_rows_markdown(rows) +
          table_grid_markdown(preset, needed_runs(preset, produced_row_specs(preset, rows)), preset.folds);

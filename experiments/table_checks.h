@@ -1,4 +1,4 @@
-// The sanity check of a table (both tasks): a learned filter whose validation score is worse than the sensor
+// What the tables of both tasks check and list alike: the claimed orderings, and the sanity check: a learned filter whose validation score is worse than the sensor
 // alone (the row with filter: sensor) is a bug to find, not a result; its row gets a warning that table.md
 // lists. A Row has name, filter, kind ("filter" for a learned filter), parameters and warning.
 #pragma once
@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "experiments/table_preset.h"
+#include "experiments/table_statistics.h"
 
 namespace dnd::experiments {
 
@@ -32,6 +33,36 @@ std::string suspect_rows_markdown(const std::vector<Row>& rows) {
   for (const auto& r : rows)
     if (!r.warning.empty()) lines += fmt::format("- ⚠ {}: {}\n", r.name, r.warning);
   return lines.empty() ? lines : "\n## Suspect rows (a bug to find, not a result)\n\n" + lines;
+}
+
+// A metric of a claim: its label in table.md and the row's scores per seed and unit.
+template <class Row>
+struct ClaimMetric {
+  std::string label;
+  SeedScores Row::*scores;
+};
+
+// A line per claim of the preset whose two rows were produced (not every row is with --rows) and per metric:
+// the paired difference over seeds and `units` (experiments/table_statistics.h).
+template <class Row>
+std::string claim_lines(const TablePreset& preset, const std::vector<Row>& rows,
+                        const std::vector<ClaimMetric<Row>>& metrics, const std::string& units) {
+  const auto find = [&rows](const std::string& name) -> const Row* {
+    for (const auto& r : rows)
+      if (r.name == name) return &r;
+    return nullptr;
+  };
+  std::string out;
+  for (const auto& claim : preset.claims) {
+    const auto* better = find(claim.better);
+    const auto* worse = find(claim.worse);
+    if (!better || !worse) continue;
+    for (const auto& m : metrics) {
+      const auto d = paired_difference((*better).*(m.scores), (*worse).*(m.scores));
+      out += claim_line(claim.text(), m.label, d, units, claim_holds(d, claim.strict));
+    }
+  }
+  return out;
 }
 
 // The preset's row specs of the rows a table produced (their names), for the runs they train.
