@@ -197,16 +197,21 @@ constexpr float kWeights[3][kOctaves] = {
 constexpr float kGroundBase[3] = {38, 46, 30};
 constexpr float kGroundRange[3] = {190, 175, 150};
 
-// Renders one frame seen from (cam_x, cam_y, theta) into CHW bytes `out`.
+// Renders one frame seen from (cam_x, cam_y, theta) into CHW intensities `rgb` (3 H W, grey levels before
+// rounding); textured = false draws the ground without its texture (a uniform road surface).
 void render(const KittiGeneratorConfig& c, const CameraRays& r, const Scene& scene, double cam_x,
-            double cam_y, double theta, std::vector<float>& depth, uint8_t* out) {
+            double cam_y, double theta, bool textured, std::vector<float>& depth, std::vector<float>& rgb) {
   const double ct = std::cos(theta), st = std::sin(theta);
   const int64_t plane = r.width * r.height;
   const size_t n = static_cast<size_t>(plane);
-  std::vector<float> rgb(3 * n);
+  rgb.resize(3 * n);
   for (size_t at = 0; at < n; ++at) {
     float col[3];
-    if (r.ground[at]) {
+    if (r.ground[at] && !textured) {
+      const float fog = std::exp(-r.distance[at] / static_cast<float>(kFogDistance));
+      for (int ch = 0; ch < 3; ++ch) col[ch] = fog * (kGroundBase[ch] + 0.5f * kGroundRange[ch]) + (1 - fog) * kHorizon[ch];
+      depth[at] = r.depth[at];
+    } else if (r.ground[at]) {
       const double gx = cam_x + r.forward[at] * ct - r.left[at] * st;
       const double gy = cam_y + r.forward[at] * st + r.left[at] * ct;
       float octave[kOctaves];
@@ -304,12 +309,46 @@ void render(const KittiGeneratorConfig& c, const CameraRays& r, const Scene& sce
       }
     }
   }
-  for (size_t i = 0; i < 3 * n; ++i)
-    out[i] = static_cast<uint8_t>(std::lround(std::clamp(rgb[i], 0.0f, 255.0f)));
 }
 
-// Renders and writes sequence `index`; returns the bytes written.
-int64_t generate_sequence(const KittiGeneratorConfig& c, uint64_t seed, const fs::path& root, int64_t index) {
+// Frames inside episodes: per frame an episode starts with probability `rate` (not during one, nor on the
+// frame right after one) and lasts `length(rng)` frames. (frames) 0/1.
+template <class Length>
+std::vector<uint8_t> episodes(Rng& rng, int64_t frames, double rate, Length length) {
+  std::vector<uint8_t> inside(static_cast<size_t>(frames), 0);
+  if (!(rate > 0)) return inside;
+  for (int64_t i = 0; i < frames;) {
+    if (rng.uniform() < rate) {
+      const int64_t n = length(rng);
+      for (int64_t k = i; k < std::min(frames, i + n); ++k) inside[static_cast<size_t>(k)] = 1;
+      i += n + 1;  // one frame outside before the next episode can start
+    } else {
+      ++i;
+    }
+  }
+  return inside;
+}
+
+// The pose at fractional frame index f of the path (linear between frames; before frame 0 the first segment
+// extended backwards).
+Pose2 pose_at(const std::vector<Pose2>& path, double f) {
+  const int64_t i = std::clamp<int64_t>(static_cast<int64_t>(std::floor(f)), 0, static_cast<int64_t>(path.size()) - 2);
+  const double u = f - static_cast<double>(i);
+  const Pose2& a = path[static_cast<size_t>(i)];
+  const Pose2& b = path[static_cast<size_t>(i + 1)];
+  return {a.x + u * (b.x - a.x), a.y + u * (b.y - a.y), a.theta + u * (b.theta - a.theta)};
+}
+
+struct Occluder {
+  int64_t first_column = 0, columns = 0;
+  float colour[3] = {0, 0, 0};
+};
+
+}  // namespace
+
+KittiSequenceImages render_kitti_sequence(const KittiGeneratorConfig& c, uint64_t seed, int64_t index) {
+  DND_CHECK(index >= 0 && index < static_cast<int64_t>(c.frames.size()), "render_kitti_sequence: sequence ", index,
+            " of ", c.frames.size());
   Rng rng(derive_seed(seed, "kitti/sequence", static_cast<uint64_t>(index)));
   const int64_t frames = c.frames[static_cast<size_t>(index)];
   const std::vector<Pose2> path = simulate_path(c, rng, frames);
@@ -320,31 +359,98 @@ int64_t generate_sequence(const KittiGeneratorConfig& c, uint64_t seed, const fs
   scene.posts = place_posts(c, path, rng);
   const CameraRays rays = make_rays(c, scene.cell);
 
-  const int64_t h = c.image_height, w = c.image_width, frame_bytes = 3 * h * w;
-  auto images_2 = torch::empty({frames, 3, h, w}, torch::kUInt8);
-  auto images_3 = torch::empty({frames, 3, h, w}, torch::kUInt8);
-  auto poses = torch::zeros({frames, 12}, torch::kFloat64);
-  auto times = torch::empty({frames}, torch::kFloat64);
-  auto pa = poses.accessor<double, 2>();
-  auto ta = times.accessor<double, 1>();
-  std::vector<float> depth(static_cast<size_t>(h * w));
+  // The hard cases, from their own stream: the schedules first, then the per-frame draws in frame order.
+  Rng hard(derive_seed(seed, "kitti/hard_cases", static_cast<uint64_t>(index)));
+  const auto dropped = episodes(hard, frames, c.drop_rate, [&](Rng& g) {
+    return 1 + static_cast<int64_t>(std::floor(g.uniform() * static_cast<double>(c.drop_burst_max)));
+  });
+  const auto occluded = episodes(hard, frames, c.occluder_rate, [&](Rng&) { return c.occluder_frames; });
+  const auto featureless = episodes(hard, frames, c.featureless_rate, [&](Rng&) { return c.featureless_frames; });
+
+  const int64_t h = c.image_height, w = c.image_width, plane = h * w, frame_bytes = 3 * plane;
+  KittiSequenceImages out;
+  out.image_2 = torch::empty({frames, 3, h, w}, torch::kUInt8);
+  out.image_3 = torch::empty({frames, 3, h, w}, torch::kUInt8);
+  out.poses = torch::zeros({frames, 12}, torch::kFloat64);
+  out.times = torch::empty({frames}, torch::kFloat64);
+  out.dropped = torch::zeros({frames}, torch::kBool);
+  out.featureless = torch::zeros({frames}, torch::kBool);
+  out.occluded_fraction = torch::zeros({frames}, torch::kFloat64);
+  out.gain = torch::ones({frames}, torch::kFloat64);
+  auto pa = out.poses.accessor<double, 2>();
+  auto ta = out.times.accessor<double, 1>();
+  std::vector<float> depth(static_cast<size_t>(plane)), rgb, sum;
+  const bool blur = c.motion_blur_exposure > 0;
+  const int64_t renders = blur ? c.motion_blur_samples : 1;
+  Occluder occluder;
   for (int64_t i = 0; i < frames; ++i) {
-    const Pose2& p = path[static_cast<size_t>(i)];
-    render(c, rays, scene, p.x, p.y, p.theta, depth, images_2.data_ptr<uint8_t>() + i * frame_bytes);
-    // image_3: stereo_baseline to the right, i.e. along -left = (sin theta, -cos theta).
-    render(c, rays, scene, p.x + c.stereo_baseline * std::sin(p.theta),
-           p.y - c.stereo_baseline * std::cos(p.theta), p.theta, depth,
-           images_3.data_ptr<uint8_t>() + i * frame_bytes);
+    const bool drop = i > 0 && dropped[static_cast<size_t>(i)];
+    const bool textured = !featureless[static_cast<size_t>(i)];
+    const double gain = c.flicker_std > 0 ? std::exp(c.flicker_std * hard.normal()) : 1.0;
+    if (occluded[static_cast<size_t>(i)] && (i == 0 || !occluded[static_cast<size_t>(i - 1)])) {
+      occluder.columns = std::clamp<int64_t>(std::lround(c.occluder_fraction * static_cast<double>(w)), 1, w);
+      occluder.first_column = std::min<int64_t>(w - occluder.columns,
+                                                static_cast<int64_t>(hard.uniform() * static_cast<double>(w)));
+      for (float& ch : occluder.colour) ch = static_cast<float>(hard.uniform(15.0, 90.0));
+    }
+    const bool occlude = occluded[static_cast<size_t>(i)];
+    for (int camera = 0; camera < 2; ++camera) {
+      uint8_t* bytes = (camera == 0 ? out.image_2 : out.image_3).data_ptr<uint8_t>() + i * frame_bytes;
+      if (drop) {  // a logging gap: the previous image again
+        std::copy(bytes - frame_bytes, bytes, bytes);
+        continue;
+      }
+      sum.assign(static_cast<size_t>(frame_bytes), 0.f);
+      for (int64_t k = 0; k < renders; ++k) {
+        // Sub-exposure poses from (frame i - exposure/dt) to frame i.
+        const double back = blur ? c.motion_blur_exposure / c.dt * static_cast<double>(renders - 1 - k) /
+                                       static_cast<double>(renders - 1)
+                                 : 0.0;
+        const Pose2 p = blur ? pose_at(path, static_cast<double>(i) - back) : path[static_cast<size_t>(i)];
+        // image_3: stereo_baseline to the right, i.e. along -left = (sin theta, -cos theta).
+        const double side = camera == 0 ? 0.0 : c.stereo_baseline;
+        render(c, rays, scene, p.x + side * std::sin(p.theta), p.y - side * std::cos(p.theta), p.theta, textured,
+               depth, rgb);
+        for (size_t j = 0; j < sum.size(); ++j) sum[j] += rgb[j];
+      }
+      for (int64_t ch = 0; ch < 3; ++ch) {
+        for (int64_t at = 0; at < plane; ++at) {
+          const size_t j = static_cast<size_t>(ch * plane + at);
+          float v = renders > 1 ? sum[j] / static_cast<float>(renders) : sum[j];
+          if (occlude && at % w >= occluder.first_column && at % w < occluder.first_column + occluder.columns)
+            v = occluder.colour[ch];
+          if (c.flicker_std > 0) v *= static_cast<float>(gain);
+          if (c.pixel_noise_std > 0) v += static_cast<float>(c.pixel_noise_std * hard.normal());
+          bytes[j] = static_cast<uint8_t>(std::lround(std::clamp(v, 0.0f, 255.0f)));
+        }
+      }
+    }
+    // What the written image shows (a dropped frame: the previous one's).
+    out.dropped[i] = drop;
+    out.featureless[i] = drop ? out.featureless[i - 1].item<bool>() : !textured;
+    out.occluded_fraction[i] = drop ? out.occluded_fraction[i - 1].item<double>()
+                               : occlude ? static_cast<double>(occluder.columns) / static_cast<double>(w)
+                                         : 0.0;
+    out.gain[i] = drop ? out.gain[i - 1].item<double>() : gain;
     // KITTI pose of the left camera in frame 0's camera frame (x right, y down, z forward): a yaw by
     // phi = -theta about the camera y axis, translation (-y, 0, x).
+    const Pose2& p = path[static_cast<size_t>(i)];
     const double phi = -p.theta;
     const double row[12] = {std::cos(phi),  0, std::sin(phi), -p.y, 0, 1, 0, 0,
                             -std::sin(phi), 0, std::cos(phi), p.x};
     for (int k = 0; k < 12; ++k) pa[i][k] = row[k];
     ta[i] = c.dt * static_cast<double>(i);
   }
+  return out;
+}
+
+namespace {
+
+// Renders and writes sequence `index`; returns the bytes written.
+int64_t generate_sequence(const KittiGeneratorConfig& c, uint64_t seed, const fs::path& root, int64_t index) {
+  const KittiSequenceImages s = render_kitti_sequence(c, seed, index);
   const std::string id = fmt::format("{:02d}", index);
-  write_kitti_sequence(root.string(), id, images_2, images_3, poses, times);
+  write_kitti_sequence(root.string(), id, s.image_2, s.image_3, s.poses, s.times);
   int64_t bytes = 0;
   for (const auto& entry : fs::recursive_directory_iterator(root / "sequences" / id)) {
     if (entry.is_regular_file()) bytes += static_cast<int64_t>(entry.file_size());

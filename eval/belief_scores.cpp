@@ -84,4 +84,14 @@ std::pair<torch::Tensor, torch::Tensor> particle_gaussian(const torch::Tensor& p
   return {mean, cov};
 }
 
+std::pair<torch::Tensor, torch::Tensor> belief_gaussian(const filters::Belief& belief, int64_t first,
+                                                        const std::string& filter_name) {
+  if (belief.covariance.defined()) {
+    return {belief.mean.slice(1, first, first + 2), belief.covariance.slice(1, first, first + 2).slice(2, first, first + 2)};
+  }
+  DND_CHECK(belief.particles.defined(), "filter '", filter_name, "' states a belief but its step returned neither a "
+            "covariance nor particles");
+  return particle_gaussian(belief.particles.slice(2, first, first + 2), belief.log_weights);
+}
+
 }  // namespace dnd::eval

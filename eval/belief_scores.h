@@ -14,7 +14,10 @@
 
 #include <array>
 #include <cstdint>
+#include <string>
 #include <utility>
+
+#include "src/filters/filter.h"
 
 namespace dnd::eval {
 
@@ -42,5 +45,11 @@ void score_gaussian_beliefs(const torch::Tensor& means, const torch::Tensor& cov
 // equal weights the sample covariance (divided by N - 1).
 std::pair<torch::Tensor, torch::Tensor> particle_gaussian(const torch::Tensor& particles,
                                                           const torch::Tensor& log_weights = {});
+
+// The 2-D Gaussian of state columns [first, first + 2) of a filter's belief: its mean and covariance block
+// where it has a covariance, else the Gaussian of its particles. Returns {mean (B, 2), covariance (B, 2, 2)};
+// throws naming `filter_name` when the belief has neither.
+std::pair<torch::Tensor, torch::Tensor> belief_gaussian(const filters::Belief& belief, int64_t first,
+                                                        const std::string& filter_name);
 
 }  // namespace dnd::eval

@@ -82,14 +82,7 @@ torch::Tensor run_scoring_beliefs(filters::Filter& filter, const torch::Tensor& 
     const auto belief = filter.step(frames[t]);
     means.push_back(belief.mean);
     if (t < first) continue;
-    torch::Tensor mean = belief.mean.slice(1, 0, 2), covariance;
-    if (belief.covariance.defined()) {
-      covariance = belief.covariance.slice(1, 0, 2).slice(2, 0, 2);
-    } else {
-      DND_CHECK(belief.particles.defined(), "evaluate_disk: filter '", filter.name(), "' has a belief but its step ",
-                t, " returned neither a covariance nor particles");
-      std::tie(mean, covariance) = eval::particle_gaussian(belief.particles.slice(2, 0, 2), belief.log_weights);
-    }
+    const auto [mean, covariance] = belief_gaussian(belief, 0, filter.name());  // the position (x, y)
     const auto occ = occluded[t].to(mean.device());
     for (const bool hidden : {false, true}) {
       const auto rows = (hidden ? occ : occ.logical_not()).nonzero().view(-1);

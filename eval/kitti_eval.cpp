@@ -40,7 +40,27 @@ struct MethodRun {
   std::string label;
   std::vector<KittiWindowError> errors;
   torch::Tensor estimates;  // (T, windows, 5)
+  bool has_belief = false;
+  BeliefScores belief;
 };
+
+nlohmann::json belief_json(const BeliefScores& b) {
+  return {{"nll_sum", b.nll_sum}, {"steps", b.steps}, {"inside", b.inside}, {"inside_1sigma", b.inside_1sigma},
+          {"inside_2sigma", b.inside_2sigma}};
+}
+
+BeliefScores belief_from_json(const nlohmann::json& j, const std::string& path) {
+  BeliefScores b;
+  b.nll_sum = j.at("nll_sum").get<double>();
+  b.steps = j.at("steps").get<int64_t>();
+  const auto inside = j.at("inside").get<std::vector<int64_t>>();
+  DND_CHECK(inside.size() == b.inside.size(), path, ": a belief's 'inside' has ", inside.size(), " levels, not ",
+            b.inside.size(), "; delete the file to rerun the fold");
+  std::copy(inside.begin(), inside.end(), b.inside.begin());
+  b.inside_1sigma = j.at("inside_1sigma").get<int64_t>();
+  b.inside_2sigma = j.at("inside_2sigma").get<int64_t>();
+  return b;
+}
 
 // The first window of every method against the truth: (x, y) in metres, start and end marked.
 void plot_first_window(const std::vector<MethodRun>& runs, const torch::Tensor& truth, const std::string& dir) {
@@ -97,7 +117,7 @@ KittiWindowError kitti_window_error(const torch::Tensor& estimates, const torch:
 std::vector<KittiWindowError> evaluate_kitti_windows(filters::Filter& filter,
                                                      const std::vector<datasets::KittiTrajectory>& trajectories,
                                                      const std::vector<datasets::KittiWindow>& windows,
-                                                     torch::Tensor* estimates_out) {
+                                                     torch::Tensor* estimates_out, BeliefScores* belief) {
   DND_CHECK(!windows.empty(), "evaluate_kitti_windows: no windows");
   const int64_t length = windows.front().length;
   std::vector<torch::Tensor> initial, truth;
@@ -114,7 +134,14 @@ std::vector<KittiWindowError> evaluate_kitti_windows(filters::Filter& filter,
     for (const auto& w : windows) {
       obs.push_back(trajectories[static_cast<size_t>(w.trajectory)].observations(w.start + i, w.start + i + 1));
     }
-    states.push_back(filter.step(torch::cat(obs, 0)).mean.cpu());
+    const auto step = filter.step(torch::cat(obs, 0));
+    states.push_back(step.mean.cpu());
+    if (belief && filter.has_belief()) {
+      std::vector<torch::Tensor> truth_i;
+      for (const auto& t : truth) truth_i.push_back(t[i].slice(0, 3, 5));
+      const auto [mean, covariance] = belief_gaussian(step, 3, filter.name());
+      score_gaussian_beliefs(mean, covariance, torch::stack(truth_i, 0), *belief);
+    }
   }
   const auto estimates = torch::stack(states, 0);  // (T, windows, 5)
   std::vector<KittiWindowError> errors;
@@ -148,8 +175,8 @@ KittiFoldResult evaluate_kitti_fold(const Config& config, const std::string& sen
             " samples (kitti.data.eval_window)");
   std::vector<MethodRun> runs;
   auto run_filter = [&](const std::string& label, filters::Filter& filter) {
-    MethodRun r{label, {}, {}};
-    r.errors = evaluate_kitti_windows(filter, test, windows, &r.estimates);
+    MethodRun r{label, {}, {}, filter.has_belief(), {}};
+    r.errors = evaluate_kitti_windows(filter, test, windows, &r.estimates, &r.belief);
     runs.push_back(std::move(r));
   };
   // `name`: the filter of the checkpoint's own kitti.method when empty.
@@ -172,7 +199,11 @@ KittiFoldResult evaluate_kitti_fold(const Config& config, const std::string& sen
   KittiFoldResult result;
   result.fold = fold.index;
   for (const auto& q : sequences) result.test_sequence += (result.test_sequence.empty() ? "" : " ") + q;
-  for (const auto& r : runs) result.methods.push_back(kitti_method_score(r.label, r.errors));
+  for (const auto& r : runs) {
+    result.methods.push_back(kitti_method_score(r.label, r.errors));
+    result.methods.back().has_belief = r.has_belief;
+    result.methods.back().belief = r.belief;
+  }
   result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   if (out_dir.empty()) return result;
 
@@ -193,6 +224,7 @@ KittiFoldResult evaluate_kitti_fold(const Config& config, const std::string& sen
   for (const auto& m : result.methods) {
     json["methods"].push_back(
         {{"method", m.method}, {"m_per_m", m.m_per_m}, {"deg_per_m", m.deg_per_m}, {"windows", m.windows}});
+    if (m.has_belief) json["methods"].back()["belief_v_omega"] = belief_json(m.belief);
   }
   write_file_atomically((fs::path(out_dir) / "result.json").string(),
                         [&](std::ostream& os) { os << json.dump(2) << "\n"; });
@@ -227,12 +259,18 @@ std::pair<KittiFoldResult, std::string> evaluate_kitti_checkpoint(const std::str
 }
 
 std::string kitti_fold_markdown(const KittiFoldResult& r) {
-  std::string out = fmt::format("Fold {} (held-out sequence {}):\n\n| method | m/m | deg/m | windows |\n|---|---|---|---|\n",
-                                r.fold, r.test_sequence);
+  std::string out = fmt::format(
+      "Fold {} (held-out sequence {}):\n\n| method | m/m | deg/m | windows | (v, ω) NLL | 1σ | 2σ |\n"
+      "|---|---|---|---|---|---|---|\n",
+      r.fold, r.test_sequence);
   for (const auto& m : r.methods) {
-    out += fmt::format("| {} | {:.4f} | {:.4f} | {} |\n", m.method, m.m_per_m, m.deg_per_m, m.windows);
+    out += fmt::format("| {} | {:.4f} | {:.4f} | {} | ", m.method, m.m_per_m, m.deg_per_m, m.windows);
+    out += m.has_belief ? fmt::format("{:.2f} | {:.0f} % | {:.0f} % |\n", m.belief.nll(), 100 * m.belief.coverage_1sigma(),
+                                      100 * m.belief.coverage_2sigma())
+                        : std::string("– | – | – |\n");
   }
-  return out;
+  return out + "\nThe belief columns score each step's Gaussian of (v, ω) against the truth (eval/belief_scores.h; "
+               "ideal coverage 39 % and 86 %); – : the filter states no belief.\n";
 }
 
 KittiFoldResult read_kitti_fold_result(const std::string& path) {
@@ -247,6 +285,10 @@ KittiFoldResult read_kitti_fold_result(const std::string& path) {
     for (const auto& m : root.at("methods")) {
       r.methods.push_back({m.at("method").get<std::string>(), m.at("m_per_m").get<double>(),
                            m.at("deg_per_m").get<double>(), m.at("windows").get<int64_t>()});
+      if (m.contains("belief_v_omega")) {
+        r.methods.back().has_belief = true;
+        r.methods.back().belief = belief_from_json(m.at("belief_v_omega"), path);
+      }
     }
   } catch (const nlohmann::json::exception& e) {
     throw Error(str_cat(path, ": malformed fold result (", e.what(), "); delete it to rerun the fold"));

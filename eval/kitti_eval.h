@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "datasets/kitti_dataset.h"
+#include "eval/belief_scores.h"
 #include "src/core/config.h"
 #include "src/filters/filter.h"
 
@@ -28,16 +29,21 @@ struct KittiWindowError {
 KittiWindowError kitti_window_error(const torch::Tensor& estimates, const torch::Tensor& truth);
 
 // Runs `filter` over `windows` of `trajectories`, all windows as one batch (they have equal length).
-// Returns per window its error; `estimates` (if not null) receives the (T, windows, 5) states.
+// Returns per window its error; `estimates` (if not null) receives the (T, windows, 5) states; `belief` (if
+// not null, and where filter.has_belief()) gets every step's (v, omega) belief scored against the truth
+// (eval/belief_scores.h: the velocities are what every KITTI filter estimates from the images).
 std::vector<KittiWindowError> evaluate_kitti_windows(filters::Filter& filter,
                                                      const std::vector<datasets::KittiTrajectory>& trajectories,
                                                      const std::vector<datasets::KittiWindow>& windows,
-                                                     torch::Tensor* estimates = nullptr);
+                                                     torch::Tensor* estimates = nullptr,
+                                                     BeliefScores* belief = nullptr);
 
 struct KittiMethodScore {
   std::string method;
   double m_per_m = 0, deg_per_m = 0;
   int64_t windows = 0;
+  bool has_belief = false;
+  BeliefScores belief;  // of (v, omega) in m/s and rad/s, over every step of every window
 };
 
 // The mean m/m and deg/m over windows.

@@ -201,22 +201,6 @@ DiskEvaluation evaluate_row_seeds(const TablePreset& preset, const TableRowSpec&
   return first;
 }
 
-// reliability.{csv,gp,png}: the coverage of every row with a belief, visible and occluded frames together.
-void write_reliability(const TablePreset& preset, const std::vector<DiskTableRow>& rows) {
-  std::vector<PlotSeries> series;
-  for (const auto& r : rows) {
-    if (!r.has_belief) continue;
-    BeliefScores all = r.belief_visible;
-    all.add(r.belief_occluded);
-    PlotSeries s{r.name, {}, {}};
-    for (size_t l = 0; l < kCoverageLevels.size(); ++l) s.y.push_back(all.coverage(l));
-    series.push_back(std::move(s));
-  }
-  if (series.empty()) return;
-  plot_reliability(preset.run_dir, "reliability", preset.name + " (test split): belief coverage",
-                   {kCoverageLevels.begin(), kCoverageLevels.end()}, series);
-}
-
 }  // namespace
 
 double disk_table_val_score(const TablePreset& preset, const Config& config, const std::string& checkpoint,
@@ -285,7 +269,11 @@ std::vector<DiskTableRow> run_disk_table(const TablePreset& preset, const TableO
                      {"grids", table_grid_json(preset, runs, {-1})}},
                     note);
   write_bar_chart(preset, results);
-  write_reliability(preset, results);
+  write_reliability_plot(preset, results, [](const DiskTableRow& r) {
+    BeliefScores all = r.belief_visible;
+    all.add(r.belief_occluded);
+    return all;
+  }, "position (visible and occluded frames)");
   write_trajectory_overlays(preset, results, evaluations, 3);
   return results;
 }

@@ -111,6 +111,12 @@ std::vector<TableColumn> kitti_table_columns(const std::vector<KittiTableRow>& r
                           ""};
        },
        false},
+      {"(v, ω) NLL", "belief_nll_v_omega",
+       [=](size_t r) { return number_cell(row(r).belief.nll(), "{:.2f}", !row(r).has_belief); }},
+      {"1σ", "belief_coverage_1sigma_v_omega",
+       [=](size_t r) { return number_cell(100 * row(r).belief.coverage_1sigma(), "{:.0f} %", !row(r).has_belief); }},
+      {"2σ", "belief_coverage_2sigma_v_omega",
+       [=](size_t r) { return number_cell(100 * row(r).belief.coverage_2sigma(), "{:.0f} %", !row(r).has_belief); }},
       {"parameters", "parameters", [=](size_t r) { return count_cell(row(r).parameters, row(r).parameters <= 0); }},
       {"steps/s", "steps_per_second_batch_1",
        [=](size_t r) { return number_cell(row(r).steps_per_second, "{:.0f}", row(r).steps_per_second <= 0); }},
@@ -127,8 +133,11 @@ std::string kitti_table_note(const TablePreset& preset, const std::vector<KittiT
       "scored once per seed, with windows of kitti.data.eval_window samples from the truth of their first. The val "
       "columns are the same on each fold's validation sequences, on which every choice of that fold was made. A "
       "smoother sees the whole window; a reference row is no learned filter. steps/s: one filter step at batch 1 "
-      "on one thread. `dnd table {}`.\n",
-      preset.run_seeds().size(), preset.folds.size(), preset.path);
+      "on one thread. The belief columns score the Gaussian of each step's (v, ω) belief against the truth on the "
+      "test folds: its negative log-likelihood and the coverage of its 1σ and 2σ regions (ideal 39 % / 86 %; DnD: "
+      "{} reverse-diffusion samples per step; eval/belief_scores.h); a row without a belief has none. "
+      "`dnd table {}`.\n",
+      preset.run_seeds().size(), preset.folds.size(), preset.belief_samples, preset.path);
   const auto claims = claim_lines<KittiTableRow>(
       preset, rows, {{"m/m", &KittiTableRow::test_m_scores}, {"deg/m", &KittiTableRow::test_deg_scores}}, "folds");
   if (!claims.empty()) note += "\n## Claimed orderings: paired differences (per seed and test fold)\n\n" + claims;
@@ -192,8 +201,11 @@ std::vector<KittiTableRow> run_kitti_table(const TablePreset& preset, const Tabl
           if (split == "val" && config.kitti.data.val_sequences == 0) continue;
           std::fprintf(stderr, "table: evaluating '%s' fold %lld on %s (%s)\n", row.name.c_str(),
                        static_cast<long long>(fold), split.c_str(), checkpoint.c_str());
-          const auto result = eval::evaluate_kitti_fold(
-              config, "", {{row.name, checkpoint, row.eval_overrides, row.filter}}, false, (dir / split).string(), split);
+          auto overrides = row.eval_overrides;
+          if (split == "test" && preset.belief_samples > 0)
+            overrides.push_back("diffusion.belief_samples=" + std::to_string(preset.belief_samples));
+          const auto result = eval::evaluate_kitti_fold(config, "", {{row.name, checkpoint, overrides, row.filter}},
+                                                        false, (dir / split).string(), split);
           const auto& scored = result.methods.back();
           const double share = 1.0 / static_cast<double>(seeds.size());
           if (split == "test") {
@@ -201,6 +213,8 @@ std::vector<KittiTableRow> run_kitti_table(const TablePreset& preset, const Tabl
             r.deg_per_m[k] += share * scored.deg_per_m;
             r.test_m_scores.back().push_back(scored.m_per_m);
             r.test_deg_scores.back().push_back(scored.deg_per_m);
+            r.has_belief = scored.has_belief;
+            r.belief.add(scored.belief);
           } else {
             has_val = true;
             val_m[k] += share * scored.m_per_m;
@@ -258,6 +272,7 @@ std::vector<KittiTableRow> run_kitti_table(const TablePreset& preset, const Tabl
                      {"grids", table_grid_json(preset, runs, preset.folds)}},
                     kitti_table_note(preset, results));
   write_bar_chart(preset, results);
+  write_reliability_plot(preset, results, [](const KittiTableRow& r) { return r.belief; }, "(v, ω)");
   return results;
 }
 

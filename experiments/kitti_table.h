@@ -15,6 +15,7 @@
 #include <string>
 #include <vector>
 
+#include "eval/belief_scores.h"
 #include "experiments/table_runs.h"
 #include "experiments/table_statistics.h"
 
@@ -33,6 +34,8 @@ struct KittiTableRow {
   double seed_se_m_per_m = 0, seed_se_deg_per_m = 0;  // over seeds (experiments/table_statistics.h)
   double val_mean_m_per_m = 0, val_mean_deg_per_m = 0;
   int64_t parameters = 0;
+  bool has_belief = false;        // the row's filter states a belief (eval/belief_scores.h)
+  eval::BeliefScores belief;      // of (v, omega) on the test folds, every seed and step
   double steps_per_second = 0;  // batch 1, one thread, fold 0's checkpoint; 0 = not measured
   double train_seconds = -1;    // summed over folds and the row's chain of runs; -1 = unknown
 };

@@ -10,6 +10,8 @@
 #include <string>
 #include <vector>
 
+#include "eval/belief_scores.h"
+#include "eval/plots.h"
 #include "experiments/table_preset.h"
 #include "experiments/table_statistics.h"
 
@@ -73,6 +75,25 @@ std::vector<TableRowSpec> produced_row_specs(const TablePreset& preset, const st
     if (std::any_of(rows.begin(), rows.end(), [&](const Row& r) { return r.name == spec.name; })) out.push_back(spec);
   }
   return out;
+}
+
+// reliability.{csv,gp,png} in the table's folder: expected against observed coverage of every row with a
+// belief; `belief(row)` is its scores (eval/belief_scores.h) over the test evaluation, `what` names what
+// they score (e.g. "position").
+template <class Row, class BeliefOf>
+void write_reliability_plot(const TablePreset& preset, const std::vector<Row>& rows, BeliefOf belief,
+                            const std::string& what) {
+  std::vector<eval::PlotSeries> series;
+  for (const auto& r : rows) {
+    if (!r.has_belief) continue;
+    const eval::BeliefScores b = belief(r);
+    eval::PlotSeries s{r.name, {}, {}};
+    for (size_t l = 0; l < eval::kCoverageLevels.size(); ++l) s.y.push_back(b.coverage(l));
+    series.push_back(std::move(s));
+  }
+  if (series.empty()) return;
+  eval::plot_reliability(preset.run_dir, "reliability", preset.name + " (test): coverage of the " + what + " belief",
+                         {eval::kCoverageLevels.begin(), eval::kCoverageLevels.end()}, series);
 }
 
 }  // namespace dnd::experiments

@@ -29,8 +29,10 @@ DiskModelImpl::DiskModelImpl(const Config& config, const DiskParts& parts) {
     output_layer = register_module("output_layer", torch::nn::Linear(in, parts.head_outputs));
   }
   if (parts.process_noise) {
-    process_noise_log_std = register_parameter(
-        "process_noise_log_std", torch::full({4}, std::log(b.kf_process_std), torch::kFloat32));
+    const double q = std::log(b.kf_process_std);
+    const double qv = b.kf_process_velocity_std < 0 ? q : std::log(b.kf_process_velocity_std);
+    process_noise_log_std =
+        register_parameter("process_noise_log_std", torch::tensor({q, q, qv, qv}, torch::kFloat32));
   }
 }
 

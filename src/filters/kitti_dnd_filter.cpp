@@ -5,6 +5,7 @@
 #include <vector>
 
 #include "src/core/check.h"
+#include "src/core/rng.h"
 
 namespace dnd::filters {
 
@@ -14,8 +15,15 @@ KittiDndFilter::KittiDndFilter(models::KittiModel model, Config config, KittiVel
       config_(std::move(config)),
       source_(source),
       generator_(std::move(generator)),
+      belief_generator_(generator_.clone()),
       device_(model_->parameters().front().device()),
-      process_(config_.kitti.data.dt) {}
+      process_(config_.kitti.data.dt) {
+  belief_generator_.set_current_seed(derive_seed(generator_.current_seed(), "belief"));
+}
+
+bool KittiDndFilter::has_belief() const {
+  return source_ == KittiVelocitySource::kDiffusion && config_.diffusion.belief_samples > 0;
+}
 
 void KittiDndFilter::reset(const torch::Tensor& initial_state) {
   DND_CHECK(initial_state.dim() == 2 && initial_state.size(1) == 5,
@@ -36,9 +44,15 @@ torch::Tensor KittiDndFilter::velocities(const torch::Tensor& feature, const tor
   return model_->denormalize_velocities(model_->update->estimate(*unet_, cond, generator_).select(1, 0));
 }
 
-torch::Tensor KittiDndFilter::advance(const torch::Tensor& feature) {
+torch::Tensor KittiDndFilter::advance(const torch::Tensor& feature, Belief* belief) {
   const auto predicted = process_.predict(state_);
   state_ = torch::cat({predicted.slice(1, 0, 3), velocities(feature, predicted)}, 1);
+  if (belief && has_belief()) {  // N more samples of the same update, for the belief alone
+    const int64_t n = config_.diffusion.belief_samples, batch = feature.size(0);
+    const auto cond = model_->condition(feature, model_->normalize_state(predicted)).repeat_interleave(n, 0);
+    const auto v = model_->denormalize_velocities(model_->update->sample(*unet_, cond, belief_generator_).select(1, 0));
+    belief->particles = torch::cat({predicted.slice(1, 0, 3).unsqueeze(1).expand({batch, n, 3}), v.view({batch, n, 2})}, 2);
+  }
   return state_;
 }
 
@@ -48,7 +62,9 @@ Belief KittiDndFilter::step(const torch::Tensor& observation) {
   DND_CHECK(observation.dim() == 4 && observation.size(0) == state_.size(0) && observation.size(1) == 6,
             "KittiDndFilter::step: observation must be (", state_.size(0), ", 6, H, W), got ",
             observation.sizes());
-  return {advance(model_->encode(observation.to(device_, torch::kFloat32)))};
+  Belief belief;
+  belief.mean = advance(model_->encode(observation.to(device_, torch::kFloat32)), &belief);
+  return belief;
 }
 
 KittiRollout KittiDndFilter::rollout(const torch::Tensor& observations, const torch::Tensor& initial_state,

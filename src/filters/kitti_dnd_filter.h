@@ -37,8 +37,11 @@ class KittiDndFilter : public Filter {
   // initial_state (B, 5): the ground-truth state of the window's first sample. Snapshots the U-Net's
   // weights for fast sampling (models/fast/unet_inference.h): the weights must not change during a sequence.
   void reset(const torch::Tensor& initial_state) override;
-  // observation (B, 6, H, W) of the next sample -> its state estimate (B, 5).
+  // observation (B, 6, H, W) of the next sample -> its state estimate (B, 5); with diffusion.belief_samples
+  // N > 0 (DnD) also N particles (B, N, 5): the predicted pose with N more reverse-diffusion samples of
+  // (v, omega), drawn with their own generator (the estimate is unchanged).
   Belief step(const torch::Tensor& observation) override;
+  bool has_belief() const override;
   // observations (T, B, 6, H, W) -> (T, B, 5): the sensor encodes all T x B observations in one batch first,
   // then the recursion runs; equals `step` over the same observations with the same generator state.
   torch::Tensor run(const torch::Tensor& observations, const torch::Tensor& initial_state) override;
@@ -53,12 +56,14 @@ class KittiDndFilter : public Filter {
 
  private:
   torch::Tensor velocities(const torch::Tensor& feature, const torch::Tensor& predicted);
-  torch::Tensor advance(const torch::Tensor& feature);  // one recursion step from encoded features
+  // One recursion step from encoded features; fills belief->particles where has_belief().
+  torch::Tensor advance(const torch::Tensor& feature, Belief* belief = nullptr);
 
   models::KittiModel model_;
   Config config_;
   KittiVelocitySource source_;
   at::Generator generator_;
+  at::Generator belief_generator_;  // diffusion.belief_samples' noise
   torch::Device device_;
   std::unique_ptr<models::UnetInference> unet_;  // snapshot of the U-Net for sampling, built at reset
   Unicycle process_;

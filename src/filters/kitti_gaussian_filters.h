@@ -38,6 +38,7 @@ enum class GaussianFilterKind { kExtended, kUnscented, kMonteCarlo };
 class KittiGaussianFilter : public KittiBaselineFilter {
  public:
   KittiGaussianFilter(models::KittiModel model, Config config, GaussianFilterKind kind, at::Generator generator);
+  bool has_belief() const override { return true; }  // mean (B, 5), covariance (B, 5, 5)
 
  protected:
   void begin(const torch::Tensor& initial_state, bool training) override;

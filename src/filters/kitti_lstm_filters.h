@@ -20,6 +20,7 @@ class KittiLstmFilter : public KittiBaselineFilter {
  public:
   // `dynamics`: LSTM (dy.) (kitti.method lstm_dy), else LSTM (uni.) (lstm_uni).
   KittiLstmFilter(models::KittiModel model, Config config, bool dynamics, at::Generator generator);
+  bool has_belief() const override { return dynamics_; }  // LSTM (dy.): its covariance head (B, 5, 5)
 
  protected:
   void begin(const torch::Tensor& initial_state, bool training) override;

@@ -17,6 +17,7 @@ namespace dnd::filters {
 class KittiParticleFilter : public KittiBaselineFilter {
  public:
   KittiParticleFilter(models::KittiModel model, Config config, at::Generator generator);
+  bool has_belief() const override { return true; }  // covariance (B, 5, 5), particles (B, N, 5), log weights
 
  protected:
   void begin(const torch::Tensor& initial_state, bool training) override;

@@ -247,3 +247,148 @@ TEST_CASE("kitti generator: deterministic, overwrite rules, and the reader recov
     CHECK(f.std().item<double>() > 10.0);
   }
 }
+
+TEST_CASE("kitti generator: the hard cases do what their fields say", "[kitti][data]") {
+  dnd::KittiGeneratorConfig clean;
+  clean.frames = {30};
+  clean.image_width = 96;
+  clean.image_height = 32;
+  const auto base = ds::render_kitti_sequence(clean, 7, 0);
+  const auto as_double = [](const torch::Tensor& t) { return t.to(torch::kFloat64); };
+  // Every option leaves the path (and so the poses) as it was.
+  const auto with = [&](auto&& set) {
+    auto c = clean;
+    set(c);
+    c.validate();
+    const auto s = ds::render_kitti_sequence(c, 7, 0);
+    REQUIRE(torch::equal(s.poses, base.poses));
+    return s;
+  };
+  SECTION("all off: the clean set, no frame marked") {
+    CHECK_FALSE(base.dropped.any().item<bool>());
+    CHECK_FALSE(base.featureless.any().item<bool>());
+    CHECK(base.occluded_fraction.abs().max().item<double>() == 0.0);
+    CHECK(torch::equal(base.gain, torch::ones_like(base.gain)));
+  }
+  SECTION("pixel noise has the stated std") {
+    const auto s = with([](dnd::KittiGeneratorConfig& c) { c.pixel_noise_std = 6.0; });
+    const auto d = as_double(s.image_2) - as_double(base.image_2);
+    // Clean values within 20 grey levels of 0 or 255 would clip the noise: only the others count.
+    const auto clean_values = as_double(base.image_2);
+    const auto inner = (clean_values > 20).logical_and(clean_values < 235);
+    const auto kept = d.masked_select(inner);
+    REQUIRE(kept.numel() > 10000);
+    CHECK(kept.mean().item<double>() == Approx(0.0).margin(0.05));
+    // Rounding to integers adds 1/12 grey level^2 of variance.
+    CHECK(kept.std().item<double>() == Approx(std::sqrt(36.0 + 1.0 / 12.0)).epsilon(0.02));
+  }
+  SECTION("a dropped frame is the previous image again: its difference image is zero while the car moves") {
+    const auto s = with([](dnd::KittiGeneratorConfig& c) {
+      c.drop_rate = 0.2;
+      c.drop_burst_max = 3;
+    });
+    const int64_t n = s.dropped.sum().item<int64_t>();
+    CHECK(n >= 2);
+    CHECK(n <= 20);
+    for (int64_t i = 1; i < 30; ++i) {
+      INFO("frame " << i);
+      const bool dropped = s.dropped[i].item<bool>();
+      CHECK(torch::equal(s.image_2[i], s.image_2[i - 1]) == dropped);
+      CHECK(torch::equal(s.image_3[i], s.image_3[i - 1]) == dropped);
+      if (!dropped) CHECK(torch::equal(s.image_2[i], base.image_2[i]));  // the rest are the clean frames
+    }
+    // Bursts are at most drop_burst_max long.
+    int64_t run = 0, longest = 0;
+    for (int64_t i = 0; i < 30; ++i) longest = std::max(longest, run = s.dropped[i].item<bool>() ? run + 1 : 0);
+    CHECK(longest <= 3);
+  }
+  SECTION("an occluder covers the stated fraction of the image for occluder_frames frames") {
+    const auto s = with([](dnd::KittiGeneratorConfig& c) {
+      c.occluder_rate = 0.1;
+      c.occluder_frames = 4;
+      c.occluder_fraction = 0.25;
+    });
+    int64_t occluded = 0;
+    for (int64_t i = 0; i < 30; ++i) {
+      const double fraction = s.occluded_fraction[i].item<double>();
+      const auto changed = (s.image_2[i] != base.image_2[i]).any(0);  // (H, W)
+      if (fraction == 0) {
+        CHECK_FALSE(changed.any().item<bool>());
+        continue;
+      }
+      ++occluded;
+      CHECK(fraction == Approx(24.0 / 96.0));
+      // A flat block of full height: 24 columns of one colour per channel.
+      const auto columns = (s.image_2[i] != base.image_2[i]).any(0).any(0);  // (W,)
+      CHECK(columns.sum().item<int64_t>() <= 24);
+      const auto block = s.image_2[i].index_select(2, columns.nonzero().view(-1));
+      for (int64_t ch = 0; ch < 3; ++ch) CHECK(block[ch].min().item<int64_t>() == block[ch].max().item<int64_t>());
+      CHECK(columns.sum().item<int64_t>() >= 20);  // a few columns may match the block's colour by chance
+    }
+    CHECK(occluded >= 4);
+    CHECK(occluded % 4 == 0);  // whole episodes (none cut at the end on this seed)
+  }
+  SECTION("a texture-poor stretch leaves the ground uniform along each row") {
+    const auto s = with([](dnd::KittiGeneratorConfig& c) {
+      c.featureless_rate = 0.1;
+      c.featureless_frames = 5;
+    });
+    REQUIRE(s.featureless.any().item<bool>());
+    const int64_t bottom = 31;  // the nearest ground row: no fog, no posts that far down at this size
+    for (int64_t i = 0; i < 30; ++i) {
+      const auto row = as_double(s.image_2[i].select(1, bottom));  // (3, W)
+      const auto clean_row = as_double(base.image_2[i].select(1, bottom));
+      if (s.featureless[i].item<bool>()) {
+        // The ground's pixels are those that changed (posts are drawn over it as before).
+        const auto ground = (row != clean_row).any(0);
+        REQUIRE(ground.sum().item<int64_t>() > 48);
+        // Their interquartile range (robust to a post's blended edge): about 0 on the uniform road, grey levels
+        // on the textured one.
+        const auto iqr = [&](const torch::Tensor& values) {
+          const auto v = values.masked_select(ground);
+          return (v.quantile(0.75) - v.quantile(0.25)).item<double>();
+        };
+        for (int64_t ch = 0; ch < 3; ++ch) {
+          INFO("channel " << ch << ": IQR " << iqr(row[ch]) << " against " << iqr(clean_row[ch]) << " textured");
+          CHECK(iqr(row[ch]) <= 2.0);
+          CHECK(iqr(clean_row[ch]) >= 10.0);
+        }
+      } else {
+        CHECK(torch::equal(s.image_2[i], base.image_2[i]));
+      }
+    }
+  }
+  SECTION("flicker scales every intensity by the frame's gain; motion blur smooths along the motion") {
+    const auto s = with([](dnd::KittiGeneratorConfig& c) { c.flicker_std = 0.2; });
+    const auto gains = s.gain;
+    CHECK(gains.std().item<double>() > 0.05);
+    for (int64_t i = 0; i < 30; i += 7) {
+      const double g = gains[i].item<double>();
+      const auto expected = (as_double(base.image_2[i]) * g).clamp(0, 255);
+      // The clean byte was rounded before the gain (0.5 g), the flickered one after (0.5).
+      CHECK((as_double(s.image_2[i]) - expected).abs().max().item<double>() <= 0.5 + 0.5 * g + 1e-9);
+    }
+    const auto b = with([](dnd::KittiGeneratorConfig& c) {
+      c.motion_blur_exposure = 0.1;
+      c.motion_blur_samples = 6;
+    });
+    // The near ground streams past fastest: its vertical detail is smoothed, the sky's is not.
+    const auto vertical_detail = [&](const torch::Tensor& frames, int64_t top, int64_t bottom_row) {
+      const auto f = as_double(frames.slice(2, top, bottom_row));
+      return (f.slice(2, 1) - f.slice(2, 0, -1)).abs().mean().item<double>();
+    };
+    CHECK(vertical_detail(b.image_2, 24, 32) < 0.8 * vertical_detail(base.image_2, 24, 32));
+    CHECK_FALSE(torch::equal(b.image_2, base.image_2));
+  }
+  SECTION("bad values name the field") {
+    auto c = clean;
+    c.motion_blur_exposure = 0.5;  // more than dt
+    CHECK_THROWS_WITH(c.validate(), Contains("kitti.generator.motion_blur_exposure"));
+    c = clean;
+    c.drop_rate = 1.5;
+    CHECK_THROWS_WITH(c.validate(), Contains("kitti.generator.drop_rate"));
+    c = clean;
+    c.occluder_fraction = 0;
+    CHECK_THROWS_WITH(c.validate(), Contains("kitti.generator.occluder_fraction"));
+  }
+}

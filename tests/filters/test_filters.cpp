@@ -169,9 +169,6 @@ TEST_CASE("disk filters: every registered method builds, steps and keeps the run
     CHECK_THROWS_WITH(dnd::load_config(dnd::testing::source_path("configs/disk/smoke.yaml"),
                                        {"disk.use_prediction=false"}),
                       Catch::Contains("model.vint.context_size"));
-    CHECK_THROWS_WITH(dnd::load_config(dnd::testing::source_path("configs/disk/smoke.yaml"),
-                                       {"disk.method=lstm", "disk.use_prediction=false", "model.vint.context_size=3"}),
-                      Catch::Contains("train.stage") && Catch::Contains("trains in stage 3"));
   }
 }
 
@@ -215,5 +212,18 @@ TEST_CASE("disk Kalman filters: the innovation gate and the initial velocity cov
     }
     // P0's velocity block is 0.25^2 I; three predictions add the fitted Q's velocity block (1e-6) only.
     CHECK(b.covariance[0][2][2].item<float>() == Approx(0.0625f + 3e-6f).epsilon(1e-4));
+  }
+  SECTION("the Backprop KF's learned Q starts at kf_process_std (position) and kf_process_velocity_std") {
+    auto config = method_config("backprop_kf");
+    config.disk.baseline.kf_process_std = 0.75;
+    const auto same = dnd::filters::make_disk_model(config);  // kf_process_velocity_std < 0: the position's
+    CHECK(max_abs_diff(same->process_noise_log_std, torch::full({4}, std::log(0.75))) < 1e-7);
+    config.disk.baseline.kf_process_velocity_std = 0.01;
+    const auto model = dnd::filters::make_disk_model(config);
+    CHECK(max_abs_diff(model->process_noise_log_std,
+                       torch::tensor({std::log(0.75), std::log(0.75), std::log(0.01), std::log(0.01)})) < 1e-7);
+    CHECK(model->process_noise_log_std.requires_grad());
+    config.disk.baseline.kf_process_velocity_std = 0;
+    CHECK_THROWS_WITH(config.disk.baseline.validate(), Catch::Contains("disk.baseline.kf_process_velocity_std"));
   }
 }

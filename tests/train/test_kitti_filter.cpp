@@ -141,6 +141,48 @@ TEST_CASE("kitti: sensor CNN sizes, stage-2 prior and the filters", "[kitti][fil
     dnd::filters::KittiDndFilter other(model, config, dnd::filters::KittiVelocitySource::kDiffusion,
                                   dnd::make_cpu_generator(12));
     CHECK(dnd::testing::max_abs_diff(other.run(observations, initial), run) > 1e-4);
+    CHECK_FALSE(online.has_belief());
+    CHECK_FALSE(online.step(observations[0]).particles.defined());
+  }
+  SECTION("DnD with diffusion.belief_samples: N particles of (v, omega) beside an unchanged estimate") {
+    auto with_belief = config;
+    with_belief.diffusion.belief_samples = 6;
+    dnd::filters::KittiDndFilter plain(model, config, dnd::filters::KittiVelocitySource::kDiffusion,
+                                       dnd::make_cpu_generator(11));
+    dnd::filters::KittiDndFilter believer(model, with_belief, dnd::filters::KittiVelocitySource::kDiffusion,
+                                          dnd::make_cpu_generator(11));
+    REQUIRE(believer.has_belief());
+    plain.reset(initial);
+    believer.reset(initial);
+    for (int64_t t = 0; t < 3; ++t) {
+      const auto a = plain.step(observations[t]);
+      const auto b = believer.step(observations[t]);
+      CHECK(dnd::testing::max_abs_diff(a.mean, b.mean) == 0.0);  // the belief's noise is its own
+      REQUIRE(b.particles.sizes() == torch::IntArrayRef({B, 6, 5}));
+      // The pose columns are the predicted pose (the estimate's), the velocities differ between samples.
+      CHECK(dnd::testing::max_abs_diff(b.particles.slice(2, 0, 3), b.mean.slice(1, 0, 3).unsqueeze(1).expand({B, 6, 3})) ==
+            0.0);
+      CHECK(b.particles.slice(2, 3, 5).std(1).min().item<double>() > 0);
+    }
+    // evaluate_kitti_windows scores one (v, omega) Gaussian per window and step; the sensor alone has none.
+    std::vector<dnd::datasets::KittiTrajectory> trajectories(1);
+    auto& t = trajectories[0];
+    t.frames = (torch::rand({9, 3, H, W}, dnd::make_cpu_generator(5)) * 255).to(torch::kUInt8);  // L + 1
+    t.state = torch::zeros({8, 5});
+    for (int64_t i = 0; i < 8; ++i) {
+      t.state[i][0] = 0.8 * static_cast<double>(i);
+      t.state[i][3] = 8.0;
+    }
+    const std::vector<dnd::datasets::KittiWindow> windows = {{0, 0, 4}, {0, 4, 4}};
+    dnd::eval::BeliefScores scores;
+    dnd::eval::evaluate_kitti_windows(believer, trajectories, windows, nullptr, &scores);
+    CHECK(scores.steps == 2 * 3);
+    CHECK(std::isfinite(scores.nll()));
+    dnd::filters::KittiDndFilter sensor(model, with_belief, dnd::filters::KittiVelocitySource::kSensorHead,
+                                        dnd::make_cpu_generator(0));
+    dnd::eval::BeliefScores none;
+    dnd::eval::evaluate_kitti_windows(sensor, trajectories, windows, nullptr, &none);
+    CHECK(none.steps == 0);
   }
   SECTION("kitti.condition_on_pose false: the condition ignores the predicted pose, not the velocities") {
     dnd::seed_torch(7);

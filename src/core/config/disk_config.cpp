@@ -48,6 +48,9 @@ void DiskBaselineConfig::validate() const {
   if (transformer_heads < 1) throw ConfigError("disk.baseline.transformer_heads", "must be >= 1");
   if (!(kf_gate >= 0) || !std::isfinite(kf_gate))
     throw ConfigError("disk.baseline.kf_gate", "must be >= 0 and finite (0 = no gate)");
+  if (std::isnan(kf_process_velocity_std) || kf_process_velocity_std == 0)
+    throw ConfigError("disk.baseline.kf_process_velocity_std",
+                      "must be > 0 (pixels/frame) or < 0 (= kf_process_std)");
   if (std::isnan(kf_initial_velocity_std) || kf_initial_velocity_std == 0)
     throw ConfigError("disk.baseline.kf_initial_velocity_std", "must be > 0 (pixels/frame) or < 0 (= kf_initial_std)");
   if (!(kf_initial_std > 0) || !(kf_jitter >= 0) || !(kf_process_std > 0))

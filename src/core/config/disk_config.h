@@ -96,6 +96,7 @@ struct DiskBaselineConfig {
   double kf_initial_std = 1.0;
   double kf_jitter = 1e-4;
   double kf_process_std = 1.0;
+  double kf_process_velocity_std = -1;
   double kf_initial_velocity_std = -1;
   double kf_gate = 0;
   bool pkf_fit_visible_only = false;
@@ -119,7 +120,11 @@ struct DiskBaselineConfig {
     v.field("kf_jitter", kf_jitter,
             "Kalman filters: added to the innovation covariance's diagonal (pixels^2)");
     v.field("kf_process_std", kf_process_std,
-            "backprop_kf: initial value of the learned process-noise std (pixels)");
+            "backprop_kf: initial value of the learned process-noise std of the position (pixels; the "
+            "generator's disk.generator.process_noise is the true one)");
+    v.field("kf_process_velocity_std", kf_process_velocity_std,
+            "backprop_kf: initial value of the learned process-noise std of the velocity (pixels/frame; the "
+            "generator keeps each velocity constant); < 0 = kf_process_std");
     v.field("kf_initial_velocity_std", kf_initial_velocity_std,
             "Kalman filters: P0's velocity std (pixels/frame; the velocity starts at the sequence's, as every "
             "filter's); < 0 = kf_initial_std");

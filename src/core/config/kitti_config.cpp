@@ -1,6 +1,7 @@
 #include "src/core/config/kitti_config.h"
 
 #include <cmath>
+#include <utility>
 
 #include "src/core/check.h"
 
@@ -25,6 +26,22 @@ void KittiGeneratorConfig::validate() const {
   if (!(texture_scale > 0) || !(post_height > 0) || !(post_width > 0))
     throw ConfigError("kitti.generator.texture_scale",
                       "texture_scale, post_height and post_width must be > 0");
+  if (!(pixel_noise_std >= 0 && pixel_noise_std <= 255))
+    throw ConfigError("kitti.generator.pixel_noise_std", "must be in [0, 255] (grey levels)");
+  if (!(motion_blur_exposure >= 0 && motion_blur_exposure <= dt))
+    throw ConfigError("kitti.generator.motion_blur_exposure", "must be in [0, dt] (s)");
+  if (motion_blur_samples < 2 || motion_blur_samples > 64)
+    throw ConfigError("kitti.generator.motion_blur_samples", "must be in 2..64");
+  if (!(flicker_std >= 0 && flicker_std <= 2)) throw ConfigError("kitti.generator.flicker_std", "must be in [0, 2]");
+  for (const auto& [key, rate] : {std::pair{"drop_rate", drop_rate}, std::pair{"occluder_rate", occluder_rate},
+                                  std::pair{"featureless_rate", featureless_rate}}) {
+    if (!(rate >= 0 && rate <= 1)) throw ConfigError(str_cat("kitti.generator.", key), "must be a probability in [0, 1]");
+  }
+  if (drop_burst_max < 1 || occluder_frames < 1 || featureless_frames < 1)
+    throw ConfigError("kitti.generator.drop_burst_max",
+                      "drop_burst_max, occluder_frames and featureless_frames must be >= 1 (frames)");
+  if (!(occluder_fraction > 0 && occluder_fraction <= 1))
+    throw ConfigError("kitti.generator.occluder_fraction", "must be in (0, 1]");
 }
 
 void KittiDataConfig::validate() const {

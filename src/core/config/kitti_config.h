@@ -33,6 +33,19 @@ struct KittiGeneratorConfig {
   double post_offset = 5.0;
   double post_height = 2.5;
   double post_width = 0.4;
+  // The hard cases of real drives, each off by default (every draw from the sequence's own seed, apart from
+  // the path and scene draws, so that turning one on leaves the rest of the sequence as it was).
+  double pixel_noise_std = 0;
+  double motion_blur_exposure = 0;
+  int64_t motion_blur_samples = 4;
+  double flicker_std = 0;
+  double drop_rate = 0;
+  int64_t drop_burst_max = 3;
+  double occluder_rate = 0;
+  int64_t occluder_frames = 5;
+  double occluder_fraction = 0.3;
+  double featureless_rate = 0;
+  int64_t featureless_frames = 20;
 
   void validate() const;  // throws ConfigError naming the key and what is allowed
 
@@ -59,6 +72,27 @@ struct KittiGeneratorConfig {
     v.field("post_offset", post_offset, "mean lateral distance of the posts from the path (m)");
     v.field("post_height", post_height, "post height (m)");
     v.field("post_width", post_width, "post width (m)");
+    v.field("pixel_noise_std", pixel_noise_std,
+            "sensor noise: Gaussian, per pixel and channel, std in grey levels (0..255) of the written PNG; 0 = off");
+    v.field("motion_blur_exposure", motion_blur_exposure,
+            "motion blur along the flow: each frame is the mean of motion_blur_samples renders over this "
+            "exposure (s, at most dt) ending at the frame's pose; 0 = off");
+    v.field("motion_blur_samples", motion_blur_samples, "renders averaged per blurred frame (>= 2)");
+    v.field("flicker_std", flicker_std,
+            "exposure / gain flicker: every frame's intensities times exp(N(0, std^2)), both cameras alike; 0 = off");
+    v.field("drop_rate", drop_rate,
+            "dropped frames: per frame, the probability that a burst of 1..drop_burst_max repeated frames "
+            "starts (the previous image written again while the car moves on); 0 = off");
+    v.field("drop_burst_max", drop_burst_max, "longest burst of dropped frames (frames)");
+    v.field("occluder_rate", occluder_rate,
+            "transient occluders: per frame, the probability that a near object (a vehicle or pole: a flat-"
+            "coloured block of full image height) appears for occluder_frames frames; 0 = off");
+    v.field("occluder_frames", occluder_frames, "frames an occluder stays in view");
+    v.field("occluder_fraction", occluder_fraction, "fraction of the image width (and so of its area) an occluder covers");
+    v.field("featureless_rate", featureless_rate,
+            "texture-poor stretches: per frame, the probability that the ground loses its texture for "
+            "featureless_frames frames (a uniform road surface; the posts and the sky stay); 0 = off");
+    v.field("featureless_frames", featureless_frames, "frames a texture-poor stretch lasts");
   }
 };
 
