@@ -242,6 +242,32 @@ std::vector<std::string> needed_runs(const TablePreset& preset, const std::vecto
   return order;
 }
 
+std::vector<std::string> split_row_names(const TablePreset& preset, const std::string& list) {
+  std::vector<std::string> names;
+  for (size_t at = 0; at < list.size();) {
+    if (list[at] == ',') {  // an empty entry
+      ++at;
+      continue;
+    }
+    const TableRowSpec* best = nullptr;
+    for (const auto& row : preset.rows) {
+      const size_t end = at + row.name.size();
+      if (list.compare(at, row.name.size(), row.name) == 0 && (end == list.size() || list[end] == ',') &&
+          (!best || row.name.size() > best->name.size()))
+        best = &row;
+    }
+    if (!best) {
+      std::string known;
+      for (const auto& row : preset.rows) known += (known.empty() ? "'" : ", '") + row.name + "'";
+      throw Error(str_cat(preset.path, ": --rows: no row named '", list.substr(at, list.find(',', at) - at),
+                          "' (rows: ", known, ")"));
+    }
+    names.push_back(best->name);
+    at += best->name.size();
+  }
+  return names;
+}
+
 std::vector<TableRowSpec> select_rows(const TablePreset& preset, const std::vector<std::string>& names) {
   std::vector<TableRowSpec> rows;
   for (const auto& row : preset.rows) {

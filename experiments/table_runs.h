@@ -30,6 +30,11 @@
 namespace dnd::experiments {
 
 // What `dnd table` is asked for, for the tables of both tasks.
+// The row names of a comma-separated list such as `dnd table --rows` takes: at each position the longest name
+// of a preset row that the list continues with, up to a comma or its end (so a name may hold commas, as
+// "DnD (3L), mean of 8 samples"). Throws naming the preset, the text left and the rows there are.
+std::vector<std::string> split_row_names(const TablePreset& preset, const std::string& list);
+
 struct TableOptions {
   std::vector<std::string> rows;  // names of the rows to produce; empty = all
   int64_t parallel = 0;           // 0 = table.parallel

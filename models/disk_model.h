@@ -35,6 +35,10 @@ struct DiskModelImpl : torch::nn::Module {
   Vint vision_encoder{nullptr};
   DiffusionUpdate update{nullptr};  // dnd: registered as "noise_pred_net" through its U-Net
   torch::nn::Linear output_layer{nullptr};
+  // With disk.baseline.sensor_head (backprop_kf, lstm, transformer): output_layer is Linear(E, 2), the sensor's
+  // position; noise_head Linear(E, 3) gives the Backprop KF's R, sequence_head Linear(H or E, 2) the sequence
+  // models' delta.
+  torch::nn::Linear noise_head{nullptr}, sequence_head{nullptr};
   torch::Tensor process_noise_log_std;
   torch::nn::LSTM lstm{nullptr};
   torch::nn::Linear sequence_input{nullptr};

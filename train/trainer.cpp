@@ -123,7 +123,7 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
   const std::string ckpt_path = latest_checkpoint_path(run_dir.string());
   if (fs::exists(ckpt_path)) {
     const Checkpoint c = load_checkpoint(ckpt_path);
-    if (c.config_yaml != config_yaml && !quiet) {
+    if (c.config_yaml != config_yaml) {  // shown with --quiet too: the run continues under other settings
       std::fprintf(stderr, "note: %s was written with a different config; resuming with the current one\n",
                    ckpt_path.c_str());
     }

@@ -21,7 +21,7 @@ Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
       "table", "every row of the paper's disk or KITTI table: train what is missing, evaluate on test, write table.*");
   command->add_option("preset", options->preset,
                       "table preset (e.g. configs/disk/table_cpu.yaml, configs/kitti/table_cpu.yaml)")->required();
-  command->add_option("--rows", options->rows, "comma-separated row names to produce (default: all)");
+  command->add_option("--rows", options->rows, "comma-separated row names to produce (a name may hold commas; default: all)");
   command->add_option("--parallel", options->parallel,
                       "runs trained at once, each its own process (default table.parallel)");
   command->add_option("--run", options->run, "train only this run, in this process (e.g. one cluster job)");
@@ -43,12 +43,7 @@ Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
             }
             init_runtime({threads >= 0 ? threads : 0});
             experiments::TableOptions table;
-            const auto& rows = options->rows;
-            for (size_t start = 0; start < rows.size();) {
-              const size_t end = std::min(rows.find(',', start), rows.size());
-              if (end > start) table.rows.push_back(rows.substr(start, end - start));
-              start = end + 1;
-            }
+            table.rows = experiments::split_row_names(preset, options->rows);
             table.parallel = options->parallel;
             table.threads = threads;
             table.quiet = options->quiet;

@@ -3,7 +3,11 @@
 #include <cerrno>
 
 #include <fcntl.h>
+#include <signal.h>
 #include <sys/wait.h>
+#ifdef __linux__
+#include <sys/prctl.h>
+#endif
 #include <unistd.h>
 
 #include <algorithm>
@@ -18,9 +22,16 @@ namespace {
 
 pid_t spawn(const ProcessJob& job) {
   DND_CHECK(!job.args.empty(), "run_processes: a job without a command");
+  const pid_t parent = getpid();
   const pid_t pid = fork();
   DND_CHECK(pid >= 0, "cannot start '", job.args[0], "' (fork failed)");
   if (pid == 0) {
+#ifdef __linux__
+    // A child dies with its parent (a killed `dnd table` or `dnd crossval` leaves no run training on, holding
+    // its lock); it resumes from its last checkpoint when the parent is started again.
+    prctl(PR_SET_PDEATHSIG, SIGTERM);
+    if (getppid() != parent) _exit(1);  // the parent died before prctl
+#endif
     const int fd = open(job.log.c_str(), O_WRONLY | O_CREAT | O_APPEND, 0644);
     if (fd >= 0) {
       dup2(fd, 1);

@@ -57,7 +57,9 @@ Gaussian DiskKalmanRecursion::advance(const torch::Tensor& feature) {
     belief_ = kalman_predict(belief_, ConstantVelocity::transition_matrix().to(device), q);
   }
   started_ = true;
-  const auto r = learned ? cholesky_covariance(out.slice(1, 2, 5)) : measurement_covariance_.to(device);
+  const auto r = !learned ? measurement_covariance_.to(device)
+                 : model_->noise_head ? cholesky_covariance(model_->noise_head->forward(feature))
+                                      : cholesky_covariance(out.slice(1, 2, 5));
   const double jitter = config_.disk.baseline.kf_jitter;
   auto posterior = kalman_update(belief_, z, r, observation_matrix().to(device), jitter).posterior;
   if (const double gate = config_.disk.baseline.kf_gate; gate > 0) {

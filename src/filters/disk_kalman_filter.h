@@ -11,7 +11,8 @@
 // > 0 a measurement whose innovation_distance exceeds the gate is skipped (the prior stays), the robust
 // treatment of occlusions, where the sensor reports a distractor.
 // The sensor is ViNT over the context frames (no heatmap): feature f_t (B, E), then output_layer:
-// z_t = out[:, 0:2] * position_scale pixels, and for backprop_kf R_t = cholesky_covariance(out[:, 2:5]) px^2.
+// z_t = out[:, 0:2] * position_scale pixels, and for backprop_kf R_t = cholesky_covariance(out[:, 2:5]) px^2
+// (with disk.baseline.sensor_head: output_layer is the sensor's Linear(E, 2), R_t from noise_head(f_t)).
 // At t0 the initial belief is updated with z_t0; later steps predict first.
 #pragma once
 

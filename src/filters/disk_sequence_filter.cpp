@@ -23,17 +23,21 @@ void DiskSequenceRecursion::reset() {
 
 torch::Tensor DiskSequenceRecursion::advance(const torch::Tensor& feature, const torch::Tensor& prior) {
   const double scale = config_.disk.data.position_scale;
-  const auto input = torch::cat({feature, prior.to(feature.dtype()) / scale}, 1);  // (B, E + 2)
+  // With a sensor head the sequence model also reads the sensor's (normalised) position z_t.
+  auto head = model_->sequence_head ? model_->sequence_head : model_->output_layer;
+  const auto input = model_->sequence_head
+                         ? torch::cat({feature, model_->output_layer->forward(feature), prior.to(feature.dtype()) / scale}, 1)
+                         : torch::cat({feature, prior.to(feature.dtype()) / scale}, 1);  // (B, E + 4 | E + 2)
   torch::Tensor delta;
   if (model_->lstm) {
     auto [out, state] = model_->lstm->forward(input.unsqueeze(0), lstm_state_);
     lstm_state_ = state;
-    delta = model_->output_layer->forward(out.squeeze(0));
+    delta = head->forward(out.squeeze(0));
   } else {
     tokens_.push_back(model_->sequence_input->forward(input));
     while (static_cast<int64_t>(tokens_.size()) > config_.disk.baseline.transformer_frames) tokens_.pop_front();
     const auto tokens = model_->sequence_position->forward(torch::stack(std::vector<torch::Tensor>(tokens_.begin(), tokens_.end()), 1));
-    delta = model_->output_layer->forward(model_->sequence_encoder->forward(tokens).select(1, -1));
+    delta = head->forward(model_->sequence_encoder->forward(tokens).select(1, -1));
   }
   return config_.disk.baseline.residual ? prior + delta * scale : delta * scale;
 }

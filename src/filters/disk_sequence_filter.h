@@ -7,6 +7,8 @@
 //                output_layer of the newest token -> delta_t. Causal: only steps <= t are tokens.
 // The estimate is x_t = x_hat_t + delta_t * position_scale with disk.baseline.residual (the "with dynamics"
 // form), else delta_t * position_scale. Trained by backpropagation through time over windows (stage 3).
+// With disk.baseline.sensor_head the input also holds the sensor's position z_t = output_layer(f_t) (the
+// VinT (w.o. pred) head, normalised) and delta_t comes from sequence_head.
 #pragma once
 
 #include <deque>

@@ -122,6 +122,17 @@ TEST_CASE("table statistics and belief scores against hand computations", "[tabl
   }
 }
 
+TEST_CASE("dnd table --rows: a comma-separated list of row names that may hold commas", "[table]") {
+  const auto preset = ex::load_table_preset(dnd::testing::source_path("configs/kitti/table_smoke.yaml"));
+  CHECK(ex::split_row_names(preset, "") == std::vector<std::string>{});
+  CHECK(ex::split_row_names(preset, "E2E Loss, Vel,dEKF,E2E Loss, Pos") ==
+        std::vector<std::string>{"E2E Loss, Vel", "dEKF", "E2E Loss, Pos"});
+  CHECK(ex::split_row_names(preset, "Sensor alone,,DnD (3L)") == std::vector<std::string>{"Sensor alone", "DnD (3L)"});
+  CHECK_THROWS_WITH(ex::split_row_names(preset, "dEKF,E2E Loss"),
+                    Catch::Contains("no row named 'E2E Loss'") && Catch::Contains("'E2E Loss, Vel'"));
+  CHECK_THROWS_WITH(ex::split_row_names(preset, "dEK"), Catch::Contains("table_smoke.yaml: --rows"));
+}
+
 TEST_CASE("table grids and seeds: every point trains, the lowest val score is chosen, the seeds train at it",
           "[table]") {
   dnd::testing::ScratchDir dir("table_grid");

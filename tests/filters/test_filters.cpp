@@ -226,4 +226,34 @@ TEST_CASE("disk Kalman filters: the innovation gate and the initial velocity cov
     config.disk.baseline.kf_process_velocity_std = 0;
     CHECK_THROWS_WITH(config.disk.baseline.validate(), Catch::Contains("disk.baseline.kf_process_velocity_std"));
   }
+  SECTION("disk.baseline.sensor_head: the sensor's position head, R and delta from heads of their own") {
+    const int64_t e = method_config("backprop_kf").model.vint.encoding_size;
+    for (const std::string method : {"backprop_kf", "lstm", "transformer"}) {
+      INFO(method);
+      auto config = method_config(method);
+      config.disk.baseline.sensor_head = true;
+      const auto model = dnd::filters::make_disk_model(config);
+      CHECK(model->output_layer->weight.sizes() == torch::IntArrayRef({2, e}));  // VinT (w.o. pred)'s shape
+      CHECK(static_cast<bool>(model->noise_head) == (method == "backprop_kf"));
+      CHECK(static_cast<bool>(model->sequence_head) == (method != "backprop_kf"));
+      if (method == "lstm") CHECK(model->lstm->options.input_size() == e + 4);  // f_t, z_t, the prior
+    }
+    // A noise head stating R = e^-16 I: the Backprop KF's first posterior is the sensor's reading.
+    auto config = method_config("backprop_kf");
+    config.disk.baseline.sensor_head = true;
+    config.disk.baseline.kf_initial_std = 100;
+    auto checkpoint = fresh_checkpoint(config);
+    for (auto* weights : {&checkpoint.model, &checkpoint.ema}) {
+      (*weights)["noise_head.weight"] = torch::zeros({3, e});
+      (*weights)["noise_head.bias"] = torch::tensor({-8.0f, 0.0f, -8.0f});
+    }
+    const auto kalman = dnd::filters::make_disk_filter("backprop_kf", config, &checkpoint, false, 0);
+    const auto sensor = dnd::filters::make_disk_filter("sensor", config, &checkpoint, false, 0);
+    const int64_t size = config.disk.generator.image_size, t0 = kalman->first_time();
+    const auto frames = torch::randint(0, 256, {t0 + 1, 2, 3, size, size}, dnd::make_cpu_generator(5), torch::kUInt8);
+    const auto initial = torch::tensor({{10.0f, 12.0f, 0.5f, -0.25f}, {30.0f, 20.0f, 0.0f, 0.1f}});
+    const auto a = kalman->run(frames, initial), b = sensor->run(frames, initial);
+    CHECK(max_abs_diff(a[t0].slice(1, 0, 2), b[t0].slice(1, 0, 2)) < 1e-3);
+    CHECK(a[t0].slice(1, 0, 2).sub(initial.slice(1, 0, 2)).abs().max().item<float>() > 1e-2);  // not the prior
+  }
 }

@@ -100,6 +100,7 @@ struct DiskBaselineConfig {
   double kf_initial_velocity_std = -1;
   double kf_gate = 0;
   bool pkf_fit_visible_only = false;
+  bool sensor_head = false;
 
   void validate() const;  // throws ConfigError naming the key and what is allowed
 
@@ -135,6 +136,12 @@ struct DiskBaselineConfig {
     v.field("pkf_fit_visible_only", pkf_fit_visible_only,
             "piecewise_kf: R from the val frames where the target is visible only (false: every frame, the "
             "occlusions' outliers included)");
+    v.field("sensor_head", sensor_head,
+            "backprop_kf, lstm, transformer: output_layer is the sensor's position head Linear(E, 2), the same as "
+            "VinT (w.o. pred)'s (train.init_from_modules [vision_encoder, output_layer] starts it from that "
+            "sensor); the Backprop KF's R comes from its noise_head, the LSTM and the Transformer read the "
+            "sensor's position beside the feature and the prior and give delta through their sequence_head. "
+            "false: a head of their own from scratch (Linear(E, 5) with R for the Backprop KF)");
   }
 };
 

@@ -55,6 +55,8 @@ void validate(const Config& c) {
   const auto& u = c.model.unet;
   const auto& t = c.train;
   // The U-Net halves the length at every level but the last, so the horizon must survive that many halvings.
+  if (u.down_dims.size() > 16)
+    throw ConfigError("model.unet.down_dims", str_cat(u.down_dims.size(), " levels; at most 16"));
   const int64_t factor = int64_t{1} << (u.down_dims.size() - 1);
   if (c.diffusion.horizon % factor != 0) {
     throw ConfigError("diffusion.horizon",
