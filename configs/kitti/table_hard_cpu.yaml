@@ -1,0 +1,86 @@
+# The KITTI table (Table III) on the hard synthetic set (hard_cpu.yaml: pixel noise, motion blur, flicker,
+# dropped frames, occluders, texture-poor road), where the sensor alone is two to three times worse than on the
+# clean set, all 10 folds, with the evidence protocol (experiments/table_runs.h): every run that trains searches
+# the same 3-point grid (its learning rate at half, once and twice the value below) at a fifth of its steps on
+# seed 0, chosen per fold on that fold's own validation sequence (never its test sequence), then trains at the
+# chosen point on seeds 0, 1 and 2; test is evaluated once per seed; beliefs of (v, omega) scored with 16
+# samples for DnD. Steps and learning rates are table_cpu.yaml's, fixed before any run; the rows that differ
+# from the paper's protocol (the mean of 8 samples, the stage-0 sensor without the pose) are rows of their own,
+# not choices.
+# `dnd generate-kitti configs/kitti/hard_cpu.yaml && dnd table configs/kitti/table_hard_cpu.yaml`
+# Cost on a 2-core machine: the clean single-seed table's 1.5 h of runs times 3.6 (grids 0.6, seeds 3), about
+# 5.5 h, plus about 40 min of evaluation. Resumable.
+table: {name: KITTI table (hard synthetic set), run_dir: runs/kitti-hard-table, data: hard_cpu.yaml, parallel: 2,
+        seeds: [0, 1, 2], grid_points: 3, grid_fraction: 0.2, belief_samples: 16,
+        set: [train.eval_every=0, kitti.condition_on_pose=true, diffusion.estimate_samples=1]}
+runs:
+  # The sensor CNN pretrained on the velocities (stage 0): every filter baseline starts from its CNN
+  # (train.init_from_modules), as Kloss et al. pretrain their observation model.
+  sensor: {config: hard_cpu.yaml, set: [train.stage=0, train.steps=1000, optim.lr=1.0e-3, train.batch_size=32],
+    grid: [[optim.lr=5.0e-4], [optim.lr=1.0e-3], [optim.lr=2.0e-3]]}
+  # DnD as the paper trains it: stage 1 (zero prediction) then stage 2 (the truth's prediction with p = 0.5).
+  dnd_ts1: {config: hard_cpu.yaml, set: [train.stage=1, train.steps=600, optim.lr=3.0e-4],
+    grid: [[optim.lr=1.5e-4], [optim.lr=3.0e-4], [optim.lr=6.0e-4]]}
+  dnd_ts2: {config: hard_cpu.yaml, after: dnd_ts1, set: [train.stage=2, train.steps=600, optim.lr=3.0e-4],
+    grid: [[optim.lr=1.5e-4], [optim.lr=3.0e-4], [optim.lr=6.0e-4]]}
+  dnd2l_ts1: {config: hard_cpu_2l.yaml, set: [train.stage=1, train.steps=600, optim.lr=3.0e-4],
+    grid: [[optim.lr=1.5e-4], [optim.lr=3.0e-4], [optim.lr=6.0e-4]]}
+  dnd2l_ts2: {config: hard_cpu_2l.yaml, after: dnd2l_ts1, set: [train.stage=2, train.steps=600, optim.lr=3.0e-4],
+    grid: [[optim.lr=1.5e-4], [optim.lr=3.0e-4], [optim.lr=6.0e-4]]}
+  # This project's additions (cpu.yaml's chain without its stage 3, which table_paper.yaml has): the pretrained
+  # sensor and no pose in the condition.
+  dnd_chain_ts1: {config: hard_cpu.yaml, after: sensor, set: [kitti.condition_on_pose=false, train.stage=1,
+                                                         train.steps=200, optim.lr=3.0e-4],
+    grid: [[optim.lr=1.5e-4], [optim.lr=3.0e-4], [optim.lr=6.0e-4]]}
+  dnd_chain_ts2: {config: hard_cpu.yaml, after: dnd_chain_ts1, set: [kitti.condition_on_pose=false, train.stage=2,
+                                                                train.steps=600, optim.lr=3.0e-4],
+    grid: [[optim.lr=1.5e-4], [optim.lr=3.0e-4], [optim.lr=6.0e-4]]}
+  dekf: {config: hard_cpu.yaml, after: sensor, set: [kitti.method=dekf, "train.init_from_modules=[sensor]", train.stage=3, train.steps=200,
+                                                optim.lr=3.0e-4, train.bptt_windows=8],
+    grid: [[optim.lr=1.5e-4], [optim.lr=3.0e-4], [optim.lr=6.0e-4]]}
+  dukf: {config: hard_cpu.yaml, after: sensor, set: [kitti.method=dukf, "train.init_from_modules=[sensor]", train.stage=3, train.steps=200, optim.lr=3.0e-4,
+                                                train.bptt_windows=8],
+    grid: [[optim.lr=1.5e-4], [optim.lr=3.0e-4], [optim.lr=6.0e-4]]}
+  dmcukf: {config: hard_cpu.yaml, after: sensor, set: [kitti.method=dmcukf, "train.init_from_modules=[sensor]", train.stage=3, train.steps=200,
+                                                  optim.lr=3.0e-4, train.bptt_windows=8],
+    grid: [[optim.lr=1.5e-4], [optim.lr=3.0e-4], [optim.lr=6.0e-4]]}
+  dpf: {config: hard_cpu.yaml, after: sensor, set: [kitti.method=dpf, "train.init_from_modules=[sensor]", kitti.baseline.learned_process=true, train.stage=3,
+                                              train.steps=200, optim.lr=3.0e-4, train.bptt_windows=8],
+    grid: [[optim.lr=1.5e-4], [optim.lr=3.0e-4], [optim.lr=6.0e-4]]}
+  lstm_uni: {config: hard_cpu.yaml, after: sensor, set: [kitti.method=lstm_uni, "train.init_from_modules=[sensor]", train.stage=3, train.steps=200,
+                                                    optim.lr=3.0e-4, train.bptt_windows=8],
+    grid: [[optim.lr=1.5e-4], [optim.lr=3.0e-4], [optim.lr=6.0e-4]]}
+  lstm_dy: {config: hard_cpu.yaml, after: sensor, set: [kitti.method=lstm_dy, "train.init_from_modules=[sensor]", train.stage=3, train.steps=200,
+                                                  optim.lr=3.0e-4, train.bptt_windows=8],
+    grid: [[optim.lr=1.5e-4], [optim.lr=3.0e-4], [optim.lr=6.0e-4]]}
+  smoother_vel: {config: hard_cpu.yaml, after: sensor, set: [kitti.method=smoother, "train.init_from_modules=[sensor]", train.stage=3, train.steps=200,
+                                                       optim.lr=3.0e-4, train.bptt_windows=8],
+    grid: [[optim.lr=1.5e-4], [optim.lr=3.0e-4], [optim.lr=6.0e-4]]}
+  smoother_pos: {config: hard_cpu.yaml, after: sensor, set: [kitti.method=smoother, "train.init_from_modules=[sensor]", kitti.baseline.smoother_loss=pos,
+                                                       train.stage=3, train.steps=200, optim.lr=3.0e-4,
+                                                       train.bptt_windows=8],
+    grid: [[optim.lr=1.5e-4], [optim.lr=3.0e-4], [optim.lr=6.0e-4]]}
+
+rows:
+  - {name: DnD (3L), run: dnd_ts2, paper: 0.130 ± 0.011, paper_deg: 0.0534 ± 0.005}
+  - {name: DnD (2L), run: dnd2l_ts2, paper: 0.142 ± 0.016, paper_deg: 0.0554 ± 0.005}
+  - {name: "DnD (3L), mean of 8 samples", run: dnd_ts2, set: [diffusion.estimate_samples=8]}
+  - {name: "DnD (3L), stage 0 sensor, no pose in the condition", run: dnd_chain_ts2}
+  - {name: dUKF, run: dukf, paper: 0.180 ± 0.023, paper_deg: 0.0799 ± 0.008}
+  - {name: dEKF, run: dekf, paper: 0.168 ± 0.012, paper_deg: 0.0743 ± 0.007}
+  - {name: dPF-M-lrn, run: dpf, paper: 0.190 ± 0.030, paper_deg: 0.0900 ± 0.014}
+  - {name: dMCUKF, run: dmcukf, paper: 0.200 ± 0.030, paper_deg: 0.0820 ± 0.013}
+  - {name: LSTM (uni.), run: lstm_uni, paper: 0.757 ± 0.012 (10-frame windows), paper_deg: 0.3779 ± 0.054}
+  - {name: LSTM (dy.), run: lstm_dy, paper: 0.538 ± 0.057, paper_deg: 0.0788 ± 0.008}
+  - {name: "E2E Loss, Vel", run: smoother_vel, paper: 0.148 ± 0.009, paper_deg: 0.0720 ± 0.006}
+  - {name: "E2E Loss, Pos", run: smoother_pos, paper: 0.146 ± 0.010, paper_deg: 0.0762 ± 0.007}
+  - {name: Sensor alone, run: sensor, filter: sensor}
+claims:
+  - DnD (3L) < dEKF
+  - DnD (3L) < dUKF
+  - DnD (3L) < dMCUKF
+  - DnD (3L) < dPF-M-lrn
+  - DnD (3L) < LSTM (uni.)
+  - DnD (3L) < LSTM (dy.)
+  - DnD (3L) <= DnD (2L)
+  - dEKF < Sensor alone
