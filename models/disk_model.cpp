@@ -30,7 +30,12 @@ DiskModelImpl::DiskModelImpl(const Config& config, const DiskParts& parts) {
   if (sensor_head) {
     output_layer = register_module("output_layer", torch::nn::Linear(e, 2));
     if (parts.process_noise) noise_head = register_module("noise_head", torch::nn::Linear(e, 3));
-    if (sequence) sequence_head = register_module("sequence_head", torch::nn::Linear(parts.lstm ? b.lstm_hidden : e, 2));
+    if (sequence) {  // zero: the sequence models start as the sensor alone (src/filters/disk_sequence_filter.h)
+      sequence_head = register_module("sequence_head", torch::nn::Linear(parts.lstm ? b.lstm_hidden : e, 2));
+      torch::NoGradGuard no_grad;
+      sequence_head->weight.zero_();
+      sequence_head->bias.zero_();
+    }
   } else if (parts.head_outputs > 0) {
     const int64_t in = parts.lstm ? b.lstm_hidden : e;
     output_layer = register_module("output_layer", torch::nn::Linear(in, parts.head_outputs));

@@ -137,7 +137,9 @@ std::string disk_method_label(const Config& config) {
   if (!spec.fit_after_training) details.push_back(str_cat("after stage ", config.train.stage));
   if (spec.prediction_optional && !config.disk.use_prediction) details.push_back("w.o. pred");
   if (config.disk.eval_prior_from_truth) details.push_back("prior = the truth");
-  if ((spec.parts.lstm || spec.parts.transformer) && config.disk.baseline.residual)
+  if ((spec.parts.lstm || spec.parts.transformer) && config.disk.baseline.sensor_head)
+    details.push_back("correcting its sensor");
+  else if ((spec.parts.lstm || spec.parts.transformer) && config.disk.baseline.residual)
     details.push_back("residual on constant velocity");
   std::string out = spec.label;
   for (size_t i = 0; i < details.size(); ++i) out += (i == 0 ? " (" : ", ") + details[i];

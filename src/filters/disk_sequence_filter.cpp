@@ -23,11 +23,11 @@ void DiskSequenceRecursion::reset() {
 
 torch::Tensor DiskSequenceRecursion::advance(const torch::Tensor& feature, const torch::Tensor& prior) {
   const double scale = config_.disk.data.position_scale;
-  // With a sensor head the sequence model also reads the sensor's (normalised) position z_t.
+  // With a sensor head the sequence model also reads the sensor's (normalised) position z_t, and corrects it.
   auto head = model_->sequence_head ? model_->sequence_head : model_->output_layer;
-  const auto input = model_->sequence_head
-                         ? torch::cat({feature, model_->output_layer->forward(feature), prior.to(feature.dtype()) / scale}, 1)
-                         : torch::cat({feature, prior.to(feature.dtype()) / scale}, 1);  // (B, E + 4 | E + 2)
+  const auto sensed = model_->sequence_head ? model_->output_layer->forward(feature) : torch::Tensor();
+  const auto input = sensed.defined() ? torch::cat({feature, sensed, prior.to(feature.dtype()) / scale}, 1)
+                                      : torch::cat({feature, prior.to(feature.dtype()) / scale}, 1);  // (B, E + 4 | E + 2)
   torch::Tensor delta;
   if (model_->lstm) {
     auto [out, state] = model_->lstm->forward(input.unsqueeze(0), lstm_state_);
@@ -39,6 +39,7 @@ torch::Tensor DiskSequenceRecursion::advance(const torch::Tensor& feature, const
     const auto tokens = model_->sequence_position->forward(torch::stack(std::vector<torch::Tensor>(tokens_.begin(), tokens_.end()), 1));
     delta = head->forward(model_->sequence_encoder->forward(tokens).select(1, -1));
   }
+  if (sensed.defined()) return (sensed + delta) * scale;
   return config_.disk.baseline.residual ? prior + delta * scale : delta * scale;
 }
 

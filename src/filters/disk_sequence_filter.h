@@ -8,7 +8,9 @@
 // The estimate is x_t = x_hat_t + delta_t * position_scale with disk.baseline.residual (the "with dynamics"
 // form), else delta_t * position_scale. Trained by backpropagation through time over windows (stage 3).
 // With disk.baseline.sensor_head the input also holds the sensor's position z_t = output_layer(f_t) (the
-// VinT (w.o. pred) head, normalised) and delta_t comes from sequence_head.
+// VinT (w.o. pred) head, normalised), delta_t comes from sequence_head (zero at the start) and corrects the
+// sensor: x_t = (z_t + delta_t) * position_scale, so that training starts from the sensor alone; the prior
+// x_hat_t is an input, from which the model learns where to follow the dynamics instead (occlusions).
 #pragma once
 
 #include <deque>

@@ -255,5 +255,18 @@ TEST_CASE("disk Kalman filters: the innovation gate and the initial velocity cov
     const auto a = kalman->run(frames, initial), b = sensor->run(frames, initial);
     CHECK(max_abs_diff(a[t0].slice(1, 0, 2), b[t0].slice(1, 0, 2)) < 1e-3);
     CHECK(a[t0].slice(1, 0, 2).sub(initial.slice(1, 0, 2)).abs().max().item<float>() > 1e-2);  // not the prior
+    // The sequence models start as the sensor alone (their delta head is zero) and run on from it.
+    for (const std::string method : {"lstm", "transformer"}) {
+      INFO(method);
+      auto c = method_config(method);
+      c.disk.baseline.sensor_head = true;
+      const auto ck = fresh_checkpoint(c);
+      const auto model_filter = dnd::filters::make_disk_filter(method, c, &ck, false, 0);
+      const auto alone = dnd::filters::make_disk_filter("sensor", c, &ck, false, 0);
+      const auto longer = torch::randint(0, 256, {t0 + 4, 2, 3, size, size}, dnd::make_cpu_generator(6), torch::kUInt8);
+      const auto x = model_filter->run(longer, initial), y = alone->run(longer, initial);
+      CHECK(max_abs_diff(x.slice(0, t0).slice(2, 0, 2), y.slice(0, t0).slice(2, 0, 2)) < 1e-4);
+      CHECK(dnd::filters::disk_method_label(c).find("correcting its sensor") != std::string::npos);
+    }
   }
 }
