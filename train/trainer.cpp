@@ -3,6 +3,10 @@
 #include <fmt/format.h>
 #include <torch/torch.h>
 
+#include <signal.h>
+
+#include <algorithm>
+#include <cerrno>
 #include <chrono>
 #include <cmath>
 #include <filesystem>
@@ -88,6 +92,30 @@ void load_initial_weights(torch::nn::Module& model, const TensorMap& weights, co
   }
 }
 
+// A process killed while writing a file of the run folder (a checkpoint, config.yaml, metrics, a report or
+// a plot) leaves its temporary NAME.tmp.PID behind (src/core/atomic_file.h). With the folder locked, those of
+// processes that are gone are removed; a live writer's (a `dnd eval` beside the run) is left alone.
+void remove_abandoned_temporaries(const fs::path& run_dir, bool quiet) {
+  std::error_code listing;
+  std::vector<fs::path> abandoned;
+  for (auto it = fs::recursive_directory_iterator(run_dir, fs::directory_options::skip_permission_denied, listing);
+       it != fs::recursive_directory_iterator(); it.increment(listing)) {
+    if (listing) break;
+    const std::string name = it->path().filename().string();
+    const size_t at = name.rfind(".tmp.");
+    if (at == std::string::npos || at + 5 >= name.size()) continue;
+    const std::string pid = name.substr(at + 5);
+    if (pid.size() > 9 || !std::all_of(pid.begin(), pid.end(), [](char c) { return c >= '0' && c <= '9'; })) continue;
+    if (::kill(static_cast<pid_t>(std::stol(pid)), 0) == 0 || errno != ESRCH) continue;  // its writer lives
+    abandoned.push_back(it->path());
+  }
+  for (const auto& path : abandoned) {
+    std::error_code ignored;
+    fs::remove(path, ignored);
+    if (!quiet) std::fprintf(stderr, "removed %s, left by an interrupted write\n", path.c_str());
+  }
+}
+
 }  // namespace
 
 std::string latest_checkpoint_path(const std::string& run_dir) {
@@ -99,16 +127,7 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
   const fs::path run_dir(config.train.run_dir);
   fs::create_directories(run_dir);
   const RunLock lock(run_dir.string());  // held until this call returns
-  // A process killed while writing a checkpoint leaves its temporary file (NAME.tmp.PID) behind; with the
-  // folder locked no other writer is active, so they go.
-  std::error_code listing;
-  for (const auto& entry : fs::directory_iterator(run_dir / "checkpoints", listing)) {
-    if (entry.path().filename().string().find(".tmp.") != std::string::npos) {
-      std::error_code ignored;
-      fs::remove(entry.path(), ignored);
-      if (!quiet) std::fprintf(stderr, "removed %s, left by an interrupted checkpoint write\n", entry.path().c_str());
-    }
-  }
+  remove_abandoned_temporaries(run_dir, quiet);
   const std::string config_yaml = to_yaml(config);
   write_text(run_dir / "config.yaml", config_yaml);
 

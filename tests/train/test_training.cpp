@@ -1,6 +1,7 @@
 #include "tests/test_support.h"
 
 #include <torch/torch.h>
+#include <unistd.h>
 
 #include <filesystem>
 #include <fstream>
@@ -96,7 +97,13 @@ TEST_CASE("trainer: a stopped run resumes bit for bit", "[train][resume]") {
   }
   // A process killed after its last checkpoint (step 10) had already logged step 12: the resumed run logs
   // step 12 again, and the stale row goes. One killed while writing a checkpoint left its temporary file.
-  std::ofstream(dir.file("resumed/checkpoints/latest.pt.tmp.4242")) << "half a checkpoint";
+  // Its PIDs are of processes that are gone (beyond the kernel's pid_max); a live writer's file stays.
+  std::ofstream(dir.file("resumed/checkpoints/latest.pt.tmp.99999999")) << "half a checkpoint";
+  std::ofstream(dir.file("resumed/metrics.csv.tmp.99999998")) << "half a row";
+  std::filesystem::create_directories(dir.file("resumed/eval_test/plots"));
+  std::ofstream(dir.file("resumed/eval_test/plots/traj.png.tmp.99999997")) << "half a plot";
+  const std::string live = dir.file("resumed/eval_test/plots/other.png.tmp." + std::to_string(::getpid()));
+  std::ofstream(live) << "being written";
   {
     std::ofstream(dir.file("resumed/metrics.csv"), std::ios::app) << "12,9.5,0.001,1.0,100.0\n";
     std::ofstream(dir.file("resumed/metrics.jsonl"), std::ios::app)
@@ -106,7 +113,10 @@ TEST_CASE("trainer: a stopped run resumes bit for bit", "[train][resume]") {
   const auto done = dnd::train::run_training(resumed_config, second_half, 0, true);
   CHECK(done.finished);
   CHECK(done.steps_done == 24);
-  CHECK_FALSE(std::filesystem::exists(dir.file("resumed/checkpoints/latest.pt.tmp.4242")));
+  CHECK_FALSE(std::filesystem::exists(dir.file("resumed/checkpoints/latest.pt.tmp.99999999")));
+  CHECK_FALSE(std::filesystem::exists(dir.file("resumed/metrics.csv.tmp.99999998")));
+  CHECK_FALSE(std::filesystem::exists(dir.file("resumed/eval_test/plots/traj.png.tmp.99999997")));
+  CHECK(std::filesystem::exists(live));
 
   const auto a = dnd::load_checkpoint(dnd::train::latest_checkpoint_path(dir.file("straight")));
   const auto b = dnd::load_checkpoint(dnd::train::latest_checkpoint_path(dir.file("resumed")));
