@@ -7,6 +7,7 @@
 
 #include "experiments/tasks.h"
 #include "src/core/check.h"
+#include "src/core/slug.h"
 
 namespace dnd::experiments {
 namespace {
@@ -107,7 +108,12 @@ TablePreset load_table_preset(const std::string& path) {
       const int64_t count = task.fold_count(data);
       if (table["folds"]) {
         DND_CHECK(table["folds"].IsSequence(), path, ": table.folds must be a list of fold indices");
-        for (const auto& f : table["folds"]) p.folds.push_back(f.as<int64_t>());
+        for (const auto& f : table["folds"]) {
+          const auto fold = f.as<int64_t>();
+          DND_CHECK(std::find(p.folds.begin(), p.folds.end(), fold) == p.folds.end(), path, ": table.folds lists ",
+                    fold, " twice");
+          p.folds.push_back(fold);
+        }
       } else {
         for (int64_t f = 0; f < count; ++f) p.folds.push_back(f);
       }
@@ -156,6 +162,11 @@ TablePreset load_table_preset(const std::string& path) {
       if (item["paper_deg"]) row.paper_deg = item["paper_deg"].as<std::string>();
       if (item["filter"]) row.filter = item["filter"].as<std::string>();
       row.eval_overrides = string_list(item["set"], where + ".set");
+      // Each row's evaluations go to rows/<slug of its name>: two names with one slug would share a folder.
+      for (const auto& other : p.rows) {
+        DND_CHECK(slug(other.name) != slug(row.name), where, ": its folder rows/", slug(row.name),
+                  " is also row '", other.name, "''s; rename one of them");
+      }
       p.rows.push_back(std::move(row));
     }
     if (const auto claims = root["claims"]) {

@@ -8,6 +8,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <set>
 #include <string>
 #include <vector>
@@ -131,6 +132,28 @@ TEST_CASE("dnd table --rows: a comma-separated list of row names that may hold c
   CHECK_THROWS_WITH(ex::split_row_names(preset, "dEKF,E2E Loss"),
                     Catch::Contains("no row named 'E2E Loss'") && Catch::Contains("'E2E Loss, Vel'"));
   CHECK_THROWS_WITH(ex::split_row_names(preset, "dEK"), Catch::Contains("table_smoke.yaml: --rows"));
+}
+
+TEST_CASE("table presets: a fold listed twice and two rows sharing a folder are refused", "[table]") {
+  dnd::testing::ScratchDir dir("table_refusals");
+  std::ifstream in(dnd::testing::source_path("configs/kitti/table_smoke.yaml"));
+  std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const std::string smoke = dnd::testing::source_path("configs/kitti/smoke.yaml");
+  for (size_t at = 0; (at = text.find(" smoke.yaml", at)) != std::string::npos; at += smoke.size() + 1)
+    text.replace(at, 11, " " + smoke);
+  const auto load_with = [&](const std::string& from, const std::string& to) {
+    auto t = text;
+    const size_t at = t.find(from);
+    REQUIRE(at != std::string::npos);
+    t.replace(at, from.size(), to);
+    std::ofstream(dir.file("table.yaml")) << t;
+    return ex::load_table_preset(dir.file("table.yaml"));
+  };
+  CHECK_NOTHROW(load_with("folds: [0, 1]", "folds: [0, 1]"));
+  CHECK_THROWS_WITH(load_with("folds: [0, 1]", "folds: [1, 1]"), Catch::Contains("table.folds lists 1 twice"));
+  // "dEKF" and "dekf" have one slug, so one folder.
+  CHECK_THROWS_WITH(load_with("{name: dUKF, run: dukf", "{name: dekf, run: dukf"),
+                    Catch::Contains("row 'dEKF'") && Catch::Contains("rows/dekf") && Catch::Contains("row 'dekf''s"));
 }
 
 TEST_CASE("table grids and seeds: every point trains, the lowest val score is chosen, the seeds train at it",
