@@ -15,6 +15,7 @@
 
 #include "datasets/disk_generator.h"
 #include "src/core/check.h"
+#include "src/core/strict_yaml.h"
 #include "src/core/rng.h"
 
 namespace dnd::datasets {
@@ -35,7 +36,7 @@ DiskSequenceReader::DiskSequenceReader(const std::string& dir, const std::string
             " is missing): generate it with `dnd generate-disks CONFIG` or set disk.data.dir");
   YAML::Node m;
   try {
-    m = YAML::LoadFile(manifest.string());
+    m = load_strict_yaml(manifest.string());  // one document, no key twice
     const int64_t version = m["format_version"].as<int64_t>();
     DND_CHECK(version == kDiskFormatVersion, manifest.string(), " has format version ", version,
               ", this build reads ", kDiskFormatVersion, ": ", regenerate_hint(root_));
@@ -48,6 +49,8 @@ DiskSequenceReader::DiskSequenceReader(const std::string& dir, const std::string
   } catch (const YAML::Exception& e) {
     throw Error(
         fmt::format("{} is unreadable ({}): {}", manifest.string(), e.what(), regenerate_hint(root_)));
+  } catch (const ConfigError& e) {
+    throw Error(fmt::format("{}: {}", e.what(), regenerate_hint(root_)));
   }
   DND_CHECK(sequences_ >= 0 && frames_ > 0 && image_size_ > 0, manifest.string(), " has impossible counts");
   // A sequence is one PNG strip of frames x image_size pixels in a row: OpenCV's width is an int.

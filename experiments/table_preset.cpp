@@ -8,6 +8,7 @@
 #include "experiments/tasks.h"
 #include "src/core/check.h"
 #include "src/core/slug.h"
+#include "src/core/strict_yaml.h"
 
 namespace dnd::experiments {
 namespace {
@@ -52,12 +53,7 @@ bool is_table_preset(const std::string& path) {
 
 TablePreset load_table_preset(const std::string& path) {
   DND_CHECK(fs::is_regular_file(path), "table preset '", path, "' is not a file (see configs/disk/table_*.yaml)");
-  YAML::Node root;
-  try {
-    root = YAML::LoadFile(path);
-  } catch (const YAML::Exception& e) {
-    throw Error(path + ": " + e.what());
-  }
+  const YAML::Node root = load_strict_yaml(path);  // one document, no key twice
   TablePreset p;
   p.path = path;
   const fs::path base = fs::path(path).parent_path();

@@ -1,4 +1,5 @@
 #include "src/core/config.h"
+#include "src/core/strict_yaml.h"
 
 #include <fmt/format.h>
 #include <yaml-cpp/yaml.h>
@@ -393,5 +394,7 @@ std::string to_yaml(const Config& config, bool with_docs) {
 void require_task(const Config& config, Task task, const std::string& what) {
   if (config.task != task) throw Error(str_cat(what, " is a checkpoint of task '", config.task, "', not ", task));
 }
+
+YAML::Node load_strict_yaml(const std::string& path) { return parse_yaml_text(read_text_file(path), path); }
 
 }  // namespace dnd

@@ -5,7 +5,6 @@
 #include <algorithm>
 #include <filesystem>
 #include <fstream>
-#include <iterator>
 #include <string>
 
 #include "datasets/disk_dataset.h"
@@ -210,6 +209,11 @@ TEST_CASE("disk dataset: round trip, context indices, time order, streaming, err
     ds::DiskTrajectoryStream stream(reader, {0, 2}, 2);
     CHECK(stream.next().has_value());
     CHECK_THROWS_WITH(stream.next(), Catch::Contains("labels.csv"));
+    // A manifest with a key twice is refused, not read as the key's first value.
+    std::ofstream(dir.path() / "train/manifest.yaml", std::ios::app) << "frames: 9999\n";
+    CHECK_THROWS_WITH(ds::DiskSequenceReader(dir.path().string(), "train"),
+                      Catch::Contains("train/manifest.yaml") && Catch::Contains("appears twice") &&
+                          Catch::Contains("--overwrite"));
   }
 
   SECTION("garbage in labels.csv is an error naming the file and the line, never a number") {

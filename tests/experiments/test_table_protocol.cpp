@@ -151,6 +151,9 @@ TEST_CASE("table presets: a fold listed twice and two rows sharing a folder are 
   };
   CHECK_NOTHROW(load_with("folds: [0, 1]", "folds: [0, 1]"));
   CHECK_THROWS_WITH(load_with("folds: [0, 1]", "folds: [1, 1]"), Catch::Contains("table.folds lists 1 twice"));
+  // The strict reader: a key twice in one map is refused, not read as its first value.
+  CHECK_THROWS_WITH(load_with("folds: [0, 1]", "folds: [0, 1], folds: [0]"),
+                    Catch::Contains("table.yaml") && Catch::Contains("appears twice"));
   // "dEKF" and "dekf" have one slug, so one folder.
   CHECK_THROWS_WITH(load_with("{name: dUKF, run: dukf", "{name: dekf, run: dukf"),
                     Catch::Contains("row 'dEKF'") && Catch::Contains("rows/dekf") && Catch::Contains("row 'dekf''s"));
