@@ -6,11 +6,14 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <map>
 #include <thread>
 
 #include "eval/periodic_eval.h"
+#include "experiments/stale_runs.h"
 #include "experiments/tasks.h"
+#include "src/core/atomic_file.h"
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
 #include "src/core/processes.h"
@@ -51,12 +54,29 @@ Config crossval_stage_config(const CrossvalOptions& options, int64_t fold, size_
 
 KittiFoldResult run_crossval_fold(const CrossvalOptions& options, int64_t fold) {
   const Config base = load_config(options.config_path, options.overrides);
-  const auto result_path = fold_dir(base, fold) / "result.json";
-  if (fs::exists(result_path)) return read_kitti_fold_result(result_path.string());
+  Config eval_config = base;
+  eval_config.kitti.data.fold = fold;
+  // The fold's result is keyed by every stage's resolved config and the evaluation's (result.config.yaml
+  // beside it): reused for those only; a result of other settings is refused with the difference.
+  std::string key = to_yaml(eval_config);
+  for (size_t i = 0; i < base.kitti.crossval.stages.size(); ++i) key += "---\n" + to_yaml(crossval_stage_config(options, fold, i));
+  const auto result_path = fold_dir(base, fold) / "result.json", key_path = fold_dir(base, fold) / "result.config.yaml";
+  if (fs::exists(result_path) && fs::exists(key_path)) {
+    std::ifstream in(key_path);
+    const std::string stored((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    DND_CHECK(stored == key, "crossval: ", result_path.string(), " came from other settings than asked now; delete ",
+              fold_dir(base, fold).string(), " to train and evaluate the fold again", differing_lines(stored, key));
+    return read_kitti_fold_result(result_path.string());
+  }
   std::string sensor;
   std::vector<LabelledCheckpoint> dnd;
   for (size_t i = 0; i < base.kitti.crossval.stages.size(); ++i) {
     const Config stage = crossval_stage_config(options, fold, i);
+    const auto stage_checkpoint = train::latest_checkpoint_path(stage.train.run_dir);
+    if (fs::exists(stage_checkpoint)) {
+      require_trained_with(stage, stage_checkpoint, fmt::format("crossval: fold {} stage {}", fold, stage.train.stage),
+                           "delete " + stage.train.run_dir + " (and the later stages) to train it again");
+    }
     if (!stage_finished(stage)) {
       std::fprintf(stderr, "fold %lld: stage %lld, %lld steps -> %s\n", static_cast<long long>(fold),
                    static_cast<long long>(stage.train.stage), static_cast<long long>(stage.train.steps),
@@ -71,9 +91,8 @@ KittiFoldResult run_crossval_fold(const CrossvalOptions& options, int64_t fold) 
       dnd.push_back({kitti_dnd_label(stage), checkpoint, {}});
     }
   }
-  Config eval_config = base;
-  eval_config.kitti.data.fold = fold;
   const auto result = evaluate_kitti_fold(eval_config, sensor, dnd, false, fold_dir(base, fold).string());
+  write_file_atomically(key_path.string(), [&](std::ostream& os) { os << key; });
   std::printf("%s", kitti_fold_markdown(result).c_str());
   return result;
 }

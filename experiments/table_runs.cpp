@@ -17,6 +17,7 @@
 #include <sstream>
 #include <thread>
 
+#include "experiments/stale_runs.h"
 #include "experiments/tasks.h"
 #include "src/core/atomic_file.h"
 #include "src/core/check.h"
@@ -191,24 +192,11 @@ bool table_job_finished(const TablePreset& preset, const TableJob& job) {
   const auto config = table_job_config(preset, job);
   const auto path = train::latest_checkpoint_path(config.train.run_dir);
   if (!fs::exists(path)) return false;
-  const auto checkpoint = load_checkpoint(path);
   // A job's folder holds the run of its resolved config only: one trained with other settings (a changed
-  // preset or grid choice) is never reused silently. Both are compared as this build resolves them, so that
-  // fields added since keep their defaults on both sides.
-  const auto stored = to_yaml(parse_config(checkpoint.config_yaml, path + " [config]"));
-  const auto wanted = to_yaml(config);
-  if (stored != wanted) {
-    std::istringstream a(stored), b(wanted);
-    std::string differences, x, y;
-    for (int shown = 0; std::getline(a, x) && std::getline(b, y) && shown < 4;) {
-      if (x == y) continue;
-      differences += fmt::format("\n  trained: {}\n  wanted:  {}", x, y);
-      ++shown;
-    }
-    throw Error(fmt::format("table: {} was trained with other settings than run '{}' now asks for; delete {} to "
-                            "train it again{}",
-                            path, job.name(), config.train.run_dir, differences));
-  }
+  // preset or grid choice) is never reused silently.
+  require_trained_with(config, path, "table: run '" + job.name() + "'",
+                       "delete " + config.train.run_dir + " to train it again");
+  const auto checkpoint = load_checkpoint(path);
   return checkpoint.step >= config.train.steps;
 }
 

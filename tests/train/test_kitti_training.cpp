@@ -152,6 +152,18 @@ TEST_CASE("kitti training: stages through the one trainer, resume, and a cross-v
     const auto again = dnd::experiments::run_crossval_fold(options, 1);
     CHECK(fs::last_write_time(fold / "result.json") == stamp);
     CHECK(again.methods[2].m_per_m == Approx(result.methods[2].m_per_m).epsilon(1e-6));
+    // Under other settings the fold's result is refused with the difference, never reused.
+    auto other = options;
+    other.overrides.push_back("optim.warmup_steps=7");
+    CHECK_THROWS_WITH(dnd::experiments::run_crossval_fold(other, 1),
+                      Catch::Contains("came from other settings") && Catch::Contains("warmup_steps: 7") &&
+                          Catch::Contains("fold_1"));
+    // Without the result, the stages trained under the old settings are refused the same way.
+    fs::rename(fold / "result.json", fold / "result.json.kept");
+    CHECK_THROWS_WITH(dnd::experiments::run_crossval_fold(other, 1),
+                      Catch::Contains("fold 1 stage 0") && Catch::Contains("trained with other settings") &&
+                          Catch::Contains("warmup_steps: 7"));
+    fs::rename(fold / "result.json.kept", fold / "result.json");
     std::ifstream csv(fold / "windows.csv");
     int lines = 0;
     for (std::string line; std::getline(csv, line);) ++lines;
