@@ -189,10 +189,9 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
   const int64_t stop = max_steps_this_call > 0 ? std::min(total, step + max_steps_this_call) : total;
   MetricsWriter metrics((run_dir / "metrics").string());
   std::unique_ptr<MetricsWriter> progress_rows;
-  if (step > 0) {  // a resumed run: rows a stopped process wrote after its last checkpoint are written again
-    metrics.drop_rows_after(static_cast<double>(step));
-    MetricsWriter((run_dir / "eval_progress").string()).drop_rows_after(static_cast<double>(step));
-  }
+  // Rows a stopped process wrote after its last checkpoint (all of them if it had none yet) are written again.
+  metrics.drop_rows_after(static_cast<double>(step));
+  MetricsWriter((run_dir / "eval_progress").string()).drop_rows_after(static_cast<double>(step));
   auto evaluate_now = [&]() {
     // Building the copy initialises weights from the global generator: its state is restored afterwards.
     at::Generator torch_default = at::detail::getDefaultCPUGenerator();

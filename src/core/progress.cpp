@@ -3,6 +3,7 @@
 #include <fmt/format.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdlib>
 #include <filesystem>
@@ -105,16 +106,25 @@ void MetricsWriter::write(const std::vector<std::pair<std::string, double>>& row
 
 void MetricsWriter::drop_rows_after(double step) {
   // Rows whose first column (the step) exceeds `step`: written after the checkpoint a resumed run starts
-  // from, by a process that was stopped before its next checkpoint.
+  // from, by a process that was stopped before its next checkpoint; and a row cut off by the stop (fewer
+  // fields than the header; a JSON line without its closing brace).
   const auto keep = [&](const std::string& path, bool has_header, const auto& first_value) {
     std::ifstream in(path);
     if (!in) return;
     std::string kept, line;
     bool dropped = false, first = true;
+    std::ptrdiff_t fields = -1;  // commas of the CSV header
     while (std::getline(in, line)) {
-      const bool header = has_header && first;
+      if (has_header && first) {
+        first = false;
+        fields = std::count(line.begin(), line.end(), ',');
+        kept += line + "\n";
+        continue;
+      }
       first = false;
-      if (!header && !line.empty() && std::strtod(first_value(line).c_str(), nullptr) > step) {
+      if (line.empty()) continue;
+      const bool cut = has_header ? std::count(line.begin(), line.end(), ',') != fields : line.back() != '}';
+      if (cut || std::strtod(first_value(line).c_str(), nullptr) > step) {
         dropped = true;
         continue;
       }

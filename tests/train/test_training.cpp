@@ -105,9 +105,10 @@ TEST_CASE("trainer: a stopped run resumes bit for bit", "[train][resume]") {
   const std::string live = dir.file("resumed/eval_test/plots/other.png.tmp." + std::to_string(::getpid()));
   std::ofstream(live) << "being written";
   {
-    std::ofstream(dir.file("resumed/metrics.csv"), std::ios::app) << "12,9.5,0.001,1.0,100.0\n";
+    std::ofstream(dir.file("resumed/metrics.csv"), std::ios::app) << "12,9.5,0.001,1.0,100.0\n13,9.4";
     std::ofstream(dir.file("resumed/metrics.jsonl"), std::ios::app)
-        << "{\"step\": 12, \"loss\": 9.5, \"lr\": 0.001, \"grad_norm\": 1, \"samples_per_s\": 100}\n";
+        << "{\"step\": 12, \"loss\": 9.5, \"lr\": 0.001, \"grad_norm\": 1, \"samples_per_s\": 100}\n"
+        << "{\"step\": 13, \"lo";  // cut off by the stop
   }
   dnd::train::ToyTask second_half(resumed_config);  // a new process would start exactly like this
   const auto done = dnd::train::run_training(resumed_config, second_half, 0, true);
@@ -131,7 +132,21 @@ TEST_CASE("trainer: a stopped run resumes bit for bit", "[train][resume]") {
   CHECK(count_lines(dir.file("resumed/metrics.csv")) == 1 + 7);
   CHECK(count_lines(dir.file("resumed/metrics.jsonl")) == 7);
   std::ifstream rows(dir.file("resumed/metrics.csv"));
-  for (std::string line; std::getline(rows, line);) CHECK(line.find(",9.5,") == std::string::npos);
+  for (std::string line; std::getline(rows, line);) {
+    CHECK(line.find(",9.5,") == std::string::npos);
+    CHECK(line.rfind("13,", 0) == std::string::npos);  // the cut-off row is gone
+  }
+  std::ifstream json_rows(dir.file("resumed/metrics.jsonl"));
+  for (std::string line; std::getline(json_rows, line);) CHECK(line.back() == '}');
+
+  // A run killed before its first checkpoint starts from step 0 again: the rows it had logged go, so that
+  // every step is logged once.
+  const auto fresh_config = toy_config(dir.file("fresh"), small);
+  std::filesystem::create_directories(dir.file("fresh"));
+  std::ofstream(dir.file("fresh/metrics.csv")) << "step,loss,lr,grad_norm,samples_per_s\n4,9.5,0.001,1.0,100.0\n";
+  dnd::train::ToyTask fresh(fresh_config);
+  dnd::train::run_training(fresh_config, fresh, 0, true);
+  CHECK(count_lines(dir.file("fresh/metrics.csv")) == 1 + 6);  // steps 4 ... 24 once each
 }
 
 namespace {
