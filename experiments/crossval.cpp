@@ -9,13 +9,13 @@
 #include <iterator>
 #include <map>
 #include <thread>
+#include <vector>
 
 #include "eval/periodic_eval.h"
 #include "experiments/stale_runs.h"
 #include "experiments/tasks.h"
 #include "src/core/atomic_file.h"
 #include "src/core/check.h"
-#include "src/core/checkpoint.h"
 #include "src/core/processes.h"
 #include "train/trainer.h"
 
@@ -28,11 +28,6 @@ namespace fs = std::filesystem;
 
 fs::path fold_dir(const Config& base, int64_t fold) {
   return fs::path(base.kitti.crossval.run_dir) / ("fold_" + std::to_string(fold));
-}
-
-bool stage_finished(const Config& stage) {
-  const auto path = train::latest_checkpoint_path(stage.train.run_dir);
-  return fs::exists(path) && load_checkpoint(path).step >= stage.train.steps;
 }
 
 }  // namespace
@@ -58,8 +53,12 @@ KittiFoldResult run_crossval_fold(const CrossvalOptions& options, int64_t fold) 
   eval_config.kitti.data.fold = fold;
   // The fold's result is keyed by every stage's resolved config and the evaluation's (result.config.yaml
   // beside it): reused for those only; a result of other settings is refused with the difference.
+  std::vector<Config> stages;
   std::string key = to_yaml(eval_config);
-  for (size_t i = 0; i < base.kitti.crossval.stages.size(); ++i) key += "---\n" + to_yaml(crossval_stage_config(options, fold, i));
+  for (size_t i = 0; i < base.kitti.crossval.stages.size(); ++i) {
+    stages.push_back(crossval_stage_config(options, fold, i));
+    key += "---\n" + to_yaml(stages.back());
+  }
   const auto result_path = fold_dir(base, fold) / "result.json", key_path = fold_dir(base, fold) / "result.config.yaml";
   if (fs::exists(result_path) && fs::exists(key_path)) {
     std::ifstream in(key_path);
@@ -70,14 +69,15 @@ KittiFoldResult run_crossval_fold(const CrossvalOptions& options, int64_t fold) 
   }
   std::string sensor;
   std::vector<LabelledCheckpoint> dnd;
-  for (size_t i = 0; i < base.kitti.crossval.stages.size(); ++i) {
-    const Config stage = crossval_stage_config(options, fold, i);
+  for (const Config& stage : stages) {
     const auto stage_checkpoint = train::latest_checkpoint_path(stage.train.run_dir);
-    if (fs::exists(stage_checkpoint)) {
-      require_trained_with(stage, stage_checkpoint, fmt::format("crossval: fold {} stage {}", fold, stage.train.stage),
-                           "delete " + stage.train.run_dir + " (and the later stages) to train it again");
-    }
-    if (!stage_finished(stage)) {
+    // A stage trained with other settings is refused, never reused; a finished one is not trained again.
+    const int64_t trained =
+        !fs::exists(stage_checkpoint)
+            ? -1
+            : require_trained_with(stage, stage_checkpoint, fmt::format("crossval: fold {} stage {}", fold, stage.train.stage),
+                                   "delete " + stage.train.run_dir + " (and the later stages) to train it again");
+    if (trained < stage.train.steps) {
       std::fprintf(stderr, "fold %lld: stage %lld, %lld steps -> %s\n", static_cast<long long>(fold),
                    static_cast<long long>(stage.train.stage), static_cast<long long>(stage.train.steps),
                    stage.train.run_dir.c_str());

@@ -24,12 +24,12 @@ std::string differing_lines(const std::string& trained, const std::string& wante
   return out;
 }
 
-void require_trained_with(const Config& wanted, const std::string& path, const std::string& what,
-                          const std::string& fix) {
+int64_t require_trained_with(const Config& wanted, const std::string& path, const std::string& what,
+                             const std::string& fix) {
   const auto checkpoint = load_checkpoint(path);
   const auto stored = to_yaml(parse_config(checkpoint.config_yaml, path + " [config]"));
   const auto asked = to_yaml(wanted);
-  if (stored == asked) return;
+  if (stored == asked) return checkpoint.step;
   throw Error(fmt::format("{}: {} was trained with other settings than asked now; {}{}", what, path, fix,
                           differing_lines(stored, asked)));
 }

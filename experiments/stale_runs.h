@@ -13,8 +13,8 @@ std::string differing_lines(const std::string& trained, const std::string& wante
 
 // Throws, naming `what`, the checkpoint, the differing lines and `fix`, when the checkpoint at `path` was
 // trained with other settings than `wanted`; both are compared as this build resolves them, so that fields
-// added since keep their defaults on both sides.
-void require_trained_with(const Config& wanted, const std::string& path, const std::string& what,
+// added since keep their defaults on both sides. Returns the checkpoint's step.
+int64_t require_trained_with(const Config& wanted, const std::string& path, const std::string& what,
                           const std::string& fix);
 
 }  // namespace dnd::experiments

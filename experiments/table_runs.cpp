@@ -194,10 +194,8 @@ bool table_job_finished(const TablePreset& preset, const TableJob& job) {
   if (!fs::exists(path)) return false;
   // A job's folder holds the run of its resolved config only: one trained with other settings (a changed
   // preset or grid choice) is never reused silently.
-  require_trained_with(config, path, "table: run '" + job.name() + "'",
-                       "delete " + config.train.run_dir + " to train it again");
-  const auto checkpoint = load_checkpoint(path);
-  return checkpoint.step >= config.train.steps;
+  return require_trained_with(config, path, "table: run '" + job.name() + "'",
+                              "delete " + config.train.run_dir + " to train it again") >= config.train.steps;
 }
 
 void train_table_job(const TablePreset& preset, const TableJob& job, bool quiet) {
