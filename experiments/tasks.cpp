@@ -67,6 +67,7 @@ train::FinalEvaluation no_final_evaluation(const Config&) {
 const std::vector<TaskSpec> kTasks = {
     {Task::kToy,
      make_task<train::ToyTask>,
+     [](const Config& config) { return train::ToyTask(config).make_model_copy(); },
      parameter_count,
      [](const Config&) { return train::PeriodicEvaluation{}; },
      [](const Config& config) {
@@ -83,6 +84,7 @@ const std::vector<TaskSpec> kTasks = {
      nullptr},
     {Task::kDisk,
      make_task<train::DiskTask>,
+     [](const Config& config) -> std::shared_ptr<torch::nn::Module> { return filters::make_disk_model(config).ptr(); },
      parameter_count,
      eval::disk_periodic_evaluation,
      no_final_evaluation,
@@ -100,6 +102,7 @@ const std::vector<TaskSpec> kTasks = {
      nullptr},
     {Task::kKitti,
      make_task<train::KittiTask>,
+     [](const Config& config) -> std::shared_ptr<torch::nn::Module> { return filters::make_kitti_model(config).ptr(); },
      [](train::TrainingTask& task) {
        return models::kitti_parameter_report(dynamic_cast<models::KittiModelImpl&>(task.model()));
      },

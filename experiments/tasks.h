@@ -30,6 +30,7 @@ struct BenchGroup {
 struct TaskSpec {
   Task task;
   std::unique_ptr<train::TrainingTask> (*make_training_task)(const Config& config);  // seeds, model, data
+  std::shared_ptr<torch::nn::Module> (*make_model)(const Config& config);           // the model alone
   std::string (*describe_model)(train::TrainingTask& task);                // e.g. its parameter counts
   train::PeriodicEvaluation (*periodic_evaluation)(const Config& config);  // empty: none
   train::FinalEvaluation (*final_evaluation)(const Config& config);        // empty: none

@@ -149,10 +149,17 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
     load_state_dict(model, c.model, ckpt_path + " [model]");
     ema.restore(c.ema, c.step, ckpt_path + " [ema]");
     load_adamw_state(optimizer, model, c.optimizer, ckpt_path + " [optimizer]");
-    DND_CHECK(c.rng.count("train") && c.rng.count("torch_default"), ckpt_path, " lacks the generator states");
-    generator.set_state(c.rng.at("train"));
     at::Generator torch_default = at::detail::getDefaultCPUGenerator();  // a handle to the global generator
-    torch_default.set_state(c.rng.at("torch_default"));
+    for (auto [name, target] : {std::pair<const char*, at::Generator*>{"train", &generator},
+                                {"torch_default", &torch_default}}) {
+      const auto it = c.rng.find(name);
+      DND_CHECK(it != c.rng.end(), ckpt_path, " lacks the generator state '", name, "'");
+      const auto expected = target->get_state();
+      DND_CHECK(it->second.scalar_type() == expected.scalar_type() && it->second.sizes() == expected.sizes(), ckpt_path,
+                ": generator state '", name, "' is ", it->second.dtype(), " of shape ", it->second.sizes(),
+                "; this LibTorch's CPU generator state is ", expected.dtype(), " of shape ", expected.sizes());
+      target->set_state(it->second.contiguous());
+    }
     step = c.step;
     fitted = c.extra;
     if (!quiet)

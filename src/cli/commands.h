@@ -38,5 +38,6 @@ Subcommand add_generate_kitti_command(CLI::App& app);
 Subcommand add_table_command(CLI::App& app, const int64_t& threads);
 Subcommand add_crossval_command(CLI::App& app, const int64_t& threads);
 Subcommand add_bench_command(CLI::App& app, const int64_t& threads);
+Subcommand add_import_command(CLI::App& app);
 
 }  // namespace dnd::cli

@@ -28,7 +28,7 @@ int main(int argc, char** argv) {
   const std::vector<Subcommand> commands = {
       add_config_command(app),          add_train_command(app, threads),    add_eval_command(app, threads),
       add_generate_disks_command(app),  add_generate_kitti_command(app),    add_table_command(app, threads),
-      add_crossval_command(app, threads), add_bench_command(app, threads)};
+      add_crossval_command(app, threads), add_bench_command(app, threads), add_import_command(app)};
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

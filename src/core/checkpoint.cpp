@@ -8,56 +8,18 @@
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <limits>
 #include <set>
 
 #include "src/core/check.h"
-#include "src/core/fnv.h"
+#include "src/core/torch_archive.h"
 
 namespace dnd {
 namespace {
 
 namespace fs = std::filesystem;
 
-// The files are zip archives (torch.save's format). Ours carry a checksum as the archive's comment: the tag
-// and the FNV-1a 64 hash, in hex, of every byte before the comment-length field of the end record. Zip
-// readers, torch.load included, ignore the comment.
-constexpr char kChecksumTag[] = "dnd-fnv1a64:";
-constexpr size_t kEndRecordBytes = 22;                     // end of central directory, without its comment
 constexpr uintmax_t kMaxFileBytes = uintmax_t{1} << 36;  // 64 GiB: a bound on what one load may allocate
-
-uint32_t little_endian(const std::vector<char>& bytes, size_t at, int width) {
-  uint32_t v = 0;
-  for (int i = width - 1; i >= 0; --i) v = (v << 8) | static_cast<unsigned char>(bytes[at + static_cast<size_t>(i)]);
-  return v;
-}
-
-// The offset of the end-of-central-directory record whose comment runs exactly to the end of the file;
-// npos when there is none (a truncated or foreign file).
-size_t find_end_record(const std::vector<char>& bytes) {
-  if (bytes.size() < kEndRecordBytes) return std::string::npos;
-  const size_t lowest = bytes.size() >= kEndRecordBytes + 65535 ? bytes.size() - kEndRecordBytes - 65535 : 0;
-  for (size_t at = bytes.size() - kEndRecordBytes + 1; at-- > lowest;) {
-    if (bytes[at] == 'P' && bytes[at + 1] == 'K' && bytes[at + 2] == 5 && bytes[at + 3] == 6 &&
-        at + kEndRecordBytes + little_endian(bytes, at + 20, 2) == bytes.size()) {
-      return at;
-    }
-  }
-  return std::string::npos;
-}
-
-std::string hex(uint64_t v) { return fmt::format("{:016x}", v); }
-
-// Appends the checksum comment to a freshly written archive (whose end record has no comment).
-std::vector<char> with_checksum(std::vector<char> bytes) {
-  const size_t end = find_end_record(bytes);
-  DND_CHECK(end != std::string::npos && end + kEndRecordBytes == bytes.size(),
-            "internal: the serialised checkpoint is not a zip archive without a comment");
-  const std::string comment = kChecksumTag + hex(fnv1a64(bytes.data(), end + 20));
-  bytes[end + 20] = static_cast<char>(comment.size() & 0xff);
-  bytes[end + 21] = static_cast<char>(comment.size() >> 8);
-  bytes.insert(bytes.end(), comment.begin(), comment.end());
-  return bytes;
-}
 
 std::vector<char> read_bytes(const std::string& path, const char* what) {
   std::error_code error;
@@ -77,33 +39,14 @@ std::vector<char> read_bytes(const std::string& path, const char* what) {
   return bytes;
 }
 
-// What a file must be before the unpickler sees it: a complete zip archive whose central directory lies
-// inside the file and, where it carries our checksum, the bytes that were written.
-void check_archive(const std::vector<char>& bytes, const std::string& path, const char* what) {
-  DND_CHECK(!bytes.empty(), what, " '", path, "' is empty: it was probably cut off while being written");
-  const std::string fix = "; use an earlier copy or save it again";
-  DND_CHECK(bytes.size() >= 4 && bytes[0] == 'P' && bytes[1] == 'K' && bytes[2] == 3 && bytes[3] == 4, what, " '",
-            path, "' is not a zip archive as torch.save and dnd write them (truncated or corrupt?)", fix);
-  const size_t end = find_end_record(bytes);
-  DND_CHECK(end != std::string::npos, what, " '", path, "' is truncated or corrupt (no end of its zip directory)",
-            fix);
-  const uint32_t directory_size = little_endian(bytes, end + 12, 4), directory_at = little_endian(bytes, end + 16, 4);
-  if (directory_at != 0xffffffffu) {  // else the zip64 record holds them; the reader checks those
-    DND_CHECK(uint64_t{directory_at} + directory_size <= end, what, " '", path,
-              "' is truncated or corrupt (its zip directory points outside the file)", fix);
-  }
-  const std::string comment(bytes.begin() + static_cast<std::ptrdiff_t>(end + kEndRecordBytes), bytes.end());
-  if (comment.rfind(kChecksumTag, 0) == 0) {
-    const std::string expected = hex(fnv1a64(bytes.data(), end + 20));
-    DND_CHECK(comment == kChecksumTag + expected, what, " '", path,
-              "' does not match the checksum it was written with: its bytes changed since (bit rot, a partial "
-              "copy or an edit)", fix);
-  }
-}
-
-c10::IValue unpickle(const std::string& path, const char* what) {
+// The file's root value. Nothing reaches LibTorch's unpickler before check_torch_archive accepted it.
+c10::IValue unpickle(const std::string& path, const char* what, Checksum checksum) {
   const auto bytes = read_bytes(path, what);
-  check_archive(bytes, path, what);
+  const TorchArchive archive = check_torch_archive(bytes, path, what);
+  DND_CHECK(archive.has_checksum || checksum == Checksum::kOptional, what, " '", path,
+            "' carries no dnd checksum (it was saved by torch.save or its zip comment was removed), so its bytes "
+            "cannot be trusted to be the ones written; bring it in with `dnd import ", path,
+            " OUT.pt`, which checks it and writes a checksummed copy");
   try {
     return torch::pickle_load(bytes);
   } catch (const c10::Error& e) {
@@ -140,6 +83,29 @@ const c10::IValue& require(const c10::impl::GenericDict& dict, const std::string
   return it->value();
 }
 
+int64_t require_int(const c10::impl::GenericDict& dict, const std::string& key, const std::string& path,
+                    int64_t lowest, int64_t highest) {
+  const auto& v = require(dict, key, path);
+  DND_CHECK(v.isInt(), "checkpoint '", path, "': '", key, "' is ", v.tagKind(), ", not an integer");
+  const int64_t n = v.toInt();
+  DND_CHECK(n >= lowest && n <= highest, "checkpoint '", path, "': '", key, "' is ", n, ", outside ", lowest, "..",
+            highest);
+  return n;
+}
+
+const std::string& require_string(const c10::impl::GenericDict& dict, const std::string& key,
+                                  const std::string& path) {
+  const auto& v = require(dict, key, path);
+  DND_CHECK(v.isString(), "checkpoint '", path, "': '", key, "' is ", v.tagKind(), ", not a string");
+  return v.toStringRef();
+}
+
+TensorMap require_tensors(const c10::impl::GenericDict& dict, const std::string& key, const std::string& path) {
+  const auto& v = require(dict, key, path);
+  DND_CHECK(v.isGenericDict(), "checkpoint '", path, "': '", key, "' is ", v.tagKind(), ", not a dict of tensors");
+  return from_generic_dict(v.toGenericDict(), path + " [" + key + "]");
+}
+
 std::string list_names(const std::vector<std::string>& names) {
   std::string out;
   const size_t shown = std::min<size_t>(names.size(), 12);
@@ -150,6 +116,27 @@ std::string list_names(const std::vector<std::string>& names) {
 
 std::string state_key(const torch::Tensor& p) {
   return c10::guts::to_string(p.unsafeGetTensorImpl());
+}
+
+bool has_format_tag(const c10::impl::GenericDict& dict) {
+  const auto format = dict.find("format");
+  return format != dict.end() && format->value().isString() && format->value().toStringRef() == "dnd-checkpoint";
+}
+
+Checkpoint checkpoint_from_dict(const c10::impl::GenericDict& dict, const std::string& path) {
+  Checkpoint c;
+  c.format_version = require_int(dict, "format_version", path, 1, std::numeric_limits<int64_t>::max());
+  DND_CHECK(c.format_version <= kCheckpointFormatVersion, "checkpoint '", path, "' has format version ",
+            c.format_version, " but this build reads up to ", kCheckpointFormatVersion,
+            ": update the program");
+  c.config_yaml = require_string(dict, "config", path);
+  c.step = require_int(dict, "step", path, 0, kMaxCheckpointStep);
+  c.model = require_tensors(dict, "model", path);
+  c.ema = require_tensors(dict, "ema", path);
+  c.optimizer = require_tensors(dict, "optimizer", path);
+  c.rng = require_tensors(dict, "rng", path);
+  c.extra = require_tensors(dict, "extra", path);
+  return c;
 }
 
 }  // namespace
@@ -170,29 +157,29 @@ void save_checkpoint(const Checkpoint& c, const std::string& path) {
       path, [&](std::ostream& out) { out.write(bytes.data(), static_cast<std::streamsize>(bytes.size())); });
 }
 
-Checkpoint load_checkpoint(const std::string& path) {
-  const c10::IValue value = unpickle(path, "checkpoint");
+Checkpoint load_checkpoint(const std::string& path, Checksum checksum) {
+  const c10::IValue value = unpickle(path, "checkpoint", checksum);
   DND_CHECK(value.isGenericDict(), "checkpoint '", path,
             "' does not hold a dict: it is not a dnd checkpoint");
   const auto dict = value.toGenericDict();
-  const auto format = dict.find("format");
-  DND_CHECK(
-      format != dict.end() && format->value().isString() && format->value().toStringRef() == "dnd-checkpoint",
-      "'", path,
-      "' is not a dnd checkpoint (no format tag); a plain state dict is imported with load_tensor_file");
-  Checkpoint c;
-  c.format_version = require(dict, "format_version", path).toInt();
-  DND_CHECK(c.format_version <= kCheckpointFormatVersion, "checkpoint '", path, "' has format version ",
-            c.format_version, " but this build reads up to ", kCheckpointFormatVersion,
-            ": update the program");
-  c.config_yaml = require(dict, "config", path).toStringRef();
-  c.step = require(dict, "step", path).toInt();
-  c.model = from_generic_dict(require(dict, "model", path).toGenericDict(), path + " [model]");
-  c.ema = from_generic_dict(require(dict, "ema", path).toGenericDict(), path + " [ema]");
-  c.optimizer = from_generic_dict(require(dict, "optimizer", path).toGenericDict(), path + " [optimizer]");
-  c.rng = from_generic_dict(require(dict, "rng", path).toGenericDict(), path + " [rng]");
-  c.extra = from_generic_dict(require(dict, "extra", path).toGenericDict(), path + " [extra]");
-  return c;
+  DND_CHECK(has_format_tag(dict), "'", path,
+            "' is not a dnd checkpoint (no format tag); a plain state dict is imported with `dnd import FILE OUT.pt "
+            "--config CONFIG`");
+  return checkpoint_from_dict(dict, path);
+}
+
+ForeignFile load_foreign_file(const std::string& path) {
+  const c10::IValue value = unpickle(path, "file", Checksum::kOptional);
+  DND_CHECK(value.isGenericDict(), "'", path, "' does not hold a dict; in Python save a state dict with "
+            "torch.save(dict(model.state_dict()), path)");
+  const auto dict = value.toGenericDict();
+  ForeignFile file;
+  file.is_checkpoint = has_format_tag(dict);
+  if (file.is_checkpoint)
+    file.checkpoint = checkpoint_from_dict(dict, path);
+  else
+    file.tensors = from_generic_dict(dict, path);
+  return file;
 }
 
 TensorMap state_dict(const torch::nn::Module& module) {
@@ -241,8 +228,8 @@ void load_checkpoint_weights(torch::nn::Module& module, const Checkpoint& checkp
   load_state_dict(module, weights, source);
 }
 
-TensorMap load_tensor_file(const std::string& path) {
-  const c10::IValue value = unpickle(path, "tensor file");
+TensorMap load_tensor_file(const std::string& path, Checksum checksum) {
+  const c10::IValue value = unpickle(path, "tensor file", checksum);
   DND_CHECK(
       value.isGenericDict(), "tensor file '", path,
       "' does not hold a plain dict; in Python save it with torch.save(dict(model.state_dict()), path)");
@@ -284,13 +271,19 @@ void load_adamw_state(torch::optim::AdamW& optimizer, const torch::nn::Module& m
   for (const auto& p : module.named_parameters(true)) {
     const auto step = state.find(p.key() + "/step");
     if (step == state.end()) continue;
+    DND_CHECK(step->second.numel() == 1 && !step->second.is_complex(), source, ": optimizer step of '", p.key(),
+              "' is a tensor of shape ", step->second.sizes(), ", not one number");
+    const double steps = step->second.item<double>();
+    DND_CHECK(steps >= 0 && steps <= static_cast<double>(kMaxCheckpointStep), source, ": optimizer step of '",
+              p.key(), "' is ", steps, ", outside 0..", kMaxCheckpointStep);
     auto s = std::make_unique<torch::optim::AdamWParamState>();
-    s->step(step->second.item<int64_t>());
+    s->step(static_cast<int64_t>(steps));
     for (const char* part : {"exp_avg", "exp_avg_sq"}) {
       const auto it = state.find(p.key() + "/" + part);
       DND_CHECK(it != state.end(), source, ": optimizer state of '", p.key(), "' lacks ", part);
-      DND_CHECK(it->second.sizes() == p.value().sizes(), source, ": optimizer ", part, " of '", p.key(),
-                "' has shape ", it->second.sizes(), ", parameter has ", p.value().sizes());
+      DND_CHECK(it->second.sizes() == p.value().sizes() && it->second.is_floating_point(), source, ": optimizer ",
+                part, " of '", p.key(), "' is ", it->second.dtype(), " of shape ", it->second.sizes(),
+                "; the parameter is ", p.value().dtype(), " of shape ", p.value().sizes());
       auto t = it->second.to(p.value().options()).clone();
       if (std::string(part) == "exp_avg")
         s->exp_avg(t);
@@ -300,6 +293,8 @@ void load_adamw_state(torch::optim::AdamW& optimizer, const torch::nn::Module& m
     }
     const auto max_sq = state.find(p.key() + "/max_exp_avg_sq");
     if (max_sq != state.end()) {
+      DND_CHECK(max_sq->second.sizes() == p.value().sizes(), source, ": optimizer max_exp_avg_sq of '", p.key(),
+                "' has shape ", max_sq->second.sizes(), ", the parameter ", p.value().sizes());
       s->max_exp_avg_sq(max_sq->second.to(p.value().options()).clone());
       used.insert(max_sq->first);
     }

@@ -29,6 +29,11 @@ namespace dnd {
 using TensorMap = std::map<std::string, torch::Tensor>;
 
 constexpr int64_t kCheckpointFormatVersion = 1;
+constexpr int64_t kMaxCheckpointStep = int64_t{1} << 40;  // a bound on `step` read from a file
+
+// Files this project writes carry a checksum (src/core/torch_archive.h) and are read with kRequired; a file
+// from Python's torch.save has none and is read with kOptional (golden tensors, `dnd import`).
+enum class Checksum { kRequired, kOptional };
 
 struct Checkpoint {
   int64_t format_version = kCheckpointFormatVersion;
@@ -44,9 +49,19 @@ struct Checkpoint {
 // Writes `checkpoint` to `path` atomically (creating the folder). A failure leaves any previous file intact.
 void save_checkpoint(const Checkpoint& checkpoint, const std::string& path);
 
-// Reads a checkpoint; a missing, truncated, foreign or newer-format file throws dnd::Error naming the path.
-Checkpoint load_checkpoint(const std::string& path);
+// Reads a checkpoint. Before anything is unpickled the file is checked (src/core/torch_archive.h); a missing,
+// truncated, unchecksummed (with kRequired: the message names `dnd import`), unsafe, foreign or newer-format file
+// throws dnd::Error naming the path, and so does every field of the wrong type or outside its range.
+Checkpoint load_checkpoint(const std::string& path, Checksum checksum = Checksum::kRequired);
 
+// A file from outside (read with Checksum::kOptional, checked as above): a dnd checkpoint (`is_checkpoint`,
+// e.g. one saved again by Python) or a plain dict of tensors (`tensors`). `dnd import` reads these.
+struct ForeignFile {
+  bool is_checkpoint = false;
+  Checkpoint checkpoint;
+  TensorMap tensors;
+};
+ForeignFile load_foreign_file(const std::string& path);
 
 // Every parameter and buffer of `module` by its dotted state-dict name (detached, sharing storage).
 TensorMap state_dict(const torch::nn::Module& module);
@@ -61,9 +76,9 @@ void load_checkpoint_weights(torch::nn::Module& module, const Checkpoint& checkp
                              const std::string& path);
 
 // Reads a file written by Python's `torch.save(dict_of_tensors, f)` (e.g.
-// `torch.save(dict(model.state_dict()), f)`) or by `save_tensor_file`. Values that are not tensors are an
-// error.
-TensorMap load_tensor_file(const std::string& path);
+// `torch.save(dict(model.state_dict()), f)`; with kOptional) or by `save_tensor_file`, checked as checkpoints
+// are. Values that are not tensors are an error.
+TensorMap load_tensor_file(const std::string& path, Checksum checksum);
 void save_tensor_file(const TensorMap& tensors, const std::string& path);
 
 // The entries whose key starts with `prefix`, with the prefix removed (e.g. "param/" of the golden files,

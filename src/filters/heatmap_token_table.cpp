@@ -19,6 +19,47 @@ namespace dnd::filters {
 namespace {
 
 int64_t grid_offset(const Config& config) { return static_cast<int64_t>(std::floor(config.disk.data.heatmap_radius)); }
+int64_t grid_side(const Config& config) { return config.disk.generator.image_size + 2 * grid_offset(config); }
+
+// The tokens (n, E) of table rows `index` (n) (layout in the header), with `model` in eval mode, no gradients.
+torch::Tensor encode_rows(models::DiskModel& model, const Config& config, const torch::Tensor& index) {
+  const int64_t offset = grid_offset(config), side = grid_side(config), count = side * side + 1;
+  const float far = -static_cast<float>(10 * (side + config.disk.data.heatmap_radius));
+  auto centres = torch::stack({index.remainder(side) - offset, index.div(side, "floor") - offset}, 1)
+                     .to(torch::kFloat32);
+  // The last row: a centre far outside the image, whose heatmap is empty.
+  centres.masked_fill_((index == count - 1).unsqueeze(1), far);
+  const auto device = model->parameters().front().device();
+  const auto heat = prior_heatmap(config, centres.to(device), HeatmapKind::kBinary);
+  return model->vision_encoder->encode_images(datasets::normalize_images(heat, config.disk.data));
+}
+
+// Why a stored table cannot be used ("" if it can): its layout, shape and values must be those the model and
+// config give, checked on a few rows encoded again (a table of zeros, shifted rows or NaN is rebuilt).
+std::string stored_table_problem(const TensorMap& file, models::DiskModel& model, const Config& config,
+                                 uint64_t wanted_key) {
+  const auto k = file.find("key"), t = file.find("tokens"), l = file.find("layout");
+  if (k == file.end() || t == file.end() || l == file.end()) return "it lacks key, tokens or layout";
+  if (k->second.numel() != 1 || k->second.scalar_type() != torch::kInt64 ||
+      static_cast<uint64_t>(k->second.item<int64_t>()) != wanted_key)
+    return "it was built for other encoder weights or heatmap settings";
+  const int64_t side = grid_side(config);
+  if (l->second.numel() != 2 || l->second.scalar_type() != torch::kInt64 || l->second[0].item<int64_t>() != grid_offset(config) ||
+      l->second[1].item<int64_t>() != side)
+    return "its layout is not the one of this config's image size and heatmap radius";
+  const auto& tokens = t->second;
+  const auto probe = torch::tensor({int64_t{0}, side * (side / 2) + side / 2, side * side});  // corner, centre, empty
+  const auto expected = encode_rows(model, config, probe).to(torch::kCPU);
+  if (tokens.dim() != 2 || tokens.size(0) != side * side + 1 || tokens.size(1) != expected.size(1) ||
+      tokens.scalar_type() != expected.scalar_type())
+    return fmt::format("its tokens are {} of shape {}, not {} of shape ({}, {})", c10::toString(tokens.scalar_type()),
+                       tokens.sizes(), c10::toString(expected.scalar_type()), side * side + 1, expected.size(1));
+  if (!torch::isfinite(tokens).all().item<bool>()) return "its tokens hold NaN or infinite values";
+  const double scale = 1.0 + expected.abs().max().item<double>();
+  const double error = (tokens.index_select(0, probe) - expected).abs().max().item<double>();
+  if (error > 1e-4 * scale) return fmt::format("its tokens differ from the encoder's by {:.3g}", error);
+  return "";
+}
 
 }  // namespace
 
@@ -41,25 +82,14 @@ HeatmapTokenTable HeatmapTokenTable::build(models::DiskModel& model, const Confi
   const auto t0 = std::chrono::steady_clock::now();
   HeatmapTokenTable table;
   table.offset_ = grid_offset(config);
-  table.side_ = config.disk.generator.image_size + 2 * table.offset_;
+  table.side_ = grid_side(config);
   table.key_ = key(model, config);
-  const auto device = model->parameters().front().device();
   model->eval();
   torch::NoGradGuard no_grad;
   const int64_t count = table.side_ * table.side_ + 1;
   std::vector<torch::Tensor> tokens;
   for (int64_t start = 0; start < count; start += batch) {
-    const int64_t n = std::min(batch, count - start);
-    auto index = torch::arange(start, start + n, torch::kInt64);
-    auto centres = torch::stack({index.remainder(table.side_) - table.offset_,
-                                 index.div(table.side_, "floor") - table.offset_},
-                                1)
-                       .to(torch::kFloat32);
-    // The last row: a centre far outside the image, whose heatmap is empty.
-    const float far = -static_cast<float>(10 * (table.side_ + config.disk.data.heatmap_radius));
-    centres.masked_fill_((index == count - 1).unsqueeze(1), far);
-    const auto heat = prior_heatmap(config, centres.to(device), HeatmapKind::kBinary);
-    tokens.push_back(model->vision_encoder->encode_images(datasets::normalize_images(heat, config.disk.data)));
+    tokens.push_back(encode_rows(model, config, torch::arange(start, std::min(start + batch, count), torch::kInt64)));
   }
   table.tokens_ = torch::cat(tokens, 0);
   table.build_seconds_ = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -72,24 +102,25 @@ HeatmapTokenTable HeatmapTokenTable::load_or_build(models::DiskModel& model, con
                                                    const std::string& path, bool* rebuilt) {
   const uint64_t wanted = key(model, config);
   if (std::filesystem::is_regular_file(path)) {
+    std::string problem;
     try {
-      const auto file = load_tensor_file(path);
-      const auto k = file.find("key"), t = file.find("tokens"), l = file.find("layout");
-      if (k != file.end() && t != file.end() && l != file.end() && l->second.numel() == 2 &&
-          static_cast<uint64_t>(k->second.item<int64_t>()) == wanted) {
+      const auto file = load_tensor_file(path, Checksum::kRequired);
+      model->eval();
+      torch::NoGradGuard no_grad;
+      problem = stored_table_problem(file, model, config, wanted);
+      if (problem.empty()) {
         HeatmapTokenTable table;
-        table.offset_ = l->second[0].item<int64_t>();
-        table.side_ = l->second[1].item<int64_t>();
+        table.offset_ = grid_offset(config);
+        table.side_ = grid_side(config);
         table.key_ = wanted;
-        table.tokens_ = t->second.to(model->parameters().front().device());
-        if (table.tokens_.dim() == 2 && table.tokens_.size(0) == table.side_ * table.side_ + 1) {
-          if (rebuilt) *rebuilt = false;
-          return table;
-        }
+        table.tokens_ = file.at("tokens").to(model->parameters().front().device());
+        if (rebuilt) *rebuilt = false;
+        return table;
       }
     } catch (const Error& e) {
-      std::fprintf(stderr, "heatmap token table %s is unreadable (%s); rebuilding it\n", path.c_str(), e.what());
+      problem = e.what();
     }
+    std::fprintf(stderr, "heatmap token table %s cannot be used (%s); rebuilding it\n", path.c_str(), problem.c_str());
   }
   auto table = build(model, config);
   if (rebuilt) *rebuilt = true;

@@ -2,6 +2,7 @@
 
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdlib>
 #include <filesystem>
@@ -122,7 +123,7 @@ TEST_CASE("checkpoint: round trip, strict loading, corrupt and interrupted files
     CHECK_THROWS_WITH(dnd::load_checkpoint(dir.file("absent.pt")), Catch::Contains("absent.pt"));
     dnd::save_tensor_file({{"w", torch::ones({2})}}, dir.file("plain.pt"));
     CHECK_THROWS_WITH(dnd::load_checkpoint(dir.file("plain.pt")), Catch::Contains("not a dnd checkpoint"));
-    CHECK(dnd::load_tensor_file(dir.file("plain.pt")).at("w").sum().item<double>() == 2.0);
+    CHECK(dnd::load_tensor_file(dir.file("plain.pt"), dnd::Checksum::kRequired).at("w").sum().item<double>() == 2.0);
   }
 
   SECTION("crafted and bit-rotted files are errors naming the path before the unpickler reads them") {
@@ -141,11 +142,14 @@ TEST_CASE("checkpoint: round trip, strict loading, corrupt and interrupted files
     auto wrong_sum = bytes;
     wrong_sum[wrong_sum.size() - 1] = wrong_sum.back() == '0' ? '1' : '0';
     CHECK_THROWS_WITH(dnd::load_checkpoint(write_bytes("wrong_sum.pt", wrong_sum)), Catch::Contains("checksum"));
-    // Without the comment (a file of another writer) the archive is still read, after the structure checks.
+    // Without the comment (as torch.save writes it) the file is refused by default and read with kOptional.
     std::vector<char> plain(bytes.begin(), bytes.end() - 28);
     plain[plain.size() - 2] = 0;
     plain[plain.size() - 1] = 0;
-    CHECK(dnd::load_checkpoint(write_bytes("plain_archive.pt", plain)).step == 1);
+    CHECK_THROWS_WITH(dnd::load_checkpoint(write_bytes("plain_archive.pt", plain)),
+                      Catch::Contains("plain_archive.pt") && Catch::Contains("no dnd checksum") &&
+                          Catch::Contains("dnd import"));
+    CHECK(dnd::load_checkpoint(dir.file("plain_archive.pt"), dnd::Checksum::kOptional).step == 1);
     auto outside = plain;  // the central directory's offset (end record bytes 16-19) beyond the file
     for (int i = 16; i < 20; ++i) outside[outside.size() - 22 + static_cast<size_t>(i)] = i == 19 ? 0x7f : 0;
     CHECK_THROWS_WITH(dnd::load_checkpoint(write_bytes("outside.pt", outside)),
@@ -163,7 +167,29 @@ TEST_CASE("checkpoint: round trip, strict loading, corrupt and interrupted files
                                                              Catch::Contains("not a regular file"));
     REQUIRE(std::system(("mkfifo '" + dir.file("pipe.pt") + "'").c_str()) == 0);
     CHECK_THROWS_WITH(dnd::load_checkpoint(dir.file("pipe.pt")), Catch::Contains("not a regular file"));
-    CHECK_THROWS_WITH(dnd::load_tensor_file(dir.file("folder.pt")), Catch::Contains("not a regular file"));
+    CHECK_THROWS_WITH(dnd::load_tensor_file(dir.file("folder.pt"), dnd::Checksum::kOptional),
+                      Catch::Contains("not a regular file"));
+
+    // Pickles that crash LibTorch's unpickler (it does not check its stack) are refused at their offset: the
+    // start of data.pkl overwritten, the archive otherwise intact (and, edited, without its checksum).
+    const std::string pickle_start = std::string("\x80\x02" "ctorch.jit._pickle\nrestore_type_tag\n");
+    const auto at = std::search(plain.begin(), plain.end(), pickle_start.begin(), pickle_start.end()) - plain.begin();
+    REQUIRE(at < static_cast<std::ptrdiff_t>(plain.size()));
+    const std::vector<std::pair<std::string, std::string>> crafted = {
+        {std::string("\x80\x02" "ctorch._utils\n_rebuild_tensor_v2\n)R", 37),
+         "at byte 36 of data.pkl: _rebuild_tensor_v2 takes (storage"},  // an empty tuple as a tensor's arguments
+        {std::string("\x80\x02R", 3), "at byte 2 of data.pkl: an opcode takes a value from an empty stack"},
+        {std::string("\x80\x02)Q", 4), "at byte 3 of data.pkl: a persistent id that is not a 5-tuple"},
+        {std::string("\x80\x02" "ctorch._utils\n_rebuild_tensor_v3\n", 35), "global 'torch._utils._rebuild_tensor_v3'"},
+        {std::string("\x80\x02" "cos\nsystem\n", 13), "global 'os.system'"}};
+    for (size_t i = 0; i < crafted.size(); ++i) {
+      auto file = plain;
+      std::copy(crafted[i].first.begin(), crafted[i].first.end(), file.begin() + at);
+      const auto name = "crafted_" + std::to_string(i) + ".pt";
+      CHECK_THROWS_WITH(dnd::load_checkpoint(write_bytes(name, file), dnd::Checksum::kOptional),
+                        Catch::Contains(name) && Catch::Contains("unsafe or corrupt pickle") &&
+                            Catch::Contains(crafted[i].second));
+    }
   }
 
   SECTION("non-finite weights are an error naming the file, the weights and the entry") {

@@ -2,11 +2,15 @@
 
 #include <torch/torch.h>
 
+#include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
+#include <vector>
 
 #include "datasets/disk_dataset.h"
 #include "models/disk_model.h"
+#include "src/core/checkpoint.h"
 #include "src/core/rng.h"
 #include "src/filters/disk_sensor.h"
 #include "src/filters/disk_dnd_filter.h"
@@ -88,6 +92,32 @@ TEST_CASE("heatmap token table: every heatmap's token, exact look-ups, the same 
     CHECK(max_abs_diff(retrained.lookup(prior), wider_encode) < 1e-5);
     // A corrupt file is rebuilt, not used.
     std::ofstream(path, std::ios::trunc) << "not a table";
+    f::HeatmapTokenTable::load_or_build(model, wider, path, &rebuilt);
+    CHECK(rebuilt);
+    // A file with the right key but tokens of zeros, rows shifted by one or a NaN is rebuilt too: a few rows
+    // are encoded again and compared. So is one without the checksum.
+    const auto stored = dnd::load_tensor_file(path, dnd::Checksum::kRequired);
+    const auto& tokens = stored.at("tokens");
+    const std::vector<std::pair<std::string, torch::Tensor>> damaged = {
+        {"zeros", torch::zeros_like(tokens)},
+        {"shifted", torch::roll(tokens, 1, 0)},
+        {"nan", tokens.clone().index_put_({5, 0}, std::nanf(""))}};
+    for (const auto& [what, bad] : damaged) {
+      auto file = stored;
+      file["tokens"] = bad;
+      dnd::save_tensor_file(file, path);
+      const auto loaded = f::HeatmapTokenTable::load_or_build(model, wider, path, &rebuilt);
+      INFO(what);
+      CHECK(rebuilt);
+      CHECK(max_abs_diff(loaded.lookup(prior), wider_encode) < 1e-5);
+    }
+    {  // the checksum comment (28 bytes) cut and its length zeroed: the archive torch.save would write
+      std::ifstream in(path, std::ios::binary);
+      std::vector<char> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+      bytes.resize(bytes.size() - 28);
+      bytes[bytes.size() - 2] = bytes[bytes.size() - 1] = 0;
+      std::ofstream(path, std::ios::binary | std::ios::trunc).write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
+    }
     f::HeatmapTokenTable::load_or_build(model, wider, path, &rebuilt);
     CHECK(rebuilt);
   }

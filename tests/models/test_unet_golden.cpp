@@ -37,7 +37,7 @@ dnd::UnetConfig golden_unet_config(const dnd::TensorMap& golden) {
 TEST_CASE("ConditionalUnet1D equals the official implementation (golden unet_3l.pt)", "[unet][golden]") {
   const std::string path = dnd::testing::golden_file_or_skip("unet_3l.pt");
   if (path.empty()) return;
-  const dnd::TensorMap golden = dnd::load_tensor_file(path);
+  const dnd::TensorMap golden = dnd::load_tensor_file(path, dnd::Checksum::kOptional);
   REQUIRE(dnd::testing::golden_has(golden,
                                    {"meta/input_dim", "meta/global_cond_dim", "meta/diffusion_step_embed_dim",
                                     "meta/down_dims", "meta/kernel_size", "meta/n_groups",

@@ -40,7 +40,7 @@ TEST_CASE("EfficientNetB0 with GroupNorm equals the official implementation (gol
           "[vint][efficientnet][golden]") {
   const std::string path = dnd::testing::golden_file_or_skip("effnet_b0_gn.pt");
   if (path.empty()) return;
-  const dnd::TensorMap golden = dnd::load_tensor_file(path);
+  const dnd::TensorMap golden = dnd::load_tensor_file(path, dnd::Checksum::kOptional);
   REQUIRE(dnd::testing::golden_has(golden, {"meta/total_params", "input/x"}, "efficientnet golden"));
   dnd::models::EfficientNetB0 net;
   net->eval();
@@ -75,7 +75,7 @@ TEST_CASE("EfficientNetB0 with GroupNorm equals the official implementation (gol
 TEST_CASE("Vint equals the official DnDFilter ViNT (golden vint_dnd.pt)", "[vint][golden]") {
   const std::string path = dnd::testing::golden_file_or_skip("vint_dnd.pt");
   if (path.empty()) return;
-  const dnd::TensorMap golden = dnd::load_tensor_file(path);
+  const dnd::TensorMap golden = dnd::load_tensor_file(path, dnd::Checksum::kOptional);
   REQUIRE(dnd::testing::golden_has(golden, {"meta/context_size", "meta/total_params", "input/obs_img"},
                                    "vint golden"));
   const auto weights = dnd::select_prefix(golden, "param/");
