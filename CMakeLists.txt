@@ -12,6 +12,16 @@ endif()
 option(DND_BUILD_TESTS "build the Catch2 unit tests" ON)
 option(DND_REQUIRE_TCMALLOC "fail when tcmalloc is missing (else fall back to tuned glibc malloc)" ON)
 option(DND_BUILD_GLIBC_BASELINE "build dnd-glibc, the same program without tcmalloc, for allocator benchmarks" ON)
+# .ci/fuzz: an address + undefined-behaviour sanitized build of everything, and (with clang) the fuzz targets.
+option(DND_SANITIZE "build with -fsanitize=address,undefined (no tcmalloc)" OFF)
+option(DND_FUZZ "build the libFuzzer targets of fuzz/ (clang; implies DND_SANITIZE)" OFF)
+if(DND_FUZZ)
+  set(DND_SANITIZE ON)
+endif()
+if(DND_SANITIZE)
+  set(DND_REQUIRE_TCMALLOC OFF)
+  set(DND_BUILD_GLIBC_BASELINE OFF)
+endif()
 set(DND_GOLDEN_DIR "${CMAKE_SOURCE_DIR}/../shared/golden" CACHE PATH
     "golden tensors of the official Python implementations (tests that need them are skipped when absent)")
 
@@ -28,6 +38,17 @@ endif()
 include(third_party/dependencies.cmake)
 
 add_compile_options(-Wall -Wextra)
+if(DND_SANITIZE)
+  # vptr is left out: LibTorch's classes come from a library built without the sanitizer's type info.
+  set(DND_SANITIZERS -fsanitize=address,undefined -fno-sanitize=vptr -fno-omit-frame-pointer)
+  add_compile_options(${DND_SANITIZERS})
+  add_link_options(${DND_SANITIZERS})
+  if(DND_FUZZ)
+    add_compile_options(-fsanitize=fuzzer-no-link)
+  endif()
+  unset(DND_TCMALLOC_LIBRARY CACHE)
+  set(DND_TCMALLOC_LIBRARY "")
+endif()
 
 # One library per folder, of every source in it (a new file needs no line here); dependencies point one way:
 # core <- models, datasets <- filters <- train <- eval <- experiments <- dnd (checked by .ci/check_includes).
@@ -86,6 +107,10 @@ target_link_libraries(dnd PRIVATE dnd_experiments CLI11::CLI11)
 if(DND_BUILD_GLIBC_BASELINE)
   add_executable(dnd-glibc $<TARGET_OBJECTS:dnd_cli_main>)
   target_link_libraries(dnd-glibc PRIVATE dnd_experiments CLI11::CLI11)
+endif()
+
+if(DND_FUZZ)
+  add_subdirectory(fuzz)
 endif()
 
 if(DND_BUILD_TESTS)

@@ -54,7 +54,7 @@ DiskSequenceReader::DiskSequenceReader(const std::string& dir, const std::string
   }
   DND_CHECK(sequences_ >= 0 && frames_ > 0 && image_size_ > 0, manifest.string(), " has impossible counts");
   // A sequence is one PNG strip of frames x image_size pixels in a row: OpenCV's width is an int.
-  DND_CHECK(sequences_ <= 100000000 && image_size_ <= 4096 && frames_ * image_size_ <= (int64_t{1} << 30),
+  DND_CHECK(sequences_ <= 100000000 && image_size_ <= 4096 && frames_ <= (int64_t{1} << 30) / image_size_,
             manifest.string(), " has counts no generated set has (", sequences_, " sequences, ", frames_,
             " frames of ", image_size_, " px; a sequence's strip is at most 2^30 px wide): ", regenerate_hint(root_));
 }

@@ -12,6 +12,7 @@
 
 #include "datasets/disk_dataset.h"
 #include "eval/plots.h"
+#include "src/core/atomic_file.h"
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
 #include "src/core/rng.h"
@@ -235,19 +236,19 @@ nlohmann::json belief_json(const BeliefScores& s) {
 
 void write_disk_report(const DiskEvaluation& e, const std::string& out_dir) {
   fs::create_directories(out_dir);
-  std::ofstream(fs::path(out_dir) / "eval.md") << disk_evaluation_markdown(e);
-  std::ofstream csv(fs::path(out_dir) / "trajectories.csv");
-  csv << "trajectory,rmse,spread,dead_reckoning_rmse,occlusion_reference_rmse,occluded_frames\n";
+  write_text_atomically((fs::path(out_dir) / "eval.md").string(), disk_evaluation_markdown(e));
+  std::string csv = "trajectory,rmse,spread,dead_reckoning_rmse,occlusion_reference_rmse,occluded_frames\n";
   for (const auto& t : e.trajectories) {
-    csv << fmt::format("{},{:.6f},{:.6f},{:.6f},{:.6f},{}\n", t.index, t.rmse, t.spread,
+    csv += fmt::format("{},{:.6f},{:.6f},{:.6f},{:.6f},{}\n", t.index, t.rmse, t.spread,
                        t.dead_reckoning_rmse, t.reference_rmse, t.occluded_frames);
   }
-  std::ofstream frames(fs::path(out_dir) / "frames.csv");
-  frames << "trajectory,t,truth_x,truth_y,estimate_x,estimate_y,occluded\n";
+  write_text_atomically((fs::path(out_dir) / "trajectories.csv").string(), csv);
+  std::string frames = "trajectory,t,truth_x,truth_y,estimate_x,estimate_y,occluded\n";
   for (const auto& f : e.frames) {
-    frames << fmt::format("{},{},{:.4f},{:.4f},{:.4f},{:.4f},{:d}\n", f.trajectory, f.time, f.truth_x, f.truth_y,
+    frames += fmt::format("{},{},{:.4f},{:.4f},{:.4f},{:.4f},{:d}\n", f.trajectory, f.time, f.truth_x, f.truth_y,
                           f.estimate_x, f.estimate_y, static_cast<int>(f.occluded));
   }
+  write_text_atomically((fs::path(out_dir) / "frames.csv").string(), frames);
   nlohmann::json json{{"checkpoint", e.checkpoint},
                       {"weights", e.weights},
                       {"split", e.split},
@@ -265,7 +266,7 @@ void write_disk_report(const DiskEvaluation& e, const std::string& out_dir) {
     json["methods"].push_back(
         {{"method", m.method}, {"rmse", m.rmse_mean}, {"spread", m.spread_mean}, {"rmse_se", m.rmse_se}});
   }
-  std::ofstream(fs::path(out_dir) / "eval.json") << json.dump(2) << "\n";
+  write_text_atomically((fs::path(out_dir) / "eval.json").string(), json.dump(2) + "\n");
 }
 
 DiskEvaluation evaluate_disk_checkpoint(const std::string& checkpoint_path, bool use_raw,

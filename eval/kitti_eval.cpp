@@ -11,6 +11,7 @@
 #include <fstream>
 
 #include "eval/plots.h"
+#include "src/core/atomic_file.h"
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
 #include "src/core/constants.h"
@@ -228,7 +229,7 @@ KittiFoldResult evaluate_kitti_fold(const Config& config, const std::string& sen
   }
   write_file_atomically((fs::path(out_dir) / "result.json").string(),
                         [&](std::ostream& os) { os << json.dump(2) << "\n"; });
-  std::ofstream(fs::path(out_dir) / "result.md") << kitti_fold_markdown(result);
+  write_text_atomically((fs::path(out_dir) / "result.md").string(), kitti_fold_markdown(result));
   const auto& first = windows.front();
   plot_first_window(runs, test[static_cast<size_t>(first.trajectory)].state.slice(0, first.start, first.start + first.length),
                     out_dir);

@@ -49,10 +49,6 @@ std::string column_name(const std::string& label) {
   return name.empty() ? "series" : name;
 }
 
-void write_text(const fs::path& path, const std::string& text) {
-  write_file_atomically(path.string(), [&](std::ostream& out) { out << text; });
-}
-
 const char* kPreamble =
     "set datafile separator ','\n"
     "set datafile missing 'NaN'\n"
@@ -98,7 +94,7 @@ std::vector<std::vector<std::string>> read_csv(const fs::path& path) {
 bool render_gnuplot(const std::string& dir, const std::string& name, const std::string& script) {
   const fs::path folder(dir);
   fs::create_directories(folder);
-  write_text(folder / (name + ".gp"), script);
+  write_text_atomically((folder / (name + ".gp")).string(), script);
   static const bool available = std::system("command -v gnuplot > /dev/null 2>&1") == 0;
   if (!available) {
     static bool noted = false;
@@ -146,7 +142,7 @@ void plot_disk_track(const std::string& dir, const std::string& name, const Disk
     }
     csv += "\n";
   }
-  write_text(folder / (name + ".csv"), csv);
+  write_text_atomically((folder / (name + ".csv")).string(), csv);
 
   const auto xr = x_range.padded(0.05, 10), yr = y_range.padded(0.05, 10);
   const double t0 = n ? static_cast<double>(plot.time.front()) : 0,
@@ -275,7 +271,7 @@ void plot_paths_metres(const std::string& dir, const std::string& name, const st
     }
   }
   fs::create_directories(dir);
-  write_text(fs::path(dir) / (name + ".csv"), csv);
+  write_text_atomically((fs::path(dir) / (name + ".csv")).string(), csv);
   // Equal scales on both axes (metres are metres); the canvas follows the paths' aspect within limits.
   Range x_range, y_range;
   for (const auto* s : all) {
@@ -341,7 +337,7 @@ void plot_grouped_bars(const std::string& dir, const std::string& name, const st
     csv += "\n";
   }
   fs::create_directories(dir);
-  write_text(fs::path(dir) / (name + ".csv"), csv);
+  write_text_atomically((fs::path(dir) / (name + ".csv")).string(), csv);
   const std::string data = quoted(name + ".csv");
   const double width = 0.8 / static_cast<double>(std::max<size_t>(1, series.size()));
   std::string gp = fmt::format(
@@ -392,7 +388,7 @@ void plot_reliability(const std::string& dir, const std::string& name, const std
     csv += "\n";
   }
   fs::create_directories(dir);
-  write_text(fs::path(dir) / (name + ".csv"), csv);
+  write_text_atomically((fs::path(dir) / (name + ".csv")).string(), csv);
   std::string gp = fmt::format(
       "# {}: observed against expected coverage from {}.csv (gnuplot {}.gp)\n"
       "set terminal pngcairo size 640,560 font 'Sans,10'\nset output '{}.png'\n",

@@ -143,8 +143,8 @@ CrossvalSummary run_crossval(const CrossvalOptions& options, bool aggregate_only
   }
   const auto rows = aggregate_kitti_folds(results);
   const fs::path dir = base.kitti.crossval.run_dir;
-  std::ofstream(dir / "crossval.md") << crossval_markdown(rows, results);
-  std::ofstream(dir / "crossval.json") << crossval_json(rows, results);
+  write_text_atomically((dir / "crossval.md").string(), crossval_markdown(rows, results));
+  write_text_atomically((dir / "crossval.json").string(), crossval_json(rows, results));
   write_crossval_plot(results, dir.string());
   return {rows, results};
 }

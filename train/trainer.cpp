@@ -68,10 +68,6 @@ double global_grad_norm(torch::nn::Module& model) {
   return norms.empty() ? 0.0 : torch::stack(norms).norm().item<double>();
 }
 
-void write_text(const fs::path& path, const std::string& text) {
-  write_file_atomically(path.string(), [&](std::ostream& out) { out << text; });
-}
-
 // The whole model strictly, or only the children named in `modules` (each must be complete in `weights`).
 void load_initial_weights(torch::nn::Module& model, const TensorMap& weights, const std::vector<std::string>& modules,
                           const std::string& source) {
@@ -129,7 +125,7 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
   const RunLock lock(run_dir.string());  // held until this call returns
   remove_abandoned_temporaries(run_dir, quiet);
   const std::string config_yaml = to_yaml(config);
-  write_text(run_dir / "config.yaml", config_yaml);
+  write_text_atomically((run_dir / "config.yaml").string(), config_yaml);
 
   torch::nn::Module& model = task.model();
   auto optimizer = make_optimizer(config.optim, model);

@@ -6,6 +6,7 @@
 
 #include "experiments/benchmark.h"
 #include "src/cli/commands.h"
+#include "src/core/atomic_file.h"
 #include "src/core/check.h"
 #include "src/core/runtime.h"
 
@@ -34,6 +35,9 @@ Subcommand add_bench_command(CLI::App& app, const int64_t& threads) {
                     "skip the start-up tuning (threads, allocator): the 'before' baseline");
   return {command, [options, &threads] {
             const Config config = load(options->config);
+            // Checked before the benchmark runs, not after it.
+            if (!options->json.empty()) check_writable(options->json, "--json");
+            if (!options->profile.empty()) check_writable(options->profile, "--profile");
             start_runtime(threads, config, !options->untuned);
             const std::string runtime =
                 options->untuned ? "untuned (" + runtime_report() + ")" : runtime_report();
@@ -57,10 +61,7 @@ Subcommand add_bench_command(CLI::App& app, const int64_t& threads) {
             }
             std::printf("%s", experiments::bench_summary(results).c_str());
             if (!options->json.empty()) {
-              std::ofstream out(options->json);
-              out << experiments::bench_json(results, runtime);
-              out.close();
-              DND_CHECK(out.good(), "cannot write --json '", options->json, "' (is the folder writable?)");
+              write_text_atomically(options->json, experiments::bench_json(results, runtime));
             }
           }};
 }

@@ -38,4 +38,18 @@ void write_file_atomically(const std::string& path, const std::function<void(std
   }
 }
 
+void write_text_atomically(const std::string& path, const std::string& text) {
+  write_file_atomically(path, [&](std::ostream& out) { out << text; });
+}
+
+void check_writable(const std::string& path, const std::string& option) {
+  const fs::path target(path);
+  std::error_code error;
+  DND_CHECK(!fs::is_directory(target, error), option, " '", path, "' is a folder; give a file name");
+  const fs::path folder = target.has_parent_path() ? target.parent_path() : fs::path(".");
+  fs::create_directories(folder, error);
+  DND_CHECK(fs::is_directory(folder, error) && ::access(folder.c_str(), W_OK) == 0, option, " '", path,
+            "': the folder '", folder.string(), "' cannot be written (missing, not a folder or read-only)");
+}
+
 }  // namespace dnd

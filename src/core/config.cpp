@@ -5,6 +5,7 @@
 #include <yaml-cpp/yaml.h>
 
 #include <algorithm>
+#include <cctype>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -213,7 +214,121 @@ void reject_duplicate_keys(const YAML::Node& node, const std::string& origin, co
   }
 }
 
+// yaml-cpp 0.7 never returns from LoadAll when a ',' stands where a block-context token begins: ",", "[a],",
+// "\"a\" ,", "- a\n," (found by fuzz/fuzz_config.cpp and fuzz_disk_data.cpp). No valid YAML has one there (a plain
+// scalar cannot start with ','), so such text is refused before yaml-cpp sees it. The scan follows block
+// context line by line: indicators (- ? :), properties (!tag &anchor), flow collections and quoted scalars
+// (which may span lines), block scalars (| >, whose more-indented lines are skipped), plain scalars, comments.
+class BlockCommaScan {
+ public:
+  BlockCommaScan(const std::string& text, const std::string& origin) : t_(text), origin_(origin) {}
+
+  void run() {
+    while (i_ < t_.size()) {
+      const size_t line_start = i_;
+      skip_spaces();
+      const size_t indent = i_ - line_start;
+      if (block_scalar_indent_ >= 0) {  // inside | or >: its lines are more indented (or blank)
+        if (at_line_end() || static_cast<int64_t>(indent) > block_scalar_indent_) {
+          next_line();
+          continue;
+        }
+        block_scalar_indent_ = -1;
+      }
+      tokens(indent);
+      next_line();
+    }
+  }
+
+ private:
+  // The tokens of one line, from a token start.
+  void tokens(size_t indent) {
+    while (!at_line_end()) {
+      const char c = t_[i_];
+      if (c == ',') refuse();
+      if (c == '#') return;
+      if ((c == '-' || c == '?' || c == ':') && (i_ + 1 == t_.size() || is_blank(t_[i_ + 1]))) {
+        ++i_;
+      } else if ((t_.compare(i_, 3, "---") == 0 || t_.compare(i_, 3, "...") == 0) &&
+                 (i_ + 3 == t_.size() || is_blank(t_[i_ + 3]))) {
+        i_ += 3;
+      } else if (c == '!' || c == '&') {  // a tag or anchor: it ends at a blank or a flow indicator
+        for (++i_; i_ < t_.size() && !is_blank(t_[i_]) && std::string(",[]{}").find(t_[i_]) == std::string::npos;) ++i_;
+      } else if (c == '|' || c == '>') {
+        block_scalar_indent_ = static_cast<int64_t>(indent);
+        return;
+      } else if (c == '[' || c == '{' || c == '"' || c == '\'') {
+        if (!skip_node()) return;  // unclosed: yaml-cpp reports it
+        skip_spaces();
+        if (i_ < t_.size() && t_[i_] == ',') refuse();
+        if (i_ < t_.size() && t_[i_] == ':') continue;  // a key: its value follows
+        return;
+      } else {  // a plain scalar: a key ending in ": " continues the line
+        for (; !at_line_end(); ++i_) {
+          if (t_[i_] == ':' && (i_ + 1 == t_.size() || is_blank(t_[i_ + 1]))) break;
+          if (t_[i_] == '#' && is_blank(t_[i_ - 1])) return;
+        }
+        continue;
+      }
+      skip_spaces();
+    }
+  }
+
+  // Past a flow collection or quoted scalar starting at i_; false where it never closes.
+  bool skip_node() {
+    int depth = 0;
+    for (; i_ < t_.size(); ++i_) {
+      const char c = t_[i_];
+      if (c == '"' || c == '\'') {
+        for (++i_; i_ < t_.size(); ++i_) {
+          if (c == '"' && t_[i_] == '\\') {
+            ++i_;
+          } else if (t_[i_] == c) {
+            if (c == '\'' && i_ + 1 < t_.size() && t_[i_ + 1] == '\'') ++i_;
+            else break;
+          }
+        }
+        if (i_ >= t_.size()) return false;
+        if (depth == 0) break;
+      } else if (c == '#' && i_ > 0 && std::isspace(static_cast<unsigned char>(t_[i_ - 1]))) {
+        while (i_ < t_.size() && t_[i_] != '\n') ++i_;
+      } else if (c == '[' || c == '{') {
+        ++depth;
+      } else if ((c == ']' || c == '}') && --depth <= 0) {
+        break;
+      }
+    }
+    if (i_ >= t_.size()) return false;
+    ++i_;
+    return true;
+  }
+
+  static bool is_blank(char c) { return c == ' ' || c == '\t' || c == '\r' || c == '\n'; }
+  bool at_line_end() const { return i_ >= t_.size() || t_[i_] == '\n' || t_[i_] == '\r'; }
+  void skip_spaces() {
+    while (i_ < t_.size() && (t_[i_] == ' ' || t_[i_] == '\t')) ++i_;
+  }
+  void next_line() {
+    while (i_ < t_.size() && t_[i_] != '\n') ++i_;
+    if (i_ < t_.size()) ++i_;
+  }
+  [[noreturn]] void refuse() const {
+    size_t line_start = i_;
+    while (line_start > 0 && t_[line_start - 1] != '\n') --line_start;
+    const auto line = std::count(t_.begin(), t_.begin() + static_cast<std::ptrdiff_t>(i_), '\n') + 1;
+    throw ConfigError("", "YAML syntax error: ',' cannot begin a key or value here (commas separate items only "
+                          "inside [...] and {...})",
+                      str_cat(origin_, ":", line, ":", i_ - line_start + 1));
+  }
+
+  const std::string& t_;
+  const std::string& origin_;
+  size_t i_ = 0;
+  int64_t block_scalar_indent_ = -1;
+};
+
 YAML::Node parse_yaml_text(const std::string& text, const std::string& origin) {
+  BlockCommaScan(text, origin).run();
   std::vector<YAML::Node> documents;
   try {
     documents = YAML::LoadAll(text);

@@ -11,11 +11,17 @@ namespace {
 
 torch::Tensor observation_matrix() { return torch::eye(2, 4); }
 
-const torch::Tensor& fitted_entry(const TensorMap& fitted, const std::string& key) {
+// A fitted covariance of the checkpoint: `side` x `side`, finite, floating point.
+torch::Tensor fitted_entry(const TensorMap& fitted, const std::string& key, int64_t side) {
   const auto it = fitted.find(key);
   DND_CHECK(it != fitted.end(), "piecewise_kf: the checkpoint has no fitted '", key,
             "' (it is written when its stage-1 run finishes)");
-  return it->second;
+  const auto& t = it->second;
+  DND_CHECK(t.is_floating_point() && t.dim() == 2 && t.size(0) == side && t.size(1) == side &&
+                torch::isfinite(t).all().item<bool>(),
+            "piecewise_kf: the checkpoint's fitted '", key, "' is ", t.dtype(), " of shape ", t.sizes(),
+            ", not a finite ", side, "x", side, " matrix; train the stage-1 run again");
+  return t.to(torch::kFloat32);
 }
 
 }  // namespace
@@ -31,8 +37,8 @@ DiskKalmanRecursion::DiskKalmanRecursion(models::DiskModel model, const Config& 
   DND_CHECK(model_->output_layer, "DiskKalmanRecursion needs a model with a sensor head (disk.method backprop_kf "
             "or piecewise_kf), not one of disk.method ", config.disk.method);
   if (!learned_noise()) {
-    measurement_covariance_ = fitted_entry(fitted, "measurement_covariance").to(torch::kFloat32);
-    process_covariance_ = fitted_entry(fitted, "process_covariance").to(torch::kFloat32);
+    measurement_covariance_ = fitted_entry(fitted, "measurement_covariance", 2);
+    process_covariance_ = fitted_entry(fitted, "process_covariance", 4);
   }
 }
 

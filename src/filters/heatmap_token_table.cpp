@@ -98,27 +98,37 @@ HeatmapTokenTable HeatmapTokenTable::build(models::DiskModel& model, const Confi
 
 std::string HeatmapTokenTable::path_beside(const std::string& checkpoint) { return checkpoint + ".heatmap_tokens"; }
 
+std::optional<HeatmapTokenTable> HeatmapTokenTable::read_stored(models::DiskModel& model, const Config& config,
+                                                                const std::string& path, std::string* problem) {
+  std::string why;
+  try {
+    const auto file = load_tensor_file(path, Checksum::kRequired);
+    model->eval();
+    torch::NoGradGuard no_grad;
+    const uint64_t wanted = key(model, config);
+    why = stored_table_problem(file, model, config, wanted);
+    if (why.empty()) {
+      HeatmapTokenTable table;
+      table.offset_ = grid_offset(config);
+      table.side_ = grid_side(config);
+      table.key_ = wanted;
+      table.tokens_ = file.at("tokens").to(model->parameters().front().device());
+      return table;
+    }
+  } catch (const Error& e) {
+    why = e.what();
+  }
+  if (problem) *problem = why;
+  return std::nullopt;
+}
+
 HeatmapTokenTable HeatmapTokenTable::load_or_build(models::DiskModel& model, const Config& config,
                                                    const std::string& path, bool* rebuilt) {
-  const uint64_t wanted = key(model, config);
   if (std::filesystem::is_regular_file(path)) {
     std::string problem;
-    try {
-      const auto file = load_tensor_file(path, Checksum::kRequired);
-      model->eval();
-      torch::NoGradGuard no_grad;
-      problem = stored_table_problem(file, model, config, wanted);
-      if (problem.empty()) {
-        HeatmapTokenTable table;
-        table.offset_ = grid_offset(config);
-        table.side_ = grid_side(config);
-        table.key_ = wanted;
-        table.tokens_ = file.at("tokens").to(model->parameters().front().device());
-        if (rebuilt) *rebuilt = false;
-        return table;
-      }
-    } catch (const Error& e) {
-      problem = e.what();
+    if (auto stored = read_stored(model, config, path, &problem)) {
+      if (rebuilt) *rebuilt = false;
+      return std::move(*stored);
     }
     std::fprintf(stderr, "heatmap token table %s cannot be used (%s); rebuilding it\n", path.c_str(), problem.c_str());
   }

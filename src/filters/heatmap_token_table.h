@@ -12,6 +12,7 @@
 #include <torch/types.h>
 
 #include <cstdint>
+#include <optional>
 #include <string>
 
 #include "models/disk_model.h"
@@ -28,6 +29,10 @@ class HeatmapTokenTable {
   // warning). `rebuilt` (if not null) tells which happened.
   static HeatmapTokenTable load_or_build(models::DiskModel& model, const Config& config, const std::string& path,
                                          bool* rebuilt = nullptr);
+  // The table stored at `path` if it can be used with `model` and `config` (checksum, key, layout, shape,
+  // finite, a few rows encoded again and compared); else nullopt, with the reason in `problem`.
+  static std::optional<HeatmapTokenTable> read_stored(models::DiskModel& model, const Config& config,
+                                                      const std::string& path, std::string* problem);
   // The file beside a checkpoint: "<checkpoint>.heatmap_tokens".
   static std::string path_beside(const std::string& checkpoint);
   // What the table depends on: an FNV-1a 64 of the image encoder's weights (obs_encoder.*, compress_obs_enc.*),

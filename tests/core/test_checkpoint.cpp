@@ -218,4 +218,12 @@ TEST_CASE("checkpoint: round trip, strict loading, corrupt and interrupted files
     }
     CHECK(files == 1);
   }
+
+  SECTION("an output path is checked before a long run writes it") {
+    CHECK_NOTHROW(dnd::check_writable(dir.file("new/folder/bench.json"), "--json"));
+    CHECK(std::filesystem::is_directory(dir.file("new/folder")));
+    CHECK_THROWS_WITH(dnd::check_writable(dir.file("new"), "--json"), Catch::Contains("--json") && Catch::Contains("is a folder"));
+    CHECK_THROWS_WITH(dnd::check_writable(path + "/under_a_file.json", "--profile"),
+                      Catch::Contains("--profile") && Catch::Contains("cannot be written"));
+  }
 }

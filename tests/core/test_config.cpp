@@ -68,6 +68,11 @@ TEST_CASE("config: defaults, errors naming the key, extends and overrides", "[co
   }
 
   SECTION("impossible combinations name the key") {
+    // 65 levels: refused before 2^levels is formed (it would wrap), naming the count.
+    std::string levels = "[8";
+    for (int i = 1; i < 65; ++i) levels += ",8";
+    CHECK_THROWS_WITH(parse_config("{}", "test", {"model.unet.down_dims=" + levels + "]"}),
+                      Catch::Contains("model.unet.down_dims") && Catch::Contains("65 levels; at most 16"));
     // Three levels halve the horizon twice: 6 is not divisible by 4.
     CHECK(error_path("diffusion: {horizon: 6}") == "diffusion.horizon");
     CHECK(error_path("diffusion: {horizon: 8}") == "");
@@ -161,6 +166,25 @@ TEST_CASE("config: defaults, errors naming the key, extends and overrides", "[co
     CHECK_THROWS_WITH(dnd::load_config(dir.file("bad_value.yaml")),
                       Catch::Contains("bad_value.yaml") && Catch::Contains("config key 'optim.lr'"));
     CHECK_THROWS_AS(dnd::load_config(dir.file("bad_value.yaml")), ConfigError);
+  }
+
+  SECTION("a ',' where a YAML token begins is refused with its place (yaml-cpp 0.7 would never return)") {
+    const std::vector<std::pair<std::string, std::string>> hangs = {
+        {",", "text:1:1"},           {"[\"\",],", "text:1:6"}, {"{a: 1},", "text:1:7"},  {"\"a\" ,", "text:1:5"},
+        {"- a\n,", "text:2:1"},      {"a: 1\n--- ,", "text:2:5"}, {"!!str ,", "text:1:7"}, {"|\n a\n,", "text:3:1"},
+        {"# c\n  ,x", "text:2:3"},  {"a: 1\n!t,x", "text:2:3"}};
+    for (const auto& [yaml, place] : hangs) {
+      INFO(yaml);
+      CHECK_THROWS_WITH(parse_config(yaml, "text"), Catch::Contains(place) && Catch::Contains("',' cannot begin"));
+    }
+    // Commas where YAML allows them are read as before.
+    const auto c = parse_config("name: \"a, b\"  # c, d\nmodel: {unet: {down_dims: [16, 32]}}\ntrain:\n  run_dir: runs/x,y\n"
+                                "kitti: {crossval: {lr: [1.0e-4,\n 2.0e-4, 3.0e-4]}}\n",
+                                "text");
+    CHECK(c.name == "a, b");
+    CHECK(c.model.unet.down_dims == std::vector<int64_t>{16, 32});
+    CHECK(c.train.run_dir == "runs/x,y");
+    CHECK(c.kitti.crossval.lr.size() == 3);
   }
 
   SECTION("the printed config parses back to the same config") {

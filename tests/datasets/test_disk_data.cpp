@@ -209,6 +209,21 @@ TEST_CASE("disk dataset: round trip, context indices, time order, streaming, err
     ds::DiskTrajectoryStream stream(reader, {0, 2}, 2);
     CHECK(stream.next().has_value());
     CHECK_THROWS_WITH(stream.next(), Catch::Contains("labels.csv"));
+    // Counts no generated set has are refused with the value, before any allocation: 2^32 + 16 frames (an
+    // int would read 16) and 2^62 (whose strip width overflows 64 bits).
+    const auto manifest_path = dir.path() / "train/manifest.yaml";
+    std::ifstream manifest_in(manifest_path);
+    const std::string manifest((std::istreambuf_iterator<char>(manifest_in)), std::istreambuf_iterator<char>());
+    manifest_in.close();
+    const size_t frames_at = manifest.find("\nframes: ") + 1, frames_end = manifest.find('\n', frames_at);
+    REQUIRE(frames_end != std::string::npos);
+    for (const std::string frames : {"4294967312", "4611686018427387904"}) {
+      std::ofstream(manifest_path, std::ios::trunc)
+          << manifest.substr(0, frames_at) << "frames: " << frames << manifest.substr(frames_end);
+      CHECK_THROWS_WITH(ds::DiskSequenceReader(dir.path().string(), "train"),
+                        Catch::Contains("train/manifest.yaml") && Catch::Contains(frames + " frames"));
+    }
+    std::ofstream(manifest_path, std::ios::trunc) << manifest;
     // A manifest with a key twice is refused, not read as the key's first value.
     std::ofstream(dir.path() / "train/manifest.yaml", std::ios::app) << "frames: 9999\n";
     CHECK_THROWS_WITH(ds::DiskSequenceReader(dir.path().string(), "train"),

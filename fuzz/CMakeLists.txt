@@ -1,0 +1,11 @@
+# The libFuzzer targets (clang, -DDND_FUZZ=ON; .ci/fuzz builds and runs them). One executable per fuzz_*.cpp.
+file(GLOB dnd_fuzz_sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/fuzz_*.cpp)
+set(dnd_fuzz_targets)
+foreach(source ${dnd_fuzz_sources})
+  get_filename_component(name ${source} NAME_WE)
+  add_executable(${name} ${source})
+  target_link_libraries(${name} PRIVATE dnd_filters)
+  target_link_options(${name} PRIVATE -fsanitize=fuzzer)
+  list(APPEND dnd_fuzz_targets ${name})
+endforeach()
+add_custom_target(fuzz_targets DEPENDS ${dnd_fuzz_targets})
