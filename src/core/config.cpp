@@ -215,15 +215,23 @@ void reject_duplicate_keys(const YAML::Node& node, const std::string& origin, co
 }
 
 // yaml-cpp 0.7 never returns from LoadAll when a ',' stands where a block-context token begins: ",", "[a],",
-// "\"a\" ,", "- a\n," (found by fuzz/fuzz_config.cpp and fuzz_disk_data.cpp). No valid YAML has one there (a plain
-// scalar cannot start with ','), so such text is refused before yaml-cpp sees it. The scan follows block
-// context line by line: indicators (- ? :), properties (!tag &anchor), flow collections and quoted scalars
-// (which may span lines), block scalars (| >, whose more-indented lines are skipped), plain scalars, comments.
+// "\"a\" ,", "- a\n," (found by fuzz/fuzz_config.cpp and fuzz_disk_data.cpp). No valid YAML has one there (a
+// plain scalar cannot start with ','), so such text is refused before yaml-cpp sees it, and so is text with
+// control characters (a NUL before a ',' hangs it too). The scan follows block context line by line:
+// indicators (- ? :), properties (!tag &anchor), flow collections and quoted scalars (which may span lines),
+// block scalars (| >, whose more-indented lines are skipped), plain scalars, comments.
 class BlockCommaScan {
  public:
   BlockCommaScan(const std::string& text, const std::string& origin) : t_(text), origin_(origin) {}
 
   void run() {
+    for (size_t k = 0; k < t_.size(); ++k) {  // YAML is text: no control characters but tab, CR and LF
+      const auto c = static_cast<unsigned char>(t_[k]);
+      if ((c < 0x20 && c != '\t' && c != '\n' && c != '\r') || c == 0x7f) {
+        i_ = k;
+        refuse(fmt::format("control character 0x{:02x}; a YAML file is text", c));
+      }
+    }
     while (i_ < t_.size()) {
       const size_t line_start = i_;
       skip_spaces();
@@ -245,7 +253,7 @@ class BlockCommaScan {
   void tokens(size_t indent) {
     while (!at_line_end()) {
       const char c = t_[i_];
-      if (c == ',') refuse();
+      if (c == ',') refuse(kCommaProblem);
       if (c == '#') return;
       if ((c == '-' || c == '?' || c == ':') && (i_ + 1 == t_.size() || is_blank(t_[i_ + 1]))) {
         ++i_;
@@ -260,8 +268,10 @@ class BlockCommaScan {
       } else if (c == '[' || c == '{' || c == '"' || c == '\'') {
         if (!skip_node()) return;  // unclosed: yaml-cpp reports it
         skip_spaces();
-        if (i_ < t_.size() && t_[i_] == ',') refuse();
+        if (i_ < t_.size() && t_[i_] == ',') refuse(kCommaProblem);
         if (i_ < t_.size() && t_[i_] == ':') continue;  // a key: its value follows
+        // Only a comment may follow a value on its line (yaml-cpp would read "\"\"3" as two documents).
+        if (!at_line_end() && t_[i_] != '#') refuse("text after a quoted or bracketed value on its line");
         return;
       } else {  // a plain scalar: a key ending in ": " continues the line
         for (; !at_line_end(); ++i_) {
@@ -312,13 +322,14 @@ class BlockCommaScan {
     while (i_ < t_.size() && t_[i_] != '\n') ++i_;
     if (i_ < t_.size()) ++i_;
   }
-  [[noreturn]] void refuse() const {
+  static constexpr const char* kCommaProblem =
+      "',' cannot begin a key or value here (commas separate items only inside [...] and {...})";
+
+  [[noreturn]] void refuse(const std::string& problem) const {
     size_t line_start = i_;
     while (line_start > 0 && t_[line_start - 1] != '\n') --line_start;
     const auto line = std::count(t_.begin(), t_.begin() + static_cast<std::ptrdiff_t>(i_), '\n') + 1;
-    throw ConfigError("", "YAML syntax error: ',' cannot begin a key or value here (commas separate items only "
-                          "inside [...] and {...})",
-                      str_cat(origin_, ":", line, ":", i_ - line_start + 1));
+    throw ConfigError("", "YAML syntax error: " + problem, str_cat(origin_, ":", line, ":", i_ - line_start + 1));
   }
 
   const std::string& t_;

@@ -172,11 +172,13 @@ TEST_CASE("config: defaults, errors naming the key, extends and overrides", "[co
     const std::vector<std::pair<std::string, std::string>> hangs = {
         {",", "text:1:1"},           {"[\"\",],", "text:1:6"}, {"{a: 1},", "text:1:7"},  {"\"a\" ,", "text:1:5"},
         {"- a\n,", "text:2:1"},      {"a: 1\n--- ,", "text:2:5"}, {"!!str ,", "text:1:7"}, {"|\n a\n,", "text:3:1"},
-        {"# c\n  ,x", "text:2:3"},  {"a: 1\n!t,x", "text:2:3"}};
+        {"# c\n  ,x", "text:2:3"},  {"a: 1\n!t,x", "text:2:3"}, {"\"\"3\n {\n\"\",", "text:1:3"}};
     for (const auto& [yaml, place] : hangs) {
       INFO(yaml);
-      CHECK_THROWS_WITH(parse_config(yaml, "text"), Catch::Contains(place) && Catch::Contains("',' cannot begin"));
+      CHECK_THROWS_WITH(parse_config(yaml, "text"), Catch::Contains(place) && Catch::Contains("YAML syntax error"));
     }
+    CHECK_THROWS_WITH(parse_config(std::string("a: 1\nb\0,: 2", 11), "text"),
+                      Catch::Contains("text:2:2") && Catch::Contains("control character 0x00"));
     // Commas where YAML allows them are read as before.
     const auto c = parse_config("name: \"a, b\"  # c, d\nmodel: {unet: {down_dims: [16, 32]}}\ntrain:\n  run_dir: runs/x,y\n"
                                 "kitti: {crossval: {lr: [1.0e-4,\n 2.0e-4, 3.0e-4]}}\n",
