@@ -210,7 +210,7 @@ class PickleChecker {
                 const std::string& source)
       : data_(data), size_(size), storage_bytes_(storage_bytes), source_(source) {}
 
-  int64_t run() {
+  void run() {
     while (true) {
       op_at_ = at_;
       const auto op = static_cast<unsigned char>(take(1)[0]);
@@ -220,7 +220,6 @@ class PickleChecker {
     require(stack_.size() == 1 && stack_[0].kind != Kind::kMark && marks_.empty(),
             fmt::format("STOP with {} values on the stack; a pickle ends with exactly one", stack_.size()));
     require(at_ == size_, fmt::format("{} bytes follow STOP", size_ - at_));
-    return tensors_;
   }
 
  private:
@@ -447,7 +446,6 @@ class PickleChecker {
     }
     require(empty || last < a[0].number,
             fmt::format("a tensor reads element {} of a storage of {} elements", last, a[0].number));
-    ++tensors_;
     push({Kind::kTensor});
   }
 
@@ -505,14 +503,13 @@ class PickleChecker {
   std::vector<size_t> marks_;
   std::vector<Value> memo_;
   std::map<std::string, std::pair<std::string, int64_t>> storages_;
-  int64_t tensors_ = 0;
 };
 
 }  // namespace
 
-int64_t check_pickle(const char* data, size_t size, const std::function<int64_t(const std::string&)>& storage_bytes,
-                     const std::string& source) {
-  return PickleChecker(data, size, storage_bytes, source).run();
+void check_pickle(const char* data, size_t size, const std::function<int64_t(const std::string&)>& storage_bytes,
+                  const std::string& source) {
+  PickleChecker(data, size, storage_bytes, source).run();
 }
 
 TorchArchive check_torch_archive(const std::vector<char>& bytes, const std::string& path, const char* what) {
@@ -549,9 +546,8 @@ TorchArchive check_torch_archive(const std::vector<char>& bytes, const std::stri
     const auto it = records.find(data_folder + key);
     return it == records.end() ? -1 : static_cast<int64_t>(it->second.size);
   };
-  archive.pickle_bytes = pickle->size;
-  archive.tensors = check_pickle(bytes.data() + pickle->data_at, pickle->size, storage_bytes,
-                                 str_cat(what, " '", path, "'"));
+  check_pickle(bytes.data() + pickle->data_at, pickle->size, storage_bytes,
+               str_cat(what, " '", path, "'"));
   return archive;
 }
 

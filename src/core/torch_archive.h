@@ -22,20 +22,18 @@
 
 namespace dnd {
 
-// The checked parts of an archive.
+// What the checks found beyond "acceptable".
 struct TorchArchive {
-  std::string top_folder;   // e.g. "archive"
-  bool has_checksum = false;  // carries our checksum (it matched, or the check threw)
-  size_t pickle_bytes = 0;  // size of data.pkl
-  int64_t tensors = 0;      // tensors the pickle rebuilds
+  std::string top_folder;     // e.g. "archive"
+  bool has_checksum = false;  // carries our checksum, and it matched (a mismatch throws)
 };
 
 // Checks `bytes` (the whole file) as above. `what` names the kind of file in messages ("checkpoint").
 TorchArchive check_torch_archive(const std::vector<char>& bytes, const std::string& path, const char* what);
 
 // Checks one data.pkl alone; `storage_bytes(key)` gives the size of record data/KEY, or -1 where there is
-// none. Returns the number of tensors it rebuilds.
-int64_t check_pickle(const char* data, size_t size, const std::function<int64_t(const std::string&)>& storage_bytes,
+// none.
+void check_pickle(const char* data, size_t size, const std::function<int64_t(const std::string&)>& storage_bytes,
                      const std::string& source);
 
 // `bytes` of a freshly written archive (whose end record has no comment) with our checksum appended.
