@@ -44,9 +44,8 @@ const TableRun& TablePreset::run(const std::string& name) const {
 bool is_table_preset(const std::string& path) {
   if (!fs::is_regular_file(path)) return false;
   try {
-    const auto root = YAML::LoadFile(path);
-    return root.IsMap() && root["table"];
-  } catch (const YAML::Exception&) {
+    return static_cast<bool>(load_strict_yaml(path)["table"]);
+  } catch (const Error&) {
     return false;
   }
 }

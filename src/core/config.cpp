@@ -2,16 +2,20 @@
 #include "src/core/strict_yaml.h"
 
 #include <fmt/format.h>
+#include <yaml-cpp/eventhandler.h>
 #include <yaml-cpp/yaml.h>
 
 #include <algorithm>
 #include <cctype>
 #include <cmath>
+#include <cstdint>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <set>
 #include <sstream>
+#include <utility>
+#include <vector>
 
 #include "src/core/check.h"
 
@@ -214,148 +218,102 @@ void reject_duplicate_keys(const YAML::Node& node, const std::string& origin, co
   }
 }
 
-// yaml-cpp 0.7 never returns from LoadAll when a ',' stands where a block-context token begins: ",", "[a],",
-// "\"a\" ,", "- a\n," (found by fuzz/fuzz_config.cpp and fuzz_disk_data.cpp). No valid YAML has one there (a
-// plain scalar cannot start with ','), so such text is refused before yaml-cpp sees it, and so is text with
-// control characters (a NUL before a ',' hangs it too). The scan follows block context line by line:
-// indicators (- ? :), properties (!tag &anchor), flow collections and quoted scalars (which may span lines),
-// block scalars (| >, whose more-indented lines are skipped), plain scalars, comments.
-class BlockCommaScan {
- public:
-  BlockCommaScan(const std::string& text, const std::string& origin) : t_(text), origin_(origin) {}
-
-  void run() {
-    for (size_t k = 0; k < t_.size(); ++k) {  // YAML is text: no control characters but tab, CR and LF
-      const auto c = static_cast<unsigned char>(t_[k]);
-      if ((c < 0x20 && c != '\t' && c != '\n' && c != '\r') || c == 0x7f) {
-        i_ = k;
-        refuse(fmt::format("control character 0x{:02x}; a YAML file is text", c));
-      }
-    }
-    while (i_ < t_.size()) {
-      const size_t line_start = i_;
-      skip_spaces();
-      const size_t indent = i_ - line_start;
-      if (block_scalar_indent_ >= 0) {  // inside | or >: its lines are more indented (or blank)
-        if (at_line_end() || static_cast<int64_t>(indent) > block_scalar_indent_) {
-          next_line();
-          continue;
-        }
-        block_scalar_indent_ = -1;
-      }
-      tokens(indent);
-      next_line();
+// YAML is text: control characters other than tab, CR and LF are refused before yaml-cpp sees them.
+void refuse_control_characters(const std::string& text, const std::string& origin) {
+  for (size_t k = 0; k < text.size(); ++k) {
+    const auto c = static_cast<unsigned char>(text[k]);
+    if ((c < 0x20 && c != '\t' && c != '\n' && c != '\r') || c == 0x7f) {
+      const size_t line_start = text.rfind('\n', k) == std::string::npos ? 0 : text.rfind('\n', k) + 1;
+      const auto line = std::count(text.begin(), text.begin() + static_cast<std::ptrdiff_t>(k), '\n') + 1;
+      throw ConfigError("", fmt::format("YAML syntax error: control character 0x{:02x}; a YAML file is text", c),
+                        str_cat(origin, ":", line, ":", k - line_start + 1));
     }
   }
+}
+
+// The most values a document may hold with its aliases expanded (a "billion laughs" file, whose aliases of
+// aliases stand for 10^9 values in a few lines, is refused before any walk over its tree).
+constexpr uint64_t kMaxExpandedYamlValues = uint64_t{1} << 20;
+
+// A pass over one document's parser events that records where it starts and counts its values with every
+// alias counted at the size of the node it names.
+class DocumentShape : public YAML::EventHandler {
+ public:
+  YAML::Mark start;
+  uint64_t expanded_values = 0;
+
+  void OnDocumentStart(const YAML::Mark& mark) override { start = mark; }
+  void OnDocumentEnd() override {}
+  void OnNull(const YAML::Mark&, YAML::anchor_t anchor) override { leaf(anchor); }
+  void OnScalar(const YAML::Mark&, const std::string&, YAML::anchor_t anchor, const std::string&) override {
+    leaf(anchor);
+  }
+  void OnAlias(const YAML::Mark&, YAML::anchor_t anchor) override {
+    expanded_values += anchor < sizes_.size() ? sizes_[anchor] : 1;
+  }
+  void OnSequenceStart(const YAML::Mark&, const std::string&, YAML::anchor_t anchor,
+                       YAML::EmitterStyle::value) override {
+    open_.push_back({anchor, expanded_values++});
+  }
+  void OnMapStart(const YAML::Mark&, const std::string&, YAML::anchor_t anchor, YAML::EmitterStyle::value) override {
+    open_.push_back({anchor, expanded_values++});
+  }
+  void OnSequenceEnd() override { close(); }
+  void OnMapEnd() override { close(); }
 
  private:
-  // The tokens of one line, from a token start.
-  void tokens(size_t indent) {
-    while (!at_line_end()) {
-      const char c = t_[i_];
-      if (c == ',') refuse(kCommaProblem);
-      if (c == '#') return;
-      if ((c == '-' || c == '?' || c == ':') && (i_ + 1 == t_.size() || is_blank(t_[i_ + 1]))) {
-        ++i_;
-      } else if ((t_.compare(i_, 3, "---") == 0 || t_.compare(i_, 3, "...") == 0) &&
-                 (i_ + 3 == t_.size() || is_blank(t_[i_ + 3]))) {
-        i_ += 3;
-      } else if (c == '!' || c == '&') {  // a tag or anchor: it ends at a blank or a flow indicator
-        for (++i_; i_ < t_.size() && !is_blank(t_[i_]) && std::string(",[]{}").find(t_[i_]) == std::string::npos;) ++i_;
-      } else if (c == '|' || c == '>') {
-        block_scalar_indent_ = static_cast<int64_t>(indent);
-        return;
-      } else if (c == '[' || c == '{' || c == '"' || c == '\'') {
-        if (!skip_node()) return;  // unclosed: yaml-cpp reports it
-        skip_spaces();
-        if (i_ < t_.size() && t_[i_] == ',') refuse(kCommaProblem);
-        if (i_ < t_.size() && t_[i_] == ':') continue;  // a key: its value follows
-        // Only a comment may follow a value on its line (yaml-cpp would read "\"\"3" as two documents).
-        if (!at_line_end() && t_[i_] != '#') refuse("text after a quoted or bracketed value on its line");
-        return;
-      } else {  // a plain scalar: a key ending in ": " continues the line
-        for (; !at_line_end(); ++i_) {
-          if (t_[i_] == ':' && (i_ + 1 == t_.size() || is_blank(t_[i_ + 1]))) break;
-          if (t_[i_] == '#' && is_blank(t_[i_ - 1])) return;
-        }
-        continue;
-      }
-      skip_spaces();
-    }
+  void leaf(YAML::anchor_t anchor) {
+    ++expanded_values;
+    remember(anchor, 1);
   }
-
-  // Past a flow collection or quoted scalar starting at i_; false where it never closes.
-  bool skip_node() {
-    int depth = 0;
-    for (; i_ < t_.size(); ++i_) {
-      const char c = t_[i_];
-      if (c == '"' || c == '\'') {
-        for (++i_; i_ < t_.size(); ++i_) {
-          if (c == '"' && t_[i_] == '\\') {
-            ++i_;
-          } else if (t_[i_] == c) {
-            if (c == '\'' && i_ + 1 < t_.size() && t_[i_ + 1] == '\'') ++i_;
-            else break;
-          }
-        }
-        if (i_ >= t_.size()) return false;
-        if (depth == 0) break;
-      } else if (c == '#' && i_ > 0 && std::isspace(static_cast<unsigned char>(t_[i_ - 1]))) {
-        while (i_ < t_.size() && t_[i_] != '\n') ++i_;
-      } else if (c == '[' || c == '{') {
-        ++depth;
-      } else if ((c == ']' || c == '}') && --depth <= 0) {
-        break;
-      }
-    }
-    if (i_ >= t_.size()) return false;
-    ++i_;
-    return true;
+  void close() {
+    remember(open_.back().first, expanded_values - open_.back().second);
+    open_.pop_back();
   }
-
-  static bool is_blank(char c) { return c == ' ' || c == '\t' || c == '\r' || c == '\n'; }
-  bool at_line_end() const { return i_ >= t_.size() || t_[i_] == '\n' || t_[i_] == '\r'; }
-  void skip_spaces() {
-    while (i_ < t_.size() && (t_[i_] == ' ' || t_[i_] == '\t')) ++i_;
+  void remember(YAML::anchor_t anchor, uint64_t size) {
+    if (anchor == YAML::NullAnchor) return;
+    if (sizes_.size() <= anchor) sizes_.resize(anchor + 1, 1);
+    sizes_[anchor] = size;
   }
-  void next_line() {
-    while (i_ < t_.size() && t_[i_] != '\n') ++i_;
-    if (i_ < t_.size()) ++i_;
-  }
-  static constexpr const char* kCommaProblem =
-      "',' cannot begin a key or value here (commas separate items only inside [...] and {...})";
-
-  [[noreturn]] void refuse(const std::string& problem) const {
-    size_t line_start = i_;
-    while (line_start > 0 && t_[line_start - 1] != '\n') --line_start;
-    const auto line = std::count(t_.begin(), t_.begin() + static_cast<std::ptrdiff_t>(i_), '\n') + 1;
-    throw ConfigError("", "YAML syntax error: " + problem, str_cat(origin_, ":", line, ":", i_ - line_start + 1));
-  }
-
-  const std::string& t_;
-  const std::string& origin_;
-  size_t i_ = 0;
-  int64_t block_scalar_indent_ = -1;
+  std::vector<uint64_t> sizes_;                                // anchor id -> values of the node it names
+  std::vector<std::pair<YAML::anchor_t, uint64_t>> open_;  // open collections: anchor, count at their start
 };
 
-YAML::Node parse_yaml_text(const std::string& text, const std::string& origin) {
-  BlockCommaScan(text, origin).run();
-  std::vector<YAML::Node> documents;
+// Parses one YAML document. yaml-cpp's LoadAll never returns on text where the first document cannot go on
+// (a ',' outside [...], text after a quoted value on its line: each further call reads one more empty
+// document there), so the parser is asked for two documents at most, and a second one is refused with its
+// position. Syntax errors name the line and column.
+YAML::Node parse_one_document(const std::string& text, const std::string& origin) {
+  refuse_control_characters(text, origin);
   try {
-    documents = YAML::LoadAll(text);
+    std::istringstream in(text);
+    YAML::Parser parser(in);
+    DocumentShape first, second;
+    if (!parser.HandleNextDocument(first)) return YAML::Node();
+    if (parser.HandleNextDocument(second)) {
+      throw ConfigError("",
+                        "YAML syntax error: the text goes on after the document ends (a second document after "
+                        "'---', or text that cannot continue it, such as a ',' outside [...] or a value after a "
+                        "quoted one on its line); a config is one document",
+                        str_cat(origin, ":", second.start.line + 1, ":", second.start.column + 1));
+    }
+    if (first.expanded_values > kMaxExpandedYamlValues) {
+      throw ConfigError("", str_cat("its aliases (*name) expand to ", first.expanded_values, " values, more than ",
+                                    kMaxExpandedYamlValues, "; write the values out or use fewer aliases"),
+                        origin);
+    }
+    return YAML::Load(text);
   } catch (const YAML::ParserException& e) {
     throw ConfigError("", str_cat("YAML syntax error: ", e.msg),
                       str_cat(origin, ":", e.mark.line + 1, ":", e.mark.column + 1));
   } catch (const YAML::Exception& e) {
     throw ConfigError("", str_cat("YAML error: ", e.what()), origin);
   }
-  if (documents.size() > 1) {
-    throw ConfigError(
-        "", str_cat("holds ", documents.size(), " YAML documents (separated by ---); a config is one document"),
-        origin);
-  }
-  if (documents.empty() || documents.front().IsNull()) return YAML::Node(YAML::NodeType::Map);
-  const YAML::Node node = documents.front();
+}
+
+YAML::Node parse_yaml_text(const std::string& text, const std::string& origin) {
+  const YAML::Node node = parse_one_document(text, origin);
+  if (node.IsNull()) return YAML::Node(YAML::NodeType::Map);
   if (!node.IsMap()) throw ConfigError("", "the top level must be a map of settings", origin);
   reject_duplicate_keys(node, origin, "");
   return node;
@@ -430,9 +388,9 @@ void apply_override(YAML::Node& root, const std::string& assignment) {
   const std::string path = assignment.substr(0, eq);
   YAML::Node value;
   try {
-    value = YAML::Load(assignment.substr(eq + 1));
-  } catch (const YAML::ParserException& e) {
-    throw ConfigError(path, str_cat("override value is not valid YAML: ", e.msg));
+    value = parse_one_document(assignment.substr(eq + 1), "the value of the override");
+  } catch (const ConfigError& e) {
+    throw ConfigError(path, str_cat("override value is not valid YAML: ", e.what()));
   }
   const auto keys = split_path(path);
   section_of(root, keys, path)[keys.back()] = value;

@@ -152,7 +152,7 @@ TEST_CASE("config: defaults, errors naming the key, extends and overrides", "[co
     CHECK_THROWS_WITH(dnd::load_config(dir.file("nested.yaml")), Catch::Contains("optim.lr"));
     write(dir.file("two.yaml"), "name: a\n---\nname: b\n");
     CHECK_THROWS_WITH(dnd::load_config(dir.file("two.yaml")),
-                      Catch::Contains("two.yaml") && Catch::Contains("2 YAML documents"));
+                      Catch::Contains("two.yaml:2:1") && Catch::Contains("a config is one document"));
     write(dir.file("list_key.yaml"), "? [a, b]\n: 1\n");
     CHECK_THROWS_WITH(dnd::load_config(dir.file("list_key.yaml")),
                       Catch::Contains("list_key.yaml") && Catch::Contains("keys are names"));
@@ -168,10 +168,10 @@ TEST_CASE("config: defaults, errors naming the key, extends and overrides", "[co
     CHECK_THROWS_AS(dnd::load_config(dir.file("bad_value.yaml")), ConfigError);
   }
 
-  SECTION("a ',' where a YAML token begins is refused with its place (yaml-cpp 0.7 would never return)") {
+  SECTION("text that cannot continue a document is refused with its place (yaml-cpp's LoadAll never returns)") {
     const std::vector<std::pair<std::string, std::string>> hangs = {
         {",", "text:1:1"},           {"[\"\",],", "text:1:6"}, {"{a: 1},", "text:1:7"},  {"\"a\" ,", "text:1:5"},
-        {"- a\n,", "text:2:1"},      {"a: 1\n--- ,", "text:2:5"}, {"!!str ,", "text:1:7"}, {"|\n a\n,", "text:3:1"},
+        {"- a\n,", "text:2:1"},      {"a: 1\n--- ,", "text:2:1"}, {"!!str ,", "text:1:7"}, {"|\n a\n,", "text:3:1"},
         {"# c\n  ,x", "text:2:3"},  {"a: 1\n!t,x", "text:2:3"}, {"\"\"3\n {\n\"\",", "text:1:3"}};
     for (const auto& [yaml, place] : hangs) {
       INFO(yaml);
@@ -179,6 +179,21 @@ TEST_CASE("config: defaults, errors naming the key, extends and overrides", "[co
     }
     CHECK_THROWS_WITH(parse_config(std::string("a: 1\nb\0,: 2", 11), "text"),
                       Catch::Contains("text:2:2") && Catch::Contains("control character 0x00"));
+    CHECK_THROWS_WITH(parse_config("{}", "text", {"name=\"a\" ,"}),
+                      Catch::Contains("'name'") && Catch::Contains("1:5") && Catch::Contains("one document"));
+    // Aliases of aliases that would stand for 10^9 values are refused before any walk over the tree; a few
+    // aliases are read as written.
+    std::string laughs = "a0: &a0 [x, x, x, x, x, x, x, x, x, x]\n";
+    for (int k = 1; k <= 9; ++k) {
+      const std::string previous = "*a" + std::to_string(k - 1);
+      laughs += "a" + std::to_string(k) + ": &a" + std::to_string(k) + " [" + previous;
+      for (int j = 1; j < 10; ++j) laughs += ", " + previous;
+      laughs += "]\n";
+    }
+    // 1 map + 10 keys + the lists a_k, each of 1 + 10 a_(k-1) values (a_0 = 11): 11 + 11 + 111 + ... + 11111111111.
+    CHECK_THROWS_WITH(parse_config(laughs, "text"),
+                      Catch::Contains("text") && Catch::Contains("expand to 12345679021 values"));
+    CHECK(parse_config("name: &n abc\ntrain: {run_dir: *n}\n", "text").train.run_dir == "abc");
     // Commas where YAML allows them are read as before.
     const auto c = parse_config("name: \"a, b\"  # c, d\nmodel: {unet: {down_dims: [16, 32]}}\ntrain:\n  run_dir: runs/x,y\n"
                                 "kitti: {crossval: {lr: [1.0e-4,\n 2.0e-4, 3.0e-4]}}\n",
