@@ -56,6 +56,13 @@ file(GLOB dnd_core_sources CONFIGURE_DEPENDS src/core/*.cpp src/core/config/*.cp
 add_library(dnd_core STATIC ${dnd_core_sources})
 target_include_directories(dnd_core PUBLIC ${CMAKE_SOURCE_DIR})
 target_link_libraries(dnd_core PUBLIC torch yaml-cpp::yaml-cpp fmt::fmt PRIVATE ${CMAKE_DL_LIBS})
+# Data-parallel training (src/core/distributed.h) needs c10d's Gloo headers: Debian's libgloo-dev.
+find_path(DND_GLOO_INCLUDE gloo/config.h)
+if(DND_GLOO_INCLUDE)
+  set_source_files_properties(src/core/distributed.cpp PROPERTIES COMPILE_DEFINITIONS "DND_HAVE_C10D_GLOO;USE_C10D_GLOO")
+else()
+  message(STATUS "gloo/config.h not found (libgloo-dev): data-parallel training is off in this build")
+endif()
 if(DND_TCMALLOC_INCLUDE)
   target_include_directories(dnd_core PRIVATE ${DND_TCMALLOC_INCLUDE})
 endif()

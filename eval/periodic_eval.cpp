@@ -75,7 +75,7 @@ train::TrainOutcome train_with_evaluations(const Config& config, train::Training
                                            const train::FinalEvaluation& final_evaluation,
                                            int64_t max_steps_this_call, bool quiet) {
   auto outcome = train::run_training(config, task, max_steps_this_call, quiet, periodic, final_evaluation);
-  plot_training_curves(config.train.run_dir, config.name + " (" + config.train.run_dir + ")");
+  if (outcome.rank == 0) plot_training_curves(config.train.run_dir, config.name + " (" + config.train.run_dir + ")");
   return outcome;
 }
 

@@ -201,7 +201,7 @@ void training_rows(const Config& config, double min_seconds, std::vector<BenchRe
         fmt::format("train_step_stage{}", stage),
         [&] {
           optimizer.zero_grad();
-          task.loss(generator).backward();
+          task.loss(generator, {}).backward();
           optimizer.step();
         },
         min_seconds, 2, 3);
@@ -266,7 +266,7 @@ std::vector<BenchResult> training_epoch_benchmarks(const Config& config, double 
         "train_trajectory_" + name,
         [&] {
           optimizer.zero_grad();
-          task.loss(generator).backward();
+          task.loss(generator, {}).backward();
           optimizer.step();
         },
         min_seconds, 1, 3);

@@ -14,7 +14,7 @@ DiffusionUpdateImpl::DiffusionUpdateImpl(const UnetConfig& unet_config,
 }
 
 torch::Tensor DiffusionUpdateImpl::loss(const torch::Tensor& x0, const torch::Tensor& cond,
-                                        at::Generator& generator) {
+                                        at::Generator& generator, const BatchShard& shard) {
   DND_CHECK(x0.dim() == 3 && x0.size(1) == horizon_ && x0.size(2) == state_dim(),
             "DiffusionUpdate::loss: x0 must be (B, ", horizon_, ", ", state_dim(), "), got ", x0.sizes());
   DND_CHECK(cond.dim() == 2 && cond.size(0) == x0.size(0), "DiffusionUpdate::loss: cond must be (", x0.size(0),
@@ -25,9 +25,11 @@ torch::Tensor DiffusionUpdateImpl::loss(const torch::Tensor& x0, const torch::Te
   const auto c = repeat ? cond.repeat_interleave(loss_noise_draws_, 0) : cond;
   const int64_t batch = x.size(0);
   const auto cpu = torch::TensorOptions().dtype(torch::kFloat32);
-  const auto noise = torch::randn(x.sizes(), generator, cpu).to(x.device());
+  const auto noise =
+      shard.mine(torch::randn({shard.global(batch), x.size(1), x.size(2)}, generator, cpu)).to(x.device());
   const auto steps =
-      torch::randint(scheduler_.num_steps(), {batch}, generator, cpu.dtype(torch::kInt64)).to(x.device());
+      shard.mine(torch::randint(scheduler_.num_steps(), {shard.global(batch)}, generator, cpu.dtype(torch::kInt64)))
+          .to(x.device());
   const auto noisy = scheduler_.add_noise(x, noise, steps);
   // The U-Net as a differentiable snapshot: at a horizon of a few rows its convolutions are small dense
   // products, several times faster forward and backward than LibTorch's CPU convolutions at these sizes.

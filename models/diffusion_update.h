@@ -2,7 +2,9 @@
 //
 //   loss(x0, cond)   E || eps - eps_theta(x^(k), k, c) ||^2 with k ~ U{0..K-1}, eps ~ N(0, I) per sample
 //                    (diffusion.loss_noise_draws of them per sample, the mean over all); eps_theta runs as
-//                    a differentiable snapshot (inference(true)), the module's map to float rounding
+//                    a differentiable snapshot (inference(true)), the module's map to float rounding;
+//                    with a BatchShard, x0 and cond are this rank's rows and the noise and steps are drawn
+//                    at the global batch size (src/core/batch_shard.h)
 //   sample(cond)     x^(K-1) ~ N(0, I), then K reverse steps k = K-1 .. 0 -> x0 estimate
 //   sample(frozen, cond)  the same with the noise predicted by `frozen = inference()`, a snapshot of the
 //                    U-Net for fast inference (no autograd; same numbers up to float rounding), or by
@@ -24,6 +26,7 @@
 
 #include "models/conditional_unet1d.h"
 #include "models/fast/unet_inference.h"
+#include "src/core/batch_shard.h"
 #include "src/core/config.h"
 #include "src/core/ddpm_scheduler.h"
 
@@ -32,7 +35,8 @@ namespace dnd::models {
 struct DiffusionUpdateImpl : torch::nn::Module {
   DiffusionUpdateImpl(const UnetConfig& unet_config, const DiffusionConfig& diffusion_config);
 
-  torch::Tensor loss(const torch::Tensor& x0, const torch::Tensor& cond, at::Generator& generator);
+  torch::Tensor loss(const torch::Tensor& x0, const torch::Tensor& cond, at::Generator& generator,
+                     const BatchShard& shard = {});
   torch::Tensor sample(const torch::Tensor& cond, at::Generator& generator);
   torch::Tensor sample(const UnetInference& frozen, const torch::Tensor& cond, at::Generator& generator);
   torch::Tensor estimate(const UnetInference& frozen, const torch::Tensor& cond, at::Generator& generator);

@@ -23,13 +23,15 @@ torch::Tensor teacher_forcing_positions(const datasets::DiskTrajectory& trajecto
 }
 
 torch::Tensor perturb_visible_priors(const datasets::DiskTrajectory& trajectory, int64_t first_time,
-                                     const torch::Tensor& prior, double noise, at::Generator& generator) {
+                                     const torch::Tensor& prior, double noise, at::Generator& generator,
+                                     const BatchShard& shard) {
   DND_CHECK(prior.dim() == 2 && prior.size(0) == trajectory.length() - first_time && prior.size(1) == 2,
             "perturb_visible_priors: prior must be (", trajectory.length() - first_time, ", 2), got ",
             prior.sizes());
   if (noise == 0) return prior;
   const auto visible = trajectory.occluded.slice(0, first_time).logical_not().unsqueeze(1).to(prior.device());
-  const auto offset = torch::randn(prior.sizes(), generator).to(prior.device(), prior.scalar_type()) * noise;
+  const auto draw = torch::randn({shard.global(prior.size(0)), 2}, generator);
+  const auto offset = shard.mine(draw).to(prior.device(), prior.scalar_type()) * noise;
   return prior + offset * visible.to(prior.dtype());
 }
 
@@ -77,16 +79,21 @@ void DiskTask::start_at(int64_t step) {
   stream_.reset();
 }
 
-datasets::DiskTrajectory DiskTask::next_trajectory() {
-  // Step s uses trajectory (s mod n) of epoch s / n's shuffled order, so a resumed run sees the same data.
+datasets::DiskTrajectory DiskTask::next_trajectory(const BatchShard& shard) {
+  // Step s of rank r of N uses trajectory g = s·N + r (g = s in one process) of the concatenated shuffled
+  // epoch orders: position g mod n of epoch g / n, so a resumed run sees the same data.
   const int64_t n = reader_->size();
-  const int64_t epoch = step_ / n, offset = step_ % n;
-  if (epoch != epoch_ || !stream_) {
-    auto order = datasets::epoch_order(n, config_.seed, epoch, true);
-    order.erase(order.begin(), order.begin() + offset);
-    stream_ = std::make_unique<datasets::DiskTrajectoryStream>(*reader_, std::move(order),
+  const int64_t g = step_ * shard.count + shard.index;
+  const int64_t epoch = g / n;
+  if (epoch != epoch_ || !stream_ || shard.count != stream_ranks_) {
+    const auto order = datasets::epoch_order(n, config_.seed, epoch, true);
+    std::vector<int64_t> ahead;  // this rank's trajectories of the epoch from g on
+    for (int64_t p = g % n; p < n; ++p)
+      if ((epoch * n + p) % shard.count == shard.index) ahead.push_back(order[static_cast<size_t>(p)]);
+    stream_ = std::make_unique<datasets::DiskTrajectoryStream>(*reader_, std::move(ahead),
                                                                config_.disk.data.prefetch_trajectories);
     epoch_ = epoch;
+    stream_ranks_ = shard.count;
   }
   auto t = stream_->next();
   DND_CHECK(t.has_value(), "trajectory stream ended early");
@@ -94,21 +101,22 @@ datasets::DiskTrajectory DiskTask::next_trajectory() {
   return std::move(*t);
 }
 
-torch::Tensor DiskTask::loss(at::Generator& generator) {
-  const auto trajectory = next_trajectory();
+torch::Tensor DiskTask::loss(at::Generator& generator, const BatchShard& shard) {
+  const auto trajectory = next_trajectory(shard);
   switch (loss_) {
     case filters::DiskLoss::kDiffusion:
     case filters::DiskLoss::kHeadRmse:
-      return teacher_forcing_loss(trajectory, generator);
+      return teacher_forcing_loss(trajectory, generator, shard);
     case filters::DiskLoss::kRollout:
-      return bptt_loss(trajectory, generator);
+      return bptt_loss(trajectory, generator, shard);
     case filters::DiskLoss::kNone:
       break;
   }
   throw Error("DiskTask: no loss for this stage");
 }
 
-torch::Tensor DiskTask::teacher_forcing_loss(const datasets::DiskTrajectory& t, at::Generator& generator) {
+torch::Tensor DiskTask::teacher_forcing_loss(const datasets::DiskTrajectory& t, at::Generator& generator,
+                                             const BatchShard& shard) {
   const auto& data = config_.disk.data;
   const int64_t first = datasets::first_sample_time(data), length = t.length();
   const int64_t samples = length - first;
@@ -127,7 +135,7 @@ torch::Tensor DiskTask::teacher_forcing_loss(const datasets::DiskTrajectory& t, 
     if (rows.numel() > 0) {
       auto full_prior = teacher_forcing_positions(t, first, config_.train.stage).to(device_);
       if (config_.train.stage == 2)
-        full_prior = perturb_visible_priors(t, first, full_prior, config_.disk.prior_noise_std, generator);
+        full_prior = perturb_visible_priors(t, first, full_prior, config_.disk.prior_noise_std, generator, shard);
       const auto rows_prior = full_prior.index_select(0, rows);
       const auto heat = filters::prior_heatmap(config_, rows_prior, filters::HeatmapKind::kBinary);
       last = last.index_put({rows}, filters::encode_images(model_, config_, heat));
@@ -139,24 +147,27 @@ torch::Tensor DiskTask::teacher_forcing_loss(const datasets::DiskTrajectory& t, 
   const auto target = t.position.slice(0, first).to(device_) / data.position_scale;  // (S, 2)
   if (loss_ == filters::DiskLoss::kDiffusion) {
     return model_->update->loss(
-        target.unsqueeze(1).expand({samples, config_.diffusion.horizon, 2}).contiguous(), cond, generator);
+        target.unsqueeze(1).expand({samples, config_.diffusion.horizon, 2}).contiguous(), cond, generator, shard);
   }
   // The linear head: the RMSE of the normalised position, as the reference trains VinT.
   return torch::mse_loss(model_->output_layer->forward(cond).slice(1, 0, 2), target).sqrt();
 }
 
-torch::Tensor DiskTask::window_starts(const datasets::DiskTrajectory& t, at::Generator& generator) const {
+torch::Tensor DiskTask::window_starts(const datasets::DiskTrajectory& t, at::Generator& generator,
+                                      const BatchShard& shard) const {
   const int64_t first = datasets::first_sample_time(config_.disk.data);
   const int64_t window = std::min(config_.train.bptt_window, t.length() - first);
-  return torch::randint(first, t.length() - window + 1, {config_.train.bptt_windows}, generator, torch::kInt64);
+  return shard.mine(torch::randint(first, t.length() - window + 1, {shard.global(config_.train.bptt_windows)},
+                                   generator, torch::kInt64));
 }
 
-torch::Tensor DiskTask::bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator) {
+torch::Tensor DiskTask::bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator,
+                                   const BatchShard& shard) {
   // Stage 3: the method's filter unrolled over windows of W steps from the truth at their first frame, through
   // its own recursion with gradients (DiskRollout), the MSE of its estimates.
   const auto& data = config_.disk.data;
   const int64_t first = datasets::first_sample_time(data);
-  const auto starts = window_starts(t, generator).to(device_);
+  const auto starts = window_starts(t, generator, shard).to(device_);
   const auto pos = t.position.to(device_);
   const auto v = t.velocity[first].to(device_).unsqueeze(0).expand({starts.size(0), 2});
   filters::DiskWindows windows{t.frames.to(device_), starts, std::min(config_.train.bptt_window, t.length() - first),
@@ -164,7 +175,7 @@ torch::Tensor DiskTask::bptt_loss(const datasets::DiskTrajectory& t, at::Generat
   const auto filter = filters::make_disk_filter(model_, config_, {}, 0);
   auto* recursion = dynamic_cast<filters::DiskRollout*>(filter.get());
   DND_CHECK(recursion, "disk.method ", config_.disk.method, ": its filter has no rollout to train through");
-  const auto estimates = recursion->rollout(windows, generator);  // (W steps, windows, 2) pixels
+  const auto estimates = recursion->rollout(windows, shard.own_or(generator));  // (W steps, windows, 2) pixels
   torch::Tensor total = torch::zeros({}, pos.options());
   for (int64_t j = 0; j < windows.length; ++j) {
     total = total + torch::mse_loss(estimates[j] / data.position_scale,

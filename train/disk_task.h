@@ -31,9 +31,11 @@ torch::Tensor teacher_forcing_positions(const datasets::DiskTrajectory& trajecto
                                         int64_t stage);
 
 // `prior` (S, 2) pixels for the samples t = t0 .. T-1 with N(0, noise^2) added per axis in the rows where the
-// target is visible at t (disk.prior_noise_std, stage 2); the occluded rows are returned unchanged.
+// target is visible at t (disk.prior_noise_std, stage 2); the occluded rows are returned unchanged. The noise
+// is this rank's rows of a draw for the shard's global batch (one (S, 2) block per rank).
 torch::Tensor perturb_visible_priors(const datasets::DiskTrajectory& trajectory, int64_t first_time,
-                                     const torch::Tensor& prior, double noise, at::Generator& generator);
+                                     const torch::Tensor& prior, double noise, at::Generator& generator,
+                                     const BatchShard& shard = {});
 
 // The samples (rows 0 .. T-1-t0 for t = t0 .. T-1, int64) whose last slot holds the prior's heatmap: those where
 // the target is occluded at t, or in stage 2 with `heatmap_always` (disk.stage2_heatmap_always) every sample.
@@ -47,16 +49,20 @@ class DiskTask : public TrainingTask {
   torch::nn::Module& model() override { return *model_; }
   int64_t batch_size() const override { return samples_per_step_; }
   void start_at(int64_t step) override;
-  torch::Tensor loss(at::Generator& generator) override;
+  torch::Tensor loss(at::Generator& generator, const BatchShard& shard) override;
+  // Data-parallel: step s of rank r of N trains on trajectory s·N + r of the epochs' orders.
+  bool trains_data_parallel() const override { return true; }
   std::shared_ptr<torch::nn::Module> make_model_copy() const override;
   TensorMap fit_after_training(torch::nn::Module& model) override;
 
  private:
-  datasets::DiskTrajectory next_trajectory();
-  torch::Tensor teacher_forcing_loss(const datasets::DiskTrajectory& t, at::Generator& generator);
-  torch::Tensor bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator);
+  datasets::DiskTrajectory next_trajectory(const BatchShard& shard);
+  torch::Tensor teacher_forcing_loss(const datasets::DiskTrajectory& t, at::Generator& generator,
+                                     const BatchShard& shard);
+  torch::Tensor bptt_loss(const datasets::DiskTrajectory& t, at::Generator& generator, const BatchShard& shard);
   // The windows of stage 3: start times (windows,) int64 in [t0, T - window].
-  torch::Tensor window_starts(const datasets::DiskTrajectory& t, at::Generator& generator) const;
+  torch::Tensor window_starts(const datasets::DiskTrajectory& t, at::Generator& generator,
+                              const BatchShard& shard) const;
 
   Config config_;
   torch::Device device_;
@@ -64,7 +70,7 @@ class DiskTask : public TrainingTask {
   std::unique_ptr<datasets::DiskSequenceReader> reader_;
   std::unique_ptr<datasets::DiskTrajectoryStream> stream_;
   filters::DiskLoss loss_ = filters::DiskLoss::kNone;  // of the method in this stage
-  int64_t step_ = 0, epoch_ = -1;
+  int64_t step_ = 0, epoch_ = -1, stream_ranks_ = 1;
   int64_t samples_per_step_ = 0;
 };
 

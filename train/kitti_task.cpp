@@ -101,7 +101,7 @@ torch::Tensor KittiTask::gather_states(const torch::Tensor& samples, int64_t off
   return torch::stack(rows, 0).to(device_);
 }
 
-torch::Tensor KittiTask::loss(at::Generator& generator) {
+torch::Tensor KittiTask::loss(at::Generator& generator, const BatchShard& /*one process*/) {
   switch (loss_) {
     case filters::KittiLoss::kSensor:
       return sensor_loss(generator);

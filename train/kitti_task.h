@@ -39,7 +39,7 @@ class KittiTask : public TrainingTask {
 
   torch::nn::Module& model() override { return *model_; }
   int64_t batch_size() const override;
-  torch::Tensor loss(at::Generator& generator) override;
+  torch::Tensor loss(at::Generator& generator, const BatchShard& shard) override;
   std::shared_ptr<torch::nn::Module> make_model_copy() const override;
 
   const std::vector<datasets::KittiTrajectory>& trajectories() const { return train_; }

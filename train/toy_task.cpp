@@ -35,10 +35,11 @@ ToyTask::ToyTask(const Config& config) : config_(config), device_(config.runtime
   update_->to(device_);
 }
 
-torch::Tensor ToyTask::loss(at::Generator& generator) {
-  const auto batch = datasets::draw_toy_batch(config_.toy, config_.train.batch_size, generator);
-  const auto x0 = batch.x.to(device_).unsqueeze(1).expand({-1, config_.diffusion.horizon, 1}).contiguous();
-  return update_->loss(x0, batch.cond.to(device_), generator);
+torch::Tensor ToyTask::loss(at::Generator& generator, const BatchShard& shard) {
+  const auto batch = datasets::draw_toy_batch(config_.toy, shard.global(config_.train.batch_size), generator);
+  const auto x = shard.mine(batch.x), cond = shard.mine(batch.cond);
+  const auto x0 = x.to(device_).unsqueeze(1).expand({-1, config_.diffusion.horizon, 1}).contiguous();
+  return update_->loss(x0, cond.to(device_), generator, shard);
 }
 
 std::vector<MetricRow> toy_moment_rows(torch::nn::Module& model, const Config& config, at::Generator& generator) {

@@ -28,7 +28,8 @@ class ToyTask : public TrainingTask {
 
   torch::nn::Module& model() override { return *update_; }
   int64_t batch_size() const override { return config_.train.batch_size; }
-  torch::Tensor loss(at::Generator& generator) override;
+  torch::Tensor loss(at::Generator& generator, const BatchShard& shard) override;
+  bool trains_data_parallel() const override { return true; }
   std::shared_ptr<torch::nn::Module> make_model_copy() const override;
 
   models::DiffusionUpdate& update() { return update_; }

@@ -13,6 +13,7 @@
 #include <fstream>
 
 #include "src/core/check.h"
+#include "src/core/distributed.h"
 #include "src/core/ema.h"
 #include "src/core/lr_schedule.h"
 #include "src/core/progress.h"
@@ -121,11 +122,25 @@ std::string latest_checkpoint_path(const std::string& run_dir) {
 TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_steps_this_call, bool quiet,
                           const PeriodicEvaluation& periodic, const FinalEvaluation& final_evaluation) {
   const fs::path run_dir(config.train.run_dir);
-  fs::create_directories(run_dir);
-  const RunLock lock(run_dir.string());  // held until this call returns
-  remove_abandoned_temporaries(run_dir, quiet);
+  const DistributedEnvironment environment = distributed_environment();
+  std::unique_ptr<DataParallelGroup> group;
+  if (environment.data_parallel()) {
+    DND_CHECK(task.trains_data_parallel(), "task ", config.task, " does not train data-parallel (WORLD_SIZE=",
+              environment.world_size, "); train it in one process");
+    group = std::make_unique<DataParallelGroup>(
+        environment, std::chrono::milliseconds(static_cast<int64_t>(config.runtime.distributed_timeout_s * 1000)));
+  }
+  const bool writer = environment.rank == 0;  // rank 0 alone writes the run folder
+  if (!writer) quiet = true;
+  std::unique_ptr<RunLock> lock;  // held until this call returns
   const std::string config_yaml = to_yaml(config);
-  write_text_atomically((run_dir / "config.yaml").string(), config_yaml);
+  if (writer) {
+    fs::create_directories(run_dir);
+    lock = std::make_unique<RunLock>(run_dir.string());
+    remove_abandoned_temporaries(run_dir, quiet);
+    write_text_atomically((run_dir / "config.yaml").string(), config_yaml);
+  }
+  if (group) group->barrier();  // the folder is ready before any rank reads its checkpoint
 
   torch::nn::Module& model = task.model();
   auto optimizer = make_optimizer(config.optim, model);
@@ -163,6 +178,7 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
   }
 
   auto save = [&]() {
+    if (!writer) return;
     Checkpoint c;
     c.config_yaml = config_yaml;
     c.step = step;
@@ -187,14 +203,22 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
       std::fprintf(stderr, "initialised from %s (step %lld, %s weights)\n", config.train.init_from.c_str(),
                    static_cast<long long>(init.step), config.train.init_from_weights.c_str());
   }
+  if (group) {  // every rank starts from rank 0's weights
+    std::vector<torch::Tensor> tensors;
+    for (auto& [name, tensor] : state_dict(model)) tensors.push_back(tensor);
+    group->broadcast_from_first(tensors);
+  }
   task.start_at(step);
   const int64_t total = config.train.steps;
   const int64_t stop = max_steps_this_call > 0 ? std::min(total, step + max_steps_this_call) : total;
-  MetricsWriter metrics((run_dir / "metrics").string());
-  std::unique_ptr<MetricsWriter> progress_rows;
-  // Rows a stopped process wrote after its last checkpoint (all of them if it had none yet) are written again.
-  metrics.drop_rows_after(static_cast<double>(step));
-  MetricsWriter((run_dir / "eval_progress").string()).drop_rows_after(static_cast<double>(step));
+  std::unique_ptr<MetricsWriter> metrics, progress_rows;
+  if (writer) {
+    metrics = std::make_unique<MetricsWriter>((run_dir / "metrics").string());
+    // Rows a stopped process wrote after its last checkpoint (all of them if it had none yet) are written again.
+    metrics->drop_rows_after(static_cast<double>(step));
+    MetricsWriter((run_dir / "eval_progress").string()).drop_rows_after(static_cast<double>(step));
+  }
+  const int64_t ranks = group ? group->world_size() : 1;
   auto evaluate_now = [&]() {
     // Building the copy initialises weights from the global generator: its state is restored afterwards.
     at::Generator torch_default = at::detail::getDefaultCPUGenerator();
@@ -215,7 +239,7 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
       progress_rows->write(row);
     }
   };
-  const bool evaluate_periodically = periodic && config.train.eval_every > 0;
+  const bool evaluate_periodically = writer && periodic && config.train.eval_every > 0;
   Progress progress(config.name + " train", total, step, 10.0, stderr);
   TrainOutcome outcome;
   double loss_sum = 0.0, last_grad_norm = 0.0;
@@ -228,12 +252,25 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
     const double lr = warmup_cosine_lr(config.optim.lr, step, config.optim.warmup_steps, total);
     set_lr(optimizer, lr_scales, lr, step);
     optimizer.zero_grad();
-    const torch::Tensor loss = task.loss(generator);
+    BatchShard shard;
+    at::Generator own;
+    if (group) {
+      // Draws of this rank alone, and LibTorch's global generator, from the seed, the step and the rank.
+      shard.index = group->rank();
+      shard.count = group->world_size();
+      own = make_cpu_generator(derive_seed(config.seed, "rank", static_cast<uint64_t>(step * ranks + shard.index)));
+      shard.own = &own;
+      at::Generator torch_default = at::detail::getDefaultCPUGenerator();
+      torch_default.set_current_seed(
+          derive_seed(config.seed, "rank_default", static_cast<uint64_t>(step * ranks + shard.index)));
+    }
+    const torch::Tensor loss = task.loss(generator, shard);
     DND_CHECK(loss.dim() == 0, "task loss must be a scalar, got ", loss.sizes());
     loss.backward();
+    if (group) group->average_gradients(model.parameters());
     // A non-finite loss or gradient stops the run before the optimiser and the EMA touch the weights (the
-    // last checkpoint stays as it was).
-    const double loss_value = loss.item<double>();
+    // last checkpoint stays as it was); the mean over the ranks, so that every rank stops at the same step.
+    const double loss_value = group ? group->mean(loss.item<double>()) : loss.item<double>();
     last_grad_norm = config.optim.grad_clip_norm > 0
                          ? torch::nn::utils::clip_grad_norm_(model.parameters(), config.optim.grad_clip_norm)
                          : global_grad_norm(model);
@@ -251,11 +288,13 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
       const double seconds = std::chrono::duration<double>(now - interval_start).count();
       outcome.last_loss = loss_sum / static_cast<double>(loss_count);
       logged = true;
-      metrics.write({{"step", static_cast<double>(step)},
-                     {"loss", outcome.last_loss},
-                     {"lr", lr},
-                     {"grad_norm", last_grad_norm},
-                     {"samples_per_s", seconds > 0 ? loss_count * task.batch_size() / seconds : 0.0}});
+      if (metrics) {
+        metrics->write({{"step", static_cast<double>(step)},
+                        {"loss", outcome.last_loss},
+                        {"lr", lr},
+                        {"grad_norm", last_grad_norm},
+                        {"samples_per_s", seconds > 0 ? loss_count * task.batch_size() * ranks / seconds : 0.0}});
+      }
       loss_sum = 0.0;
       loss_count = 0;
       interval_start = now;
@@ -270,6 +309,8 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
   outcome.steps_done = step;
   outcome.finished = step >= total;
   outcome.checkpoint_path = ckpt_path;
+  outcome.rank = environment.rank;
+  if (!writer) return outcome;
   if (!fs::exists(ckpt_path)) save();  // train.steps 0: the initial weights (and what is fitted below)
   if (outcome.finished) {
     auto eval_model = task.make_model_copy();

@@ -3,6 +3,13 @@
 // clipping, EMA after every optimiser step, metrics rows, progress, periodic and final checkpoints, and an
 // evaluation with the EMA weights at the end. What is trained and on what comes from a TrainingTask.
 //
+// Data-parallel (WORLD_SIZE > 1 in the environment, src/core/distributed.h): every rank computes its shard of
+// each step's global batch (BatchShard), the gradients are averaged over the ranks before clipping (so the
+// clipping sees the global gradient norm), and every rank takes the same optimiser and EMA step. Rank 0 alone
+// writes the run folder; every rank resumes from its checkpoint. N ranks of a task's batch b equal one process
+// of batch N·b up to float summation order, except for draws no global batch defines (BatchShard::own, and
+// LibTorch's global generator, e.g. dropout, seeded per rank and step from config.seed).
+//
 // Run folder (config.train.run_dir):
 //   config.yaml          the resolved config
 //   metrics.csv/.jsonl   step, loss (mean since the previous row), lr, grad_norm, samples_per_s
@@ -21,6 +28,7 @@
 #include <utility>
 #include <vector>
 
+#include "src/core/batch_shard.h"
 #include "src/core/checkpoint.h"
 #include "src/core/config.h"
 
@@ -38,8 +46,11 @@ class TrainingTask {
   // Called once before the first step of a run (0, or the step a resumed run continues from), so a task that
   // streams data can position itself.
   virtual void start_at(int64_t /*step*/) {}
-  // Draws one batch with `generator` and returns the scalar loss of `model()` on it.
-  virtual torch::Tensor loss(at::Generator& generator) = 0;
+  // Draws one batch with `generator` and returns the scalar loss of `model()` on this rank's shard of it
+  // (the whole batch in one process).
+  virtual torch::Tensor loss(at::Generator& generator, const BatchShard& shard) = 0;
+  // Whether loss() computes a shard of a global batch as BatchShard says (data-parallel training).
+  virtual bool trains_data_parallel() const { return false; }
   // A freshly built module of the same architecture (receives the EMA weights for evaluation).
   virtual std::shared_ptr<torch::nn::Module> make_model_copy() const = 0;
   // Fits, once the last step is done, what gradients do not train (the Piecewise KF's noise covariances)
@@ -52,7 +63,8 @@ struct TrainOutcome {
   bool finished = false;              // reached config.train.steps
   double last_loss = 0.0;             // mean loss of the last logged interval
   std::string checkpoint_path;        // latest checkpoint
-  std::vector<MetricRow> evaluation;  // empty unless finished
+  std::vector<MetricRow> evaluation;  // empty unless finished (and on ranks other than 0)
+  int64_t rank = 0;                   // of a data-parallel group; 0 in one process
 };
 
 // The evaluation during training: called every config.train.eval_every steps with a fresh copy of the model

@@ -1,10 +1,17 @@
+#include <algorithm>
 #include <cstdio>
 #include <memory>
+#include <string>
+#include <thread>
+#include <vector>
 
 #include "eval/evaluate.h"
 #include "eval/periodic_eval.h"
 #include "experiments/tasks.h"
 #include "src/cli/commands.h"
+#include "src/core/check.h"
+#include "src/core/distributed.h"
+#include "src/core/processes.h"
 #include "src/core/runtime.h"
 
 #ifndef DND_VERSION
@@ -16,7 +23,7 @@ namespace dnd::cli {
 Subcommand add_train_command(CLI::App& app, const int64_t& threads) {
   struct Options {
     ConfigArgs config;
-    int64_t stop_after = 0, eval_trajectories = 0;
+    int64_t stop_after = 0, eval_trajectories = 0, nproc = 1;
     bool quiet = false;
   };
   auto options = std::make_shared<Options>();
@@ -28,17 +35,43 @@ Subcommand add_train_command(CLI::App& app, const int64_t& threads) {
   command->add_option("--eval-trajectories", options->eval_trajectories,
                       "disk task: sequences of the val split (test where there is none) evaluated at the end "
                       "(0 = all)");
+  command->add_option("--nproc", options->nproc,
+                      "data-parallel: start this many ranks on this machine (src/core/distributed.h); the "
+                      "global batch is nproc x the config's")
+      ->check(CLI::Range(1, 1024));
   return {command, [options, &threads] {
             const Config config = load(options->config);
+            if (options->nproc > 1) {
+              DND_CHECK(!distributed_environment().data_parallel(), "--nproc ", options->nproc,
+                        ": WORLD_SIZE is set already (a launcher started this process); drop --nproc");
+              // Each rank gets its share of the cores unless --threads or runtime.threads says otherwise.
+              const int64_t cores = std::max<int64_t>(1, std::thread::hardware_concurrency());
+              const int64_t per_rank = threads >= 0 ? threads
+                                       : config.runtime.threads > 0 ? config.runtime.threads
+                                                                    : std::max<int64_t>(1, cores / options->nproc);
+              std::vector<std::string> args = {this_executable(), "train", options->config.file};
+              args.insert(args.end(), options->config.overrides.begin(), options->config.overrides.end());
+              args.insert(args.end(), {"--threads", std::to_string(per_rank), "--eval-trajectories",
+                                       std::to_string(options->eval_trajectories)});
+              if (options->stop_after > 0) args.insert(args.end(), {"--stop-after", std::to_string(options->stop_after)});
+              if (options->quiet) args.push_back("--quiet");
+              DND_CHECK(run_local_ranks(args, options->nproc), "--nproc ", options->nproc,
+                        ": a rank failed (its error is above)");
+              return;
+            }
             start_runtime(threads, config);
-            std::fprintf(stderr, "dnd %s | %s | run folder %s\n", DND_VERSION, runtime_report().c_str(),
-                         config.train.run_dir.c_str());
+            const bool rank0 = distributed_environment().rank == 0;
+            if (rank0) {
+              std::fprintf(stderr, "dnd %s | %s | run folder %s\n", DND_VERSION, runtime_report().c_str(),
+                           config.train.run_dir.c_str());
+            }
             const auto& spec = experiments::task_spec(config.task);
             const auto task = spec.make_training_task(config);
-            std::fprintf(stderr, "%s\n", spec.describe_model(*task).c_str());
+            if (rank0) std::fprintf(stderr, "%s\n", spec.describe_model(*task).c_str());
             const auto outcome =
                 eval::train_with_evaluations(config, *task, spec.periodic_evaluation(config),
                                              spec.final_evaluation(config), options->stop_after, options->quiet);
+            if (outcome.rank != 0) return;  // rank 0 reports
             if (!outcome.finished) {
               std::printf("stopped at step %lld of %lld; checkpoint %s (run the same command to continue)\n",
                           static_cast<long long>(outcome.steps_done), static_cast<long long>(config.train.steps),

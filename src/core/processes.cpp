@@ -22,6 +22,22 @@ namespace {
 
 pid_t spawn(const ProcessJob& job) {
   DND_CHECK(!job.args.empty(), "run_processes: a job without a command");
+  // Everything the child needs is built before fork: between fork and exec it only makes system calls.
+  std::vector<char*> argv;
+  for (const auto& a : job.args) argv.push_back(const_cast<char*>(a.c_str()));
+  argv.push_back(nullptr);
+  std::vector<std::string> variables;  // this process's environment with the job's variables set
+  for (char** e = environ; *e != nullptr; ++e) {
+    const std::string entry(*e);
+    const bool replaced = std::any_of(job.environment.begin(), job.environment.end(), [&](const auto& v) {
+      return entry.compare(0, v.first.size() + 1, v.first + "=") == 0;
+    });
+    if (!replaced) variables.push_back(entry);
+  }
+  for (const auto& [name, value] : job.environment) variables.push_back(name + "=" + value);
+  std::vector<char*> envp;
+  for (auto& v : variables) envp.push_back(v.data());
+  envp.push_back(nullptr);
   const pid_t parent = getpid();
   const pid_t pid = fork();
   DND_CHECK(pid >= 0, "cannot start '", job.args[0], "' (fork failed)");
@@ -32,21 +48,21 @@ pid_t spawn(const ProcessJob& job) {
     prctl(PR_SET_PDEATHSIG, SIGTERM);
     if (getppid() != parent) _exit(1);  // the parent died before prctl
 #endif
-    const int fd = open(job.log.c_str(), O_WRONLY | O_CREAT | O_APPEND, 0644);
-    if (fd >= 0) {
-      dup2(fd, 1);
-      dup2(fd, 2);
+    if (!job.log.empty()) {
+      const int fd = open(job.log.c_str(), O_WRONLY | O_CREAT | O_APPEND, 0644);
+      if (fd >= 0) {
+        dup2(fd, 1);
+        dup2(fd, 2);
+      }
     }
-    std::vector<char*> argv;
-    for (const auto& a : job.args) argv.push_back(const_cast<char*>(a.c_str()));
-    argv.push_back(nullptr);
     // While a rebuild replaces the executable it is briefly missing or busy: retry for up to 30 s.
     for (int attempt = 0; attempt < 60; ++attempt) {
-      execv(argv[0], argv.data());
+      execve(argv[0], argv.data(), envp.data());
       if (errno != ENOENT && errno != ETXTBSY) break;
       usleep(500000);
     }
-    std::perror("execv");
+    static const char message[] = "execve failed\n";
+    [[maybe_unused]] const auto written = write(2, message, sizeof(message) - 1);
     _exit(127);
   }
   return pid;
@@ -54,9 +70,11 @@ pid_t spawn(const ProcessJob& job) {
 
 }  // namespace
 
-void ProcessPool::start(const ProcessJob& job, int64_t id) {
-  std::filesystem::create_directories(std::filesystem::path(job.log).parent_path());
-  running_[spawn(job)] = {id, std::chrono::steady_clock::now()};
+pid_t ProcessPool::start(const ProcessJob& job, int64_t id) {
+  if (!job.log.empty()) std::filesystem::create_directories(std::filesystem::path(job.log).parent_path());
+  const pid_t pid = spawn(job);
+  running_[pid] = {id, std::chrono::steady_clock::now()};
+  return pid;
 }
 
 ProcessPool::Ended ProcessPool::wait_one() {
@@ -72,6 +90,10 @@ ProcessPool::Ended ProcessPool::wait_one() {
     running_.erase(it);
     return ended;
   }
+}
+
+void ProcessPool::terminate_all() {
+  for (const auto& [pid, job] : running_) kill(pid, SIGTERM);
 }
 
 std::vector<bool> run_processes(const std::vector<ProcessJob>& jobs, int64_t parallel,

@@ -9,13 +9,15 @@
 #include <functional>
 #include <map>
 #include <string>
+#include <utility>
 #include <vector>
 
 namespace dnd {
 
 struct ProcessJob {
   std::vector<std::string> args;  // args[0]: the executable
-  std::string log;                // appended to (its folder is created)
+  std::string log;                // appended to (its folder is created); empty: this process's stdout/stderr
+  std::vector<std::pair<std::string, std::string>> environment;  // variables set for the job
 };
 
 // Jobs started one by one and waited for as they end, for schedulers whose next job depends on which ended.
@@ -26,10 +28,12 @@ class ProcessPool {
     bool ok = false;  // exit status 0
     double seconds = 0;
   };
-  void start(const ProcessJob& job, int64_t id);
+  pid_t start(const ProcessJob& job, int64_t id);  // returns the job's process id
   size_t running() const { return running_.size(); }
   // Blocks until one running job ends.
   Ended wait_one();
+  // Sends SIGTERM to every running job (they are still to be waited for).
+  void terminate_all();
 
  private:
   std::map<pid_t, std::pair<int64_t, std::chrono::steady_clock::time_point>> running_;

@@ -325,7 +325,7 @@ TEST_CASE("disk training: stage 1 lowers the loss, a stopped run resumes bit for
     at::Generator g = dnd::make_cpu_generator(0);
     t3.start_at(0);
     t3.model().train();
-    t3.loss(g).backward();
+    t3.loss(g, {}).backward();
     double vint_grad = 0;
     for (const auto& p : t3.model().named_parameters()) {
       if (p.key().rfind("vision_encoder.obs_encoder", 0) == 0 && p.value().grad().defined()) {
@@ -340,7 +340,7 @@ TEST_CASE("disk training: stage 1 lowers the loss, a stopped run resumes bit for
     dnd::train::DiskTask t4(fixed);
     t4.start_at(0);
     t4.model().train();
-    t4.loss(g).backward();
+    t4.loss(g, {}).backward();
     double encoder_grad = 0, transformer_grad = 0;
     for (const auto& p : t4.model().named_parameters()) {
       const auto& grad = p.value().grad();

@@ -50,7 +50,7 @@ TEST_CASE("kitti training: stages through the one trainer, resume, and a cross-v
     {
       torch::NoGradGuard no_grad;
       task.model().eval();
-      for (int i = 0; i < 8; ++i) before += task.loss(g).item<double>() / 8;
+      for (int i = 0; i < 8; ++i) before += task.loss(g, {}).item<double>() / 8;
     }
     const auto outcome = dnd::train::run_training(config, task, 0, true);
     REQUIRE(outcome.finished);
@@ -58,7 +58,7 @@ TEST_CASE("kitti training: stages through the one trainer, resume, and a cross-v
     {
       torch::NoGradGuard no_grad;
       task.model().eval();
-      for (int i = 0; i < 8; ++i) after += task.loss(g).item<double>() / 8;
+      for (int i = 0; i < 8; ++i) after += task.loss(g, {}).item<double>() / 8;
     }
     INFO("velocity-head MSE (normalised) before " << before << ", after " << after);
     CHECK(after < 0.7 * before);

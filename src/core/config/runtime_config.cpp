@@ -12,6 +12,9 @@ void RuntimeConfig::validate() const {
     throw ConfigError("runtime.device", str_cat("'", device, "' is not cpu, cuda or cuda:N"));
   }
   if (threads < 0) throw ConfigError("runtime.threads", "must be >= 0 (0 = all cores)");
+  if (!(distributed_timeout_s > 0 && distributed_timeout_s <= 7 * 24 * 3600.0)) {
+    throw ConfigError("runtime.distributed_timeout_s", "must be > 0 and at most a week (604800 s)");
+  }
 }
 
 void EmaConfig::validate() const {

@@ -12,6 +12,7 @@ namespace dnd {
 struct RuntimeConfig {
   std::string device = "cpu";
   int64_t threads = 0;
+  double distributed_timeout_s = 1800;  // data-parallel training: the longest wait for the other ranks
 
   void validate() const;  // throws ConfigError naming the key and what is allowed
 
@@ -19,6 +20,9 @@ struct RuntimeConfig {
   void visit(V& v) {
     v.field("device", device, "cpu, cuda or cuda:N");
     v.field("threads", threads, "intra-op threads; 0 = all cores");
+    v.field("distributed_timeout_s", distributed_timeout_s,
+            "data-parallel training (WORLD_SIZE > 1): seconds a rank waits for the others in one collective "
+            "(rank 0's periodic evaluation included) before it stops with an error");
   }
 };
 
