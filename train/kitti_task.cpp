@@ -101,53 +101,56 @@ torch::Tensor KittiTask::gather_states(const torch::Tensor& samples, int64_t off
   return torch::stack(rows, 0).to(device_);
 }
 
-torch::Tensor KittiTask::loss(at::Generator& generator, const BatchShard& /*one process*/) {
+torch::Tensor KittiTask::loss(at::Generator& generator, const BatchShard& shard) {
   switch (loss_) {
     case filters::KittiLoss::kSensor:
-      return sensor_loss(generator);
+      return sensor_loss(generator, shard);
     case filters::KittiLoss::kDiffusion:
-      return teacher_forcing_loss(generator);
+      return teacher_forcing_loss(generator, shard);
     case filters::KittiLoss::kDndBptt:
-      return bptt_loss(generator);
+      return bptt_loss(generator, shard);
     case filters::KittiLoss::kFilterRollout:
     case filters::KittiLoss::kMixtureRollout:
     case filters::KittiLoss::kPoseRollout:
     case filters::KittiLoss::kSmootherSolve:
-      return filter_loss(generator);
+      return filter_loss(generator, shard);
     case filters::KittiLoss::kNone:
       break;
   }
   throw Error("KittiTask: no loss for this stage");
 }
 
-torch::Tensor KittiTask::sensor_loss(at::Generator& generator) {
-  const auto samples = draw_samples(config_.train.batch_size, 0, 1, generator);
+torch::Tensor KittiTask::sensor_loss(at::Generator& generator, const BatchShard& shard) {
+  const auto samples = shard.mine(draw_samples(shard.global(config_.train.batch_size), 0, 1, generator));
   const auto feature = model_->encode(gather_observations(samples, 0));
   const auto truth = model_->normalize_velocities(gather_states(samples, 0).slice(1, 3, 5));
   return torch::mse_loss(model_->sensor->velocities(feature), truth);
 }
 
-torch::Tensor KittiTask::teacher_forcing_loss(at::Generator& generator) {
+torch::Tensor KittiTask::teacher_forcing_loss(at::Generator& generator, const BatchShard& shard) {
   const int64_t batch = config_.train.batch_size;
-  const auto samples = draw_samples(batch, 1, 1, generator);
+  const auto samples = shard.mine(draw_samples(shard.global(batch), 1, 1, generator));
   const auto feature = model_->encode(gather_observations(samples, 0));
   // Stage 1: the predicted state is zero; stage 2: the ground truth's prediction with probability p.
   const double p = config_.train.stage == 2 ? config_.kitti.prior_ground_truth_probability : 0.0;
-  const auto use_truth = (torch::rand({batch}, generator) < p).to(device_);
+  const auto use_truth = (shard.mine(torch::rand({shard.global(batch)}, generator)) < p).to(device_);
   auto prior = teacher_forcing_prior(model_, gather_states(samples, -1), use_truth, config_.kitti.data.dt);
   if (config_.train.stage == 2 && config_.kitti.prior_noise_std > 0) {
     // Teaches the update that an estimated prior is not exact: noise on the ground-truth rows only.
-    const auto noise = torch::randn(prior.sizes(), generator).to(device_) * config_.kitti.prior_noise_std;
+    const auto noise =
+        shard.mine(torch::randn({shard.global(batch), prior.size(1)}, generator)).to(device_) *
+        config_.kitti.prior_noise_std;
     prior = prior + noise * use_truth.unsqueeze(1).to(prior.dtype());
   }
   const auto target = model_->normalize_velocities(gather_states(samples, 0).slice(1, 3, 5));
   const auto x0 = target.unsqueeze(1).expand({batch, config_.diffusion.horizon, 2}).contiguous();
-  return model_->update->loss(x0, model_->condition(feature, prior), generator);
+  return model_->update->loss(x0, model_->condition(feature, prior), generator, shard);
 }
 
-std::pair<torch::Tensor, torch::Tensor> KittiTask::draw_windows(at::Generator& generator) const {
-  const auto picks = torch::randint(static_cast<int64_t>(windows_.size()), {config_.train.bptt_windows}, generator,
-                                    torch::kInt64);
+std::pair<torch::Tensor, torch::Tensor> KittiTask::draw_windows(at::Generator& generator,
+                                                                const BatchShard& shard) const {
+  const auto picks = shard.mine(torch::randint(static_cast<int64_t>(windows_.size()),
+                                               {shard.global(config_.train.bptt_windows)}, generator, torch::kInt64));
   auto starts = torch::empty({picks.size(0), 2}, torch::kInt64);
   for (int64_t i = 0; i < picks.size(0); ++i) {
     const auto& w = windows_[static_cast<size_t>(picks[i].item<int64_t>())];
@@ -159,10 +162,10 @@ std::pair<torch::Tensor, torch::Tensor> KittiTask::draw_windows(at::Generator& g
   return {starts, torch::stack(truth)};
 }
 
-torch::Tensor KittiTask::filter_loss(at::Generator& generator) {
+torch::Tensor KittiTask::filter_loss(at::Generator& generator, const BatchShard& shard) {
   // The baseline unrolled over whole training windows from (a perturbed) truth of their first sample.
   const int64_t window = config_.kitti.data.train_window;
-  const auto [starts, truth] = draw_windows(generator);  // truth (W, B, 5)
+  const auto [starts, truth] = draw_windows(generator, shard);  // truth (W, B, 5)
   const int64_t batch = starts.size(0);
   std::vector<torch::Tensor> observations;
   for (int64_t j = 1; j < window; ++j) observations.push_back(gather_observations(starts, j));
@@ -171,12 +174,14 @@ torch::Tensor KittiTask::filter_loss(at::Generator& generator) {
   auto initial = truth[0];
   if (b.train_initial_noise) {  // Kloss et al.: v and omega of the initial state perturbed, the pose exact
     const auto units = filters::kitti_k_units(initial.options());
-    auto noise = torch::randn({batch, 5}, generator).to(device_) *
+    auto noise = shard.mine(torch::randn({shard.global(batch), 5}, generator)).to(device_) *
                  (torch::tensor(b.initial_std, initial.options()) / units);
     noise.narrow(1, 0, 3).zero_();
     initial = initial + noise;
   }
-  const uint64_t seed = static_cast<uint64_t>(torch::randint(int64_t{1} << 62, {1}, generator).item<int64_t>());
+  // The filter's own noise (particles, sigma points' resampling): a seed of this rank's.
+  const uint64_t seed =
+      static_cast<uint64_t>(torch::randint(int64_t{1} << 62, {1}, shard.own_or(generator)).item<int64_t>());
   auto filter = filters::make_kitti_filter(model_, config_, seed);
   auto& learned = dynamic_cast<filters::KittiBaselineFilter&>(*filter);
   const auto target = truth.narrow(0, 1, window - 1);
@@ -200,18 +205,18 @@ torch::Tensor KittiTask::filter_loss(at::Generator& generator) {
   return (0.5 * (error.mean() + nll.mean())).to(torch::kFloat32);
 }
 
-torch::Tensor KittiTask::bptt_loss(at::Generator& generator) {
+torch::Tensor KittiTask::bptt_loss(at::Generator& generator, const BatchShard& shard) {
   // DnD's filter unrolled over whole training windows from the ground truth of their first sample through its
   // own recursion (KittiDndFilter::rollout): every step's K-step reverse chain is differentiable, and the next
   // prediction starts from the sampled state. The MSE of the normalised velocities.
   const int64_t window = config_.kitti.data.train_window;
-  const auto [starts, truth_states] = draw_windows(generator);
+  const auto [starts, truth_states] = draw_windows(generator, shard);
   std::vector<torch::Tensor> observations;
   for (int64_t j = 1; j < window; ++j) observations.push_back(gather_observations(starts, j));
   const auto filter = filters::make_kitti_filter(model_, config_, 0);
   auto* dnd = dynamic_cast<filters::KittiDndFilter*>(filter.get());
   DND_CHECK(dnd, "kitti.method ", config_.kitti.method, ": its filter has no DnD rollout");
-  const auto out = dnd->rollout(torch::stack(observations, 0), truth_states[0], generator);
+  const auto out = dnd->rollout(torch::stack(observations, 0), truth_states[0], shard.own_or(generator));
   torch::Tensor total = torch::zeros({}, truth_states.options());
   for (int64_t j = 1; j < window; ++j) {
     const auto truth = model_->normalize_velocities(truth_states[j].slice(1, 3, 5));

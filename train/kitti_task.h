@@ -40,6 +40,7 @@ class KittiTask : public TrainingTask {
   torch::nn::Module& model() override { return *model_; }
   int64_t batch_size() const override;
   torch::Tensor loss(at::Generator& generator, const BatchShard& shard) override;
+  bool trains_data_parallel() const override { return true; }
   std::shared_ptr<torch::nn::Module> make_model_copy() const override;
 
   const std::vector<datasets::KittiTrajectory>& trajectories() const { return train_; }
@@ -49,12 +50,12 @@ class KittiTask : public TrainingTask {
   torch::Tensor draw_samples(int64_t count, int64_t first, int64_t span, at::Generator& generator) const;
   torch::Tensor gather_observations(const torch::Tensor& samples, int64_t offset) const;  // (B, 6, H, W)
   torch::Tensor gather_states(const torch::Tensor& samples, int64_t offset) const;        // (B, 5)
-  torch::Tensor sensor_loss(at::Generator& generator);
-  torch::Tensor teacher_forcing_loss(at::Generator& generator);
-  torch::Tensor bptt_loss(at::Generator& generator);
-  torch::Tensor filter_loss(at::Generator& generator);
+  torch::Tensor sensor_loss(at::Generator& generator, const BatchShard& shard);
+  torch::Tensor teacher_forcing_loss(at::Generator& generator, const BatchShard& shard);
+  torch::Tensor bptt_loss(at::Generator& generator, const BatchShard& shard);
+  torch::Tensor filter_loss(at::Generator& generator, const BatchShard& shard);
   // train.bptt_windows random training windows: their (trajectory, start) (B, 2) and truth (W, B, 5).
-  std::pair<torch::Tensor, torch::Tensor> draw_windows(at::Generator& generator) const;
+  std::pair<torch::Tensor, torch::Tensor> draw_windows(at::Generator& generator, const BatchShard& shard) const;
 
   Config config_;
   torch::Device device_;

@@ -45,10 +45,11 @@ DistributedEnvironment distributed_environment() {
   if (const char* addr = std::getenv("MASTER_ADDR"); addr != nullptr && *addr != '\0') e.master_addr = addr;
   DND_CHECK(e.world_size >= 1 && e.world_size <= 65536, "environment variable WORLD_SIZE=", e.world_size,
             " must be 1..65536");
-  DND_CHECK(e.rank >= 0 && e.rank < e.world_size, "environment variable RANK=", e.rank, " must be in [0, WORLD_SIZE=",
-            e.world_size, ")");
-  DND_CHECK(e.local_rank >= 0 && e.local_rank < e.world_size, "environment variable LOCAL_RANK=", e.local_rank,
+  DND_CHECK(e.rank >= 0 && e.rank < e.world_size, "environment variable RANK=", e.rank,
             " must be in [0, WORLD_SIZE=", e.world_size, ")");
+  DND_CHECK(e.local_rank >= 0 && e.local_rank < e.world_size,
+            "environment variable LOCAL_RANK=", e.local_rank, " must be in [0, WORLD_SIZE=", e.world_size,
+            ")");
   DND_CHECK(e.master_port >= 1 && e.master_port <= 65535, "environment variable MASTER_PORT=", e.master_port,
             " must be a port, 1..65535");
   return e;
@@ -76,8 +77,10 @@ bool run_local_ranks(const std::vector<std::string>& args, int64_t nproc) {
   for (int64_t r = 0; r < nproc; ++r) {
     ProcessJob job;
     job.args = args;
-    job.environment = {{"RANK", std::to_string(r)},         {"LOCAL_RANK", std::to_string(r)},
-                       {"WORLD_SIZE", std::to_string(nproc)}, {"MASTER_ADDR", "127.0.0.1"},
+    job.environment = {{"RANK", std::to_string(r)},
+                       {"LOCAL_RANK", std::to_string(r)},
+                       {"WORLD_SIZE", std::to_string(nproc)},
+                       {"MASTER_ADDR", "127.0.0.1"},
                        {"MASTER_PORT", port}};
     pool.start(job, r);
   }
@@ -85,7 +88,8 @@ bool run_local_ranks(const std::vector<std::string>& args, int64_t nproc) {
   while (pool.running() > 0) {
     const auto ended = pool.wait_one();
     if (!ended.ok && ok) {
-      std::fprintf(stderr, "--nproc: rank %lld failed; ending the other ranks\n", static_cast<long long>(ended.id));
+      std::fprintf(stderr, "--nproc: rank %lld failed; ending the other ranks\n",
+                   static_cast<long long>(ended.id));
       pool.terminate_all();
     }
     ok = ok && ended.ok;
@@ -95,7 +99,9 @@ bool run_local_ranks(const std::vector<std::string>& args, int64_t nproc) {
 
 #ifdef DND_HAVE_C10D_GLOO
 
-bool data_parallel_available() { return true; }
+bool data_parallel_available() {
+  return true;
+}
 
 struct DataParallelGroup::Impl {
   c10::intrusive_ptr<c10d::Store> store;
@@ -108,14 +114,16 @@ struct DataParallelGroup::Impl {
     try {
       start()->wait();
     } catch (const std::exception& e) {
-      throw Error(str_cat("data-parallel training, ", where, ": the ", what,
-                          " failed (another rank stopped, or a step took longer than runtime.distributed_timeout_s): ",
-                          e.what()));
+      throw Error(str_cat(
+          "data-parallel training, ", where, ": the ", what,
+          " failed (another rank stopped, or a step took longer than runtime.distributed_timeout_s): ",
+          e.what()));
     }
   }
 };
 
-DataParallelGroup::DataParallelGroup(const DistributedEnvironment& environment, std::chrono::milliseconds timeout)
+DataParallelGroup::DataParallelGroup(const DistributedEnvironment& environment,
+                                     std::chrono::milliseconds timeout)
     : impl_(std::make_unique<Impl>()), rank_(environment.rank), world_size_(environment.world_size) {
   impl_->where = str_cat("rank ", rank_, " of ", world_size_);
   try {
@@ -134,14 +142,14 @@ DataParallelGroup::DataParallelGroup(const DistributedEnvironment& environment, 
                                 ? c10d::ProcessGroupGloo::createDeviceForInterface(interface)
                                 : c10d::ProcessGroupGloo::createDefaultDevice());
     impl_->group = c10::make_intrusive<c10d::ProcessGroupGloo>(impl_->store, static_cast<int>(rank_),
-                                                              static_cast<int>(world_size_), gloo);
+                                                               static_cast<int>(world_size_), gloo);
   } catch (const Error&) {
     throw;
   } catch (const std::exception& e) {
-    throw Error(str_cat("data-parallel training, ", impl_->where, ": could not meet the other ranks at MASTER_ADDR=",
-                        environment.master_addr, " MASTER_PORT=", environment.master_port, " within ",
-                        timeout.count() / 1000.0, " s (are all WORLD_SIZE ranks started, and the port free?): ",
-                        e.what()));
+    throw Error(str_cat("data-parallel training, ", impl_->where,
+                        ": could not meet the other ranks at MASTER_ADDR=", environment.master_addr,
+                        " MASTER_PORT=", environment.master_port, " within ", timeout.count() / 1000.0,
+                        " s (are all WORLD_SIZE ranks started, and the port free?): ", e.what()));
   }
 }
 
@@ -173,7 +181,8 @@ void DataParallelGroup::average_gradients(const std::vector<at::Tensor>& paramet
     size_t end = begin;
     int64_t bytes = 0;
     while (end < grads.size() && grads[end].scalar_type() == grads[begin].scalar_type() &&
-           grads[end].device() == grads[begin].device() && (end == begin || bytes + static_cast<int64_t>(grads[end].nbytes()) <= bucket_bytes)) {
+           grads[end].device() == grads[begin].device() &&
+           (end == begin || bytes + static_cast<int64_t>(grads[end].nbytes()) <= bucket_bytes)) {
       bytes += static_cast<int64_t>(grads[end].nbytes());
       ++end;
     }
@@ -213,7 +222,9 @@ void DataParallelGroup::barrier() {
 
 #else  // no c10d Gloo in this build
 
-bool data_parallel_available() { return false; }
+bool data_parallel_available() {
+  return false;
+}
 
 struct DataParallelGroup::Impl {};
 
@@ -227,7 +238,9 @@ DataParallelGroup::DataParallelGroup(const DistributedEnvironment& environment, 
 DataParallelGroup::~DataParallelGroup() = default;
 void DataParallelGroup::average_gradients(const std::vector<at::Tensor>&, int64_t) {}
 void DataParallelGroup::broadcast_from_first(const std::vector<at::Tensor>&) {}
-double DataParallelGroup::mean(double value) { return value; }
+double DataParallelGroup::mean(double value) {
+  return value;
+}
 void DataParallelGroup::barrier() {}
 
 #endif

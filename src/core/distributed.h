@@ -54,9 +54,9 @@ class DataParallelGroup {
   int64_t rank() const { return rank_; }
   int64_t world_size() const { return world_size_; }
 
-  // Replaces every parameter's gradient by its mean over the ranks, in flat buckets of at most `bucket_bytes`.
-  // A parameter without a gradient on some ranks counts as zero there; one without a gradient on every rank
-  // keeps none (as in one process, so the optimiser skips it).
+  // Replaces every parameter's gradient by its mean over the ranks, in flat buckets of at most
+  // `bucket_bytes`. A parameter without a gradient on some ranks counts as zero there; one without a gradient
+  // on every rank keeps none (as in one process, so the optimiser skips it).
   void average_gradients(const std::vector<at::Tensor>& parameters, int64_t bucket_bytes = int64_t{25} << 20);
   // Copies rank 0's values of `tensors` (same shapes on every rank) into every rank's, in place.
   void broadcast_from_first(const std::vector<at::Tensor>& tensors);

@@ -23,11 +23,15 @@ namespace {
 
 namespace fs = std::filesystem;
 
-std::string dnd_executable() { return (fs::path(dnd::this_executable()).parent_path() / "dnd").string(); }
+std::string dnd_executable() {
+  return (fs::path(dnd::this_executable()).parent_path() / "dnd").string();
+}
 
-// `dnd train` of the toy config (10 steps unless `extra`, overrides or flags, says otherwise), as one process or
+// `dnd train` of the toy config (10 steps unless `extra`, overrides or flags, says otherwise), as one process
+// or
 // `--nproc ranks`.
-bool train_toy(const std::string& run_dir, int64_t batch, int64_t ranks, const std::vector<std::string>& extra = {}) {
+bool train_toy(const std::string& run_dir, int64_t batch, int64_t ranks,
+               const std::vector<std::string>& extra = {}) {
   std::vector<std::string> args = {dnd_executable(),
                                    "train",
                                    std::string(DND_SOURCE_DIR) + "/configs/toy/default.yaml",
@@ -67,7 +71,8 @@ double max_relative_difference(const dnd::TensorMap& a, const dnd::TensorMap& b)
     const auto it = b.find(name);
     REQUIRE(it != b.end());
     const double norm = tensor.to(torch::kFloat64).norm().item<double>();
-    const double difference = (tensor.to(torch::kFloat64) - it->second.to(torch::kFloat64)).norm().item<double>();
+    const double difference =
+        (tensor.to(torch::kFloat64) - it->second.to(torch::kFloat64)).norm().item<double>();
     worst = std::max(worst, norm > 0 ? difference / norm : difference);
   }
   return worst;
@@ -75,11 +80,14 @@ double max_relative_difference(const dnd::TensorMap& a, const dnd::TensorMap& b)
 
 }  // namespace
 
-TEST_CASE("data-parallel training: 2 ranks equal one process of twice the batch, a killed rank ends the other, a resumed group continues",
-          "[distributed]") {
+TEST_CASE(
+    "data-parallel training: 2 ranks equal one process of twice the batch, a killed rank ends the other, a "
+    "resumed group continues",
+    "[distributed]") {
   if (!dnd::data_parallel_available() || !fs::exists(dnd_executable())) {
-    std::cout << "[dnd-skipped] no c10d Gloo in this build (libgloo-dev) or no dnd executable beside the tests"
-              << std::endl;
+    std::cout
+        << "[dnd-skipped] no c10d Gloo in this build (libgloo-dev) or no dnd executable beside the tests"
+        << std::endl;
     return;
   }
   dnd::testing::ScratchDir dir("data_parallel");
@@ -97,10 +105,42 @@ TEST_CASE("data-parallel training: 2 ranks equal one process of twice the batch,
     CHECK(ema < 1e-5);
     // The second rank's half of the batch counts: one process of batch 16 alone ends elsewhere.
     REQUIRE(train_toy(dir.file("half"), 16, 1, {"train.steps=5"}));
-    CHECK(max_relative_difference(dnd::load_checkpoint(dir.file("half") + "/checkpoints/latest.pt").model, two.model) >
-          1e-3);
+    CHECK(max_relative_difference(dnd::load_checkpoint(dir.file("half") + "/checkpoints/latest.pt").model,
+                                  two.model) > 1e-3);
     // Rank 0 alone writes the run folder: one metrics row per step, samples/s counting both ranks.
     CHECK(count_lines(dir.file("two") + "/metrics.csv") == 6);  // header + 5 rows
+  }
+
+  SECTION(
+      "KITTI (smoke set, the sensor's stage, no dropout): 2 ranks of batch 4 against 1 process of batch 8") {
+    // Dropout masks come from LibTorch's global generator, seeded per rank (as in PyTorch's DDP): without
+    // dropout every draw is the global batch's. The smoke set's diffusion stages are no test of this: their
+    // U-Net normalises groups of 4 values, and one process alone, at 1 and at 2 threads, ends 4 steps apart
+    // by gradient norms of 790 and 123.
+    const std::string config = std::string(DND_SOURCE_DIR) + "/configs/kitti/smoke.yaml";
+    const std::string data = "kitti.data.dir=" + dir.file("kitti_data");
+    REQUIRE(dnd::run_processes(
+                {{{dnd_executable(), "generate-kitti", config, data}, dir.file("generate.log")}}, 1)
+                .front());
+    auto train = [&](const std::string& run, int64_t batch, int64_t ranks) {
+      const bool ok =
+          dnd::run_processes(
+              {{{dnd_executable(), "train", config, data, "train.run_dir=" + dir.file(run),
+                 "train.batch_size=" + std::to_string(batch), "train.stage=0", "train.steps=5",
+                 "model.kitti_cnn.dropout=0", "--quiet", "--threads", "1", "--nproc", std::to_string(ranks)},
+                dir.file(run + ".log")}},
+              1)
+              .front();
+      if (!ok) std::cout << read_file(dir.file(run + ".log")) << std::endl;  // the rank's error
+      return ok;
+    };
+    REQUIRE(train("kitti_one", 8, 1));
+    REQUIRE(train("kitti_two", 4, 2));
+    const double weights =
+        max_relative_difference(dnd::load_checkpoint(dir.file("kitti_one") + "/checkpoints/latest.pt").model,
+                                dnd::load_checkpoint(dir.file("kitti_two") + "/checkpoints/latest.pt").model);
+    INFO("weights " << weights);
+    CHECK(weights < 1e-5);
   }
 
   SECTION("a resumed 2-rank run continues bit for bit") {
@@ -125,11 +165,19 @@ TEST_CASE("data-parallel training: 2 ranks equal one process of twice the batch,
     std::vector<pid_t> pids;
     for (int rank = 0; rank < 2; ++rank) {
       dnd::ProcessJob job;
-      job.args = {dnd_executable(),    "train", std::string(DND_SOURCE_DIR) + "/configs/toy/default.yaml",
-                  "train.steps=1000000", "train.log_every=1", "train.run_dir=" + dir.file("killed"), "--quiet",
-                  "--threads", "1"};
+      job.args = {dnd_executable(),
+                  "train",
+                  std::string(DND_SOURCE_DIR) + "/configs/toy/default.yaml",
+                  "train.steps=1000000",
+                  "train.log_every=1",
+                  "train.run_dir=" + dir.file("killed"),
+                  "--quiet",
+                  "--threads",
+                  "1"};
       job.log = dir.file("rank" + std::to_string(rank) + ".log");
-      job.environment = {{"RANK", std::to_string(rank)}, {"WORLD_SIZE", "2"}, {"MASTER_ADDR", "127.0.0.1"},
+      job.environment = {{"RANK", std::to_string(rank)},
+                         {"WORLD_SIZE", "2"},
+                         {"MASTER_ADDR", "127.0.0.1"},
                          {"MASTER_PORT", port}};
       pids.push_back(pool.start(job, rank));
     }
@@ -144,7 +192,8 @@ TEST_CASE("data-parallel training: 2 ranks equal one process of twice the batch,
     const auto killed_at = std::chrono::steady_clock::now();
     auto first = pool.wait_one();
     auto second = pool.wait_one();
-    const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - killed_at).count();
+    const double seconds =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - killed_at).count();
     CHECK_FALSE(first.ok);
     CHECK_FALSE(second.ok);
     CHECK(seconds < 60);
