@@ -3,6 +3,8 @@ project(dnd VERSION 0.1.0 LANGUAGES CXX)
 
 set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
+# Position-independent code throughout, so that the Python module (python/) links the same libraries.
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
 set(CMAKE_CXX_EXTENSIONS OFF)
 set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
 if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
@@ -120,6 +122,40 @@ if(DND_FUZZ)
   add_subdirectory(fuzz)
 endif()
 
+# The Python module dnd (python/): on by default where Debian's python3-torch and pybind11-dev are installed.
+# Debian's python3-torch belongs to /usr/bin/python3: that interpreter is taken where it imports torch (another
+# python3 first on the PATH, e.g. of pyenv, may lack it); -DPython3_EXECUTABLE=... chooses another.
+if(NOT Python3_EXECUTABLE AND EXISTS /usr/bin/python3)
+  execute_process(COMMAND /usr/bin/python3 -c "import torch" RESULT_VARIABLE DND_NO_SYSTEM_TORCH OUTPUT_QUIET ERROR_QUIET)
+  if(DND_NO_SYSTEM_TORCH EQUAL 0)
+    set(Python3_EXECUTABLE /usr/bin/python3)
+  endif()
+endif()
+find_package(Python3 COMPONENTS Interpreter Development QUIET)
+find_package(pybind11 CONFIG QUIET)
+set(DND_TORCH_PYTHON_LIBRARY "")
+if(Python3_Interpreter_FOUND)
+  execute_process(
+    COMMAND ${Python3_EXECUTABLE} -c
+            "import os, torch; print(os.path.join(os.path.dirname(torch.__file__), 'lib', 'libtorch_python.so'))"
+    OUTPUT_VARIABLE DND_TORCH_PYTHON_LIBRARY OUTPUT_STRIP_TRAILING_WHITESPACE ERROR_QUIET)
+endif()
+set(DND_PYTHON AUTO CACHE STRING "build the Python module dnd (python/): ON, OFF or AUTO (where its packages are)")
+set(DND_BUILD_PYTHON ${DND_PYTHON})
+if(DND_PYTHON STREQUAL "AUTO")
+  if(Python3_Development_FOUND AND pybind11_FOUND AND EXISTS "${DND_TORCH_PYTHON_LIBRARY}")
+    set(DND_BUILD_PYTHON ON)
+  else()
+    set(DND_BUILD_PYTHON OFF)
+    message(STATUS "python3-torch, pybind11-dev or python3-dev missing: the Python module is not built")
+  endif()
+endif()
+if(DND_BUILD_PYTHON)
+  pybind11_add_module(dnd_python MODULE NO_EXTRAS python/dnd_module.cpp)
+  set_target_properties(dnd_python PROPERTIES OUTPUT_NAME dnd LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/python)
+  target_link_libraries(dnd_python PRIVATE dnd_experiments ${DND_TORCH_PYTHON_LIBRARY})
+endif()
+
 if(DND_BUILD_TESTS)
   include(CTest)
   include(Catch)
@@ -134,4 +170,14 @@ if(DND_BUILD_TESTS)
   catch_discover_tests(dnd_tests PROPERTIES SKIP_REGULAR_EXPRESSION "\\[dnd-skipped\\]")
   # The layers include one way only (each layer folder's README.md says what it may include).
   add_test(NAME include_directions COMMAND bash ${CMAKE_SOURCE_DIR}/.ci/check_includes)
+  # The Python module's tests (pytest), where python3-pytest is installed.
+  if(DND_BUILD_PYTHON)
+    execute_process(COMMAND ${Python3_EXECUTABLE} -c "import pytest" RESULT_VARIABLE DND_NO_PYTEST OUTPUT_QUIET ERROR_QUIET)
+    if(DND_NO_PYTEST EQUAL 0)
+      add_test(NAME python_module COMMAND ${Python3_EXECUTABLE} -m pytest -q -p no:cacheprovider
+                                          ${CMAKE_SOURCE_DIR}/python/tests)
+      set_tests_properties(python_module PROPERTIES ENVIRONMENT
+        "PYTHONPATH=${CMAKE_BINARY_DIR}/python;DND_EXECUTABLE=$<TARGET_FILE:dnd>;DND_SOURCE_DIR=${CMAKE_SOURCE_DIR}")
+    endif()
+  endif()
 endif()

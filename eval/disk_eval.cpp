@@ -18,8 +18,8 @@
 #include "src/core/rng.h"
 #include "src/filters/dead_reckoning.h"
 #include "src/filters/disk_dnd_filter.h"
-#include "src/filters/process_models.h"
 #include "src/filters/disk_methods.h"
+#include "src/filters/process_models.h"
 
 namespace dnd::eval {
 namespace {
@@ -48,8 +48,9 @@ std::vector<double> column(const torch::Tensor& positions, int64_t axis) {
 }
 
 // The filter and dead reckoning against the truth over frames first..T-1 of one trajectory.
-void plot_trajectory(const datasets::DiskTrajectory& t, const std::string& label, const torch::Tensor& estimate,
-                     const torch::Tensor& dead, int64_t first, const std::string& dir) {
+void plot_trajectory(const datasets::DiskTrajectory& t, const std::string& label,
+                     const torch::Tensor& estimate, const torch::Tensor& dead, int64_t first,
+                     const std::string& dir) {
   DiskTrackPlot plot;
   plot.title = fmt::format("trajectory {}: {} and dead reckoning", t.index, label);
   const auto truth = t.position.slice(0, first);
@@ -74,9 +75,9 @@ torch::Tensor occluded_tb(const std::vector<datasets::DiskTrajectory>& group) {
 
 // `filter` stepped over frames (T, B, ...) from initial (B, S): its means (T, B, D); the Gaussians of its
 // beliefs at t >= first scored against the truth (T, B, 2), split by occlusion (T, B) into e's scores.
-torch::Tensor run_scoring_beliefs(filters::Filter& filter, const torch::Tensor& frames, const torch::Tensor& initial,
-                                  const torch::Tensor& truth, const torch::Tensor& occluded, int64_t first,
-                                  DiskEvaluation& e) {
+torch::Tensor run_scoring_beliefs(filters::Filter& filter, const torch::Tensor& frames,
+                                  const torch::Tensor& initial, const torch::Tensor& truth,
+                                  const torch::Tensor& occluded, int64_t first, DiskEvaluation& e) {
   filter.reset(initial);
   std::vector<torch::Tensor> means;
   for (int64_t t = 0; t < frames.size(0); ++t) {
@@ -100,9 +101,9 @@ torch::Tensor run_scoring_beliefs(filters::Filter& filter, const torch::Tensor& 
 torch::Tensor occlusion_reference(const datasets::DiskTrajectory& trajectory, int64_t first) {
   const auto truth = trajectory.position.slice(0, first);
   const auto occluded = trajectory.occluded.slice(0, first);
-  return torch::where(occluded.unsqueeze(1),
-                      filters::ConstantVelocity::through_occlusions(truth, trajectory.velocity[first], occluded),
-                      truth);
+  return torch::where(
+      occluded.unsqueeze(1),
+      filters::ConstantVelocity::through_occlusions(truth, trajectory.velocity[first], occluded), truth);
 }
 
 DiskEvaluation evaluate_disk(filters::Filter& filter, const std::string& label, const Config& config,
@@ -118,8 +119,10 @@ DiskEvaluation evaluate_disk(filters::Filter& filter, const std::string& label, 
             filter.first_time(), ", the data at t0 = ", first);
   filters::DeadReckoning dead_reckoning(std::make_shared<filters::ConstantVelocity>(), first, true);
   auto* with_priors = dynamic_cast<filters::DiskDndFilter*>(&filter);
-  DND_CHECK(!config.disk.eval_prior_from_truth || with_priors, "disk.eval_prior_from_truth applies to the dnd and "
-            "vint filters, not '", filter.name(), "'");
+  DND_CHECK(!config.disk.eval_prior_from_truth || with_priors,
+            "disk.eval_prior_from_truth applies to the dnd and "
+            "vint filters, not '",
+            filter.name(), "'");
   if (!out_dir.empty() && plots > 0) fs::create_directories(fs::path(out_dir) / "plots");
 
   DiskEvaluation e;
@@ -141,7 +144,7 @@ DiskEvaluation evaluate_disk(filters::Filter& filter, const std::string& label, 
     const auto f0 = std::chrono::steady_clock::now();
     const auto frames_tb = torch::stack(frames, 1), initial_b = torch::stack(initial, 0);
     const auto truth_tb = torch::stack(truth, 1);  // (T, B, 2)
-    torch::Tensor means;                            // (T, B, D)
+    torch::Tensor means;                           // (T, B, D)
     if (config.disk.eval_prior_from_truth) {
       means = with_priors->run_with_priors(frames_tb, initial_b, truth_tb);
     } else if (e.has_belief) {
@@ -152,7 +155,8 @@ DiskEvaluation evaluate_disk(filters::Filter& filter, const std::string& label, 
     const auto estimates = means.slice(0, first).slice(2, 0, 2).cpu();  // (F, B, 2) positions
     filter_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - f0).count();
     filter_steps += estimates.size(0);
-    const auto dead_reckoned = dead_reckoning.run(frames_tb, initial_b).slice(0, first).slice(2, 0, 2);  // (F, B, 2)
+    const auto dead_reckoned =
+        dead_reckoning.run(frames_tb, initial_b).slice(0, first).slice(2, 0, 2);  // (F, B, 2)
     for (size_t b = 0; b < group.size(); ++b) {
       const auto& t = group[b];
       const auto truth = t.position.slice(0, first);
@@ -172,7 +176,8 @@ DiskEvaluation evaluate_disk(filters::Filter& filter, const std::string& label, 
       const auto est_a = est.accessor<float, 2>();
       const auto occ_a = occ.accessor<bool, 1>();
       for (int64_t i = 0; i < truth.size(0); ++i) {
-        e.frames.push_back({t.index, first + i, truth_a[i][0], truth_a[i][1], est_a[i][0], est_a[i][1], occ_a[i]});
+        e.frames.push_back(
+            {t.index, first + i, truth_a[i][0], truth_a[i][1], est_a[i][0], est_a[i][1], occ_a[i]});
       }
       reference_rmse.push_back(rr);
       reference_spread.push_back(rs);
@@ -185,11 +190,10 @@ DiskEvaluation evaluate_disk(filters::Filter& filter, const std::string& label, 
       }
     }
   }
-  e.summary = {
-      summarize(label, rmse, spread),
-      summarize("process model (dead reckoning)", dead_rmse, dead_spread),
-      summarize("reference: the truth where visible, dead reckoning through occlusions", reference_rmse,
-                reference_spread)};
+  e.summary = {summarize(label, rmse, spread),
+               summarize("process model (dead reckoning)", dead_rmse, dead_spread),
+               summarize("reference: the truth where visible, dead reckoning through occlusions",
+                         reference_rmse, reference_spread)};
   e.rmse_visible_frames = visible_count ? std::sqrt(visible_sq / (2.0 * visible_count)) : 0.0;
   e.rmse_occluded_frames = occluded_count ? std::sqrt(occluded_sq / (2.0 * occluded_count)) : 0.0;
   e.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -213,14 +217,15 @@ std::string disk_evaluation_markdown(const DiskEvaluation& e) {
              e.trajectories.size(), e.split, e.checkpoint, e.step, e.weights, e.rmse_visible_frames,
              e.rmse_occluded_frames) +
          (e.overrides.empty() ? "" : fmt::format("Config overrides: {}.\n", fmt::join(e.overrides, " "))) +
-         (!e.has_belief ? ""
-                        : fmt::format("Belief (eval/belief_scores.h), visible / occluded frames: NLL {:.3f} / {:.3f}, "
-                                      "1-sigma coverage {:.1f} % / {:.1f} % (ideal 39.3 %), 2-sigma {:.1f} % / "
-                                      "{:.1f} % (ideal 86.5 %).\n",
-                                      e.belief_visible.nll(), e.belief_occluded.nll(),
-                                      100 * e.belief_visible.coverage_1sigma(), 100 * e.belief_occluded.coverage_1sigma(),
-                                      100 * e.belief_visible.coverage_2sigma(),
-                                      100 * e.belief_occluded.coverage_2sigma()));
+         (!e.has_belief
+              ? ""
+              : fmt::format(
+                    "Belief (eval/belief_scores.h), visible / occluded frames: NLL {:.3f} / {:.3f}, "
+                    "1-sigma coverage {:.1f} % / {:.1f} % (ideal 39.3 %), 2-sigma {:.1f} % / "
+                    "{:.1f} % (ideal 86.5 %).\n",
+                    e.belief_visible.nll(), e.belief_occluded.nll(), 100 * e.belief_visible.coverage_1sigma(),
+                    100 * e.belief_occluded.coverage_1sigma(), 100 * e.belief_visible.coverage_2sigma(),
+                    100 * e.belief_occluded.coverage_2sigma()));
 }
 
 nlohmann::json belief_json(const BeliefScores& s) {
@@ -245,8 +250,8 @@ void write_disk_report(const DiskEvaluation& e, const std::string& out_dir) {
   write_text_atomically((fs::path(out_dir) / "trajectories.csv").string(), csv);
   std::string frames = "trajectory,t,truth_x,truth_y,estimate_x,estimate_y,occluded\n";
   for (const auto& f : e.frames) {
-    frames += fmt::format("{},{},{:.4f},{:.4f},{:.4f},{:.4f},{:d}\n", f.trajectory, f.time, f.truth_x, f.truth_y,
-                          f.estimate_x, f.estimate_y, static_cast<int>(f.occluded));
+    frames += fmt::format("{},{},{:.4f},{:.4f},{:.4f},{:.4f},{:d}\n", f.trajectory, f.time, f.truth_x,
+                          f.truth_y, f.estimate_x, f.estimate_y, static_cast<int>(f.occluded));
   }
   write_text_atomically((fs::path(out_dir) / "frames.csv").string(), frames);
   nlohmann::json json{{"checkpoint", e.checkpoint},
@@ -260,7 +265,8 @@ void write_disk_report(const DiskEvaluation& e, const std::string& out_dir) {
                       {"overrides", e.overrides},
                       {"methods", nlohmann::json::array()}};
   if (e.has_belief) {
-    json["belief"] = {{"visible", belief_json(e.belief_visible)}, {"occluded", belief_json(e.belief_occluded)}};
+    json["belief"] = {{"visible", belief_json(e.belief_visible)},
+                      {"occluded", belief_json(e.belief_occluded)}};
   }
   for (const auto& m : e.summary) {
     json["methods"].push_back(
@@ -269,18 +275,16 @@ void write_disk_report(const DiskEvaluation& e, const std::string& out_dir) {
   write_text_atomically((fs::path(out_dir) / "eval.json").string(), json.dump(2) + "\n");
 }
 
-DiskEvaluation evaluate_disk_checkpoint(const std::string& checkpoint_path, bool use_raw,
-                                        const std::string& split, int64_t max_trajectories,
-                                        std::string out_dir, const std::vector<std::string>& overrides,
-                                        const std::string& filter_name) {
-  const Checkpoint c = load_checkpoint(checkpoint_path);
-  const Config config = parse_config(c.config_yaml, checkpoint_path + " [config]", overrides);
+std::unique_ptr<filters::Filter> make_disk_checkpoint_filter(const std::string& checkpoint_path,
+                                                             const Checkpoint& c, const Config& config,
+                                                             const std::string& filter_name, bool use_raw,
+                                                             const std::string& split) {
   require_task(config, Task::kDisk, checkpoint_path);
   seed_torch(config.seed);
   std::unique_ptr<filters::Filter> filter;
   try {
-    filter = filters::make_disk_filter(filter_name.empty() ? name_of(config.disk.method) : filter_name, config, &c,
-                                       use_raw, derive_seed(config.seed, "eval/" + split));
+    filter = filters::make_disk_filter(filter_name.empty() ? name_of(config.disk.method) : filter_name,
+                                       config, &c, use_raw, derive_seed(config.seed, "eval/" + split));
   } catch (const Error& error) {
     throw Error(checkpoint_path + ": " + error.what());
   }
@@ -289,16 +293,28 @@ DiskEvaluation evaluate_disk_checkpoint(const std::string& checkpoint_path, bool
     const auto path = filters::HeatmapTokenTable::path_beside(checkpoint_path);
     bool rebuilt = false;
     auto table = filters::HeatmapTokenTable::load_or_build(dnd->model(), config, path, &rebuilt);
-    std::fprintf(stderr, "heatmap tokens: %lld images, %.1f MB, %s %s\n", static_cast<long long>(table.images()),
-                 table.bytes() / 1e6, rebuilt ? fmt::format("built in {:.1f} s and written to", table.build_seconds()).c_str()
-                                              : "read from", path.c_str());
+    std::fprintf(stderr, "heatmap tokens: %lld images, %.1f MB, %s %s\n",
+                 static_cast<long long>(table.images()), table.bytes() / 1e6,
+                 rebuilt ? fmt::format("built in {:.1f} s and written to", table.build_seconds()).c_str()
+                         : "read from",
+                 path.c_str());
     dnd->use_heatmap_table(std::make_shared<filters::HeatmapTokenTable>(std::move(table)));
   }
+  return filter;
+}
+
+DiskEvaluation evaluate_disk_checkpoint(const std::string& checkpoint_path, bool use_raw,
+                                        const std::string& split, int64_t max_trajectories,
+                                        std::string out_dir, const std::vector<std::string>& overrides,
+                                        const std::string& filter_name) {
+  const Checkpoint c = load_checkpoint(checkpoint_path);
+  const Config config = parse_config(c.config_yaml, checkpoint_path + " [config]", overrides);
+  const auto filter = make_disk_checkpoint_filter(checkpoint_path, c, config, filter_name, use_raw, split);
   if (out_dir.empty())
     out_dir = (fs::path(checkpoint_path).parent_path().parent_path() / ("eval_" + split)).string();
-  const auto label = filter_name.empty() ? filters::disk_method_label(config) : filters::disk_filter_label(filter_name);
-  auto e = evaluate_disk(*filter, label, config, split, max_trajectories,
-                         kDiskEvalBatch, out_dir, 4);
+  const auto label =
+      filter_name.empty() ? filters::disk_method_label(config) : filters::disk_filter_label(filter_name);
+  auto e = evaluate_disk(*filter, label, config, split, max_trajectories, kDiskEvalBatch, out_dir, 4);
   e.checkpoint = checkpoint_path;
   e.weights = use_raw ? "raw" : "ema";
   e.overrides = overrides;

@@ -1,19 +1,21 @@
 // Evaluation of the disk-tracking filter (docs/design.md §6): per test trajectory the RMSE over frames
 // t0..T-1 and both coordinates (pixels), reported as the mean over trajectories with the paper's "+-" (mean
 // within-trajectory std of the per-frame error sqrt((ex^2 + ey^2)/2)) and the standard error across
-// trajectories. Any disk filter (src/filters/disk_methods.h) is scored; the process model alone (dead reckoning
-// x_t = x_t0 + v (t - t0)) and the occlusion reference are evaluated alongside.
+// trajectories. Any disk filter (src/filters/disk_methods.h) is scored; the process model alone (dead
+// reckoning x_t = x_t0 + v (t - t0)) and the occlusion reference are evaluated alongside.
 #pragma once
 
 #include <nlohmann/json.hpp>
 
+#include <memory>
 #include <string>
 #include <vector>
 
 #include "datasets/disk_dataset.h"
 #include "eval/belief_scores.h"
-#include "src/filters/filter.h"
+#include "src/core/checkpoint.h"
 #include "src/core/config.h"
+#include "src/filters/filter.h"
 
 namespace dnd::eval {
 
@@ -42,7 +44,7 @@ struct DiskEvaluation {
   std::vector<std::string> overrides;  // key=value settings applied to the checkpoint's stored config
   int64_t step = 0;
   std::vector<TrajectoryError> trajectories;
-  std::vector<FrameEstimate> frames;  // every filtered frame of every trajectory, in order
+  std::vector<FrameEstimate> frames;   // every filtered frame of every trajectory, in order
   std::vector<MethodSummary> summary;  // the filter, dead reckoning, the occlusion reference
   // Filter RMSE pooled over all frames where the target is visible / occluded (a diagnostic, pixels).
   double rmse_visible_frames = 0, rmse_occluded_frames = 0;
@@ -73,6 +75,14 @@ constexpr int64_t kDiskEvalBatch = 50;
 DiskEvaluation evaluate_disk(filters::Filter& filter, const std::string& label, const Config& config,
                              const std::string& split, int64_t max_trajectories, int64_t batch,
                              const std::string& out_dir, int64_t plots);
+
+// The filter `dnd eval` scores for checkpoint `c` at `checkpoint_path` with its (overridden) `config`: filter
+// `filter` (empty: the checkpoint's method's), EMA weights unless use_raw, the sampling noise of `split`, and
+// DnD's heatmap token table beside the checkpoint where the config asks for it (built if missing or stale).
+std::unique_ptr<filters::Filter> make_disk_checkpoint_filter(const std::string& checkpoint_path,
+                                                             const Checkpoint& c, const Config& config,
+                                                             const std::string& filter, bool use_raw,
+                                                             const std::string& split);
 
 // Loads a checkpoint of task disk (EMA weights unless use_raw) and evaluates it; writes eval.json, eval.md,
 // trajectories.csv, frames.csv (every estimate) and plots/ into `out_dir` (default: the checkpoint's run
