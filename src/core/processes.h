@@ -17,7 +17,7 @@ namespace dnd {
 struct ProcessJob {
   std::vector<std::string> args;  // args[0]: the executable
   std::string log;                // appended to (its folder is created); empty: this process's stdout/stderr
-  std::vector<std::pair<std::string, std::string>> environment;  // variables set for the job
+  std::vector<std::pair<std::string, std::string>> environment = {};  // variables set for the job
 };
 
 // Jobs started one by one and waited for as they end, for schedulers whose next job depends on which ended.
