@@ -200,7 +200,8 @@ DiskSplitSummary generate_disk_split(const DiskGeneratorConfig& c, uint64_t seed
            << "frames: " << c.frames << "\n"
            << "image_size: " << c.image_size << "\n"
            << fmt::format("occluded_fraction: {:.6f}\n", summary.occluded_fraction()) << "generator:\n";
-  for (const auto& [name, value] : manifest_generator_entries(c)) manifest << fmt::format("  {}: {}\n", name, value);
+  for (const auto& [name, value] : manifest_generator_entries(c))
+    manifest << fmt::format("  {}: {}\n", name, value);
   DND_CHECK(manifest, "cannot write '", (root / "manifest.yaml").string(), "'");
   manifest.close();
   for (const auto& entry : fs::recursive_directory_iterator(root)) {
@@ -208,6 +209,26 @@ DiskSplitSummary generate_disk_split(const DiskGeneratorConfig& c, uint64_t seed
   }
   summary.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return summary;
+}
+
+std::vector<std::pair<std::string, DiskSplitSummary>> generate_disk_splits(const DiskGeneratorConfig& config,
+                                                                           uint64_t seed,
+                                                                           const std::string& dir,
+                                                                           const std::string& which,
+                                                                           int64_t threads, bool overwrite) {
+  std::vector<std::pair<std::string, DiskSplitSummary>> written;
+  for (const std::string split : {"train", "val", "test"}) {
+    if (which != "all" && which != split) continue;
+    const int64_t count = split == "train" ? config.train_sequences
+                          : split == "val" ? config.validation_sequences
+                                           : config.test_sequences;
+    if (split == "val" && count == 0) {
+      DND_CHECK(which != "val", "split val: disk.generator.validation_sequences is 0");
+      continue;
+    }
+    written.emplace_back(split, generate_disk_split(config, seed, dir, split, count, threads, overwrite));
+  }
+  return written;
 }
 
 }  // namespace dnd::datasets

@@ -67,4 +67,13 @@ DiskSplitSummary generate_disk_split(const DiskGeneratorConfig& config, uint64_t
                                      const std::string& split, int64_t count, int64_t threads,
                                      bool overwrite);
 
+// The splits `which` names ("train", "val", "test" or "all") with the config's sequence counts, each as
+// generate_disk_split writes it; "all" skips val where validation_sequences is 0, "val" then is an error.
+// Returns each written split's name and summary.
+std::vector<std::pair<std::string, DiskSplitSummary>> generate_disk_splits(const DiskGeneratorConfig& config,
+                                                                           uint64_t seed,
+                                                                           const std::string& dir,
+                                                                           const std::string& which,
+                                                                           int64_t threads, bool overwrite);
+
 }  // namespace dnd::datasets

@@ -200,15 +200,8 @@ PYBIND11_MODULE(dnd, m) {
       [](const std::string& config_path, const std::vector<std::string>& overrides, const std::string& split,
          bool overwrite) {
         const auto config = dnd::load_config(config_path, overrides);
-        const auto& g = config.disk.generator;
-        for (const std::string s : {"train", "val", "test"}) {
-          if (split != "all" && split != s) continue;
-          const int64_t count = s == "train" ? g.train_sequences
-                                : s == "val" ? g.validation_sequences
-                                             : g.test_sequences;
-          if (count > 0)
-            dnd::datasets::generate_disk_split(g, config.seed, config.disk.data.dir, s, count, 0, overwrite);
-        }
+        dnd::datasets::generate_disk_splits(config.disk.generator, config.seed, config.disk.data.dir, split,
+                                            0, overwrite);
         return config.disk.data.dir;
       },
       py::arg("config"), py::arg("overrides") = std::vector<std::string>{}, py::arg("split") = "all",

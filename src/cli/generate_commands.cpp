@@ -33,24 +33,18 @@ Subcommand add_generate_disks_command(CLI::App& app) {
   auto* command =
       app.add_subcommand("generate-disks", "write the synthetic disk-tracking sequences into disk.data.dir");
   add_config_args(command, options->config, true);
-  command->add_option("--split", options->split, "train, val, test or all (val only with validation_sequences > 0)")
+  command
+      ->add_option("--split", options->split,
+                   "train, val, test or all (val only with validation_sequences > 0)")
       ->check(CLI::IsMember({"train", "val", "test", "all"}));
   command->add_flag("--overwrite", options->overwrite, "replace existing split folders");
   command->add_option("--workers", options->workers, "generator threads (0 = all cores)");
   return {command, [options] {
             const Config config = load_data_config(options->config);
             const auto& g = config.disk.generator;
-            for (const std::string split : {"train", "val", "test"}) {
-              if (options->split != "all" && options->split != split) continue;
-              const int64_t count = split == "train" ? g.train_sequences
-                                    : split == "val" ? g.validation_sequences
-                                                     : g.test_sequences;
-              if (split == "val" && count == 0) {
-                if (options->split == "val") throw Error("--split val: disk.generator.validation_sequences is 0");
-                continue;
-              }
-              const auto s = datasets::generate_disk_split(g, config.seed, config.disk.data.dir, split, count,
-                                                           options->workers, options->overwrite);
+            for (const auto& [split, s] :
+                 datasets::generate_disk_splits(g, config.seed, config.disk.data.dir, options->split,
+                                                options->workers, options->overwrite)) {
               std::printf("%s/%s: %lld sequences x %lld frames, occluded frames %.1f %%, %.1f MB, %.1f s\n",
                           config.disk.data.dir.c_str(), split.c_str(), static_cast<long long>(s.sequences),
                           static_cast<long long>(g.frames), 100.0 * s.occluded_fraction(), s.bytes / 1e6,
@@ -73,8 +67,9 @@ Subcommand add_generate_kitti_command(CLI::App& app) {
   command->add_option("--workers", options->workers, "generator threads (0 = all cores)");
   return {command, [options] {
             const Config config = load_data_config(options->config);
-            const auto s = datasets::generate_kitti(config.kitti.generator, config.seed, config.kitti.data.dir,
-                                                    options->workers, options->overwrite);
+            const auto s =
+                datasets::generate_kitti(config.kitti.generator, config.seed, config.kitti.data.dir,
+                                         options->workers, options->overwrite);
             std::printf("%s: %lld sequences, %lld frames (x 2 cameras), %.1f MB, %.1f s\n",
                         config.kitti.data.dir.c_str(), static_cast<long long>(s.sequences),
                         static_cast<long long>(s.frames), s.bytes / 1e6, s.seconds);
