@@ -57,7 +57,8 @@ endif()
 file(GLOB dnd_core_sources CONFIGURE_DEPENDS src/core/*.cpp src/core/config/*.cpp)
 add_library(dnd_core STATIC ${dnd_core_sources})
 target_include_directories(dnd_core PUBLIC ${CMAKE_SOURCE_DIR})
-target_link_libraries(dnd_core PUBLIC torch yaml-cpp::yaml-cpp fmt::fmt PRIVATE ${CMAKE_DL_LIBS})
+find_package(ZLIB REQUIRED)  # CRC-32 for the archives src/core/torch_archive.cpp rewrites
+target_link_libraries(dnd_core PUBLIC torch yaml-cpp::yaml-cpp fmt::fmt PRIVATE ZLIB::ZLIB ${CMAKE_DL_LIBS})
 # Data-parallel training (src/core/distributed.h) needs c10d's Gloo headers: Debian's libgloo-dev.
 find_path(DND_GLOO_INCLUDE gloo/config.h)
 if(DND_GLOO_INCLUDE)

@@ -3,9 +3,10 @@
 // (src/core/torch_archive.h):
 //   - a dnd checkpoint without its checksum (saved again by Python's torch.save, or copied without the zip
 //     comment): every field is checked, its weights must fit the model its own config builds and be finite;
-//   - a plain dict of tensors (Python: `torch.save(dict(model.state_dict()), path)`, e.g. weights trained with
-//     the official code) with a config (`config_file` and overrides): its entries, renamed by `prefix`, must
-//     fit that config's model exactly; the checkpoint holds them as raw and EMA weights at step 0.
+//   - a state dict (Python: `torch.save(model.state_dict(), path)`, e.g. weights trained with the official
+//     code; or a dict holding one, {"model": ..., "epoch": 3}) with a config (`config_file` and overrides): its
+//     tensors, renamed by `prefix` (without one, a file holding a single nested state dict uses that one),
+//     must fit that config's model exactly; the checkpoint holds them as raw and EMA weights at step 0.
 #pragma once
 
 #include <string>

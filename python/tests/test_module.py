@@ -108,3 +108,41 @@ def test_config_and_generators(tmp_path):
     assert "steps: 3" in text
     folder = dnd.generate_disks(SMOKE, [f"disk.data.dir={tmp_path / 'data'}"], split="test")
     assert len(dnd.DiskSequences(folder, "test")) == 2
+
+
+def module_with_state(weights):
+    """A torch.nn.Module whose state_dict() holds `weights` under the same names (the tree of submodules the
+    dotted names imply), so that torch.save(module.state_dict()) writes what a training script's model would."""
+    root = torch.nn.Module()
+    for name, tensor in weights.items():
+        *path, leaf = name.split(".")
+        module = root
+        for part in path:
+            if part not in module._modules:
+                module.add_module(part, torch.nn.Module())
+            module = module._modules[part]
+        module.register_parameter(leaf, torch.nn.Parameter(tensor.clone()))
+    return root
+
+
+def test_import_of_a_state_dict_as_python_saves_it(disk_run, tmp_path):
+    """`dnd import` of torch.save(model.state_dict()) (an OrderedDict with _metadata) and of a dict holding
+    it: the imported checkpoint evaluates as the checkpoint the weights came from (its EMA weights)."""
+    original = torch.load(disk_run["checkpoint"])
+    config = tmp_path / "config.yaml"
+    config.write_text(original["config"])
+    state = module_with_state(original["ema"]).state_dict()
+    assert hasattr(state, "_metadata")
+    torch.save(state, tmp_path / "official.pt")
+    torch.save({"model": state, "epoch": 3}, tmp_path / "holding.pt")
+    for name in ("official", "holding"):
+        imported = str(tmp_path / f"{name}_imported.pt")
+        subprocess.run([DND, "import", str(tmp_path / f"{name}.pt"), imported, "--config", str(config)],
+                       check=True, capture_output=True)
+        out = tmp_path / f"{name}_eval"
+        run("eval", imported, "--split", "test", "--out", str(out))
+        assert (out / "frames.csv").read_text() == (disk_run["eval"] / "frames.csv").read_text()
+    f = dnd.load_filter(imported, split="test")
+    g = dnd.load_filter(disk_run["checkpoint"], split="test")
+    frames, initial = batch_of(dnd.DiskSequences(disk_run["data"], "test"), f.first_time)
+    assert torch.equal(f.run(frames, initial), g.run(frames, initial))

@@ -11,14 +11,14 @@ Subcommand add_import_command(CLI::App& app) {
   auto request = std::make_shared<experiments::ImportRequest>();
   auto* command = app.add_subcommand(
       "import", "check a file from outside (torch.save) and write it as a checksummed checkpoint");
-  command->add_option("input", request->input, "a dnd checkpoint without its checksum, or a dict of tensors")
+  command->add_option("input", request->input, "a dnd checkpoint without its checksum, or a state dict (torch.save(model.state_dict()), or a dict holding one)")
       ->required();
   command->add_option("output", request->output, "the checkpoint to write (e.g. runs/imported/checkpoints/latest.pt)")
       ->required();
-  command->add_option("--config", request->config_file, "for a dict of tensors: the config of its model");
+  command->add_option("--config", request->config_file, "for a state dict: the config of its model");
   command->add_option("overrides", request->overrides, "key.path=value overrides of --config");
   command->add_option("--prefix", request->prefix,
-                      "for a dict of tensors: FROM or FROM=TO, use the entries whose names start with FROM, FROM "
+                      "for a state dict: FROM or FROM=TO, use the tensors whose names start with FROM, FROM "
                       "replaced by TO (e.g. param/=noise_pred_net.)");
   return {command, [request] {
             init_runtime({1});

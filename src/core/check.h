@@ -1,9 +1,11 @@
 // Checks that throw instead of asserting. Every failure names what was expected and what came.
 #pragma once
 
+#include <algorithm>
 #include <sstream>
 #include <stdexcept>
 #include <string>
+#include <vector>
 
 namespace dnd {
 
@@ -48,6 +50,15 @@ std::string str_cat(const Args&... args) {
   std::ostringstream out;
   detail::append_all(out, args...);
   return out.str();
+}
+
+// "a, b, c" for a message: the first 12 names, then " and N more".
+inline std::string list_names(const std::vector<std::string>& names) {
+  std::string out;
+  const size_t shown = std::min<size_t>(names.size(), 12);
+  for (size_t i = 0; i < shown; ++i) out += (i ? ", " : "") + names[i];
+  if (names.size() > shown) out += str_cat(" and ", names.size() - shown, " more");
+  return out;
 }
 
 }  // namespace dnd

@@ -48,7 +48,7 @@ c10::IValue unpickle(const std::string& path, const char* what, Checksum checksu
             "cannot be trusted to be the ones written; bring it in with `dnd import ", path,
             " OUT.pt`, which checks it and writes a checksummed copy");
   try {
-    return torch::pickle_load(bytes);
+    return torch::pickle_load(archive.rewritten.empty() ? bytes : archive.rewritten);
   } catch (const c10::Error& e) {
     const std::string msg = e.what_without_backtrace();
     throw Error(str_cat(what, " '", path, "' is truncated or corrupt (", msg.substr(0, msg.find('\n')),
@@ -64,15 +64,39 @@ c10::Dict<std::string, at::Tensor> to_dict(const TensorMap& tensors) {
   return dict;
 }
 
+// The entry '_metadata': {'_metadata': ...} that reading a state dict's OrderedDict leaves (torch_archive.h).
+template <class Entry>
+bool is_state_dict_metadata(const Entry& entry) {
+  return entry.key().isString() && entry.key().toStringRef() == "_metadata" && entry.value().isGenericDict();
+}
+
 TensorMap from_generic_dict(const c10::impl::GenericDict& dict, const std::string& where) {
   TensorMap out;
   for (const auto& entry : dict) {
+    if (is_state_dict_metadata(entry)) continue;
     DND_CHECK(entry.key().isString(), where, ": a key is not a string");
     const auto& key = entry.key().toStringRef();
     DND_CHECK(entry.value().isTensor(), where, ": entry '", key, "' is not a tensor");
     out[key] = entry.value().toTensor();
   }
   return out;
+}
+
+// Every tensor in `dict` and the dicts inside it, named by their keys joined with '.'; the names of other
+// values go to `skipped`.
+void collect_tensors(const c10::impl::GenericDict& dict, const std::string& prefix, TensorMap& tensors,
+                     std::vector<std::string>& skipped) {
+  for (const auto& entry : dict) {
+    if (is_state_dict_metadata(entry)) continue;
+    const std::string key = prefix + (entry.key().isString() ? entry.key().toStringRef()
+                                                             : std::to_string(entry.key().toInt()));
+    if (entry.value().isTensor())
+      tensors[key] = entry.value().toTensor();
+    else if (entry.value().isGenericDict())
+      collect_tensors(entry.value().toGenericDict(), key + ".", tensors, skipped);
+    else
+      skipped.push_back(key);
+  }
 }
 
 const c10::IValue& require(const c10::impl::GenericDict& dict, const std::string& key,
@@ -104,14 +128,6 @@ TensorMap require_tensors(const c10::impl::GenericDict& dict, const std::string&
   const auto& v = require(dict, key, path);
   DND_CHECK(v.isGenericDict(), "checkpoint '", path, "': '", key, "' is ", v.tagKind(), ", not a dict of tensors");
   return from_generic_dict(v.toGenericDict(), path + " [" + key + "]");
-}
-
-std::string list_names(const std::vector<std::string>& names) {
-  std::string out;
-  const size_t shown = std::min<size_t>(names.size(), 12);
-  for (size_t i = 0; i < shown; ++i) out += (i ? ", " : "") + names[i];
-  if (names.size() > shown) out += str_cat(" and ", names.size() - shown, " more");
-  return out;
 }
 
 std::string state_key(const torch::Tensor& p) {
@@ -171,14 +187,23 @@ Checkpoint load_checkpoint(const std::string& path, Checksum checksum) {
 ForeignFile load_foreign_file(const std::string& path) {
   const c10::IValue value = unpickle(path, "file", Checksum::kOptional);
   DND_CHECK(value.isGenericDict(), "'", path, "' does not hold a dict; in Python save a state dict with "
-            "torch.save(dict(model.state_dict()), path)");
+            "torch.save(model.state_dict(), path)");
   const auto dict = value.toGenericDict();
   ForeignFile file;
   file.is_checkpoint = has_format_tag(dict);
-  if (file.is_checkpoint)
+  if (file.is_checkpoint) {
     file.checkpoint = checkpoint_from_dict(dict, path);
-  else
-    file.tensors = from_generic_dict(dict, path);
+    return file;
+  }
+  collect_tensors(dict, "", file.tensors, file.skipped);
+  for (const auto& entry : dict) {
+    if (!entry.value().isGenericDict() || is_state_dict_metadata(entry)) continue;
+    TensorMap inside;
+    std::vector<std::string> ignored;
+    collect_tensors(entry.value().toGenericDict(), "", inside, ignored);
+    if (!inside.empty()) file.groups.push_back(entry.key().isString() ? entry.key().toStringRef()
+                                                                       : std::to_string(entry.key().toInt()));
+  }
   return file;
 }
 
@@ -232,7 +257,7 @@ TensorMap load_tensor_file(const std::string& path, Checksum checksum) {
   const c10::IValue value = unpickle(path, "tensor file", checksum);
   DND_CHECK(
       value.isGenericDict(), "tensor file '", path,
-      "' does not hold a plain dict; in Python save it with torch.save(dict(model.state_dict()), path)");
+      "' does not hold a dict; in Python save it with torch.save(model.state_dict(), path)");
   return from_generic_dict(value.toGenericDict(), path);
 }
 

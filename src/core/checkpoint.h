@@ -55,11 +55,15 @@ void save_checkpoint(const Checkpoint& checkpoint, const std::string& path);
 Checkpoint load_checkpoint(const std::string& path, Checksum checksum = Checksum::kRequired);
 
 // A file from outside (read with Checksum::kOptional, checked as above): a dnd checkpoint (`is_checkpoint`,
-// e.g. one saved again by Python) or a plain dict of tensors (`tensors`). `dnd import` reads these.
+// e.g. one saved again by Python) or a dict of tensors (Python's `torch.save(model.state_dict(), f)`, the
+// OrderedDict included, or a dict holding state dicts, e.g. {"model": ..., "epoch": 3}). `dnd import` reads
+// these.
 struct ForeignFile {
   bool is_checkpoint = false;
   Checkpoint checkpoint;
-  TensorMap tensors;
+  TensorMap tensors;                  // every tensor, nested dicts' keys joined by '.' ("model.fc.weight")
+  std::vector<std::string> skipped;   // the names of values that are not tensors ("epoch")
+  std::vector<std::string> groups;    // top-level keys whose value is a dict holding tensors ("model")
 };
 ForeignFile load_foreign_file(const std::string& path);
 
@@ -75,9 +79,9 @@ void load_state_dict(torch::nn::Module& module, const TensorMap& weights, const 
 void load_checkpoint_weights(torch::nn::Module& module, const Checkpoint& checkpoint, bool use_raw,
                              const std::string& path);
 
-// Reads a file written by Python's `torch.save(dict_of_tensors, f)` (e.g.
-// `torch.save(dict(model.state_dict()), f)`; with kOptional) or by `save_tensor_file`, checked as checkpoints
-// are. Values that are not tensors are an error.
+// Reads a file written by Python's `torch.save(dict_of_tensors, f)` (e.g. `torch.save(model.state_dict(), f)`;
+// with kOptional) or by `save_tensor_file`, checked as checkpoints are. Values that are not tensors are an
+// error.
 TensorMap load_tensor_file(const std::string& path, Checksum checksum);
 void save_tensor_file(const TensorMap& tensors, const std::string& path);
 

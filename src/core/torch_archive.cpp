@@ -8,6 +8,9 @@
 #include <map>
 #include <memory>
 #include <set>
+#include <utility>
+
+#include <zlib.h>
 
 #include "src/core/check.h"
 #include "src/core/fnv.h"
@@ -141,13 +144,29 @@ constexpr size_t kMaxStack = size_t{1} << 22;     // values on the stack at once
 constexpr int64_t kMaxDimensions = 32;
 constexpr int64_t kMaxExtent = int64_t{1} << 48;  // elements one size or stride may span
 
+constexpr size_t kUnset = SIZE_MAX;
+
 struct Value {
   Kind kind = Kind::kNone;
   int64_t number = 0;                          // kInt; kStorage: element count
-  std::shared_ptr<const std::string> text;     // kString; kGlobal: "module.name"; kStorage: its key
-  std::shared_ptr<const std::vector<Value>> items;  // kTuple
+  std::shared_ptr<const std::string> text{};   // kString; kGlobal: "module.name"; kStorage: its key
+  std::shared_ptr<const std::vector<Value>> items{};  // kTuple
   int height = 0;         // nesting below this value
-  bool container = false;  // a dict or list, or a tuple holding one: used once (see kReused)
+  bool container = false;  // a dict or list, or a tuple holding one: used once (see get)
+  size_t start = kUnset;   // offset of the first opcode that builds this value
+  size_t op_length = 0;    // kGlobal: bytes of the one opcode that pushed it (GLOBAL, BINGET, LONG_BINGET)
+  // kDict: made by collections.OrderedDict(); its entries and whether BUILD gave it its _metadata.
+  bool ordered = false, built = false;
+  int64_t entries = 0;
+  std::shared_ptr<const std::string> first_key{};
+  Kind first_value = Kind::kNone;
+  bool has_metadata_key = false;
+};
+
+// One change to data.pkl: `length` bytes at `at` replaced by `text`.
+struct Edit {
+  size_t at, length;
+  std::string text;
 };
 
 const char* kind_name(Kind k) {
@@ -219,7 +238,37 @@ class PickleChecker {
     }
     require(stack_.size() == 1 && stack_[0].kind != Kind::kMark && marks_.empty(),
             fmt::format("STOP with {} values on the stack; a pickle ends with exactly one", stack_.size()));
+    require(stack_[0].kind != Kind::kGlobal && stack_[0].kind != Kind::kStorage,
+            fmt::format("the pickle's value is {}, not data", kind_name(stack_[0].kind)));
     require(at_ == size_, fmt::format("{} bytes follow STOP", size_ - at_));
+    if (stack_[0].ordered) rewrite_needed_ = true;
+  }
+
+  // data.pkl as LibTorch can read it, or "" where it can as it is. LibTorch turns every OrderedDict() into
+  // None (right for a tensor's backward hooks, wrong for a state dict), and has no BUILD, SETITEM or APPEND;
+  // Python's torch.save of model.state_dict() has all of them. So, where an OrderedDict holds data or one of
+  // those opcodes occurs: each OrderedDict() call becomes an empty dict (the callable's opcode "}", its empty
+  // tuple and REDUCE dropped; memo entries stay where they were), SETITEM and APPEND become MARK ... SETITEMS
+  // and MARK ... APPENDS, and each BUILD of {'_metadata': M} becomes the entry '_metadata': {'_metadata': M}
+  // of its dict (MARK and the key before the state, SETITEMS for BUILD), which the reader drops again.
+  std::string rewritten() const {
+    if (!rewrite_needed_) return "";
+    auto edits = edits_;
+    std::stable_sort(edits.begin(), edits.end(), [](const Edit& a, const Edit& b) {
+      return std::make_pair(a.at, a.length) < std::make_pair(b.at, b.length);
+    });
+    std::string out;
+    out.reserve(size_ + 16 * edits.size());
+    size_t at = 0;
+    for (const auto& e : edits) {
+      DND_CHECK(e.at >= at && e.at + e.length <= size_, source_, ": internal: overlapping pickle edits at byte ",
+                e.at);
+      out.append(data_ + at, e.at - at);
+      out += e.text;
+      at = e.at + e.length;
+    }
+    out.append(data_ + at, size_ - at);
+    return out;
   }
 
  private:
@@ -234,15 +283,28 @@ class PickleChecker {
       case '}': push(container(Kind::kDict)); break;
       case ']': push(container(Kind::kList)); break;
       case ')': push(tuple({})); break;
-      case 't': push(tuple(pop_to_mark())); break;
+      case 't': {
+        size_t start = 0;
+        auto items = pop_to_mark(&start);
+        Value v = tuple(std::move(items));
+        v.start = start;
+        push(std::move(v));
+        break;
+      }
       case 0x85: case 0x86: case 0x87: {  // TUPLE1..3
         std::vector<Value> items(op - 0x84);
         for (size_t i = items.size(); i-- > 0;) items[i] = pop();
-        push(tuple(std::move(items)));
+        const size_t start = items.front().start;
+        Value v = tuple(std::move(items));
+        v.start = start;
+        push(std::move(v));
         break;
       }
       case 's': {  // SETITEM
         Value value = pop(), key = pop();
+        edits_.push_back({key.start, 0, "("});  // LibTorch has SETITEMS only
+        edits_.push_back({op_at_, 1, "u"});
+        rewrite_needed_ = true;
         store(top(Kind::kDict, "SETITEM"), {std::move(key), std::move(value)});
         break;
       }
@@ -254,6 +316,9 @@ class PickleChecker {
       }
       case 'a': {  // APPEND
         Value value = pop();
+        edits_.push_back({value.start, 0, "("});  // LibTorch has APPENDS only
+        edits_.push_back({op_at_, 1, "e"});
+        rewrite_needed_ = true;
         store(top(Kind::kList, "APPEND"), {std::move(value)});
         break;
       }
@@ -285,9 +350,7 @@ class PickleChecker {
       case 'c': global(); break;
       case 'R': reduce(); break;
       case 'Q': persistent_id(); break;  // BINPERSID
-      case 'b':
-        fail("BUILD (an object's state, such as the _metadata of a state_dict's OrderedDict); in Python save "
-             "a plain dict: torch.save(dict(model.state_dict()), path)");
+      case 'b': build(); break;
       default:
         fail(fmt::format("opcode 0x{:02x}, which no checkpoint or state dict uses", op));
     }
@@ -302,6 +365,8 @@ class PickleChecker {
   Value tuple(std::vector<Value> items) const {
     Value v{Kind::kTuple};
     for (const auto& item : items) {
+      if (item.kind == Kind::kGlobal && !storage_types().count(*item.text))
+        fail(fmt::format("the callable '{}' inside a tuple; checkpoints only call it", *item.text));
       v.height = std::max(v.height, item.height + 1);
       v.container = v.container || item.container;
     }
@@ -324,6 +389,7 @@ class PickleChecker {
   // ---- the stack and the memo ----
   void push(Value v) {
     require(stack_.size() < kMaxStack, fmt::format("more than {} values on the stack", kMaxStack));
+    if (v.start == kUnset) v.start = op_at_;
     stack_.push_back(std::move(v));
   }
   Value pop() {
@@ -332,10 +398,11 @@ class PickleChecker {
     stack_.pop_back();
     return v;
   }
-  std::vector<Value> pop_to_mark() {
+  std::vector<Value> pop_to_mark(size_t* mark_start = nullptr) {
     require(!marks_.empty(), "an opcode needs a MARK and there is none");
     const size_t mark = marks_.back();
     marks_.pop_back();
+    if (mark_start) *mark_start = stack_[mark].start;
     std::vector<Value> items(std::make_move_iterator(stack_.begin() + static_cast<std::ptrdiff_t>(mark) + 1),
                              std::make_move_iterator(stack_.end()));
     stack_.resize(mark);
@@ -349,12 +416,21 @@ class PickleChecker {
   }
   // Puts `items` (keys and values of a dict, or elements of a list) into `target`.
   void store(Value& target, const std::vector<Value>& items) {
+    if (target.ordered && !items.empty()) rewrite_needed_ = true;
     for (size_t i = 0; i < items.size(); ++i) {
       const Value& item = items[i];
       require(item.kind != Kind::kMark, "a MARK inside a dict's or list's values");
+      require(item.kind != Kind::kGlobal && item.kind != Kind::kStorage,
+              fmt::format("{} as a dict's or list's value; checkpoints hold data", kind_name(item.kind)));
+      if (item.ordered) rewrite_needed_ = true;
       if (target.kind == Kind::kDict && i % 2 == 0) {
         require(item.kind == Kind::kString || item.kind == Kind::kInt,
                 fmt::format("a dict key is {}; checkpoints have string keys", kind_name(item.kind)));
+        if (target.entries++ == 0) {
+          target.first_key = item.text;
+          target.first_value = items[i + 1].kind;
+        }
+        if (item.kind == Kind::kString && *item.text == "_metadata") target.has_metadata_key = true;
       }
       target.height = std::max(target.height, item.height + 1);
     }
@@ -370,7 +446,10 @@ class PickleChecker {
     require(index < memo_.size(), fmt::format("BINGET of memo entry {}, which was never stored", index));
     // A dict or list read twice would be shared or contain itself; torch.save never writes that.
     require(!memo_[index].container, fmt::format("memo entry {} (a dict or list) is read twice", index));
-    push(memo_[index]);
+    Value v = memo_[index];
+    v.start = op_at_;
+    v.op_length = at_ - op_at_;
+    push(std::move(v));
   }
 
   // ---- globals and calls ----
@@ -381,6 +460,7 @@ class PickleChecker {
             fmt::format("global '{}', which no checkpoint or state dict uses", full));
     Value v{Kind::kGlobal};
     v.text = std::make_shared<const std::string>(full);
+    v.op_length = at_ - op_at_;
     push(std::move(v));
   }
   std::string line() {
@@ -399,19 +479,49 @@ class PickleChecker {
     const std::string& name = *callable.text;
     if (name == "collections.OrderedDict") {
       require(a.empty(), "OrderedDict() is called with arguments");
-      push(container(Kind::kDict));
+      require(args.start + 1 == op_at_ && data_[args.start] == ')',
+              "OrderedDict is not called as torch.save calls it (the callable, an empty tuple, REDUCE)");
+      edits_.push_back({callable.start, callable.op_length, "}"});
+      edits_.push_back({args.start, 2, ""});
+      Value v = container(Kind::kDict);
+      v.ordered = true;
+      v.start = callable.start;
+      push(std::move(v));
     } else if (name == "torch.jit._pickle.restore_type_tag") {
       require(a.size() == 2 && (a[0].kind == Kind::kDict || a[0].kind == Kind::kList) &&
                   a[1].kind == Kind::kString && plausible_type_tag(*a[1].text),
               "restore_type_tag takes a dict or list and a type name");
-      push(a[0]);
+      Value v = a[0];
+      v.start = callable.start;
+      push(std::move(v));
     } else if (name == "torch._utils._rebuild_parameter") {
       require(a.size() == 3 && a[0].kind == Kind::kTensor && a[1].kind == Kind::kBool && a[2].kind == Kind::kDict,
               "_rebuild_parameter takes (tensor, requires_grad, hooks)");
-      push(a[0]);
+      Value v = a[0];
+      v.start = callable.start;
+      push(std::move(v));
     } else {
       rebuild_tensor(a);
+      stack_.back().start = callable.start;
     }
+  }
+
+  // BUILD: only the state torch.save gives a state dict, {'_metadata': {module: {'version': n}}}, once.
+  void build() {
+    const Value state = pop();
+    require(!stack_.empty() && stack_.back().kind == Kind::kDict && stack_.back().ordered,
+            "BUILD of something other than an OrderedDict; a checkpoint or state dict has no other objects");
+    Value& target = stack_.back();
+    require(state.kind == Kind::kDict && state.entries == 1 && state.first_key && *state.first_key == "_metadata" &&
+                state.first_value == Kind::kDict,
+            "BUILD's state is not {'_metadata': {...}}, the only state a state dict's OrderedDict has");
+    require(!target.built, "a second BUILD of one OrderedDict");
+    require(!target.has_metadata_key, "an OrderedDict with an entry '_metadata' of its own and a BUILD");
+    target.built = target.has_metadata_key = true;
+    static const std::string kMarkAndMetadataKey = std::string("(X\x09\0\0\0_metadata", 15);
+    edits_.push_back({state.start, 0, kMarkAndMetadataKey});
+    edits_.push_back({op_at_, 1, "u"});
+    rewrite_needed_ = true;
   }
 
   // _rebuild_tensor_v2(storage, offset, size, stride, requires_grad, backward_hooks[, metadata])
@@ -477,6 +587,7 @@ class PickleChecker {
     Value v{Kind::kStorage};
     v.number = numel;
     v.text = p[2].text;
+    v.start = id.start;
     push(std::move(v));
   }
 
@@ -502,14 +613,74 @@ class PickleChecker {
   std::vector<Value> stack_;
   std::vector<size_t> marks_;
   std::vector<Value> memo_;
+  std::vector<Edit> edits_;
+  bool rewrite_needed_ = false;
   std::map<std::string, std::pair<std::string, int64_t>> storages_;
 };
 
+// ---- writing an archive ----
+
+void put_little_endian(std::vector<char>& out, uint64_t v, int width) {
+  for (int i = 0; i < width; ++i) out.push_back(static_cast<char>((v >> (8 * i)) & 0xff));
+}
+
+// `bytes`' archive again, with `pickle` in place of the record `replaced`: every record stored, under its name,
+// with its CRC-32, in a plain (not zip64) archive.
+std::vector<char> archive_with_pickle(const std::vector<char>& bytes, const std::map<std::string, Record>& records,
+                                      const Record* replaced, const std::string& pickle, const std::string& path,
+                                      const char* what) {
+  struct Entry {
+    const std::string* name;
+    uint64_t crc, size, local_at;
+  };
+  std::vector<Entry> entries;
+  std::vector<char> out;
+  out.reserve(bytes.size() + pickle.size());
+  for (const auto& [name, record] : records) {
+    const char* data = &record == replaced ? pickle.data() : bytes.data() + record.data_at;
+    const uint64_t size = &record == replaced ? pickle.size() : record.size;
+    DND_CHECK(out.size() + size + 2 * (46 + name.size()) * records.size() < 0xffffffffu && records.size() < 0xffff,
+              what, " '", path, "' holds a state dict's OrderedDict and is too large to be read as it is (4 GiB); "
+              "in Python save a plain dict: torch.save(dict(model.state_dict()), path)");
+    const auto crc = crc32_z(0, reinterpret_cast<const Bytef*>(data), static_cast<size_t>(size));
+    entries.push_back({&name, crc, size, out.size()});
+    put_little_endian(out, 0x04034b50, 4);  // local file header
+    for (const auto& [v, w] : {std::pair<uint64_t, int>{20, 2}, {0, 2}, {0, 2}, {0, 2}, {0, 2}, {crc, 4}, {size, 4},
+                              {size, 4}, {name.size(), 2}, {0, 2}})
+      put_little_endian(out, v, w);
+    out.insert(out.end(), name.begin(), name.end());
+    out.insert(out.end(), data, data + size);
+  }
+  const uint64_t directory_at = out.size();
+  for (const auto& e : entries) {
+    put_little_endian(out, 0x02014b50, 4);  // central directory entry
+    for (const auto& [v, w] : {std::pair<uint64_t, int>{20, 2}, {20, 2}, {0, 2}, {0, 2}, {0, 2}, {0, 2}, {e.crc, 4},
+                              {e.size, 4}, {e.size, 4}, {e.name->size(), 2}, {0, 2}, {0, 2}, {0, 2}, {0, 2}, {0, 4},
+                              {e.local_at, 4}})
+      put_little_endian(out, v, w);
+    out.insert(out.end(), e.name->begin(), e.name->end());
+  }
+  const uint64_t directory_size = out.size() - directory_at;
+  put_little_endian(out, 0x06054b50, 4);  // end of central directory
+  for (const auto& [v, w] : {std::pair<uint64_t, int>{0, 2}, {0, 2}, {entries.size(), 2}, {entries.size(), 2},
+                            {directory_size, 4}, {directory_at, 4}, {0, 2}})
+    put_little_endian(out, v, w);
+  return out;
+}
+
 }  // namespace
 
-void check_pickle(const char* data, size_t size, const std::function<int64_t(const std::string&)>& storage_bytes,
-                  const std::string& source) {
-  PickleChecker(data, size, storage_bytes, source).run();
+std::string check_pickle(const char* data, size_t size,
+                         const std::function<int64_t(const std::string&)>& storage_bytes, const std::string& source) {
+  PickleChecker checker(data, size, storage_bytes, source);
+  checker.run();
+  std::string readable = checker.rewritten();
+  if (!readable.empty()) {  // the rewritten pickle passes the same checks and needs nothing more
+    PickleChecker again(readable.data(), readable.size(), storage_bytes, source + " [rewritten]");
+    again.run();
+    DND_CHECK(again.rewritten().empty(), source, ": internal: the rewritten pickle still needs rewriting");
+  }
+  return readable;
 }
 
 TorchArchive check_torch_archive(const std::vector<char>& bytes, const std::string& path, const char* what) {
@@ -546,8 +717,9 @@ TorchArchive check_torch_archive(const std::vector<char>& bytes, const std::stri
     const auto it = records.find(data_folder + key);
     return it == records.end() ? -1 : static_cast<int64_t>(it->second.size);
   };
-  check_pickle(bytes.data() + pickle->data_at, pickle->size, storage_bytes,
-               str_cat(what, " '", path, "'"));
+  const std::string readable =
+      check_pickle(bytes.data() + pickle->data_at, pickle->size, storage_bytes, str_cat(what, " '", path, "'"));
+  if (!readable.empty()) archive.rewritten = archive_with_pickle(bytes, records, pickle, readable, path, what);
   return archive;
 }
 

@@ -10,6 +10,10 @@
 //     torch._utils._rebuild_tensor_v2 / _rebuild_parameter from a ("storage", torch.<Type>Storage, key,
 //     location, numel) persistent id whose record holds numel elements and covers the tensor's sizes and
 //     strides. Other globals, other callables, malformed arguments, deep nesting and oversized stacks are refused.
+//     A state dict's OrderedDict (Python's `torch.save(model.state_dict(), f)`, alone or inside a dict) is
+//     accepted with its one BUILD of {'_metadata': ...}; LibTorch reads neither, so such a pickle is rewritten
+//     into plain dicts (see `TorchArchive::rewritten`), the _metadata kept as an entry '_metadata' holding
+//     {'_metadata': ...} that readers drop (src/core/checkpoint.cpp).
 // Every refusal is a dnd::Error naming the file and, for the pickle, the byte offset in its data.pkl.
 // No LibTorch here: the fuzz targets (fuzz/) link this alone.
 #pragma once
@@ -26,15 +30,18 @@ namespace dnd {
 struct TorchArchive {
   std::string top_folder;     // e.g. "archive"
   bool has_checksum = false;  // carries our checksum, and it matched (a mismatch throws)
+  // Empty, or where the pickle needed rewriting: the same archive with the rewritten data.pkl, which is what
+  // LibTorch's reader is then given.
+  std::vector<char> rewritten;
 };
 
 // Checks `bytes` (the whole file) as above. `what` names the kind of file in messages ("checkpoint").
 TorchArchive check_torch_archive(const std::vector<char>& bytes, const std::string& path, const char* what);
 
 // Checks one data.pkl alone; `storage_bytes(key)` gives the size of record data/KEY, or -1 where there is
-// none.
-void check_pickle(const char* data, size_t size, const std::function<int64_t(const std::string&)>& storage_bytes,
-                     const std::string& source);
+// none. Returns the pickle LibTorch can read in its place, or "" where it reads this one as it is.
+std::string check_pickle(const char* data, size_t size,
+                         const std::function<int64_t(const std::string&)>& storage_bytes, const std::string& source);
 
 // `bytes` of a freshly written archive (whose end record has no comment) with our checksum appended.
 std::vector<char> with_checksum(std::vector<char> bytes);

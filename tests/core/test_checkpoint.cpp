@@ -181,7 +181,14 @@ TEST_CASE("checkpoint: round trip, strict loading, corrupt and interrupted files
         {std::string("\x80\x02R", 3), "at byte 2 of data.pkl: an opcode takes a value from an empty stack"},
         {std::string("\x80\x02)Q", 4), "at byte 3 of data.pkl: a persistent id that is not a 5-tuple"},
         {std::string("\x80\x02" "ctorch._utils\n_rebuild_tensor_v3\n", 35), "global 'torch._utils._rebuild_tensor_v3'"},
-        {std::string("\x80\x02" "cos\nsystem\n", 13), "global 'os.system'"}};
+        {std::string("\x80\x02" "cos\nsystem\n", 13), "global 'os.system'"},
+        // BUILD only as a state dict's OrderedDict has it: on that dict, with {'_metadata': {...}}, once.
+        {std::string("\x80\x02}}b", 5), "at byte 4 of data.pkl: BUILD of something other than an OrderedDict"},
+        {std::string("\x80\x02" "ccollections\nOrderedDict\n)R}b", 31),
+         "at byte 30 of data.pkl: BUILD's state is not {'_metadata'"},
+        {std::string("\x80\x02" "ccollections\nOrderedDict\n)R)b", 31), "at byte 30 of data.pkl: BUILD's state"},
+        {std::string("\x80\x02(" "ccollections\nOrderedDict\nt", 29),  // a callable in a tuple
+         "at byte 28 of data.pkl: the callable 'collections.OrderedDict' inside a tuple"}};
     for (size_t i = 0; i < crafted.size(); ++i) {
       auto file = plain;
       std::copy(crafted[i].first.begin(), crafted[i].first.end(), file.begin() + at);
@@ -190,6 +197,32 @@ TEST_CASE("checkpoint: round trip, strict loading, corrupt and interrupted files
                         Catch::Contains(name) && Catch::Contains("unsafe or corrupt pickle") &&
                             Catch::Contains(crafted[i].second));
     }
+  }
+
+  SECTION("state dicts as Python's torch.save writes them: the OrderedDict, its _metadata, inside a dict") {
+    // tests/fixtures/state_dicts/README.md: Sequential(Linear(2, 3), GroupNorm(1, 3)) with set values.
+    const auto expect_model = [](const dnd::TensorMap& t, const std::string& prefix) {
+      REQUIRE(t.size() == 4);
+      CHECK(max_abs_diff(t.at(prefix + "0.weight"), torch::arange(6, torch::kFloat32).view({3, 2}) / 2) == 0);
+      CHECK(max_abs_diff(t.at(prefix + "0.bias"), torch::tensor({-1.0f, 0.0f, 1.0f})) == 0);
+      CHECK(max_abs_diff(t.at(prefix + "1.weight"), torch::full({3}, 2.0f)) == 0);
+      CHECK(max_abs_diff(t.at(prefix + "1.bias"), torch::full({3}, 0.25f)) == 0);
+    };
+    const std::string ordered = dnd::testing::source_path("tests/fixtures/state_dicts/ordered.pt");
+    const auto plain = dnd::load_foreign_file(ordered);
+    CHECK_FALSE(plain.is_checkpoint);
+    expect_model(plain.tensors, "");
+    CHECK(plain.skipped.empty());
+    CHECK(plain.groups.empty());
+    expect_model(dnd::load_tensor_file(ordered, dnd::Checksum::kOptional), "");
+    const auto nested = dnd::load_foreign_file(dnd::testing::source_path("tests/fixtures/state_dicts/nested.pt"));
+    expect_model(nested.tensors, "model.");
+    CHECK(nested.groups == std::vector<std::string>{"model"});
+    auto skipped = nested.skipped;
+    std::sort(skipped.begin(), skipped.end());
+    CHECK(skipped == std::vector<std::string>{"epoch", "optimizer.param_groups", "version"});
+    CHECK_THROWS_WITH(dnd::load_checkpoint(ordered, dnd::Checksum::kOptional),
+                      Catch::Contains("not a dnd checkpoint") && Catch::Contains("dnd import"));
   }
 
   SECTION("non-finite weights are an error naming the file, the weights and the entry") {

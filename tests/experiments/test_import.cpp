@@ -78,7 +78,7 @@ TEST_CASE("dnd import: foreign weights and unchecksummed checkpoints become chec
     dnd::experiments::ImportRequest request{input, dir.file("out.pt"), config_file, {}, ""};
     CHECK_THROWS_WITH(dnd::experiments::import_file(request), Contains("partial.pt") && Contains("missing 1"));
     request.prefix = "nothing.";
-    CHECK_THROWS_WITH(dnd::experiments::import_file(request), Contains("no entry whose name starts with 'nothing.'"));
+    CHECK_THROWS_WITH(dnd::experiments::import_file(request), Contains("no tensor whose name starts with 'nothing.'"));
     request.prefix.clear();
     request.config_file.clear();
     CHECK_THROWS_WITH(dnd::experiments::import_file(request), Contains("--config"));
