@@ -217,4 +217,8 @@ PYBIND11_MODULE(dnd, m) {
       },
       py::arg("config"), py::arg("overrides") = std::vector<std::string>{}, py::arg("overwrite") = false,
       "Writes the config's synthetic KITTI set (as `dnd generate-kitti`); returns the folder.");
+  m.def(
+      "passthrough", [](const torch::Tensor& t) { return t; }, py::arg("tensor"),
+      "Returns the tensor it is given, through the C++ side (a check that tensors cross without copies: the "
+      "result is the same tensor, at the same address).");
 }

@@ -207,6 +207,7 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
     std::vector<torch::Tensor> tensors;
     for (auto& [name, tensor] : state_dict(model)) tensors.push_back(tensor);
     group->broadcast_from_first(tensors);
+    group->attach(model.parameters());  // gradients averaged while backward runs
   }
   task.start_at(step);
   const int64_t total = config.train.steps;
@@ -267,7 +268,7 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
     const torch::Tensor loss = task.loss(generator, shard);
     DND_CHECK(loss.dim() == 0, "task loss must be a scalar, got ", loss.sizes());
     loss.backward();
-    if (group) group->average_gradients(model.parameters());
+    if (group) group->average_gradients();
     // A non-finite loss or gradient stops the run before the optimiser and the EMA touch the weights (the
     // last checkpoint stays as it was); the mean over the ranks, so that every rank stops at the same step.
     const double loss_value = group ? group->mean(loss.item<double>()) : loss.item<double>();

@@ -103,6 +103,13 @@ def test_errors_arrive_with_the_executables_message(disk_run, tmp_path):
     assert isinstance(raised.value, RuntimeError)
 
 
+def test_tensors_cross_without_copies():
+    frames = torch.zeros(4, 3, 8, 8, dtype=torch.uint8)
+    for t in (frames, frames.transpose(2, 3), frames[1:], torch.randn(5, 2)):
+        back = dnd.passthrough(t)
+        assert back is t and back.data_ptr() == t.data_ptr()
+
+
 def test_config_and_generators(tmp_path):
     text = dnd.config.load(SMOKE, ["train.steps=3"])
     assert "steps: 3" in text

@@ -107,17 +107,80 @@ struct DataParallelGroup::Impl {
   c10::intrusive_ptr<c10d::Store> store;
   c10::intrusive_ptr<c10d::ProcessGroupGloo> group;
   std::string where;  // "rank R of N"
+  int64_t world_size = 1;
 
-  // Runs one collective and waits for it; a failure (a rank that died, a timeout) names this rank.
-  template <class Start>
-  void collective(const char* what, Start start) {
+  // attach(): the parameters, their hooks and buckets.
+  struct Bucket {
+    std::vector<size_t> members;  // indices into `parameters`
+  };
+  std::vector<at::Tensor> parameters;
+  std::vector<unsigned> hooks;
+  std::vector<Bucket> buckets;
+  std::vector<size_t> bucket_of;
+  // One backward pass: the gradients backward computed (undefined where it did not reach a parameter), the
+  // members each bucket still waits for, and the allreduces started, in bucket order.
+  std::vector<at::Tensor> computed;
+  std::vector<size_t> waiting;
+  size_t next_start = 0;
+  std::vector<std::vector<at::Tensor>> flats;
+  std::vector<c10::intrusive_ptr<c10d::Work>> works;
+
+  // Waits for one collective; a failure (a rank that died, a timeout) names this rank.
+  void wait(const char* what, const c10::intrusive_ptr<c10d::Work>& work) {
     try {
-      start()->wait();
+      work->wait();
     } catch (const std::exception& e) {
       throw Error(str_cat(
           "data-parallel training, ", where, ": the ", what,
           " failed (another rank stopped, or a step took longer than runtime.distributed_timeout_s): ",
           e.what()));
+    }
+  }
+  // Runs one collective and waits for it.
+  template <class Start>
+  void collective(const char* what, Start start) {
+    c10::intrusive_ptr<c10d::Work> work;
+    try {
+      work = start();
+    } catch (const std::exception& e) {
+      throw Error(str_cat("data-parallel training, ", where, ": the ", what, " could not start: ", e.what()));
+    }
+    wait(what, work);
+  }
+
+  void reset_pass() {
+    computed.assign(parameters.size(), at::Tensor());
+    waiting.clear();
+    for (const auto& b : buckets) waiting.push_back(b.members.size());
+    next_start = 0;
+    flats.assign(buckets.size(), {});
+    works.assign(buckets.size(), {});
+  }
+
+  // The hook of parameter i: backward computed its gradient.
+  void on_gradient(size_t i, const at::Tensor& grad) {
+    if (computed[i].defined()) {  // a second backward pass before average_gradients: the sum, as .grad holds
+      computed[i] = computed[i] + grad;
+      return;
+    }
+    computed[i] = grad;
+    --waiting[bucket_of[i]];
+    while (next_start < buckets.size() && waiting[next_start] == 0) start(next_start++);
+  }
+
+  // Starts bucket b's allreduce (zeros for members backward did not reach here).
+  void start(size_t b) {
+    std::vector<at::Tensor> pieces;
+    for (size_t i : buckets[b].members) {
+      pieces.push_back(computed[i].defined() ? computed[i].detach().reshape({-1})
+                                             : at::zeros({parameters[i].numel()}, parameters[i].options()));
+    }
+    flats[b] = {at::cat(pieces).to(at::kCPU).contiguous()};
+    try {
+      works[b] = group->allreduce(flats[b]);
+    } catch (const std::exception& e) {
+      throw Error(str_cat("data-parallel training, ", where, ": the allreduce of the gradients could not start: ",
+                          e.what()));
     }
   }
 };
@@ -126,6 +189,7 @@ DataParallelGroup::DataParallelGroup(const DistributedEnvironment& environment,
                                      std::chrono::milliseconds timeout)
     : impl_(std::make_unique<Impl>()), rank_(environment.rank), world_size_(environment.world_size) {
   impl_->where = str_cat("rank ", rank_, " of ", world_size_);
+  impl_->world_size = world_size_;
   try {
     c10d::TCPStoreOptions options;
     options.port = static_cast<uint16_t>(environment.master_port);
@@ -153,52 +217,68 @@ DataParallelGroup::DataParallelGroup(const DistributedEnvironment& environment,
   }
 }
 
-DataParallelGroup::~DataParallelGroup() = default;
+DataParallelGroup::~DataParallelGroup() {
+  for (size_t i = 0; i < impl_->hooks.size(); ++i) impl_->parameters[i].remove_hook(impl_->hooks[i]);
+}
 
-void DataParallelGroup::average_gradients(const std::vector<at::Tensor>& parameters, int64_t bucket_bytes) {
-  std::vector<at::Tensor> trained;
+void DataParallelGroup::attach(const std::vector<at::Tensor>& parameters, int64_t bucket_bytes) {
+  DND_CHECK(impl_->parameters.empty(), "internal: DataParallelGroup::attach is called twice");
   for (const auto& p : parameters)
-    if (p.requires_grad()) trained.push_back(p);
-  if (trained.empty()) return;
-  // Which parameters have a gradient on any rank.
-  std::vector<float> has_grad;
-  for (const auto& p : trained) has_grad.push_back(p.grad().defined() ? 1.0f : 0.0f);
-  const auto defined = at::tensor(has_grad);
-  std::vector<at::Tensor> flags{defined};
-  impl_->collective("allreduce of which gradients exist", [&] { return impl_->group->allreduce(flags); });
-  const auto any = defined.gt(0);
-  const auto* any_rank = any.data_ptr<bool>();
-  std::vector<at::Tensor> grads;
-  for (size_t i = 0; i < trained.size(); ++i) {
-    if (!any_rank[i]) continue;
-    auto& p = trained[i];
-    if (!p.grad().defined()) p.mutable_grad() = at::zeros_like(p);
-    grads.push_back(p.grad());
-  }
-  // Flat buckets of one dtype and device, summed on the host, divided by the ranks, copied back.
-  size_t begin = 0;
-  while (begin < grads.size()) {
-    size_t end = begin;
-    int64_t bytes = 0;
-    while (end < grads.size() && grads[end].scalar_type() == grads[begin].scalar_type() &&
-           grads[end].device() == grads[begin].device() &&
-           (end == begin || bytes + static_cast<int64_t>(grads[end].nbytes()) <= bucket_bytes)) {
-      bytes += static_cast<int64_t>(grads[end].nbytes());
-      ++end;
+    if (p.requires_grad()) impl_->parameters.push_back(p);
+  auto& params = impl_->parameters;
+  impl_->bucket_of.assign(params.size(), 0);
+  int64_t bytes = 0;
+  for (size_t k = params.size(); k-- > 0;) {  // reverse order: backward reaches the last parameters first
+    auto& buckets = impl_->buckets;
+    const bool fits = !buckets.empty() && params[buckets.back().members.front()].scalar_type() ==
+                                              params[k].scalar_type() &&
+                      params[buckets.back().members.front()].device() == params[k].device() &&
+                      bytes + static_cast<int64_t>(params[k].nbytes()) <= bucket_bytes;
+    if (!fits) {
+      buckets.emplace_back();
+      bytes = 0;
     }
-    std::vector<at::Tensor> pieces;
-    for (size_t i = begin; i < end; ++i) pieces.push_back(grads[i].reshape({-1}));
-    std::vector<at::Tensor> flat{at::cat(pieces).to(at::kCPU).contiguous()};
-    impl_->collective("allreduce of the gradients", [&] { return impl_->group->allreduce(flat); });
-    flat[0].div_(static_cast<double>(world_size_));
+    buckets.back().members.push_back(k);
+    bytes += static_cast<int64_t>(params[k].nbytes());
+    impl_->bucket_of[k] = buckets.size() - 1;
+  }
+  impl_->reset_pass();
+  Impl* impl = impl_.get();
+  for (size_t i = 0; i < params.size(); ++i)
+    impl_->hooks.push_back(params[i].register_hook([impl, i](const at::Tensor& grad) { impl->on_gradient(i, grad); }));
+}
+
+void DataParallelGroup::average_gradients() {
+  auto& impl = *impl_;
+  if (impl.parameters.empty()) return;
+  while (impl.next_start < impl.buckets.size()) impl.start(impl.next_start++);
+  // Which parameters backward reached on any rank (after the buckets: the same order on every rank).
+  std::vector<float> reached;
+  for (const auto& g : impl.computed) reached.push_back(g.defined() ? 1.0f : 0.0f);
+  std::vector<at::Tensor> flags{at::tensor(reached)};
+  impl.collective("allreduce of which gradients exist", [&] { return impl.group->allreduce(flags); });
+  const auto any = flags[0].gt(0);
+  const auto* any_rank = any.data_ptr<bool>();
+  at::NoGradGuard no_grad;
+  for (size_t b = 0; b < impl.buckets.size(); ++b) {
+    impl.wait("allreduce of the gradients", impl.works[b]);
+    auto& flat = impl.flats[b][0];
+    flat.div_(static_cast<double>(world_size_));
     int64_t offset = 0;
-    for (size_t i = begin; i < end; ++i) {
-      const int64_t n = grads[i].numel();
-      grads[i].copy_(flat[0].narrow(0, offset, n).view(grads[i].sizes()));
+    for (size_t i : impl.buckets[b].members) {
+      auto& p = impl.parameters[i];
+      const int64_t n = p.numel();
+      if (any_rank[i]) {
+        const auto mean = flat.narrow(0, offset, n).view(p.sizes());
+        if (p.grad().defined())
+          p.mutable_grad().copy_(mean);
+        else
+          p.mutable_grad() = mean.to(p.device(), /*non_blocking=*/false, /*copy=*/true);
+      }
       offset += n;
     }
-    begin = end;
   }
+  impl.reset_pass();
 }
 
 void DataParallelGroup::broadcast_from_first(const std::vector<at::Tensor>& tensors) {
@@ -236,7 +316,8 @@ DataParallelGroup::DataParallelGroup(const DistributedEnvironment& environment, 
 }
 
 DataParallelGroup::~DataParallelGroup() = default;
-void DataParallelGroup::average_gradients(const std::vector<at::Tensor>&, int64_t) {}
+void DataParallelGroup::attach(const std::vector<at::Tensor>&, int64_t) {}
+void DataParallelGroup::average_gradients() {}
 void DataParallelGroup::broadcast_from_first(const std::vector<at::Tensor>&) {}
 double DataParallelGroup::mean(double value) {
   return value;

@@ -54,10 +54,17 @@ class DataParallelGroup {
   int64_t rank() const { return rank_; }
   int64_t world_size() const { return world_size_; }
 
-  // Replaces every parameter's gradient by its mean over the ranks, in flat buckets of at most
-  // `bucket_bytes`. A parameter without a gradient on some ranks counts as zero there; one without a gradient
-  // on every rank keeps none (as in one process, so the optimiser skips it).
-  void average_gradients(const std::vector<at::Tensor>& parameters, int64_t bucket_bytes = int64_t{25} << 20);
+  // Averages the gradients of `parameters` (those that require one) over the ranks while backward runs: a
+  // hook on each parameter's gradient notes it, and a bucket's allreduce starts as soon as backward has
+  // computed every gradient in it. Buckets are flat, of one dtype and device, of at most `bucket_bytes`,
+  // over the parameters in reverse order (the order backward reaches them), and start in bucket order on
+  // every rank (a bucket waits for those before it). Call once, before the first backward.
+  void attach(const std::vector<at::Tensor>& parameters, int64_t bucket_bytes = int64_t{25} << 20);
+  // After each backward pass (one per optimiser step, after zero_grad): starts the buckets not started yet,
+  // waits for all and sets each attached parameter's gradient to its mean over the ranks. A parameter that
+  // backward reached on some ranks only counts as zero on the others; one it reached on no rank keeps the
+  // gradient it had (as in one process).
+  void average_gradients();
   // Copies rank 0's values of `tensors` (same shapes on every rank) into every rank's, in place.
   void broadcast_from_first(const std::vector<at::Tensor>& tensors);
   // The mean of `value` over the ranks.
