@@ -172,7 +172,8 @@ std::vector<KittiTableRow> run_kitti_table(const TablePreset& preset, const Tabl
   }
   const auto seeds = preset.run_seeds();
   std::vector<KittiTableRow> results;
-  KittiTableRow dead{"Dead reckoning (process model alone)"};
+  KittiTableRow dead;
+  dead.name = "Dead reckoning (process model alone)";
   dead.kind = "reference";
   for (const auto& row : rows) {
     KittiTableRow r;

@@ -712,6 +712,8 @@ TorchArchive check_torch_archive(const std::vector<char>& bytes, const std::stri
     if (name.compare(slash, std::string::npos, "/data.pkl") == 0) pickle = &record;
   }
   reader.require(pickle != nullptr, "it has no data.pkl record");
+  reader.require(records.count(archive.top_folder + "/version") || records.count(archive.top_folder + "/.data/version"),
+                 "it has no version record");
   const std::string data_folder = archive.top_folder + "/data/";
   const std::function<int64_t(const std::string&)> storage_bytes = [&](const std::string& key) -> int64_t {
     const auto it = records.find(data_folder + key);

@@ -158,6 +158,13 @@ TEST_CASE("checkpoint: round trip, strict loading, corrupt and interrupted files
     no_end[no_end.size() - 2] = 5;  // a comment length the file does not have
     CHECK_THROWS_WITH(dnd::load_checkpoint(write_bytes("no_end.pt", no_end)),
                       Catch::Contains("no_end.pt") && Catch::Contains("no end of its zip directory"));
+    auto no_version = plain;  // the record "archive/version", renamed in its header and the directory
+    const std::string version_name = "archive/version";
+    for (auto it = no_version.begin();
+         (it = std::search(it, no_version.end(), version_name.begin(), version_name.end())) != no_version.end();)
+      *(it += static_cast<std::ptrdiff_t>(version_name.size()) - 1) = 'X';
+    CHECK_THROWS_WITH(dnd::load_checkpoint(write_bytes("no_version.pt", no_version), dnd::Checksum::kOptional),
+                      Catch::Contains("no_version.pt") && Catch::Contains("no version record"));
     std::vector<char> junk(4096, 'x');
     CHECK_THROWS_WITH(dnd::load_checkpoint(write_bytes("junk.pt", junk)), Catch::Contains("not a zip archive"));
     // Not regular files: a folder, a device, a pipe (which would block a reader).
