@@ -43,7 +43,7 @@ struct KittiMethodScore {
   double m_per_m = 0, deg_per_m = 0;
   int64_t windows = 0;
   bool has_belief = false;
-  BeliefScores belief;  // of (v, omega) in m/s and rad/s, over every step of every window
+  BeliefScores belief{};  // of (v, omega) in m/s and rad/s, over every step of every window
 };
 
 // The mean m/m and deg/m over windows.
@@ -58,9 +58,9 @@ struct KittiFoldResult {
 
 // A DnD checkpoint to evaluate with its label, e.g. {"DnD (3L, K = 10, after stage 2)", path}.
 struct LabelledCheckpoint {
-  std::string label, path;
-  std::vector<std::string> overrides;  // key=value evaluation settings applied to the checkpoint's config
-  std::string filter;                  // the filter to build from it (src/filters/kitti_methods.h); empty: its method's
+  std::string label{}, path{};
+  std::vector<std::string> overrides{};  // key=value evaluation settings applied to the checkpoint's config
+  std::string filter{};                  // the filter to build from it (src/filters/kitti_methods.h); empty: its method's
 };
 
 // Evaluates on the held-out sequence of fold kitti.data.fold of `config` (split "test"; "val": its

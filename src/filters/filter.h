@@ -23,10 +23,10 @@ namespace dnd::filters {
 // What a filter believes about the state after a step. `mean` is always set; the rest where the filter has
 // it: a Kalman filter its covariance, a particle filter its particles and their log weights.
 struct Belief {
-  torch::Tensor mean;         // (B, D)
-  torch::Tensor covariance;   // (B, D, D) or undefined
-  torch::Tensor particles;    // (B, N, D) or undefined
-  torch::Tensor log_weights;  // (B, N), log-normalised, or undefined
+  torch::Tensor mean{};         // (B, D)
+  torch::Tensor covariance{};   // (B, D, D) or undefined
+  torch::Tensor particles{};    // (B, N, D) or undefined
+  torch::Tensor log_weights{};  // (B, N), log-normalised, or undefined
 };
 
 class Filter {

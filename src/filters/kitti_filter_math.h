@@ -13,7 +13,7 @@ namespace dnd::filters {
 // filter has them covariances (T, B, 5, 5), particles (T, B, N, 5) and their log weights (T, B, N); DnD also
 // the update's samples of the normalised (v, omega) (T, B, 2), which its stage-3 loss compares.
 struct KittiRollout {
-  torch::Tensor means, covariances, particles, log_weights, normalized_velocities;
+  torch::Tensor means{}, covariances{}, particles{}, log_weights{}, normalized_velocities{};
 };
 
 // Per-dimension factor from the filter's units to K units: (1, 1, 180/pi, 1, 180/pi), (5,) in `options`.
