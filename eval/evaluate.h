@@ -16,7 +16,7 @@ struct EvalRequest {
   std::string split = "test";          // disk: test, val or train; kitti: test (held out) or val
   int64_t max_trajectories = 0;        // disk: the first N sequences only; 0 = all
   std::string out_dir;                 // report folder; empty = the task's default beside the run folder
-  std::vector<std::string> overrides;  // disk: key=value settings applied to the stored config
+  std::vector<std::string> overrides;  // disk, kitti: key=value settings applied to the stored config
 };
 
 // Plain-text table of the rows (one column per key).

@@ -247,15 +247,17 @@ std::string stage0_ancestor(const std::string& checkpoint) {
 }
 
 std::pair<KittiFoldResult, std::string> evaluate_kitti_checkpoint(const std::string& checkpoint, bool use_raw,
-                                                                  std::string out_dir, const std::string& split) {
-  const Config config = parse_config(load_checkpoint(checkpoint).config_yaml, checkpoint + " [config]");
+                                                                  std::string out_dir, const std::string& split,
+                                                                  const std::vector<std::string>& overrides) {
+  const Config config = parse_config(load_checkpoint(checkpoint).config_yaml, checkpoint + " [config]", overrides);
   require_task(config, Task::kKitti, checkpoint);
   if (out_dir.empty())
     out_dir = (fs::path(checkpoint).parent_path().parent_path() / (split == "test" ? "eval" : "eval_" + split)).string();
   const std::string sensor = stage0_ancestor(checkpoint);
   if (!sensor.empty()) std::fprintf(stderr, "sensor alone: the velocity head of %s\n", sensor.c_str());
   std::vector<LabelledCheckpoint> dnd_checkpoints;
-  if (config.train.stage >= 1) dnd_checkpoints.push_back({kitti_dnd_label(config), checkpoint});  // not the sensor alone
+  if (config.train.stage >= 1)  // not the sensor alone
+    dnd_checkpoints.push_back({kitti_dnd_label(config), checkpoint, overrides});
   return {evaluate_kitti_fold(config, sensor, dnd_checkpoints, use_raw, out_dir, split), out_dir};
 }
 

@@ -79,9 +79,12 @@ std::string stage0_ancestor(const std::string& checkpoint);
 
 // A KITTI checkpoint on its fold's held-out sequence (split "test") or validation sequences ("val"): dead
 // reckoning, the sensor alone (of its stage-0 ancestor) and, from stage 1 on, its method. Reports go to
-// `out_dir` (empty = RUN_DIR/eval or RUN_DIR/eval_val); returns the result and that folder.
+// `out_dir` (empty = RUN_DIR/eval or RUN_DIR/eval_val); returns the result and that folder. `overrides`
+// (key=value) apply to the checkpoint's config, for the fold's evaluation settings and its method's filter
+// (e.g. diffusion.estimate_samples=8).
 std::pair<KittiFoldResult, std::string> evaluate_kitti_checkpoint(const std::string& checkpoint, bool use_raw,
-                                                                  std::string out_dir, const std::string& split = "test");
+                                                                  std::string out_dir, const std::string& split = "test",
+                                                                  const std::vector<std::string>& overrides = {});
 
 // "DnD (3L, K = 10, after stage 2)": the U-Net size by its levels, K, the stage; a baseline's row name
 // ("dEKF", ...) for the other methods.

@@ -34,7 +34,7 @@ std::string parameter_count(train::TrainingTask& task) {
 }
 
 std::string toy_report(const std::string& checkpoint, const eval::EvalRequest& request) {
-  DND_CHECK(request.overrides.empty(), "config overrides are supported for disk checkpoints only; '",
+  DND_CHECK(request.overrides.empty(), "config overrides are supported for disk and kitti checkpoints; '",
             checkpoint, "' is of task toy");
   const auto e = evaluate_toy_checkpoint(checkpoint, request.use_raw);
   return fmt::format("{} (step {}, {} weights)\n{}", e.checkpoint, e.step, e.weights,
@@ -48,16 +48,17 @@ std::string disk_report(const std::string& checkpoint, const eval::EvalRequest& 
 }
 
 std::string kitti_report(const std::string& checkpoint, const eval::EvalRequest& request) {
-  DND_CHECK(request.overrides.empty(), "config overrides are supported for disk checkpoints only; '",
-            checkpoint, "' is of task kitti");
   DND_CHECK(request.split == "test" || request.split == "val",
             "kitti checkpoints are evaluated on the fold's "
             "test or val sequences, not '",
             request.split, "'");
   const auto [result, out_dir] =
-      eval::evaluate_kitti_checkpoint(checkpoint, request.use_raw, request.out_dir, request.split);
-  return fmt::format("{}({} weights; report in {})\n", eval::kitti_fold_markdown(result),
-                     request.use_raw ? "raw" : "EMA", out_dir);
+      eval::evaluate_kitti_checkpoint(checkpoint, request.use_raw, request.out_dir, request.split, request.overrides);
+  std::string overrides;
+  for (const auto& o : request.overrides) overrides += (overrides.empty() ? "" : ", ") + o;
+  return fmt::format("{}({} weights; report in {})\n{}", eval::kitti_fold_markdown(result),
+                     request.use_raw ? "raw" : "EMA", out_dir,
+                     overrides.empty() ? "" : "Config overrides: " + overrides + ".\n");
 }
 
 train::FinalEvaluation no_final_evaluation(const Config&) {

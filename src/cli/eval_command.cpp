@@ -19,7 +19,7 @@ Subcommand add_eval_command(CLI::App& app, const int64_t& threads) {
   command->add_option("checkpoint", options->checkpoint, "checkpoint file (RUN_DIR/checkpoints/latest.pt)")
       ->required();
   command->add_option("overrides", r.overrides,
-                      "disk task: key.path=value settings applied to the checkpoint's config, e.g. "
+                      "disk and kitti tasks: key.path=value settings applied to the checkpoint's config, e.g. "
                       "diffusion.estimate_samples=8 (recorded in the report)");
   command->add_flag("--raw", r.use_raw, "use the raw weights instead of the EMA weights");
   command->add_option("--split", r.split, "the split to evaluate: disk test, val or train; kitti test (the fold's held-out sequence) or val");

@@ -147,6 +147,14 @@ TEST_CASE("kitti training: stages through the one trainer, resume, and a cross-v
     CHECK(std::stod(dnd_row.substr(2)) == Approx(val.methods[2].m_per_m).epsilon(1e-5));
     CHECK(val.methods[1].m_per_m != Approx(result.methods[1].m_per_m).epsilon(1e-3));  // not the test sequence
     CHECK_FALSE(fs::exists(fold / "stage_3" / "eval_progress.csv"));  // 2 steps, eval_every 3
+    // `dnd eval CKPT --split val [overrides]`: the same score, and overrides reach the fold's settings.
+    const std::string stage_2 = dnd::train::latest_checkpoint_path((fold / "stage_2").string());
+    const auto same = dnd::eval::evaluate_kitti_checkpoint(stage_2, false, (fold / "eval_same").string(), "val").first;
+    CHECK(same.methods.back().m_per_m == Approx(val.methods[2].m_per_m).epsilon(1e-5));
+    const auto shorter = dnd::eval::evaluate_kitti_checkpoint(stage_2, false, (fold / "eval_short").string(), "val",
+                                                              {"kitti.data.eval_window=10"})
+                             .first;
+    CHECK(shorter.methods.back().windows > same.methods.back().windows);
 
     const auto stamp = fs::last_write_time(fold / "result.json");
     const auto again = dnd::experiments::run_crossval_fold(options, 1);
