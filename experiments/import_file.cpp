@@ -1,9 +1,9 @@
 #include "experiments/import_file.h"
 
 #include <fmt/format.h>
+#include <torch/nn/module.h>
 
 #include <algorithm>
-#include <torch/nn/module.h>
 
 #include "experiments/tasks.h"
 #include "src/core/check.h"

@@ -83,19 +83,22 @@ TensorMap from_generic_dict(const c10::impl::GenericDict& dict, const std::strin
 }
 
 // Every tensor in `dict` and the dicts inside it, named by their keys joined with '.'; the names of other
-// values go to `skipped`.
+// values go to `skipped`, and with `groups` the keys of `dict`'s entries that are dicts holding tensors.
 void collect_tensors(const c10::impl::GenericDict& dict, const std::string& prefix, TensorMap& tensors,
-                     std::vector<std::string>& skipped) {
+                     std::vector<std::string>& skipped, std::vector<std::string>* groups = nullptr) {
   for (const auto& entry : dict) {
     if (is_state_dict_metadata(entry)) continue;
     const std::string key = prefix + (entry.key().isString() ? entry.key().toStringRef()
                                                              : std::to_string(entry.key().toInt()));
-    if (entry.value().isTensor())
+    if (entry.value().isTensor()) {
       tensors[key] = entry.value().toTensor();
-    else if (entry.value().isGenericDict())
+    } else if (entry.value().isGenericDict()) {
+      const size_t before = tensors.size();
       collect_tensors(entry.value().toGenericDict(), key + ".", tensors, skipped);
-    else
+      if (groups && tensors.size() > before) groups->push_back(key);
+    } else {
       skipped.push_back(key);
+    }
   }
 }
 
@@ -195,15 +198,7 @@ ForeignFile load_foreign_file(const std::string& path) {
     file.checkpoint = checkpoint_from_dict(dict, path);
     return file;
   }
-  collect_tensors(dict, "", file.tensors, file.skipped);
-  for (const auto& entry : dict) {
-    if (!entry.value().isGenericDict() || is_state_dict_metadata(entry)) continue;
-    TensorMap inside;
-    std::vector<std::string> ignored;
-    collect_tensors(entry.value().toGenericDict(), "", inside, ignored);
-    if (!inside.empty()) file.groups.push_back(entry.key().isString() ? entry.key().toStringRef()
-                                                                       : std::to_string(entry.key().toInt()));
-  }
+  collect_tensors(dict, "", file.tensors, file.skipped, &file.groups);
   return file;
 }
 

@@ -107,7 +107,6 @@ struct DataParallelGroup::Impl {
   c10::intrusive_ptr<c10d::Store> store;
   c10::intrusive_ptr<c10d::ProcessGroupGloo> group;
   std::string where;  // "rank R of N"
-  int64_t world_size = 1;
 
   // attach(): the parameters, their hooks and buckets.
   struct Bucket {
@@ -159,10 +158,9 @@ struct DataParallelGroup::Impl {
 
   // The hook of parameter i: backward computed its gradient.
   void on_gradient(size_t i, const at::Tensor& grad) {
-    if (computed[i].defined()) {  // a second backward pass before average_gradients: the sum, as .grad holds
-      computed[i] = computed[i] + grad;
-      return;
-    }
+    // Its bucket may already be on its way: a second pass would be summed into .grad but not into the mean.
+    DND_CHECK(!computed[i].defined(), "data-parallel training, ", where,
+              ": a second backward pass before average_gradients (one backward per optimiser step)");
     computed[i] = grad;
     --waiting[bucket_of[i]];
     while (next_start < buckets.size() && waiting[next_start] == 0) start(next_start++);
@@ -189,7 +187,6 @@ DataParallelGroup::DataParallelGroup(const DistributedEnvironment& environment,
                                      std::chrono::milliseconds timeout)
     : impl_(std::make_unique<Impl>()), rank_(environment.rank), world_size_(environment.world_size) {
   impl_->where = str_cat("rank ", rank_, " of ", world_size_);
-  impl_->world_size = world_size_;
   try {
     c10d::TCPStoreOptions options;
     options.port = static_cast<uint16_t>(environment.master_port);

@@ -640,8 +640,9 @@ std::vector<char> archive_with_pickle(const std::vector<char>& bytes, const std:
     const char* data = &record == replaced ? pickle.data() : bytes.data() + record.data_at;
     const uint64_t size = &record == replaced ? pickle.size() : record.size;
     DND_CHECK(out.size() + size + 2 * (46 + name.size()) * records.size() < 0xffffffffu && records.size() < 0xffff,
-              what, " '", path, "' holds a state dict's OrderedDict and is too large to be read as it is (4 GiB); "
-              "in Python save a plain dict: torch.save(dict(model.state_dict()), path)");
+              what, " '", path, "' needs its pickle rewritten for LibTorch's reader (an OrderedDict, BUILD, "
+              "SETITEM or APPEND) and is too large for that (4 GiB of records); in Python save a plain dict of "
+              "tensors: torch.save(dict(model.state_dict()), path)");
     const auto crc = crc32_z(0, reinterpret_cast<const Bytef*>(data), static_cast<size_t>(size));
     entries.push_back({&name, crc, size, out.size()});
     put_little_endian(out, 0x04034b50, 4);  // local file header
