@@ -104,4 +104,13 @@ torch::Tensor KittiBaselineHeadsImpl::log_likelihood(const torch::Tensor& featur
   return torch::where(torch::isfinite(out), out.clamp_min(-20.0), torch::full_like(out, -30.0));
 }
 
+void KittiBaselineHeadsImpl::start_noise_at(const std::vector<double>& q_std, const std::vector<double>& r_std) {
+  DND_CHECK(process_bias.defined() && observation_bias.defined(), "KittiBaselineHeads: this method has no noise models");
+  DND_CHECK(q_std.size() == 5 && r_std.size() == 2, "KittiBaselineHeads::start_noise_at: needs 5 and 2 stds, got ",
+            q_std.size(), " and ", r_std.size());
+  torch::NoGradGuard no_grad;
+  process_bias.copy_(variance_bias(q_std, noise_floor));
+  observation_bias.copy_(variance_bias(r_std, noise_floor));
+}
+
 }  // namespace dnd::models

@@ -45,6 +45,9 @@ struct KittiBaselineHeadsImpl : torch::nn::Module {
   // The particle filter's log-likelihood of predicted normalised (v, omega) (B, N, 2) given the feature (B, F):
   // (B, N), floored at -20 and non-finite values set to -30.
   torch::Tensor log_likelihood(const torch::Tensor& feature, const torch::Tensor& normalized_velocities);
+  // Sets the constant parts b of Q and R so that their variances start at q_std^2 (5 values) and r_std^2
+  // (2 values), K units (floored at noise_floor); the heteroscedastic parts keep their weights.
+  void start_noise_at(const std::vector<double>& q_std, const std::vector<double>& r_std);
 
   bool heteroscedastic_r = true, heteroscedastic_q = true, learned_process = false;
   double noise_floor = 1e-3;

@@ -3,6 +3,7 @@
 #include <torch/torch.h>
 
 #include <algorithm>
+#include <cstdio>
 
 #include "src/core/check.h"
 #include "src/core/rng.h"
@@ -19,6 +20,24 @@ torch::Tensor teacher_forcing_prior(models::KittiModel& model, const torch::Tens
                                     const torch::Tensor& use_truth, double dt) {
   const auto truth = model->normalize_state(filters::Unicycle(dt).predict(previous_truth));
   return torch::where(use_truth.unsqueeze(1), truth, torch::zeros_like(truth));
+}
+
+std::vector<double> process_residual_rms(const std::vector<datasets::KittiTrajectory>& trajectories, double dt) {
+  const filters::Unicycle unicycle(dt);
+  auto sum = torch::zeros({5}, torch::kFloat64);
+  int64_t count = 0;
+  for (const auto& t : trajectories) {
+    if (t.length() < 2) continue;
+    const auto state = t.state.to(torch::kFloat64);
+    const auto previous = state.narrow(0, 0, t.length() - 1), next = state.narrow(0, 1, t.length() - 1);
+    const auto residual = filters::state_difference(next, unicycle.predict(previous)) *
+                          filters::kitti_k_units(torch::TensorOptions(torch::kFloat64));
+    sum += residual.pow(2).sum(0);
+    count += t.length() - 1;
+  }
+  DND_CHECK(count > 0, "process_residual_rms: no trajectory has two samples");
+  const auto rms = (sum / static_cast<double>(count)).sqrt();
+  return std::vector<double>(rms.data_ptr<double>(), rms.data_ptr<double>() + 5);
 }
 
 KittiTask::KittiTask(const Config& config)
@@ -58,6 +77,44 @@ KittiTask::KittiTask(const Config& config)
 int64_t KittiTask::batch_size() const {
   return config_.train.stage == 3 ? config_.train.bptt_windows * config_.kitti.data.train_window
                                   : config_.train.batch_size;
+}
+
+bool KittiTask::fit_before_training() {
+  auto& heads = model_->heads;
+  if (config_.train.stage != 3 || !config_.kitti.baseline.noise_init_from_residuals || !heads ||
+      !heads->process_bias.defined()) {
+    return false;
+  }
+  const auto q_std = process_residual_rms(train_, config_.kitti.data.dt);
+  // The sensor as the run starts (train.init_from), in evaluation mode, on samples of the training sequences.
+  at::Generator generator = make_cpu_generator(derive_seed(config_.seed, "noise_init_from_residuals"));
+  int64_t total = 0;
+  for (const auto& t : train_) total += t.length();
+  const auto samples = draw_samples(std::min(total, kNoiseFitSamples), 0, 1, generator);
+  const bool was_training = model_->is_training();
+  model_->eval();
+  const auto k_units = filters::kitti_k_units(torch::TensorOptions(torch::kFloat64));
+  auto sum = torch::zeros({2}, torch::kFloat64);
+  {
+    torch::NoGradGuard no_grad;
+    constexpr int64_t kChunk = 256;
+    for (int64_t begin = 0; begin < samples.size(0); begin += kChunk) {
+      const auto chunk = samples.narrow(0, begin, std::min(kChunk, samples.size(0) - begin));
+      const auto z = model_->denormalize_velocities(model_->sensor->velocities(model_->encode(gather_observations(chunk, 0))));
+      const auto truth = gather_states(chunk, 0).slice(1, 3, 5);
+      sum += ((z - truth).to(torch::kFloat64).cpu() * k_units.narrow(0, 3, 2)).pow(2).sum(0);
+    }
+  }
+  model_->train(was_training);
+  const auto r = (sum / static_cast<double>(samples.size(0))).sqrt();
+  const std::vector<double> r_std(r.data_ptr<double>(), r.data_ptr<double>() + 2);
+  heads->start_noise_at(q_std, r_std);
+  std::fprintf(stderr,
+               "noise models start from the training residuals (K units): Q std %.4g %.4g %.4g %.4g %.4g, "
+               "R std %.4g %.4g (sensor on %lld samples)\n",
+               q_std[0], q_std[1], q_std[2], q_std[3], q_std[4], r_std[0], r_std[1],
+               static_cast<long long>(samples.size(0)));
+  return true;
 }
 
 std::shared_ptr<torch::nn::Module> KittiTask::make_model_copy() const {

@@ -21,6 +21,11 @@ namespace dnd::train {
 torch::Tensor teacher_forcing_prior(models::KittiModel& model, const torch::Tensor& previous_truth,
                                     const torch::Tensor& use_truth, double dt);
 
+// The RMS over `trajectories` of the unicycle's one-step residuals on the truth, state_t - f(state_{t-1}) with
+// the angles wrapped, per dimension in K units (m, m, deg, m/s, deg/s): 5 values, the process noise the truth
+// shows (kitti.baseline.noise_init_from_residuals).
+std::vector<double> process_residual_rms(const std::vector<datasets::KittiTrajectory>& trajectories, double dt);
+
 // Training on the training sequences of fold kitti.data.fold, as config.train.stage says:
 //   0: sensor pretraining, MSE of the velocity head on the normalised (v, omega) of random samples;
 //   1: teacher forcing with a zero prior (docs/design.md §9);
@@ -42,6 +47,11 @@ class KittiTask : public TrainingTask {
   torch::Tensor loss(at::Generator& generator, const BatchShard& shard) override;
   bool trains_data_parallel() const override { return true; }
   std::shared_ptr<torch::nn::Module> make_model_copy() const override;
+  // A baseline's stage 3 with kitti.baseline.noise_init_from_residuals: Q from process_residual_rms, R from
+  // the RMS of the sensor's (v, omega) errors on up to kNoiseFitSamples training samples (drawn from the
+  // config's seed), both printed.
+  bool fit_before_training() override;
+  static constexpr int64_t kNoiseFitSamples = 4096;
 
   const std::vector<datasets::KittiTrajectory>& trajectories() const { return train_; }
 

@@ -203,6 +203,7 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
       std::fprintf(stderr, "initialised from %s (step %lld, %s weights)\n", config.train.init_from.c_str(),
                    static_cast<long long>(init.step), config.train.init_from_weights.c_str());
   }
+  if (step == 0 && task.fit_before_training()) ema = Ema(config.ema, model);
   if (group) {  // every rank starts from rank 0's weights
     std::vector<torch::Tensor> tensors;
     for (auto& [name, tensor] : state_dict(model)) tensors.push_back(tensor);

@@ -53,6 +53,10 @@ class TrainingTask {
   virtual bool trains_data_parallel() const { return false; }
   // A freshly built module of the same architecture (receives the EMA weights for evaluation).
   virtual std::shared_ptr<torch::nn::Module> make_model_copy() const = 0;
+  // Sets, once before the first step of a fresh run (after train.init_from), what starts from the training data
+  // rather than the config (the KITTI baselines' noise models with kitti.baseline.noise_init_from_residuals);
+  // returns whether it changed the weights.
+  virtual bool fit_before_training() { return false; }
   // Fits, once the last step is done, what gradients do not train (the Piecewise KF's noise covariances)
   // for `model` (the EMA copy, in eval mode); stored in the last checkpoint's `extra`.
   virtual TensorMap fit_after_training(torch::nn::Module& /*model*/) { return {}; }

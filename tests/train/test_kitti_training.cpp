@@ -11,8 +11,8 @@
 #include "experiments/crossval.h"
 #include "src/core/checkpoint.h"
 #include "src/core/rng.h"
+#include "src/filters/process_models.h"
 #include "train/kitti_task.h"
-#include "train/trainer.h"
 #include "train/trainer.h"
 
 namespace {
@@ -104,6 +104,60 @@ TEST_CASE("kitti training: stages through the one trainer, resume, and a cross-v
     CHECK(change("false", "sensor.") == 0.0);
     CHECK(change("false", "noise_pred_net.") > 1e-6);
     CHECK(change("true", "sensor.") > 1e-6);
+  }
+
+  SECTION("kitti.baseline.noise_init_from_residuals starts a baseline's Q and R at the training residuals") {
+    // A trajectory the unicycle follows except that v gains 0.1 m/s and omega 0.02 rad/s at every step: the
+    // residuals are exactly those increments (K units: omega in deg/s), the pose's zero.
+    const double dt = 0.1;
+    dnd::datasets::KittiTrajectory made;
+    std::vector<torch::Tensor> states{torch::tensor({1.0f, 2.0f, 0.3f, 5.0f, 0.1f})};
+    const auto increment = torch::tensor({0.0f, 0.0f, 0.0f, 0.1f, 0.02f});
+    for (int i = 0; i < 30; ++i)
+      states.push_back(dnd::filters::Unicycle(dt).predict(states.back().unsqueeze(0))[0] + increment);
+    made.state = torch::stack(states);
+    const auto rms = dnd::train::process_residual_rms({made}, dt);
+    REQUIRE(rms.size() == 5);
+    for (int d = 0; d < 3; ++d) CHECK(rms[d] == Approx(0.0).margin(1e-5));
+    CHECK(rms[3] == Approx(0.1).epsilon(1e-4));
+    CHECK(rms[4] == Approx(0.02 * 180.0 / M_PI).epsilon(1e-4));
+
+    const auto config = smoke_config(root, {"kitti.method=dekf", "train.stage=3", "train.steps=1",
+                                            "kitti.baseline.noise_init_from_residuals=true"});
+    dnd::train::KittiTask task(config);
+    REQUIRE(task.fit_before_training());
+    auto& model = dynamic_cast<dnd::models::KittiModelImpl&>(task.model());
+    const double floor = config.kitti.baseline.noise_floor;
+    const auto q_expected = dnd::train::process_residual_rms(task.trajectories(), config.kitti.data.dt);
+    for (int d = 0; d < 5; ++d) {
+      const double b = model.heads->process_bias[d].item<double>();
+      CHECK(std::sqrt(b * b + floor) == Approx(std::max(q_expected[d], std::sqrt(floor))).epsilon(1e-4));
+    }
+    // R against the sensor's error over every training sample (the fit draws 4096 of them with replacement).
+    torch::NoGradGuard no_grad;
+    model.eval();
+    auto sum = torch::zeros({2}, torch::kFloat64);
+    int64_t count = 0;
+    for (const auto& t : task.trajectories()) {
+      const auto z = model.denormalize_velocities(model.sensor->velocities(model.encode(t.observations(0, t.length()))));
+      sum += (z - t.state.slice(1, 3, 5)).to(torch::kFloat64).pow(2).sum(0);
+      count += t.length();
+    }
+    const auto r_all = (sum / static_cast<double>(count)).sqrt();
+    for (int d = 0; d < 2; ++d) {
+      const double b = model.heads->observation_bias[d].item<double>();
+      const double k_unit = d == 0 ? 1.0 : 180.0 / M_PI;
+      INFO("R dimension " << d << ": fitted std " << std::sqrt(b * b + floor) << ", every sample's RMS "
+                          << r_all[d].item<double>() * k_unit);
+      CHECK(std::sqrt(b * b + floor) == Approx(r_all[d].item<double>() * k_unit).epsilon(0.1));
+    }
+    // Kloss' constant start otherwise, and never for DnD or another stage.
+    CHECK_FALSE(dnd::train::KittiTask(smoke_config(root, {"kitti.method=dekf", "train.stage=3"})).fit_before_training());
+    CHECK_FALSE(dnd::train::KittiTask(smoke_config(root, {"train.stage=3", "kitti.baseline.noise_init_from_residuals=true"}))
+                    .fit_before_training());
+    CHECK_FALSE(dnd::train::KittiTask(smoke_config(root, {"kitti.method=dekf", "train.stage=0",
+                                                          "kitti.baseline.noise_init_from_residuals=true"}))
+                    .fit_before_training());
   }
 
   SECTION("a cross-validation fold trains its stage chain, evaluates every method and is then skipped") {

@@ -171,6 +171,7 @@ struct KittiBaselineConfig {
   bool train_initial_noise = true;
   std::vector<double> q_init_std = {1, 1, 1, 1, 1};
   std::vector<double> r_init_std = {1, 1};
+  bool noise_init_from_residuals = false;
   bool heteroscedastic_q = true;
   bool heteroscedastic_r = true;
   bool learned_process = false;
@@ -200,6 +201,10 @@ struct KittiBaselineConfig {
             "training windows start from the truth plus N(0, initial_std^2) on v and omega (Kloss: on)");
     v.field("q_init_std", q_init_std, "initial process-noise std per dimension (K units; Kloss: 1)");
     v.field("r_init_std", r_init_std, "initial observation-noise std of (v, omega) (K units; Kloss: 1)");
+    v.field("noise_init_from_residuals", noise_init_from_residuals,
+            "stage 3 starts Q and R at the RMS of the training residuals instead of q_init_std and r_init_std: "
+            "Q per dimension from the unicycle applied to the truth, R from the starting sensor's (v, omega) on "
+            "up to 4096 training samples (false: Kloss' constant start)");
     v.field("heteroscedastic_q", heteroscedastic_q, "Q from (v, omega) by an MLP 2-32-32-5 (else a learned constant)");
     v.field("heteroscedastic_r", heteroscedastic_r, "R from the sensor feature by a linear layer (else a learned constant)");
     v.field("learned_process", learned_process,
