@@ -9,6 +9,7 @@
 #include <map>
 
 #include "experiments/bench_timing.h"
+#include "experiments/bench_work.h"
 #include "experiments/tasks.h"
 #include "models/diffusion_update.h"
 #include "src/core/check.h"
@@ -18,12 +19,17 @@
 namespace dnd::experiments {
 
 std::vector<BenchResult> run_benchmarks(const Config& config, const std::string& what, double min_seconds) {
+  if (what == "peak") return machine_peak_rows(min_seconds);
   const auto& task = task_spec(config.task);
   const auto group = std::find_if(task.bench.begin(), task.bench.end(), [&](const BenchGroup& g) {
     return what == g.what || (what == "all" && std::string(g.what) == "filter");
   });
   if (group != task.bench.end()) {
     auto results = group->run(config, min_seconds);
+    if (std::any_of(results.begin(), results.end(), [](const BenchResult& r) { return r.work.counted(); })) {
+      const auto peaks = machine_peak_rows(min_seconds);  // for the rows' "% of peak"
+      results.insert(results.end(), peaks.begin(), peaks.end());
+    }
     if (what != "all") return results;
     auto rest = run_benchmarks(parse_config(to_yaml(config), "bench", {"task=toy", "model.unet.input_dim=2"}),
                                "all", min_seconds);
@@ -35,7 +41,7 @@ std::vector<BenchResult> run_benchmarks(const Config& config, const std::string&
     std::string groups;
     for (const auto& g : task.bench) groups += std::string(g.what) + ", ";
     throw Error(str_cat("unknown benchmark '", what, "' for task ", config.task, ": use all, ", groups,
-                        "unet_forward_b1, update_sample_b1 or train_step"));
+                        "peak, unet_forward_b1, update_sample_b1 or train_step"));
   }
   auto wanted = [&](const std::string& n) { return what == "all" || what == n; };
   const torch::Device device(config.runtime.device);
@@ -106,6 +112,17 @@ std::string bench_json(const std::vector<BenchResult>& results, const std::strin
     }
     if (r.filter_step) row["steps_per_s"] = 1000.0 / r.median_ms;
     if (r.peak_mib > 0) row["peak_rss_mib"] = r.peak_mib;
+    if (r.work.counted()) {
+      row["gflop"] = {{"dense_convolutions", r.work.dense_flops / 1e9},
+                      {"depthwise_convolutions", r.work.depthwise_flops / 1e9},
+                      {"matrix_products", r.work.matmul_flops / 1e9}};
+      row["mbytes"] = r.work.bytes() / 1e6;
+      const double at_peak = time_at_peak(r.work, results);
+      if (at_peak > 0 && !is_peak_row(r)) {
+        row["ms_at_peak"] = at_peak;
+        row["percent_of_peak"] = 100.0 * at_peak / r.median_ms;
+      }
+    }
     json["results"].push_back(row);
   }
   return json.dump(2) + "\n";
@@ -149,6 +166,30 @@ std::string bench_summary(const std::vector<BenchResult>& results) {
                        r.items_per_call * 1000.0 / r.median_ms, r.item, r.median_ms, r.items_per_call, r.item);
     if (r.peak_mib > 0) out += fmt::format(", peak resident memory {:.2f} GiB", r.peak_mib / 1024);
     out += "\n";
+  }
+  // This machine's peaks and each counted row's time against the time they allow.
+  const std::string cache_copy = fmt::format("peak_copy_{}mib", kCacheCopyMib);
+  if (ms("peak_gemm_n1024") > 0 && ms("peak_depthwise_3x3") > 0 && ms(cache_copy) > 0 && ms("peak_copy_256mib") > 0) {
+    const auto& gemm = by_name["peak_gemm_n1024"];
+    const auto& depthwise = by_name["peak_depthwise_3x3"];
+    const auto& cache = by_name[cache_copy];
+    const auto& memory = by_name["peak_copy_256mib"];
+    out += fmt::format("peak of this machine at this thread count: GEMM {:.1f} GFLOP/s, depthwise 3x3 {:.1f} GFLOP/s, "
+                       "copy {:.1f} GB/s ({} MiB), {:.1f} GB/s (256 MiB)\n",
+                       gemm.work.matmul_flops / gemm.median_ms / 1e6,
+                       depthwise.work.depthwise_flops / depthwise.median_ms / 1e6,
+                       cache.work.copy_bytes / cache.median_ms / 1e6, kCacheCopyMib,
+                       memory.work.copy_bytes / memory.median_ms / 1e6);
+    for (const auto& r : results) {
+      if (!r.work.counted() || is_peak_row(r) || r.median_ms <= 0) continue;
+      const double at_peak = time_at_peak(r.work, results);
+      out += fmt::format(
+          "{:<34} {:.4f} GFLOP (dense {:.4f}, depthwise {:.4f}, matrix products {:.4f}), {:.2f} MB: {:.1f} GFLOP/s; "
+          "the peak allows {:.3f} ms of its {:.3f}: {:.0f} % of peak\n",
+          r.name, r.work.flops() / 1e9, r.work.dense_flops / 1e9, r.work.depthwise_flops / 1e9,
+          r.work.matmul_flops / 1e9, r.work.bytes() / 1e6, r.work.flops() / r.median_ms / 1e6, at_peak, r.median_ms,
+          100.0 * at_peak / r.median_ms);
+    }
   }
   if (ms("train_epoch_teacher_forcing") > 0) {
     out += fmt::format("end-to-end (BPTT over whole trajectories) / stagewise (teacher forcing) epoch time: {:.1f}x\n",

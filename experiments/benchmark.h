@@ -37,6 +37,9 @@
 //   train_trajectory_teacher_forcing    stage 2: the trajectory's samples in parallel
 //   train_trajectory_bptt_whole_trajectory  stage 3 over one window of the whole trajectory (T - t0 steps)
 //   train_epoch_*                       the same times the train split's trajectories (calls = that count)
+// With what = "peak" (any task), and after every group whose rows count their work, this machine's peaks
+// (peak_gemm_n1024, peak_depthwise_3x3, peak_copy_16mib, peak_copy_256mib; experiments/bench_work.h), and for
+// each counted row its arithmetic, bytes and "% of peak".
 // Each is the median over repeated calls after warm-up calls. Sizes come from the config.
 #pragma once
 
@@ -46,6 +49,19 @@
 #include "src/core/config.h"
 
 namespace dnd::experiments {
+
+// Arithmetic and memory traffic of one call (experiments/bench_work.h); all zero = not counted.
+struct BenchWork {
+  double dense_flops = 0;      // dense convolutions (groups 1), forward and backward
+  double depthwise_flops = 0;  // grouped (depthwise) convolutions
+  double matmul_flops = 0;     // matrix products (mm, addmm, bmm, baddbmm)
+  double conv_bytes = 0;       // operands and results of the convolutions
+  double matmul_bytes = 0;     // and of the matrix products
+  double copy_bytes = 0;       // read and written by a plain copy (the bandwidth row)
+  double flops() const { return dense_flops + depthwise_flops + matmul_flops; }
+  double bytes() const { return conv_bytes + matmul_bytes + copy_bytes; }
+  bool counted() const { return flops() > 0 || bytes() > 0; }
+};
 
 struct BenchResult {
   std::string name;
@@ -57,6 +73,7 @@ struct BenchResult {
   double peak_mib = 0;         // the process's peak resident memory while the rows ran; 0 = not measured
   bool filter_step = false;    // one call is one filter step (or, for the frame-averaged rows, per frame)
   int64_t diffusion_steps = 0; // K of a disk filter row (its reference_step_b1_kK is the same K); 0 = none
+  BenchWork work;              // of one call, where counted (the parts, training steps and the peak rows)
 };
 
 // `what` is "all" or one of the names above; `min_seconds` is the measuring time per benchmark.

@@ -9,6 +9,7 @@
 
 #include "datasets/disk_dataset.h"
 #include "experiments/bench_timing.h"
+#include "experiments/bench_work.h"
 #include "models/disk_model.h"
 #include "models/heatmap_fusion.h"
 #include "src/core/check.h"
@@ -123,22 +124,27 @@ void sensor_rows(models::DiskModel& model, const Config& config, double min_seco
   const int64_t size = config.disk.generator.image_size;
   const auto normalized = datasets::normalize_images(
       torch::randint(0, 256, {1, 3, size, size}, torch::kUInt8), config.disk.data).to(device);
-  out.push_back(time_calls(
-      "sensor_encode_image_b1", [&] { model->vision_encoder->encode_images(normalized); }, min_seconds));
+  // Each row with the work of its ATen convolutions and products (experiments/bench_work.h).
+  const auto timed_and_counted = [&](const std::string& name, const std::function<void()>& fn) {
+    out.push_back(time_calls(name, fn, min_seconds));
+    out.back().work = count_work(fn);
+  };
+  timed_and_counted("sensor_encode_image_b1", [&] { model->vision_encoder->encode_images(normalized); });
   const auto pair = torch::cat({normalized, normalized});
-  out.push_back(time_calls(
-      "sensor_encode_frame_and_heatmap_b1", [&] { model->vision_encoder->encode_images(pair); }, min_seconds));
+  timed_and_counted("sensor_encode_frame_and_heatmap_b1", [&] { model->vision_encoder->encode_images(pair); });
   const auto batch = normalized.expand({8, -1, -1, -1}).contiguous();
-  out.push_back(time_calls(
-      "sensor_encode_images_b8", [&] { model->vision_encoder->encode_images(batch); }, min_seconds));
+  timed_and_counted("sensor_encode_images_b8", [&] { model->vision_encoder->encode_images(batch); });
   out.back().items_per_call = 8;
   out.back().item = "images";
   const auto tokens =
       torch::randn({1, model->vision_encoder->num_tokens(), config.model.vint.encoding_size}).to(device);
-  out.push_back(time_calls("sensor_aggregate_b1", [&] { model->vision_encoder->aggregate(tokens); }, min_seconds));
+  const auto aggregate = [&] { model->vision_encoder->aggregate(tokens); };
+  out.push_back(time_calls("sensor_aggregate_b1", aggregate, min_seconds));
   model->vision_encoder->use_inference_kernels(false);  // LibTorch's linear layers, as the official module
-  out.push_back(
-      time_calls("sensor_aggregate_b1_modules", [&] { model->vision_encoder->aggregate(tokens); }, min_seconds));
+  const auto aggregate_work = count_work(aggregate);    // the few-rows kernel does the same products
+  out.back().work = aggregate_work;
+  out.push_back(time_calls("sensor_aggregate_b1_modules", aggregate, min_seconds));
+  out.back().work = aggregate_work;
   model->vision_encoder->use_inference_kernels(true);
 }
 
@@ -157,6 +163,11 @@ std::shared_ptr<filters::HeatmapTokenTable> part_rows(const Config& config, doub
   const auto unet = model->update->inference();  // the filter's form of the U-Net
   const auto film = unet.condition(cond);
   out.push_back(time_calls("unet_call_b1", [&] { unet.forward(sample, 0, film); }, min_seconds));
+  // The snapshot's matrix-vector passes are the module's convolutions (its FiLM products are computed once
+  // per update, not per call).
+  const auto k = torch::zeros({1}, torch::TensorOptions().dtype(torch::kInt64).device(device));
+  out.back().work = count_work([&] { model->update->unet->forward(sample, k, cond); });
+  out.back().work.matmul_flops = out.back().work.matmul_bytes = 0;
   out.push_back(time_calls(
       "heatmap_b1",
       [&] {
@@ -197,14 +208,13 @@ void training_rows(const Config& config, double min_seconds, std::vector<BenchRe
     task.start_at(0);
     task.model().train();
     torch::optim::AdamW optimizer(task.model().parameters(), torch::optim::AdamWOptions(c.optim.lr));
-    auto row = time_calls(
-        fmt::format("train_step_stage{}", stage),
-        [&] {
-          optimizer.zero_grad();
-          task.loss(generator, {}).backward();
-          optimizer.step();
-        },
-        min_seconds, 2, 3);
+    const auto step = [&] {
+      optimizer.zero_grad();
+      task.loss(generator, {}).backward();
+      optimizer.step();
+    };
+    auto row = time_calls(fmt::format("train_step_stage{}", stage), step, min_seconds, 2, 3);
+    row.work = count_work(step);
     row.peak_mib = peak_resident_mib();
     row.items_per_call =
         stage == 3 ? c.train.bptt_windows * std::min(c.train.bptt_window, samples) : samples;

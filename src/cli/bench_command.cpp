@@ -24,8 +24,9 @@ Subcommand add_bench_command(CLI::App& app, const int64_t& threads) {
   add_config_args(command, options->config, false);
   command->add_option("--what", options->what,
                       "all, filter (disk and kitti filters at batch 1, disk training steps), sensor (the disk image encoder and transformer alone), train_steps (disk training steps "
-                      "alone), training (disk: stagewise against end-to-end epochs), unet_forward_b1, update_sample_b1 or "
-                      "train_step");
+                      "alone), training (disk: stagewise against end-to-end epochs), peak (this machine's GEMM, depthwise "
+                      "convolution and copy rates, which the disk rows' \"% of peak\" lines use), unet_forward_b1, "
+                      "update_sample_b1 or train_step");
   command->add_option("--seconds", options->seconds, "measuring time per benchmark");
   command->add_option("--json", options->json, "also write the results as JSON to this file");
   command->add_option("--profile", options->profile,

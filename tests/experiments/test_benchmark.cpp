@@ -1,11 +1,15 @@
 // dnd bench's derived numbers (steps/s, speed-up over the reference's way, the parts of a step, items/s,
-// peak memory) from rows of known times, and the peak-memory probe on an allocation of known size.
-#include <catch2/catch.hpp>
+// peak memory) from rows of known times, the peak-memory probe on an allocation of known size, and the work
+// counted for "% of peak" against convolutions and products of known shapes.
+#include "tests/test_support.h"
+
 #include <nlohmann/json.hpp>
+#include <torch/torch.h>
 
 #include <cstring>
 #include <memory>
 
+#include "experiments/bench_work.h"
 #include "experiments/benchmark.h"
 #include "src/core/runtime.h"
 
@@ -86,5 +90,59 @@ TEST_CASE("bench: summary, JSON and the peak-memory probe", "[bench]") {
     CHECK(after - before < 400);
     dnd::reset_peak_resident();  // the block was freed and released: the peak restarts near where it began
     CHECK(dnd::peak_resident_mib() < after - 200);
+  }
+}
+
+TEST_CASE("bench: the work of a row and its time at this machine's peak", "[bench]") {
+  using dnd::experiments::count_work;
+  SECTION("convolutions and matrix products counted from their shapes, forward and backward") {
+    const auto x = torch::randn({1, 4, 8, 8}), w = torch::randn({6, 4, 3, 3});
+    const auto dense = count_work([&] { torch::conv2d(x, w, {}, 1, 1); });
+    CHECK(dense.dense_flops == 2.0 * 6 * 8 * 8 * 4 * 9);  // per output value: 4 channels x 9 taps
+    CHECK(dense.depthwise_flops == 0);
+    CHECK(dense.conv_bytes == 4.0 * (4 * 64 + 6 * 4 * 9 + 6 * 64));  // input, weight, output
+    const auto dw = torch::randn({4, 1, 3, 3});
+    const auto depthwise = count_work([&] { torch::conv2d(x, dw, {}, 2, 1, 1, 4); });
+    CHECK(depthwise.depthwise_flops == 2.0 * 4 * 4 * 4 * 9);  // stride 2: a 4 x 4 map, 9 taps per value
+    CHECK(depthwise.dense_flops == 0);
+    const auto a = torch::randn({3, 5}), b = torch::randn({5, 7}), bias = torch::randn({7});
+    CHECK(count_work([&] { torch::mm(a, b); }).matmul_flops == 2.0 * 3 * 5 * 7);
+    CHECK(count_work([&] { torch::nn::functional::linear(a, b.t(), bias); }).matmul_flops == 2.0 * 3 * 5 * 7);
+    CHECK(count_work([&] { torch::bmm(a.expand({2, 3, 5}), b.expand({2, 5, 7})); }).matmul_flops ==
+          2.0 * 2 * 3 * 5 * 7);
+    CHECK_FALSE(count_work([&] { torch::relu(a); }).counted());
+    // Backward: the input's and the weight's gradients, each as much as the forward pass.
+    const auto xg = x.clone().requires_grad_(true), wg = w.clone().requires_grad_(true);
+    const auto trained = count_work([&] { torch::conv2d(xg, wg, {}, 1, 1).sum().backward(); });
+    CHECK(trained.dense_flops == 3.0 * dense.dense_flops);
+  }
+  SECTION("time at peak: the larger of the arithmetic at the peaks and the bytes at the bandwidth") {
+    std::vector<dnd::experiments::BenchResult> rows{row("peak_gemm_n1024", 2.0), row("peak_depthwise_3x3", 1.0),
+                                                    row("peak_copy_16mib", 1.0), row("peak_copy_256mib", 4.0)};
+    rows[0].work.matmul_flops = 200e6;  // 100 GFLOP/s
+    rows[1].work.depthwise_flops = 10e6;  // 10 GFLOP/s
+    rows[2].work.copy_bytes = 20e6;       // 20 GB/s within the caches
+    rows[3].work.copy_bytes = 40e6;       // 10 GB/s from memory
+    dnd::experiments::BenchWork encoder;
+    encoder.dense_flops = 100e6;     // 1 ms at 100 GFLOP/s
+    encoder.depthwise_flops = 20e6;  // 2 ms at 10 GFLOP/s
+    encoder.conv_bytes = 40e6;       // more than stays in the caches: 4 ms at 10 GB/s
+    CHECK(dnd::experiments::time_at_peak(encoder, rows) == Approx(4.0));
+    encoder.conv_bytes = 20e6;  // 2 ms from memory, 1 ms from the caches: the arithmetic's 3 ms bound it
+    CHECK(dnd::experiments::time_at_peak(encoder, rows) == Approx(3.0));
+    dnd::experiments::BenchWork unet;
+    unet.dense_flops = 10e6;  // 0.1 ms of arithmetic, 30 MB within the caches: 1.5 ms
+    unet.conv_bytes = 30e6;
+    CHECK(dnd::experiments::time_at_peak(unet, rows) == Approx(1.5));
+    auto measured = row("sensor_encode_image_b1", 6.0);
+    measured.work = encoder;
+    rows.push_back(measured);
+    const std::string summary = dnd::experiments::bench_summary(rows);
+    CHECK_THAT(summary, Contains("GEMM 100.0 GFLOP/s, depthwise 3x3 10.0 GFLOP/s, copy 20.0 GB/s (16 MiB), 10.0 GB/s (256 MiB)"));
+    CHECK_THAT(summary, Contains("the peak allows 3.000 ms of its 6.000: 50 % of peak"));
+    const auto json = nlohmann::json::parse(dnd::experiments::bench_json(rows, "threads=1"));
+    CHECK_THAT(json.at("results")[4].at("percent_of_peak").get<double>(), WithinAbs(50.0, 1e-9));
+    CHECK_FALSE(json.at("results")[0].contains("percent_of_peak"));
+    CHECK(dnd::experiments::time_at_peak(encoder, {rows[0], rows[1], rows[2]}) == 0);  // no memory row
   }
 }
