@@ -3,12 +3,16 @@
 #include <fmt/format.h>
 #include <torch/torch.h>
 
+#include <cmath>
+
 #include "src/core/check.h"
 
 namespace dnd::models {
 
 KittiModelImpl::KittiModelImpl(const Config& config, const KittiParts& parts)
-    : condition_on_pose_(config.kitti.condition_on_pose) {
+    : condition_on_pose_(config.kitti.condition_on_pose),
+      pose_offset_{config.kitti.condition_pose_offset[0], config.kitti.condition_pose_offset[1],
+                   config.kitti.condition_pose_offset[2] * M_PI / 180.0} {
   const auto& data = config.kitti.data;
   sensor = register_module("sensor", KittiSensorCnn(config.model.kitti_cnn, data.image_height,
                                                     data.image_width));
@@ -62,7 +66,15 @@ torch::Tensor KittiModelImpl::encode(const torch::Tensor& observations) {
 
 torch::Tensor KittiModelImpl::condition(const torch::Tensor& feature, const torch::Tensor& normalized_state) {
   DND_CHECK(fusion, "KittiModel::condition: this model (a baseline's) has no diffusion update");
-  if (condition_on_pose_) return fusion->forward(feature, normalized_state);
+  if (condition_on_pose_) {
+    if (pose_offset_[0] == 0 && pose_offset_[1] == 0 && pose_offset_[2] == 0) {
+      return fusion->forward(feature, normalized_state);
+    }
+    const auto offset = torch::tensor({pose_offset_[0], pose_offset_[1], pose_offset_[2], 0.0, 0.0},
+                                      normalized_state.options()) /
+                        state_std;
+    return fusion->forward(feature, normalized_state + offset);
+  }
   DND_CHECK(normalized_state.dim() == 2 && normalized_state.size(1) == 5,
             "KittiModel::condition: the normalised state must be (B, 5), got ", normalized_state.sizes());
   const auto pose = torch::zeros_like(normalized_state.slice(1, 0, 3));

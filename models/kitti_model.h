@@ -13,6 +13,7 @@
 #include <torch/nn/module.h>
 
 #include <string>
+#include <vector>
 
 #include "models/diffusion_update.h"
 #include "models/kitti_baselines.h"
@@ -46,7 +47,8 @@ struct KittiModelImpl : torch::nn::Module {
   // Raw observations (B, 6, H, W) -> f_t (B, F).
   torch::Tensor encode(const torch::Tensor& observations);
   // f_t (B, F) and the normalised predicted state (B, 5) -> condition (B, C). Without
-  // kitti.condition_on_pose, the state's pose columns (x, y, theta) enter as zeros.
+  // kitti.condition_on_pose, the state's pose columns (x, y, theta) enter as zeros; with it, shifted by
+  // kitti.condition_pose_offset.
   torch::Tensor condition(const torch::Tensor& feature, const torch::Tensor& normalized_state);
 
   KittiSensorCnn sensor{nullptr};
@@ -57,6 +59,7 @@ struct KittiModelImpl : torch::nn::Module {
 
  private:
   bool condition_on_pose_;
+  std::vector<double> pose_offset_;  // m, m, rad
 };
 TORCH_MODULE(KittiModel);
 

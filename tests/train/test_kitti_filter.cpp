@@ -200,4 +200,20 @@ TEST_CASE("kitti: sensor CNN sizes, stage-2 prior and the filters", "[kitti][fil
     // the paper's condition (the default) sees the pose
     CHECK(dnd::testing::max_abs_diff(model->condition(feature, moved), model->condition(feature, state)) > 0.1);
   }
+  SECTION("kitti.condition_pose_offset: the condition sees the pose shifted by (x, y in m, theta in deg)") {
+    dnd::seed_torch(7);
+    auto plain = dnd::filters::make_kitti_model(kitti_smoke_config({}));
+    dnd::seed_torch(7);
+    auto shifted = dnd::filters::make_kitti_model(kitti_smoke_config({"kitti.condition_pose_offset=[100, -50, 90]"}));
+    const auto statistics_std = torch::tensor({2.0f, 4.0f, 0.5f, 1.5f, 0.1f});
+    for (auto* m : {&plain, &shifted}) (*m)->set_statistics(torch::zeros({6}), torch::ones({6}), torch::zeros({5}), statistics_std);
+    const auto feature = torch::randn({2, config.model.kitti_cnn.feature_dim});
+    const auto state = torch::randn({2, 5});
+    // the offset in normalised units: 100 / 2, -50 / 4, (pi / 2) / 0.5; (v, omega) untouched
+    const auto moved = state + torch::tensor({50.0f, -12.5f, static_cast<float>(M_PI), 0.0f, 0.0f});
+    CHECK(dnd::testing::max_abs_diff(shifted->condition(feature, state), plain->condition(feature, moved)) < 1e-5);
+    CHECK(dnd::testing::max_abs_diff(shifted->condition(feature, state), plain->condition(feature, state)) > 0.1);
+    CHECK_THROWS_WITH(kitti_smoke_config({"kitti.condition_pose_offset=[1, 2]"}),
+                      Catch::Contains("kitti.condition_pose_offset") && Catch::Contains("3 values"));
+  }
 }

@@ -104,6 +104,10 @@ void KittiConfig::validate() const {
   if (!(0 <= prior_ground_truth_probability && prior_ground_truth_probability <= 1))
     throw ConfigError("kitti.prior_ground_truth_probability", "must be in [0, 1]");
   if (!(prior_noise_std >= 0)) throw ConfigError("kitti.prior_noise_std", "must be >= 0");
+  if (condition_pose_offset.size() != 3) throw ConfigError("kitti.condition_pose_offset", "needs 3 values: x, y (m), theta (deg)");
+  for (const double x : condition_pose_offset) {
+    if (!std::isfinite(x)) throw ConfigError("kitti.condition_pose_offset", "every value must be finite");
+  }
 }
 
 }  // namespace dnd

@@ -244,6 +244,7 @@ struct KittiConfig {
   double prior_ground_truth_probability = 0.5;
   double prior_noise_std = 0.0;
   bool condition_on_pose = true;
+  std::vector<double> condition_pose_offset = {0, 0, 0};
 
   void validate() const;  // throws ConfigError naming the key and what is allowed
 
@@ -265,6 +266,10 @@ struct KittiConfig {
             "the update's condition holds the predicted pose (x, y, theta) besides (v, omega), as the paper; "
             "false zeroes the pose there, so the update cannot learn where on the training sequences a speed "
             "occurred");
+    v.field("condition_pose_offset", condition_pose_offset,
+            "a diagnostic: (x, y, theta) in m, m, deg added to the predicted pose where it enters the update's "
+            "condition (with condition_on_pose), not to the filter's state; a model that reads the motion from "
+            "the images is unmoved by it, one that memorised where a speed occurred is not (0 = the paper)");
   }
 };
 
