@@ -17,6 +17,7 @@ struct EvalRequest {
   int64_t max_trajectories = 0;        // disk: the first N sequences only; 0 = all
   std::string out_dir;                 // report folder; empty = the task's default beside the run folder
   std::vector<std::string> overrides;  // disk, kitti: key=value settings applied to the stored config
+  bool linear_probe = false;           // kitti: the linear probe of the CNN's features instead (kitti_probe.h)
 };
 
 // Plain-text table of the rows (one column per key).

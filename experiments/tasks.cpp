@@ -3,9 +3,12 @@
 #include <fmt/format.h>
 #include <torch/torch.h>
 
+#include <filesystem>
+
 #include "datasets/kitti_dataset.h"
 #include "eval/disk_eval.h"
 #include "eval/kitti_eval.h"
+#include "eval/kitti_probe.h"
 #include "eval/periodic_eval.h"
 #include "experiments/disk_benchmark.h"
 #include "experiments/disk_table.h"
@@ -42,6 +45,7 @@ std::string toy_report(const std::string& checkpoint, const eval::EvalRequest& r
 }
 
 std::string disk_report(const std::string& checkpoint, const eval::EvalRequest& request) {
+  DND_CHECK(!request.linear_probe, "--linear-probe is for KITTI checkpoints; ", checkpoint, " is a disk one");
   const auto e = eval::evaluate_disk_checkpoint(checkpoint, request.use_raw, request.split,
                                                 request.max_trajectories, request.out_dir, request.overrides);
   return eval::disk_evaluation_markdown(e);
@@ -52,6 +56,16 @@ std::string kitti_report(const std::string& checkpoint, const eval::EvalRequest&
             "kitti checkpoints are evaluated on the fold's "
             "test or val sequences, not '",
             request.split, "'");
+  if (request.linear_probe) {
+    const std::string out_dir =
+        request.out_dir.empty()
+            ? (std::filesystem::path(checkpoint).parent_path().parent_path() / ("eval_" + request.split)).string()
+            : request.out_dir;
+    const auto probe =
+        eval::kitti_linear_probe(checkpoint, request.split, request.use_raw, request.overrides, out_dir);
+    return fmt::format("{}({} weights; {}/linear_probe.json)\n", eval::kitti_probe_markdown(probe),
+                       request.use_raw ? "raw" : "EMA", out_dir);
+  }
   const auto [result, out_dir] =
       eval::evaluate_kitti_checkpoint(checkpoint, request.use_raw, request.out_dir, request.split, request.overrides);
   std::string overrides;

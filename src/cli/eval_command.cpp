@@ -22,6 +22,10 @@ Subcommand add_eval_command(CLI::App& app, const int64_t& threads) {
                       "disk and kitti tasks: key.path=value settings applied to the checkpoint's config, e.g. "
                       "diffusion.estimate_samples=8 (recorded in the report)");
   command->add_flag("--raw", r.use_raw, "use the raw weights instead of the EMA weights");
+  command->add_flag("--linear-probe", r.linear_probe,
+                    "kitti: instead of filtering, fit a ridge regression from the CNN's features to (v, omega) on "
+                    "the fold's training samples and score it, the CNN's velocity head and the training mean on "
+                    "--split (eval/kitti_probe.h)");
   command->add_option("--split", r.split, "the split to evaluate: disk test, val or train; kitti test (the fold's held-out sequence) or val");
   command->add_option("--max-trajectories", r.max_trajectories,
                       "disk task: evaluate only the first N sequences (0 = all)");

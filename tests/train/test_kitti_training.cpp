@@ -6,8 +6,11 @@
 #include <filesystem>
 #include <fstream>
 
+#include <nlohmann/json.hpp>
+
 #include "datasets/kitti_generator.h"
 #include "eval/kitti_eval.h"
+#include "eval/kitti_probe.h"
 #include "experiments/crossval.h"
 #include "src/core/checkpoint.h"
 #include "src/core/rng.h"
@@ -62,6 +65,24 @@ TEST_CASE("kitti training: stages through the one trainer, resume, and a cross-v
     }
     INFO("velocity-head MSE (normalised) before " << before << ", after " << after);
     CHECK(after < 0.7 * before);
+    // The linear probe of the trained CNN's features on the fold's validation sequence: the features carry
+    // the speed (below the training mean's error), the head reads it about as well as the probe, and the
+    // JSON holds the printed numbers.
+    const auto probe = dnd::eval::kitti_linear_probe(outcome.checkpoint_path, "val", false, {}, root + "/probe");
+    INFO("v RMSE: probe " << probe.probe_v << ", head " << probe.head_v << ", mean " << probe.mean_v
+                          << "; omega: probe " << probe.probe_omega << ", head " << probe.head_omega << ", mean "
+                          << probe.mean_omega);
+    CHECK(probe.train_samples > probe.eval_samples);
+    CHECK(probe.feature_dim == config.model.kitti_cnn.feature_dim);
+    CHECK(probe.probe_v < 0.8 * probe.mean_v);
+    CHECK(probe.head_v < 0.8 * probe.mean_v);
+    CHECK(probe.probe_v < 1.5 * probe.head_v);
+    std::ifstream json_file(root + "/probe/linear_probe.json");
+    const auto json = nlohmann::json::parse(json_file);
+    CHECK(json.at("rmse_v_m_per_s").at("probe").get<double>() == probe.probe_v);
+    CHECK(json.at("eval_samples").get<int64_t>() == probe.eval_samples);
+    CHECK_THROWS_WITH(dnd::eval::kitti_linear_probe(outcome.checkpoint_path, "train", false, {}, ""),
+                      Catch::Contains("test or val"));
   }
 
   SECTION("stage 3 resumes bit-for-bit after a stop") {
