@@ -11,13 +11,15 @@ namespace dnd::models {
 
 KittiModelImpl::KittiModelImpl(const Config& config, const KittiParts& parts)
     : condition_on_pose_(config.kitti.condition_on_pose),
+      prior_present_flag_(config.kitti.prior_present_flag),
       pose_offset_{config.kitti.condition_pose_offset[0], config.kitti.condition_pose_offset[1],
                    config.kitti.condition_pose_offset[2] * M_PI / 180.0} {
   const auto& data = config.kitti.data;
   sensor = register_module("sensor", KittiSensorCnn(config.model.kitti_cnn, data.image_height,
                                                     data.image_width));
   if (parts.diffusion_update) {
-    fusion = register_module("fusion", StateFusion(config.model.fusion, config.model.kitti_cnn.feature_dim, 5));
+    fusion = register_module("fusion", StateFusion(config.model.fusion, config.model.kitti_cnn.feature_dim,
+                                                   prior_present_flag_ ? 6 : 5));
     update = DiffusionUpdate(config.model.unet, config.diffusion);
     register_module("noise_pred_net", update->unet);
   } else {
@@ -64,21 +66,26 @@ torch::Tensor KittiModelImpl::encode(const torch::Tensor& observations) {
   return sensor->forward(normalize_observations(observations));
 }
 
-torch::Tensor KittiModelImpl::condition(const torch::Tensor& feature, const torch::Tensor& normalized_state) {
+torch::Tensor KittiModelImpl::condition(const torch::Tensor& feature, const torch::Tensor& normalized_state,
+                                        const torch::Tensor& prior_present) {
   DND_CHECK(fusion, "KittiModel::condition: this model (a baseline's) has no diffusion update");
-  if (condition_on_pose_) {
-    if (pose_offset_[0] == 0 && pose_offset_[1] == 0 && pose_offset_[2] == 0) {
-      return fusion->forward(feature, normalized_state);
-    }
-    const auto offset = torch::tensor({pose_offset_[0], pose_offset_[1], pose_offset_[2], 0.0, 0.0},
-                                      normalized_state.options()) /
-                        state_std;
-    return fusion->forward(feature, normalized_state + offset);
-  }
   DND_CHECK(normalized_state.dim() == 2 && normalized_state.size(1) == 5,
             "KittiModel::condition: the normalised state must be (B, 5), got ", normalized_state.sizes());
-  const auto pose = torch::zeros_like(normalized_state.slice(1, 0, 3));
-  return fusion->forward(feature, torch::cat({pose, normalized_state.slice(1, 3, 5)}, 1));
+  auto state = normalized_state;
+  if (!condition_on_pose_) {
+    state = torch::cat({torch::zeros_like(state.slice(1, 0, 3)), state.slice(1, 3, 5)}, 1);
+  } else if (pose_offset_[0] != 0 || pose_offset_[1] != 0 || pose_offset_[2] != 0) {
+    state = state + torch::tensor({pose_offset_[0], pose_offset_[1], pose_offset_[2], 0.0, 0.0}, state.options()) /
+                        state_std;
+  }
+  if (prior_present_flag_) {
+    const auto flag = prior_present.defined() ? prior_present.to(state.options()).view({-1, 1})
+                                              : torch::ones({state.size(0), 1}, state.options());
+    DND_CHECK(flag.size(0) == state.size(0), "KittiModel::condition: prior_present has ", flag.size(0),
+              " rows for ", state.size(0), " states");
+    state = torch::cat({state, flag}, 1);
+  }
+  return fusion->forward(feature, state);
 }
 
 namespace {

@@ -48,8 +48,10 @@ struct KittiModelImpl : torch::nn::Module {
   torch::Tensor encode(const torch::Tensor& observations);
   // f_t (B, F) and the normalised predicted state (B, 5) -> condition (B, C). Without
   // kitti.condition_on_pose, the state's pose columns (x, y, theta) enter as zeros; with it, shifted by
-  // kitti.condition_pose_offset.
-  torch::Tensor condition(const torch::Tensor& feature, const torch::Tensor& normalized_state);
+  // kitti.condition_pose_offset. With kitti.prior_present_flag, `prior_present` (B,) bool (undefined: all
+  // true) enters as a sixth state input.
+  torch::Tensor condition(const torch::Tensor& feature, const torch::Tensor& normalized_state,
+                          const torch::Tensor& prior_present = {});
 
   KittiSensorCnn sensor{nullptr};
   StateFusion fusion{nullptr};      // DnD
@@ -58,7 +60,7 @@ struct KittiModelImpl : torch::nn::Module {
   torch::Tensor observation_mean, observation_std, state_mean, state_std;
 
  private:
-  bool condition_on_pose_;
+  bool condition_on_pose_, prior_present_flag_;
   std::vector<double> pose_offset_;  // m, m, rad
 };
 TORCH_MODULE(KittiModel);

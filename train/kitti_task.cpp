@@ -201,7 +201,7 @@ torch::Tensor KittiTask::teacher_forcing_loss(at::Generator& generator, const Ba
   }
   const auto target = model_->normalize_velocities(gather_states(samples, 0).slice(1, 3, 5));
   const auto x0 = target.unsqueeze(1).expand({batch, config_.diffusion.horizon, 2}).contiguous();
-  return model_->update->loss(x0, model_->condition(feature, prior), generator, shard);
+  return model_->update->loss(x0, model_->condition(feature, prior, use_truth), generator, shard);
 }
 
 std::pair<torch::Tensor, torch::Tensor> KittiTask::draw_windows(at::Generator& generator,

@@ -216,4 +216,20 @@ TEST_CASE("kitti: sensor CNN sizes, stage-2 prior and the filters", "[kitti][fil
     CHECK_THROWS_WITH(kitti_smoke_config({"kitti.condition_pose_offset=[1, 2]"}),
                       Catch::Contains("kitti.condition_pose_offset") && Catch::Contains("3 values"));
   }
+  SECTION("kitti.prior_present_flag: 'no prior' differs from a prior at the training mean") {
+    const int64_t width = config.model.kitti_cnn.feature_dim + 6;
+    CHECK_THROWS_WITH(kitti_smoke_config({"kitti.prior_present_flag=true"}),
+                      Catch::Contains("model.unet.global_cond_dim") && Catch::Contains(std::to_string(width)));
+    auto flagged = dnd::filters::make_kitti_model(
+        kitti_smoke_config({"kitti.prior_present_flag=true", "model.unet.global_cond_dim=" + std::to_string(width)}));
+    const auto feature = torch::randn({2, config.model.kitti_cnn.feature_dim});
+    const auto zero_prior = torch::zeros({2, 5});
+    const auto absent = flagged->condition(feature, zero_prior, torch::tensor({false, false}));
+    const auto present = flagged->condition(feature, zero_prior, torch::tensor({true, true}));
+    CHECK(dnd::testing::max_abs_diff(absent, present) > 0.1);
+    CHECK(dnd::testing::max_abs_diff(flagged->condition(feature, zero_prior), present) == 0.0);  // the filter's
+    const auto mixed = flagged->condition(feature, zero_prior, torch::tensor({true, false}));
+    CHECK(dnd::testing::max_abs_diff(mixed[0], present[0]) == 0.0);
+    CHECK(dnd::testing::max_abs_diff(mixed[1], absent[1]) == 0.0);
+  }
 }

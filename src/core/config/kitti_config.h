@@ -245,6 +245,7 @@ struct KittiConfig {
   double prior_noise_std = 0.0;
   bool condition_on_pose = true;
   std::vector<double> condition_pose_offset = {0, 0, 0};
+  bool prior_present_flag = false;
 
   void validate() const;  // throws ConfigError naming the key and what is allowed
 
@@ -266,6 +267,11 @@ struct KittiConfig {
             "the update's condition holds the predicted pose (x, y, theta) besides (v, omega), as the paper; "
             "false zeroes the pose there, so the update cannot learn where on the training sequences a speed "
             "occurred");
+    v.field("prior_present_flag", prior_present_flag,
+            "the update's condition gets a sixth state input, 1 where a predicted state is given and 0 for the "
+            "zero prior of stage 1 and of stage 2's rows without the truth, so that \"no prior\" differs from a "
+            "prior at the training mean; the filter always gives 1 (model.unet.global_cond_dim one larger; "
+            "false = the paper)");
     v.field("condition_pose_offset", condition_pose_offset,
             "a diagnostic: (x, y, theta) in m, m, deg added to the predicted pose where it enters the update's "
             "condition (with condition_on_pose), not to the filter's state; a model that reads the motion from "

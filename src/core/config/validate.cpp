@@ -70,11 +70,14 @@ void validate(const Config& c) {
   if (c.task == Task::kDisk) validate_disk_task(c);
   if (c.task == Task::kKitti && c.kitti.method == KittiMethod::kDnd) {
     const auto& f = c.model.fusion.hidden_dims;
-    const int64_t cond = f.empty() ? c.model.kitti_cnn.feature_dim + 5 : f.back();
+    const int64_t state = c.kitti.prior_present_flag ? 6 : 5;
+    const int64_t cond = f.empty() ? c.model.kitti_cnn.feature_dim + state : f.back();
     if (u.global_cond_dim != cond) {
       throw ConfigError("model.unet.global_cond_dim",
                         str_cat("must equal the fusion output width ", cond,
-                                f.empty() ? " (model.kitti_cnn.feature_dim + the 5-d state)"
+                                f.empty() ? (c.kitti.prior_present_flag
+                                                 ? " (model.kitti_cnn.feature_dim + the 5-d state + kitti.prior_present_flag)"
+                                                 : " (model.kitti_cnn.feature_dim + the 5-d state)")
                                           : " (the last of model.fusion.hidden_dims)"));
     }
     if (u.input_dim != 2)
