@@ -25,18 +25,6 @@ namespace {
 
 namespace fs = std::filesystem;
 
-models::KittiModel load_kitti_model(const std::string& path, bool use_raw, Config* config_out,
-                                    const std::vector<std::string>& overrides = {}) {
-  const Checkpoint c = load_checkpoint(path);
-  const Config config = parse_config(c.config_yaml, path + " [config]", overrides);
-  require_task(config, Task::kKitti, path);
-  auto model = filters::make_kitti_model(config);
-  load_checkpoint_weights(*model, c, use_raw, path);
-  model->to(torch::Device(config.runtime.device));
-  if (config_out) *config_out = config;
-  return model;
-}
-
 struct MethodRun {
   std::string label;
   std::vector<KittiWindowError> errors;
@@ -84,6 +72,18 @@ void plot_first_window(const std::vector<MethodRun>& runs, const torch::Tensor& 
 }
 
 }  // namespace
+
+models::KittiModel load_kitti_model(const std::string& path, bool use_raw, Config* config_out,
+                                    const std::vector<std::string>& overrides) {
+  const Checkpoint c = load_checkpoint(path);
+  const Config config = parse_config(c.config_yaml, path + " [config]", overrides);
+  require_task(config, Task::kKitti, path);
+  auto model = filters::make_kitti_model(config);
+  load_checkpoint_weights(*model, c, use_raw, path);
+  model->to(torch::Device(config.runtime.device));
+  if (config_out) *config_out = config;
+  return model;
+}
 
 KittiMethodScore kitti_method_score(const std::string& method, const std::vector<KittiWindowError>& errors) {
   KittiMethodScore s{method, 0, 0, static_cast<int64_t>(errors.size())};

@@ -14,6 +14,7 @@
 
 #include "datasets/kitti_dataset.h"
 #include "eval/belief_scores.h"
+#include "models/kitti_model.h"
 #include "src/core/config.h"
 #include "src/filters/filter.h"
 
@@ -82,6 +83,11 @@ std::string stage0_ancestor(const std::string& checkpoint);
 // `out_dir` (empty = RUN_DIR/eval or RUN_DIR/eval_val); returns the result and that folder. `overrides`
 // (key=value) apply to the checkpoint's config, for the fold's evaluation settings and its method's filter
 // (e.g. diffusion.estimate_samples=8).
+// The model of a KITTI checkpoint (EMA weights unless use_raw), on its config's device; its config (with
+// `overrides` applied) into *config_out when given.
+models::KittiModel load_kitti_model(const std::string& path, bool use_raw, Config* config_out,
+                                    const std::vector<std::string>& overrides = {});
+
 std::pair<KittiFoldResult, std::string> evaluate_kitti_checkpoint(const std::string& checkpoint, bool use_raw,
                                                                   std::string out_dir, const std::string& split = "test",
                                                                   const std::vector<std::string>& overrides = {});

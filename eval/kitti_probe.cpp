@@ -8,12 +8,10 @@
 #include <filesystem>
 
 #include "datasets/kitti_dataset.h"
+#include "eval/kitti_eval.h"
 #include "src/core/atomic_file.h"
 #include "src/core/check.h"
-#include "src/core/checkpoint.h"
-#include "src/core/config.h"
 #include "src/core/constants.h"
-#include "src/filters/kitti_methods.h"
 
 namespace dnd::eval {
 namespace {
@@ -48,12 +46,8 @@ KittiProbeResult kitti_linear_probe(const std::string& checkpoint, const std::st
                                     double ridge) {
   DND_CHECK(split == "test" || split == "val", "--linear-probe: the split is test or val, not ", split);
   DND_CHECK(ridge > 0, "kitti_linear_probe: the ridge penalty must be > 0");
-  const Checkpoint c = load_checkpoint(checkpoint);
-  const Config config = parse_config(c.config_yaml, checkpoint + " [config]", overrides);
-  require_task(config, Task::kKitti, checkpoint);
-  auto model = filters::make_kitti_model(config);
-  load_checkpoint_weights(*model, c, use_raw, checkpoint);
-  model->to(torch::Device(config.runtime.device));
+  Config config;
+  auto model = load_kitti_model(checkpoint, use_raw, &config, overrides);
   model->eval();
   const auto fold = datasets::kitti_fold(config.kitti.data.folds, config.kitti.data.fold,
                                          config.kitti.data.val_sequences);
