@@ -2,8 +2,8 @@
 # is per frame): sensor noise, motion blur, exposure flicker, dropped frames, transient occluders and
 # texture-poor stretches. `dnd generate-kitti configs/kitti/hard_cpu.yaml && dnd crossval configs/kitti/hard_cpu.yaml`.
 # The rates are a mix at which each case is frequent but no single one dominates; on the validation sequences
-# of folds 0, 3 and 6 the stage-0 sensor alone scores 0.151 / 0.098 / 0.135 m/m here against 0.070 / 0.031 /
-# 0.075 on the clean set, while dead reckoning drifts to 0.236 / 0.336 / 0.650 on both (README, "What the
+# of folds 0, 3 and 6 the stage-0 sensor alone scores 0.173 / 0.112 / 0.129 m/m here against 0.063 / 0.025 /
+# 0.078 on the clean set, while dead reckoning drifts to 0.236 / 0.336 / 0.650 on both (README, "What the
 # synthetic sets can and cannot show").
 extends: cpu.yaml
 name: kitti-hard-cpu-3l
