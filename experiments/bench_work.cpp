@@ -146,20 +146,24 @@ std::vector<BenchResult> machine_peak_rows(double min_seconds) {
 
 bool is_peak_row(const BenchResult& r) { return r.name.rfind("peak_", 0) == 0; }
 
-double time_at_peak(const BenchWork& work, const std::vector<BenchResult>& rows) {
-  const auto rate = [&](const char* name, double BenchWork::*field) {  // per ms
+MachinePeaks machine_peaks(const std::vector<BenchResult>& rows) {
+  const auto rate = [&](const std::string& name, double BenchWork::*field) {  // per ms
     for (const auto& r : rows) {
       if (r.name == name && r.median_ms > 0) return r.work.*field / r.median_ms;
     }
     return 0.0;
   };
-  const double gemm = rate("peak_gemm_n1024", &BenchWork::matmul_flops);
-  const double depthwise = rate("peak_depthwise_3x3", &BenchWork::depthwise_flops);
-  const double cache = rate(fmt::format("peak_copy_{}mib", kCacheCopyMib).c_str(), &BenchWork::copy_bytes);
-  const double memory = rate("peak_copy_256mib", &BenchWork::copy_bytes);
-  if (gemm <= 0 || depthwise <= 0 || cache <= 0 || memory <= 0) return 0;
-  const double compute = (work.dense_flops + work.matmul_flops) / gemm + work.depthwise_flops / depthwise;
-  const double bandwidth = work.bytes() <= kCacheResidentBytes ? std::max(cache, memory) : memory;
+  return {rate("peak_gemm_n1024", &BenchWork::matmul_flops), rate("peak_depthwise_3x3", &BenchWork::depthwise_flops),
+          rate(fmt::format("peak_copy_{}mib", kCacheCopyMib), &BenchWork::copy_bytes),
+          rate("peak_copy_256mib", &BenchWork::copy_bytes)};
+}
+
+double time_at_peak(const BenchWork& work, const MachinePeaks& peaks) {
+  if (!peaks.known()) return 0;
+  const double compute = (work.dense_flops + work.matmul_flops) / peaks.gemm_flops +
+                         work.depthwise_flops / peaks.depthwise_flops;
+  const double bandwidth =
+      work.bytes() <= kCacheResidentBytes ? std::max(peaks.cache_bytes, peaks.memory_bytes) : peaks.memory_bytes;
   return std::max(compute, work.bytes() / bandwidth);
 }
 

@@ -41,7 +41,14 @@ std::vector<BenchResult> machine_peak_rows(double min_seconds);
 // Whether `r` is one of machine_peak_rows'.
 bool is_peak_row(const BenchResult& r);
 
-// The time (ms) the peaks of `rows` (machine_peak_rows) allow for `work`; 0 when a needed peak is missing.
-double time_at_peak(const BenchWork& work, const std::vector<BenchResult>& rows);
+// The rates of machine_peak_rows' rows found among `rows`, per ms; known() when all four are there.
+struct MachinePeaks {
+  double gemm_flops = 0, depthwise_flops = 0, cache_bytes = 0, memory_bytes = 0;
+  bool known() const { return gemm_flops > 0 && depthwise_flops > 0 && cache_bytes > 0 && memory_bytes > 0; }
+};
+MachinePeaks machine_peaks(const std::vector<BenchResult>& rows);
+
+// The time (ms) `peaks` allow for `work`; 0 when they are not known.
+double time_at_peak(const BenchWork& work, const MachinePeaks& peaks);
 
 }  // namespace dnd::experiments

@@ -103,6 +103,7 @@ std::vector<BenchResult> run_benchmarks(const Config& config, const std::string&
 
 std::string bench_json(const std::vector<BenchResult>& results, const std::string& runtime) {
   nlohmann::json json{{"runtime", runtime}, {"peak_rss_mib", peak_resident_mib()}, {"results", nlohmann::json::array()}};
+  const MachinePeaks peaks = machine_peaks(results);
   for (const auto& r : results) {
     nlohmann::json row{{"name", r.name}, {"median_ms", r.median_ms}, {"min_ms", r.min_ms}, {"calls", r.calls}};
     if (r.items_per_call > 0) {
@@ -117,7 +118,7 @@ std::string bench_json(const std::vector<BenchResult>& results, const std::strin
                       {"depthwise_convolutions", r.work.depthwise_flops / 1e9},
                       {"matrix_products", r.work.matmul_flops / 1e9}};
       row["mbytes"] = r.work.bytes() / 1e6;
-      const double at_peak = time_at_peak(r.work, results);
+      const double at_peak = time_at_peak(r.work, peaks);
       if (at_peak > 0 && !is_peak_row(r)) {
         row["ms_at_peak"] = at_peak;
         row["percent_of_peak"] = 100.0 * at_peak / r.median_ms;
@@ -168,21 +169,15 @@ std::string bench_summary(const std::vector<BenchResult>& results) {
     out += "\n";
   }
   // This machine's peaks and each counted row's time against the time they allow.
-  const std::string cache_copy = fmt::format("peak_copy_{}mib", kCacheCopyMib);
-  if (ms("peak_gemm_n1024") > 0 && ms("peak_depthwise_3x3") > 0 && ms(cache_copy) > 0 && ms("peak_copy_256mib") > 0) {
-    const auto& gemm = by_name["peak_gemm_n1024"];
-    const auto& depthwise = by_name["peak_depthwise_3x3"];
-    const auto& cache = by_name[cache_copy];
-    const auto& memory = by_name["peak_copy_256mib"];
+  const MachinePeaks peaks = machine_peaks(results);
+  if (peaks.known()) {
     out += fmt::format("peak of this machine at this thread count: GEMM {:.1f} GFLOP/s, depthwise 3x3 {:.1f} GFLOP/s, "
                        "copy {:.1f} GB/s ({} MiB), {:.1f} GB/s (256 MiB)\n",
-                       gemm.work.matmul_flops / gemm.median_ms / 1e6,
-                       depthwise.work.depthwise_flops / depthwise.median_ms / 1e6,
-                       cache.work.copy_bytes / cache.median_ms / 1e6, kCacheCopyMib,
-                       memory.work.copy_bytes / memory.median_ms / 1e6);
+                       peaks.gemm_flops / 1e6, peaks.depthwise_flops / 1e6, peaks.cache_bytes / 1e6, kCacheCopyMib,
+                       peaks.memory_bytes / 1e6);
     for (const auto& r : results) {
       if (!r.work.counted() || is_peak_row(r) || r.median_ms <= 0) continue;
-      const double at_peak = time_at_peak(r.work, results);
+      const double at_peak = time_at_peak(r.work, peaks);
       out += fmt::format(
           "{:<34} {:.4f} GFLOP (dense {:.4f}, depthwise {:.4f}, matrix products {:.4f}), {:.2f} MB: {:.1f} GFLOP/s; "
           "the peak allows {:.3f} ms of its {:.3f}: {:.0f} % of peak\n",

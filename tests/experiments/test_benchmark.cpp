@@ -127,13 +127,13 @@ TEST_CASE("bench: the work of a row and its time at this machine's peak", "[benc
     encoder.dense_flops = 100e6;     // 1 ms at 100 GFLOP/s
     encoder.depthwise_flops = 20e6;  // 2 ms at 10 GFLOP/s
     encoder.conv_bytes = 40e6;       // more than stays in the caches: 4 ms at 10 GB/s
-    CHECK(dnd::experiments::time_at_peak(encoder, rows) == Approx(4.0));
+    CHECK(dnd::experiments::time_at_peak(encoder, dnd::experiments::machine_peaks(rows)) == Approx(4.0));
     encoder.conv_bytes = 20e6;  // 2 ms from memory, 1 ms from the caches: the arithmetic's 3 ms bound it
-    CHECK(dnd::experiments::time_at_peak(encoder, rows) == Approx(3.0));
+    CHECK(dnd::experiments::time_at_peak(encoder, dnd::experiments::machine_peaks(rows)) == Approx(3.0));
     dnd::experiments::BenchWork unet;
     unet.dense_flops = 10e6;  // 0.1 ms of arithmetic, 30 MB within the caches: 1.5 ms
     unet.conv_bytes = 30e6;
-    CHECK(dnd::experiments::time_at_peak(unet, rows) == Approx(1.5));
+    CHECK(dnd::experiments::time_at_peak(unet, dnd::experiments::machine_peaks(rows)) == Approx(1.5));
     auto measured = row("sensor_encode_image_b1", 6.0);
     measured.work = encoder;
     rows.push_back(measured);
@@ -143,6 +143,6 @@ TEST_CASE("bench: the work of a row and its time at this machine's peak", "[benc
     const auto json = nlohmann::json::parse(dnd::experiments::bench_json(rows, "threads=1"));
     CHECK_THAT(json.at("results")[4].at("percent_of_peak").get<double>(), WithinAbs(50.0, 1e-9));
     CHECK_FALSE(json.at("results")[0].contains("percent_of_peak"));
-    CHECK(dnd::experiments::time_at_peak(encoder, {rows[0], rows[1], rows[2]}) == 0);  // no memory row
+    CHECK(dnd::experiments::time_at_peak(encoder, dnd::experiments::machine_peaks({rows[0], rows[1], rows[2]})) == 0);  // no memory row
   }
 }
