@@ -77,7 +77,8 @@ torch::Tensor DiffusionUpdateImpl::reverse_diffusion(
   auto x = torch::randn(shape, generator, cpu).to(device);
   for (int64_t k = scheduler_.num_steps() - 1; k >= 0; --k) {
     const auto predicted = eps(x, k);
-    const auto noise = k > 0 ? torch::randn(shape, generator, cpu).to(device) : torch::Tensor();
+    const auto noise =
+        k > 0 && scheduler_.adds_noise() ? torch::randn(shape, generator, cpu).to(device) : torch::Tensor();
     x = scheduler_.step(predicted, k, x, noise);
   }
   return x;

@@ -2,6 +2,7 @@
 
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <cmath>
 #include <vector>
 
@@ -111,6 +112,33 @@ void KittiBaselineHeadsImpl::start_noise_at(const std::vector<double>& q_std, co
   torch::NoGradGuard no_grad;
   process_bias.copy_(variance_bias(q_std, noise_floor));
   observation_bias.copy_(variance_bias(r_std, noise_floor));
+}
+
+std::vector<std::pair<std::string, double>> KittiBaselineHeadsImpl::monitored_values() const {
+  std::vector<std::pair<std::string, double>> values;
+  torch::NoGradGuard no_grad;
+  auto add_stds = [&](const torch::Tensor& bias, const std::vector<std::string>& names) {
+    if (!bias.defined()) return;
+    const auto stds = (bias.pow(2) + noise_floor).sqrt().to(torch::kCPU);
+    for (size_t i = 0; i < names.size(); ++i) {
+      values.emplace_back(names[i], stds[static_cast<int64_t>(i)].item<double>());
+    }
+  };
+  auto add_largest_weight = [&](const std::string& name, const torch::nn::Module* net) {
+    if (!net) return;
+    double largest = 0;
+    for (const auto& p : net->named_parameters()) {
+      if (p.key().find("weight") == std::string::npos) continue;
+      largest = std::max(largest, p.value().abs().max().item<double>());
+    }
+    values.emplace_back(name, largest);
+  };
+  add_stds(observation_bias, {"r_std_v", "r_std_omega"});
+  add_stds(process_bias, {"q_std_x", "q_std_y", "q_std_theta", "q_std_v", "q_std_omega"});
+  add_largest_weight("r_weight_max", observation_noise.is_empty() ? nullptr : observation_noise.get());
+  add_largest_weight("q_weight_max", process_noise.is_empty() ? nullptr : process_noise.get());
+  add_largest_weight("residual_weight_max", process_residual.is_empty() ? nullptr : process_residual.get());
+  return values;
 }
 
 }  // namespace dnd::models

@@ -15,6 +15,10 @@
 #include <torch/nn/modules/linear.h>
 #include <torch/nn/modules/rnn.h>
 
+#include <string>
+#include <utility>
+#include <vector>
+
 #include "src/core/config.h"
 
 namespace dnd::models {
@@ -48,6 +52,10 @@ struct KittiBaselineHeadsImpl : torch::nn::Module {
   // Sets the constant parts b of Q and R so that their variances start at q_std^2 (5 values) and r_std^2
   // (2 values), K units (floored at noise_floor); the heteroscedastic parts keep their weights.
   void start_noise_at(const std::vector<double>& q_std, const std::vector<double>& r_std);
+  // The noise models' current values, named for a metrics row: r_std_v, r_std_omega and q_std_x, q_std_y,
+  // q_std_theta, q_std_v, q_std_omega (the constant parts' std sqrt(b^2 + noise_floor), K units), and the
+  // largest |weight| of each learned network (r_weight_max, q_weight_max, residual_weight_max) that exists.
+  std::vector<std::pair<std::string, double>> monitored_values() const;
 
   bool heteroscedastic_r = true, heteroscedastic_q = true, learned_process = false;
   double noise_floor = 1e-3;

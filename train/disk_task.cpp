@@ -64,6 +64,19 @@ std::shared_ptr<torch::nn::Module> DiskTask::make_model_copy() const {
   return copy.ptr();
 }
 
+MetricRow DiskTask::monitored_values() {
+  MetricRow values;
+  if (!model_->process_noise_log_std.defined()) return values;
+  torch::NoGradGuard no_grad;
+  const auto stds = model_->process_noise_log_std.exp().to(torch::kCPU);
+  const char* names[] = {"q_std_x", "q_std_y", "q_std_vx", "q_std_vy"};
+  for (int64_t i = 0; i < 4; ++i) values.emplace_back(names[i], stds[i].item<double>());
+  if (!model_->noise_head.is_empty()) {
+    values.emplace_back("r_weight_max", model_->noise_head->weight.abs().max().item<double>());
+  }
+  return values;
+}
+
 TensorMap DiskTask::fit_after_training(torch::nn::Module& model) {
   const auto fit = filters::disk_method(config_.disk.method).fit_after_training;
   if (!fit) return {};

@@ -54,6 +54,9 @@ class DiskTask : public TrainingTask {
   bool trains_data_parallel() const override { return true; }
   std::shared_ptr<torch::nn::Module> make_model_copy() const override;
   TensorMap fit_after_training(torch::nn::Module& model) override;
+  // The Backprop KF's learned Q (q_std_x, q_std_y in px, q_std_vx, q_std_vy in px per frame) and the largest
+  // |weight| of its R head (r_weight_max); nothing for the other methods.
+  MetricRow monitored_values() override;
 
  private:
   datasets::DiskTrajectory next_trajectory(const BatchShard& shard);

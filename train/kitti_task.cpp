@@ -149,6 +149,11 @@ torch::Tensor KittiTask::gather_observations(const torch::Tensor& samples, int64
   return torch::cat(rows, 0).to(device_);
 }
 
+MetricRow KittiTask::monitored_values() {
+  if (!model_->heads) return {};
+  return model_->heads->monitored_values();
+}
+
 torch::Tensor KittiTask::gather_states(const torch::Tensor& samples, int64_t offset) const {
   std::vector<torch::Tensor> rows;
   auto s = samples.accessor<int64_t, 2>();

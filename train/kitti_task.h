@@ -52,6 +52,8 @@ class KittiTask : public TrainingTask {
   // config's seed), both printed.
   bool fit_before_training() override;
   static constexpr int64_t kNoiseFitSamples = 4096;
+  // A baseline's noise models (KittiBaselineHeadsImpl::monitored_values); nothing for DnD and the LSTMs.
+  MetricRow monitored_values() override;
 
   const std::vector<datasets::KittiTrajectory>& trajectories() const { return train_; }
 

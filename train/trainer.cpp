@@ -291,11 +291,13 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
       outcome.last_loss = loss_sum / static_cast<double>(loss_count);
       logged = true;
       if (metrics) {
-        metrics->write({{"step", static_cast<double>(step)},
-                        {"loss", outcome.last_loss},
-                        {"lr", lr},
-                        {"grad_norm", last_grad_norm},
-                        {"samples_per_s", seconds > 0 ? loss_count * task.batch_size() * ranks / seconds : 0.0}});
+        MetricRow row{{"step", static_cast<double>(step)},
+                      {"loss", outcome.last_loss},
+                      {"lr", lr},
+                      {"grad_norm", last_grad_norm},
+                      {"samples_per_s", seconds > 0 ? loss_count * task.batch_size() * ranks / seconds : 0.0}};
+        for (auto& value : task.monitored_values()) row.push_back(std::move(value));
+        metrics->write(row);
       }
       loss_sum = 0.0;
       loss_count = 0;

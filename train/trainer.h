@@ -12,7 +12,8 @@
 //
 // Run folder (config.train.run_dir):
 //   config.yaml          the resolved config
-//   metrics.csv/.jsonl   step, loss (mean since the previous row), lr, grad_norm, samples_per_s
+//   metrics.csv/.jsonl   step, loss (mean since the previous row), lr, grad_norm, samples_per_s, then the
+//                        task's monitored_values()
 //   checkpoints/latest.pt  (see src/core/checkpoint.h)
 //   eval.csv/.jsonl      the task's evaluation rows (final, EMA weights)
 //   eval_progress.csv/.jsonl  step and the rows of the evaluation during training (every train.eval_every)
@@ -60,6 +61,9 @@ class TrainingTask {
   // Fits, once the last step is done, what gradients do not train (the Piecewise KF's noise covariances)
   // for `model` (the EMA copy, in eval mode); stored in the last checkpoint's `extra`.
   virtual TensorMap fit_after_training(torch::nn::Module& /*model*/) { return {}; }
+  // Values of the model that each metrics row reports after its step, beside the loss (the same names in every
+  // row; the KITTI baselines' noise models), so that a run shows whether its learned parts move.
+  virtual MetricRow monitored_values() { return {}; }
 };
 
 struct TrainOutcome {

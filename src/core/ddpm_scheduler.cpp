@@ -30,7 +30,9 @@ std::vector<double> cosine_betas(int64_t k_steps, double max_beta) {
 }  // namespace
 
 DdpmScheduler::DdpmScheduler(const DiffusionConfig& config)
-    : num_steps_(config.num_steps), clip_sample_(config.clip_sample), clip_range_(config.clip_range) {
+    : num_steps_(config.num_steps), clip_sample_(config.clip_sample),
+      deterministic_(config.sampler == "ddim"),
+      clip_range_(config.clip_range) {
   DND_CHECK(num_steps_ >= 1, "diffusion.num_steps must be >= 1, got ", num_steps_);
   if (config.beta_schedule == "squaredcos_cap_v2") {
     betas_ = torch::tensor(cosine_betas(num_steps_, config.max_beta), torch::kFloat64).to(torch::kFloat32);
@@ -85,6 +87,11 @@ torch::Tensor DdpmScheduler::step(const torch::Tensor& eps_pred, int64_t k, cons
             sample.sizes(), " differ");
   const auto x0 = predict_x0(eps_pred, k, sample);
   const double abar = alpha_cumprod_at(k), abar_prev = alpha_cumprod_at(k - 1);
+  if (deterministic_) {
+    // The noise direction that, with the clipped x0, gives back x_k: eps itself where nothing was clipped.
+    const auto eps = (sample - std::sqrt(abar) * x0) / std::sqrt(1.0 - abar);
+    return std::sqrt(abar_prev) * x0 + std::sqrt(1.0 - abar_prev) * eps;
+  }
   const double alpha = abar / abar_prev, beta = 1.0 - alpha;
   const double x0_coeff = std::sqrt(abar_prev) * beta / (1.0 - abar);
   const double sample_coeff = std::sqrt(alpha) * (1.0 - abar_prev) / (1.0 - abar);

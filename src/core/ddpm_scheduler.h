@@ -1,6 +1,8 @@
 // DDPM noise schedule, forward noising and the reverse step: the update step's diffusion process.
 // Matches diffusers 0.11 DDPMScheduler as the reference configures it (docs/design.md §2):
 // epsilon prediction, fixed-small variance, optional clipping of the predicted x0, all K steps.
+// diffusion.sampler = ddim replaces the reverse step by DDIM's with eta = 0 (Song et al. 2021) on the same K
+// steps: x_{k-1} = sqrt(abar_{k-1}) x0 + sqrt(1 - abar_{k-1}) eps, eps re-derived from the clipped x0, no noise.
 //
 // Index convention: k = 0..K-1 (k = K-1 is the noisiest). alphas_cumprod[k] = prod_{i<=k} (1 - beta_i).
 // All operations are differentiable torch ops; noise is passed in by the caller, so a sampling run is
@@ -37,9 +39,12 @@ class DdpmScheduler {
   // x0 predicted from x_k and the predicted noise, clipped to [-clip_range, clip_range] when configured.
   torch::Tensor predict_x0(const torch::Tensor& eps_pred, int64_t k, const torch::Tensor& sample) const;
 
-  // One reverse step x_k -> x_{k-1}: posterior mean from the (clipped) x0 plus sigma(k) * noise.
-  // eps_pred, sample, noise: same shape. `noise` is ignored (may be undefined) for k = 0, where the
-  // result is the clipped x0 itself.
+  // Whether the reverse step adds noise (ddpm) or not (ddim); step() ignores `noise` when it does not.
+  bool adds_noise() const { return !deterministic_; }
+
+  // One reverse step x_k -> x_{k-1}: posterior mean from the (clipped) x0 plus sigma(k) * noise (ddpm), or
+  // DDIM's deterministic step (ddim). eps_pred, sample, noise: same shape. `noise` is ignored (may be
+  // undefined) for k = 0, where the result is the clipped x0 itself, and by ddim.
   torch::Tensor step(const torch::Tensor& eps_pred, int64_t k, const torch::Tensor& sample,
                      const torch::Tensor& noise) const;
 
@@ -48,6 +53,7 @@ class DdpmScheduler {
 
   int64_t num_steps_;
   bool clip_sample_;
+  bool deterministic_;
   double clip_range_;
   torch::Tensor betas_, alphas_, alphas_cumprod_;
   std::vector<double> alphas_cumprod_values_;  // the float32 values, for scalar maths in step()

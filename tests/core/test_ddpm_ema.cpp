@@ -101,6 +101,45 @@ TEST_CASE("ddpm scheduler: schedule values, noising and the reverse step", "[ddp
     CHECK(s.step(eps, 0, -x, torch::Tensor()).item<double>() == -1.0);
   }
 
+  SECTION("ddim: the hand-computed step without noise, and an exact predictor's pass ends on its point") {
+    // K=10, k=3, x=0.5, eps=0.2 (x0 = 0.4738060 as above, not clipped, so eps is kept):
+    //   x_2 = sqrt(abar_2) x0 + sqrt(1 - abar_2) eps = 0.5126270, whatever noise is passed.
+    DiffusionConfig c;
+    c.sampler = "ddim";
+    const DdpmScheduler s(c);
+    CHECK_FALSE(s.adds_noise());
+    CHECK(make_scheduler(10).adds_noise());
+    const auto x = torch::full({1, 1, 1}, 0.5), eps = torch::full({1, 1, 1}, 0.2);
+    CHECK(s.step(eps, 3, x, torch::full({1, 1, 1}, -1.0)).item<double>() == Approx(0.5126270).margin(1e-6));
+    CHECK(s.step(eps, 3, x, torch::Tensor()).item<double>() == Approx(0.5126270).margin(1e-6));
+    // The noise predictor that is exact for the point mass x0 = c: eps(x, k) = (x - sqrt(abar_k) c) / sqrt(1 -
+    // abar_k). DDIM's pass from any x_K stays on the line through c and ends on c; DDPM's ends there too only
+    // because its last step returns x0, after noisy intermediate steps.
+    const auto point = torch::tensor({0.3, -0.7}).view({1, 1, 2});
+    for (const double start : {-2.0, 0.1, 1.5}) {
+      auto sample = torch::full({1, 1, 2}, start);
+      for (int64_t k = 9; k >= 0; --k) {
+        const double abar = s.alphas_cumprod()[k].item<double>();
+        const auto predicted = (sample - std::sqrt(abar) * point) / std::sqrt(1 - abar);
+        const auto next = s.step(predicted, k, sample, torch::Tensor());
+        if (k > 0) {  // on the line: x_{k-1} = sqrt(abar_{k-1}) c + sqrt(1 - abar_{k-1}) eps_K
+          const double abar_prev = s.alphas_cumprod()[k - 1].item<double>();
+          const auto eps_start = (torch::full({1, 1, 2}, start) - std::sqrt(s.alphas_cumprod()[9].item<double>()) *
+                                  point) / std::sqrt(1 - s.alphas_cumprod()[9].item<double>());
+          CHECK(torch::allclose(next, std::sqrt(abar_prev) * point + std::sqrt(1 - abar_prev) * eps_start, 0,
+                                1e-4));
+        }
+        sample = next;
+      }
+      CHECK(torch::allclose(sample, point, 0, 1e-4));
+    }
+    // Where x0 is clipped, eps is re-derived from the clipped x0 (x = 3, eps = 0, k = 5: x0 = 1).
+    const double abar5 = s.alphas_cumprod()[5].item<double>(), abar4 = s.alphas_cumprod()[4].item<double>();
+    const double eps_clipped = (3.0 - std::sqrt(abar5)) / std::sqrt(1 - abar5);
+    CHECK(s.step(torch::zeros({1, 1, 1}), 5, torch::full({1, 1, 1}, 3.0), torch::Tensor()).item<double>() ==
+          Approx(std::sqrt(abar4) + std::sqrt(1 - abar4) * eps_clipped).margin(1e-5));
+  }
+
   SECTION("the step is differentiable: d x_{k-1} / d eps is the closed-form coefficient") {
     const auto s = make_scheduler(10);
     const auto eps = torch::full({1, 1, 1}, 0.2, torch::requires_grad());

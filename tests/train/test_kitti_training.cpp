@@ -5,6 +5,10 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <map>
+#include <memory>
+#include <sstream>
+#include <tuple>
 
 #include <nlohmann/json.hpp>
 
@@ -179,6 +183,61 @@ TEST_CASE("kitti training: stages through the one trainer, resume, and a cross-v
     CHECK_FALSE(dnd::train::KittiTask(smoke_config(root, {"kitti.method=dekf", "train.stage=0",
                                                           "kitti.baseline.noise_init_from_residuals=true"}))
                     .fit_before_training());
+  }
+
+  SECTION("a baseline's metrics rows report its noise models; they move, and the smoother's two losses differ") {
+    // The columns after the trainer's own, from the last row of metrics.csv.
+    auto last_row = [](const std::string& run_dir) {
+      std::ifstream in(run_dir + "/metrics.csv");
+      std::string header, line, last;
+      std::getline(in, header);
+      while (std::getline(in, line)) last = line;
+      std::map<std::string, double> row;
+      std::stringstream names(header), values(last);
+      std::string name, value;
+      while (std::getline(names, name, ',') && std::getline(values, value, ',')) row[name] = std::stod(value);
+      return row;
+    };
+    auto train = [&](const std::string& name, const std::vector<std::string>& extra) {
+      std::vector<std::string> overrides{"train.stage=3", "train.steps=20", "train.log_every=5", "optim.lr=1e-2",
+                                         "train.run_dir=" + root + "/" + name};
+      overrides.insert(overrides.end(), extra.begin(), extra.end());
+      const auto config = smoke_config(root, overrides);
+      auto task = std::make_unique<dnd::train::KittiTask>(config);
+      const auto start = task->monitored_values();
+      REQUIRE(dnd::train::run_training(config, *task, 0, true).finished);
+      return std::make_tuple(start, task->monitored_values(), last_row(config.train.run_dir), config);
+    };
+
+    const auto [start, end, row, config] = train("dekf", {"kitti.method=dekf"});
+    const std::vector<std::string> names{"r_std_v", "r_std_omega", "q_std_x", "q_std_y", "q_std_theta",
+                                         "q_std_v", "q_std_omega", "r_weight_max", "q_weight_max"};
+    REQUIRE(start.size() == names.size());
+    for (size_t i = 0; i < names.size(); ++i) {
+      INFO(names[i]);
+      CHECK(start[i].first == names[i]);
+      CHECK(end[i].first == names[i]);
+      REQUIRE(row.count(names[i]) == 1);
+      CHECK(row.at(names[i]) == Approx(end[i].second).epsilon(1e-5));  // the row after the last step
+      CHECK(std::abs(end[i].second - start[i].second) > 1e-3);        // 20 Adam steps at 1e-2 move each
+    }
+    // Kloss' start: R's and Q's stds at their configured values, the heteroscedastic weights near zero.
+    CHECK(start[0].second == Approx(config.kitti.baseline.r_init_std[0]).epsilon(1e-5));
+    CHECK(start[3].second == Approx(config.kitti.baseline.q_init_std[1]).epsilon(1e-5));
+    CHECK(start[7].second < 0.01);
+
+    // The smoother's Vel and Pos losses from the same start and the same draws end on different noise models.
+    const auto vel = std::get<1>(train("vel", {"kitti.method=smoother", "kitti.baseline.smoother_loss=vel"}));
+    const auto pos = std::get<1>(train("pos", {"kitti.method=smoother", "kitti.baseline.smoother_loss=pos"}));
+    REQUIRE(vel.size() == pos.size());
+    double largest_difference = 0;
+    for (size_t i = 0; i < vel.size(); ++i) {
+      CHECK(vel[i].first == pos[i].first);
+      largest_difference = std::max(largest_difference, std::abs(vel[i].second - pos[i].second));
+    }
+    CHECK(largest_difference > 1e-3);
+    // No monitored values for DnD.
+    CHECK(dnd::train::KittiTask(smoke_config(root, {"train.stage=1"})).monitored_values().empty());
   }
 
   SECTION("a cross-validation fold trains its stage chain, evaluates every method and is then skipped") {

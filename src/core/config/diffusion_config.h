@@ -16,6 +16,7 @@ struct DiffusionConfig {
   double max_beta = 0.999;
   bool clip_sample = true;
   double clip_range = 1.0;
+  std::string sampler = "ddpm";
   int64_t horizon = 4;
   int64_t estimate_samples = 1;
   int64_t belief_samples = 0;
@@ -33,6 +34,9 @@ struct DiffusionConfig {
     v.field("max_beta", max_beta, "cap on beta for the cosine schedule");
     v.field("clip_sample", clip_sample, "clip the predicted x0 in each reverse step");
     v.field("clip_range", clip_range, "clip x0 to [-clip_range, clip_range]");
+    v.choice("sampler", sampler, {"ddpm", "ddim"},
+             "reverse pass: ddpm (the paper: the posterior step with fresh noise at every step) or ddim (DDIM "
+             "with eta = 0 on the same K steps: no noise after the starting x_K, so a sample is a function of it)");
     v.field("horizon", horizon,
             "rows of the diffused sample (identical copies of the state, row 0 is the estimate); "
             "divisible by 2^(len(model.unet.down_dims)-1)");
