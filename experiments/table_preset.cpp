@@ -28,6 +28,68 @@ std::string required_string(const YAML::Node& node, const std::string& key, cons
   return node[key].as<std::string>();
 }
 
+// The preset's YAML with `extends: FILE` resolved (see table_preset.h); `chain` holds the presets that extend
+// it, to refuse a cycle.
+YAML::Node resolve_table_extends(const std::string& path, std::vector<std::string> chain) {
+  const YAML::Node root = load_strict_yaml(path);  // one document, no key twice
+  const auto parent_name = root["extends"];
+  if (!parent_name) {
+    DND_CHECK(!root["configs"], path, ": 'configs:' renames the run configs of the preset named by 'extends:', "
+              "which this preset lacks");
+    return root;
+  }
+  DND_CHECK(parent_name.IsScalar() && parent_name.as<std::string>().find('/') == std::string::npos, path,
+            ": extends must name a table preset in the same folder (its runs' configs are relative to it)");
+  const auto parent_path = (fs::path(path).parent_path() / parent_name.as<std::string>()).string();
+  DND_CHECK(fs::is_regular_file(parent_path), path, ": extends names '", parent_path, "', which is not a file");
+  chain.push_back(fs::weakly_canonical(path).string());
+  DND_CHECK(std::find(chain.begin(), chain.end(), fs::weakly_canonical(parent_path).string()) == chain.end(), path,
+            ": extends cycle through '", parent_path, "'");
+  const YAML::Node parent = resolve_table_extends(parent_path, chain);
+  YAML::Node out;
+  YAML::Node table = YAML::Clone(parent["table"]);
+  if (const auto own = root["table"]) {
+    DND_CHECK(own.IsMap(), path, ": table must be a map of the keys that replace the parent's");
+    for (const auto& key : own) table[key.first.as<std::string>()] = key.second;
+  }
+  out["table"] = table;
+  const auto configs = root["configs"];
+  DND_CHECK(!configs || configs.IsMap(), path, ": configs must be a map {PARENT_CONFIG: CONFIG, ...}");
+  std::set<std::string> renamed;
+  YAML::Node runs;
+  if (const auto parent_runs = parent["runs"]) {
+    for (const auto& item : parent_runs) {
+      YAML::Node run = YAML::Clone(item.second);
+      const auto config = item.second.IsMap() ? item.second["config"] : YAML::Node();
+      if (configs && config && config.IsScalar() && configs[config.as<std::string>()]) {
+        renamed.insert(config.as<std::string>());
+        run["config"] = configs[config.as<std::string>()].as<std::string>();
+      }
+      runs[item.first.as<std::string>()] = run;
+    }
+  }
+  if (configs) {
+    for (const auto& key : configs) {
+      DND_CHECK(renamed.count(key.first.as<std::string>()) == 1, path, ": configs renames '",
+                key.first.as<std::string>(), "', which no run of ", parent_path, " uses");
+    }
+  }
+  if (const auto own_runs = root["runs"]) {
+    DND_CHECK(own_runs.IsMap(), path, ": runs must be a map of NAME: {config: FILE, ...}");
+    for (const auto& item : own_runs) runs[item.first.as<std::string>()] = item.second;
+  }
+  out["runs"] = runs;
+  for (const char* key : {"rows", "claims"}) {
+    if (root[key] || parent[key]) out[key] = root[key] ? root[key] : parent[key];
+  }
+  for (const auto& key : root) {
+    const auto k = key.first.as<std::string>();
+    DND_CHECK(k == "extends" || k == "configs" || k == "table" || k == "runs" || k == "rows" || k == "claims", path,
+              ": unknown top-level key '", k, "' (known: extends, configs, table, runs, rows, claims)");
+  }
+  return out;
+}
+
 }  // namespace
 
 std::string TableClaim::text() const { return better + (strict ? " < " : " <= ") + worse; }
@@ -52,11 +114,11 @@ bool is_table_preset(const std::string& path) {
 
 TablePreset load_table_preset(const std::string& path) {
   DND_CHECK(fs::is_regular_file(path), "table preset '", path, "' is not a file (see configs/disk/table_*.yaml)");
-  const YAML::Node root = load_strict_yaml(path);  // one document, no key twice
   TablePreset p;
   p.path = path;
   const fs::path base = fs::path(path).parent_path();
   try {
+    const YAML::Node root = resolve_table_extends(path, {});
     const auto table = root["table"];
     DND_CHECK(table && table.IsMap(), path, ": needs a 'table:' map (name, run_dir)");
     p.name = required_string(table, "name", path + " table");

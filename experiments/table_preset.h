@@ -16,6 +16,11 @@
 //            (default its method's; "sensor": the sensor alone; src/filters/{disk,kitti}_methods.h)}
 //   claims: - "ROW A < ROW B"  (an ordering the paper claims: A's error below B's; "<=": A not worse than B),
 //            each a line of table.md with its paired difference (experiments/table_statistics.h)
+//   extends: FILE (optional, a preset in the same folder): the table on other data with the same protocol. The
+//            parent's table keys, runs, rows and claims, under this file's: its table keys replace the parent's
+//            one by one, a run of its own replaces the parent's run of that name, its rows or claims the
+//            parent's list; configs: {PARENT_CONFIG: CONFIG, ...} renames the config of every parent run
+//            that uses PARENT_CONFIG (configs/kitti/table_hard_cpu.yaml: table_cpu.yaml on the hard set).
 // The protocol of grids and seeds (experiments/table_runs.h): each point of a run's grid trains on the first
 // seed at grid_fraction of the steps, starting from the first seed's final run of its `after`; the point
 // with the lowest validation score (disk: val RMSE; KITTI: per fold, that fold's validation m/m) is chosen,

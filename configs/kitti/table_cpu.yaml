@@ -1,42 +1,66 @@
 # Every row of the paper's KITTI table (Table III) on the synthetic KITTI-layout sequences, all 10 folds, sized
-# for a 2-core CPU: the cpu.yaml sensor CNN and U-Nets, short training runs (steps and learning rates below are
-# this project's choice, fixed before any run; nothing was tuned on a test fold). Each fold's validation
-# sequence (kitti.data.val_sequences) is held out of training and scored beside the test fold.
+# for a 2-core CPU: the cpu.yaml sensor CNN and U-Nets, short training runs. Each fold's validation sequence
+# (kitti.data.val_sequences) is held out of training; every choice of a fold is made on it alone.
 # `dnd generate-kitti configs/kitti/table_cpu.yaml && dnd table configs/kitti/table_cpu.yaml`
+# Protocol (experiments/table_runs.h): every run that trains searches a 3-point grid at a fifth of its steps on
+# seed 0, the point chosen per fold on that fold's own validation sequence (never its test sequence), then
+# trains at the chosen point on seeds 0, 1 and 2; test is evaluated once per seed; the (v, omega) beliefs are
+# scored, DnD's with 16 reverse-diffusion samples. The grids: the learning rate at half, once and twice the
+# value below for the sensor, DnD and the LSTMs, whose parts all train from their start; for the filters and
+# smoothers, which keep the sensor and train its noise models (and dPF's process and likelihood), the
+# learning rate of those parts (`filter.*`) at 1, 10 and 100 times the rest's, since at 1 they move by about
+# 1 % in 200 steps (docs/experiments.md, "Do the baselines' learned parts move?"). Steps and learning rates
+# are this project's choice, fixed before any run; the rows that differ from the paper's protocol (the mean
+# of 8 samples, the stage-0 sensor without the pose) are rows of their own, not choices.
+# Cost on a 2-core machine (--parallel 2): the single-seed, grid-free table's 1.5 h of runs times 3.6 (grids
+# 0.6, seeds 3), about 5.5 h, plus about 40 min of evaluation. Resumable.
 table: {name: KITTI table (cpu), run_dir: runs/kitti-cpu-table, data: cpu.yaml, parallel: 2,
+        seeds: [0, 1, 2], grid_points: 3, grid_fraction: 0.2, belief_samples: 16,
         set: [train.eval_every=0, kitti.condition_on_pose=true, diffusion.estimate_samples=1]}
 runs:
   # The sensor CNN pretrained on the velocities (stage 0): every filter baseline starts from its CNN
   # (train.init_from_modules), as Kloss et al. pretrain their observation model.
-  sensor: {config: cpu.yaml, set: [train.stage=0, train.steps=1000, optim.lr=1.0e-3, train.batch_size=32]}
+  sensor: {config: cpu.yaml, set: [train.stage=0, train.steps=1000, optim.lr=1.0e-3, train.batch_size=32],
+           grid: [[optim.lr=5.0e-4], [optim.lr=1.0e-3], [optim.lr=2.0e-3]]}
   # DnD as the paper trains it: stage 1 (zero prediction) then stage 2 (the truth's prediction with p = 0.5).
-  dnd_ts1: {config: cpu.yaml, set: [train.stage=1, train.steps=600, optim.lr=3.0e-4]}
-  dnd_ts2: {config: cpu.yaml, after: dnd_ts1, set: [train.stage=2, train.steps=600, optim.lr=3.0e-4]}
-  dnd2l_ts1: {config: cpu_2l.yaml, set: [train.stage=1, train.steps=600, optim.lr=3.0e-4]}
-  dnd2l_ts2: {config: cpu_2l.yaml, after: dnd2l_ts1, set: [train.stage=2, train.steps=600, optim.lr=3.0e-4]}
+  dnd_ts1: {config: cpu.yaml, set: [train.stage=1, train.steps=600, optim.lr=3.0e-4], grid: &lr
+              [[optim.lr=1.5e-4], [optim.lr=3.0e-4], [optim.lr=6.0e-4]]}
+  dnd_ts2: {config: cpu.yaml, after: dnd_ts1, set: [train.stage=2, train.steps=600, optim.lr=3.0e-4], grid: *lr}
+  dnd2l_ts1: {config: cpu_2l.yaml, set: [train.stage=1, train.steps=600, optim.lr=3.0e-4], grid: *lr}
+  dnd2l_ts2: {config: cpu_2l.yaml, after: dnd2l_ts1, set: [train.stage=2, train.steps=600, optim.lr=3.0e-4],
+              grid: *lr}
   # This project's additions (cpu.yaml's chain without its stage 3, which table_paper.yaml has): the pretrained
   # sensor and no pose in the condition.
   dnd_chain_ts1: {config: cpu.yaml, after: sensor, set: [kitti.condition_on_pose=false, train.stage=1,
-                                                         train.steps=200, optim.lr=3.0e-4]}
+                                                         train.steps=200, optim.lr=3.0e-4], grid: *lr}
   dnd_chain_ts2: {config: cpu.yaml, after: dnd_chain_ts1, set: [kitti.condition_on_pose=false, train.stage=2,
-                                                                train.steps=600, optim.lr=3.0e-4]}
-  dekf: {config: cpu.yaml, after: sensor, set: [kitti.method=dekf, "train.init_from_modules=[sensor]", train.stage=3, train.steps=200,
-                                                optim.lr=3.0e-4, train.bptt_windows=8]}
-  dukf: {config: cpu.yaml, after: sensor, set: [kitti.method=dukf, "train.init_from_modules=[sensor]", train.stage=3, train.steps=200, optim.lr=3.0e-4,
-                                                train.bptt_windows=8]}
-  dmcukf: {config: cpu.yaml, after: sensor, set: [kitti.method=dmcukf, "train.init_from_modules=[sensor]", train.stage=3, train.steps=200,
-                                                  optim.lr=3.0e-4, train.bptt_windows=8]}
-  dpf: {config: cpu.yaml, after: sensor, set: [kitti.method=dpf, "train.init_from_modules=[sensor]", kitti.baseline.learned_process=true, train.stage=3,
-                                              train.steps=200, optim.lr=3.0e-4, train.bptt_windows=8]}
-  lstm_uni: {config: cpu.yaml, after: sensor, set: [kitti.method=lstm_uni, "train.init_from_modules=[sensor]", train.stage=3, train.steps=200,
-                                                    optim.lr=3.0e-4, train.bptt_windows=8]}
-  lstm_dy: {config: cpu.yaml, after: sensor, set: [kitti.method=lstm_dy, "train.init_from_modules=[sensor]", train.stage=3, train.steps=200,
-                                                  optim.lr=3.0e-4, train.bptt_windows=8]}
-  smoother_vel: {config: cpu.yaml, after: sensor, set: [kitti.method=smoother, "train.init_from_modules=[sensor]", train.stage=3, train.steps=200,
-                                                       optim.lr=3.0e-4, train.bptt_windows=8]}
-  smoother_pos: {config: cpu.yaml, after: sensor, set: [kitti.method=smoother, "train.init_from_modules=[sensor]", kitti.baseline.smoother_loss=pos,
+                                                                train.steps=600, optim.lr=3.0e-4], grid: *lr}
+  dekf: {config: cpu.yaml, after: sensor, set: [kitti.method=dekf, "train.init_from_modules=[sensor]", train.stage=3,
+                                                train.steps=200, optim.lr=3.0e-4, train.bptt_windows=8],
+         grid: &noise_lr [["optim.lr_scales=[filter.=1]"], ["optim.lr_scales=[filter.=10]"],
+                          ["optim.lr_scales=[filter.=100]"]]}
+  dukf: {config: cpu.yaml, after: sensor, set: [kitti.method=dukf, "train.init_from_modules=[sensor]", train.stage=3,
+                                                train.steps=200, optim.lr=3.0e-4, train.bptt_windows=8],
+         grid: *noise_lr}
+  dmcukf: {config: cpu.yaml, after: sensor, set: [kitti.method=dmcukf, "train.init_from_modules=[sensor]",
+                                                  train.stage=3, train.steps=200, optim.lr=3.0e-4,
+                                                  train.bptt_windows=8], grid: *noise_lr}
+  dpf: {config: cpu.yaml, after: sensor, set: [kitti.method=dpf, "train.init_from_modules=[sensor]",
+                                              kitti.baseline.learned_process=true, train.stage=3, train.steps=200,
+                                              optim.lr=3.0e-4, train.bptt_windows=8], grid: *noise_lr}
+  lstm_uni: {config: cpu.yaml, after: sensor, set: [kitti.method=lstm_uni, "train.init_from_modules=[sensor]",
+                                                    train.stage=3, train.steps=200, optim.lr=3.0e-4,
+                                                    train.bptt_windows=8], grid: *lr}
+  lstm_dy: {config: cpu.yaml, after: sensor, set: [kitti.method=lstm_dy, "train.init_from_modules=[sensor]",
+                                                  train.stage=3, train.steps=200, optim.lr=3.0e-4,
+                                                  train.bptt_windows=8], grid: *lr}
+  smoother_vel: {config: cpu.yaml, after: sensor, set: [kitti.method=smoother, "train.init_from_modules=[sensor]",
                                                        train.stage=3, train.steps=200, optim.lr=3.0e-4,
-                                                       train.bptt_windows=8]}
+                                                       train.bptt_windows=8], grid: *noise_lr}
+  smoother_pos: {config: cpu.yaml, after: sensor, set: [kitti.method=smoother, "train.init_from_modules=[sensor]",
+                                                       kitti.baseline.smoother_loss=pos, train.stage=3,
+                                                       train.steps=200, optim.lr=3.0e-4, train.bptt_windows=8],
+                 grid: *noise_lr}
 rows:
   - {name: DnD (3L), run: dnd_ts2, paper: 0.130 ± 0.011, paper_deg: 0.0534 ± 0.005}
   - {name: DnD (2L), run: dnd2l_ts2, paper: 0.142 ± 0.016, paper_deg: 0.0554 ± 0.005}
@@ -51,3 +75,12 @@ rows:
   - {name: "E2E Loss, Vel", run: smoother_vel, paper: 0.148 ± 0.009, paper_deg: 0.0720 ± 0.006}
   - {name: "E2E Loss, Pos", run: smoother_pos, paper: 0.146 ± 0.010, paper_deg: 0.0762 ± 0.007}
   - {name: Sensor alone, run: sensor, filter: sensor}
+claims:
+  - DnD (3L) < dEKF
+  - DnD (3L) < dUKF
+  - DnD (3L) < dMCUKF
+  - DnD (3L) < dPF-M-lrn
+  - DnD (3L) < LSTM (uni.)
+  - DnD (3L) < LSTM (dy.)
+  - DnD (3L) <= DnD (2L)
+  - dEKF < Sensor alone

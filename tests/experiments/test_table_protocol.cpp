@@ -159,6 +159,51 @@ TEST_CASE("table presets: a fold listed twice and two rows sharing a folder are 
                     Catch::Contains("row 'dEKF'") && Catch::Contains("rows/dekf") && Catch::Contains("row 'dekf''s"));
 }
 
+TEST_CASE("table presets: extends takes the parent's protocol, renaming its run configs", "[table]") {
+  const auto clean = ex::load_table_preset(dnd::testing::source_path("configs/kitti/table_cpu.yaml"));
+  const auto hard = ex::load_table_preset(dnd::testing::source_path("configs/kitti/table_hard_cpu.yaml"));
+  CHECK(hard.name == "KITTI table (hard synthetic set)");
+  CHECK(hard.run_dir == "runs/kitti-hard-table");
+  CHECK(std::filesystem::path(hard.data_config).filename() == "hard_cpu.yaml");
+  CHECK(hard.seeds == clean.seeds);
+  CHECK(hard.grid_points == clean.grid_points);
+  CHECK(hard.grid_fraction == clean.grid_fraction);
+  CHECK(hard.overrides == clean.overrides);
+  CHECK(hard.folds == clean.folds);
+  REQUIRE(hard.runs.size() == clean.runs.size());
+  for (size_t i = 0; i < clean.runs.size(); ++i) {
+    const auto &c = clean.runs[i], &h = hard.runs[i];
+    INFO("run " << c.name);
+    CHECK(h.name == c.name);
+    CHECK(h.after == c.after);
+    CHECK(h.overrides == c.overrides);
+    CHECK(h.grid == c.grid);
+    const auto file = std::filesystem::path(c.config_path).filename().string();
+    CHECK(std::filesystem::path(h.config_path).filename().string() == "hard_" + file);
+  }
+  REQUIRE(hard.rows.size() == clean.rows.size());
+  for (size_t i = 0; i < clean.rows.size(); ++i) CHECK(hard.rows[i].name == clean.rows[i].name);
+  REQUIRE(hard.claims.size() == clean.claims.size());
+  for (size_t i = 0; i < clean.claims.size(); ++i) CHECK(hard.claims[i].text() == clean.claims[i].text());
+
+  // Refusals: a rename no parent run uses, a cycle, a parent in another folder, configs without extends.
+  dnd::testing::ScratchDir dir("table_extends");
+  const auto kitti = std::filesystem::path(dnd::testing::source_path("configs/kitti"));
+  std::ofstream(dir.file("parent.yaml")) << "extends: child.yaml\n";
+  const auto write = [&](const std::string& text) {
+    std::ofstream(dir.file("child.yaml")) << text;
+    return dir.file("child.yaml");
+  };
+  CHECK_THROWS_WITH(ex::load_table_preset(write("extends: parent.yaml\n")), Catch::Contains("extends cycle"));
+  CHECK_THROWS_WITH(ex::load_table_preset(write("extends: " + (kitti / "table_cpu.yaml").string() + "\n")),
+                    Catch::Contains("a table preset in the same folder"));
+  CHECK_THROWS_WITH(ex::load_table_preset(write("configs: {cpu.yaml: hard_cpu.yaml}\ntable: {name: x}\n")),
+                    Catch::Contains("child.yaml: 'configs:'"));
+  std::filesystem::copy_file(kitti / "table_cpu.yaml", dir.file("clean.yaml"));
+  CHECK_THROWS_WITH(ex::load_table_preset(write("extends: clean.yaml\nconfigs: {cpu_3l.yaml: hard_cpu_2l.yaml}\n")),
+                    Catch::Contains("configs renames 'cpu_3l.yaml', which no run of") && Catch::Contains("clean.yaml"));
+}
+
 TEST_CASE("table grids and seeds: every point trains, the lowest val score is chosen, the seeds train at it",
           "[table]") {
   dnd::testing::ScratchDir dir("table_grid");
