@@ -4,18 +4,20 @@
 # `dnd generate-kitti configs/kitti/table_cpu.yaml && dnd table configs/kitti/table_cpu.yaml`
 # Protocol (experiments/table_runs.h): every run that trains searches a 3-point grid at a fifth of its steps on
 # seed 0, the point chosen per fold on that fold's own validation sequence (never its test sequence), then
-# trains at the chosen point on seeds 0, 1 and 2; test is evaluated once per seed; the (v, omega) beliefs are
-# scored, DnD's with 16 reverse-diffusion samples. The grids: the learning rate at half, once and twice the
-# value below for the sensor, DnD and the LSTMs, whose parts all train from their start; for the filters and
-# smoothers, which keep the sensor and train its noise models (and dPF's process and likelihood), the
-# learning rate of those parts (`filter.*`) at 1, 10 and 100 times the rest's, since at 1 they move by about
-# 1 % in 200 steps (docs/experiments.md, "Do the baselines' learned parts move?"). Steps and learning rates
-# are this project's choice, fixed before any run; the rows that differ from the paper's protocol (the mean
-# of 8 samples, the stage-0 sensor without the pose) are rows of their own, not choices.
-# Cost on a 2-core machine (--parallel 2): the single-seed, grid-free table's 1.5 h of runs times 3.6 (grids
-# 0.6, seeds 3), about 5.5 h, plus about 40 min of evaluation. Resumable.
+# trains at the chosen point on seed 0 at its full steps; test is evaluated once; the (v, omega) beliefs are
+# scored, DnD's with 16 reverse-diffusion samples. One seed, for the 2-core machine's time: the claims are
+# paired over the 10 folds (a preset that extends this one with `table: {seeds: [0, 1, 2]}` trains three). The
+# grids: the learning rate at half, once and twice the value below for the sensor, DnD and the LSTMs, whose
+# parts all train from their start; for the filters and smoothers, which keep the sensor and train its noise
+# models (and dPF's process and likelihood), the learning rate of those parts (`filter.*`) at 1, 10 and 100
+# times the rest's, since at 1 they move by about 1 % in 200 steps (docs/experiments.md, "Do the baselines'
+# learned parts move?"). Steps and learning rates are this project's choice, fixed before any run; the rows that
+# differ from the paper's protocol (the mean of 8 samples, the stage-0 sensor without the pose) are rows of
+# their own, not choices.
+# Cost on a 2-core machine (--parallel 2): the grid-free table's 1.5 h of runs times 1.6 (the grid adds
+# 3 x 0.2), about 2.4 h, plus about 20 min of evaluation (three seeds: 5.5 h and 40 min). Resumable.
 table: {name: KITTI table (cpu), run_dir: runs/kitti-cpu-table, data: cpu.yaml, parallel: 2,
-        seeds: [0, 1, 2], grid_points: 3, grid_fraction: 0.2, belief_samples: 16,
+        seeds: [0], grid_points: 3, grid_fraction: 0.2, belief_samples: 16,
         set: [train.eval_every=0, kitti.condition_on_pose=true, diffusion.estimate_samples=1]}
 runs:
   # The sensor CNN pretrained on the velocities (stage 0): every filter baseline starts from its CNN
