@@ -14,15 +14,12 @@ kitti:
   # Stage 3 at 1e-4: at 3e-4 its loss jumped (docs/experiments.md).
   crossval: {run_dir: runs/kitti-cpu-3l, stages: [0, 1, 2, 3], steps: [1000, 300, 600, 200],
              lr: [1.0e-3, 3.0e-4, 3.0e-4, 1.0e-4], parallel: 2}
-  # The update sees the predicted (v, omega) but not the predicted pose: with the pose, stage 2 can learn where
-  # on the training sequences which speed occurred, which does not carry over to a held-out sequence.
-  condition_on_pose: false
 model:
   unet: {input_dim: 2, global_cond_dim: 133, down_dims: [64, 128, 256]}
-# Normalised velocities are z-scores: clipping at 1 would truncate them. The filter's velocities are the mean of
-# 8 samples per step (the paper draws one).
-diffusion: {num_steps: 10, horizon: 4, clip_range: 5.0, estimate_samples: 8}
+# Normalised velocities are z-scores: clipping at 1 would truncate them. The condition (the feature and the full
+# predicted state) and the estimate (one sample per step) are the paper's; the alternatives once chosen here on
+# test folds (no pose in the condition, the mean of 8 samples, stage 3 with the CNN fixed) are table rows
+# (the first two) and an option (train.bptt_trains_encoder=false) of their own (docs/experiments.md).
+diffusion: {num_steps: 10, horizon: 4, clip_range: 5.0}
 optim: {warmup_steps: 50}
-# Stage 3 keeps the sensor CNN of stage 2 fixed: trained by BPTT it fitted the training sequences
-# (docs/experiments.md).
-train: {batch_size: 32, bptt_windows: 4, bptt_trains_encoder: false, log_every: 50, checkpoint_every: 200, run_dir: runs/kitti-cpu-3l/single}
+train: {batch_size: 32, bptt_windows: 4, log_every: 50, checkpoint_every: 200, run_dir: runs/kitti-cpu-3l/single}
