@@ -46,6 +46,8 @@ YAML::Node resolve_table_extends(const std::string& path, std::vector<std::strin
   DND_CHECK(std::find(chain.begin(), chain.end(), fs::weakly_canonical(parent_path).string()) == chain.end(), path,
             ": extends cycle through '", parent_path, "'");
   const YAML::Node parent = resolve_table_extends(parent_path, chain);
+  DND_CHECK(parent["table"] && parent["table"].IsMap(), path, ": extends names '", parent_path,
+            "', which is not a table preset (it has no 'table:' map)");
   YAML::Node out;
   YAML::Node table = YAML::Clone(parent["table"]);
   if (const auto own = root["table"]) {
@@ -106,8 +108,10 @@ const TableRun& TablePreset::run(const std::string& name) const {
 bool is_table_preset(const std::string& path) {
   if (!fs::is_regular_file(path)) return false;
   try {
-    return static_cast<bool>(load_strict_yaml(path)["table"]);
+    return static_cast<bool>(resolve_table_extends(path, {})["table"]);
   } catch (const Error&) {
+    return false;
+  } catch (const YAML::Exception&) {
     return false;
   }
 }

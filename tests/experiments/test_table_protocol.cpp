@@ -199,7 +199,14 @@ TEST_CASE("table presets: extends takes the parent's protocol, renaming its run 
                     Catch::Contains("a table preset in the same folder"));
   CHECK_THROWS_WITH(ex::load_table_preset(write("configs: {cpu.yaml: hard_cpu.yaml}\ntable: {name: x}\n")),
                     Catch::Contains("child.yaml: 'configs:'"));
+  std::ofstream(dir.file("config.yaml")) << "kitti: {method: dekf}\n";
+  CHECK_THROWS_WITH(ex::load_table_preset(write("extends: config.yaml\n")), Catch::Contains("is not a table preset"));
+  // A preset that only extends is a preset; a config that extends a config is not.
+  CHECK(ex::is_table_preset(write("extends: config.yaml\nkitti: {method: dukf}\n")) == false);
+  CHECK(ex::is_table_preset((kitti / "table_hard_cpu.yaml").string()));
+  CHECK_FALSE(ex::is_table_preset((kitti / "hard_cpu.yaml").string()));
   std::filesystem::copy_file(kitti / "table_cpu.yaml", dir.file("clean.yaml"));
+  CHECK(ex::is_table_preset(write("extends: clean.yaml\nconfigs: {cpu.yaml: hard_cpu.yaml}\n")));
   CHECK_THROWS_WITH(ex::load_table_preset(write("extends: clean.yaml\nconfigs: {cpu_3l.yaml: hard_cpu_2l.yaml}\n")),
                     Catch::Contains("configs renames 'cpu_3l.yaml', which no run of") && Catch::Contains("clean.yaml"));
 }
