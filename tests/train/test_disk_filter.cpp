@@ -4,6 +4,7 @@
 #include <torch/torch.h>
 
 #include <fstream>
+#include <sstream>
 
 #include "datasets/disk_dataset.h"
 #include "datasets/disk_generator.h"
@@ -254,6 +255,35 @@ TEST_CASE("disk training: stage 1 lowers the loss, a stopped run resumes bit for
   const double last_loss = std::stod(last.substr(last.find(',') + 1));
   INFO("loss of the first 20 steps " << first_loss << ", of the last 20 " << last_loss);
   CHECK(last_loss < 0.75 * first_loss);  // seed 0: about 0.95 -> 0.53
+  CHECK(header == "step,loss,lr,grad_norm,samples_per_s");  // DnD has no monitored values
+
+  SECTION("the Backprop KF's metrics rows report its learned Q, which moves") {
+    auto kf = smoke_config(dir.path().string(),
+                           {"disk.method=backprop_kf", "disk.use_prediction=false", "model.vint.context_size=3",
+                            "disk.baseline.sensor_head=true", "train.stage=3", "train.steps=4", "train.log_every=2",
+                            "optim.lr=1e-2", "train.run_dir=" + dir.file("kf")});
+    dnd::train::DiskTask task_kf(kf);
+    const auto start = task_kf.monitored_values();
+    REQUIRE(start.size() == 5);
+    CHECK(start[0].first == "q_std_x");
+    CHECK(start[0].second == Approx(kf.disk.baseline.kf_process_std).epsilon(1e-6));
+    REQUIRE(dnd::train::run_training(kf, task_kf, 0, true).finished);
+    const auto end = task_kf.monitored_values();
+    std::ifstream rows(dir.file("kf/metrics.csv"));
+    std::string kf_header, row, kf_last;
+    std::getline(rows, kf_header);
+    while (std::getline(rows, row)) kf_last = row;
+    CHECK(kf_header == "step,loss,lr,grad_norm,samples_per_s,q_std_x,q_std_y,q_std_vx,q_std_vy,r_weight_max");
+    std::stringstream values(kf_last);
+    std::vector<double> numbers;
+    for (std::string v; std::getline(values, v, ',');) numbers.push_back(std::stod(v));
+    REQUIRE(numbers.size() == 10);
+    for (size_t i = 0; i < end.size(); ++i) {
+      INFO(end[i].first);
+      CHECK(numbers[5 + i] == Approx(end[i].second).epsilon(1e-5));
+    }
+    CHECK(std::abs(end[0].second - start[0].second) > 1e-3);  // 4 Adam steps at 1e-2 move log Q by about 0.04
+  }
 
   SECTION("resume") {
     // The resumed run also evaluates every 2 steps; that must not change its training.
