@@ -12,10 +12,11 @@
 # models (and dPF's process and likelihood), the learning rate of those parts (`filter.*`) at 1, 10 and 100
 # times the rest's, since at 1 they move by about 1 % in 200 steps (docs/experiments.md, "Do the baselines'
 # learned parts move?"). Steps and learning rates are this project's choice, fixed before any run; the rows that
-# differ from the paper's protocol (the mean of 8 samples, the stage-0 sensor without the pose) are rows of
-# their own, not choices.
-# Cost on a 2-core machine (--parallel 2): the grid-free table's 1.5 h of runs times 1.6 (the grid adds
-# 3 x 0.2), about 2.4 h, plus about 20 min of evaluation (three seeds: 5.5 h and 40 min). Resumable.
+# differ from the paper's protocol (the mean of 8 samples, 3x the steps, the stage-0 sensor without the pose)
+# are rows of their own, not choices.
+# Cost on a 2-core machine (--parallel 2): the grid-free table's 1.5 h of runs (2.2 h with the 3x-steps row)
+# times 1.6 (the grid adds 3 x 0.2), about 3.5 h, plus about 20 min of evaluation (three seeds: 8 h and 40
+# min). Resumable.
 table: {name: KITTI table (cpu), run_dir: runs/kitti-cpu-table, data: cpu.yaml, parallel: 2,
         seeds: [0], grid_points: 3, grid_fraction: 0.2, belief_samples: 16,
         set: [train.eval_every=0, kitti.condition_on_pose=true, diffusion.estimate_samples=1]}
@@ -31,8 +32,12 @@ runs:
   dnd2l_ts1: {config: cpu_2l.yaml, set: [train.stage=1, train.steps=600, optim.lr=3.0e-4], grid: *lr}
   dnd2l_ts2: {config: cpu_2l.yaml, after: dnd2l_ts1, set: [train.stage=2, train.steps=600, optim.lr=3.0e-4],
               grid: *lr}
-  # This project's additions (cpu.yaml's chain without its stage 3, which table_paper.yaml has): the pretrained
-  # sensor and no pose in the condition.
+  # This project's additions (cpu.yaml's chain without its stage 3, which table_paper.yaml has): the paper's
+  # protocol at three times the steps (its CNN learns only through the diffusion loss, slowly; docs/experiments.md),
+  # and the pretrained sensor with no pose in the condition.
+  dnd_long_ts1: {config: cpu.yaml, set: [train.stage=1, train.steps=1800, optim.lr=3.0e-4], grid: *lr}
+  dnd_long_ts2: {config: cpu.yaml, after: dnd_long_ts1, set: [train.stage=2, train.steps=1800, optim.lr=3.0e-4],
+                 grid: *lr}
   dnd_chain_ts1: {config: cpu.yaml, after: sensor, set: [kitti.condition_on_pose=false, train.stage=1,
                                                          train.steps=200, optim.lr=3.0e-4], grid: *lr}
   dnd_chain_ts2: {config: cpu.yaml, after: dnd_chain_ts1, set: [kitti.condition_on_pose=false, train.stage=2,
@@ -67,6 +72,7 @@ rows:
   - {name: DnD (3L), run: dnd_ts2, paper: 0.130 ± 0.011, paper_deg: 0.0534 ± 0.005}
   - {name: DnD (2L), run: dnd2l_ts2, paper: 0.142 ± 0.016, paper_deg: 0.0554 ± 0.005}
   - {name: "DnD (3L), mean of 8 samples", run: dnd_ts2, set: [diffusion.estimate_samples=8]}
+  - {name: "DnD (3L), 3x the steps", run: dnd_long_ts2}
   - {name: "DnD (3L), stage 0 sensor, no pose in the condition", run: dnd_chain_ts2}
   - {name: dUKF, run: dukf, paper: 0.180 ± 0.023, paper_deg: 0.0799 ± 0.008}
   - {name: dEKF, run: dekf, paper: 0.168 ± 0.012, paper_deg: 0.0743 ± 0.007}
