@@ -91,4 +91,7 @@ claims:
   - DnD (3L) < LSTM (uni.)
   - DnD (3L) < LSTM (dy.)
   - DnD (3L) <= DnD (2L)
+  # Whether the set rewards filtering: each Gaussian filter below the sensor it starts from.
   - dEKF < Sensor alone
+  - dUKF < Sensor alone
+  - dMCUKF < Sensor alone
