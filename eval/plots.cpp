@@ -216,13 +216,22 @@ void plot_training_curves(const std::string& run_dir, const std::string& title) 
   if (!step || !loss || !lr) return;
   const auto progress = read_csv(folder / "eval_progress.csv");
   const bool has_progress = progress.size() >= 2 && column(progress.front(), "step") > 0;
+  // The task's monitored values (train/trainer.h): every column after the trainer's own.
+  std::vector<size_t> monitored;
+  for (size_t c = 0; c < metrics.front().size(); ++c) {
+    const auto& name = metrics.front()[c];
+    if (name != "step" && name != "loss" && name != "lr" && name != "grad_norm" && name != "samples_per_s") {
+      monitored.push_back(c);
+    }
+  }
+  const int panels = 2 + (has_progress ? 1 : 0) + (monitored.empty() ? 0 : 1);
   std::string gp = fmt::format(
       "# Training curves of {} from metrics.csv and eval_progress.csv (gnuplot training.gp)\n"
       "set terminal pngcairo size 900,{} font 'Sans,10'\nset output 'training.png'\n",
-      run_dir, has_progress ? 900 : 620);
+      run_dir, 60 + 280 * panels);
   gp += kPreamble;
-  gp += fmt::format("set multiplot layout {},1 title {} noenhanced\nset xlabel 'optimiser step'\n",
-                    has_progress ? 3 : 2, quoted(title));
+  gp += fmt::format("set multiplot layout {},1 title {} noenhanced\nset xlabel 'optimiser step'\n", panels,
+                    quoted(title));
   gp += fmt::format(
       "set title 'training loss (mean over each logging interval)'\nset ylabel 'loss'\nset logscale y\n"
       "plot 'metrics.csv' every ::1 using {}:{} with lines lw 1.5 lc rgb '{}' notitle\nunset logscale y\n"
@@ -244,6 +253,15 @@ void plot_training_curves(const std::string& run_dir, const std::string& title) 
         "set title 'periodic evaluation of the EMA weights (eval_progress.csv)'\nset ylabel 'metric'\n"
         "set yrange [0:*]\nplot " +
         lines + "\n";
+  }
+  if (!monitored.empty()) {
+    std::string lines;
+    for (const size_t c : monitored) {
+      lines += fmt::format("{}'metrics.csv' every ::1 using {}:{} with lines lw 1.5 lc rgb '{}' title {}",
+                           lines.empty() ? "" : ", \\\n     ", step, c + 1, colour(c), quoted(metrics.front()[c]));
+    }
+    gp += "set title 'learned values the task reports (metrics.csv)'\nset ylabel 'value'\nset yrange [*:*]\nplot " +
+          lines + "\n";
   }
   gp += "unset multiplot\n";
   render_gnuplot(run_dir, "training", gp);

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <map>
 #include <memory>
 #include <sstream>
@@ -15,6 +16,7 @@
 #include "datasets/kitti_generator.h"
 #include "eval/kitti_eval.h"
 #include "eval/kitti_probe.h"
+#include "eval/plots.h"
 #include "experiments/crossval.h"
 #include "src/core/checkpoint.h"
 #include "src/core/rng.h"
@@ -221,6 +223,13 @@ TEST_CASE("kitti training: stages through the one trainer, resume, and a cross-v
       CHECK(row.at(names[i]) == Approx(end[i].second).epsilon(1e-5));  // the row after the last step
       CHECK(std::abs(end[i].second - start[i].second) > 1e-3);        // 20 Adam steps at 1e-2 move each
     }
+    // The training plot gets a panel of them.
+    dnd::eval::plot_training_curves(config.train.run_dir, "dekf");
+    std::ifstream gp_file(config.train.run_dir + "/training.gp");
+    const std::string gp((std::istreambuf_iterator<char>(gp_file)), std::istreambuf_iterator<char>());
+    CHECK(gp.find("learned values the task reports") != std::string::npos);
+    CHECK(gp.find("using 1:6 with lines lw 1.5 lc rgb") != std::string::npos);  // r_std_v, the 6th column
+    CHECK(gp.find("title 'q_weight_max'") != std::string::npos);
     // Kloss' start: R's and Q's stds at their configured values, the heteroscedastic weights near zero.
     CHECK(start[0].second == Approx(config.kitti.baseline.r_init_std[0]).epsilon(1e-5));
     CHECK(start[3].second == Approx(config.kitti.baseline.q_init_std[1]).epsilon(1e-5));
