@@ -13,6 +13,7 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <optional>
 #include <set>
 #include <sstream>
 #include <thread>
@@ -23,6 +24,7 @@
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
 #include "src/core/processes.h"
+#include "src/core/progress.h"
 #include "train/trainer.h"
 
 namespace dnd::experiments {
@@ -264,6 +266,78 @@ std::vector<TableRowSpec> select_rows(const TablePreset& preset, const std::vect
               preset.path, ": no row named '", wanted, "'");
   }
   return rows;
+}
+
+std::string table_status(const TablePreset& preset, const std::vector<TableRowSpec>& rows) {
+  // The step of the last row of a job's metrics.csv; 0 where it has none.
+  const auto steps_done = [](const fs::path& folder) -> int64_t {
+    std::ifstream in(folder / "metrics.csv");
+    std::string line, last;
+    std::getline(in, line);  // the header
+    while (std::getline(in, line)) {
+      if (!line.empty()) last = line;
+    }
+    try {
+      return last.empty() ? 0 : std::stoll(last.substr(0, last.find(',')));
+    } catch (const std::exception&) {
+      return 0;  // a torn row: counted as not started
+    }
+  };
+  std::string out = fmt::format("{}: what `dnd table` still trains (from the job folders under {})\n\n",
+                                preset.path, (fs::path(preset.run_dir) / "runs").string());
+  out += "| run | jobs finished | steps done | still to train |\n| --- | --- | --- | --- |\n";
+  int64_t all_jobs = 0, all_finished = 0, all_steps = 0, all_done = 0;
+  double known_seconds = 0;
+  bool every_rate_known = true;
+  for (const auto& name : needed_runs(preset, rows)) {
+    const auto& run = preset.run(name);
+    int64_t jobs = 0, finished = 0, steps = 0, done = 0, finished_steps = 0;
+    double finished_seconds = 0;
+    for (const int64_t fold : preset.folds) {
+      const auto choice = run.grid.empty() ? std::optional<GridChoice>() : recorded_grid_choice(preset, name, fold);
+      for (const auto& job : table_run_jobs(preset, name, fold)) {
+        if (is_grid_point_alias(preset, job)) continue;  // trained as its grid point
+        const bool choice_known = job.grid_point >= 0 || run.grid.empty() || choice.has_value();
+        const int64_t total = choice_known ? table_job_config(preset, job).train.steps
+                                           : table_run_base_config(preset, run, 0, fold).train.steps;
+        const auto folder = table_job_folder(preset, job);
+        const int64_t at = std::min(steps_done(folder), total);
+        ++jobs;
+        steps += total;
+        done += at;
+        if (at >= total) {
+          ++finished;
+          const double seconds = read_seconds(folder / "train_seconds.txt");
+          if (seconds > 0) {
+            finished_seconds += seconds;
+            finished_steps += total;
+          }
+        }
+      }
+    }
+    std::string left = "nothing";
+    if (done < steps) {
+      if (finished_steps > 0) {
+        const double seconds = static_cast<double>(steps - done) * finished_seconds / finished_steps;
+        known_seconds += seconds;
+        left = fmt::format("{} steps, about {} at its finished jobs' rate", steps - done, format_duration(seconds));
+      } else {
+        every_rate_known = false;
+        left = fmt::format("{} steps (no finished job to time them by)", steps - done);
+      }
+    }
+    out += fmt::format("| {} | {} / {} | {} / {} | {} |\n", name, finished, jobs, done, steps, left);
+    all_jobs += jobs;
+    all_finished += finished;
+    all_steps += steps;
+    all_done += done;
+  }
+  out += fmt::format("\n{} of {} jobs finished, {} of {} steps done; the timed rest takes about {} in one process, "
+                     "{} at table.parallel = {}{}.\n",
+                     all_finished, all_jobs, all_done, all_steps, format_duration(known_seconds),
+                     format_duration(known_seconds / static_cast<double>(std::max<int64_t>(1, preset.parallel))),
+                     preset.parallel, every_rate_known ? "" : " (runs with no finished job not included)");
+  return out;
 }
 
 double table_chain_seconds(const TablePreset& preset, const std::string& run, int64_t fold) {

@@ -14,7 +14,7 @@ Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
   struct Options {
     std::string preset, run, rows;
     int64_t parallel = 0, fold = -1, grid_point = -1, seed = -1;
-    bool quiet = false;
+    bool quiet = false, status = false;
   };
   auto options = std::make_shared<Options>();
   auto* command = app.add_subcommand(
@@ -29,8 +29,15 @@ Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
   command->add_option("--grid-point", options->grid_point, "with --run: train this point of the run's grid");
   command->add_option("--seed", options->seed, "with --run: train the run's final job of this seed (of table.seeds)");
   command->add_flag("--quiet", options->quiet, "no progress display");
+  command->add_flag("--status", options->status,
+                    "print what is still to train (jobs, steps, the time at the finished jobs' rate) and exit");
   return {command, [options, &threads] {
             const auto preset = experiments::load_table_preset(options->preset);
+            if (options->status) {
+              const auto rows = experiments::select_rows(preset, experiments::split_row_names(preset, options->rows));
+              std::printf("%s", experiments::table_status(preset, rows).c_str());
+              return;
+            }
             if (!options->run.empty()) {
               const experiments::TableJob job{options->run, options->fold, options->grid_point, options->seed};
               const auto seeds = preset.run_seeds();

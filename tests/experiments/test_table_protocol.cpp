@@ -251,7 +251,15 @@ TEST_CASE("table grids and seeds: every point trains, the lowest val score is ch
     scored.push_back(checkpoint);
     return config.train.stage == 1 ? -config.optim.lr : config.optim.lr;
   };
+  // Nothing trained yet: 2 grid points and 2 seeds per run; a grid point trains half the steps (4 and 3).
+  const auto before = ex::table_status(preset, preset.rows);
+  CHECK_THAT(before, Catch::Contains("| ts1 | 0 / 4 | 0 / 24 | 24 steps (no finished job to time them by) |"));
+  CHECK_THAT(before, Catch::Contains("| ts2 | 0 / 4 | 0 / 18 |"));
+  CHECK_THAT(before, Catch::Contains("0 of 8 jobs finished, 0 of 42 steps done"));
   ex::train_table_jobs(preset, {"ts1", "ts2"}, {-1}, {1, -1, true, fake});
+  const auto after = ex::table_status(preset, preset.rows);
+  CHECK_THAT(after, Catch::Contains("| ts1 | 4 / 4 | 24 / 24 | nothing |"));
+  CHECK_THAT(after, Catch::Contains("8 of 8 jobs finished, 42 of 42 steps done"));
   REQUIRE(scored.size() == 4);  // each grid point once, no final job
   for (const auto& s : scored) CHECK_THAT(s, Catch::Contains("/grid_"));
   const auto choice1 = ex::recorded_grid_choice(preset, "ts1", -1);
