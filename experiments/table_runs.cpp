@@ -286,12 +286,19 @@ std::string table_status(const TablePreset& preset, const std::vector<TableRowSp
   std::string out = fmt::format("{}: what `dnd table` still trains (from the job folders under {})\n\n",
                                 preset.path, (fs::path(preset.run_dir) / "runs").string());
   out += "| run | jobs finished | steps done | still to train |\n| --- | --- | --- | --- |\n";
-  int64_t all_jobs = 0, all_finished = 0, all_steps = 0, all_done = 0;
-  double known_seconds = 0;
-  bool every_rate_known = true;
+  struct RunStatus {
+    std::string name, kind;  // kind: the run's config file and stage, whose runs share a rate
+    int64_t jobs = 0, finished = 0, steps = 0, done = 0;
+    double seconds_per_step = -1;  // of its finished jobs; -1: none timed
+  };
+  std::vector<RunStatus> runs;
   for (const auto& name : needed_runs(preset, rows)) {
     const auto& run = preset.run(name);
-    int64_t jobs = 0, finished = 0, steps = 0, done = 0, finished_steps = 0;
+    RunStatus r;
+    r.name = name;
+    const auto base = table_run_base_config(preset, run, 0, preset.folds.front());
+    r.kind = run.config_path + " stage " + std::to_string(base.train.stage);
+    int64_t finished_steps = 0;
     double finished_seconds = 0;
     for (const int64_t fold : preset.folds) {
       const auto choice = run.grid.empty() ? std::optional<GridChoice>() : recorded_grid_choice(preset, name, fold);
@@ -302,41 +309,54 @@ std::string table_status(const TablePreset& preset, const std::vector<TableRowSp
                                            : table_run_base_config(preset, run, 0, fold).train.steps;
         const auto folder = table_job_folder(preset, job);
         const int64_t at = std::min(steps_done(folder), total);
-        ++jobs;
-        steps += total;
-        done += at;
-        if (at >= total) {
-          ++finished;
-          const double seconds = read_seconds(folder / "train_seconds.txt");
-          if (seconds > 0) {
-            finished_seconds += seconds;
-            finished_steps += total;
-          }
+        ++r.jobs;
+        r.steps += total;
+        r.done += at;
+        if (at < total) continue;
+        ++r.finished;
+        const double seconds = read_seconds(folder / "train_seconds.txt");
+        if (seconds > 0 && total > 0) {
+          finished_seconds += seconds;
+          finished_steps += total;
         }
       }
     }
+    if (finished_steps > 0) r.seconds_per_step = finished_seconds / static_cast<double>(finished_steps);
+    runs.push_back(r);
+  }
+  int64_t all_jobs = 0, all_finished = 0, all_steps = 0, all_done = 0;
+  double known_seconds = 0;
+  bool every_rate_known = true;
+  for (const auto& r : runs) {
     std::string left = "nothing";
-    if (done < steps) {
-      if (finished_steps > 0) {
-        const double seconds = static_cast<double>(steps - done) * finished_seconds / finished_steps;
+    if (r.done < r.steps) {
+      // Its own rate, else that of a run of the same config and stage.
+      const RunStatus* timed = r.seconds_per_step > 0 ? &r : nullptr;
+      for (const auto& other : runs) {
+        if (!timed && other.kind == r.kind && other.seconds_per_step > 0) timed = &other;
+      }
+      if (timed) {
+        const double seconds = static_cast<double>(r.steps - r.done) * timed->seconds_per_step;
         known_seconds += seconds;
-        left = fmt::format("{} steps, about {} at its finished jobs' rate", steps - done, format_duration(seconds));
+        left = fmt::format("{} steps, about {} at {}", r.steps - r.done, format_duration(seconds),
+                           timed == &r ? std::string("its finished jobs' rate")
+                                       : "the rate of " + timed->name + " (same config and stage)");
       } else {
         every_rate_known = false;
-        left = fmt::format("{} steps (no finished job to time them by)", steps - done);
+        left = fmt::format("{} steps (no finished job to time them by)", r.steps - r.done);
       }
     }
-    out += fmt::format("| {} | {} / {} | {} / {} | {} |\n", name, finished, jobs, done, steps, left);
-    all_jobs += jobs;
-    all_finished += finished;
-    all_steps += steps;
-    all_done += done;
+    out += fmt::format("| {} | {} / {} | {} / {} | {} |\n", r.name, r.finished, r.jobs, r.done, r.steps, left);
+    all_jobs += r.jobs;
+    all_finished += r.finished;
+    all_steps += r.steps;
+    all_done += r.done;
   }
   out += fmt::format("\n{} of {} jobs finished, {} of {} steps done; the timed rest takes about {} in one process, "
                      "{} at table.parallel = {}{}.\n",
                      all_finished, all_jobs, all_done, all_steps, format_duration(known_seconds),
                      format_duration(known_seconds / static_cast<double>(std::max<int64_t>(1, preset.parallel))),
-                     preset.parallel, every_rate_known ? "" : " (runs with no finished job not included)");
+                     preset.parallel, every_rate_known ? "" : " (runs with no finished job to time them not included)");
   return out;
 }
 

@@ -89,8 +89,8 @@ bool table_job_finished(const TablePreset& preset, const TableJob& job);
 // What `dnd table` still has to train for `rows` (`dnd table PRESET --status`), from the job folders' files
 // alone: per run, its jobs finished of all (over the folds), the optimiser steps done of all (metrics.csv;
 // a final job whose grid choice is not yet made counts its run's full steps), and the time the remaining
-// steps take at the rate of the run's finished jobs (train_seconds.txt), where one has finished; then the
-// sums, the time as one process's and over table.parallel processes.
+// steps take at the rate of the run's finished jobs (train_seconds.txt), or of another run of the same config
+// file and stage; then the sums, the time as one process's and over table.parallel processes.
 std::string table_status(const TablePreset& preset, const std::vector<TableRowSpec>& rows);
 
 // Trains one job in this process (resumes; records its training time in RUN_DIR/train_seconds.txt).
