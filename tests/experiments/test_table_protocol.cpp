@@ -260,6 +260,21 @@ TEST_CASE("table grids and seeds: every point trains, the lowest val score is ch
   const auto after = ex::table_status(preset, preset.rows);
   CHECK_THAT(after, Catch::Contains("| ts1 | 4 / 4 | 24 / 24 | nothing |"));
   CHECK_THAT(after, Catch::Contains("8 of 8 jobs finished, 42 of 42 steps done"));
+  {
+    // A run with no finished job is timed at the rate of a finished run of the same config and stage.
+    std::ofstream(dir.file("sibling.yaml")) << fmt::format(
+        "table: {{name: sibling, run_dir: {}, data: data.yaml, seeds: [0, 1], grid_points: 2, grid_fraction: 0.5}}\n"
+        "runs:\n"
+        "  ts1: {{config: data.yaml, set: [train.steps=8], grid: [[optim.lr=1e-3], [optim.lr=3e-4]]}}\n"
+        "  ts1b: {{config: data.yaml, set: [train.steps=8, optim.weight_decay=0.02],\n"
+        "         grid: [[optim.lr=1e-3], [optim.lr=3e-4]]}}\n"
+        "rows:\n  - {{name: A, run: ts1}}\n  - {{name: B, run: ts1b}}\n",
+        dir.file("out"));
+    const auto sibling = ex::load_table_preset(dir.file("sibling.yaml"));
+    const auto status = ex::table_status(sibling, sibling.rows);
+    CHECK_THAT(status, Catch::Contains("| ts1b | 0 / 4 | 0 / 24 | 24 steps, about ") &&
+                           Catch::Contains("at the rate of ts1 (same config and stage) |"));
+  }
   REQUIRE(scored.size() == 4);  // each grid point once, no final job
   for (const auto& s : scored) CHECK_THAT(s, Catch::Contains("/grid_"));
   const auto choice1 = ex::recorded_grid_choice(preset, "ts1", -1);
