@@ -216,13 +216,10 @@ void plot_training_curves(const std::string& run_dir, const std::string& title) 
   if (!step || !loss || !lr) return;
   const auto progress = read_csv(folder / "eval_progress.csv");
   const bool has_progress = progress.size() >= 2 && column(progress.front(), "step") > 0;
-  // The task's monitored values (train/trainer.h): every column after the trainer's own.
+  // The task's monitored values (train/trainer.h): every column after the trainer's last, samples_per_s.
   std::vector<size_t> monitored;
-  for (size_t c = 0; c < metrics.front().size(); ++c) {
-    const auto& name = metrics.front()[c];
-    if (name != "step" && name != "loss" && name != "lr" && name != "grad_norm" && name != "samples_per_s") {
-      monitored.push_back(c);
-    }
+  for (size_t c = column(metrics.front(), "samples_per_s"); c > 0 && c < metrics.front().size(); ++c) {
+    monitored.push_back(c);
   }
   const int panels = 2 + (has_progress ? 1 : 0) + (monitored.empty() ? 0 : 1);
   std::string gp = fmt::format(
