@@ -13,6 +13,7 @@
 #include "models/disk_model.h"
 #include "models/heatmap_fusion.h"
 #include "src/core/check.h"
+#include "src/core/core_team.h"
 #include "src/core/rng.h"
 #include "src/core/runtime.h"
 #include "src/filters/disk_sensor.h"
@@ -69,6 +70,13 @@ void filter_rows(const Config& config, const std::shared_ptr<filters::HeatmapTok
     filters::DiskDndFilter tabled(model, config, make_cpu_generator(config.seed));
     tabled.use_heatmap_table(table);
     step_row(fmt::format("filter_step_b1_k{}_table", k), tabled);
+    if (model->update && at::get_num_threads() == 1 && device.is_cpu()) {
+      // The same with the U-Net's calls on two cores (LibTorch's ops on one).
+      filters::DiskDndFilter teamed(model, config, make_cpu_generator(config.seed));
+      teamed.use_heatmap_table(table);
+      teamed.use_core_team(std::make_shared<CoreTeam>(2));
+      step_row(fmt::format("filter_step_b1_k{}_table_team", k), teamed);
+    }
   }
   // Throughput over a recorded sequence of 60 frames encoded ahead on both threads (run_pipelined, up to
   // `frames_per_call` frames per encoder call on the side thread): the time per frame.
@@ -168,6 +176,11 @@ std::shared_ptr<filters::HeatmapTokenTable> part_rows(const Config& config, doub
   const auto k = torch::zeros({1}, torch::TensorOptions().dtype(torch::kInt64).device(device));
   out.back().work = count_work([&] { model->update->unet->forward(sample, k, cond); });
   out.back().work.matmul_flops = out.back().work.matmul_bytes = 0;
+  if (at::get_num_threads() == 1 && device.is_cpu()) {
+    auto teamed = model->update->inference();
+    teamed.use_team(std::make_shared<CoreTeam>(2));
+    out.push_back(time_calls("unet_call_b1_team", [&] { teamed.forward(sample, 0, film); }, min_seconds));
+  }
   out.push_back(time_calls(
       "heatmap_b1",
       [&] {

@@ -42,6 +42,19 @@ struct FilmOffsets {
 };
 void group_norm_mish_(torch::Tensor& x, const GroupNormParameters& norm, const FilmOffsets& film = {});
 
+// The same pass over groups [first_group, last_group) of one sample, on raw memory (the snapshot's forward
+// on a CoreTeam gives each rank its own groups): x holds those groups' values, (last_group - first_group) *
+// C / groups * L floats from group first_group's first; film_row the sample's FiLM offsets as above or
+// nullptr; scratch 4 times as many floats as x. Each value is computed as group_norm_mish_ computes it.
+struct GroupNormRows {
+  int64_t channels = 0, length = 0, groups = 1;
+  double eps = 1e-5;
+  const float* gamma = nullptr;  // (C)
+  const float* beta = nullptr;   // (C)
+};
+void group_norm_mish_groups(float* x, const GroupNormRows& norm, int64_t first_group, int64_t last_group,
+                            const float* film_row, bool film_scale, float* scratch);
+
 // y = bias + columns^T x for one sample: x (in), columns (in, out) row-major (row j: the response to input j),
 // bias (out) or nullptr, y (out). Streams the matrix once, row by row (the sums run in another order than
 // BLAS's: equal to float rounding).

@@ -172,43 +172,53 @@ void group_norm_mish_(torch::Tensor& x, const GroupNormParameters& norm, const F
                 norm.bias.numel() == channels,
             "group_norm_mish_: ", channels, " channels, ", norm.groups, " groups and ", norm.weight.numel(),
             " weights do not fit");
-  const int64_t per_group = channels / norm.groups, group_size = per_group * length, values = channels * length;
-  const float* gamma = norm.weight.data_ptr<float>();
-  const float* beta = norm.bias.data_ptr<float>();
+  const int64_t values = channels * length;
+  const GroupNormRows rows{channels, length, norm.groups, norm.eps, norm.weight.data_ptr<float>(),
+                           norm.bias.data_ptr<float>()};
   float* data = x.data_ptr<float>();
-  // Per sample: the statistics per group, then the per-value affine maps around Mish spelled out, so that the
-  // whole sample is one vectorised pass (a channel's row is only L <= a few values long).
   at::parallel_for(0, batch, std::max<int64_t>(1, 32768 / std::max<int64_t>(values, 1)), [&](int64_t begin,
                                                                                             int64_t end) {
-    std::vector<float> scale(static_cast<size_t>(values)), shift(scale), mul(scale), add(scale);
+    std::vector<float> scratch(static_cast<size_t>(4 * values));
     for (int64_t b = begin; b < end; ++b) {
-      float* sample = data + b * values;
       const float* film_row = film.offsets ? film.offsets + b * film.batch_stride : nullptr;
-      for (int64_t g = 0; g < norm.groups; ++g) {
-        const float* block = sample + g * group_size;
-        double s = 0, s2 = 0;
-        for (int64_t i = 0; i < group_size; ++i) {
-          s += block[i];
-          s2 += static_cast<double>(block[i]) * block[i];
-        }
-        const double mean = s / static_cast<double>(group_size);
-        const double rstd =
-            1.0 / std::sqrt(std::max(s2 / static_cast<double>(group_size) - mean * mean, 0.0) + norm.eps);
-        for (int64_t c = g * per_group; c < (g + 1) * per_group; ++c) {
-          const double channel_scale = rstd * gamma[c];
-          // FiLM: y * scale + bias (scale in the first C offsets, bias in the next C) or y + bias.
-          const float film_add = !film_row ? 0.0f : film.with_scale ? film_row[channels + c] : film_row[c];
-          const float film_mul = film_row && film.with_scale ? film_row[c] : 1.0f;
-          const auto at = static_cast<size_t>(c * length);
-          std::fill_n(scale.begin() + at, length, static_cast<float>(channel_scale));
-          std::fill_n(shift.begin() + at, length, static_cast<float>(beta[c] - mean * channel_scale));
-          std::fill_n(mul.begin() + at, length, film_mul);
-          std::fill_n(add.begin() + at, length, film_add);
-        }
-      }
-      affine_mish_affine(sample, values, scale.data(), shift.data(), mul.data(), add.data());
+      group_norm_mish_groups(data + b * values, rows, 0, norm.groups, film_row, film.with_scale, scratch.data());
     }
   });
+}
+
+void group_norm_mish_groups(float* x, const GroupNormRows& norm, int64_t first_group, int64_t last_group,
+                            const float* film_row, bool film_scale, float* scratch) {
+  const int64_t per_group = norm.channels / norm.groups, group_size = per_group * norm.length;
+  const int64_t length = norm.length, values = (last_group - first_group) * group_size;
+  float* scale = scratch;
+  float* shift = scratch + values;
+  float* mul = scratch + 2 * values;
+  float* add = scratch + 3 * values;
+  // The statistics per group, then the per-value affine maps around Mish spelled out, so that the groups
+  // are one vectorised pass (a channel's row is only L <= a few values long).
+  for (int64_t g = first_group; g < last_group; ++g) {
+    const float* block = x + (g - first_group) * group_size;
+    double s = 0, s2 = 0;
+    for (int64_t i = 0; i < group_size; ++i) {
+      s += block[i];
+      s2 += static_cast<double>(block[i]) * block[i];
+    }
+    const double mean = s / static_cast<double>(group_size);
+    const double rstd =
+        1.0 / std::sqrt(std::max(s2 / static_cast<double>(group_size) - mean * mean, 0.0) + norm.eps);
+    for (int64_t c = g * per_group; c < (g + 1) * per_group; ++c) {
+      const double channel_scale = rstd * norm.gamma[c];
+      // FiLM: y * scale + bias (scale in the first C offsets, bias in the next C) or y + bias.
+      const float film_add = !film_row ? 0.0f : film_scale ? film_row[norm.channels + c] : film_row[c];
+      const float film_mul = film_row && film_scale ? film_row[c] : 1.0f;
+      const int64_t at = (c - first_group * per_group) * length;
+      std::fill_n(scale + at, length, static_cast<float>(channel_scale));
+      std::fill_n(shift + at, length, static_cast<float>(norm.beta[c] - mean * channel_scale));
+      std::fill_n(mul + at, length, film_mul);
+      std::fill_n(add + at, length, film_add);
+    }
+  }
+  affine_mish_affine(x, values, scale, shift, mul, add);
 }
 
 void affine_columns(const float* x, const float* columns, const float* bias, float* y, int64_t in, int64_t out) {

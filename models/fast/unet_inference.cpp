@@ -12,6 +12,7 @@
 
 #include "models/fast/cpu_kernels.h"
 #include "src/core/check.h"
+#include "src/core/core_team.h"
 
 namespace dnd::models {
 
@@ -227,6 +228,245 @@ torch::Tensor UnetInference::Block::operator()(const torch::Tensor& x, const Fil
   return h.add_(residual(x));
 }
 
+// The forward at batch 1 as steps that every rank of a CoreTeam runs on its own share of the outputs. A step
+// is one layer (a flattened convolution), optionally followed by its GroupNorm + Mish (+ FiLM) and by the
+// residual of its block; it reads whole buffers written by earlier steps and writes its share into one or two
+// buffers (the second: the concatenation of an up level's input with its skip). A rank accumulates its share
+// in its own scratch and copies it out at the end: stores into lines that the other core has just read cost
+// a round trip each. The ranks meet after every step.
+namespace {
+
+// One rank's share of a flattened layer for UnetInference's team forward: outputs [begin, end).
+struct TeamPart {
+  torch::Tensor columns;  // (in, end - begin) contiguous: columns[:, begin:end] of the layer
+  int64_t begin = 0, end = 0;
+};
+struct TeamLayer {
+  int64_t in = 0;
+  torch::Tensor bias;            // (out) contiguous
+  std::vector<TeamPart> parts;  // per rank
+};
+
+}  // namespace
+
+struct UnetInference::TeamPlan {
+  struct Target {
+    int buffer = 0;
+    int64_t offset = 0;
+  };
+  struct Step {
+    TeamLayer layer;
+    int input = 0;
+    bool norm = false;
+    GroupNormRows norm_rows;
+    std::vector<std::pair<int64_t, int64_t>> groups;  // per rank: [first, last) of norm_rows' groups
+    int film_index = -1;                              // the block's FiLM (norm only), -1 none
+    bool film_scale = false;
+    bool residual = false;  // add the block's residual: residual_layer of residual_input, or the input itself
+    bool residual_identity = false;
+    TeamLayer residual_layer;
+    int residual_input = 0;
+    std::vector<Target> targets;
+  };
+  std::vector<Step> steps;
+  std::vector<std::vector<float>> buffers;
+  int input_buffer = 0, output_buffer = 0;
+  int64_t max_out = 0;
+  std::vector<std::vector<float>> scratch;  // per rank: output, residual, 4 x GroupNorm's maps
+};
+
+namespace {
+
+// Rank r's share of `units` equal units (GroupNorm groups or channels): [r units / size, (r + 1) units / size).
+std::pair<int64_t, int64_t> share(int64_t units, int rank, int size) {
+  return {units * rank / size, units * (rank + 1) / size};
+}
+
+TeamLayer team_layer(const UnetInference::FlatConv& conv,
+                                          const std::vector<std::pair<int64_t, int64_t>>& ranges) {
+  DND_CHECK(conv.columns.defined(), "UnetInference::use_team: a layer of ", conv.out_channels, " x ",
+            conv.out_length, " outputs runs as itself (its matrix would be too large); the team needs every "
+            "layer flattened");
+  TeamLayer layer;
+  layer.in = conv.columns.size(0);
+  layer.bias = conv.bias.contiguous();
+  for (const auto& [begin, end] : ranges) {
+    layer.parts.push_back({conv.columns.narrow(1, begin, end - begin).contiguous(), begin, end});
+  }
+  return layer;
+}
+
+// One rank's share of a layer into `y`: y = bias[begin:end] + columns[:, begin:end]^T x.
+void apply_part(const TeamLayer& layer, int rank, const float* x, float* y) {
+  const auto& part = layer.parts[static_cast<size_t>(rank)];
+  const int64_t n = part.end - part.begin;
+  if (n == 0) return;
+  affine_columns(x, part.columns.data_ptr<float>(), layer.bias.data_ptr<float>() + part.begin, y, layer.in, n);
+}
+
+}  // namespace
+
+void UnetInference::use_team(std::shared_ptr<CoreTeam> team) {
+  if (!team) {
+    team_.reset();
+    team_plan_.reset();
+    return;
+  }
+  DND_CHECK(!differentiable_, "UnetInference::use_team: a differentiable snapshot runs through autograd, not a team");
+  DND_CHECK(step_film_.device().is_cpu() && step_film_.scalar_type() == torch::kFloat32,
+            "UnetInference::use_team: the snapshot must be float32 on the CPU, it is ", step_film_.scalar_type(),
+            " on ", step_film_.device());
+  const int size = team->size();
+  auto plan = std::make_shared<TeamPlan>();
+  const auto new_buffer = [&](int64_t values) {
+    plan->buffers.emplace_back(static_cast<size_t>(values));
+    return static_cast<int>(plan->buffers.size() - 1);
+  };
+  const auto ranges_of = [&](int64_t units, int64_t unit_values) {
+    std::vector<std::pair<int64_t, int64_t>> ranges;
+    for (int r = 0; r < size; ++r) {
+      const auto [first, last] = share(units, r, size);
+      ranges.emplace_back(first * unit_values, last * unit_values);
+    }
+    return ranges;
+  };
+  // A layer alone (split by output channels), or with its GroupNorm + Mish (split by groups).
+  const auto add_step = [&](int input, const FlatConv& conv, const NormMish* norm) {
+    TeamPlan::Step step;
+    step.input = input;
+    const int64_t out = conv.out_channels * conv.out_length;
+    if (norm) {
+      DND_CHECK(conv.out_channels % norm->groups == 0, "UnetInference::use_team: ", conv.out_channels,
+                " channels in ", norm->groups, " groups");
+      step.norm = true;
+      step.norm_rows = {conv.out_channels, conv.out_length, norm->groups, norm->eps, norm->weight.data_ptr<float>(),
+                        norm->bias.data_ptr<float>()};
+      for (int r = 0; r < size; ++r) step.groups.push_back(share(norm->groups, r, size));
+      step.layer = team_layer(conv, ranges_of(norm->groups, out / norm->groups));
+    } else {
+      step.layer = team_layer(conv, ranges_of(conv.out_channels, conv.out_length));
+    }
+    step.targets.push_back({new_buffer(out), 0});
+    plan->max_out = std::max(plan->max_out, out);
+    plan->steps.push_back(std::move(step));
+    return static_cast<int>(plan->steps.size() - 1);
+  };
+  const auto step_at = [&](int index) -> TeamPlan::Step& { return plan->steps[static_cast<size_t>(index)]; };
+  const auto output_of = [&](int index) { return step_at(index).targets.front().buffer; };
+  const auto add_block = [&](int input, const Block& block) {
+    const int first = add_step(input, block.conv0, &block.norm0);
+    step_at(first).film_index = static_cast<int>(block.film_index);
+    step_at(first).film_scale = block.film_scale;
+    auto& second = step_at(add_step(output_of(first), block.conv1, &block.norm1));
+    second.residual = true;
+    second.residual_input = input;
+    second.residual_identity = !block.residual.columns.defined();
+    if (!second.residual_identity) {
+      std::vector<std::pair<int64_t, int64_t>> ranges;
+      for (const auto& part : second.layer.parts) ranges.emplace_back(part.begin, part.end);
+      second.residual_layer = team_layer(block.residual, ranges);
+    }
+    return static_cast<int>(plan->steps.size() - 1);
+  };
+
+  plan->input_buffer = new_buffer(input_dim_ * horizon_);
+  int h = plan->input_buffer;
+  std::vector<int> skip_steps;
+  for (size_t i = 0; i < down_blocks_.size(); ++i) {
+    int last = -1;
+    for (const auto& block : down_blocks_[i]) {
+      last = add_block(h, block);
+      h = output_of(last);
+    }
+    skip_steps.push_back(last);
+    if (i < downsample_.size()) h = output_of(add_step(h, downsample_[i], nullptr));
+  }
+  int last = -1;
+  for (const auto& block : mid_blocks_) {
+    last = add_block(h, block);
+    h = output_of(last);
+  }
+  for (size_t j = 0; j < up_blocks_.size(); ++j) {
+    // The level's input is [h, skip] side by side: both producers also write their outputs there.
+    auto& skip = step_at(skip_steps[skip_steps.size() - 1 - j]);
+    auto& producer = step_at(last);
+    const int64_t h_values = static_cast<int64_t>(plan->buffers[static_cast<size_t>(h)].size());
+    const int64_t skip_values =
+        static_cast<int64_t>(plan->buffers[static_cast<size_t>(skip.targets.front().buffer)].size());
+    const int joined = new_buffer(h_values + skip_values);
+    producer.targets.push_back({joined, 0});
+    skip.targets.push_back({joined, h_values});
+    h = joined;
+    for (const auto& block : up_blocks_[j]) {
+      last = add_block(h, block);
+      h = output_of(last);
+    }
+    last = add_step(h, upsample_[j], nullptr);
+    h = output_of(last);
+  }
+  h = output_of(add_step(h, final_conv0_, &final_norm_));
+  plan->output_buffer = output_of(add_step(h, final_conv1_, nullptr));
+  for (int r = 0; r < size; ++r) plan->scratch.emplace_back(static_cast<size_t>(6 * plan->max_out));
+  team_plan_ = std::move(plan);
+  team_ = std::move(team);
+}
+
+torch::Tensor UnetInference::team_forward(const torch::Tensor& x, int64_t k, const Film& film) const {
+  auto& plan = *team_plan_;
+  std::vector<const float*> film_rows;
+  for (const auto& offsets : film) {
+    DND_CHECK(offsets.device().is_cpu() && offsets.scalar_type() == torch::kFloat32 && offsets.size(1) == 1 &&
+                  offsets.stride(2) == 1,
+              "UnetInference: the team's forward needs float32 CPU FiLM offsets of batch 1 from condition()");
+    film_rows.push_back(offsets.data_ptr<float>() + k * offsets.stride(0));
+  }
+  // (1, H, D) -> the (D, H) layout of the layers.
+  const auto in = x.contiguous();
+  const float* in_values = in.data_ptr<float>();
+  float* first = plan.buffers[static_cast<size_t>(plan.input_buffer)].data();
+  for (int64_t t = 0; t < horizon_; ++t) {
+    for (int64_t d = 0; d < input_dim_; ++d) first[d * horizon_ + t] = in_values[t * input_dim_ + d];
+  }
+  team_->run([&](int rank) {
+    float* scratch = plan.scratch[static_cast<size_t>(rank)].data();
+    float* y = scratch;
+    float* residual = scratch + plan.max_out;
+    float* maps = scratch + 2 * plan.max_out;
+    for (const auto& step : plan.steps) {
+      const auto& part = step.layer.parts[static_cast<size_t>(rank)];
+      const int64_t n = part.end - part.begin;
+      apply_part(step.layer, rank, plan.buffers[static_cast<size_t>(step.input)].data(), y);
+      if (n > 0 && step.norm) {
+        const auto [first_group, last_group] = step.groups[static_cast<size_t>(rank)];
+        group_norm_mish_groups(y, step.norm_rows, first_group, last_group,
+                               step.film_index >= 0 ? film_rows[static_cast<size_t>(step.film_index)] : nullptr,
+                               step.film_scale, maps);
+      }
+      if (n > 0 && step.residual) {
+        const float* source = plan.buffers[static_cast<size_t>(step.residual_input)].data();
+        if (step.residual_identity) {
+          for (int64_t i = 0; i < n; ++i) y[i] += source[part.begin + i];
+        } else {
+          apply_part(step.residual_layer, rank, source, residual);
+          for (int64_t i = 0; i < n; ++i) y[i] += residual[i];
+        }
+      }
+      for (const auto& target : step.targets) {
+        std::copy(y, y + n, plan.buffers[static_cast<size_t>(target.buffer)].data() + target.offset + part.begin);
+      }
+      team_->barrier();
+    }
+  });
+  // The last layer's (D, H) -> (1, H, D).
+  auto out = torch::empty({1, horizon_, input_dim_}, x.options());
+  float* out_values = out.data_ptr<float>();
+  const float* last = plan.buffers[static_cast<size_t>(plan.output_buffer)].data();
+  for (int64_t t = 0; t < horizon_; ++t) {
+    for (int64_t d = 0; d < input_dim_; ++d) out_values[t * input_dim_ + d] = last[d * horizon_ + t];
+  }
+  return out;
+}
+
 UnetInference::UnetInference(ConditionalUnet1DImpl& unet, int64_t horizon, int64_t num_steps, bool differentiable)
     : horizon_(horizon),
       num_steps_(num_steps),
@@ -342,6 +582,9 @@ torch::Tensor UnetInference::forward(const torch::Tensor& x, int64_t k, const Fi
   DND_CHECK(0 <= k && k < num_steps_, "UnetInference: step ", k, " outside [0, ", num_steps_, ")");
   DND_CHECK(film.size() == film_offsets_.size() && film.front().size(1) == x.size(0),
             "UnetInference: film must be condition(cond) for the batch of x (", x.size(0), ")");
+  if (team_plan_ && x.size(0) == 1 && x.device().is_cpu() && x.scalar_type() == torch::kFloat32) {
+    return team_forward(x, k, film);
+  }
   auto h = x.transpose(1, 2).contiguous();  // (B, D, H)
   std::vector<torch::Tensor> skips;
   for (size_t i = 0; i < down_blocks_.size(); ++i) {

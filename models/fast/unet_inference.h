@@ -25,10 +25,15 @@
 
 #include <cstdint>
 #include <functional>
+#include <memory>
 #include <vector>
 
 #include "models/conditional_unet1d.h"
 #include "models/fast/cpu_kernels.h"
+
+namespace dnd {
+class CoreTeam;
+}
 
 namespace dnd::models {
 
@@ -48,6 +53,14 @@ class UnetInference {
 
   // Predicted noise for x (B, H, D) at step k in [0, K), with film = condition(cond) -> (B, H, D).
   torch::Tensor forward(const torch::Tensor& x, int64_t k, const Film& film) const;
+
+  // From now on a forward at batch 1 on the CPU runs its layers on `team`'s cores (src/core/core_team.h):
+  // each rank computes its share of every layer's outputs (whole GroupNorm groups, from its own contiguous
+  // copy of the layer's matrix columns) and the ranks meet after each layer, about 30 times per call. Every
+  // value is computed as the one-thread forward computes it, so the result is the same to the bit
+  // (tests/models/test_cpu_kernels.cpp). Throws unless the snapshot is frozen, on the CPU in float32 and
+  // every layer flattened. nullptr goes back to one thread. Not for two forwards at once.
+  void use_team(std::shared_ptr<CoreTeam> team);
 
   int64_t horizon() const { return horizon_; }
   int64_t num_steps() const { return num_steps_; }
@@ -97,6 +110,11 @@ class UnetInference {
   torch::Tensor step_film_;            // (K, F)
   torch::Tensor cond_matrix_;          // (F, global_cond_dim)
   std::vector<int64_t> film_offsets_;  // per block: first column in F
+  // use_team's split of every layer over the ranks, and the team.
+  struct TeamPlan;
+  std::shared_ptr<TeamPlan> team_plan_;
+  std::shared_ptr<CoreTeam> team_;
+  torch::Tensor team_forward(const torch::Tensor& x, int64_t k, const Film& film) const;
 };
 
 }  // namespace dnd::models

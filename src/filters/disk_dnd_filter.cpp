@@ -63,7 +63,10 @@ int64_t DiskDndFilter::first_time() const { return datasets::first_sample_time(c
 void DiskDndFilter::reset(const torch::Tensor& initial_state) {
   check_disk_initial_state("DiskDndFilter", initial_state);
   model_->eval();  // once per sequence, not per step
-  if (model_->update) unet_ = std::make_unique<models::UnetInference>(model_->update->inference());
+  if (model_->update) {
+    unet_ = std::make_unique<models::UnetInference>(model_->update->inference());
+    if (team_) unet_->use_team(team_);
+  }
   prior_ = initial_state.slice(1, 0, 2).to(device_, torch::kFloat32);
   velocity_ = initial_state.slice(1, 2, 4).to(device_, torch::kFloat32);
   window_.clear();

@@ -19,6 +19,7 @@
 #include "models/disk_model.h"
 #include "models/fast/unet_inference.h"
 #include "src/core/config.h"
+#include "src/core/core_team.h"
 #include "src/filters/disk_frame_encoder.h"
 #include "src/filters/disk_sensor.h"
 #include "src/filters/filter.h"
@@ -87,6 +88,11 @@ class DiskDndFilter : public Filter, public DiskRollout {
   // From now on the prediction heatmap's token comes from `table` (src/filters/heatmap_token_table.h; built
   // from this filter's model and config) instead of the encoder: one image encoded per step.
   void use_heatmap_table(std::shared_ptr<const HeatmapTokenTable> table) { encoder_.use_table(std::move(table)); }
+  // From now on the U-Net's calls at batch 1 (the estimate; not the belief's samples) run on `team`'s cores
+  // (models/fast/unet_inference.h, `use_team`), with the same estimates to the bit. For the latency of one
+  // step on two cores where LibTorch runs one intra-op thread: the team's partner works only inside the
+  // U-Net calls. Takes effect at the next reset; nullptr goes back to one thread.
+  void use_core_team(std::shared_ptr<CoreTeam> team) { team_ = std::move(team); }
   models::DiskModel& model() { return model_; }
 
   // Images passed through the ViNT encoder since construction: frames, and prediction heatmaps.
@@ -104,6 +110,7 @@ class DiskDndFilter : public Filter, public DiskRollout {
   at::Generator belief_generator_;  // diffusion.belief_samples' noise
   torch::Device device_;
   std::unique_ptr<models::UnetInference> unet_;  // dnd: the U-Net at the weights of the last reset
+  std::shared_ptr<CoreTeam> team_;                // the U-Net's cores at batch 1, or nullptr
   DiskFrameEncoder encoder_;
   FrameTokenWindow window_;
   torch::Tensor prior_, velocity_;

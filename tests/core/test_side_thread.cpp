@@ -4,11 +4,13 @@
 #include <torch/torch.h>
 
 #include <atomic>
+#include <chrono>
 #include <stdexcept>
 #include <thread>
 #include <utility>
 #include <vector>
 
+#include "src/core/core_team.h"
 #include "src/core/jobs_ahead.h"
 #include "src/core/side_thread.h"
 
@@ -112,5 +114,51 @@ TEST_CASE("JobsAhead: every job once, in the consumer's order, in groups, errors
     CHECK_THROWS_AS(jobs.wait_for(2), std::logic_error);
     CHECK_THROWS_AS(jobs.wait_for(5), std::out_of_range);
     CHECK_THROWS_AS(dnd::JobsAhead(-1, [](int64_t, int64_t) {}), std::invalid_argument);
+  }
+}
+
+TEST_CASE("CoreTeam: every rank runs the job, barriers order their writes, errors unwind every rank",
+          "[core][parallel]") {
+  SECTION("each rank on its own thread; after a barrier each sees what the others wrote before it") {
+    for (const int size : {1, 2, 3}) {
+      dnd::CoreTeam team(size, /*spin_microseconds=*/50);
+      std::vector<int> written(static_cast<size_t>(size)), sums(static_cast<size_t>(size));
+      std::vector<std::thread::id> threads(static_cast<size_t>(size));
+      for (int round = 1; round <= 200; ++round) {
+        team.run([&](int rank) {
+          threads[static_cast<size_t>(rank)] = std::this_thread::get_id();
+          written[static_cast<size_t>(rank)] = round * (rank + 1);
+          team.barrier();
+          int sum = 0;
+          for (const int w : written) sum += w;
+          sums[static_cast<size_t>(rank)] = sum;
+          team.barrier();  // nobody writes the next round's values before every rank has summed
+        });
+        const int expected = round * size * (size + 1) / 2;
+        for (const int sum : sums) REQUIRE(sum == expected);
+        if (round == 100) std::this_thread::sleep_for(std::chrono::milliseconds(5));  // the partners sleep
+      }
+      CHECK(threads[0] == std::this_thread::get_id());
+      for (int r = 1; r < size; ++r) CHECK(threads[static_cast<size_t>(r)] != threads[0]);
+    }
+  }
+  SECTION("a rank's exception is rethrown; the ranks waiting at a barrier stop waiting; the team goes on") {
+    dnd::CoreTeam team(2);
+    std::atomic<int> passed{0};
+    for (const int thrower : {0, 1}) {
+      CHECK_THROWS_WITH(team.run([&](int rank) {
+                          if (rank == thrower) throw std::runtime_error("rank failed");
+                          team.barrier();
+                          ++passed;
+                        }),
+                        "rank failed");
+    }
+    CHECK(passed == 0);
+    team.run([&](int) {
+      team.barrier();
+      ++passed;
+    });
+    CHECK(passed == 2);
+    CHECK_THROWS_WITH(dnd::CoreTeam(0), Catch::Contains("size must be >= 1"));
   }
 }

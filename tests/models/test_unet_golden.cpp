@@ -8,6 +8,7 @@
 #include "models/diffusion_update.h"
 #include "models/fast/unet_inference.h"
 #include "src/core/checkpoint.h"
+#include "src/core/core_team.h"
 #include "src/core/rng.h"
 
 using dnd::testing::max_abs_diff;
@@ -255,6 +256,46 @@ TEST_CASE("ConditionalUnet1D options: shapes, scale FiLM, two levels, errors", "
     CHECK_THROWS_WITH(frozen.forward(torch::randn({1, 4, 2}), steps, frozen.condition(torch::randn({1, 24}))),
                       Catch::Contains("step 6 outside [0, 6)"));
     CHECK_THROWS_WITH(dnd::models::UnetInference(*unet, 3, steps), Catch::Contains("horizon 3"));
+  }
+  SECTION("UnetInference on a CoreTeam predicts the same noise to the bit as on one thread") {
+    // The disk cpu preset's U-Net (bias FiLM, kernel 3) and a scale-FiLM one with kernel 5; teams of 2 and 3
+    // ranks (3 ranks share 8 groups unevenly, 2 / 3 / 3, and the last layer's 2 channels with one idle).
+    dnd::UnetConfig disk;
+    disk.global_cond_dim = 32;
+    dnd::UnetConfig scaled = disk;
+    scaled.down_dims = {16, 32};
+    scaled.kernel_size = 5;
+    scaled.cond_predict_scale = true;
+    scaled.input_dim = 3;
+    for (const auto& c : {disk, scaled}) {
+      dnd::models::ConditionalUnet1D unet(c);
+      for (auto& p : unet->parameters()) p.add_(0.1 * torch::randn_like(p));
+      const int64_t steps = 5, horizon = 4;
+      dnd::models::UnetInference frozen(*unet, horizon, steps);
+      const auto x = torch::randn({1, horizon, c.input_dim}), cond = torch::randn({1, c.global_cond_dim});
+      const auto film = frozen.condition(cond);
+      std::vector<torch::Tensor> alone;
+      for (int64_t k = 0; k < steps; ++k) alone.push_back(frozen.forward(x, k, film));
+      for (const int ranks : {2, 3}) {
+        frozen.use_team(std::make_shared<dnd::CoreTeam>(ranks));
+        for (int64_t k = 0; k < steps; ++k) {
+          INFO("levels " << c.down_dims.size() << ", " << ranks << " ranks, k " << k);
+          CHECK(torch::equal(frozen.forward(x, k, film), alone[static_cast<size_t>(k)]));
+        }
+        // Other batches run as before.
+        const auto x3 = torch::randn({3, horizon, c.input_dim}), cond3 = torch::randn({3, c.global_cond_dim});
+        const auto with_team = frozen.forward(x3, 1, frozen.condition(cond3));
+        frozen.use_team(nullptr);
+        CHECK(torch::equal(with_team, frozen.forward(x3, 1, frozen.condition(cond3))));
+      }
+    }
+    dnd::models::ConditionalUnet1D unet(scaled);
+    dnd::models::UnetInference long_horizon(*unet, 64, 3);  // level 0's layers run as convolutions
+    CHECK_THROWS_WITH(long_horizon.use_team(std::make_shared<dnd::CoreTeam>(2)),
+                      Catch::Contains("runs as itself") && Catch::Contains("every layer flattened"));
+    torch::AutoGradMode with_grad(true);
+    dnd::models::UnetInference tracked(*unet, 4, 3, /*differentiable=*/true);
+    CHECK_THROWS_WITH(tracked.use_team(std::make_shared<dnd::CoreTeam>(2)), Catch::Contains("differentiable"));
   }
   SECTION("wrong shapes are errors that say what was expected") {
     const dnd::UnetConfig reference;  // input 2, condition 256, levels [64, 128, 256]

@@ -10,6 +10,7 @@
 #include "datasets/disk_generator.h"
 #include "eval/disk_eval.h"
 #include "eval/periodic_eval.h"
+#include "src/core/core_team.h"
 #include "src/core/rng.h"
 #include "src/filters/disk_dnd_filter.h"
 #include "src/filters/disk_methods.h"
@@ -117,6 +118,17 @@ TEST_CASE("disk filter: online step equals offline run and encodes each frame on
     CHECK(beside.frames_encoded() == offline.frames_encoded());
     CHECK(beside.heatmaps_encoded() == offline.heatmaps_encoded());
     CHECK_FALSE(offline.encodes_beside());
+  }
+  {
+    // The U-Net's calls on a team of two cores, at batch 1 where the team runs: the one-thread estimates to
+    // the bit, K team jobs per step.
+    const auto one = frames.narrow(1, 0, 1), first = initial.narrow(0, 0, 1);
+    dnd::filters::DiskDndFilter alone(model, config, dnd::make_cpu_generator(11));
+    dnd::filters::DiskDndFilter teamed(model, config, dnd::make_cpu_generator(11));
+    const auto team = std::make_shared<dnd::CoreTeam>(2);
+    teamed.use_core_team(team);
+    CHECK(torch::equal(teamed.run(one, first), alone.run(one, first)));
+    CHECK(team->jobs() == config.diffusion.num_steps * (frames.size(0) - t0));
   }
   {
     // Pipelined over the recorded sequence: the frames encoded ahead on the side thread (one, three or the

@@ -1,0 +1,115 @@
+#include "src/core/core_team.h"
+
+#include <chrono>
+#include <stdexcept>
+#include <string>
+
+#if defined(__x86_64__) || defined(__i386__)
+#include <immintrin.h>
+#define DND_SPIN_PAUSE() _mm_pause()
+#else
+#define DND_SPIN_PAUSE() std::this_thread::yield()
+#endif
+
+namespace dnd {
+namespace {
+
+// Thrown at a barrier on the ranks that were waiting when another rank threw; `run` reports the first
+// exception, not this one.
+struct TeamAborted {};
+
+}  // namespace
+
+CoreTeam::CoreTeam(int size, double spin_microseconds) : size_(size), spin_microseconds_(spin_microseconds) {
+  if (size < 1) throw std::invalid_argument("CoreTeam: size must be >= 1, got " + std::to_string(size));
+  for (int rank = 1; rank < size; ++rank) partners_.emplace_back([this, rank] { partner_loop(rank); });
+}
+
+CoreTeam::~CoreTeam() {
+  {
+    const std::lock_guard<std::mutex> lock(mutex_);
+    stop_ = true;
+  }
+  wake_.notify_all();
+  for (auto& partner : partners_) partner.join();
+}
+
+void CoreTeam::run_rank(int rank) {
+  try {
+    (*job_)(rank);
+  } catch (const TeamAborted&) {
+    // another rank's exception is the one reported
+  } catch (...) {
+    aborted_.store(true, std::memory_order_release);
+    const std::lock_guard<std::mutex> lock(mutex_);
+    if (!error_) error_ = std::current_exception();
+  }
+}
+
+void CoreTeam::partner_loop(int rank) {
+  using Clock = std::chrono::steady_clock;
+  int64_t seen = 0;
+  while (true) {
+    // Spin for the next job, then sleep until it comes.
+    const auto spin_until =
+        Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                           std::chrono::duration<double, std::micro>(spin_microseconds_));
+    int polls = 0;
+    while (job_generation_.load(std::memory_order_acquire) == seen) {
+      DND_SPIN_PAUSE();
+      if (++polls % 64 == 0 && Clock::now() > spin_until) break;
+    }
+    if (job_generation_.load(std::memory_order_acquire) == seen) {
+      std::unique_lock<std::mutex> lock(mutex_);
+      ++sleeping_;
+      wake_.wait(lock, [&] { return stop_ || job_generation_.load(std::memory_order_acquire) != seen; });
+      --sleeping_;
+      if (stop_) return;
+    }
+    seen = job_generation_.load(std::memory_order_acquire);
+    run_rank(rank);
+    finished_.fetch_add(1, std::memory_order_acq_rel);
+  }
+}
+
+void CoreTeam::run(const std::function<void(int rank)>& job) {
+  const std::lock_guard<std::mutex> one_job(run_mutex_);
+  job_ = &job;
+  ++jobs_;
+  aborted_.store(false, std::memory_order_relaxed);
+  finished_.store(0, std::memory_order_relaxed);
+  arrived_.store(0, std::memory_order_relaxed);  // a job that threw may have left a barrier half counted
+  bool wake = false;
+  {
+    const std::lock_guard<std::mutex> lock(mutex_);
+    error_ = nullptr;
+    job_generation_.fetch_add(1, std::memory_order_acq_rel);
+    wake = sleeping_ > 0;
+  }
+  if (wake) wake_.notify_all();
+  run_rank(0);
+  while (finished_.load(std::memory_order_acquire) < size_ - 1) DND_SPIN_PAUSE();
+  job_ = nullptr;
+  std::exception_ptr error;
+  {
+    const std::lock_guard<std::mutex> lock(mutex_);
+    error = error_;
+  }
+  if (error) std::rethrow_exception(error);
+}
+
+void CoreTeam::barrier() {
+  if (size_ == 1) return;
+  const int64_t generation = barrier_generation_.load(std::memory_order_acquire);
+  if (arrived_.fetch_add(1, std::memory_order_acq_rel) == size_ - 1) {
+    arrived_.store(0, std::memory_order_relaxed);
+    barrier_generation_.store(generation + 1, std::memory_order_release);
+    return;
+  }
+  while (barrier_generation_.load(std::memory_order_acquire) == generation) {
+    if (aborted_.load(std::memory_order_acquire)) throw TeamAborted{};
+    DND_SPIN_PAUSE();
+  }
+}
+
+}  // namespace dnd
