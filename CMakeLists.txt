@@ -55,6 +55,8 @@ endif()
 # One library per folder, of every source in it (a new file needs no line here); dependencies point one way:
 # core <- models, datasets <- filters <- train <- eval <- experiments <- dnd (checked by .ci/check_includes).
 file(GLOB dnd_core_sources CONFIGURE_DEPENDS src/core/*.cpp src/core/config/*.cpp)
+# DdpmScheduler::step's loop rounds after every operation as LibTorch's ops do (the same samples to the bit).
+set_source_files_properties(src/core/ddpm_scheduler.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 add_library(dnd_core STATIC ${dnd_core_sources})
 target_include_directories(dnd_core PUBLIC ${CMAKE_SOURCE_DIR})
 find_package(ZLIB REQUIRED)  # CRC-32 for the archives src/core/torch_archive.cpp rewrites

@@ -122,6 +122,18 @@ void filter_rows(const Config& config, const std::shared_ptr<filters::HeatmapTok
     out[i].filter_step = true;
     out[i].diffusion_steps = k;
   }
+  if (model->update) {
+    // The update alone: the K reverse steps (noise, U-Net call, sampler step) from a condition, as the
+    // filter's step runs them; beside the K U-Net calls of `unet_call_b1` it shows what the sampler adds.
+    auto unet = model->update->inference();
+    const auto cond = torch::randn({1, config.model.unet.global_cond_dim}, generator).to(device);
+    const auto update = [&] { model->update->estimate(unet, cond, generator); };
+    out.push_back(time_calls(fmt::format("update_b1_k{}", k), update, min_seconds));
+    if (at::get_num_threads() == 1 && device.is_cpu()) {
+      unet.use_team(std::make_shared<CoreTeam>(2));
+      out.push_back(time_calls(fmt::format("update_b1_k{}_team", k), update, min_seconds));
+    }
+  }
 }
 
 // The sensor's parts on the model of the config: the image encoder on one image, on the frame and heatmap

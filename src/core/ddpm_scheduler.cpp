@@ -4,6 +4,7 @@
 
 #include <ATen/ATen.h>
 
+#include <algorithm>
 #include <cmath>
 #include <vector>
 
@@ -25,6 +26,15 @@ std::vector<double> cosine_betas(int64_t k_steps, double max_beta) {
     betas[static_cast<size_t>(i)] = std::min(1.0 - abar(t2) / abar(t1), max_beta);
   }
   return betas;
+}
+
+// Whether step() may run as one loop: float32 CPU tensors of one shape, no gradient recorded (the loop reads
+// contiguous copies where they are views, as the U-Net's transposed output is).
+bool plain_cpu_floats(const torch::Tensor& eps, const torch::Tensor& sample, const torch::Tensor& noise) {
+  for (const auto* t : {&eps, &sample, &noise}) {
+    if (!t->device().is_cpu() || t->scalar_type() != torch::kFloat32 || t->sizes() != sample.sizes()) return false;
+  }
+  return !(at::GradMode::is_enabled() && (eps.requires_grad() || sample.requires_grad() || noise.requires_grad()));
 }
 
 }  // namespace
@@ -85,22 +95,47 @@ torch::Tensor DdpmScheduler::step(const torch::Tensor& eps_pred, int64_t k, cons
                                   const torch::Tensor& noise) const {
   DND_CHECK(eps_pred.sizes() == sample.sizes(), "step: prediction ", eps_pred.sizes(), " and sample ",
             sample.sizes(), " differ");
-  const auto x0 = predict_x0(eps_pred, k, sample);
+  DND_CHECK(0 <= k && k < num_steps_, "diffusion step ", k, " outside [0, ", num_steps_, ")");
   const double abar = alpha_cumprod_at(k), abar_prev = alpha_cumprod_at(k - 1);
+  const double alpha = abar / abar_prev, beta = 1.0 - alpha;
+  const double x0_coeff = std::sqrt(abar_prev) * beta / (1.0 - abar);
+  const double sample_coeff = std::sqrt(alpha) * (1.0 - abar_prev) / (1.0 - abar);
+  if (k > 0) {
+    DND_CHECK(deterministic_ || (noise.defined() && noise.sizes() == sample.sizes()), "step: noise of shape ",
+              sample.sizes(), " needed for k = ", k);
+  }
+  if (!deterministic_ && plain_cpu_floats(eps_pred, sample, k > 0 ? noise : sample)) {
+    // The ops below as one loop, each value rounded to float after every operation as LibTorch's ops round it
+    // (CMakeLists.txt builds this file with -ffp-contract=off: no fused multiply-adds), so the result is
+    // the same to the bit; at the filter's batch 1 the ops' dispatch was most of a step's cost.
+    const float eps_scale = static_cast<float>(std::sqrt(1.0 - abar));
+    const float x0_divisor = static_cast<float>(std::sqrt(abar));
+    const float low = static_cast<float>(-clip_range_), high = static_cast<float>(clip_range_);
+    const float a = static_cast<float>(x0_coeff), b = static_cast<float>(sample_coeff);
+    const float noise_scale = k > 0 ? static_cast<float>(sigma(k)) : 0.0f;
+    const auto eps_values = eps_pred.contiguous(), sample_values = sample.contiguous();
+    const auto noise_values = k > 0 ? noise.contiguous() : torch::Tensor();
+    auto prev = torch::empty(sample.sizes(), sample.options());
+    const float* e = eps_values.data_ptr<float>();
+    const float* x = sample_values.data_ptr<float>();
+    const float* z = k > 0 ? noise_values.data_ptr<float>() : nullptr;
+    float* out = prev.data_ptr<float>();
+    for (int64_t i = 0, n = sample.numel(); i < n; ++i) {
+      float x0 = (x[i] - eps_scale * e[i]) / x0_divisor;
+      if (clip_sample_) x0 = std::min(std::max(x0, low), high);
+      const float mean = a * x0 + b * x[i];
+      out[i] = z ? mean + noise_scale * z[i] : mean;
+    }
+    return prev;
+  }
+  const auto x0 = predict_x0(eps_pred, k, sample);
   if (deterministic_) {
     // The noise direction that, with the clipped x0, gives back x_k: eps itself where nothing was clipped.
     const auto eps = (sample - std::sqrt(abar) * x0) / std::sqrt(1.0 - abar);
     return std::sqrt(abar_prev) * x0 + std::sqrt(1.0 - abar_prev) * eps;
   }
-  const double alpha = abar / abar_prev, beta = 1.0 - alpha;
-  const double x0_coeff = std::sqrt(abar_prev) * beta / (1.0 - abar);
-  const double sample_coeff = std::sqrt(alpha) * (1.0 - abar_prev) / (1.0 - abar);
   auto prev = x0_coeff * x0 + sample_coeff * sample;
-  if (k > 0) {
-    DND_CHECK(noise.defined() && noise.sizes() == sample.sizes(), "step: noise of shape ", sample.sizes(),
-              " needed for k = ", k);
-    prev = prev + sigma(k) * noise;
-  }
+  if (k > 0) prev = prev + sigma(k) * noise;
   return prev;
 }
 

@@ -140,6 +140,32 @@ TEST_CASE("ddpm scheduler: schedule values, noising and the reverse step", "[ddp
           Approx(std::sqrt(abar4) + std::sqrt(1 - abar4) * eps_clipped).margin(1e-5));
   }
 
+  SECTION("the step's loop over plain CPU floats equals LibTorch's ops to the bit") {
+    // Without autograd, float32 contiguous CPU tensors take one loop; with a gradient to record, the ops.
+    // Shapes that LibTorch's kernels run vectorised (16, 400 values) and with a scalar tail (15); values
+    // up to 3 so that x0 is clipped.
+    for (const bool clip : {true, false}) {
+      DiffusionConfig c;
+      c.clip_sample = clip;
+      const DdpmScheduler s(c);
+      for (const auto& shape : {std::vector<int64_t>{1, 4, 4}, {3, 5, 1}, {50, 4, 2}}) {
+        const auto x = 3 * torch::randn(shape), eps = torch::randn(shape), z = torch::randn(shape);
+        for (const int64_t k : {int64_t{0}, int64_t{1}, int64_t{5}, s.num_steps() - 1}) {
+          INFO("clip " << clip << ", " << x.numel() << " values, k " << k);
+          const auto noise = k > 0 ? z : torch::Tensor();
+          const auto fast = s.step(eps, k, x, noise);
+          // A transposed view, as the U-Net snapshot returns its prediction, takes the loop too.
+          const auto from_view = s.step(eps.transpose(0, 2).contiguous().transpose(0, 2), k, x, noise);
+          torch::AutoGradMode with_grad(true);
+          const auto tracked = s.step(eps.clone().requires_grad_(), k, x, noise);
+          REQUIRE(tracked.requires_grad());
+          CHECK(torch::equal(fast, tracked.detach()));
+          CHECK(torch::equal(from_view, fast));
+        }
+      }
+    }
+  }
+
   SECTION("the step is differentiable: d x_{k-1} / d eps is the closed-form coefficient") {
     const auto s = make_scheduler(10);
     const auto eps = torch::full({1, 1, 1}, 0.2, torch::requires_grad());
