@@ -150,6 +150,12 @@ void sensor_rows(models::DiskModel& model, const Config& config, double min_seco
     out.back().work = count_work(fn);
   };
   timed_and_counted("sensor_encode_image_b1", [&] { model->vision_encoder->encode_images(normalized); });
+  if (at::get_num_threads() == 1 && device.is_cpu()) {
+    // EfficientNet-B0's 1x1 convolutions shared with a second core (models/fast/cpu_kernels.h).
+    CoreTeam team(2);
+    const CoreTeam::Use use(&team);
+    timed_and_counted("sensor_encode_image_b1_team", [&] { model->vision_encoder->encode_images(normalized); });
+  }
   const auto pair = torch::cat({normalized, normalized});
   timed_and_counted("sensor_encode_frame_and_heatmap_b1", [&] { model->vision_encoder->encode_images(pair); });
   const auto batch = normalized.expand({8, -1, -1, -1}).contiguous();

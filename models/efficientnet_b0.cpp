@@ -114,7 +114,7 @@ MBConvBlockImpl::MBConvBlockImpl(const MBConvArgs& a) : args(a) {
 
 torch::Tensor MBConvBlockImpl::forward(const torch::Tensor& inputs, double drop_connect_rate) {
   torch::Tensor x = inputs;
-  if (_expand_conv) x = norm_swish(_bn0, _expand_conv->forward(x), true);
+  if (_expand_conv) x = norm_swish(_bn0, pointwise_conv_for_inference(x, _expand_conv->weight), true);
   if (!depthwise_pad.empty()) x = F::pad(x, F::PadFuncOptions(depthwise_pad));
   torch::Tensor squeezed;  // (B, C, 1, 1): the mean over space
   x = norm_swish(_bn1, depthwise(x), true, &squeezed);
@@ -123,7 +123,7 @@ torch::Tensor MBConvBlockImpl::forward(const torch::Tensor& inputs, double drop_
   // Without autograd x is this block's own temporary: gate it in place.
   x = at::GradMode::is_enabled() ? gate * x : x.mul_(gate);
 
-  x = norm_swish(_bn2, _project_conv->forward(x), false);
+  x = norm_swish(_bn2, pointwise_conv_for_inference(x, _project_conv->weight), false);
   if (args.stride == 1 && args.in_filters == args.out_filters) {
     if (is_training() && drop_connect_rate > 0) {
       // Stochastic depth per sample: keep with probability 1 - rate and rescale the kept ones.
@@ -189,7 +189,7 @@ torch::Tensor EfficientNetB0Impl::forward(const torch::Tensor& x) {
     h = _blocks[i]->as<MBConvBlock>()->forward(
         h, options.drop_connect_rate * static_cast<double>(i) / num_blocks);
   }
-  return norm_swish(_bn1, _conv_head->forward(h), true);
+  return norm_swish(_bn1, pointwise_conv_for_inference(h, _conv_head->weight), true);
 }
 
 torch::Tensor EfficientNetB0Impl::forward_pooled(const torch::Tensor& x) {

@@ -1,5 +1,9 @@
 #include "src/core/core_team.h"
 
+#include <ATen/Parallel.h>
+#include <ATen/core/grad_mode.h>
+#include <c10/core/InferenceMode.h>
+
 #include <chrono>
 #include <stdexcept>
 #include <string>
@@ -13,6 +17,8 @@
 
 namespace dnd {
 namespace {
+
+thread_local CoreTeam* current_team = nullptr;
 
 // Thrown at a barrier on the ranks that were waiting when another rank threw; `run` reports the first
 // exception, not this one.
@@ -36,6 +42,15 @@ CoreTeam::~CoreTeam() {
 
 void CoreTeam::run_rank(int rank) {
   try {
+    if (rank == 0) {
+      (*job_)(rank);
+      return;
+    }
+    // A partner runs with the caller's autograd modes and LibTorch's intra-op thread count (a new thread
+    // would otherwise see OpenMP's default of every core).
+    c10::InferenceMode inference_mode(inference_);
+    at::AutoGradMode grad_mode(grad_enabled_);
+    if (at::get_num_threads() != intra_op_threads_) at::init_num_threads();
     (*job_)(rank);
   } catch (const TeamAborted&) {
     // another rank's exception is the one reported
@@ -76,6 +91,9 @@ void CoreTeam::run(const std::function<void(int rank)>& job) {
   const std::lock_guard<std::mutex> one_job(run_mutex_);
   job_ = &job;
   ++jobs_;
+  grad_enabled_ = at::GradMode::is_enabled();
+  inference_ = c10::InferenceMode::is_enabled();
+  intra_op_threads_ = at::get_num_threads();
   aborted_.store(false, std::memory_order_relaxed);
   finished_.store(0, std::memory_order_relaxed);
   arrived_.store(0, std::memory_order_relaxed);  // a job that threw may have left a barrier half counted
@@ -111,5 +129,11 @@ void CoreTeam::barrier() {
     DND_SPIN_PAUSE();
   }
 }
+
+CoreTeam* CoreTeam::current() { return current_team; }
+
+CoreTeam::Use::Use(CoreTeam* team) : previous_(current_team) { current_team = team; }
+
+CoreTeam::Use::~Use() { current_team = previous_; }
 
 }  // namespace dnd

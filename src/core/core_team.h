@@ -5,9 +5,9 @@
 // work. The U-Net snapshot runs its layers this way (models/fast/unet_inference.h, `use_team`).
 //
 // After a job the partners spin for `spin_microseconds`, so that a job that follows soon (the next of K U-Net
-// calls) starts at once, then sleep until the next. A job must run no LibTorch op that forks OpenMP threads
-// on a partner rank (the partners would then compete with that team for the cores); plain loops over
-// memory are what it is for. If any rank throws, the ranks waiting at a barrier stop waiting and unwind too,
+// calls) starts at once, then sleep until the next. The partners run with the caller's grad mode, inference
+// mode and LibTorch's intra-op thread count; use a team where that count is 1 (LibTorch ops inside a job
+// would otherwise fork OpenMP threads onto the team's cores). If any rank throws, the ranks waiting at a barrier stop waiting and unwind too,
 // and `run` rethrows the first exception once every rank has returned; the team stays usable.
 #pragma once
 
@@ -41,6 +41,20 @@ class CoreTeam {
   // Inside a job: returns once every rank has called it (the same number of times).
   void barrier();
 
+  // The team that batch-1 inference kernels on this thread may share their work with (nullptr: none), set
+  // for a scope by Use. Kernels that look it up: models/fast/cpu_kernels.h, pointwise_conv_for_inference.
+  static CoreTeam* current();
+  class Use {
+   public:
+    explicit Use(CoreTeam* team);
+    ~Use();
+    Use(const Use&) = delete;
+    Use& operator=(const Use&) = delete;
+
+   private:
+    CoreTeam* previous_;
+  };
+
  private:
   void partner_loop(int rank);
   void run_rank(int rank);
@@ -50,6 +64,8 @@ class CoreTeam {
   std::mutex run_mutex_;  // one job at a time
   const std::function<void(int)>* job_ = nullptr;
   int64_t jobs_ = 0;
+  bool grad_enabled_ = false, inference_ = false;  // the caller's, for the partners
+  int intra_op_threads_ = 1;
 
   alignas(64) std::atomic<int64_t> job_generation_{0};  // changed under mutex_ when a job starts
   alignas(64) std::atomic<int> finished_{0};            // partners done with the current job

@@ -77,6 +77,7 @@ Belief DiskDndFilter::step(const torch::Tensor& frame) {
   DND_CHECK(prior_.defined(), "DiskDndFilter::step before reset");
   check_disk_frame("DiskDndFilter", frame, prior_.size(0));
   torch::NoGradGuard no_grad;
+  const CoreTeam::Use share_with(team_.get());  // the image encoder's 1x1 convolutions
   // Encode: the frame, and the prior's heatmap where this step's update uses it.
   const bool heatmap = time_ >= first_time() && config_.disk.use_prediction;
   const auto tokens = encoder_.encode(frame, heatmap ? prior_ : torch::Tensor());

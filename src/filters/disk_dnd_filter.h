@@ -88,10 +88,12 @@ class DiskDndFilter : public Filter, public DiskRollout {
   // From now on the prediction heatmap's token comes from `table` (src/filters/heatmap_token_table.h; built
   // from this filter's model and config) instead of the encoder: one image encoded per step.
   void use_heatmap_table(std::shared_ptr<const HeatmapTokenTable> table) { encoder_.use_table(std::move(table)); }
-  // From now on the U-Net's calls at batch 1 (the estimate; not the belief's samples) run on `team`'s cores
-  // (models/fast/unet_inference.h, `use_team`), with the same estimates to the bit. For the latency of one
-  // step on two cores where LibTorch runs one intra-op thread: the team's partner works only inside the
-  // U-Net calls. Takes effect at the next reset; nullptr goes back to one thread.
+  // From now on a step at batch 1 shares its work with `team`'s cores where LibTorch runs one intra-op
+  // thread: the U-Net's calls (the estimate's, not the belief's samples; models/fast/unet_inference.h,
+  // `use_team`: the same values to the bit) and EfficientNet-B0's 1x1 convolutions
+  // (pointwise_conv_for_inference: equal to float rounding). For the latency of one step on two cores; not
+  // with the beside mode, whose side thread would make three. Takes effect at the next reset; nullptr goes
+  // back to one thread.
   void use_core_team(std::shared_ptr<CoreTeam> team) { team_ = std::move(team); }
   models::DiskModel& model() { return model_; }
 

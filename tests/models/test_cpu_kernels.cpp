@@ -3,11 +3,13 @@
 #include <torch/torch.h>
 
 #include <cmath>
+#include <tuple>
 #include <utility>
 #include <vector>
 
 #include "models/efficientnet_b0.h"
 #include "models/fast/cpu_kernels.h"
+#include "src/core/core_team.h"
 
 using dnd::testing::max_abs_diff;
 
@@ -173,5 +175,37 @@ TEST_CASE("CPU kernels: group_norm_swish, group_norm_mish_, affine_columns, line
     torch::NoGradGuard no_grad;
     const auto fused = net->forward(x);
     CHECK(max_abs_diff(fused, modules) <= 1e-4 * (1 + modules.abs().max().item<double>()));
+  }
+  SECTION("1x1 convolutions on a CoreTeam equal conv2d: by rows of pixels, by output channels; EfficientNet too") {
+    dnd::CoreTeam team(2);
+    // 8 x 8 pixels and up split by rows (odd counts: uneven shares), 4 x 4 by output channels.
+    for (const auto& [side, in, out] : {std::tuple<int64_t, int64_t, int64_t>{9, 24, 40}, {8, 80, 480},
+                                        {4, 1152, 321}}) {
+      const auto x = torch::randn({1, in, side, side}).contiguous(at::MemoryFormat::ChannelsLast);
+      const auto weight = torch::randn({out, in, 1, 1});
+      const auto expected = torch::conv2d(x, weight);
+      const int64_t jobs = team.jobs();
+      torch::NoGradGuard no_grad;
+      const dnd::CoreTeam::Use use(&team);
+      const auto got = dnd::models::pointwise_conv_for_inference(x, weight);
+      INFO(side << " x " << side << " pixels, " << in << " -> " << out);
+      CHECK(team.jobs() == jobs + 1);
+      CHECK(got.is_contiguous(at::MemoryFormat::ChannelsLast));
+      // float32 sums of up to 1152 unit products in BLAS's blocks: 2e-6 of the output's scale (~34)
+      CHECK(max_abs_diff(got, expected) <= 2e-6 * (1 + expected.abs().max().item<double>()));
+    }
+    dnd::models::EfficientNetB0 net;
+    net->eval();
+    const auto x = torch::randn({1, 3, 128, 128});
+    torch::NoGradGuard no_grad;
+    const auto alone = net->forward(x);
+    const int64_t jobs = team.jobs();
+    const dnd::CoreTeam::Use use(&team);
+    const auto shared = net->forward(x);
+    CHECK(team.jobs() - jobs == 32);  // 15 expansions, 16 projections and the head
+    CHECK(max_abs_diff(shared, alone) <= 1e-5 * (1 + alone.abs().max().item<double>()));
+    // A batch of 2 (or a gradient to record) runs conv2d as before.
+    net->forward(torch::randn({2, 3, 64, 64}));
+    CHECK(team.jobs() - jobs == 32);
   }
 }
