@@ -6,12 +6,14 @@
 // Tests: tests/models/test_cpu_kernels.cpp.
 //
 // group_norm_swish: GroupNorm then Swish (x * sigmoid(x)) in one pass over a channels-last map. EfficientNet-B0
-// applies this pair 31 times per image (and GroupNorm alone 16 times).
+// applies this pair 33 times per image (and GroupNorm alone 16 times).
 //   x (B, C, H, W) float32, channels-last contiguous, on the CPU; norm a GroupNorm of C channels (affine)
 //   -> (B, C, H, W) channels-last: GroupNorm(x), then Swish where `swish`; with `channel_means`, also the
 //   output's mean over space per channel (B, C, 1, 1), the squeeze of a squeeze-and-excitation that follows.
 //   Equal to GroupNorm + SiLU to ~3e-6 on unit-scale inputs. `fused_group_norm_applies` says when a caller may
-//   use it instead of the two modules.
+//   use it instead of the two modules. At batch 1, where a CoreTeam is current on this thread
+//   (src/core/core_team.h), its ranks share the map's rows of pixels (the sums in another order: equal to
+//   float rounding).
 #pragma once
 
 #include <torch/nn/modules/normalization.h>

@@ -12,6 +12,7 @@
 
 #include "models/fast/cpu_clones.h"
 #include "src/core/check.h"
+#include "src/core/core_team.h"
 
 namespace dnd::models {
 namespace {
@@ -131,6 +132,53 @@ torch::Tensor group_norm_swish(const torch::Tensor& x, const torch::nn::GroupNor
   const float* in = x.data_ptr<float>();
   float* out = y.data_ptr<float>();
   float* mean_out = channel_means ? means.data_ptr<float>() : nullptr;
+  // The scale and shift per channel from the per-channel sums of the whole map.
+  const auto scale_and_shift = [&](const double* sum, const double* square_sum, float* scale, float* shift) {
+    for (int64_t g = 0; g < groups; ++g) {
+      double s = 0, s2 = 0;
+      for (int64_t c = g * per_group; c < (g + 1) * per_group; ++c) {
+        s += sum[c];
+        s2 += square_sum[c];
+      }
+      const double n = static_cast<double>(per_group * pixels), mean = s / n;
+      const double rstd = 1.0 / std::sqrt(std::max(s2 / n - mean * mean, 0.0) + eps);
+      for (int64_t c = g * per_group; c < (g + 1) * per_group; ++c) {
+        scale[c] = static_cast<float>(rstd * gamma[c]);
+        shift[c] = static_cast<float>(beta[c] - mean * rstd * gamma[c]);
+      }
+    }
+  };
+  CoreTeam* team = CoreTeam::current();
+  if (batch == 1 && team && team->size() > 1 && pixels >= team->size()) {
+    // Batch 1 on a CoreTeam: each rank sums its rows of pixels, every rank adds the ranks' sums in rank order
+    // (the same scale and shift on all), then maps its own rows.
+    const int size = team->size();
+    std::vector<double> sums(static_cast<size_t>(2 * size * channels), 0.0);
+    std::vector<float> out_sums(static_cast<size_t>(size * channels), 0.0f);
+    team->run([&](int rank) {
+      const int64_t first = pixels * rank / size, count = pixels * (rank + 1) / size - first;
+      double* sum = sums.data() + 2 * rank * channels;
+      channel_sums(in + first * channels, count, channels, sum, sum + channels);
+      team->barrier();
+      std::vector<double> total(static_cast<size_t>(2 * channels), 0.0);
+      for (int r = 0; r < size; ++r) {
+        for (int64_t i = 0; i < 2 * channels; ++i) total[static_cast<size_t>(i)] += sums[2 * r * channels + i];
+      }
+      std::vector<float> scale(static_cast<size_t>(channels)), shift(static_cast<size_t>(channels));
+      scale_and_shift(total.data(), total.data() + channels, scale.data(), shift.data());
+      scale_shift_swish(in + first * channels, out + first * channels, count, channels, scale.data(), shift.data(),
+                        swish, mean_out ? out_sums.data() + rank * channels : nullptr);
+    });
+    if (mean_out) {
+      for (int64_t c = 0; c < channels; ++c) {
+        float total = 0;
+        for (int r = 0; r < size; ++r) total += out_sums[static_cast<size_t>(r * channels + c)];
+        mean_out[c] = total / static_cast<float>(pixels);
+      }
+      *channel_means = means;
+    }
+    return y;
+  }
   at::parallel_for(0, batch, 1, [&](int64_t begin, int64_t end) {
     std::vector<double> sum(static_cast<size_t>(channels)), square_sum(static_cast<size_t>(channels));
     std::vector<float> scale(static_cast<size_t>(channels)), shift(static_cast<size_t>(channels));
@@ -139,19 +187,7 @@ torch::Tensor group_norm_swish(const torch::Tensor& x, const torch::nn::GroupNor
       std::fill(square_sum.begin(), square_sum.end(), 0.0);
       const float* xb = in + b * pixels * channels;
       channel_sums(xb, pixels, channels, sum.data(), square_sum.data());
-      for (int64_t g = 0; g < groups; ++g) {
-        double s = 0, s2 = 0;
-        for (int64_t c = g * per_group; c < (g + 1) * per_group; ++c) {
-          s += sum[static_cast<size_t>(c)];
-          s2 += square_sum[static_cast<size_t>(c)];
-        }
-        const double n = static_cast<double>(per_group * pixels), mean = s / n;
-        const double rstd = 1.0 / std::sqrt(std::max(s2 / n - mean * mean, 0.0) + eps);
-        for (int64_t c = g * per_group; c < (g + 1) * per_group; ++c) {
-          scale[static_cast<size_t>(c)] = static_cast<float>(rstd * gamma[c]);
-          shift[static_cast<size_t>(c)] = static_cast<float>(beta[c] - mean * rstd * gamma[c]);
-        }
-      }
+      scale_and_shift(sum.data(), square_sum.data(), scale.data(), shift.data());
       float* sums = mean_out ? mean_out + b * channels : nullptr;
       scale_shift_swish(xb, out + b * pixels * channels, pixels, channels, scale.data(), shift.data(), swish, sums);
       if (sums) {

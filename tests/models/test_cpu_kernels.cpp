@@ -176,7 +176,7 @@ TEST_CASE("CPU kernels: group_norm_swish, group_norm_mish_, affine_columns, line
     const auto fused = net->forward(x);
     CHECK(max_abs_diff(fused, modules) <= 1e-4 * (1 + modules.abs().max().item<double>()));
   }
-  SECTION("1x1 convolutions on a CoreTeam equal conv2d: by rows of pixels, by output channels; EfficientNet too") {
+  SECTION("on a CoreTeam: 1x1 convolutions (by rows or output channels), GroupNorm + Swish, EfficientNet-B0") {
     dnd::CoreTeam team(2);
     // 8 x 8 pixels and up split by rows (odd counts: uneven shares), 4 x 4 by output channels.
     for (const auto& [side, in, out] : {std::tuple<int64_t, int64_t, int64_t>{9, 24, 40}, {8, 80, 480},
@@ -194,6 +194,23 @@ TEST_CASE("CPU kernels: group_norm_swish, group_norm_mish_, affine_columns, line
       // float32 sums of up to 1152 unit products in BLAS's blocks: 2e-6 of the output's scale (~34)
       CHECK(max_abs_diff(got, expected) <= 2e-6 * (1 + expected.abs().max().item<double>()));
     }
+    // GroupNorm + Swish with the squeeze's channel means: the ranks share the rows of pixels (9 x 9: uneven).
+    for (const auto& [side, channels, groups] : {std::tuple<int64_t, int64_t, int64_t>{64, 32, 8}, {9, 48, 8},
+                                                 {4, 1280, 8}}) {
+      torch::NoGradGuard no_grad;
+      const auto x = map(1, channels, side, side, 2.0, 0.5);
+      torch::nn::GroupNorm norm(torch::nn::GroupNormOptions(groups, channels));
+      norm->weight.normal_(1.0, 0.2);
+      norm->bias.normal_(0.0, 0.2);
+      torch::Tensor expected_means, means;
+      const auto expected = dnd::models::group_norm_swish(x, norm, true, &expected_means);
+      const dnd::CoreTeam::Use use(&team);
+      const auto got = dnd::models::group_norm_swish(x, norm, true, &means);
+      INFO(side << " x " << side << " pixels, " << channels << " channels");
+      CHECK(max_abs_diff(got, expected) <= 1e-6);
+      CHECK(max_abs_diff(means, expected_means) <= 1e-6);
+      CHECK(got.is_contiguous(at::MemoryFormat::ChannelsLast));
+    }
     dnd::models::EfficientNetB0 net;
     net->eval();
     const auto x = torch::randn({1, 3, 128, 128});
@@ -202,10 +219,12 @@ TEST_CASE("CPU kernels: group_norm_swish, group_norm_mish_, affine_columns, line
     const int64_t jobs = team.jobs();
     const dnd::CoreTeam::Use use(&team);
     const auto shared = net->forward(x);
-    CHECK(team.jobs() - jobs == 32);  // 15 expansions, 16 projections and the head
+    // 32 1x1 convolutions (15 expansions, 16 projections, the head) and 49 GroupNorms (the stem's, the head's,
+    // 15 after the expansions and 2 per block)
+    CHECK(team.jobs() - jobs == 32 + 49);
     CHECK(max_abs_diff(shared, alone) <= 1e-5 * (1 + alone.abs().max().item<double>()));
-    // A batch of 2 (or a gradient to record) runs conv2d as before.
+    // A batch of 2 (or a gradient to record) runs as before.
     net->forward(torch::randn({2, 3, 64, 64}));
-    CHECK(team.jobs() - jobs == 32);
+    CHECK(team.jobs() - jobs == 32 + 49);
   }
 }

@@ -1,4 +1,5 @@
-// pointwise_conv_for_inference of models/fast/cpu_kernels.h: a 1x1 convolution shared over a CoreTeam.
+// pointwise_conv_for_inference of models/fast/cpu_kernels.h: EfficientNet-B0's 1x1 convolutions at batch 1
+// shared over a CoreTeam.
 #include "models/fast/cpu_kernels.h"
 
 #include <ATen/core/grad_mode.h>
@@ -19,18 +20,19 @@ namespace {
 // channels are faster at 4 x 4 pixels and the rows from 8 x 8 up.
 constexpr int64_t kMinPixelsForRowSplit = 64;
 
-bool team_applies(const torch::Tensor& x, const torch::Tensor& weight) {
+// A current team, and a float32 channels-last CPU map of batch 1 and a weight (C_out, C_in / groups, k, k)
+// without a gradient to record.
+bool team_applies(const torch::Tensor& x, const torch::Tensor& weight, int64_t groups) {
   return CoreTeam::current() != nullptr && CoreTeam::current()->size() > 1 && !at::GradMode::is_enabled() &&
          x.dim() == 4 && x.size(0) == 1 && x.device().is_cpu() && x.scalar_type() == torch::kFloat32 &&
-         x.is_contiguous(at::MemoryFormat::ChannelsLast) && weight.dim() == 4 && weight.size(2) == 1 &&
-         weight.size(3) == 1 && weight.size(1) == x.size(1) && weight.device().is_cpu() &&
-         weight.scalar_type() == torch::kFloat32 && weight.is_contiguous();
+         x.is_contiguous(at::MemoryFormat::ChannelsLast) && weight.dim() == 4 && weight.size(1) * groups == x.size(1) &&
+         weight.device().is_cpu() && weight.scalar_type() == torch::kFloat32 && weight.is_contiguous();
 }
 
 }  // namespace
 
 torch::Tensor pointwise_conv_for_inference(const torch::Tensor& x, const torch::Tensor& weight) {
-  if (!team_applies(x, weight)) return at::conv2d(x, weight);
+  if (!team_applies(x, weight, 1) || weight.size(2) != 1 || weight.size(3) != 1) return at::conv2d(x, weight);
   auto& team = *CoreTeam::current();
   const int64_t in = x.size(1), out = weight.size(0), height = x.size(2), width = x.size(3);
   const int64_t pixels = height * width;
