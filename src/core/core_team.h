@@ -7,8 +7,9 @@
 // After a job the partners spin for `spin_microseconds`, so that a job that follows soon (the next of K U-Net
 // calls) starts at once, then sleep until the next. The partners run with the caller's grad mode, inference
 // mode and LibTorch's intra-op thread count; use a team where that count is 1 (LibTorch ops inside a job
-// would otherwise fork OpenMP threads onto the team's cores). If any rank throws, the ranks waiting at a barrier stop waiting and unwind too,
-// and `run` rethrows the first exception once every rank has returned; the team stays usable.
+// would otherwise fork OpenMP threads onto the team's cores). If any rank throws, the ranks waiting at a
+// barrier stop waiting and unwind too, and `run` rethrows the first exception once every rank has returned;
+// the team stays usable.
 #pragma once
 
 #include <atomic>
