@@ -41,6 +41,7 @@ CoreTeam::~CoreTeam() {
 }
 
 void CoreTeam::run_rank(int rank) {
+  const Use no_team_inside(nullptr);  // a kernel inside a job runs alone rather than start a job of its own
   try {
     if (rank == 0) {
       (*job_)(rank);

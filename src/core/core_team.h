@@ -43,7 +43,7 @@ class CoreTeam {
   void barrier();
 
   // The team that batch-1 inference kernels on this thread may share their work with (nullptr: none), set
-  // for a scope by Use. Kernels that look it up: models/fast/cpu_kernels.h, pointwise_conv_for_inference.
+  // for a scope by Use; none inside a job. Kernels that look it up: models/fast/cpu_kernels.h, pointwise_conv_for_inference.
   static CoreTeam* current();
   class Use {
    public:

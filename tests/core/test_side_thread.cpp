@@ -159,6 +159,12 @@ TEST_CASE("CoreTeam: every rank runs the job, barriers order their writes, error
       ++passed;
     });
     CHECK(passed == 2);
+    // Inside a job no team is current, so a kernel there runs alone instead of starting a job of its own.
+    const dnd::CoreTeam::Use use(&team);
+    std::atomic<int> with_team{0};
+    team.run([&](int) { with_team += dnd::CoreTeam::current() != nullptr; });
+    CHECK(with_team == 0);
+    CHECK(dnd::CoreTeam::current() == &team);
     CHECK_THROWS_WITH(dnd::CoreTeam(0), Catch::Contains("size must be >= 1"));
   }
 }
