@@ -32,6 +32,10 @@ Config with_overrides(const Config& config, const std::vector<std::string>& over
   return parse_config(to_yaml(config), "bench", overrides);
 }
 
+// Whether the `_team` rows run: on the CPU where LibTorch has one intra-op thread (the team adds the second
+// core; with two LibTorch threads both would compete for it).
+bool team_rows_apply(const torch::Device& device) { return device.is_cpu() && at::get_num_threads() == 1; }
+
 // The model of the config, initialised from its seed (so every call gives the same weights), in eval mode.
 models::DiskModel seeded_eval_model(const Config& config) {
   seed_torch(config.seed);
@@ -70,8 +74,8 @@ void filter_rows(const Config& config, const std::shared_ptr<filters::HeatmapTok
     filters::DiskDndFilter tabled(model, config, make_cpu_generator(config.seed));
     tabled.use_heatmap_table(table);
     step_row(fmt::format("filter_step_b1_k{}_table", k), tabled);
-    if (model->update && at::get_num_threads() == 1 && device.is_cpu()) {
-      // The same with the U-Net's calls on two cores (LibTorch's ops on one).
+    if (model->update && team_rows_apply(device)) {
+      // The same on two cores: the U-Net's calls and the encoder's shared kernels on a CoreTeam.
       filters::DiskDndFilter teamed(model, config, make_cpu_generator(config.seed));
       teamed.use_heatmap_table(table);
       teamed.use_core_team(std::make_shared<CoreTeam>(2));
@@ -129,7 +133,7 @@ void filter_rows(const Config& config, const std::shared_ptr<filters::HeatmapTok
     const auto cond = torch::randn({1, config.model.unet.global_cond_dim}, generator).to(device);
     const auto update = [&] { model->update->estimate(unet, cond, generator); };
     out.push_back(time_calls(fmt::format("update_b1_k{}", k), update, min_seconds));
-    if (at::get_num_threads() == 1 && device.is_cpu()) {
+    if (team_rows_apply(device)) {
       unet.use_team(std::make_shared<CoreTeam>(2));
       out.push_back(time_calls(fmt::format("update_b1_k{}_team", k), update, min_seconds));
     }
@@ -150,8 +154,8 @@ void sensor_rows(models::DiskModel& model, const Config& config, double min_seco
     out.back().work = count_work(fn);
   };
   timed_and_counted("sensor_encode_image_b1", [&] { model->vision_encoder->encode_images(normalized); });
-  if (at::get_num_threads() == 1 && device.is_cpu()) {
-    // EfficientNet-B0's 1x1 convolutions shared with a second core (models/fast/cpu_kernels.h).
+  if (team_rows_apply(device)) {
+    // EfficientNet-B0's 1x1 convolutions and GroupNorms shared with a second core (models/fast/cpu_kernels.h).
     CoreTeam team(2);
     const CoreTeam::Use use(&team);
     timed_and_counted("sensor_encode_image_b1_team", [&] { model->vision_encoder->encode_images(normalized); });
@@ -194,7 +198,7 @@ std::shared_ptr<filters::HeatmapTokenTable> part_rows(const Config& config, doub
   const auto k = torch::zeros({1}, torch::TensorOptions().dtype(torch::kInt64).device(device));
   out.back().work = count_work([&] { model->update->unet->forward(sample, k, cond); });
   out.back().work.matmul_flops = out.back().work.matmul_bytes = 0;
-  if (at::get_num_threads() == 1 && device.is_cpu()) {
+  if (team_rows_apply(device)) {
     auto teamed = model->update->inference();
     teamed.use_team(std::make_shared<CoreTeam>(2));
     out.push_back(time_calls("unet_call_b1_team", [&] { teamed.forward(sample, 0, film); }, min_seconds));
