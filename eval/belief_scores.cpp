@@ -2,12 +2,36 @@
 
 #include <torch/torch.h>
 
+#include <nlohmann/json.hpp>
+
 #include <cmath>
 #include <limits>
 
 #include "src/core/check.h"
 
 namespace dnd::eval {
+
+nlohmann::json belief_sums_json(const BeliefScores& b) {
+  return {{"nll_sum", b.nll_sum}, {"steps", b.steps}, {"inside", b.inside}, {"inside_1sigma", b.inside_1sigma},
+          {"inside_2sigma", b.inside_2sigma}};
+}
+
+BeliefScores belief_sums_from_json(const nlohmann::json& j, const std::string& origin) {
+  BeliefScores b;
+  try {
+    b.nll_sum = j.at("nll_sum").get<double>();
+    b.steps = j.at("steps").get<int64_t>();
+    const auto inside = j.at("inside").get<std::vector<int64_t>>();
+    DND_CHECK(inside.size() == b.inside.size(), origin, ": a belief's 'inside' has ", inside.size(),
+              " levels, not ", b.inside.size());
+    std::copy(inside.begin(), inside.end(), b.inside.begin());
+    b.inside_1sigma = j.at("inside_1sigma").get<int64_t>();
+    b.inside_2sigma = j.at("inside_2sigma").get<int64_t>();
+  } catch (const nlohmann::json::exception& e) {
+    throw Error(str_cat(origin, ": malformed belief scores (", e.what(), ")"));
+  }
+  return b;
+}
 
 void BeliefScores::add(const BeliefScores& other) {
   nll_sum += other.nll_sum;

@@ -12,6 +12,8 @@
 
 #include <torch/types.h>
 
+#include <nlohmann/json_fwd.hpp>
+
 #include <array>
 #include <cstdint>
 #include <string>
@@ -35,6 +37,11 @@ struct BeliefScores {
   double coverage_1sigma() const;
   double coverage_2sigma() const;
 };
+
+// The sums themselves as JSON (nll_sum, steps, inside, inside_1sigma, inside_2sigma), read back exactly;
+// the reader throws naming `origin` and the field.
+nlohmann::json belief_sums_json(const BeliefScores& scores);
+BeliefScores belief_sums_from_json(const nlohmann::json& json, const std::string& origin);
 
 // Adds the steps of means (N, 2), covariances (N, 2, 2) and the truth (N, 2) (float64 inside).
 void score_gaussian_beliefs(const torch::Tensor& means, const torch::Tensor& covariances, const torch::Tensor& truth,

@@ -33,24 +33,6 @@ struct MethodRun {
   BeliefScores belief;
 };
 
-nlohmann::json belief_json(const BeliefScores& b) {
-  return {{"nll_sum", b.nll_sum}, {"steps", b.steps}, {"inside", b.inside}, {"inside_1sigma", b.inside_1sigma},
-          {"inside_2sigma", b.inside_2sigma}};
-}
-
-BeliefScores belief_from_json(const nlohmann::json& j, const std::string& path) {
-  BeliefScores b;
-  b.nll_sum = j.at("nll_sum").get<double>();
-  b.steps = j.at("steps").get<int64_t>();
-  const auto inside = j.at("inside").get<std::vector<int64_t>>();
-  DND_CHECK(inside.size() == b.inside.size(), path, ": a belief's 'inside' has ", inside.size(), " levels, not ",
-            b.inside.size(), "; delete the file to rerun the fold");
-  std::copy(inside.begin(), inside.end(), b.inside.begin());
-  b.inside_1sigma = j.at("inside_1sigma").get<int64_t>();
-  b.inside_2sigma = j.at("inside_2sigma").get<int64_t>();
-  return b;
-}
-
 // The first window of every method against the truth: (x, y) in metres, start and end marked.
 void plot_first_window(const std::vector<MethodRun>& runs, const torch::Tensor& truth, const std::string& dir) {
   auto series = [](const std::string& label, const torch::Tensor& states) {
@@ -220,15 +202,8 @@ KittiFoldResult evaluate_kitti_fold(const Config& config, const std::string& sen
       }
     }
   });
-  nlohmann::json json{{"fold", result.fold}, {"test_sequence", result.test_sequence}, {"seconds", result.seconds},
-                      {"methods", nlohmann::json::array()}};
-  for (const auto& m : result.methods) {
-    json["methods"].push_back(
-        {{"method", m.method}, {"m_per_m", m.m_per_m}, {"deg_per_m", m.deg_per_m}, {"windows", m.windows}});
-    if (m.has_belief) json["methods"].back()["belief_v_omega"] = belief_json(m.belief);
-  }
   write_file_atomically((fs::path(out_dir) / "result.json").string(),
-                        [&](std::ostream& os) { os << json.dump(2) << "\n"; });
+                        [&](std::ostream& os) { os << kitti_fold_result_json(result).dump(2) << "\n"; });
   write_text_atomically((fs::path(out_dir) / "result.md").string(), kitti_fold_markdown(result));
   const auto& first = windows.front();
   plot_first_window(runs, test[static_cast<size_t>(first.trajectory)].state.slice(0, first.start, first.start + first.length),
@@ -276,12 +251,20 @@ std::string kitti_fold_markdown(const KittiFoldResult& r) {
                "ideal coverage 39 % and 86 %); – : the filter states no belief.\n";
 }
 
-KittiFoldResult read_kitti_fold_result(const std::string& path) {
-  std::ifstream in(path);
-  DND_CHECK(in, path, ": cannot open the fold result; delete it to rerun the fold");
+nlohmann::json kitti_fold_result_json(const KittiFoldResult& result) {
+  nlohmann::json json{{"fold", result.fold}, {"test_sequence", result.test_sequence}, {"seconds", result.seconds},
+                      {"methods", nlohmann::json::array()}};
+  for (const auto& m : result.methods) {
+    json["methods"].push_back(
+        {{"method", m.method}, {"m_per_m", m.m_per_m}, {"deg_per_m", m.deg_per_m}, {"windows", m.windows}});
+    if (m.has_belief) json["methods"].back()["belief_v_omega"] = belief_sums_json(m.belief);
+  }
+  return json;
+}
+
+KittiFoldResult kitti_fold_result_from_json(const nlohmann::json& root, const std::string& origin) {
   KittiFoldResult r;
   try {
-    const auto root = nlohmann::json::parse(in);
     r.fold = root.at("fold").get<int64_t>();
     r.test_sequence = root.at("test_sequence").get<std::string>();
     r.seconds = root.at("seconds").get<double>();
@@ -290,13 +273,23 @@ KittiFoldResult read_kitti_fold_result(const std::string& path) {
                            m.at("deg_per_m").get<double>(), m.at("windows").get<int64_t>()});
       if (m.contains("belief_v_omega")) {
         r.methods.back().has_belief = true;
-        r.methods.back().belief = belief_from_json(m.at("belief_v_omega"), path);
+        r.methods.back().belief = belief_sums_from_json(m.at("belief_v_omega"), origin);
       }
     }
   } catch (const nlohmann::json::exception& e) {
-    throw Error(str_cat(path, ": malformed fold result (", e.what(), "); delete it to rerun the fold"));
+    throw Error(str_cat(origin, ": malformed fold result (", e.what(), ")"));
   }
   return r;
+}
+
+KittiFoldResult read_kitti_fold_result(const std::string& path) {
+  std::ifstream in(path);
+  DND_CHECK(in, path, ": cannot open the fold result; delete it to rerun the fold");
+  try {
+    return kitti_fold_result_from_json(nlohmann::json::parse(in), path);
+  } catch (const nlohmann::json::exception& e) {
+    throw Error(str_cat(path, ": malformed fold result (", e.what(), "); delete it to rerun the fold"));
+  }
 }
 
 std::vector<KittiCrossvalRow> aggregate_kitti_folds(const std::vector<KittiFoldResult>& folds) {

@@ -99,6 +99,9 @@ std::string kitti_dnd_label(const Config& config);
 // The Markdown table of one fold.
 std::string kitti_fold_markdown(const KittiFoldResult& result);
 
+// A fold's result as the JSON of its result.json, read back exactly (throws naming `origin` when malformed).
+nlohmann::json kitti_fold_result_json(const KittiFoldResult& result);
+KittiFoldResult kitti_fold_result_from_json(const nlohmann::json& json, const std::string& origin);
 // result.json of a fold, written by evaluate_kitti_fold, read back.
 KittiFoldResult read_kitti_fold_result(const std::string& path);
 

@@ -24,7 +24,6 @@
 #include "src/core/check.h"
 #include "src/core/checkpoint.h"
 #include "src/core/progress.h"
-#include "src/core/slug.h"
 #include "train/trainer.h"
 
 namespace dnd::experiments {
@@ -151,33 +150,109 @@ std::string disk_table_note(const TablePreset& preset, const std::vector<DiskTab
          table_grid_markdown(preset, needed_runs(preset, produced_row_specs(preset, rows)), {-1});
 }
 
-// The row's final checkpoint of each seed evaluated on val (where the data has it) and test into `r`;
-// the first seed's test evaluation is returned for the references and the overlays.
-// `val_references` gets the references of the first val evaluation.
-DiskEvaluation evaluate_row_seeds(const TablePreset& preset, const TableRowSpec& row, DiskTableRow& r,
-                                  std::vector<MethodSummary>& val_references) {
+// The test trajectories every row's estimates are overlaid for (trajectories/), and whose frames a row's
+// recorded evaluation keeps.
+constexpr int64_t kOverlayTrajectories = 3;
+
+// What the table reads of an evaluation, as recorded (experiments/table_runs.h): the trajectories' scores,
+// the summary, the visible and occluded RMSE, the belief sums and the frames of the first
+// `frame_trajectories` trajectories; read back exactly.
+nlohmann::json recorded_disk_evaluation(const DiskEvaluation& e, int64_t frame_trajectories) {
+  nlohmann::json trajectories = nlohmann::json::array(), summary = nlohmann::json::array(),
+                 frames = nlohmann::json::array();
+  for (const auto& t : e.trajectories) {
+    trajectories.push_back({t.index, t.rmse, t.spread, t.dead_reckoning_rmse, t.reference_rmse, t.occluded_frames});
+  }
+  for (const auto& m : e.summary) summary.push_back({m.method, m.rmse_mean, m.spread_mean, m.rmse_se});
+  std::vector<int64_t> kept;
+  for (const auto& f : e.frames) {
+    if (kept.empty() || kept.back() != f.trajectory) kept.push_back(f.trajectory);
+    if (static_cast<int64_t>(kept.size()) > frame_trajectories) break;
+    frames.push_back({f.trajectory, f.time, f.truth_x, f.truth_y, f.estimate_x, f.estimate_y, f.occluded});
+  }
+  return {{"checkpoint", e.checkpoint},
+          {"step", e.step},
+          {"trajectories", trajectories},
+          {"summary", summary},
+          {"frames", frames},
+          {"rmse_visible_frames", e.rmse_visible_frames},
+          {"rmse_occluded_frames", e.rmse_occluded_frames},
+          {"has_belief", e.has_belief},
+          {"belief_visible", belief_sums_json(e.belief_visible)},
+          {"belief_occluded", belief_sums_json(e.belief_occluded)}};
+}
+
+DiskEvaluation disk_evaluation_from_record(const nlohmann::json& j, const std::string& origin) {
+  DiskEvaluation e;
+  try {
+    e.checkpoint = j.at("checkpoint").get<std::string>();
+    e.step = j.at("step").get<int64_t>();
+    for (const auto& t : j.at("trajectories")) {
+      e.trajectories.push_back({t.at(0).get<int64_t>(), t.at(1).get<double>(), t.at(2).get<double>(),
+                                t.at(3).get<double>(), t.at(4).get<double>(), t.at(5).get<int64_t>()});
+    }
+    for (const auto& m : j.at("summary")) {
+      e.summary.push_back({m.at(0).get<std::string>(), m.at(1).get<double>(), m.at(2).get<double>(),
+                           m.at(3).get<double>()});
+    }
+    for (const auto& f : j.at("frames")) {
+      e.frames.push_back({f.at(0).get<int64_t>(), f.at(1).get<int64_t>(), f.at(2).get<float>(), f.at(3).get<float>(),
+                          f.at(4).get<float>(), f.at(5).get<float>(), f.at(6).get<bool>()});
+    }
+    e.rmse_visible_frames = j.at("rmse_visible_frames").get<double>();
+    e.rmse_occluded_frames = j.at("rmse_occluded_frames").get<double>();
+    e.has_belief = j.at("has_belief").get<bool>();
+    e.belief_visible = belief_sums_from_json(j.at("belief_visible"), origin);
+    e.belief_occluded = belief_sums_from_json(j.at("belief_occluded"), origin);
+  } catch (const nlohmann::json::exception& error) {
+    throw Error(str_cat(origin, ": malformed recorded evaluation (", error.what(), "); delete it to evaluate again"));
+  }
+  DND_CHECK(!e.summary.empty(), origin, ": a recorded evaluation without its summary; delete it to evaluate again");
+  return e;
+}
+
+// Evaluates `row` on its final job of `seed` on val (where the data has it: the split every choice was made
+// on, for reference) and on test (with the preset's belief samples), and records both.
+void evaluate_disk_row(const TablePreset& preset, const TableRowSpec& row, int64_t seed) {
+  const auto config = table_job_config(preset, table_final_job(row.run, seed, -1));
+  const auto checkpoint = train::latest_checkpoint_path(config.train.run_dir);
+  const auto row_dir = table_row_folder(preset, row, seed, -1);
+  nlohmann::json results;
+  if (disk_watch_split(config) == "val") {
+    std::fprintf(stderr, "table: evaluating '%s' on val (%s)\n", row.name.c_str(), checkpoint.c_str());
+    results["val"] = recorded_disk_evaluation(
+        evaluate_disk_checkpoint(checkpoint, false, "val", preset.eval_trajectories, (row_dir / "val").string(),
+                                 row.eval_overrides, row.filter),
+        0);
+  }
+  auto test_overrides = row.eval_overrides;
+  if (preset.belief_samples > 0)
+    test_overrides.push_back("diffusion.belief_samples=" + std::to_string(preset.belief_samples));
+  std::fprintf(stderr, "table: evaluating '%s' (%s)\n", row.name.c_str(), checkpoint.c_str());
+  results["test"] = recorded_disk_evaluation(
+      evaluate_disk_checkpoint(checkpoint, false, "test", preset.eval_trajectories, row_dir.string(), test_overrides,
+                               row.filter),
+      kOverlayTrajectories);
+  record_row_evaluation(preset, row, seed, -1, results);
+}
+
+// The row's recorded evaluations of every seed into `r`; the first seed's test evaluation is returned for
+// the references and the overlays. `val_references` gets the references of the first val evaluation.
+DiskEvaluation read_row_seeds(const TablePreset& preset, const TableRowSpec& row, DiskTableRow& r,
+                              std::vector<MethodSummary>& val_references) {
   DiskEvaluation first;
-  const auto seeds = preset.run_seeds();
   std::vector<double> spread, visible, occluded;
-  for (const int64_t seed : seeds) {
-    const auto config = table_job_config(preset, table_final_job(row.run, seed, -1));
-    const auto checkpoint = train::latest_checkpoint_path(config.train.run_dir);
-    auto row_dir = fs::path(preset.run_dir) / "rows" / slug(row.name);
-    if (seed >= 0 && !preset.seeds.empty()) row_dir /= fmt::format("seed_{}", seed);
-    if (disk_watch_split(config) == "val") {  // the split every choice was made on, for reference
-      std::fprintf(stderr, "table: evaluating '%s' on val (%s)\n", row.name.c_str(), checkpoint.c_str());
-      const auto val = evaluate_disk_checkpoint(checkpoint, false, "val", preset.eval_trajectories,
-                                                (row_dir / "val").string(), row.eval_overrides, row.filter);
+  for (const int64_t seed : preset.run_seeds()) {
+    const auto recorded = recorded_row_evaluation(preset, row, seed, -1);
+    const auto where = (table_row_folder(preset, row, seed, -1) / "table_evaluation.json").string();
+    DND_CHECK(recorded, "table: row '", row.name, "' seed ", seed, " has no recorded evaluation (", where, ")");
+    if (recorded->contains("val")) {
+      const auto val = disk_evaluation_from_record(recorded->at("val"), where);
       if (val_references.empty()) val_references.assign(val.summary.begin() + 1, val.summary.end());
       r.val_scores.emplace_back();
       for (const auto& t : val.trajectories) r.val_scores.back().push_back(t.rmse);
     }
-    auto test_overrides = row.eval_overrides;
-    if (preset.belief_samples > 0)
-      test_overrides.push_back("diffusion.belief_samples=" + std::to_string(preset.belief_samples));
-    std::fprintf(stderr, "table: evaluating '%s' (%s)\n", row.name.c_str(), checkpoint.c_str());
-    auto e = evaluate_disk_checkpoint(checkpoint, false, "test", preset.eval_trajectories, row_dir.string(),
-                                      test_overrides, row.filter);
+    auto e = disk_evaluation_from_record(recorded->at("test"), where);
     r.test_scores.emplace_back();
     for (const auto& t : e.trajectories) r.test_scores.back().push_back(t.rmse);
     spread.push_back(e.summary.front().spread_mean);
@@ -217,7 +292,9 @@ std::string disk_claim_lines(const TablePreset& preset, const std::vector<DiskTa
 std::vector<DiskTableRow> run_disk_table(const TablePreset& preset, const TableOptions& options) {
   const auto rows = select_rows(preset, options.rows);
   const auto runs = needed_runs(preset, rows);
-  train_table_jobs(preset, runs, {-1}, {options.parallel, options.threads, options.quiet, {}});
+  train_table_jobs(preset, rows, {-1},
+                   {options.parallel, options.threads, options.quiet, {},
+                    [&preset](const TableRowSpec& row, int64_t seed, int64_t) { evaluate_disk_row(preset, row, seed); }});
   for (const auto& r : runs) {
     for (const auto& job : table_run_jobs(preset, r, -1)) {
       plot_training_curves(table_job_folder(preset, job).string(), preset.name + ": run " + job.name());
@@ -232,7 +309,7 @@ std::vector<DiskTableRow> run_disk_table(const TablePreset& preset, const TableO
     r.filter = row.filter;
     r.kind = !row.filter.empty() && filters::disk_filter_is_reference(row.filter) ? "reference" : "filter";
     r.paper = row.paper;
-    auto e = evaluate_row_seeds(preset, row, r, val_references);
+    auto e = read_row_seeds(preset, row, r, val_references);
     const auto config = table_job_config(preset, table_final_job(row.run, preset.run_seeds().front(), -1));
     auto model = filters::make_disk_model(config);
     r.parameters = models::count_parameters(*model);
@@ -274,7 +351,7 @@ std::vector<DiskTableRow> run_disk_table(const TablePreset& preset, const TableO
     all.add(r.belief_occluded);
     return all;
   }, "position (visible and occluded frames)");
-  write_trajectory_overlays(preset, results, evaluations, 3);
+  write_trajectory_overlays(preset, results, evaluations, kOverlayTrajectories);
   return results;
 }
 

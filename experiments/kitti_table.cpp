@@ -25,14 +25,12 @@
 #include "src/core/checkpoint.h"
 #include "src/core/progress.h"
 #include "src/core/rng.h"
-#include "src/core/slug.h"
 #include "src/filters/kitti_methods.h"
 #include "train/trainer.h"
 
 namespace dnd::experiments {
 namespace {
 
-namespace fs = std::filesystem;
 
 // Mean and standard error (population std / sqrt(n)) of per-fold values.
 std::pair<double, double> mean_and_se(const std::vector<double>& values) {
@@ -158,10 +156,52 @@ double kitti_table_val_score(const TablePreset& preset, const Config& config, co
       .m_per_m;
 }
 
+namespace {
+
+// Evaluates `row` on its final job of `seed` on `fold` on the fold's validation sequences (where the data has
+// them) and its test sequence (with the preset's belief samples), and records {val, test} fold results; the
+// first fold of the first seed also records the model's parameter count, its filter's speed and whether it
+// smooths.
+void evaluate_kitti_row(const TablePreset& preset, const TableRowSpec& row, int64_t seed, int64_t fold) {
+  const auto config = table_job_config(preset, table_final_job(row.run, seed, fold));
+  const auto checkpoint = train::latest_checkpoint_path(config.train.run_dir);
+  const auto dir = table_row_folder(preset, row, seed, fold);
+  nlohmann::json results;
+  for (const std::string split : {"val", "test"}) {
+    if (split == "val" && config.kitti.data.val_sequences == 0) continue;
+    std::fprintf(stderr, "table: evaluating '%s' fold %lld on %s (%s)\n", row.name.c_str(),
+                 static_cast<long long>(fold), split.c_str(), checkpoint.c_str());
+    auto overrides = row.eval_overrides;
+    if (split == "test" && preset.belief_samples > 0)
+      overrides.push_back("diffusion.belief_samples=" + std::to_string(preset.belief_samples));
+    results[split] = eval::kitti_fold_result_json(eval::evaluate_kitti_fold(
+        config, "", {{row.name, checkpoint, overrides, row.filter}}, false, (dir / split).string(), split));
+  }
+  if (fold == preset.folds.front() && seed == preset.run_seeds().front()) {
+    const Checkpoint stored = load_checkpoint(checkpoint);
+    Config model_config = parse_config(stored.config_yaml, checkpoint + " [config]", row.eval_overrides);
+    model_config.kitti.data = config.kitti.data;
+    auto model = filters::make_kitti_model(model_config);
+    load_checkpoint_weights(*model, stored, false, checkpoint);
+    const auto filter = filters::make_kitti_filter(row.filter.empty() ? name_of(model_config.kitti.method) : row.filter,
+                                                   model, model_config, derive_seed(config.seed, "bench"));
+    results["model"] = {{"parameters", models::count_parameters(*model)},
+                        {"steps_per_second", steps_per_second(*filter, model_config)},
+                        {"smoother", filter->is_smoother()}};
+  }
+  record_row_evaluation(preset, row, seed, fold, results);
+}
+
+}  // namespace
+
 std::vector<KittiTableRow> run_kitti_table(const TablePreset& preset, const TableOptions& options) {
   const auto rows = select_rows(preset, options.rows);
   const auto runs = needed_runs(preset, rows);
-  train_table_jobs(preset, runs, preset.folds, {options.parallel, options.threads, options.quiet, {}});
+  train_table_jobs(preset, rows, preset.folds,
+                   {options.parallel, options.threads, options.quiet, {},
+                    [&preset](const TableRowSpec& row, int64_t seed, int64_t fold) {
+                      evaluate_kitti_row(preset, row, seed, fold);
+                    }});
   for (const auto& r : runs) {
     for (const int64_t fold : preset.folds) {
       for (const auto& job : table_run_jobs(preset, r, fold)) {
@@ -193,20 +233,14 @@ std::vector<KittiTableRow> run_kitti_table(const TablePreset& preset, const Tabl
       r.test_deg_scores.emplace_back();
       for (size_t k = 0; k < folds; ++k) {
         const int64_t fold = preset.folds[k];
-        const auto config = table_job_config(preset, table_final_job(row.run, seed, fold));
-        const auto checkpoint = train::latest_checkpoint_path(config.train.run_dir);
-        auto dir = fs::path(preset.run_dir) / "rows" / slug(row.name);
-        if (!preset.seeds.empty()) dir /= fmt::format("seed_{}", seed);
-        dir /= fmt::format("fold_{}", fold);
+        const auto recorded = recorded_row_evaluation(preset, row, seed, fold);
+        DND_CHECK(recorded, "table: row '", row.name, "' seed ", seed, " fold ", fold, " has no recorded evaluation (",
+                  table_row_folder(preset, row, seed, fold).string(), ")");
+        const auto where = (table_row_folder(preset, row, seed, fold) / "table_evaluation.json").string();
         for (const std::string split : {"val", "test"}) {
-          if (split == "val" && config.kitti.data.val_sequences == 0) continue;
-          std::fprintf(stderr, "table: evaluating '%s' fold %lld on %s (%s)\n", row.name.c_str(),
-                       static_cast<long long>(fold), split.c_str(), checkpoint.c_str());
-          auto overrides = row.eval_overrides;
-          if (split == "test" && preset.belief_samples > 0)
-            overrides.push_back("diffusion.belief_samples=" + std::to_string(preset.belief_samples));
-          const auto result = eval::evaluate_kitti_fold(config, "", {{row.name, checkpoint, overrides, row.filter}},
-                                                        false, (dir / split).string(), split);
+          if (!recorded->contains(split)) continue;
+          const auto result = eval::kitti_fold_result_from_json(recorded->at(split), where);
+          DND_CHECK(!result.methods.empty(), where, ": the ", split, " result has no method");
           const auto& scored = result.methods.back();
           const double share = 1.0 / static_cast<double>(seeds.size());
           if (split == "test") {
@@ -226,6 +260,12 @@ std::vector<KittiTableRow> run_kitti_table(const TablePreset& preset, const Tabl
             (split == "test" ? dead.deg_per_m : dead.val_deg_per_m).push_back(result.methods.front().deg_per_m);
           }
         }
+        if (recorded->contains("model")) {
+          const auto& model = recorded->at("model");
+          r.parameters = model.at("parameters").get<int64_t>();
+          r.steps_per_second = model.at("steps_per_second").get<double>();
+          if (model.at("smoother").get<bool>()) r.kind = "smoother";
+        }
       }
     }
     if (has_val) {
@@ -235,23 +275,8 @@ std::vector<KittiTableRow> run_kitti_table(const TablePreset& preset, const Tabl
     r.seed_se_m_per_m = summarize_seeds(r.test_m_scores).seed_se;
     r.seed_se_deg_per_m = summarize_seeds(r.test_deg_scores).seed_se;
     for (const int64_t fold : preset.folds) {
-      const auto config = table_job_config(preset, table_final_job(row.run, seeds.front(), fold));
-      const auto checkpoint = train::latest_checkpoint_path(config.train.run_dir);
       const double s = table_chain_seconds(preset, row.run, fold);
       seconds = (s < 0 || seconds < 0) ? -1 : seconds + s;
-      if (fold == preset.folds.front()) {
-        const Checkpoint stored = load_checkpoint(checkpoint);
-        Config model_config = parse_config(stored.config_yaml, checkpoint + " [config]",
-                                           row.eval_overrides);
-        model_config.kitti.data = config.kitti.data;
-        auto model = filters::make_kitti_model(model_config);
-        load_checkpoint_weights(*model, stored, false, checkpoint);
-        r.parameters = models::count_parameters(*model);
-        const auto filter = filters::make_kitti_filter(row.filter.empty() ? name_of(model_config.kitti.method) : row.filter,
-                                                       model, model_config, derive_seed(config.seed, "bench"));
-        if (filter->is_smoother()) r.kind = "smoother";
-        r.steps_per_second = steps_per_second(*filter, model_config);
-      }
     }
     r.train_seconds = seconds;
     results.push_back(r);

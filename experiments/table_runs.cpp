@@ -25,6 +25,7 @@
 #include "src/core/checkpoint.h"
 #include "src/core/processes.h"
 #include "src/core/progress.h"
+#include "src/core/slug.h"
 #include "train/trainer.h"
 
 namespace dnd::experiments {
@@ -56,6 +57,20 @@ fs::path run_folder(const TablePreset& preset, const std::string& run) {
 
 fs::path choice_path(const TablePreset& preset, const std::string& run, int64_t fold) {
   return run_folder(preset, run) / (fold < 0 ? std::string("choice.json") : fmt::format("choice_fold_{}.json", fold));
+}
+
+// What a row's evaluation of a final job is made from (table_runs.h, record_row_evaluation).
+nlohmann::json row_evaluation_key(const TablePreset& preset, const TableRowSpec& row, int64_t seed, int64_t fold) {
+  return {{"row", row.name},
+          {"filter", row.filter},
+          {"eval_overrides", row.eval_overrides},
+          {"belief_samples", preset.belief_samples},
+          {"eval_trajectories", preset.eval_trajectories},
+          {"job_config", to_yaml(table_job_config(preset, table_final_job(row.run, seed, fold)))}};
+}
+
+fs::path row_evaluation_path(const TablePreset& preset, const TableRowSpec& row, int64_t seed, int64_t fold) {
+  return table_row_folder(preset, row, seed, fold) / "table_evaluation.json";
 }
 
 // Scores every finished point of the run's grid on validation (cached in the point's val_score.json for its
@@ -200,6 +215,89 @@ bool table_job_finished(const TablePreset& preset, const TableJob& job) {
                               "delete " + config.train.run_dir + " to train it again") >= config.train.steps;
 }
 
+fs::path table_row_folder(const TablePreset& preset, const TableRowSpec& row, int64_t seed, int64_t fold) {
+  auto folder = fs::path(preset.run_dir) / "rows" / slug(row.name);
+  if (seed >= 0 && !preset.seeds.empty()) folder /= fmt::format("seed_{}", seed);
+  return with_fold(folder, fold);
+}
+
+void record_row_evaluation(const TablePreset& preset, const TableRowSpec& row, int64_t seed, int64_t fold,
+                           const nlohmann::json& results) {
+  const auto path = row_evaluation_path(preset, row, seed, fold);
+  fs::create_directories(path.parent_path());
+  write_file_atomically(path.string(), [&](std::ostream& out) {
+    out << nlohmann::json{{"made_from", row_evaluation_key(preset, row, seed, fold)}, {"results", results}}.dump(1)
+        << "\n";
+  });
+}
+
+std::optional<nlohmann::json> recorded_row_evaluation(const TablePreset& preset, const TableRowSpec& row,
+                                                      int64_t seed, int64_t fold) {
+  const auto path = row_evaluation_path(preset, row, seed, fold);
+  if (!fs::exists(path)) return std::nullopt;
+  const auto& run = preset.run(row.run);
+  if (!run.grid.empty() && !recorded_grid_choice(preset, row.run, fold)) return std::nullopt;
+  try {
+    std::ifstream in(path);
+    auto j = nlohmann::json::parse(in);
+    // Results of other settings (a changed preset, row or grid choice) are none: the row is evaluated again.
+    if (j.at("made_from") != row_evaluation_key(preset, row, seed, fold)) return std::nullopt;
+    return std::move(j.at("results"));
+  } catch (const nlohmann::json::exception&) {
+    return std::nullopt;  // unreadable: evaluated again
+  }
+}
+
+std::vector<TableJob> needed_table_jobs(const TablePreset& preset, const std::vector<TableRowSpec>& rows,
+                                        const std::vector<int64_t>& folds) {
+  std::set<std::string> needed;
+  std::function<void(const TableJob&)> need = [&](const TableJob& job) {
+    if (!needed.insert(job.name()).second) return;
+    const auto& run = preset.run(job.run);
+    if (!run.after.empty())
+      need(table_final_job(run.after, job.grid_point >= 0 ? first_seed(preset) : job.seed, job.fold));
+    if (job.grid_point >= 0 || run.grid.empty()) return;
+    const auto choice = recorded_grid_choice(preset, job.run, job.fold);
+    if (!choice) {
+      for (int64_t g = 0; g < static_cast<int64_t>(run.grid.size()); ++g) need({job.run, job.fold, g, -1});
+    } else if (is_grid_point_alias(preset, job)) {
+      need({job.run, job.fold, choice->chosen, -1});  // trained as that point
+    }
+  };
+  for (const int64_t fold : folds) {
+    for (const auto& row : rows) {
+      for (const int64_t seed : preset.run_seeds()) {
+        if (!recorded_row_evaluation(preset, row, seed, fold)) need(table_final_job(row.run, seed, fold));
+      }
+    }
+  }
+  std::vector<TableJob> jobs;
+  for (const int64_t fold : folds) {
+    for (const auto& r : needed_runs(preset, rows)) {
+      for (const auto& j : table_run_jobs(preset, r, fold)) {
+        if (needed.count(j.name())) jobs.push_back(j);
+      }
+    }
+  }
+  return jobs;
+}
+
+std::vector<std::string> table_progress_files(const TablePreset& preset) {
+  const std::set<std::string> kept{"table_evaluation.json", "val_score.json", "train_seconds.txt", "metrics.csv",
+                                   "eval_progress.csv"};
+  std::vector<std::string> files;
+  if (!fs::exists(preset.run_dir)) return files;
+  for (const auto& entry : fs::recursive_directory_iterator(preset.run_dir)) {
+    if (!entry.is_regular_file()) continue;
+    const auto name = entry.path().filename().string();
+    const bool choice = name.rfind("choice", 0) == 0 && entry.path().extension() == ".json" &&
+                        entry.path().parent_path().parent_path().filename() == "runs";
+    if (kept.count(name) || choice) files.push_back(entry.path().string());
+  }
+  std::sort(files.begin(), files.end());
+  return files;
+}
+
 void train_table_job(const TablePreset& preset, const TableJob& job, bool quiet) {
   const auto& run = preset.run(job.run);
   if (!run.after.empty()) {
@@ -291,6 +389,8 @@ std::string table_status(const TablePreset& preset, const std::vector<TableRowSp
     int64_t jobs = 0, finished = 0, steps = 0, done = 0;
     double seconds_per_step = -1;  // of its finished jobs; -1: none timed
   };
+  std::set<std::string> needed;
+  for (const auto& job : needed_table_jobs(preset, rows, preset.folds)) needed.insert(job.name());
   std::vector<RunStatus> runs;
   for (const auto& name : needed_runs(preset, rows)) {
     const auto& run = preset.run(name);
@@ -308,7 +408,10 @@ std::string table_status(const TablePreset& preset, const std::vector<TableRowSp
         const int64_t total = choice_known ? table_job_config(preset, job).train.steps
                                            : table_run_base_config(preset, run, 0, fold).train.steps;
         const auto folder = table_job_folder(preset, job);
-        const int64_t at = std::min(steps_done(folder), total);
+        // A job no unrecorded evaluation needs is done; a needed one without its checkpoint starts again.
+        const int64_t at = !needed.count(job.name())                                         ? total
+                           : fs::exists(train::latest_checkpoint_path(folder.string())) ? std::min(steps_done(folder), total)
+                                                                                         : 0;
         ++r.jobs;
         r.steps += total;
         r.done += at;
@@ -377,14 +480,9 @@ double table_chain_seconds(const TablePreset& preset, const std::string& run, in
   return total;
 }
 
-void train_table_jobs(const TablePreset& preset, const std::vector<std::string>& runs,
+void train_table_jobs(const TablePreset& preset, const std::vector<TableRowSpec>& rows,
                       const std::vector<int64_t>& folds, const TableTrainingOptions& options) {
-  std::vector<TableJob> jobs;  // fold-major, every run after the one it starts from (needed_runs' order)
-  for (const int64_t fold : folds) {
-    for (const auto& r : runs) {
-      for (const auto& j : table_run_jobs(preset, r, fold)) jobs.push_back(j);
-    }
-  }
+  const auto jobs = needed_table_jobs(preset, rows, folds);
   const ValScore score = options.val_score ? options.val_score : [&preset](const Config& config, const std::string& checkpoint,
                                                                            const std::string& out_dir) {
     const auto& task = task_spec(preset.task);
@@ -422,6 +520,18 @@ void train_table_jobs(const TablePreset& preset, const std::vector<std::string>&
     }
     s = table_job_finished(preset, j) ? State::kDone : State::kReady;
   };
+  // Each row's unrecorded evaluations of a final job, once it has finished.
+  std::set<std::string> evaluated;
+  const auto evaluate_finished = [&] {
+    if (!options.evaluate_row) return;
+    for (const auto& j : jobs) {
+      if (j.grid_point >= 0 || state[j.name()] != State::kDone || !evaluated.insert(j.name()).second) continue;
+      for (const auto& row : rows) {
+        if (row.run == j.run && !recorded_row_evaluation(preset, row, j.seed, j.fold))
+          options.evaluate_row(row, j.seed, j.fold);
+      }
+    }
+  };
   int64_t to_train = 0;
   for (const auto& j : jobs) {
     update(j);
@@ -435,6 +545,7 @@ void train_table_jobs(const TablePreset& preset, const std::vector<std::string>&
   const int64_t caller_threads = at::get_num_threads();  // in this process each job sets its own; restored below
   while (true) {
     for (const auto& j : jobs) update(j);
+    evaluate_finished();
     bool started = false;
     for (size_t i = 0; i < jobs.size(); ++i) {
       const auto& j = jobs[i];

@@ -4,6 +4,12 @@
 // start as one job each). A job whose checkpoint has reached train.steps is finished and skipped; an
 // interrupted one resumes.
 //
+// A row's evaluation of a final job is recorded in its row folder as soon as the job has finished
+// (record_row_evaluation); from then on the table needs that job's checkpoint only for the jobs that start
+// from it. A table is therefore continued on another machine from its small files alone
+// (table_progress_files: the recorded evaluations, grid choices and scores, training times and curves):
+// only the jobs that an unrecorded evaluation still needs are trained again.
+//
 // The jobs of a run on a fold:
 //   grid point G (where the run has a grid)  <run_dir>/runs/RUN/grid_G[/fold_K]: the run's overrides, then
 //       its grid point G, on the first seed, train.steps x table.grid_fraction, from the first seed's final
@@ -54,11 +60,18 @@ struct TableJob {
 using ValScore = std::function<double(const Config& job_config, const std::string& checkpoint,
                                       const std::string& out_dir)>;
 
+// Evaluates `row` on its final job of `seed` on `fold` (which has finished) and records the results
+// (record_row_evaluation).
+using RowEvaluation = std::function<void(const TableRowSpec& row, int64_t seed, int64_t fold)>;
+
 struct TableTrainingOptions {
   int64_t parallel = 0;  // jobs at once; 0 = table.parallel
   int64_t threads = -1;  // intra-op threads per job; -1 = cores / parallel
   bool quiet = false;
   ValScore val_score;  // empty: the task's (experiments/tasks.h)
+  // Called in this process for every unrecorded row evaluation as soon as its final job has finished (and
+  // for those finished before the call); empty: the rows are evaluated by the caller afterwards.
+  RowEvaluation evaluate_row;
 };
 
 // The jobs of `run` on `fold`: its grid points (if any), then one final job per seed of preset.run_seeds().
@@ -82,13 +95,39 @@ std::filesystem::path table_job_folder(const TablePreset& preset, const TableJob
 // The resolved config of a job (see above); a final job of a run with a grid needs the recorded choice.
 Config table_job_config(const TablePreset& preset, const TableJob& job);
 
+// The folder of a row's evaluations of its final job for `seed` (a value of preset.run_seeds()) on `fold`:
+// <run_dir>/rows/<slug of the row's name>[/seed_S (with table.seeds)][/fold_K].
+std::filesystem::path table_row_folder(const TablePreset& preset, const TableRowSpec& row, int64_t seed,
+                                       int64_t fold);
+
+// A row's evaluation of its final job, kept in the row folder's table_evaluation.json beside what it was
+// made from: the job's resolved config (as YAML), the row's filter and evaluation settings and the preset's
+// evaluation settings (table.belief_samples, table.eval_trajectories). `results` is the task's (any JSON).
+// Recorded results are returned only for the same settings (and a recorded grid choice); nullopt otherwise.
+void record_row_evaluation(const TablePreset& preset, const TableRowSpec& row, int64_t seed, int64_t fold,
+                           const nlohmann::json& results);
+std::optional<nlohmann::json> recorded_row_evaluation(const TablePreset& preset, const TableRowSpec& row,
+                                                      int64_t seed, int64_t fold);
+
+// The jobs that the unrecorded evaluations of `rows` on `folds` still need, each once, in training order
+// (fold-major, every run after the runs it starts from): a final job whose evaluation is not recorded, the
+// final jobs it starts from, and the grid points of runs whose choice is not recorded.
+std::vector<TableJob> needed_table_jobs(const TablePreset& preset, const std::vector<TableRowSpec>& rows,
+                                        const std::vector<int64_t>& folds);
+
+// The files from which `dnd table` continues the table on another machine without the checkpoints (the
+// recorded row evaluations, grid choices and scores, training times, metrics and evaluation curves), relative
+// to the working directory in the form preset.run_dir has: e.g. for `git add -f`.
+std::vector<std::string> table_progress_files(const TablePreset& preset);
+
 // Whether the job's last checkpoint has reached train.steps; throws, naming the folder and the differing
 // settings, when that checkpoint was trained with another config than the job's.
 bool table_job_finished(const TablePreset& preset, const TableJob& job);
 
 // What `dnd table` still has to train for `rows` (`dnd table PRESET --status`), from the job folders' files
-// alone: per run, its jobs finished of all (over the folds), the optimiser steps done of all (metrics.csv;
-// a final job whose grid choice is not yet made counts its run's full steps), and the time the remaining
+// alone: per run, its jobs finished of all (over the folds; a job no unrecorded evaluation needs counts as
+// finished), the optimiser steps done of all (metrics.csv of a job with a checkpoint; a final job whose grid
+// choice is not yet made counts its run's full steps), and the time the remaining
 // steps take at the rate of the run's finished jobs (train_seconds.txt), or of another run of the same config
 // file and stage; then the sums, the time as one process's and over table.parallel processes.
 std::string table_status(const TablePreset& preset, const std::vector<TableRowSpec>& rows);
@@ -99,9 +138,10 @@ void train_table_job(const TablePreset& preset, const TableJob& job, bool quiet)
 // The runs the rows need, each after the runs it starts from.
 std::vector<std::string> needed_runs(const TablePreset& preset, const std::vector<TableRowSpec>& rows);
 
-// Trains every unfinished job of `runs` x `folds` ({-1} for disk), each after the jobs it starts from, and
-// makes every grid choice; throws naming the logs of failed jobs.
-void train_table_jobs(const TablePreset& preset, const std::vector<std::string>& runs,
+// Trains every unfinished job that the unrecorded evaluations of `rows` on `folds` ({-1} for disk) need
+// (needed_table_jobs), each after the jobs it starts from, makes every grid choice, and evaluates each row on
+// each final job as it finishes (options.evaluate_row); throws naming the logs of failed jobs.
+void train_table_jobs(const TablePreset& preset, const std::vector<TableRowSpec>& rows,
                       const std::vector<int64_t>& folds, const TableTrainingOptions& options);
 
 // The training seconds of a run and the runs it starts from on `fold`, every job of each (grid points and

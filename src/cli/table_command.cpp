@@ -14,7 +14,7 @@ Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
   struct Options {
     std::string preset, run, rows;
     int64_t parallel = 0, fold = -1, grid_point = -1, seed = -1;
-    bool quiet = false, status = false;
+    bool quiet = false, status = false, progress_files = false;
   };
   auto options = std::make_shared<Options>();
   auto* command = app.add_subcommand(
@@ -31,8 +31,15 @@ Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
   command->add_flag("--quiet", options->quiet, "no progress display");
   command->add_flag("--status", options->status,
                     "print what is still to train (jobs, steps, the time at the finished jobs' rate) and exit");
+  command->add_flag("--progress-files", options->progress_files,
+                    "print the files from which the table continues on another machine without its checkpoints "
+                    "(recorded evaluations, grid choices, training times; e.g. for git add -f) and exit");
   return {command, [options, &threads] {
             const auto preset = experiments::load_table_preset(options->preset);
+            if (options->progress_files) {
+              for (const auto& file : experiments::table_progress_files(preset)) std::printf("%s\n", file.c_str());
+              return;
+            }
             if (options->status) {
               const auto rows = experiments::select_rows(preset, experiments::split_row_names(preset, options->rows));
               std::printf("%s", experiments::table_status(preset, rows).c_str());

@@ -7,6 +7,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <vector>
 
 #include "datasets/kitti_generator.h"
 #include "experiments/kitti_table.h"
@@ -73,4 +74,26 @@ TEST_CASE("dnd table for KITTI: every row of the smoke preset trains, evaluates 
     INFO(rows[i].name);
     CHECK(again[i].mean_m_per_m == Approx(rows[i].mean_m_per_m).epsilon(1e-9));
   }
+
+  // Every row's evaluation is recorded per fold: without the checkpoints (the table continued elsewhere
+  // from its progress files) nothing trains and every number is the same to the last bit.
+  for (const auto& file : dnd::experiments::table_progress_files(preset)) CHECK(fs::path(file).extension() != ".pt");
+  std::vector<fs::path> checkpoints;
+  for (const auto& entry : fs::recursive_directory_iterator(fs::path(preset.run_dir) / "runs")) {
+    if (entry.path().filename() == "checkpoints") checkpoints.push_back(entry.path());
+  }
+  REQUIRE_FALSE(checkpoints.empty());
+  for (const auto& folder : checkpoints) fs::remove_all(folder);
+  CHECK(dnd::experiments::needed_table_jobs(preset, preset.rows, preset.folds).empty());
+  const auto resumed = dnd::experiments::run_kitti_table(preset, options);
+  for (size_t i = 0; i < rows.size(); ++i) {
+    INFO(rows[i].name);
+    CHECK(resumed[i].m_per_m == rows[i].m_per_m);
+    CHECK(resumed[i].val_deg_per_m == rows[i].val_deg_per_m);
+    CHECK(resumed[i].belief.nll_sum == rows[i].belief.nll_sum);
+    CHECK(resumed[i].parameters == rows[i].parameters);
+    CHECK(resumed[i].steps_per_second == rows[i].steps_per_second);
+    CHECK(resumed[i].kind == rows[i].kind);
+  }
+  CHECK_FALSE(fs::exists(fs::path(preset.run_dir) / "runs" / "dekf" / "fold_0" / "checkpoints"));
 }

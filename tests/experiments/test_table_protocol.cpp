@@ -5,6 +5,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -256,7 +257,7 @@ TEST_CASE("table grids and seeds: every point trains, the lowest val score is ch
   CHECK_THAT(before, Catch::Contains("| ts1 | 0 / 4 | 0 / 24 | 24 steps (no finished job to time them by) |"));
   CHECK_THAT(before, Catch::Contains("| ts2 | 0 / 4 | 0 / 18 |"));
   CHECK_THAT(before, Catch::Contains("0 of 8 jobs finished, 0 of 42 steps done"));
-  ex::train_table_jobs(preset, {"ts1", "ts2"}, {-1}, {1, -1, true, fake});
+  ex::train_table_jobs(preset, preset.rows, {-1}, {1, -1, true, fake, {}});
   const auto after = ex::table_status(preset, preset.rows);
   CHECK_THAT(after, Catch::Contains("| ts1 | 4 / 4 | 24 / 24 | nothing |"));
   CHECK_THAT(after, Catch::Contains("8 of 8 jobs finished, 42 of 42 steps done"));
@@ -340,4 +341,44 @@ TEST_CASE("table grids and seeds: every point trains, the lowest val score is ch
   auto changed = preset;
   changed.runs[0].grid[1] = {"optim.lr=5e-4"};
   CHECK_FALSE(ex::recorded_grid_choice(changed, "ts1", -1));
+
+  // Each row's evaluation of each seed is recorded: the table continues from its progress files alone. With
+  // every checkpoint gone nothing is needed or trained again and the table is the same to the last bit.
+  const auto progress = ex::table_progress_files(preset);
+  const auto listed = [&](const std::string& file) {
+    return std::find(progress.begin(), progress.end(), dir.file("out/" + file)) != progress.end();
+  };
+  for (const std::string f : {"rows/dnd_ts2/seed_0/table_evaluation.json", "rows/dnd_ts1/seed_1/table_evaluation.json",
+                              "runs/ts1/choice.json", "runs/ts2/choice.json", "runs/ts1/grid_1/val_score.json",
+                              "runs/ts2/seed_1/train_seconds.txt", "runs/ts2/seed_1/metrics.csv"}) {
+    INFO(f);
+    CHECK(listed(f));
+  }
+  for (const auto& f : progress) CHECK(fs::path(f).extension() != ".pt");
+  for (const std::string run : {"ts1", "ts2"}) {
+    for (const std::string job : {"grid_0", "grid_1", "seed_0", "seed_1"})
+      fs::remove_all(dir.file("out/runs/" + run + "/" + job + "/checkpoints"));
+  }
+  CHECK(ex::needed_table_jobs(preset, preset.rows, {-1}).empty());
+  CHECK_THAT(ex::table_status(preset, preset.rows), Catch::Contains("8 of 8 jobs finished, 42 of 42 steps done"));
+  const auto resumed = ex::run_disk_table(preset, options);
+  REQUIRE(resumed.size() == rows.size());
+  for (size_t i = 0; i < rows.size(); ++i) {
+    INFO(rows[i].name);
+    CHECK(resumed[i].rmse == rows[i].rmse);
+    CHECK(resumed[i].se == rows[i].se);
+    CHECK(resumed[i].test_scores == rows[i].test_scores);
+    CHECK(resumed[i].belief_visible.nll_sum == rows[i].belief_visible.nll_sum);
+    CHECK(resumed[i].belief_occluded.inside == rows[i].belief_occluded.inside);
+    CHECK(resumed[i].train_seconds == rows[i].train_seconds);
+  }
+  CHECK_FALSE(fs::exists(dir.file("out/runs/ts2/seed_0/checkpoints")));
+  // A recorded evaluation counts only for the settings it was made with: with other belief samples every
+  // final job is needed again (the grid choices still hold, so no grid point is).
+  auto more_samples = preset;
+  more_samples.belief_samples = preset.belief_samples + 1;
+  std::vector<std::string> needed;
+  for (const auto& job : ex::needed_table_jobs(more_samples, more_samples.rows, {-1})) needed.push_back(job.name());
+  CHECK(needed == std::vector<std::string>{"ts1/seed_0", "ts1/seed_1", "ts2/seed_0", "ts2/seed_1"});
+  CHECK_THAT(ex::table_status(more_samples, more_samples.rows), Catch::Contains("4 of 8 jobs finished, 14 of 42 steps done"));
 }
