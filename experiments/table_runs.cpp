@@ -540,6 +540,22 @@ void train_table_jobs(const TablePreset& preset, const std::vector<TableRowSpec>
   std::fprintf(stderr, "table %s: %lld job(s) to train, %lld at a time; logs in %s/runs/RUN/.../log.txt\n",
                preset.name.c_str(), static_cast<long long>(to_train), static_cast<long long>(parallel),
                preset.run_dir.c_str());
+  // Ready jobs start fold by fold and, within a fold, the deepest in its chain of runs first: a chain
+  // (e.g. ts1, ts2, 10s of one seed) is finished and evaluated before the next is begun, so that a stop
+  // leaves few finished runs whose checkpoints a still-needed run starts from.
+  const auto depth = [&](const TableJob& j) {
+    int64_t d = 0;
+    for (std::string r = preset.run(j.run).after; !r.empty(); r = preset.run(r).after) ++d;
+    return d;
+  };
+  std::vector<size_t> start_order(jobs.size());
+  for (size_t i = 0; i < jobs.size(); ++i) start_order[i] = i;
+  std::stable_sort(start_order.begin(), start_order.end(), [&](size_t a, size_t b) {
+    const auto fold_a = std::find(folds.begin(), folds.end(), jobs[a].fold);
+    const auto fold_b = std::find(folds.begin(), folds.end(), jobs[b].fold);
+    if (fold_a != fold_b) return fold_a < fold_b;
+    return depth(jobs[a]) > depth(jobs[b]);
+  });
   ProcessPool pool;
   std::vector<std::string> failed;
   const int64_t caller_threads = at::get_num_threads();  // in this process each job sets its own; restored below
@@ -547,7 +563,7 @@ void train_table_jobs(const TablePreset& preset, const std::vector<TableRowSpec>
     for (const auto& j : jobs) update(j);
     evaluate_finished();
     bool started = false;
-    for (size_t i = 0; i < jobs.size(); ++i) {
+    for (const size_t i : start_order) {
       const auto& j = jobs[i];
       if (state[j.name()] != State::kReady) continue;
       if (parallel > 1 && static_cast<int64_t>(pool.running()) >= parallel) break;

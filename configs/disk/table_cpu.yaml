@@ -15,7 +15,12 @@
 # models' whole-trajectory windows, 3 times their 32-step cost), about 9.5 h of wall time, plus about 1.5 h
 # of evaluations (every grid point on val, every row and seed on val and test): about 11 h.
 # The table is resumable: a stopped `dnd table` continues with the unfinished jobs, and every finished job,
-# grid score and choice is kept.
+# grid score and choice is kept. Each row's evaluation of a seed is recorded as soon as its run finishes, so
+# on a machine that is lost every few hours the table continues from the files that
+# `dnd table configs/disk/table_cpu.yaml --progress-files` lists (carried over without checkpoints): what is
+# lost is the runs in progress and the finished runs that a still-needed run starts from (ts1 and ts2 of a
+# seed whose 10s is unfinished), which are trained again, bit for bit. A stage-2 run (9000 steps) takes about
+# an hour at one thread, so a session of at least three hours finishes at least one chain per process.
 table: {name: disk table (cpu preset), run_dir: runs/disk-cpu-table, data: cpu.yaml, parallel: 2,
         seeds: [0, 1, 2], grid_points: 3, grid_fraction: 0.2, belief_samples: 16}
 runs:

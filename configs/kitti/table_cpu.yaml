@@ -16,7 +16,9 @@
 # are rows of their own, not choices.
 # Cost on a 2-core machine (--parallel 2): the grid-free table's 1.5 h of runs (2.2 h with the 3x-steps row)
 # times 1.6 (the grid adds 3 x 0.2), about 3.5 h, plus about 20 min of evaluation (three seeds: 8 h and 40
-# min). Resumable.
+# min). Resumable, fold by fold: every row's evaluation of a fold is recorded as soon as its run finishes, so
+# the table continues on another machine from the files `dnd table PRESET --progress-files` lists (no
+# checkpoints), retraining only the runs in progress and those a still-needed run starts from.
 table: {name: KITTI table (cpu), run_dir: runs/kitti-cpu-table, data: cpu.yaml, parallel: 2,
         seeds: [0], grid_points: 3, grid_fraction: 0.2, belief_samples: 16,
         set: [train.eval_every=0, kitti.condition_on_pose=true, diffusion.estimate_samples=1]}

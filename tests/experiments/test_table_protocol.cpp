@@ -300,6 +300,12 @@ TEST_CASE("table grids and seeds: every point trains, the lowest val score is ch
     CHECK(step_of(fmt::format("ts1/seed_{}", seed)) == 8);
     CHECK(step_of(fmt::format("ts2/seed_{}", seed)) == 6);
   }
+  // A chain is finished before the next is begun: seed 0's ts2 trained before seed 1's ts1.
+  const auto written_at = [&](const std::string& folder) {
+    return fs::last_write_time(dnd::train::latest_checkpoint_path(dir.file("out/runs/" + folder)));
+  };
+  CHECK(written_at("ts2/grid_1") < written_at("ts2/seed_0"));
+  CHECK(written_at("ts2/seed_0") < written_at("ts1/seed_1"));
   // ts2's grid points start from ts1's final job of the first seed.
   CHECK_THAT(ex::table_job_config(preset, {"ts2", -1, 1, -1}).train.init_from, Catch::Contains("ts1/seed_0/"));
   // Two seeds give different weights.
