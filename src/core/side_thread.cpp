@@ -1,5 +1,6 @@
 #include "src/core/side_thread.h"
 
+#include <ATen/Parallel.h>
 #include <ATen/core/grad_mode.h>
 #include <c10/core/InferenceMode.h>
 
@@ -23,11 +24,15 @@ void SideThread::loop() {
     if (stop_) return;
     const auto* job = job_;
     const bool grad = grad_enabled_, inference = inference_;
+    const int threads = intra_op_threads_;
     lock.unlock();
     std::exception_ptr error;
     try {
       c10::InferenceMode inference_mode(inference);
       at::AutoGradMode grad_mode(grad);
+      // LibTorch's intra-op thread count, which a new thread does not have (it sees OpenMP's default of
+      // every core).
+      if (at::get_num_threads() != threads) at::init_num_threads();
       (*job)();
     } catch (...) {
       error = std::current_exception();
@@ -45,6 +50,7 @@ void SideThread::run_beside(const std::function<void()>& here, const std::functi
     job_ = &job;
     grad_enabled_ = at::GradMode::is_enabled();
     inference_ = c10::InferenceMode::is_enabled();
+    intra_op_threads_ = at::get_num_threads();
     done_ = false;
     error_ = nullptr;
   }

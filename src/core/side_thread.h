@@ -3,9 +3,9 @@
 // then pays OpenMP's fork and join). The online disk filter encodes the prediction heatmap here while the
 // caller encodes the frame (experiments/benchmark.h, filter_step_b1_kK_beside).
 //
-// The job runs with the caller's grad mode and inference mode. The side thread's intra-op thread count is
-// LibTorch's process-wide setting, so use it where that is 1 (`runtime.threads: 1`); otherwise both would
-// fork OpenMP teams on the same cores.
+// The job runs with the caller's grad mode, inference mode and intra-op thread count (LibTorch's
+// process-wide setting), so use it where that is 1 (`runtime.threads: 1`); otherwise both would fork OpenMP
+// teams on the same cores.
 #pragma once
 
 #include <condition_variable>
@@ -34,6 +34,7 @@ class SideThread {
   std::condition_variable changed_;
   const std::function<void()>* job_ = nullptr;  // set while a job is pending or running
   bool grad_enabled_ = false, inference_ = false, done_ = false, stop_ = false;
+  int intra_op_threads_ = 1;  // the caller's at::get_num_threads() when it handed over the job
   std::exception_ptr error_;
   std::thread thread_;  // last: starts after the members it reads
 };

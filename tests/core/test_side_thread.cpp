@@ -40,6 +40,16 @@ TEST_CASE("SideThread: runs the job beside the caller, with its grad mode, and r
     side.run_beside([] {}, [&] { seen = at::GradMode::is_enabled(); });
     CHECK(seen);
   }
+  SECTION("the job runs with the caller's intra-op thread count, not OpenMP's default for a new thread") {
+    const int before = at::get_num_threads();
+    for (const int threads : {1, 2}) {
+      at::set_num_threads(threads);
+      int seen = 0;
+      side.run_beside([] {}, [&] { seen = at::get_num_threads(); });
+      CHECK(seen == threads);
+    }
+    at::set_num_threads(before);
+  }
   SECTION("an exception of either side is rethrown after both finished; the thread keeps working") {
     bool here_ran = false;
     CHECK_THROWS_WITH(side.run_beside([&] { here_ran = true; }, [] { throw std::runtime_error("job failed"); }),
