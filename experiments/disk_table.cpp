@@ -134,7 +134,7 @@ std::vector<TableColumn> disk_table_columns(const std::vector<DiskTableRow>& row
 
 std::string disk_table_note(const TablePreset& preset, const std::vector<DiskTableRow>& rows) {
   std::string note = fmt::format(
-      "Test split, every row evaluated once per seed ({} seed(s)) with the same evaluation seed; `dnd table {}`. "
+      "{}. Test split, every row evaluated once per seed ({} seed(s)) with the same evaluation seed; `dnd table {}`. "
       "RMSE: the mean over seeds and test trajectories; SE: sqrt(seed SE^2 + trajectory SE^2) "
       "(experiments/table_statistics.h). The val RMSE is the same evaluation on the validation split, on which "
       "every choice was made. ± is the mean within-trajectory std of the per-frame error (the paper's); visible / "
@@ -143,7 +143,7 @@ std::string disk_table_note(const TablePreset& preset, const std::vector<DiskTab
       "(DnD: {} reverse-diffusion samples per step; eval/belief_scores.h); a row without a belief has none. "
       "Training time sums the row's chain of runs, every grid point and seed. A reference row is no filter: the "
       "sensor alone, the process model alone, the truth where visible.\n",
-      preset.run_seeds().size(), preset.path, preset.belief_samples);
+      preset.name, preset.run_seeds().size(), preset.path, preset.belief_samples);
   const auto claims = disk_claim_lines(preset, rows);
   if (!claims.empty()) note += "\n## Claimed orderings: paired differences (per seed and test trajectory)\n\n" + claims;
   return note + suspect_rows_markdown(rows) +
@@ -289,12 +289,18 @@ std::string disk_claim_lines(const TablePreset& preset, const std::vector<DiskTa
   return claim_lines<DiskTableRow>(preset, rows, {{"test RMSE, px", &DiskTableRow::test_scores}}, "trajectories");
 }
 
-std::vector<DiskTableRow> run_disk_table(const TablePreset& preset, const TableOptions& options) {
-  const auto rows = select_rows(preset, options.rows);
+std::vector<DiskTableRow> run_disk_table(const TablePreset& full_preset, const TableOptions& options) {
+  const auto selected = select_rows(full_preset, options.rows);
+  const auto part = options.recorded_only ? recorded_table_part(full_preset, selected)
+                                          : RecordedTablePart{full_preset, selected};
+  const TablePreset& preset = part.preset;
+  const auto& rows = part.rows;
   const auto runs = needed_runs(preset, rows);
-  train_table_jobs(preset, rows, {-1},
-                   {options.parallel, options.threads, options.quiet, {},
-                    [&preset](const TableRowSpec& row, int64_t seed, int64_t) { evaluate_disk_row(preset, row, seed); }});
+  if (!options.recorded_only) {
+    train_table_jobs(preset, rows, {-1},
+                     {options.parallel, options.threads, options.quiet, {},
+                      [&preset](const TableRowSpec& row, int64_t seed, int64_t) { evaluate_disk_row(preset, row, seed); }});
+  }
   for (const auto& r : runs) {
     for (const auto& job : table_run_jobs(preset, r, -1)) {
       plot_training_curves(table_job_folder(preset, job).string(), preset.name + ": run " + job.name());

@@ -127,7 +127,7 @@ std::vector<TableColumn> kitti_table_columns(const std::vector<KittiTableRow>& r
 
 std::string kitti_table_note(const TablePreset& preset, const std::vector<KittiTableRow>& rows) {
   std::string note = fmt::format(
-      "Mean over {} seed(s) and the {} test folds ± the standard error over folds; each fold's held-out sequence "
+      "{}. Mean over {} seed(s) and the {} test folds ± the standard error over folds; each fold's held-out sequence "
       "scored once per seed, with windows of kitti.data.eval_window samples from the truth of their first. The val "
       "columns are the same on each fold's validation sequences, on which every choice of that fold was made. A "
       "smoother sees the whole window; a reference row is no learned filter. steps/s: one filter step at batch 1 "
@@ -135,7 +135,7 @@ std::string kitti_table_note(const TablePreset& preset, const std::vector<KittiT
       "test folds: its negative log-likelihood and the coverage of its 1σ and 2σ regions (ideal 39 % / 86 %; DnD: "
       "{} reverse-diffusion samples per step; eval/belief_scores.h); a row without a belief has none. "
       "`dnd table {}`.\n",
-      preset.run_seeds().size(), preset.folds.size(), preset.belief_samples, preset.path);
+      preset.name, preset.run_seeds().size(), preset.folds.size(), preset.belief_samples, preset.path);
   const auto claims = claim_lines<KittiTableRow>(
       preset, rows, {{"m/m", &KittiTableRow::test_m_scores}, {"deg/m", &KittiTableRow::test_deg_scores}}, "folds");
   if (!claims.empty()) note += "\n## Claimed orderings: paired differences (per seed and test fold)\n\n" + claims;
@@ -194,14 +194,20 @@ void evaluate_kitti_row(const TablePreset& preset, const TableRowSpec& row, int6
 
 }  // namespace
 
-std::vector<KittiTableRow> run_kitti_table(const TablePreset& preset, const TableOptions& options) {
-  const auto rows = select_rows(preset, options.rows);
+std::vector<KittiTableRow> run_kitti_table(const TablePreset& full_preset, const TableOptions& options) {
+  const auto selected = select_rows(full_preset, options.rows);
+  const auto part = options.recorded_only ? recorded_table_part(full_preset, selected)
+                                          : RecordedTablePart{full_preset, selected};
+  const TablePreset& preset = part.preset;
+  const auto& rows = part.rows;
   const auto runs = needed_runs(preset, rows);
-  train_table_jobs(preset, rows, preset.folds,
-                   {options.parallel, options.threads, options.quiet, {},
-                    [&preset](const TableRowSpec& row, int64_t seed, int64_t fold) {
-                      evaluate_kitti_row(preset, row, seed, fold);
-                    }});
+  if (!options.recorded_only) {
+    train_table_jobs(preset, rows, preset.folds,
+                     {options.parallel, options.threads, options.quiet, {},
+                      [&preset](const TableRowSpec& row, int64_t seed, int64_t fold) {
+                        evaluate_kitti_row(preset, row, seed, fold);
+                      }});
+  }
   for (const auto& r : runs) {
     for (const int64_t fold : preset.folds) {
       for (const auto& job : table_run_jobs(preset, r, fold)) {

@@ -248,6 +248,37 @@ std::optional<nlohmann::json> recorded_row_evaluation(const TablePreset& preset,
   }
 }
 
+RecordedTablePart recorded_table_part(const TablePreset& preset, const std::vector<TableRowSpec>& rows) {
+  const auto recorded = [&](const TableRowSpec& row, int64_t fold) {
+    for (const int64_t seed : preset.run_seeds())
+      if (!recorded_row_evaluation(preset, row, seed, fold)) return false;
+    return true;
+  };
+  RecordedTablePart part{preset, {}};
+  if (preset.folds == std::vector<int64_t>{-1}) {
+    for (const auto& row : rows)
+      if (recorded(row, -1)) part.rows.push_back(row);
+    DND_CHECK(!part.rows.empty(), preset.path, ": no row has every seed's evaluation recorded yet (dnd table ",
+              preset.path, " --status says what is still to train)");
+    if (part.rows.size() < rows.size())
+      part.preset.name += fmt::format(" (recorded so far: {} of {} rows)", part.rows.size(), rows.size());
+    return part;
+  }
+  part.rows = rows;
+  part.preset.folds.clear();
+  for (const int64_t fold : preset.folds) {
+    if (std::all_of(rows.begin(), rows.end(), [&](const TableRowSpec& row) { return recorded(row, fold); }))
+      part.preset.folds.push_back(fold);
+  }
+  DND_CHECK(!part.preset.folds.empty(), preset.path, ": no fold has every row's evaluation recorded yet (dnd table ",
+            preset.path, " --status says what is still to train)");
+  if (part.preset.folds.size() < preset.folds.size()) {
+    part.preset.name += fmt::format(" (recorded so far: folds {} of {})", fmt::join(part.preset.folds, ", "),
+                                    preset.folds.size());
+  }
+  return part;
+}
+
 std::vector<TableJob> needed_table_jobs(const TablePreset& preset, const std::vector<TableRowSpec>& rows,
                                         const std::vector<int64_t>& folds) {
   std::set<std::string> needed;
@@ -460,6 +491,17 @@ std::string table_status(const TablePreset& preset, const std::vector<TableRowSp
                      all_finished, all_jobs, all_done, all_steps, format_duration(known_seconds),
                      format_duration(known_seconds / static_cast<double>(std::max<int64_t>(1, preset.parallel))),
                      preset.parallel, every_rate_known ? "" : " (runs with no finished job to time them not included)");
+  int64_t evaluations = 0, recorded = 0;
+  for (const int64_t fold : preset.folds) {
+    for (const auto& row : rows) {
+      for (const int64_t seed : preset.run_seeds()) {
+        ++evaluations;
+        recorded += recorded_row_evaluation(preset, row, seed, fold).has_value();
+      }
+    }
+  }
+  out += fmt::format("{} of {} row evaluations recorded (`dnd table {} --recorded` writes the table from them).\n",
+                     recorded, evaluations, preset.path);
   return out;
 }
 

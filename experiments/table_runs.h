@@ -46,6 +46,9 @@ struct TableOptions {
   int64_t parallel = 0;           // 0 = table.parallel
   int64_t threads = -1;           // intra-op threads per run process; -1 = cores / parallel
   bool quiet = false;
+  // Write the table from the recorded evaluations alone (recorded_table_part), training and evaluating
+  // nothing: what has finished so far.
+  bool recorded_only = false;
 };
 
 struct TableJob {
@@ -108,6 +111,15 @@ void record_row_evaluation(const TablePreset& preset, const TableRowSpec& row, i
                            const nlohmann::json& results);
 std::optional<nlohmann::json> recorded_row_evaluation(const TablePreset& preset, const TableRowSpec& row,
                                                       int64_t seed, int64_t fold);
+
+// What of a table is recorded so far: the preset restricted to the folds on which every row of `rows` has
+// every seed's evaluation recorded (KITTI; disk: `rows` restricted to those recorded for every seed), its
+// name saying how much of it that is. Throws, pointing to --status, where nothing is.
+struct RecordedTablePart {
+  TablePreset preset;
+  std::vector<TableRowSpec> rows;
+};
+RecordedTablePart recorded_table_part(const TablePreset& preset, const std::vector<TableRowSpec>& rows);
 
 // The jobs that the unrecorded evaluations of `rows` on `folds` still need, each once, in training order
 // (fold-major, every run after the runs it starts from): a final job whose evaluation is not recorded, the

@@ -14,7 +14,7 @@ Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
   struct Options {
     std::string preset, run, rows;
     int64_t parallel = 0, fold = -1, grid_point = -1, seed = -1;
-    bool quiet = false, status = false, progress_files = false;
+    bool quiet = false, status = false, progress_files = false, recorded = false;
   };
   auto options = std::make_shared<Options>();
   auto* command = app.add_subcommand(
@@ -31,6 +31,9 @@ Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
   command->add_flag("--quiet", options->quiet, "no progress display");
   command->add_flag("--status", options->status,
                     "print what is still to train (jobs, steps, the time at the finished jobs' rate) and exit");
+  command->add_flag("--recorded", options->recorded,
+                    "write the table from the evaluations recorded so far (the rows, or for KITTI the folds, where "
+                    "every one is), training nothing");
   command->add_flag("--progress-files", options->progress_files,
                     "print the files from which the table continues on another machine without its checkpoints "
                     "(recorded evaluations, grid choices, training times; e.g. for git add -f) and exit");
@@ -61,6 +64,7 @@ Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
             table.parallel = options->parallel;
             table.threads = threads;
             table.quiet = options->quiet;
+            table.recorded_only = options->recorded;
             const auto markdown = experiments::task_spec(preset.task).run_table(preset, table);
             std::printf("%s\ntable, JSON, CSV and plots in %s\n", markdown.c_str(), preset.run_dir.c_str());
           }};

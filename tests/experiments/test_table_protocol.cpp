@@ -366,7 +366,8 @@ TEST_CASE("table grids and seeds: every point trains, the lowest val score is ch
       fs::remove_all(dir.file("out/runs/" + run + "/" + job + "/checkpoints"));
   }
   CHECK(ex::needed_table_jobs(preset, preset.rows, {-1}).empty());
-  CHECK_THAT(ex::table_status(preset, preset.rows), Catch::Contains("8 of 8 jobs finished, 42 of 42 steps done"));
+  CHECK_THAT(ex::table_status(preset, preset.rows), Catch::Contains("8 of 8 jobs finished, 42 of 42 steps done") &&
+                                                        Catch::Contains("4 of 4 row evaluations recorded"));
   const auto resumed = ex::run_disk_table(preset, options);
   REQUIRE(resumed.size() == rows.size());
   for (size_t i = 0; i < rows.size(); ++i) {
@@ -379,6 +380,19 @@ TEST_CASE("table grids and seeds: every point trains, the lowest val score is ch
     CHECK(resumed[i].train_seconds == rows[i].train_seconds);
   }
   CHECK_FALSE(fs::exists(dir.file("out/runs/ts2/seed_0/checkpoints")));
+  // What is recorded so far, as a table: the rows with every seed's evaluation recorded.
+  fs::remove(dir.file("out/rows/dnd_ts1/seed_1/table_evaluation.json"));
+  auto recorded_options = options;
+  recorded_options.recorded_only = true;
+  const auto part = ex::run_disk_table(preset, recorded_options);
+  REQUIRE(part.size() == rows.size() - 1);  // without DnD (ts1)
+  CHECK(part[0].name == "DnD (ts2)");
+  CHECK(part[0].rmse == rows[0].rmse);
+  std::ifstream part_file(dir.file("out/table.md"));
+  const std::string part_md((std::istreambuf_iterator<char>(part_file)), std::istreambuf_iterator<char>());
+  CHECK_THAT(part_md, Catch::Contains("recorded so far: 1 of 2 rows"));
+  CHECK_FALSE(fs::exists(dir.file("out/runs/ts1/seed_1/checkpoints")));  // nothing trained
+  CHECK(ex::needed_table_jobs(preset, preset.rows, {-1}).size() == 1);  // ts1/seed_1 again
   // A recorded evaluation counts only for the settings it was made with: with other belief samples every
   // final job is needed again (the grid choices still hold, so no grid point is).
   auto more_samples = preset;
