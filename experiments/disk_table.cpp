@@ -211,31 +211,6 @@ DiskEvaluation disk_evaluation_from_record(const nlohmann::json& j, const std::s
   return e;
 }
 
-// Evaluates `row` on its final job of `seed` on val (where the data has it: the split every choice was made
-// on, for reference) and on test (with the preset's belief samples), and records both.
-void evaluate_disk_row(const TablePreset& preset, const TableRowSpec& row, int64_t seed) {
-  const auto config = table_job_config(preset, table_final_job(row.run, seed, -1));
-  const auto checkpoint = train::latest_checkpoint_path(config.train.run_dir);
-  const auto row_dir = table_row_folder(preset, row, seed, -1);
-  nlohmann::json results;
-  if (disk_watch_split(config) == "val") {
-    std::fprintf(stderr, "table: evaluating '%s' on val (%s)\n", row.name.c_str(), checkpoint.c_str());
-    results["val"] = recorded_disk_evaluation(
-        evaluate_disk_checkpoint(checkpoint, false, "val", preset.eval_trajectories, (row_dir / "val").string(),
-                                 row.eval_overrides, row.filter),
-        0);
-  }
-  auto test_overrides = row.eval_overrides;
-  if (preset.belief_samples > 0)
-    test_overrides.push_back("diffusion.belief_samples=" + std::to_string(preset.belief_samples));
-  std::fprintf(stderr, "table: evaluating '%s' (%s)\n", row.name.c_str(), checkpoint.c_str());
-  results["test"] = recorded_disk_evaluation(
-      evaluate_disk_checkpoint(checkpoint, false, "test", preset.eval_trajectories, row_dir.string(), test_overrides,
-                               row.filter),
-      kOverlayTrajectories);
-  record_row_evaluation(preset, row, seed, -1, results);
-}
-
 // The row's recorded evaluations of every seed into `r`; the first seed's test evaluation is returned for
 // the references and the overlays. `val_references` gets the references of the first val evaluation.
 DiskEvaluation read_row_seeds(const TablePreset& preset, const TableRowSpec& row, DiskTableRow& r,
@@ -278,6 +253,30 @@ DiskEvaluation read_row_seeds(const TablePreset& preset, const TableRowSpec& row
 
 }  // namespace
 
+void evaluate_disk_table_row(const TablePreset& preset, const TableRowSpec& row, int64_t seed, int64_t fold) {
+  DND_CHECK(fold == -1, preset.path, ": the disk table has no folds (asked for fold ", fold, ")");
+  const auto config = table_job_config(preset, table_final_job(row.run, seed, -1));
+  const auto checkpoint = train::latest_checkpoint_path(config.train.run_dir);
+  const auto row_dir = table_row_folder(preset, row, seed, -1);
+  nlohmann::json results;
+  if (disk_watch_split(config) == "val") {
+    std::fprintf(stderr, "table: evaluating '%s' on val (%s)\n", row.name.c_str(), checkpoint.c_str());
+    results["val"] = recorded_disk_evaluation(
+        evaluate_disk_checkpoint(checkpoint, false, "val", preset.eval_trajectories, (row_dir / "val").string(),
+                                 row.eval_overrides, row.filter),
+        0);
+  }
+  auto test_overrides = row.eval_overrides;
+  if (preset.belief_samples > 0)
+    test_overrides.push_back("diffusion.belief_samples=" + std::to_string(preset.belief_samples));
+  std::fprintf(stderr, "table: evaluating '%s' (%s)\n", row.name.c_str(), checkpoint.c_str());
+  results["test"] = recorded_disk_evaluation(
+      evaluate_disk_checkpoint(checkpoint, false, "test", preset.eval_trajectories, row_dir.string(), test_overrides,
+                               row.filter),
+      kOverlayTrajectories);
+  record_row_evaluation(preset, row, seed, -1, results);
+}
+
 double disk_table_val_score(const TablePreset& preset, const Config& config, const std::string& checkpoint,
                             const std::string& out_dir) {
   DND_CHECK(disk_watch_split(config) == "val", preset.path, ": a grid is chosen on the val split, and the data of ",
@@ -297,9 +296,7 @@ std::vector<DiskTableRow> run_disk_table(const TablePreset& full_preset, const T
   const auto& rows = part.rows;
   const auto runs = needed_runs(preset, rows);
   if (!options.recorded_only) {
-    train_table_jobs(preset, rows, {-1},
-                     {options.parallel, options.threads, options.quiet, {},
-                      [&preset](const TableRowSpec& row, int64_t seed, int64_t) { evaluate_disk_row(preset, row, seed); }});
+    train_table_jobs(preset, rows, {-1}, {options.parallel, options.threads, options.quiet, {}, true});
   }
   for (const auto& r : runs) {
     for (const auto& job : table_run_jobs(preset, r, -1)) {

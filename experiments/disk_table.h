@@ -45,6 +45,10 @@ struct DiskTableRow {
 std::vector<DiskTableRow> run_disk_table(const TablePreset& preset, const TableOptions& options);
 
 // A grid point's validation score for the table: its val RMSE (pixels) over table.eval_trajectories.
+// Evaluates `row` on its final job of `seed` on val (where the data has it: the split every choice was made
+// on, for reference) and on test (with table.belief_samples), and records both (table_runs.h); `fold` is -1.
+void evaluate_disk_table_row(const TablePreset& preset, const TableRowSpec& row, int64_t seed, int64_t fold);
+
 double disk_table_val_score(const TablePreset& preset, const Config& config, const std::string& checkpoint,
                             const std::string& out_dir);
 

@@ -156,13 +156,7 @@ double kitti_table_val_score(const TablePreset& preset, const Config& config, co
       .m_per_m;
 }
 
-namespace {
-
-// Evaluates `row` on its final job of `seed` on `fold` on the fold's validation sequences (where the data has
-// them) and its test sequence (with the preset's belief samples), and records {val, test} fold results; the
-// first fold of the first seed also records the model's parameter count, its filter's speed and whether it
-// smooths.
-void evaluate_kitti_row(const TablePreset& preset, const TableRowSpec& row, int64_t seed, int64_t fold) {
+void evaluate_kitti_table_row(const TablePreset& preset, const TableRowSpec& row, int64_t seed, int64_t fold) {
   const auto config = table_job_config(preset, table_final_job(row.run, seed, fold));
   const auto checkpoint = train::latest_checkpoint_path(config.train.run_dir);
   const auto dir = table_row_folder(preset, row, seed, fold);
@@ -192,8 +186,6 @@ void evaluate_kitti_row(const TablePreset& preset, const TableRowSpec& row, int6
   record_row_evaluation(preset, row, seed, fold, results);
 }
 
-}  // namespace
-
 std::vector<KittiTableRow> run_kitti_table(const TablePreset& full_preset, const TableOptions& options) {
   const auto selected = select_rows(full_preset, options.rows);
   const auto part = options.recorded_only ? recorded_table_part(full_preset, selected)
@@ -202,11 +194,7 @@ std::vector<KittiTableRow> run_kitti_table(const TablePreset& full_preset, const
   const auto& rows = part.rows;
   const auto runs = needed_runs(preset, rows);
   if (!options.recorded_only) {
-    train_table_jobs(preset, rows, preset.folds,
-                     {options.parallel, options.threads, options.quiet, {},
-                      [&preset](const TableRowSpec& row, int64_t seed, int64_t fold) {
-                        evaluate_kitti_row(preset, row, seed, fold);
-                      }});
+    train_table_jobs(preset, rows, preset.folds, {options.parallel, options.threads, options.quiet, {}, true});
   }
   for (const auto& r : runs) {
     for (const int64_t fold : preset.folds) {

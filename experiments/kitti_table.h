@@ -45,6 +45,12 @@ std::vector<KittiTableRow> run_kitti_table(const TablePreset& preset, const Tabl
 
 // A grid point's validation score for the table: its m/m on its fold's validation sequences, with its
 // method's filter (a stage-0 run: the sensor alone).
+// Evaluates `row` on its final job of `seed` on `fold`'s validation sequences (where the data has them) and
+// its test sequence (with table.belief_samples), and records {val, test} fold results (table_runs.h); the
+// first fold of the first seed also records the model's parameter count, its filter's steps per second and
+// whether it smooths.
+void evaluate_kitti_table_row(const TablePreset& preset, const TableRowSpec& row, int64_t seed, int64_t fold);
+
 double kitti_table_val_score(const TablePreset& preset, const Config& config, const std::string& checkpoint,
                              const std::string& out_dir);
 

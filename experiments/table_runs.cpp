@@ -10,6 +10,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <deque>
 #include <filesystem>
 #include <fstream>
 #include <map>
@@ -562,18 +563,29 @@ void train_table_jobs(const TablePreset& preset, const std::vector<TableRowSpec>
     }
     s = table_job_finished(preset, j) ? State::kDone : State::kReady;
   };
-  // Each row's unrecorded evaluations of a final job, once it has finished.
+  // Each row's unrecorded evaluations of a final job, queued once it has finished; in the pool their ids
+  // follow the jobs'.
+  struct RowEvaluation {
+    const TableRowSpec* row;
+    int64_t seed, fold;
+  };
+  std::vector<RowEvaluation> evaluations;
+  std::deque<size_t> queued;
   std::set<std::string> evaluated;
-  const auto evaluate_finished = [&] {
-    if (!options.evaluate_row) return;
+  const auto queue_evaluations = [&] {
+    if (!options.evaluate_rows) return;
     for (const auto& j : jobs) {
       if (j.grid_point >= 0 || state[j.name()] != State::kDone || !evaluated.insert(j.name()).second) continue;
       for (const auto& row : rows) {
-        if (row.run == j.run && !recorded_row_evaluation(preset, row, j.seed, j.fold))
-          options.evaluate_row(row, j.seed, j.fold);
+        if (row.run != j.run || recorded_row_evaluation(preset, row, j.seed, j.fold)) continue;
+        queued.push_back(evaluations.size());
+        evaluations.push_back({&row, j.seed, j.fold});
       }
     }
   };
+  const auto& task = task_spec(preset.task);
+  DND_CHECK(!options.evaluate_rows || task.evaluate_table_row, preset.path, ": task ", preset.task,
+            " has no table rows to evaluate");
   int64_t to_train = 0;
   for (const auto& j : jobs) {
     update(j);
@@ -603,7 +615,23 @@ void train_table_jobs(const TablePreset& preset, const std::vector<TableRowSpec>
   const int64_t caller_threads = at::get_num_threads();  // in this process each job sets its own; restored below
   while (true) {
     for (const auto& j : jobs) update(j);
-    evaluate_finished();
+    queue_evaluations();
+    // The evaluations first: until recorded, a row's results live only in its job's checkpoint.
+    while (!queued.empty() && (parallel <= 1 || static_cast<int64_t>(pool.running()) < parallel)) {
+      const auto& e = evaluations[queued.front()];
+      if (parallel <= 1) {
+        task.evaluate_table_row(preset, *e.row, e.seed, e.fold);
+      } else {
+        std::vector<std::string> args{this_executable(), "table", preset.path, "--evaluate", e.row->name,
+                                      "--threads", std::to_string(threads), "--quiet"};
+        if (e.seed >= 0) args.insert(args.end(), {"--seed", std::to_string(e.seed)});
+        if (e.fold >= 0) args.insert(args.end(), {"--fold", std::to_string(e.fold)});
+        const auto log = table_row_folder(preset, *e.row, e.seed, e.fold) / "log.txt";
+        fs::create_directories(log.parent_path());
+        pool.start({args, log.string()}, static_cast<int64_t>(jobs.size() + queued.front()));
+      }
+      queued.pop_front();
+    }
     bool started = false;
     for (const size_t i : start_order) {
       const auto& j = jobs[i];
@@ -631,6 +659,14 @@ void train_table_jobs(const TablePreset& preset, const std::vector<TableRowSpec>
     if (started && parallel <= 1) continue;
     if (pool.running() == 0) break;
     const auto ended = pool.wait_one();
+    if (ended.id >= static_cast<int64_t>(jobs.size())) {
+      const auto& e = evaluations[static_cast<size_t>(ended.id) - jobs.size()];
+      const auto folder = table_row_folder(preset, *e.row, e.seed, e.fold);
+      std::fprintf(stderr, "table: evaluation of '%s' in %s %s (%.1f min)\n", e.row->name.c_str(),
+                   folder.string().c_str(), ended.ok ? "finished" : "FAILED", ended.seconds / 60);
+      if (!ended.ok) failed.push_back((folder / "log.txt").string());
+      continue;
+    }
     const auto& j = jobs[static_cast<size_t>(ended.id)];
     std::fprintf(stderr, "table: run '%s' %s (%.1f min)\n", j.name().c_str(), ended.ok ? "finished" : "FAILED",
                  ended.seconds / 60);

@@ -63,18 +63,16 @@ struct TableJob {
 using ValScore = std::function<double(const Config& job_config, const std::string& checkpoint,
                                       const std::string& out_dir)>;
 
-// Evaluates `row` on its final job of `seed` on `fold` (which has finished) and records the results
-// (record_row_evaluation).
-using RowEvaluation = std::function<void(const TableRowSpec& row, int64_t seed, int64_t fold)>;
-
 struct TableTrainingOptions {
   int64_t parallel = 0;  // jobs at once; 0 = table.parallel
   int64_t threads = -1;  // intra-op threads per job; -1 = cores / parallel
   bool quiet = false;
   ValScore val_score;  // empty: the task's (experiments/tasks.h)
-  // Called in this process for every unrecorded row evaluation as soon as its final job has finished (and
-  // for those finished before the call); empty: the rows are evaluated by the caller afterwards.
-  RowEvaluation evaluate_row;
+  // Evaluate every unrecorded row on each final job as soon as it has finished (and on those finished before
+  // the call) with the task's evaluate_table_row: in this process, or with parallel > 1 as a child process
+  // `dnd table PRESET --evaluate ROW [--seed S] [--fold K]` that takes a slot before any training job.
+  // false: the rows are evaluated by the caller afterwards.
+  bool evaluate_rows = false;
 };
 
 // The jobs of `run` on `fold`: its grid points (if any), then one final job per seed of preset.run_seeds().
@@ -152,7 +150,7 @@ std::vector<std::string> needed_runs(const TablePreset& preset, const std::vecto
 
 // Trains every unfinished job that the unrecorded evaluations of `rows` on `folds` ({-1} for disk) need
 // (needed_table_jobs), each after the jobs it starts from, makes every grid choice, and evaluates each row on
-// each final job as it finishes (options.evaluate_row); throws naming the logs of failed jobs.
+// each final job as it finishes (options.evaluate_rows); throws naming the logs of failed jobs.
 void train_table_jobs(const TablePreset& preset, const std::vector<TableRowSpec>& rows,
                       const std::vector<int64_t>& folds, const TableTrainingOptions& options);
 

@@ -94,6 +94,7 @@ const std::vector<TaskSpec> kTasks = {
      toy_report,
      nullptr,
      nullptr,
+     nullptr,
      {},
      nullptr,
      nullptr},
@@ -109,6 +110,7 @@ const std::vector<TaskSpec> kTasks = {
        return disk_table_markdown(preset, run_disk_table(preset, options));
      },
      disk_table_val_score,
+     evaluate_disk_table_row,
      {{"filter", disk_benchmarks},
       {"sensor", disk_sensor_benchmarks},
       {"train_steps", disk_training_benchmarks},
@@ -129,6 +131,7 @@ const std::vector<TaskSpec> kTasks = {
        return kitti_table_markdown(preset, run_kitti_table(preset, options));
      },
      kitti_table_val_score,
+     evaluate_kitti_table_row,
      {{"filter", kitti_benchmarks}},
      filters::check_kitti_filter,
      [](const Config& config) { return datasets::kitti_fold_count(config.kitti.data.folds); }},

@@ -43,6 +43,9 @@ struct TaskSpec {
   // A table grid point's validation score (lower is better), its reports in out_dir; null: no grids.
   double (*table_val_score)(const TablePreset& preset, const Config& config, const std::string& checkpoint,
                             const std::string& out_dir);
+  // Evaluates a table row on its finished final job of `seed` on `fold` and records the results
+  // (experiments/table_runs.h, record_row_evaluation); null: no tables.
+  void (*evaluate_table_row)(const TablePreset& preset, const TableRowSpec& row, int64_t seed, int64_t fold);
   std::vector<BenchGroup> bench;  // "filter" also runs with --what all
   // Throws unless a table row may name filter `name` for a run of `config` (src/filters/*_methods.h).
   void (*check_filter)(const std::string& name, const Config& config);

@@ -12,7 +12,7 @@ namespace dnd::cli {
 
 Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
   struct Options {
-    std::string preset, run, rows;
+    std::string preset, run, rows, evaluate;
     int64_t parallel = 0, fold = -1, grid_point = -1, seed = -1;
     bool quiet = false, status = false, progress_files = false, recorded = false;
   };
@@ -28,6 +28,9 @@ Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
   command->add_option("--fold", options->fold, "with --run: the fold (KITTI tables)");
   command->add_option("--grid-point", options->grid_point, "with --run: train this point of the run's grid");
   command->add_option("--seed", options->seed, "with --run: train the run's final job of this seed (of table.seeds)");
+  command->add_option("--evaluate", options->evaluate,
+                      "evaluate this row on its finished run of --seed S (with table.seeds) on --fold K (KITTI) and "
+                      "record it, in this process (what dnd table --parallel starts for each)");
   command->add_flag("--quiet", options->quiet, "no progress display");
   command->add_flag("--status", options->status,
                     "print what is still to train (jobs, steps, the time at the finished jobs' rate) and exit");
@@ -46,6 +49,20 @@ Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
             if (options->status) {
               const auto rows = experiments::select_rows(preset, experiments::split_row_names(preset, options->rows));
               std::printf("%s", experiments::table_status(preset, rows).c_str());
+              return;
+            }
+            if (!options->evaluate.empty()) {
+              const auto rows = experiments::select_rows(preset, {options->evaluate});
+              const auto seeds = preset.run_seeds();
+              DND_CHECK(std::find(seeds.begin(), seeds.end(), options->seed) != seeds.end(), options->preset,
+                        ": --evaluate needs --seed S with S one of table.seeds (without table.seeds: no --seed)");
+              DND_CHECK(std::find(preset.folds.begin(), preset.folds.end(), options->fold) != preset.folds.end(),
+                        options->preset, ": --evaluate needs --fold K with K one of the table's folds (disk: no --fold)");
+              const experiments::TableJob job = experiments::table_final_job(rows.front().run, options->seed, options->fold);
+              DND_CHECK(experiments::table_job_finished(preset, job), options->preset, ": --evaluate '", options->evaluate,
+                        "': its run '", job.name(), "' has not finished (dnd table ", options->preset, " trains it)");
+              start_runtime(threads, experiments::table_job_config(preset, job));
+              experiments::task_spec(preset.task).evaluate_table_row(preset, rows.front(), options->seed, options->fold);
               return;
             }
             if (!options->run.empty()) {
