@@ -199,6 +199,68 @@ torch::Tensor group_norm_swish(const torch::Tensor& x, const torch::nn::GroupNor
   return y;
 }
 
+namespace {
+
+// The mean and 1 / std of groups [first_group, last_group) of kSamples samples (sample k at x + k * stride),
+// each group summed in double in the order of its values, the samples' sums as independent chains: each
+// the same to the bit as for the sample alone (kSamples = 1), in a fraction of the time of one chain after
+// the other (each addition waits for the one before it in its chain).
+template <int kSamples>
+void group_statistics(const float* x, int64_t stride, const GroupNormRows& norm, int64_t first_group,
+                      int64_t last_group, double* mean, double* rstd) {
+  const int64_t group_size = norm.channels / norm.groups * norm.length;
+  for (int64_t g = first_group; g < last_group; ++g) {
+    const float* block = x + (g - first_group) * group_size;
+    double s[kSamples] = {}, s2[kSamples] = {};
+    for (int64_t i = 0; i < group_size; ++i) {
+      for (int k = 0; k < kSamples; ++k) {
+        const float v = block[k * stride + i];
+        s[k] += v;
+        s2[k] += static_cast<double>(v) * v;
+      }
+    }
+    for (int k = 0; k < kSamples; ++k) {
+      const double m = s[k] / static_cast<double>(group_size);
+      mean[k * norm.groups + g] = m;
+      rstd[k * norm.groups + g] =
+          1.0 / std::sqrt(std::max(s2[k] / static_cast<double>(group_size) - m * m, 0.0) + norm.eps);
+    }
+  }
+}
+
+// The per-value affine maps around Mish spelled out from each group's statistics (mean and rstd indexed by
+// group), so that the groups are one vectorised pass (a channel's row is only L <= a few values long).
+void normalise_film_mish(float* x, const GroupNormRows& norm, int64_t first_group, int64_t last_group,
+                         const double* mean, const double* rstd, const float* film_row, bool film_scale,
+                         float* scratch) {
+  const int64_t per_group = norm.channels / norm.groups, group_size = per_group * norm.length;
+  const int64_t length = norm.length, values = (last_group - first_group) * group_size;
+  float* scale = scratch;
+  float* shift = scratch + values;
+  float* mul = scratch + 2 * values;
+  float* add = scratch + 3 * values;
+  for (int64_t g = first_group; g < last_group; ++g) {
+    for (int64_t c = g * per_group; c < (g + 1) * per_group; ++c) {
+      const double channel_scale = rstd[g] * norm.gamma[c];
+      // FiLM: y * scale + bias (scale in the first C offsets, bias in the next C) or y + bias.
+      const float film_add = !film_row ? 0.0f : film_scale ? film_row[norm.channels + c] : film_row[c];
+      const float film_mul = film_row && film_scale ? film_row[c] : 1.0f;
+      const float channel_scale_f = static_cast<float>(channel_scale);
+      const float channel_shift = static_cast<float>(norm.beta[c] - mean[g] * channel_scale);
+      const int64_t at = (c - first_group * per_group) * length;
+      for (int64_t l = 0; l < length; ++l) {
+        scale[at + l] = channel_scale_f;
+        shift[at + l] = channel_shift;
+        mul[at + l] = film_mul;
+        add[at + l] = film_add;
+      }
+    }
+  }
+  affine_mish_affine(x, values, scale, shift, mul, add);
+}
+
+}  // namespace
+
 void group_norm_mish_(torch::Tensor& x, const GroupNormParameters& norm, const FilmOffsets& film) {
   DND_CHECK(x.dim() == 3 && x.device().is_cpu() && x.scalar_type() == torch::kFloat32 && x.is_contiguous(),
             "group_norm_mish_: needs a contiguous float32 CPU tensor (B, C, L), got ", x.sizes(), " ",
@@ -212,49 +274,36 @@ void group_norm_mish_(torch::Tensor& x, const GroupNormParameters& norm, const F
   const GroupNormRows rows{channels, length, norm.groups, norm.eps, norm.weight.data_ptr<float>(),
                            norm.bias.data_ptr<float>()};
   float* data = x.data_ptr<float>();
-  at::parallel_for(0, batch, std::max<int64_t>(1, 32768 / std::max<int64_t>(values, 1)), [&](int64_t begin,
-                                                                                            int64_t end) {
+  constexpr int kChains = 4;  // samples whose statistics are summed side by side
+  at::parallel_for(0, batch, std::max<int64_t>(kChains, 32768 / std::max<int64_t>(values, 1)), [&](int64_t begin,
+                                                                                                   int64_t end) {
     std::vector<float> scratch(static_cast<size_t>(4 * values));
-    for (int64_t b = begin; b < end; ++b) {
-      const float* film_row = film.offsets ? film.offsets + b * film.batch_stride : nullptr;
-      group_norm_mish_groups(data + b * values, rows, 0, norm.groups, film_row, film.with_scale, scratch.data());
+    std::vector<double> mean(static_cast<size_t>(kChains * norm.groups)), rstd(mean.size());
+    for (int64_t b = begin; b < end;) {
+      const int count = end - b >= kChains ? kChains : 1;
+      if (count == kChains) {
+        group_statistics<kChains>(data + b * values, values, rows, 0, norm.groups, mean.data(), rstd.data());
+      } else {
+        group_statistics<1>(data + b * values, values, rows, 0, norm.groups, mean.data(), rstd.data());
+      }
+      for (int k = 0; k < count; ++k, ++b) {
+        const float* film_row = film.offsets ? film.offsets + b * film.batch_stride : nullptr;
+        normalise_film_mish(data + b * values, rows, 0, norm.groups, mean.data() + k * norm.groups,
+                            rstd.data() + k * norm.groups, film_row, film.with_scale, scratch.data());
+      }
     }
   });
 }
 
 void group_norm_mish_groups(float* x, const GroupNormRows& norm, int64_t first_group, int64_t last_group,
                             const float* film_row, bool film_scale, float* scratch) {
-  const int64_t per_group = norm.channels / norm.groups, group_size = per_group * norm.length;
-  const int64_t length = norm.length, values = (last_group - first_group) * group_size;
-  float* scale = scratch;
-  float* shift = scratch + values;
-  float* mul = scratch + 2 * values;
-  float* add = scratch + 3 * values;
-  // The statistics per group, then the per-value affine maps around Mish spelled out, so that the groups
-  // are one vectorised pass (a channel's row is only L <= a few values long).
-  for (int64_t g = first_group; g < last_group; ++g) {
-    const float* block = x + (g - first_group) * group_size;
-    double s = 0, s2 = 0;
-    for (int64_t i = 0; i < group_size; ++i) {
-      s += block[i];
-      s2 += static_cast<double>(block[i]) * block[i];
-    }
-    const double mean = s / static_cast<double>(group_size);
-    const double rstd =
-        1.0 / std::sqrt(std::max(s2 / static_cast<double>(group_size) - mean * mean, 0.0) + norm.eps);
-    for (int64_t c = g * per_group; c < (g + 1) * per_group; ++c) {
-      const double channel_scale = rstd * norm.gamma[c];
-      // FiLM: y * scale + bias (scale in the first C offsets, bias in the next C) or y + bias.
-      const float film_add = !film_row ? 0.0f : film_scale ? film_row[norm.channels + c] : film_row[c];
-      const float film_mul = film_row && film_scale ? film_row[c] : 1.0f;
-      const int64_t at = (c - first_group * per_group) * length;
-      std::fill_n(scale + at, length, static_cast<float>(channel_scale));
-      std::fill_n(shift + at, length, static_cast<float>(norm.beta[c] - mean * channel_scale));
-      std::fill_n(mul + at, length, film_mul);
-      std::fill_n(add + at, length, film_add);
-    }
-  }
-  affine_mish_affine(x, values, scale, shift, mul, add);
+  constexpr int64_t kStackGroups = 64;  // no allocation at batch 1 for up to this many groups
+  double stack[2 * kStackGroups];
+  std::vector<double> heap(norm.groups > kStackGroups ? static_cast<size_t>(2 * norm.groups) : 0);
+  double* mean = heap.empty() ? stack : heap.data();
+  double* rstd = mean + norm.groups;
+  group_statistics<1>(x, 0, norm, first_group, last_group, mean, rstd);
+  normalise_film_mish(x, norm, first_group, last_group, mean, rstd, film_row, film_scale, scratch);
 }
 
 void affine_columns(const float* x, const float* columns, const float* bias, float* y, int64_t in, int64_t out) {

@@ -104,6 +104,26 @@ TEST_CASE("CPU kernels: group_norm_swish, group_norm_mish_, affine_columns, line
       dnd::models::group_norm_mish_(with_scale, norm, {film.data_ptr<float>(), 2 * k.c, true});
       CHECK(max_abs_diff(with_scale, reference * film64.narrow(1, 0, k.c) + film64.narrow(1, k.c, k.c)) <= 1e-5);
     }
+    // A batch (its samples' statistics summed side by side, four at a time) gives each sample to the bit what
+    // the sample alone gives, with FiLM and without, at one thread and at two.
+    {
+      const int64_t b = 7, c = 64, l = 4;
+      const auto x = torch::randn({b, c, l}) * 2 + 0.5;
+      const auto film = torch::randn({b, 2 * c});
+      const dnd::models::GroupNormParameters norm{8, 1e-5, torch::rand({c}) + 0.5, torch::rand({c}) - 0.5};
+      const int threads = at::get_num_threads();
+      for (const int t : {1, 2}) {
+        at::set_num_threads(t);
+        auto batch = x.clone();
+        dnd::models::group_norm_mish_(batch, norm, {film.data_ptr<float>(), 2 * c, true});
+        for (int64_t i = 0; i < b; ++i) {
+          auto alone = x.narrow(0, i, 1).clone();
+          dnd::models::group_norm_mish_(alone, norm, {film.data_ptr<float>() + i * 2 * c, 2 * c, true});
+          CHECK(torch::equal(batch.narrow(0, i, 1), alone));
+        }
+      }
+      at::set_num_threads(threads);
+    }
     auto wrong = torch::randn({1, 24, 2});
     CHECK_THROWS_WITH(dnd::models::group_norm_mish_(wrong, {5, 1e-5, torch::ones({24}), torch::zeros({24})}),
                       Catch::Contains("24 channels, 5 groups"));
