@@ -229,31 +229,56 @@ void group_statistics(const float* x, int64_t stride, const GroupNormRows& norm,
 }
 
 // The per-value affine maps around Mish spelled out from each group's statistics (mean and rstd indexed by
-// group), so that the groups are one vectorised pass (a channel's row is only L <= a few values long).
+// group), so that the groups are one vectorised pass (a channel's row is only L <= a few values long): the
+// per-channel scale and shift first (a loop the compiler vectorises, the same double arithmetic per channel),
+// then each repeated over the channel's L values (at L = 1 the per-channel arrays serve as they are).
 void normalise_film_mish(float* x, const GroupNormRows& norm, int64_t first_group, int64_t last_group,
                          const double* mean, const double* rstd, const float* film_row, bool film_scale,
                          float* scratch) {
-  const int64_t per_group = norm.channels / norm.groups, group_size = per_group * norm.length;
-  const int64_t length = norm.length, values = (last_group - first_group) * group_size;
+  const int64_t per_group = norm.channels / norm.groups, length = norm.length;
+  const int64_t first = first_group * per_group, channels = (last_group - first_group) * per_group;
+  const int64_t values = channels * length;
+  thread_local std::vector<float> per_channel;
+  if (per_channel.size() < static_cast<size_t>(4 * channels)) per_channel.resize(static_cast<size_t>(4 * channels));
+  float* channel_scale = per_channel.data();
+  float* channel_shift = channel_scale + channels;
+  float* ones = channel_shift + channels;
+  float* zeros = ones + channels;
+  for (int64_t g = first_group; g < last_group; ++g) {
+    const double m = mean[g], r = rstd[g];
+    const int64_t c0 = g * per_group - first;
+    const float* gamma = norm.gamma + g * per_group;
+    const float* beta = norm.beta + g * per_group;
+    for (int64_t c = 0; c < per_group; ++c) {
+      const double s = r * gamma[c];
+      channel_scale[c0 + c] = static_cast<float>(s);
+      channel_shift[c0 + c] = static_cast<float>(beta[c] - m * s);
+    }
+  }
+  // FiLM: y * scale + bias (scale in the first C offsets, bias in the next C) or y + bias.
+  const float* film_mul = ones;
+  const float* film_add = zeros;
+  if (film_row) {
+    film_add = film_row + first + (film_scale ? norm.channels : 0);
+    if (film_scale) film_mul = film_row + first;
+  }
+  if (!film_row || !film_scale) std::fill_n(ones, channels, 1.0f);
+  if (!film_row) std::fill_n(zeros, channels, 0.0f);
+  if (length == 1) {
+    affine_mish_affine(x, values, channel_scale, channel_shift, film_mul, film_add);
+    return;
+  }
   float* scale = scratch;
   float* shift = scratch + values;
   float* mul = scratch + 2 * values;
   float* add = scratch + 3 * values;
-  for (int64_t g = first_group; g < last_group; ++g) {
-    for (int64_t c = g * per_group; c < (g + 1) * per_group; ++c) {
-      const double channel_scale = rstd[g] * norm.gamma[c];
-      // FiLM: y * scale + bias (scale in the first C offsets, bias in the next C) or y + bias.
-      const float film_add = !film_row ? 0.0f : film_scale ? film_row[norm.channels + c] : film_row[c];
-      const float film_mul = film_row && film_scale ? film_row[c] : 1.0f;
-      const float channel_scale_f = static_cast<float>(channel_scale);
-      const float channel_shift = static_cast<float>(norm.beta[c] - mean[g] * channel_scale);
-      const int64_t at = (c - first_group * per_group) * length;
-      for (int64_t l = 0; l < length; ++l) {
-        scale[at + l] = channel_scale_f;
-        shift[at + l] = channel_shift;
-        mul[at + l] = film_mul;
-        add[at + l] = film_add;
-      }
+  for (int64_t c = 0; c < channels; ++c) {
+    const int64_t at = c * length;
+    for (int64_t l = 0; l < length; ++l) {
+      scale[at + l] = channel_scale[c];
+      shift[at + l] = channel_shift[c];
+      mul[at + l] = film_mul[c];
+      add[at + l] = film_add[c];
     }
   }
   affine_mish_affine(x, values, scale, shift, mul, add);
