@@ -74,37 +74,54 @@ fs::path row_evaluation_path(const TablePreset& preset, const TableRowSpec& row,
   return table_row_folder(preset, row, seed, fold) / "table_evaluation.json";
 }
 
-// Scores every finished point of the run's grid on validation (cached in the point's val_score.json for its
-// checkpoint's step) and records the lowest in choice[_fold_K].json.
+// A grid point's validation score as cached in its folder's val_score.json for its checkpoint's step;
+// nullopt where none is (or an unreadable one, scored again).
+std::optional<double> cached_val_score(const TablePreset& preset, const TableJob& job) {
+  const auto cache = table_job_folder(preset, job) / "val_score.json";
+  if (!fs::exists(cache)) return std::nullopt;
+  const auto checkpoint = train::latest_checkpoint_path(table_job_config(preset, job).train.run_dir);
+  try {
+    std::ifstream in(cache);
+    const auto j = nlohmann::json::parse(in);
+    if (j.at("step").get<int64_t>() == load_checkpoint(checkpoint).step) return j.at("score").get<double>();
+  } catch (const std::exception&) {
+  }
+  return std::nullopt;
+}
+
+// Scores a finished grid point on validation and caches the score in its val_score.json.
+double score_grid_point(const TablePreset& preset, const TableJob& job, const ValScore& score) {
+  const auto folder = table_job_folder(preset, job);
+  const auto config = table_job_config(preset, job);
+  const auto checkpoint = train::latest_checkpoint_path(config.train.run_dir);
+  const int64_t step = load_checkpoint(checkpoint).step;
+  std::fprintf(stderr, "table: scoring grid point '%s' on validation\n", job.name().c_str());
+  const double value = score(config, checkpoint, (folder / "eval_val").string());
+  write_file_atomically((folder / "val_score.json").string(), [&](std::ostream& out) {
+    out << nlohmann::json{{"score", value}, {"step", step}, {"checkpoint", checkpoint}}.dump(2) << "\n";
+  });
+  return value;
+}
+
+// The task's validation score of a grid point (experiments/tasks.h).
+ValScore task_val_score(const TablePreset& preset) {
+  return [&preset](const Config& config, const std::string& checkpoint, const std::string& out_dir) {
+    const auto& task = task_spec(preset.task);
+    DND_CHECK(task.table_val_score, preset.path, ": task ", preset.task, " has no validation score for grids");
+    return task.table_val_score(preset, config, checkpoint, out_dir);
+  };
+}
+
+// Scores every finished point of the run's grid on validation that has no cached score (score_grid_point)
+// and records the lowest in choice[_fold_K].json.
 GridChoice make_grid_choice(const TablePreset& preset, const std::string& run_name, int64_t fold,
                             const ValScore& score) {
   const auto& run = preset.run(run_name);
   GridChoice choice{run.grid, {}, -1};
   for (int64_t g = 0; g < static_cast<int64_t>(run.grid.size()); ++g) {
     const TableJob job{run_name, fold, g, -1};
-    const auto folder = table_job_folder(preset, job);
-    const auto config = table_job_config(preset, job);
-    const auto checkpoint = train::latest_checkpoint_path(config.train.run_dir);
-    const int64_t step = load_checkpoint(checkpoint).step;
-    const auto cache = folder / "val_score.json";
-    double value = std::nan("");
-    if (fs::exists(cache)) {
-      try {
-        std::ifstream in(cache);
-        const auto j = nlohmann::json::parse(in);
-        if (j.at("step").get<int64_t>() == step) value = j.at("score").get<double>();
-      } catch (const std::exception&) {
-        value = std::nan("");  // unreadable: scored again below
-      }
-    }
-    if (std::isnan(value)) {
-      std::fprintf(stderr, "table: scoring grid point '%s' on validation\n", job.name().c_str());
-      value = score(config, checkpoint, (folder / "eval_val").string());
-      write_file_atomically(cache.string(), [&](std::ostream& out) {
-        out << nlohmann::json{{"score", value}, {"step", step}, {"checkpoint", checkpoint}}.dump(2) << "\n";
-      });
-    }
-    choice.scores.push_back(value);
+    const auto cached = cached_val_score(preset, job);
+    choice.scores.push_back(cached ? *cached : score_grid_point(preset, job, score));
   }
   choice.chosen = lowest_score(choice.scores, preset.path + " runs." + run_name + " grid");
   write_file_atomically(choice_path(preset, run_name, fold).string(), [&](std::ostream& out) {
@@ -330,6 +347,12 @@ std::vector<std::string> table_progress_files(const TablePreset& preset) {
   return files;
 }
 
+void score_table_grid_point(const TablePreset& preset, const TableJob& job) {
+  DND_CHECK(job.grid_point >= 0, "table: '", job.name(), "' is no grid point to score");
+  DND_CHECK(table_job_finished(preset, job), "table: grid point '", job.name(), "' has not finished");
+  score_grid_point(preset, job, task_val_score(preset));
+}
+
 void train_table_job(const TablePreset& preset, const TableJob& job, bool quiet) {
   const auto& run = preset.run(job.run);
   if (!run.after.empty()) {
@@ -526,12 +549,7 @@ double table_chain_seconds(const TablePreset& preset, const std::string& run, in
 void train_table_jobs(const TablePreset& preset, const std::vector<TableRowSpec>& rows,
                       const std::vector<int64_t>& folds, const TableTrainingOptions& options) {
   const auto jobs = needed_table_jobs(preset, rows, folds);
-  const ValScore score = options.val_score ? options.val_score : [&preset](const Config& config, const std::string& checkpoint,
-                                                                           const std::string& out_dir) {
-    const auto& task = task_spec(preset.task);
-    DND_CHECK(task.table_val_score, preset.path, ": task ", preset.task, " has no validation score for grids");
-    return task.table_val_score(preset, config, checkpoint, out_dir);
-  };
+  const ValScore score = options.val_score ? options.val_score : task_val_score(preset);
   const int64_t parallel = options.parallel > 0 ? options.parallel : preset.parallel;
   const int64_t cores = std::max<int64_t>(1, std::thread::hardware_concurrency());
   const int64_t threads = options.threads >= 0 ? options.threads : std::max<int64_t>(1, cores / parallel);
@@ -543,8 +561,31 @@ void train_table_jobs(const TablePreset& preset, const std::vector<TableRowSpec>
     if (it != state.end()) return it->second == State::kDone;
     return table_job_finished(preset, j);  // a job outside this call (another fold's or row's)
   };
+  // Side tasks: the rows' evaluations of finished final jobs and, with parallel > 1, the validation scores of
+  // finished grid points, each as a child process `dnd table PRESET --evaluate ...` or `--run R --grid-point G
+  // --score` that takes a slot before any training job (with parallel <= 1 both run here). In the pool their
+  // ids follow the jobs'.
+  struct SideTask {
+    std::vector<std::string> args;
+    fs::path log;
+    std::string what;
+    std::function<void()> here;
+  };
+  std::vector<SideTask> side_tasks;
+  std::deque<size_t> queued;
+  std::set<std::string> side_started;  // what each side task is for: no task is queued twice
+  const auto queue_side_task = [&](const std::string& key, SideTask task) {
+    if (!side_started.insert(key).second) return;
+    task.args.insert(task.args.begin(), {this_executable(), "table", preset.path});
+    task.args.insert(task.args.end(), {"--threads", std::to_string(threads), "--quiet"});
+    queued.push_back(side_tasks.size());
+    side_tasks.push_back(std::move(task));
+  };
+  const auto& task = task_spec(preset.task);
+  DND_CHECK(!options.evaluate_rows || task.evaluate_table_row, preset.path, ": task ", preset.task,
+            " has no table rows to evaluate");
   // Updates a job's state from what it waits for: the jobs it starts from, and (a final job of a run with a
-  // grid) the grid's choice, made here once every point has finished.
+  // grid) the grid's choice, made once every point has finished and is scored.
   const auto update = [&](const TableJob& j) {
     auto& s = state[j.name()];
     if (s != State::kUnknown) return;
@@ -555,6 +596,19 @@ void train_table_jobs(const TablePreset& preset, const std::vector<TableRowSpec>
     if (j.grid_point < 0 && !run.grid.empty() && !recorded_grid_choice(preset, j.run, j.fold)) {
       for (int64_t g = 0; g < static_cast<int64_t>(run.grid.size()); ++g)
         if (!is_done({j.run, j.fold, g, -1})) return;
+      if (parallel > 1) {
+        bool scored = true;
+        for (int64_t g = 0; g < static_cast<int64_t>(run.grid.size()); ++g) {
+          const TableJob point{j.run, j.fold, g, -1};
+          if (cached_val_score(preset, point)) continue;
+          scored = false;
+          std::vector<std::string> args{"--run", j.run, "--grid-point", std::to_string(g), "--score"};
+          if (j.fold >= 0) args.insert(args.end(), {"--fold", std::to_string(j.fold)});
+          queue_side_task("score " + point.name(), {args, table_job_folder(preset, point) / "score_log.txt",
+                                                    "validation score of '" + point.name() + "'", {}});
+        }
+        if (!scored) return;
+      }
       make_grid_choice(preset, j.run, j.fold, score);
     }
     if (is_grid_point_alias(preset, j)) {
@@ -563,29 +617,26 @@ void train_table_jobs(const TablePreset& preset, const std::vector<TableRowSpec>
     }
     s = table_job_finished(preset, j) ? State::kDone : State::kReady;
   };
-  // Each row's unrecorded evaluations of a final job, queued once it has finished; in the pool their ids
-  // follow the jobs'.
-  struct RowEvaluation {
-    const TableRowSpec* row;
-    int64_t seed, fold;
-  };
-  std::vector<RowEvaluation> evaluations;
-  std::deque<size_t> queued;
-  std::set<std::string> evaluated;
+  // Each row's unrecorded evaluations of a final job, queued once it has finished.
+  std::set<std::string> checked;  // the finished final jobs whose rows are recorded or queued
   const auto queue_evaluations = [&] {
     if (!options.evaluate_rows) return;
     for (const auto& j : jobs) {
-      if (j.grid_point >= 0 || state[j.name()] != State::kDone || !evaluated.insert(j.name()).second) continue;
+      if (j.grid_point >= 0 || state[j.name()] != State::kDone || !checked.insert(j.name()).second) continue;
       for (const auto& row : rows) {
         if (row.run != j.run || recorded_row_evaluation(preset, row, j.seed, j.fold)) continue;
-        queued.push_back(evaluations.size());
-        evaluations.push_back({&row, j.seed, j.fold});
+        std::vector<std::string> args{"--evaluate", row.name};
+        if (j.seed >= 0) args.insert(args.end(), {"--seed", std::to_string(j.seed)});
+        if (j.fold >= 0) args.insert(args.end(), {"--fold", std::to_string(j.fold)});
+        const TableRowSpec* spec = &row;
+        const int64_t seed = j.seed, fold = j.fold;
+        queue_side_task("evaluate " + row.name + " " + j.name(),
+                        {args, table_row_folder(preset, row, j.seed, j.fold) / "log.txt",
+                         "evaluation of '" + row.name + "' on '" + j.name() + "'",
+                         [&, spec, seed, fold] { task.evaluate_table_row(preset, *spec, seed, fold); }});
       }
     }
   };
-  const auto& task = task_spec(preset.task);
-  DND_CHECK(!options.evaluate_rows || task.evaluate_table_row, preset.path, ": task ", preset.task,
-            " has no table rows to evaluate");
   int64_t to_train = 0;
   for (const auto& j : jobs) {
     update(j);
@@ -616,21 +667,17 @@ void train_table_jobs(const TablePreset& preset, const std::vector<TableRowSpec>
   while (true) {
     for (const auto& j : jobs) update(j);
     queue_evaluations();
-    // The evaluations first: until recorded, a row's results live only in its job's checkpoint.
+    // The side tasks first: until recorded, a row's results live only in its job's checkpoint, and a grid's
+    // choice holds up the runs after it.
     while (!queued.empty() && (parallel <= 1 || static_cast<int64_t>(pool.running()) < parallel)) {
-      const auto& e = evaluations[queued.front()];
-      if (parallel <= 1) {
-        task.evaluate_table_row(preset, *e.row, e.seed, e.fold);
-      } else {
-        std::vector<std::string> args{this_executable(), "table", preset.path, "--evaluate", e.row->name,
-                                      "--threads", std::to_string(threads), "--quiet"};
-        if (e.seed >= 0) args.insert(args.end(), {"--seed", std::to_string(e.seed)});
-        if (e.fold >= 0) args.insert(args.end(), {"--fold", std::to_string(e.fold)});
-        const auto log = table_row_folder(preset, *e.row, e.seed, e.fold) / "log.txt";
-        fs::create_directories(log.parent_path());
-        pool.start({args, log.string()}, static_cast<int64_t>(jobs.size() + queued.front()));
-      }
+      auto& t = side_tasks[queued.front()];
       queued.pop_front();
+      if (parallel <= 1) {
+        t.here();
+        continue;
+      }
+      fs::create_directories(t.log.parent_path());
+      pool.start({t.args, t.log.string()}, static_cast<int64_t>(jobs.size() + (&t - side_tasks.data())));
     }
     bool started = false;
     for (const size_t i : start_order) {
@@ -660,11 +707,10 @@ void train_table_jobs(const TablePreset& preset, const std::vector<TableRowSpec>
     if (pool.running() == 0) break;
     const auto ended = pool.wait_one();
     if (ended.id >= static_cast<int64_t>(jobs.size())) {
-      const auto& e = evaluations[static_cast<size_t>(ended.id) - jobs.size()];
-      const auto folder = table_row_folder(preset, *e.row, e.seed, e.fold);
-      std::fprintf(stderr, "table: evaluation of '%s' in %s %s (%.1f min)\n", e.row->name.c_str(),
-                   folder.string().c_str(), ended.ok ? "finished" : "FAILED", ended.seconds / 60);
-      if (!ended.ok) failed.push_back((folder / "log.txt").string());
+      const auto& t = side_tasks[static_cast<size_t>(ended.id) - jobs.size()];
+      std::fprintf(stderr, "table: %s %s (%.1f min)\n", t.what.c_str(), ended.ok ? "finished" : "FAILED",
+                   ended.seconds / 60);
+      if (!ended.ok) failed.push_back(t.log.string());
       continue;
     }
     const auto& j = jobs[static_cast<size_t>(ended.id)];

@@ -70,8 +70,8 @@ struct TableTrainingOptions {
   ValScore val_score;  // empty: the task's (experiments/tasks.h)
   // Evaluate every unrecorded row on each final job as soon as it has finished (and on those finished before
   // the call) with the task's evaluate_table_row: in this process, or with parallel > 1 as a child process
-  // `dnd table PRESET --evaluate ROW [--seed S] [--fold K]` that takes a slot before any training job.
-  // false: the rows are evaluated by the caller afterwards.
+  // `dnd table PRESET --evaluate ROW [--seed S] [--fold K]` that takes a slot before any training job (as the
+  // grid points' validation scores do then). false: the rows are evaluated by the caller afterwards.
   bool evaluate_rows = false;
 };
 
@@ -141,6 +141,11 @@ bool table_job_finished(const TablePreset& preset, const TableJob& job);
 // steps take at the rate of the run's finished jobs (train_seconds.txt), or of another run of the same config
 // file and stage; then the sums, the time as one process's and over table.parallel processes.
 std::string table_status(const TablePreset& preset, const std::vector<TableRowSpec>& rows);
+
+// Scores a finished grid point on validation with the task's score and caches it in its folder's
+// val_score.json, in this process (what `dnd table --parallel` starts for each point as
+// `dnd table PRESET --run R --grid-point G [--fold K] --score`).
+void score_table_grid_point(const TablePreset& preset, const TableJob& job);
 
 // Trains one job in this process (resumes; records its training time in RUN_DIR/train_seconds.txt).
 void train_table_job(const TablePreset& preset, const TableJob& job, bool quiet);

@@ -14,7 +14,7 @@ Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
   struct Options {
     std::string preset, run, rows, evaluate;
     int64_t parallel = 0, fold = -1, grid_point = -1, seed = -1;
-    bool quiet = false, status = false, progress_files = false, recorded = false;
+    bool quiet = false, status = false, progress_files = false, recorded = false, score = false;
   };
   auto options = std::make_shared<Options>();
   auto* command = app.add_subcommand(
@@ -28,6 +28,9 @@ Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
   command->add_option("--fold", options->fold, "with --run: the fold (KITTI tables)");
   command->add_option("--grid-point", options->grid_point, "with --run: train this point of the run's grid");
   command->add_option("--seed", options->seed, "with --run: train the run's final job of this seed (of table.seeds)");
+  command->add_flag("--score", options->score,
+                    "with --run and --grid-point: score the finished point on validation and cache it, instead of "
+                    "training it (what dnd table --parallel starts for each)");
   command->add_option("--evaluate", options->evaluate,
                       "evaluate this row on its finished run of --seed S (with table.seeds) on --fold K (KITTI) and "
                       "record it, in this process (what dnd table --parallel starts for each)");
@@ -72,7 +75,12 @@ Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
                         options->preset, ": --run ", job.run, " needs --grid-point G or --seed S with S one of "
                         "table.seeds");
               start_runtime(threads, experiments::table_job_config(preset, job));
-              experiments::train_table_job(preset, job, options->quiet);
+              if (options->score) {
+                DND_CHECK(job.grid_point >= 0, options->preset, ": --score needs --grid-point G");
+                experiments::score_table_grid_point(preset, job);
+              } else {
+                experiments::train_table_job(preset, job, options->quiet);
+              }
               return;
             }
             init_runtime({threads >= 0 ? threads : 0});
