@@ -79,6 +79,11 @@ train::FinalEvaluation no_final_evaluation(const Config&) {
   return {};
 }
 
+// The preset a table run wrote its files for: the recorded part with --recorded (table_runs.h).
+TablePreset table_part_written(const TablePreset& preset, const TableOptions& options) {
+  return options.recorded_only ? recorded_table_part(preset, select_rows(preset, options.rows)).preset : preset;
+}
+
 const std::vector<TaskSpec> kTasks = {
     {Task::kToy,
      make_task<train::ToyTask>,
@@ -107,7 +112,8 @@ const std::vector<TaskSpec> kTasks = {
      eval::disk_watch_split,
      disk_report,
      [](const TablePreset& preset, const TableOptions& options) {
-       return disk_table_markdown(preset, run_disk_table(preset, options));
+       const auto rows = run_disk_table(preset, options);
+       return disk_table_markdown(table_part_written(preset, options), rows);
      },
      disk_table_val_score,
      evaluate_disk_table_row,
@@ -128,7 +134,8 @@ const std::vector<TaskSpec> kTasks = {
      [](const Config& config) { return std::string(config.kitti.data.val_sequences > 0 ? "val" : "test"); },
      kitti_report,
      [](const TablePreset& preset, const TableOptions& options) {
-       return kitti_table_markdown(preset, run_kitti_table(preset, options));
+       const auto rows = run_kitti_table(preset, options);
+       return kitti_table_markdown(table_part_written(preset, options), rows);
      },
      kitti_table_val_score,
      evaluate_kitti_table_row,
