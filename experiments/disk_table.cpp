@@ -289,15 +289,10 @@ std::string disk_claim_lines(const TablePreset& preset, const std::vector<DiskTa
 }
 
 std::vector<DiskTableRow> run_disk_table(const TablePreset& full_preset, const TableOptions& options) {
-  const auto selected = select_rows(full_preset, options.rows);
-  const auto part = options.recorded_only ? recorded_table_part(full_preset, selected)
-                                          : RecordedTablePart{full_preset, selected};
+  const auto part = train_table(full_preset, options);
   const TablePreset& preset = part.preset;
   const auto& rows = part.rows;
   const auto runs = needed_runs(preset, rows);
-  if (!options.recorded_only) {
-    train_table_jobs(preset, rows, {-1}, {options.parallel, options.threads, options.quiet, {}, true});
-  }
   for (const auto& r : runs) {
     for (const auto& job : table_run_jobs(preset, r, -1)) {
       plot_training_curves(table_job_folder(preset, job).string(), preset.name + ": run " + job.name());

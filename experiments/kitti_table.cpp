@@ -187,15 +187,10 @@ void evaluate_kitti_table_row(const TablePreset& preset, const TableRowSpec& row
 }
 
 std::vector<KittiTableRow> run_kitti_table(const TablePreset& full_preset, const TableOptions& options) {
-  const auto selected = select_rows(full_preset, options.rows);
-  const auto part = options.recorded_only ? recorded_table_part(full_preset, selected)
-                                          : RecordedTablePart{full_preset, selected};
+  const auto part = train_table(full_preset, options);
   const TablePreset& preset = part.preset;
   const auto& rows = part.rows;
   const auto runs = needed_runs(preset, rows);
-  if (!options.recorded_only) {
-    train_table_jobs(preset, rows, preset.folds, {options.parallel, options.threads, options.quiet, {}, true});
-  }
   for (const auto& r : runs) {
     for (const int64_t fold : preset.folds) {
       for (const auto& job : table_run_jobs(preset, r, fold)) {

@@ -297,6 +297,13 @@ RecordedTablePart recorded_table_part(const TablePreset& preset, const std::vect
   return part;
 }
 
+RecordedTablePart train_table(const TablePreset& preset, const TableOptions& options) {
+  const auto rows = select_rows(preset, options.rows);
+  if (options.recorded_only) return recorded_table_part(preset, rows);
+  train_table_jobs(preset, rows, preset.folds, {options.parallel, options.threads, options.quiet, {}, true});
+  return {preset, rows};
+}
+
 std::vector<TableJob> needed_table_jobs(const TablePreset& preset, const std::vector<TableRowSpec>& rows,
                                         const std::vector<int64_t>& folds) {
   std::set<std::string> needed;

@@ -119,6 +119,11 @@ struct RecordedTablePart {
 };
 RecordedTablePart recorded_table_part(const TablePreset& preset, const std::vector<TableRowSpec>& rows);
 
+// What `dnd table` does before it writes a table: the selected rows (options.rows) of `preset` on its folds,
+// every job they need trained and every row evaluated as its job finishes (train_table_jobs); with
+// options.recorded_only nothing, and the recorded part instead. Returns the preset and rows to write.
+RecordedTablePart train_table(const TablePreset& preset, const TableOptions& options);
+
 // The jobs that the unrecorded evaluations of `rows` on `folds` still need, each once, in training order
 // (fold-major, every run after the runs it starts from): a final job whose evaluation is not recorded, the
 // final jobs it starts from, and the grid points of runs whose choice is not recorded.
