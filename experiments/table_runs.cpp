@@ -618,8 +618,8 @@ void train_table_jobs(const TablePreset& preset, const std::vector<TableRowSpec>
       }
       make_grid_choice(preset, j.run, j.fold, score);
     }
-    if (is_grid_point_alias(preset, j)) {
-      s = State::kDone;
+    if (is_grid_point_alias(preset, j)) {  // done with its chosen point (trained again where its checkpoint is gone)
+      if (is_done({j.run, j.fold, recorded_grid_choice(preset, j.run, j.fold)->chosen, -1})) s = State::kDone;
       return;
     }
     s = table_job_finished(preset, j) ? State::kDone : State::kReady;

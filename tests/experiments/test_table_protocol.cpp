@@ -402,3 +402,50 @@ TEST_CASE("table grids and seeds: every point trains, the lowest val score is ch
   CHECK(needed == std::vector<std::string>{"ts1/seed_0", "ts1/seed_1", "ts2/seed_0", "ts2/seed_1"});
   CHECK_THAT(ex::table_status(more_samples, more_samples.rows), Catch::Contains("4 of 8 jobs finished, 14 of 42 steps done"));
 }
+
+TEST_CASE("table grids at the full budget: the chosen point is the final job, trained again where it is gone",
+          "[table]") {
+  dnd::testing::ScratchDir dir("table_alias");
+  const auto smoke = dnd::testing::source_path("configs/disk/smoke_table.yaml");
+  std::ofstream(dir.file("data.yaml")) << fmt::format("extends: {}\ndisk: {{data: {{dir: {}}}}}\n", smoke,
+                                                      dir.file("data"));
+  std::ofstream(dir.file("table.yaml")) << fmt::format(
+      "table: {{name: alias, run_dir: {}, data: data.yaml, seeds: [0], grid_points: 2, grid_fraction: 1}}\n"
+      "runs:\n"
+      "  ts1: {{config: data.yaml, set: [train.steps=6], grid: [[optim.lr=1e-3], [optim.lr=3e-4]]}}\n"
+      "rows:\n"
+      "  - {{name: DnD (ts1), run: ts1}}\n",
+      dir.file("out"));
+  const auto preset = ex::load_table_preset(dir.file("table.yaml"));
+  const auto data = dnd::load_config(preset.data_config);
+  for (const std::string split : {"train", "val", "test"}) {
+    const auto& g = data.disk.generator;
+    const int64_t n = split == "train" ? g.train_sequences : split == "val" ? g.validation_sequences : g.test_sequences;
+    dnd::datasets::generate_disk_split(g, data.seed, data.disk.data.dir, split, n, 1, true);
+  }
+  dnd::experiments::TableOptions options;
+  options.quiet = true;
+  const auto rows = ex::run_disk_table(preset, options);
+  const auto choice = ex::recorded_grid_choice(preset, "ts1", -1);
+  REQUIRE(choice);
+  const auto chosen = dir.file(fmt::format("out/runs/ts1/grid_{}", choice->chosen));
+  const auto weights = dnd::load_checkpoint(dnd::train::latest_checkpoint_path(chosen)).model;
+  // Every checkpoint gone and the evaluation no longer valid (other belief samples): the chosen point is
+  // needed and trained again, to the same weights, and the row's estimates are the same.
+  fs::remove_all(dir.file("out/runs/ts1/grid_0/checkpoints"));
+  fs::remove_all(dir.file("out/runs/ts1/grid_1/checkpoints"));
+  auto more_samples = preset;
+  more_samples.belief_samples = preset.belief_samples + 1;
+  std::vector<std::string> needed;
+  for (const auto& job : ex::needed_table_jobs(more_samples, more_samples.rows, {-1})) needed.push_back(job.name());
+  CHECK(needed == std::vector<std::string>{fmt::format("ts1/grid_{}", choice->chosen), "ts1/seed_0"});
+  const auto again = ex::run_disk_table(more_samples, options);
+  const auto retrained = dnd::load_checkpoint(dnd::train::latest_checkpoint_path(chosen)).model;
+  for (const auto& [name, tensor] : weights) {
+    INFO(name);
+    CHECK(torch::equal(tensor, retrained.at(name)));
+  }
+  CHECK(again[0].rmse == rows[0].rmse);
+  CHECK(again[0].test_scores == rows[0].test_scores);
+  CHECK_FALSE(fs::exists(dir.file(fmt::format("out/runs/ts1/grid_{}/checkpoints", 1 - choice->chosen))));
+}
