@@ -212,6 +212,20 @@ TEST_CASE("table presets: extends takes the parent's protocol, renaming its run 
                     Catch::Contains("configs renames 'cpu_3l.yaml', which no run of") && Catch::Contains("clean.yaml"));
 }
 
+namespace {
+
+// The train, val and test splits of a disk table preset's data config.
+void generate_table_data(const ex::TablePreset& preset) {
+  const auto data = dnd::load_config(preset.data_config);
+  for (const std::string split : {"train", "val", "test"}) {
+    const auto& g = data.disk.generator;
+    const int64_t n = split == "train" ? g.train_sequences : split == "val" ? g.validation_sequences : g.test_sequences;
+    dnd::datasets::generate_disk_split(g, data.seed, data.disk.data.dir, split, n, 1, true);
+  }
+}
+
+}  // namespace
+
 TEST_CASE("table grids and seeds: every point trains, the lowest val score is chosen, the seeds train at it",
           "[table]") {
   dnd::testing::ScratchDir dir("table_grid");
@@ -239,12 +253,7 @@ TEST_CASE("table grids and seeds: every point trains, the lowest val score is ch
                     Catch::Contains("runs.pkf.grid has 0 point(s)") && Catch::Contains("grid_points asks"));
   write_preset("");
   const auto preset = ex::load_table_preset(dir.file("table.yaml"));
-  const auto data = dnd::load_config(preset.data_config);
-  for (const std::string split : {"train", "val", "test"}) {
-    const auto& g = data.disk.generator;
-    const int64_t n = split == "train" ? g.train_sequences : split == "val" ? g.validation_sequences : g.test_sequences;
-    dnd::datasets::generate_disk_split(g, data.seed, data.disk.data.dir, split, n, 1, true);
-  }
+  generate_table_data(preset);
 
   // A fake validation score: the point's learning rate, lowest for ts1's second point and ts2's first.
   std::vector<std::string> scored;
@@ -417,12 +426,7 @@ TEST_CASE("table grids at the full budget: the chosen point is the final job, tr
       "  - {{name: DnD (ts1), run: ts1}}\n",
       dir.file("out"));
   const auto preset = ex::load_table_preset(dir.file("table.yaml"));
-  const auto data = dnd::load_config(preset.data_config);
-  for (const std::string split : {"train", "val", "test"}) {
-    const auto& g = data.disk.generator;
-    const int64_t n = split == "train" ? g.train_sequences : split == "val" ? g.validation_sequences : g.test_sequences;
-    dnd::datasets::generate_disk_split(g, data.seed, data.disk.data.dir, split, n, 1, true);
-  }
+  generate_table_data(preset);
   dnd::experiments::TableOptions options;
   options.quiet = true;
   const auto rows = ex::run_disk_table(preset, options);
