@@ -354,6 +354,34 @@ std::vector<std::string> table_progress_files(const TablePreset& preset) {
   return files;
 }
 
+std::string prune_grid_checkpoints(const TablePreset& preset) {
+  std::string out;
+  uintmax_t freed = 0;
+  int64_t folders = 0;
+  for (const auto& run : preset.runs) {
+    const auto& name = run.name;
+    for (const int64_t fold : preset.folds) {
+      const auto choice = recorded_grid_choice(preset, name, fold);
+      if (!choice) continue;
+      const TableJob first_final = table_final_job(name, first_seed(preset), fold);
+      for (int64_t g = 0; g < static_cast<int64_t>(run.grid.size()); ++g) {
+        if (g == choice->chosen && is_grid_point_alias(preset, first_final)) continue;  // the final job itself
+        const auto folder = table_job_folder(preset, {name, fold, g, -1}) / "checkpoints";
+        if (!fs::exists(folder)) continue;
+        uintmax_t bytes = 0;
+        for (const auto& entry : fs::recursive_directory_iterator(folder))
+          if (entry.is_regular_file()) bytes += entry.file_size();
+        fs::remove_all(folder);
+        freed += bytes;
+        ++folders;
+        out += fmt::format("removed {} ({:.1f} MB)\n", folder.string(), static_cast<double>(bytes) / 1e6);
+      }
+    }
+  }
+  return out + fmt::format("{} grid point checkpoint folder(s) removed, {:.1f} MB freed\n", folders,
+                           static_cast<double>(freed) / 1e6);
+}
+
 void score_table_grid_point(const TablePreset& preset, const TableJob& job) {
   DND_CHECK(job.grid_point >= 0, "table: '", job.name(), "' is no grid point to score");
   DND_CHECK(table_job_finished(preset, job), "table: grid point '", job.name(), "' has not finished");

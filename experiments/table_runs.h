@@ -135,6 +135,12 @@ std::vector<TableJob> needed_table_jobs(const TablePreset& preset, const std::ve
 // to the working directory in the form preset.run_dir has: e.g. for `git add -f`.
 std::vector<std::string> table_progress_files(const TablePreset& preset);
 
+// Deletes the checkpoint folders of the grid points whose run's choice on their fold is recorded (every point
+// but a chosen one that is also its run's first final job, with table.grid_fraction 1): the table never reads
+// them again (its final jobs train from `after`, and the grid's val scores are cached). Returns what was
+// removed, one line per folder with its size, and the sum (`dnd table PRESET --prune-grid-checkpoints`).
+std::string prune_grid_checkpoints(const TablePreset& preset);
+
 // Whether the job's last checkpoint has reached train.steps; throws, naming the folder and the differing
 // settings, when that checkpoint was trained with another config than the job's.
 bool table_job_finished(const TablePreset& preset, const TableJob& job);

@@ -14,7 +14,7 @@ Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
   struct Options {
     std::string preset, run, rows, evaluate;
     int64_t parallel = 0, fold = -1, grid_point = -1, seed = -1;
-    bool quiet = false, status = false, progress_files = false, recorded = false, score = false;
+    bool quiet = false, status = false, progress_files = false, recorded = false, score = false, prune = false;
   };
   auto options = std::make_shared<Options>();
   auto* command = app.add_subcommand(
@@ -43,10 +43,17 @@ Subcommand add_table_command(CLI::App& app, const int64_t& threads) {
   command->add_flag("--progress-files", options->progress_files,
                     "print the files from which the table continues on another machine without its checkpoints "
                     "(recorded evaluations, grid choices, training times; e.g. for git add -f) and exit");
+  command->add_flag("--prune-grid-checkpoints", options->prune,
+                    "delete the checkpoints of every grid point whose choice is recorded (the table never reads "
+                    "them again; their val scores stay), print what was freed, and exit");
   return {command, [options, &threads] {
             const auto preset = experiments::load_table_preset(options->preset);
             if (options->progress_files) {
               for (const auto& file : experiments::table_progress_files(preset)) std::printf("%s\n", file.c_str());
+              return;
+            }
+            if (options->prune) {
+              std::printf("%s", experiments::prune_grid_checkpoints(preset).c_str());
               return;
             }
             if (options->status) {

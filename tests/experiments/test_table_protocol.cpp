@@ -370,6 +370,17 @@ TEST_CASE("table grids and seeds: every point trains, the lowest val score is ch
     CHECK(listed(f));
   }
   for (const auto& f : progress) CHECK(fs::path(f).extension() != ".pt");
+  // --prune-grid-checkpoints: every grid point's checkpoints go (their val scores stay), the final jobs' stay.
+  CHECK_THAT(ex::prune_grid_checkpoints(preset), Catch::Contains("4 grid point checkpoint folder(s) removed"));
+  for (const std::string run : {"ts1", "ts2"}) {
+    for (const std::string point : {"grid_0", "grid_1"}) {
+      CHECK_FALSE(fs::exists(dir.file("out/runs/" + run + "/" + point + "/checkpoints")));
+      CHECK(fs::exists(dir.file("out/runs/" + run + "/" + point + "/val_score.json")));
+    }
+    CHECK(fs::exists(dir.file("out/runs/" + run + "/seed_1/checkpoints")));
+  }
+  CHECK(ex::needed_table_jobs(preset, preset.rows, {-1}).empty());
+  CHECK_THAT(ex::prune_grid_checkpoints(preset), Catch::Contains("0 grid point checkpoint folder(s) removed"));
   for (const std::string run : {"ts1", "ts2"}) {
     for (const std::string job : {"grid_0", "grid_1", "seed_0", "seed_1"})
       fs::remove_all(dir.file("out/runs/" + run + "/" + job + "/checkpoints"));
@@ -434,6 +445,10 @@ TEST_CASE("table grids at the full budget: the chosen point is the final job, tr
   REQUIRE(choice);
   const auto chosen = dir.file(fmt::format("out/runs/ts1/grid_{}", choice->chosen));
   const auto weights = dnd::load_checkpoint(dnd::train::latest_checkpoint_path(chosen)).model;
+  // Pruning keeps the chosen point here: it is the final job.
+  CHECK_THAT(ex::prune_grid_checkpoints(preset), Catch::Contains("1 grid point checkpoint folder(s) removed"));
+  CHECK(fs::exists(chosen + "/checkpoints"));
+  CHECK(ex::needed_table_jobs(preset, preset.rows, {-1}).empty());
   // Every checkpoint gone and the evaluation no longer valid (other belief samples): the chosen point is
   // needed and trained again, to the same weights, and the row's estimates are the same.
   fs::remove_all(dir.file("out/runs/ts1/grid_0/checkpoints"));
