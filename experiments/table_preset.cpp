@@ -105,6 +105,11 @@ const TableRun& TablePreset::run(const std::string& name) const {
   throw Error(path + ": no run named '" + name + "' under runs:");
 }
 
+double TablePreset::run_grid_fraction(const std::string& name) const {
+  const double own = run(name).grid_fraction;
+  return own > 0 ? own : grid_fraction;
+}
+
 bool is_table_preset(const std::string& path) {
   if (!fs::is_regular_file(path)) return false;
   try {
@@ -194,8 +199,8 @@ TablePreset load_table_preset(const std::string& path) {
       DND_CHECK(item.second.IsMap(), where, " must be a map {config, after, set, grid}");
       for (const auto& key : item.second) {
         const auto k = key.first.as<std::string>();
-        DND_CHECK(k == "config" || k == "after" || k == "set" || k == "grid", where, ": unknown key '", k,
-                  "' (known: config, after, set, grid)");
+        DND_CHECK(k == "config" || k == "after" || k == "set" || k == "grid" || k == "grid_fraction", where,
+                  ": unknown key '", k, "' (known: config, after, set, grid, grid_fraction)");
       }
       r.config_path = (base / required_string(item.second, "config", where)).string();
       if (item.second["after"]) r.after = item.second["after"].as<std::string>();
@@ -204,6 +209,11 @@ TablePreset load_table_preset(const std::string& path) {
         DND_CHECK(grid.IsSequence(), where, ".grid must be a list of points, each a list of key=value strings");
         for (size_t g = 0; g < grid.size(); ++g)
           r.grid.push_back(string_list(grid[g], where + ".grid[" + std::to_string(g) + "]"));
+      }
+      if (item.second["grid_fraction"]) {
+        r.grid_fraction = item.second["grid_fraction"].as<double>();
+        DND_CHECK(r.grid_fraction > 0 && r.grid_fraction <= 1, where, ".grid_fraction must be in (0, 1], not ",
+                  r.grid_fraction);
       }
       p.runs.push_back(std::move(r));
     }

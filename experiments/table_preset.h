@@ -10,7 +10,8 @@
 //           default 16, 0 = none)}
 //   runs:  NAME: {config: FILE (relative to the preset), after: RUN (its checkpoint is train.init_from),
 //                 set: [key=value, ...] (overrides),
-//                 grid: [[key=value, ...], ...] (the points searched, each a list of overrides after set:)}
+//                 grid: [[key=value, ...], ...] (the points searched, each a list of overrides after set:),
+//                 grid_fraction: f (this run's grid points train f of its steps; default table.grid_fraction)}
 //   rows:  - {name: the paper's row name, run: RUN, set: [key=value evaluation overrides], paper: "0.678 ± 0.050",
 //            kitti also paper_deg: the paper's deg/m; filter: the filter to build from the run's checkpoint
 //            (default its method's; "sensor": the sensor alone; src/filters/{disk,kitti}_methods.h)}
@@ -41,6 +42,7 @@ struct TableRun {
   std::string name, config_path, after;
   std::vector<std::string> overrides;
   std::vector<std::vector<std::string>> grid;  // empty: no search
+  double grid_fraction = 0;                     // runs.NAME.grid_fraction; 0: table.grid_fraction
 };
 
 // "better < worse" (strict: the paired difference exceeds 2 SE) or "better <= worse" (not worse by 2 SE).
@@ -69,6 +71,8 @@ struct TablePreset {
   std::vector<TableRowSpec> rows;
   std::vector<TableClaim> claims;
   const TableRun& run(const std::string& name) const;
+  // The fraction of its steps that the run's grid points train: its own grid_fraction, else the table's.
+  double run_grid_fraction(const std::string& name) const;
   // The seeds every run trains on: table.seeds, or {-1} (the config's own seed) without them.
   std::vector<int64_t> run_seeds() const;
 };

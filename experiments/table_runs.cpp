@@ -44,7 +44,7 @@ int64_t first_seed(const TablePreset& preset) { return preset.run_seeds().front(
 
 // A final job that is its run's chosen grid point: the first seed's, where grid points train the full budget.
 bool is_grid_point_alias(const TablePreset& preset, const TableJob& job) {
-  return job.grid_point < 0 && !preset.run(job.run).grid.empty() && preset.grid_fraction == 1 &&
+  return job.grid_point < 0 && !preset.run(job.run).grid.empty() && preset.run_grid_fraction(job.run) == 1 &&
          job.seed == first_seed(preset);
 }
 
@@ -128,6 +128,7 @@ GridChoice make_grid_choice(const TablePreset& preset, const std::string& run_na
     out << nlohmann::json{{"grid", choice.grid},
                           {"val_scores", choice.scores},
                           {"chosen", choice.chosen},
+                          {"grid_fraction", preset.run_grid_fraction(run_name)},
                           {"split", "val"}}
                .dump(2)
         << "\n";
@@ -176,8 +177,9 @@ std::optional<GridChoice> recorded_grid_choice(const TablePreset& preset, const 
     const auto j = nlohmann::json::parse(in);
     GridChoice c{j.at("grid").get<std::vector<std::vector<std::string>>>(), j.at("val_scores").get<std::vector<double>>(),
                  j.at("chosen").get<int64_t>()};
-    // A choice made for another grid is no choice for this one: the grid is searched again.
-    if (c.grid != grid || c.chosen < 0 || c.chosen >= static_cast<int64_t>(grid.size())) return std::nullopt;
+    // A choice made for another grid, or for its points at another fraction of the steps, is no choice for
+    // this one: the grid is searched again.
+    if (c.grid != grid || j.at("grid_fraction").get<double>() != preset.run_grid_fraction(run) || c.chosen < 0 || c.chosen >= static_cast<int64_t>(grid.size())) return std::nullopt;
     return c;
   } catch (const std::exception&) {
     return std::nullopt;
@@ -212,11 +214,12 @@ Config table_job_config(const TablePreset& preset, const TableJob& job) {
     const auto from = table_final_job(run.after, seed, job.fold);
     overrides.push_back("train.init_from=" + train::latest_checkpoint_path(table_job_folder(preset, from).string()));
   }
-  if (job.grid_point >= 0 && preset.grid_fraction < 1) {
+  const double fraction = preset.run_grid_fraction(job.run);
+  if (job.grid_point >= 0 && fraction < 1) {
     const int64_t steps = table_run_config_with(preset, run, overrides).train.steps;
     if (steps > 0) {
       overrides.push_back("train.steps=" + std::to_string(std::max<int64_t>(
-                                               1, std::llround(static_cast<double>(steps) * preset.grid_fraction))));
+                                               1, std::llround(static_cast<double>(steps) * fraction))));
     }
   }
   overrides.push_back("train.run_dir=" + table_job_folder(preset, job).string());
@@ -767,7 +770,7 @@ std::string table_grid_markdown(const TablePreset& preset, const std::vector<std
   for (const auto& r : runs) {
     const auto& grid = preset.run(r).grid;
     if (grid.empty()) continue;
-    out += fmt::format("\nruns.{} ({} points, {} of the steps, first seed):\n", r, grid.size(), preset.grid_fraction);
+    out += fmt::format("\nruns.{} ({} points, {} of the steps, first seed):\n", r, grid.size(), preset.run_grid_fraction(r));
     for (const int64_t fold : folds) {
       const auto choice = recorded_grid_choice(preset, r, fold);
       out += fold < 0 ? std::string() : fmt::format("- fold {}:", fold);

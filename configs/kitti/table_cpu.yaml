@@ -4,7 +4,10 @@
 # `dnd generate-kitti configs/kitti/table_cpu.yaml && dnd table configs/kitti/table_cpu.yaml`
 # Protocol (experiments/table_runs.h): every run that trains searches a 3-point grid at a fifth of its steps on
 # seed 0, the point chosen per fold on that fold's own validation sequence (never its test sequence), then
-# trains at the chosen point on seed 0 at its full steps; test is evaluated once; the (v, omega) beliefs are
+# trains at the chosen point on seed 0 at its full steps; the filters', LSTMs' and smoothers' 200-step runs
+# search theirs at the full steps (grid_fraction: 1, the chosen point is then the final run): their top noise
+# rate, the best on validation after 40 steps, runs away by 200 (docs/experiments.md, "A choice at a fifth of
+# the steps"), and at the full steps they cost little; test is evaluated once; the (v, omega) beliefs are
 # scored, DnD's with 16 reverse-diffusion samples. One seed, for the 2-core machine's time: the claims are
 # paired over the 10 folds (a preset that extends this one with `table: {seeds: [0, 1, 2]}` trains three). The
 # grids: the learning rate at half, once and twice the value below for the sensor, DnD and the LSTMs, whose
@@ -14,9 +17,9 @@
 # learned parts move?"). Steps and learning rates are this project's choice, fixed before any run; the rows that
 # differ from the paper's protocol (the mean of 8 samples, 3x the steps, the stage-0 sensor without the pose)
 # are rows of their own, not choices.
-# Cost on a 2-core machine (--parallel 2): the grid-free table's 1.5 h of runs (2.2 h with the 3x-steps row)
-# times 1.6 (the grid adds 3 x 0.2), about 3.5 h, plus about 20 min of evaluation (three seeds: 8 h and 40
-# min). Resumable, fold by fold: every row's evaluation of a fold is recorded as soon as its run finishes, so
+# Cost on a 2-core machine (--parallel 2): the grid-free table's 1.5 h of runs (2.2 h with the 3x-steps row),
+# its sensor and DnD runs times 1.6 (the grid adds 3 x 0.2) and its filter, LSTM and smoother runs (0.8 h)
+# times 3, about 4.5 h, plus about 20 min of evaluation. Resumable, fold by fold: every row's evaluation of a fold is recorded as soon as its run finishes, so
 # the table continues on another machine from the files `dnd table PRESET --progress-files` lists (no
 # checkpoints), retraining only the runs in progress and those a still-needed run starts from.
 table: {name: KITTI table (cpu), run_dir: runs/kitti-cpu-table, data: cpu.yaml, parallel: 2,
@@ -47,29 +50,30 @@ runs:
   dekf: {config: cpu.yaml, after: sensor, set: [kitti.method=dekf, "train.init_from_modules=[sensor]", train.stage=3,
                                                 train.steps=200, optim.lr=3.0e-4, train.bptt_windows=8],
          grid: &noise_lr [["optim.lr_scales=[filter.=1]"], ["optim.lr_scales=[filter.=10]"],
-                          ["optim.lr_scales=[filter.=100]"]]}
+                          ["optim.lr_scales=[filter.=100]"]], grid_fraction: 1}
   dukf: {config: cpu.yaml, after: sensor, set: [kitti.method=dukf, "train.init_from_modules=[sensor]", train.stage=3,
                                                 train.steps=200, optim.lr=3.0e-4, train.bptt_windows=8],
-         grid: *noise_lr}
+         grid: *noise_lr, grid_fraction: 1}
   dmcukf: {config: cpu.yaml, after: sensor, set: [kitti.method=dmcukf, "train.init_from_modules=[sensor]",
                                                   train.stage=3, train.steps=200, optim.lr=3.0e-4,
-                                                  train.bptt_windows=8], grid: *noise_lr}
+                                                  train.bptt_windows=8], grid: *noise_lr, grid_fraction: 1}
   dpf: {config: cpu.yaml, after: sensor, set: [kitti.method=dpf, "train.init_from_modules=[sensor]",
                                               kitti.baseline.learned_process=true, train.stage=3, train.steps=200,
-                                              optim.lr=3.0e-4, train.bptt_windows=8], grid: *noise_lr}
+                                              optim.lr=3.0e-4, train.bptt_windows=8],
+        grid: *noise_lr, grid_fraction: 1}
   lstm_uni: {config: cpu.yaml, after: sensor, set: [kitti.method=lstm_uni, "train.init_from_modules=[sensor]",
                                                     train.stage=3, train.steps=200, optim.lr=3.0e-4,
-                                                    train.bptt_windows=8], grid: *lr}
+                                                    train.bptt_windows=8], grid: *lr, grid_fraction: 1}
   lstm_dy: {config: cpu.yaml, after: sensor, set: [kitti.method=lstm_dy, "train.init_from_modules=[sensor]",
                                                   train.stage=3, train.steps=200, optim.lr=3.0e-4,
-                                                  train.bptt_windows=8], grid: *lr}
+                                                  train.bptt_windows=8], grid: *lr, grid_fraction: 1}
   smoother_vel: {config: cpu.yaml, after: sensor, set: [kitti.method=smoother, "train.init_from_modules=[sensor]",
                                                        train.stage=3, train.steps=200, optim.lr=3.0e-4,
-                                                       train.bptt_windows=8], grid: *noise_lr}
+                                                       train.bptt_windows=8], grid: *noise_lr, grid_fraction: 1}
   smoother_pos: {config: cpu.yaml, after: sensor, set: [kitti.method=smoother, "train.init_from_modules=[sensor]",
                                                        kitti.baseline.smoother_loss=pos, train.stage=3,
                                                        train.steps=200, optim.lr=3.0e-4, train.bptt_windows=8],
-                 grid: *noise_lr}
+                 grid: *noise_lr, grid_fraction: 1}
 rows:
   - {name: DnD (3L), run: dnd_ts2, paper: 0.130 ± 0.011, paper_deg: 0.0534 ± 0.005}
   - {name: DnD (2L), run: dnd2l_ts2, paper: 0.142 ± 0.016, paper_deg: 0.0554 ± 0.005}

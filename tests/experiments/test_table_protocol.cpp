@@ -155,6 +155,12 @@ TEST_CASE("table presets: a fold listed twice and two rows sharing a folder are 
   // The strict reader: a key twice in one map is refused, not read as its first value.
   CHECK_THROWS_WITH(load_with("folds: [0, 1]", "folds: [0, 1], folds: [0]"),
                     Catch::Contains("table.yaml") && Catch::Contains("appears twice"));
+  // A run's own grid_fraction: in (0, 1], and the table's where it has none.
+  const auto own = load_with("train.stage=3], grid: *lr}", "train.stage=3], grid: *lr, grid_fraction: 1}");
+  CHECK(own.run_grid_fraction("dekf") == 1);
+  CHECK(own.run_grid_fraction("sensor") == own.grid_fraction);
+  CHECK_THROWS_WITH(load_with("train.stage=3], grid: *lr}", "train.stage=3], grid: *lr, grid_fraction: 1.5}"),
+                    Catch::Contains("runs.dekf.grid_fraction must be in (0, 1]"));
   // "dEKF" and "dekf" have one slug, so one folder.
   CHECK_THROWS_WITH(load_with("{name: dUKF, run: dukf", "{name: dekf, run: dukf"),
                     Catch::Contains("row 'dEKF'") && Catch::Contains("rows/dekf") && Catch::Contains("row 'dekf''s"));
@@ -430,9 +436,10 @@ TEST_CASE("table grids at the full budget: the chosen point is the final job, tr
   std::ofstream(dir.file("data.yaml")) << fmt::format("extends: {}\ndisk: {{data: {{dir: {}}}}}\n", smoke,
                                                       dir.file("data"));
   std::ofstream(dir.file("table.yaml")) << fmt::format(
-      "table: {{name: alias, run_dir: {}, data: data.yaml, seeds: [0], grid_points: 2, grid_fraction: 1}}\n"
+      "table: {{name: alias, run_dir: {}, data: data.yaml, seeds: [0], grid_points: 2, grid_fraction: 0.5}}\n"
       "runs:\n"
-      "  ts1: {{config: data.yaml, set: [train.steps=6], grid: [[optim.lr=1e-3], [optim.lr=3e-4]]}}\n"
+      "  ts1: {{config: data.yaml, set: [train.steps=6], grid: [[optim.lr=1e-3], [optim.lr=3e-4]],\n"
+      "        grid_fraction: 1}}\n"
       "rows:\n"
       "  - {{name: DnD (ts1), run: ts1}}\n",
       dir.file("out"));
@@ -445,6 +452,13 @@ TEST_CASE("table grids at the full budget: the chosen point is the final job, tr
   REQUIRE(choice);
   const auto chosen = dir.file(fmt::format("out/runs/ts1/grid_{}", choice->chosen));
   const auto weights = dnd::load_checkpoint(dnd::train::latest_checkpoint_path(chosen)).model;
+  // The run's own grid_fraction 1 overrides the table's 0.5: its points trained the full 6 steps, and a
+  // choice made at another fraction counts for nothing.
+  CHECK(dnd::load_checkpoint(dnd::train::latest_checkpoint_path(chosen)).step == 6);
+  auto half = preset;
+  half.runs[0].grid_fraction = 0;
+  CHECK(half.run_grid_fraction("ts1") == 0.5);
+  CHECK_FALSE(ex::recorded_grid_choice(half, "ts1", -1));
   // Pruning keeps the chosen point here: it is the final job.
   CHECK_THAT(ex::prune_grid_checkpoints(preset), Catch::Contains("1 grid point checkpoint folder(s) removed"));
   CHECK(fs::exists(chosen + "/checkpoints"));
