@@ -57,6 +57,8 @@ endif()
 file(GLOB dnd_core_sources CONFIGURE_DEPENDS src/core/*.cpp src/core/config/*.cpp)
 # DdpmScheduler::step's loop rounds after every operation as LibTorch's ops do (the same samples to the bit).
 set_source_files_properties(src/core/ddpm_scheduler.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
+# The fused AdamW and EMA passes round where LibTorch's ops round (their FMAs explicit) and vectorise sqrt.
+set_source_files_properties(src/core/fused_updates.cpp PROPERTIES COMPILE_OPTIONS "-O3;-ffp-contract=off;-fno-math-errno")
 add_library(dnd_core STATIC ${dnd_core_sources})
 target_include_directories(dnd_core PUBLIC ${CMAKE_SOURCE_DIR})
 find_package(ZLIB REQUIRED)  # CRC-32 for the archives src/core/torch_archive.cpp rewrites

@@ -13,6 +13,7 @@
 #include "experiments/tasks.h"
 #include "models/diffusion_update.h"
 #include "src/core/check.h"
+#include "src/core/fused_updates.h"
 #include "src/core/rng.h"
 #include "src/core/runtime.h"
 
@@ -93,7 +94,7 @@ std::vector<BenchResult> run_benchmarks(const Config& config, const std::string&
         [&] {
           optimizer.zero_grad();
           update->loss(x0, cond, generator).backward();
-          optimizer.step();
+          adamw_step(optimizer);
           sync();
         },
         min_seconds));

@@ -14,6 +14,8 @@
 #include "models/heatmap_fusion.h"
 #include "src/core/check.h"
 #include "src/core/core_team.h"
+#include "src/core/ema.h"
+#include "src/core/fused_updates.h"
 #include "src/core/rng.h"
 #include "src/core/runtime.h"
 #include "src/filters/disk_sensor.h"
@@ -246,7 +248,7 @@ void training_rows(const Config& config, double min_seconds, std::vector<BenchRe
     const auto step = [&] {
       optimizer.zero_grad();
       task.loss(generator, {}).backward();
-      optimizer.step();
+      adamw_step(optimizer);
     };
     auto row = time_calls(fmt::format("train_step_stage{}", stage), step, min_seconds, 2, 3);
     row.work = count_work(step);
@@ -256,6 +258,25 @@ void training_rows(const Config& config, double min_seconds, std::vector<BenchRe
     row.item = "samples";
     out.push_back(row);
   }
+  // The optimiser's step and the EMA's update as the trainer makes them, over the stage-2 model's parameters
+  // (fixed random gradients): the fused passes (src/core/fused_updates.h) against LibTorch's ops.
+  train::DiskTask task(with_overrides(config, {"train.stage=2"}));
+  auto& model = task.model();
+  for (auto& p : model.parameters()) p.mutable_grad() = torch::randn_like(p) * 1e-3;
+  const auto options = torch::optim::AdamWOptions(config.optim.lr).weight_decay(config.optim.weight_decay);
+  torch::optim::AdamW fused(model.parameters(), options), libtorch(model.parameters(), options);
+  Ema ema(config.ema, model);
+  std::vector<std::pair<torch::Tensor, torch::Tensor>> averaged;  // (average, parameter), LibTorch's update
+  for (const auto& p : model.named_parameters()) averaged.emplace_back(p.value().detach().clone(), p.value().detach());
+  out.push_back(time_calls("optimizer_and_ema_step", [&] {
+    adamw_step(fused);
+    ema.update(model);
+  }, min_seconds));
+  out.push_back(time_calls("optimizer_and_ema_step_libtorch", [&] {
+    torch::NoGradGuard no_grad;
+    libtorch.step();
+    for (auto& [average, p] : averaged) average.mul_(0.99).add_(p, 0.01);
+  }, min_seconds));
 }
 
 }  // namespace
@@ -312,7 +333,7 @@ std::vector<BenchResult> training_epoch_benchmarks(const Config& config, double 
         [&] {
           optimizer.zero_grad();
           task.loss(generator, {}).backward();
-          optimizer.step();
+          adamw_step(optimizer);
         },
         min_seconds, 1, 3);
     out.push_back(step);

@@ -15,6 +15,7 @@
 #include "src/core/check.h"
 #include "src/core/distributed.h"
 #include "src/core/ema.h"
+#include "src/core/fused_updates.h"
 #include "src/core/lr_schedule.h"
 #include "src/core/progress.h"
 #include "src/core/rng.h"
@@ -279,7 +280,7 @@ TrainOutcome run_training(const Config& config, TrainingTask& task, int64_t max_
     DND_CHECK(std::isfinite(loss_value) && std::isfinite(last_grad_norm), "at step ", step + 1, " the loss is ",
               loss_value, " and the gradient norm ", last_grad_norm,
               ": the step is not taken; lower optim.lr or set optim.grad_clip_norm");
-    optimizer.step();
+    adamw_step(optimizer);
     ema.update(model);
     ++step;
     loss_sum += loss_value;

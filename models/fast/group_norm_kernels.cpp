@@ -10,7 +10,7 @@
 #include <cstring>
 #include <vector>
 
-#include "models/fast/cpu_clones.h"
+#include "src/core/cpu_clones.h"
 #include "src/core/check.h"
 #include "src/core/core_team.h"
 

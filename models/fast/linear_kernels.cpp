@@ -9,7 +9,7 @@
 #include <cstdint>
 #include <vector>
 
-#include "models/fast/cpu_clones.h"
+#include "src/core/cpu_clones.h"
 #include "src/core/check.h"
 
 namespace dnd::models {

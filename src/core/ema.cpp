@@ -6,6 +6,7 @@
 #include <cmath>
 
 #include "src/core/check.h"
+#include "src/core/fused_updates.h"
 
 namespace dnd {
 
@@ -26,7 +27,7 @@ void Ema::update(const torch::nn::Module& model) {
   for (const auto& p : model.named_parameters(true)) {
     auto& avg = weights_.at(p.key());
     if (p.value().requires_grad()) {
-      avg.mul_(decay).add_(p.value().detach(), 1.0 - decay);
+      ema_fold(avg, p.value().detach(), decay);
     } else {
       avg.copy_(p.value());
     }
