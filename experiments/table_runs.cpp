@@ -262,9 +262,14 @@ std::optional<nlohmann::json> recorded_row_evaluation(const TablePreset& preset,
     std::ifstream in(path);
     auto j = nlohmann::json::parse(in);
     // Results of other settings (a changed preset, row or grid choice) are none: the row is evaluated again.
-    if (j.at("made_from") != row_evaluation_key(preset, row, seed, fold)) return std::nullopt;
+    // The job's config is compared as read by this build (a key added since, at its default, changes nothing),
+    // as a checkpoint's config is (stale_runs.h).
+    auto made_from = j.at("made_from");
+    made_from["job_config"] =
+        to_yaml(parse_config(made_from.at("job_config").get<std::string>(), path.string() + " [made_from.job_config]"));
+    if (made_from != row_evaluation_key(preset, row, seed, fold)) return std::nullopt;
     return std::move(j.at("results"));
-  } catch (const nlohmann::json::exception&) {
+  } catch (const std::exception&) {
     return std::nullopt;  // unreadable: evaluated again
   }
 }

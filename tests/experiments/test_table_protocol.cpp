@@ -376,6 +376,31 @@ TEST_CASE("table grids and seeds: every point trains, the lowest val score is ch
     CHECK(listed(f));
   }
   for (const auto& f : progress) CHECK(fs::path(f).extension() != ".pt");
+  // A record's job config is read as this build reads configs: a key missing from it (one added to the config
+  // since, at its default) leaves the record valid; another value of a key does not.
+  {
+    const auto record = dir.file("out/rows/dnd_ts2/seed_0/table_evaluation.json");
+    std::ifstream in(record);
+    const auto original = nlohmann::json::parse(in);
+    in.close();
+    const auto rewrite = [&](const std::string& from, const std::string& to) {
+      auto j = original;
+      auto yaml = j["made_from"]["job_config"].get<std::string>();
+      const size_t at = yaml.find(from);
+      REQUIRE(at != std::string::npos);
+      yaml.replace(at, from.size(), to);
+      j["made_from"]["job_config"] = yaml;
+      std::ofstream(record) << j.dump(1);
+    };
+    const ex::TableRowSpec& ts2_row = preset.rows[0];
+    REQUIRE(ts2_row.run == "ts2");
+    rewrite("    kf_gate: 0\n", "");
+    CHECK(ex::recorded_row_evaluation(preset, ts2_row, 0, -1));
+    rewrite("    kf_gate: 0\n", "    kf_gate: 1\n");
+    CHECK_FALSE(ex::recorded_row_evaluation(preset, ts2_row, 0, -1));
+    std::ofstream(record) << original.dump(1);
+    CHECK(ex::recorded_row_evaluation(preset, ts2_row, 0, -1));
+  }
   // --prune-grid-checkpoints: every grid point's checkpoints go (their val scores stay), the final jobs' stay.
   CHECK_THAT(ex::prune_grid_checkpoints(preset), Catch::Contains("4 grid point checkpoint folder(s) removed"));
   for (const std::string run : {"ts1", "ts2"}) {
