@@ -164,6 +164,9 @@ torch::Tensor KittiTask::gather_states(const torch::Tensor& samples, int64_t off
 }
 
 torch::Tensor KittiTask::loss(at::Generator& generator, const BatchShard& shard) {
+  const int64_t step = step_++;
+  if (loss_ == filters::KittiLoss::kMixtureRollout && step < config_.kitti.baseline.likelihood_pretrain_steps)
+    return likelihood_pretrain_loss(generator, shard);
   switch (loss_) {
     case filters::KittiLoss::kSensor:
       return sensor_loss(generator, shard);
@@ -187,6 +190,26 @@ torch::Tensor KittiTask::sensor_loss(at::Generator& generator, const BatchShard&
   const auto feature = model_->encode(gather_observations(samples, 0));
   const auto truth = model_->normalize_velocities(gather_states(samples, 0).slice(1, 3, 5));
   return torch::mse_loss(model_->sensor->velocities(feature), truth);
+}
+
+torch::Tensor KittiTask::likelihood_pretrain_loss(at::Generator& generator, const BatchShard& shard) {
+  const int64_t batch = config_.train.batch_size;
+  const auto samples = shard.mine(draw_samples(shard.global(batch), 0, 1, generator));
+  torch::Tensor feature;
+  {
+    torch::NoGradGuard no_grad;  // the likelihood alone trains
+    feature = model_->encode(gather_observations(samples, 0));
+  }
+  const auto& b = config_.kitti.baseline;
+  const auto truth = model_->normalize_velocities(gather_states(samples, 0).slice(1, 3, 5));  // (B, 2)
+  const auto draw = [&](const torch::Tensor& t) { return shard.mine(t).to(device_); };
+  const auto good = truth + draw(torch::randn({shard.global(batch), 2}, generator)) * b.likelihood_pretrain_good_std;
+  const auto sign = draw(torch::randint(2, {shard.global(batch), 2}, generator).to(torch::kFloat32)) * 2 - 1;
+  const auto offset = draw(torch::randn({shard.global(batch), 2}, generator)) * b.likelihood_pretrain_bad_std +
+                      b.likelihood_pretrain_bad_mean;
+  const auto bad = truth + sign * offset;
+  const auto l = model_->heads->log_likelihood(feature, torch::stack({good, bad}, 1));  // (B, 2)
+  return (-torch::log(l.select(1, 0).clamp_min(1e-6)) - torch::log((1 - l.select(1, 1)).clamp_min(1e-6))).mean();
 }
 
 torch::Tensor KittiTask::teacher_forcing_loss(at::Generator& generator, const BatchShard& shard) {

@@ -44,6 +44,7 @@ class KittiTask : public TrainingTask {
 
   torch::nn::Module& model() override { return *model_; }
   int64_t batch_size() const override;
+  void start_at(int64_t step) override { step_ = step; }
   torch::Tensor loss(at::Generator& generator, const BatchShard& shard) override;
   bool trains_data_parallel() const override { return true; }
   std::shared_ptr<torch::nn::Module> make_model_copy() const override;
@@ -66,12 +67,15 @@ class KittiTask : public TrainingTask {
   torch::Tensor teacher_forcing_loss(at::Generator& generator, const BatchShard& shard);
   torch::Tensor bptt_loss(at::Generator& generator, const BatchShard& shard);
   torch::Tensor filter_loss(at::Generator& generator, const BatchShard& shard);
+  // The dPF's first kitti.baseline.likelihood_pretrain_steps steps: its likelihood alone on single samples.
+  torch::Tensor likelihood_pretrain_loss(at::Generator& generator, const BatchShard& shard);
   // train.bptt_windows random training windows: their (trajectory, start) (B, 2) and truth (W, B, 5).
   std::pair<torch::Tensor, torch::Tensor> draw_windows(at::Generator& generator, const BatchShard& shard) const;
 
   Config config_;
   torch::Device device_;
   filters::KittiLoss loss_;  // of the method in this stage
+  int64_t step_ = 0;          // the optimiser step the next loss() is for
   models::KittiModel model_{nullptr};
   std::vector<datasets::KittiTrajectory> train_;
   std::vector<datasets::KittiWindow> windows_;  // stage 3

@@ -249,6 +249,44 @@ TEST_CASE("kitti training: stages through the one trainer, resume, and a cross-v
     CHECK(dnd::train::KittiTask(smoke_config(root, {"train.stage=1"})).monitored_values().empty());
   }
 
+  SECTION("kitti.baseline.likelihood_pretrain_steps trains the dPF's likelihood alone to tell the truth from far values") {
+    const auto config = smoke_config(root, {"kitti.method=dpf", "train.stage=3", "train.steps=60",
+                                            "train.batch_size=32", "kitti.baseline.likelihood_pretrain_steps=60",
+                                            "optim.lr=3e-3", "train.log_every=20", "train.checkpoint_every=1000",
+                                            "train.run_dir=" + root + "/dpf_pretrain"});
+    dnd::train::KittiTask task(config);
+    // The pretraining loss on the same draws (the step count reset to 0), dropout off.
+    const auto pretrain_loss = [&] {
+      torch::NoGradGuard no_grad;
+      task.model().eval();
+      task.start_at(0);
+      at::Generator g = dnd::make_cpu_generator(9);
+      const double value = task.loss(g, {}).item<double>();
+      task.model().train();
+      return value;
+    };
+    std::map<std::string, torch::Tensor> start;
+    for (const auto& p : task.model().named_parameters()) start[p.key()] = p.value().detach().clone();
+    const double before = pretrain_loss();
+    REQUIRE(dnd::train::run_training(config, task, 0, true).finished);
+    const double after = pretrain_loss();
+    INFO("pretraining loss before " << before << ", after " << after);
+    // At the start both outputs are near 0: -log(max(l_good, 1e-6)) is large. After it, l_good is above 1 and
+    // l_bad far below 0 (the loss's least value, -log 21 at the likelihood's floor of -20, is -3.04).
+    CHECK(before > 2.0);
+    CHECK(after < before - 4.0);
+    bool likelihood_moved = false;
+    for (const auto& p : task.model().named_parameters()) {
+      INFO(p.key());
+      if (p.key().rfind("filter.likelihood.", 0) == 0) {
+        likelihood_moved = likelihood_moved || !torch::equal(p.value(), start.at(p.key()));
+      } else {
+        CHECK(torch::equal(p.value(), start.at(p.key())));  // the sensor and the process model do not train
+      }
+    }
+    CHECK(likelihood_moved);
+  }
+
   SECTION("a cross-validation fold trains its stage chain, evaluates every method and is then skipped") {
     dnd::experiments::CrossvalOptions options;
     options.config_path = dnd::testing::source_path("configs/kitti/smoke.yaml");

@@ -88,6 +88,11 @@ void KittiBaselineConfig::validate() const {
   if (!(resampling_alpha >= 0 && resampling_alpha <= 1))
     throw ConfigError("kitti.baseline.resampling_alpha", "must be in [0, 1]");
   if (!(mixture_std > 0 && std::isfinite(mixture_std))) throw ConfigError("kitti.baseline.mixture_std", "must be > 0");
+  if (likelihood_pretrain_steps < 0) throw ConfigError("kitti.baseline.likelihood_pretrain_steps", "must be >= 0");
+  if (!(likelihood_pretrain_good_std >= 0 && likelihood_pretrain_bad_std >= 0 && likelihood_pretrain_bad_mean >= 0 &&
+        std::isfinite(likelihood_pretrain_good_std + likelihood_pretrain_bad_std + likelihood_pretrain_bad_mean)))
+    throw ConfigError("kitti.baseline.likelihood_pretrain_good_std",
+                      "likelihood_pretrain_good_std, _bad_mean and _bad_std must be finite and >= 0");
   if (!(ukf_alpha > 0) || !(ukf_alpha * ukf_alpha * (5 + ukf_kappa) > 0) || !std::isfinite(ukf_beta))
     throw ConfigError("kitti.baseline.ukf_alpha", "needs alpha > 0 and alpha^2 (5 + kappa) > 0");
   if (lstm_units < 1 || lstm_uni_units < 1 || lstm_units > 8192 || lstm_uni_units > 8192)

@@ -180,6 +180,10 @@ struct KittiBaselineConfig {
   int64_t samples_test = 1000;
   double resampling_alpha = 0.05;
   double mixture_std = 5.0;
+  int64_t likelihood_pretrain_steps = 0;
+  double likelihood_pretrain_good_std = 0.1;
+  double likelihood_pretrain_bad_mean = 4.0;
+  double likelihood_pretrain_bad_std = 2.0;
   double ukf_alpha = 1.0;
   double ukf_kappa = 0.5;
   double ukf_beta = 0.0;
@@ -216,6 +220,16 @@ struct KittiBaselineConfig {
     v.field("resampling_alpha", resampling_alpha,
             "dPF soft resampling: sample from (1 - alpha) w + alpha / N, reweight by w / q (Kloss: 0.05)");
     v.field("mixture_std", mixture_std, "dPF mixture-likelihood loss: component std (K units; Kloss: 5)");
+    v.field("likelihood_pretrain_steps", likelihood_pretrain_steps,
+            "dPF, stage 3: the first N optimiser steps train its learned likelihood alone, on single samples (the "
+            "sensor's feature fixed), as Kloss et al. pretrain it: -log max(l(z_good), 1e-6) - log max(1 - "
+            "l(z_bad), 1e-6) with l its raw output (which the filter reads as a log-likelihood); 0: none");
+    v.field("likelihood_pretrain_good_std", likelihood_pretrain_good_std,
+            "the pretraining's z_good: the truth's (v, omega) plus N(0, std^2), in the likelihood's input units "
+            "(the training set's z-scores of v and omega; Kloss: 0.1)");
+    v.field("likelihood_pretrain_bad_mean", likelihood_pretrain_bad_mean,
+            "the pretraining's z_bad: the truth plus or minus N(mean, std^2) per dimension, the same units (Kloss: 4)");
+    v.field("likelihood_pretrain_bad_std", likelihood_pretrain_bad_std, "its std (Kloss: 2)");
     v.field("ukf_alpha", ukf_alpha, "dUKF sigma-point spread alpha (Kloss: 1)");
     v.field("ukf_kappa", ukf_kappa, "dUKF kappa (Kloss: 0.5)");
     v.field("ukf_beta", ukf_beta, "dUKF beta (Kloss: 0)");
