@@ -179,7 +179,9 @@ std::optional<GridChoice> recorded_grid_choice(const TablePreset& preset, const 
                  j.at("chosen").get<int64_t>()};
     // A choice made for another grid, or for its points at another fraction of the steps, is no choice for
     // this one: the grid is searched again.
-    if (c.grid != grid || j.at("grid_fraction").get<double>() != preset.run_grid_fraction(run) || c.chosen < 0 || c.chosen >= static_cast<int64_t>(grid.size())) return std::nullopt;
+    if (c.grid != grid || j.at("grid_fraction").get<double>() != preset.run_grid_fraction(run) || c.chosen < 0 ||
+        c.chosen >= static_cast<int64_t>(grid.size()))
+      return std::nullopt;
     return c;
   } catch (const std::exception&) {
     return std::nullopt;

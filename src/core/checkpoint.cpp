@@ -12,6 +12,7 @@
 #include <set>
 
 #include "src/core/check.h"
+#include "src/core/fused_updates.h"
 #include "src/core/torch_archive.h"
 
 namespace dnd {
@@ -133,9 +134,6 @@ TensorMap require_tensors(const c10::impl::GenericDict& dict, const std::string&
   return from_generic_dict(v.toGenericDict(), path + " [" + key + "]");
 }
 
-std::string state_key(const torch::Tensor& p) {
-  return c10::guts::to_string(p.unsafeGetTensorImpl());
-}
 
 bool has_format_tag(const c10::impl::GenericDict& dict) {
   const auto format = dict.find("format");
@@ -273,7 +271,7 @@ TensorMap select_prefix(const TensorMap& tensors, const std::string& prefix) {
 TensorMap adamw_state(const torch::optim::AdamW& optimizer, const torch::nn::Module& module) {
   TensorMap out;
   for (const auto& p : module.named_parameters(true)) {
-    const auto it = optimizer.state().find(state_key(p.value()));
+    const auto it = optimizer.state().find(adamw_state_key(p.value()));
     if (it == optimizer.state().end()) continue;  // never stepped (e.g. an unused parameter)
     const auto& s = static_cast<const torch::optim::AdamWParamState&>(*it->second);
     out[p.key() + "/step"] = torch::tensor(s.step(), torch::kInt64);
@@ -319,7 +317,7 @@ void load_adamw_state(torch::optim::AdamW& optimizer, const torch::nn::Module& m
       used.insert(max_sq->first);
     }
     used.insert(step->first);
-    optimizer.state()[state_key(p.value())] = std::move(s);
+    optimizer.state()[adamw_state_key(p.value())] = std::move(s);
   }
   std::vector<std::string> unexpected;
   for (const auto& kv : state) {

@@ -64,8 +64,6 @@ bool fusable(const torch::Tensor& t) {
   return t.defined() && t.device().is_cpu() && t.scalar_type() == torch::kFloat32 && t.is_contiguous();
 }
 
-std::string state_key(const torch::Tensor& p) { return c10::guts::to_string(p.unsafeGetTensorImpl()); }
-
 // The fused step with rounding `r`; false (nothing changed) where a parameter or the options do not allow it.
 bool fused_adamw_step(torch::optim::AdamW& optimizer, Rounding r) {
   for (auto& group : optimizer.param_groups()) {
@@ -82,7 +80,7 @@ bool fused_adamw_step(torch::optim::AdamW& optimizer, Rounding r) {
     const double beta1 = std::get<0>(options.betas()), beta2 = std::get<1>(options.betas());
     for (auto& p : group.params()) {
       if (!p.grad().defined()) continue;
-      auto& slot = optimizer.state()[state_key(p)];
+      auto& slot = optimizer.state()[adamw_state_key(p)];
       if (!slot) {
         auto state = std::make_unique<torch::optim::AdamWParamState>();
         state->step(0);
@@ -200,6 +198,10 @@ const std::optional<bool>& ema_rounding() {
 }
 
 }  // namespace
+
+std::string adamw_state_key(const torch::Tensor& parameter) {
+  return c10::guts::to_string(parameter.unsafeGetTensorImpl());
+}
 
 void adamw_step(torch::optim::AdamW& optimizer) {
   const auto& rounding = adamw_rounding();

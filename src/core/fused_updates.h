@@ -14,6 +14,8 @@
 #include <torch/optim/adamw.h>
 #include <torch/types.h>
 
+#include <string>
+
 namespace dnd {
 
 // One step of `optimizer` (decoupled weight decay, bias-corrected moments, without amsgrad; its parameters'
@@ -23,6 +25,9 @@ void adamw_step(torch::optim::AdamW& optimizer);
 // average = average * decay + value * (1 - decay), as average.mul_(decay).add_(value, 1 - decay) computes it;
 // both tensors of one shape.
 void ema_fold(torch::Tensor& average, const torch::Tensor& value, double decay);
+
+// The key of a parameter's state in torch::optim::AdamW::state() (what LibTorch's AdamW uses).
+std::string adamw_state_key(const torch::Tensor& parameter);
 
 // Whether adamw_step and ema_fold run fused in this process (the probe's verdict; false off the CPU path).
 bool fused_adamw_in_use();

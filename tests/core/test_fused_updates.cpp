@@ -69,7 +69,7 @@ TEST_CASE("fused AdamW and EMA updates equal LibTorch's to the bit", "[ema][opti
     for (size_t i = 0; i < ref_params.size(); ++i) {
       INFO("parameter " << i << " of shape " << ref_params[i].sizes());
       CHECK(torch::equal(ref_params[i], fused_params[i]));
-      const auto key = [](const torch::Tensor& p) { return c10::guts::to_string(p.unsafeGetTensorImpl()); };
+      const auto key = [](const torch::Tensor& p) { return dnd::adamw_state_key(p); };
       const auto& a = static_cast<torch::optim::AdamWParamState&>(*reference.optimizer.state().at(key(ref_params[i])));
       const auto& b = static_cast<torch::optim::AdamWParamState&>(*fused.optimizer.state().at(key(fused_params[i])));
       CHECK(a.step() == b.step());
