@@ -150,10 +150,14 @@ void sensor_rows(models::DiskModel& model, const Config& config, double min_seco
   const int64_t size = config.disk.generator.image_size;
   const auto normalized = datasets::normalize_images(
       torch::randint(0, 256, {1, 3, size, size}, torch::kUInt8), config.disk.data).to(device);
-  // Each row with the work of its ATen convolutions and products (experiments/bench_work.h).
+  // Each row with the work of its ATen convolutions and products (experiments/bench_work.h), counted on the
+  // modules' path: the hand-written kernels (the squeeze-and-excitation's products, a CoreTeam's shares of
+  // the 1x1 convolutions) do the same arithmetic.
   const auto timed_and_counted = [&](const std::string& name, const std::function<void()>& fn) {
     out.push_back(time_calls(name, fn, min_seconds));
+    model->vision_encoder->use_inference_kernels(false);
     out.back().work = count_work(fn);
+    model->vision_encoder->use_inference_kernels(true);
   };
   timed_and_counted("sensor_encode_image_b1", [&] { model->vision_encoder->encode_images(normalized); });
   if (team_rows_apply(device)) {

@@ -37,6 +37,22 @@ torch::Tensor norm_swish(nn::GroupNorm norm, const torch::Tensor& x, bool then_s
   return y;
 }
 
+// The squeeze-and-excitation's gate sigmoid(expand(swish(reduce(squeezed)))) from the channel means
+// squeezed (B, C, 1, 1) -> (B, C, 1, 1). Where the block runs its inference kernels (`fast`) and the rows are
+// few, its two 1x1 convolutions of 1x1 maps run as linear layers on (B, C) through the few-rows pass
+// (models/fast/cpu_kernels.h) and the activations in place: a convolution call costs some 20 us of dispatch
+// and im2col here, 32 per image. Equal to the modules to float rounding.
+torch::Tensor excitation_gate(const torch::Tensor& squeezed, nn::Conv2d reduce, nn::Conv2d expand,
+                              bool fast) {
+  const auto rows = squeezed.flatten(1);
+  const auto reduce_weight = reduce->weight.flatten(1), expand_weight = expand->weight.flatten(1);
+  if (!fast || !few_rows_linear_applies(rows, reduce_weight, reduce->bias))
+    return torch::sigmoid(expand->forward(swish(reduce->forward(squeezed))));
+  auto hidden = linear_for_inference(rows, reduce_weight, reduce->bias);
+  torch::silu_(hidden);
+  return linear_for_inference(hidden, expand_weight, expand->bias).sigmoid_().view_as(squeezed);
+}
+
 // TF "SAME" padding of a conv with kernel k and stride s for an input of size n: total, then split with the
 // smaller half first. Returned in F::pad order for a square image (left, right, top, bottom).
 std::vector<int64_t> same_padding(int64_t n, int64_t k, int64_t s) {
@@ -117,9 +133,11 @@ torch::Tensor MBConvBlockImpl::forward(const torch::Tensor& inputs, double drop_
   if (_expand_conv) x = norm_swish(_bn0, pointwise_conv_for_inference(x, _expand_conv->weight), true);
   if (!depthwise_pad.empty()) x = F::pad(x, F::PadFuncOptions(depthwise_pad));
   torch::Tensor squeezed;  // (B, C, 1, 1): the mean over space
-  x = norm_swish(_bn1, depthwise(x), true, &squeezed);
+  x = depthwise(x);
+  const bool inference_kernels = fused_group_norm_applies(x, _bn1);
+  x = norm_swish(_bn1, x, true, &squeezed);
 
-  const auto gate = torch::sigmoid(_se_expand->forward(swish(_se_reduce->forward(squeezed))));
+  const auto gate = excitation_gate(squeezed, _se_reduce, _se_expand, inference_kernels);
   // Without autograd x is this block's own temporary: gate it in place.
   x = at::GradMode::is_enabled() ? gate * x : x.mul_(gate);
 
