@@ -147,7 +147,9 @@ std::string disk_table_note(const TablePreset& preset, const std::vector<DiskTab
   const auto claims = disk_claim_lines(preset, rows);
   if (!claims.empty()) note += "\n## Claimed orderings: paired differences (per seed and test trajectory)\n\n" + claims;
   return note + suspect_rows_markdown(rows) +
-         table_grid_markdown(preset, needed_runs(preset, produced_row_specs(preset, rows)), {-1});
+         table_grid_markdown(preset, needed_runs(preset, produced_row_specs(preset, rows)), {-1},
+                             final_val_scores(preset, rows,
+                                              [](const DiskTableRow& r) { return std::vector<double>{r.val_rmse}; }));
 }
 
 // The test trajectories every row's estimates are overlaid for (trajectories/), and whose frames a row's

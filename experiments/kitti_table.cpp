@@ -140,7 +140,8 @@ std::string kitti_table_note(const TablePreset& preset, const std::vector<KittiT
       preset, rows, {{"m/m", &KittiTableRow::test_m_scores}, {"deg/m", &KittiTableRow::test_deg_scores}}, "folds");
   if (!claims.empty()) note += "\n## Claimed orderings: paired differences (per seed and test fold)\n\n" + claims;
   return note + suspect_rows_markdown(rows) +
-         table_grid_markdown(preset, needed_runs(preset, produced_row_specs(preset, rows)), preset.folds);
+         table_grid_markdown(preset, needed_runs(preset, produced_row_specs(preset, rows)), preset.folds,
+                             final_val_scores(preset, rows, [](const KittiTableRow& r) { return r.val_m_per_m; }));
 }
 
 }  // namespace

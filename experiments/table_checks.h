@@ -7,6 +7,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <map>
 #include <string>
 #include <vector>
 
@@ -35,6 +36,24 @@ std::string suspect_rows_markdown(const std::vector<Row>& rows) {
   for (const auto& r : rows)
     if (!r.warning.empty()) lines += fmt::format("- ⚠ {}: {}\n", r.name, r.warning);
   return lines.empty() ? lines : "\n## Suspect rows (a bug to find, not a result)\n\n" + lines;
+}
+
+// Per run, the validation score of the row evaluated from its final jobs as its grid points were scored (no
+// `set:`; the run's own filter, else the sensor alone), per fold in the table's order (mean over seeds):
+// `val(row)` gives a row's. The grid section puts it beside the chosen point's, so that a run that scores
+// worse at its full steps than its grid point did at a fraction of them shows.
+template <class Row, class ValOf>
+std::map<std::string, std::vector<double>> final_val_scores(const TablePreset& preset, const std::vector<Row>& rows,
+                                                            ValOf val) {
+  std::map<std::string, std::vector<double>> out;
+  for (const std::string filter : {"", "sensor"}) {
+    for (const auto& spec : preset.rows) {
+      if (!spec.eval_overrides.empty() || spec.filter != filter) continue;
+      const auto row = std::find_if(rows.begin(), rows.end(), [&](const Row& r) { return r.name == spec.name; });
+      if (row != rows.end()) out.emplace(spec.run, val(*row));
+    }
+  }
+  return out;
 }
 
 // A metric of a claim: its label in table.md and the row's scores per seed and unit.

@@ -772,13 +772,17 @@ void train_table_jobs(const TablePreset& preset, const std::vector<TableRowSpec>
 }
 
 std::string table_grid_markdown(const TablePreset& preset, const std::vector<std::string>& runs,
-                                const std::vector<int64_t>& folds) {
+                                const std::vector<int64_t>& folds,
+                                const std::map<std::string, std::vector<double>>& final_val) {
   std::string out;
+  const auto seeds = preset.run_seeds().size();
   for (const auto& r : runs) {
     const auto& grid = preset.run(r).grid;
     if (grid.empty()) continue;
     out += fmt::format("\nruns.{} ({} points, {} of the steps, first seed):\n", r, grid.size(), preset.run_grid_fraction(r));
-    for (const int64_t fold : folds) {
+    const auto finals = final_val.find(r);
+    for (size_t f = 0; f < folds.size(); ++f) {
+      const int64_t fold = folds[f];
       const auto choice = recorded_grid_choice(preset, r, fold);
       out += fold < 0 ? std::string() : fmt::format("- fold {}:", fold);
       for (size_t g = 0; g < grid.size(); ++g) {
@@ -786,6 +790,13 @@ std::string table_grid_markdown(const TablePreset& preset, const std::vector<std
         const bool chosen = choice && choice->chosen == static_cast<int64_t>(g);
         out += fold < 0 ? fmt::format("- [{}]: val {}{}\n", fmt::join(grid[g], ", "), score, chosen ? " (chosen)" : "")
                         : fmt::format(" [{}] {}{}", fmt::join(grid[g], ", "), score, chosen ? " (chosen)" : "");
+      }
+      if (finals != final_val.end() && f < finals->second.size() && std::isfinite(finals->second[f])) {
+        const double final_score = finals->second[f];
+        const bool above = choice && final_score > choice->scores[static_cast<size_t>(choice->chosen)];
+        out += fmt::format("{}final runs (all the steps, mean over {} seed(s)): {:.4f}{}", fold < 0 ? "- " : "; ",
+                           seeds, final_score, above ? ", above the chosen point's" : "");
+        if (fold < 0) out += "\n";
       }
       if (fold >= 0) out += "\n";
     }

@@ -26,6 +26,7 @@
 #include <filesystem>
 #include <functional>
 #include <optional>
+#include <map>
 #include <string>
 #include <vector>
 
@@ -175,9 +176,12 @@ void train_table_jobs(const TablePreset& preset, const std::vector<TableRowSpec>
 double table_chain_seconds(const TablePreset& preset, const std::string& run, int64_t fold);
 
 // Every grid of `runs` on `folds` as a section of table.md (each point's overrides, val score, the choice)
-// and as JSON ({run: {fold or "all": {grid, val_scores, chosen}}}); empty where no run has a grid.
+// and as JSON ({run: {fold or "all": {grid, val_scores, chosen}}}); empty where no run has a grid. With
+// `final_val` (per run, per fold in `folds` order; experiments/table_checks.h final_val_scores), the val
+// score of the run's final jobs beside the choice, marked where it is above the chosen point's.
 std::string table_grid_markdown(const TablePreset& preset, const std::vector<std::string>& runs,
-                                const std::vector<int64_t>& folds);
+                                const std::vector<int64_t>& folds,
+                                const std::map<std::string, std::vector<double>>& final_val = {});
 nlohmann::json table_grid_json(const TablePreset& preset, const std::vector<std::string>& runs,
                                const std::vector<int64_t>& folds);
 

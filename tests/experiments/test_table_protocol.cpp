@@ -108,6 +108,25 @@ TEST_CASE("table statistics and belief scores against hand computations", "[tabl
     CHECK_THAT(rows[1].warning, Catch::Contains("val 2.5 px is worse than Sensor alone's 2 px"));
     CHECK(rows[2].warning.empty());
     CHECK(rows[3].warning.empty());  // no learned filter
+
+    // The grid section's final score of a run comes from its row without `set:`, its own filter before the
+    // sensor alone's.
+    ex::TablePreset preset;
+    preset.rows = {{"Sensor alone", "vint", "", "", "sensor", {}},
+                   {"VinT", "vint", "", "", "", {}},
+                   {"DnD with gt", "dnd", "", "", "", {"disk.eval_prior_from_truth=true"}},
+                   {"Only sensor", "pkf", "", "", "sensor", {}}};
+    std::vector<ex::DiskTableRow> scored(4);
+    for (size_t i = 0; i < scored.size(); ++i) {
+      scored[i].name = preset.rows[i].name;
+      scored[i].val_rmse = 1.0 + static_cast<double>(i);
+    }
+    const auto finals =
+        ex::final_val_scores(preset, scored, [](const ex::DiskTableRow& r) { return std::vector<double>{r.val_rmse}; });
+    CHECK(finals.size() == 2);
+    CHECK(finals.at("vint") == std::vector<double>{2.0});
+    CHECK(finals.at("pkf") == std::vector<double>{4.0});
+    CHECK(finals.count("dnd") == 0);
   }
 
   SECTION("nested KITTI validation: no fold validates on its own test sequence") {
@@ -345,6 +364,9 @@ TEST_CASE("table grids and seeds: every point trains, the lowest val score is ch
   const std::string md((std::istreambuf_iterator<char>(md_file)), std::istreambuf_iterator<char>());
   CHECK_THAT(md, Catch::Contains("- DnD (ts2) < DnD (ts1) (test RMSE, px): difference"));
   CHECK_THAT(md, Catch::Contains("[optim.lr=1e-3]: val -0.0010 (chosen)"));
+  // Beside each grid, the val score of its run's final jobs (here above the fake scorer's negative scores).
+  CHECK_THAT(md, Catch::Contains(fmt::format("- final runs (all the steps, mean over 2 seed(s)): {:.4f}, above the "
+                                             "chosen point's", rows[1].val_rmse)));
   const auto d = ex::paired_difference(rows[0].test_scores, rows[1].test_scores);
   CHECK_THAT(md, Catch::Contains(fmt::format("{:+.4f}, SE {:.4f}", d.mean, d.se)));
 
