@@ -26,6 +26,9 @@ runs:
                                                 train.bptt_windows=16]}
   dmcukf: {config: paper.yaml, after: sensor, set: [kitti.method=dmcukf, "train.init_from_modules=[sensor]", train.stage=3, train.steps=5000,
                                                   optim.lr=1.0e-4, train.bptt_windows=16]}
+  # Kloss et al. also pretrain the dPF's learned likelihood alone; here it is not (kitti.baseline.
+  # likelihood_pretrain_steps: 0): on the synthetic hard set the pretraining helped one of two validation folds
+  # and hurt the other by 5.6 SE (docs/experiments.md). Set it in this run to follow their recipe.
   dpf: {config: paper.yaml, after: sensor, set: [kitti.method=dpf, "train.init_from_modules=[sensor]", kitti.baseline.learned_process=true, train.stage=3,
                                               train.steps=5000, optim.lr=1.0e-4, train.bptt_windows=16]}
   lstm_uni: {config: paper.yaml, after: sensor, set: [kitti.method=lstm_uni, "train.init_from_modules=[sensor]", train.stage=3, train.steps=5000,
