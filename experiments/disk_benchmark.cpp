@@ -209,6 +209,10 @@ std::shared_ptr<filters::HeatmapTokenTable> part_rows(const Config& config, doub
     teamed.use_team(std::make_shared<CoreTeam>(2));
     out.push_back(time_calls("unet_call_b1_team", [&] { teamed.forward(sample, 0, film); }, min_seconds));
   }
+  // The same call layer by layer (a tensor and a dispatch per layer), against the planned buffers above.
+  auto layers = model->update->inference();
+  layers.use_team(nullptr);
+  out.push_back(time_calls("unet_call_b1_layers", [&] { layers.forward(sample, 0, film); }, min_seconds));
   out.push_back(time_calls(
       "heatmap_b1",
       [&] {

@@ -273,6 +273,7 @@ struct UnetInference::TeamPlan {
   int input_buffer = 0, output_buffer = 0;
   int64_t max_out = 0;
   std::vector<std::vector<float>> scratch;  // per rank: output, residual, 4 x GroupNorm's maps
+  std::mutex busy;  // held by the forward that uses the buffers; another forward at once goes layer by layer
 };
 
 namespace {
@@ -545,6 +546,23 @@ UnetInference::UnetInference(ConditionalUnet1DImpl& unet, int64_t horizon, int64
   const auto step_embedding = at::mish(unet.diffusion_step_encoder->forward(steps));  // (K, step_dim)
   step_film_ = at::addmm(torch::cat(film_biases), step_embedding, torch::cat(step_weights).t());
   cond_matrix_ = torch::cat(cond_weights).contiguous();
+  if (plan_applies()) use_team(std::make_shared<CoreTeam>(1));
+}
+
+bool UnetInference::plan_applies() const {
+  if (differentiable_ || !step_film_.device().is_cpu() || step_film_.scalar_type() != torch::kFloat32) return false;
+  const auto flat = [](const FlatConv& conv) { return conv.columns.defined(); };
+  const auto block_flat = [&](const Block& b) {
+    return flat(b.conv0) && flat(b.conv1) && (flat(b.residual) || !b.residual.layer);
+  };
+  for (const auto* level : {&down_blocks_, &up_blocks_}) {
+    for (const auto& blocks : *level) {
+      if (!std::all_of(blocks.begin(), blocks.end(), block_flat)) return false;
+    }
+  }
+  return std::all_of(mid_blocks_.begin(), mid_blocks_.end(), block_flat) &&
+         std::all_of(downsample_.begin(), downsample_.end(), flat) &&
+         std::all_of(upsample_.begin(), upsample_.end(), flat) && flat(final_conv0_) && flat(final_conv1_);
 }
 
 UnetInference::Film UnetInference::condition(const torch::Tensor& cond) const {
@@ -583,7 +601,8 @@ torch::Tensor UnetInference::forward(const torch::Tensor& x, int64_t k, const Fi
   DND_CHECK(film.size() == film_offsets_.size() && film.front().size(1) == x.size(0),
             "UnetInference: film must be condition(cond) for the batch of x (", x.size(0), ")");
   if (team_plan_ && x.size(0) == 1 && x.device().is_cpu() && x.scalar_type() == torch::kFloat32) {
-    return team_forward(x, k, film);
+    const std::unique_lock<std::mutex> plan_in_use(team_plan_->busy, std::try_to_lock);
+    if (plan_in_use.owns_lock()) return team_forward(x, k, film);
   }
   auto h = x.transpose(1, 2).contiguous();  // (B, D, H)
   std::vector<torch::Tensor> skips;

@@ -56,10 +56,14 @@ class UnetInference {
 
   // From now on a forward at batch 1 on the CPU runs its layers on `team`'s cores (src/core/core_team.h):
   // each rank computes its share of every layer's outputs (whole GroupNorm groups, from its own contiguous
-  // copy of the layer's matrix columns) and the ranks meet after each layer, about 30 times per call. Every
-  // value is computed as the one-thread forward computes it, so the result is the same to the bit
-  // (tests/models/test_cpu_kernels.cpp). Throws unless the snapshot is frozen, on the CPU in float32 and
-  // every layer flattened. nullptr goes back to one thread. Not for two forwards at once.
+  // copy of the layer's matrix columns) into buffers planned once, and the ranks meet after each layer,
+  // about 30 times per call. Every value is computed as the layer-by-layer forward computes it, so the
+  // result is the same to the bit (tests/models/test_unet_golden.cpp). Throws unless the snapshot is frozen,
+  // on the CPU in float32 and every layer flattened. A snapshot where that holds starts on a team of one
+  // rank: the same plan on the calling thread, without a tensor and a dispatch per layer (0.08 against
+  // 0.10 ms per call of the disk presets' U-Net). nullptr: the layer-by-layer forward. Two forwards at
+  // once on the same snapshot (or its copies) are safe: the one that finds the plan in use goes layer by
+  // layer.
   void use_team(std::shared_ptr<CoreTeam> team);
 
   int64_t horizon() const { return horizon_; }
@@ -115,6 +119,7 @@ class UnetInference {
   std::shared_ptr<TeamPlan> team_plan_;
   std::shared_ptr<CoreTeam> team_;
   torch::Tensor team_forward(const torch::Tensor& x, int64_t k, const Film& film) const;
+  bool plan_applies() const;  // frozen, float32 on the CPU, every layer flattened
 };
 
 }  // namespace dnd::models

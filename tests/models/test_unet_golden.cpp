@@ -3,6 +3,9 @@
 #include <torch/torch.h>
 
 #include <algorithm>
+#include <atomic>
+#include <thread>
+#include <vector>
 
 #include "models/conditional_unet1d.h"
 #include "models/diffusion_update.h"
@@ -272,10 +275,29 @@ TEST_CASE("ConditionalUnet1D options: shapes, scale FiLM, two levels, errors", "
       for (auto& p : unet->parameters()) p.add_(0.1 * torch::randn_like(p));
       const int64_t steps = 5, horizon = 4;
       dnd::models::UnetInference frozen(*unet, horizon, steps);
+      const dnd::models::UnetInference one_rank = frozen;  // a new snapshot's plan: a team of one rank
+      frozen.use_team(nullptr);                            // layer by layer
       const auto x = torch::randn({1, horizon, c.input_dim}), cond = torch::randn({1, c.global_cond_dim});
       const auto film = frozen.condition(cond);
       std::vector<torch::Tensor> alone;
       for (int64_t k = 0; k < steps; ++k) alone.push_back(frozen.forward(x, k, film));
+      for (int64_t k = 0; k < steps; ++k) {
+        CHECK(torch::equal(one_rank.forward(x, k, film), alone[static_cast<size_t>(k)]));
+      }
+      // Two threads on one snapshot at once: whichever finds the plan in use goes layer by layer, the same bits.
+      std::vector<std::thread> threads;
+      std::atomic<int> mismatches{0};
+      for (int t = 0; t < 2; ++t) {
+        threads.emplace_back([&] {
+          const torch::NoGradGuard no_grad;
+          for (int i = 0; i < 200; ++i) {
+            const int64_t k = i % steps;
+            if (!torch::equal(one_rank.forward(x, k, film), alone[static_cast<size_t>(k)])) ++mismatches;
+          }
+        });
+      }
+      for (auto& t : threads) t.join();
+      CHECK(mismatches == 0);
       for (const int ranks : {2, 3}) {
         frozen.use_team(std::make_shared<dnd::CoreTeam>(ranks));
         for (int64_t k = 0; k < steps; ++k) {
@@ -290,7 +312,10 @@ TEST_CASE("ConditionalUnet1D options: shapes, scale FiLM, two levels, errors", "
       }
     }
     dnd::models::ConditionalUnet1D unet(scaled);
-    dnd::models::UnetInference long_horizon(*unet, 64, 3);  // level 0's layers run as convolutions
+    dnd::models::UnetInference long_horizon(*unet, 64, 3);  // level 0's layers run as convolutions: no plan
+    const auto x64 = torch::randn({1, 64, scaled.input_dim});
+    CHECK(long_horizon.forward(x64, 0, long_horizon.condition(torch::randn({1, scaled.global_cond_dim}))).sizes() ==
+          x64.sizes());
     CHECK_THROWS_WITH(long_horizon.use_team(std::make_shared<dnd::CoreTeam>(2)),
                       Catch::Contains("runs as itself") && Catch::Contains("every layer flattened"));
     torch::AutoGradMode with_grad(true);
