@@ -176,9 +176,16 @@ void sensor_rows(models::DiskModel& model, const Config& config, double min_seco
       torch::randn({1, model->vision_encoder->num_tokens(), config.model.vint.encoding_size}).to(device);
   const auto aggregate = [&] { model->vision_encoder->aggregate(tokens); };
   out.push_back(time_calls("sensor_aggregate_b1", aggregate, min_seconds));
+  const auto aggregate_row = out.size() - 1;
+  if (team_rows_apply(device)) {
+    // The few-rows products shared with a second core (models/fast/cpu_kernels.h, linear_for_inference).
+    CoreTeam team(2);
+    const CoreTeam::Use use(&team);
+    out.push_back(time_calls("sensor_aggregate_b1_team", aggregate, min_seconds));
+  }
   model->vision_encoder->use_inference_kernels(false);  // LibTorch's linear layers, as the official module
   const auto aggregate_work = count_work(aggregate);    // the few-rows kernel does the same products
-  out.back().work = aggregate_work;
+  for (size_t i = aggregate_row; i < out.size(); ++i) out[i].work = aggregate_work;
   out.push_back(time_calls("sensor_aggregate_b1_modules", aggregate, min_seconds));
   out.back().work = aggregate_work;
   model->vision_encoder->use_inference_kernels(true);

@@ -67,7 +67,8 @@ void affine_columns(const float* x, const float* columns, const float* bias, flo
 // tensors, at most kFewRows rows in x's leading dimensions), one hand-vectorised pass over the weight that
 // reads each of its rows once for all rows of x (OpenBLAS repacks the whole weight for every product of so
 // few rows: at 6 rows and 256 x 768 1.7 times as slow); otherwise F::linear. The sums run in another order
-// than BLAS's: equal to float rounding.
+// than BLAS's: equal to float rounding. Where a CoreTeam is current on this thread (src/core/core_team.h) and
+// the product has at least 2^17 multiply-adds, its ranks share the outputs (the same values to the bit).
 constexpr int64_t kFewRows = 16;
 bool few_rows_linear_applies(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias);
 torch::Tensor linear_for_inference(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias);

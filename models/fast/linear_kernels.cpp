@@ -11,6 +11,7 @@
 
 #include "src/core/cpu_clones.h"
 #include "src/core/check.h"
+#include "src/core/core_team.h"
 
 namespace dnd::models {
 namespace {
@@ -64,10 +65,12 @@ inline __attribute__((always_inline)) Float4 lane_sums(V a, V b, V c, V d) {
   return lane_sums(halves_added(a), halves_added(b), halves_added(c), halves_added(d));
 }
 
+// Outputs [0, out) of each row, written at y[r * y_stride + o] (a CoreTeam's rank writes its columns of a
+// wider output).
 template <int Lanes, int Rows>
 inline __attribute__((always_inline)) void few_rows_block(const float* __restrict x, const float* __restrict w,
                                                           const float* __restrict bias, float* __restrict y,
-                                                          int64_t in, int64_t out) {
+                                                          int64_t in, int64_t out, int64_t y_stride) {
   using V = FloatVector<Lanes>;
   const int64_t vector_in = in - in % Lanes;
   int64_t o = 0;
@@ -88,7 +91,7 @@ inline __attribute__((always_inline)) void few_rows_block(const float* __restric
       for (int k = 0; k < 4; ++k) {
         float sum = sums[k];
         for (int64_t i = vector_in; i < in; ++i) sum += x[r * in + i] * w0[k * in + i];
-        y[r * out + o + k] = sum + (bias ? bias[o + k] : 0.0f);
+        y[r * y_stride + o + k] = sum + (bias ? bias[o + k] : 0.0f);
       }
     }
   }
@@ -96,7 +99,7 @@ inline __attribute__((always_inline)) void few_rows_block(const float* __restric
     for (int r = 0; r < Rows; ++r) {
       float sum = bias ? bias[o] : 0.0f;
       for (int64_t i = 0; i < in; ++i) sum += x[r * in + i] * w[o * in + i];
-      y[r * out + o] = sum;
+      y[r * y_stride + o] = sum;
     }
   }
 }
@@ -104,17 +107,18 @@ inline __attribute__((always_inline)) void few_rows_block(const float* __restric
 // Rows in blocks of up to MaxRows (the accumulators of a block fit the instruction set's registers).
 template <int Lanes, int MaxRows>
 inline __attribute__((always_inline)) void few_rows_blocks(const float* x, int64_t rows, const float* w,
-                                                           const float* bias, float* y, int64_t in, int64_t out) {
+                                                           const float* bias, float* y, int64_t in, int64_t out,
+                                                           int64_t y_stride) {
   for (int64_t first = 0; first < rows; first += MaxRows) {
     const float* xb = x + first * in;
-    float* yb = y + first * out;
+    float* yb = y + first * y_stride;
     switch (std::min<int64_t>(MaxRows, rows - first)) {
-      case 1: few_rows_block<Lanes, 1>(xb, w, bias, yb, in, out); break;
-      case 2: few_rows_block<Lanes, 2>(xb, w, bias, yb, in, out); break;
-      case 3: few_rows_block<Lanes, 3>(xb, w, bias, yb, in, out); break;
-      case 4: if constexpr (MaxRows >= 4) few_rows_block<Lanes, 4>(xb, w, bias, yb, in, out); break;
-      case 5: if constexpr (MaxRows >= 5) few_rows_block<Lanes, 5>(xb, w, bias, yb, in, out); break;
-      default: if constexpr (MaxRows >= 6) few_rows_block<Lanes, 6>(xb, w, bias, yb, in, out); break;
+      case 1: few_rows_block<Lanes, 1>(xb, w, bias, yb, in, out, y_stride); break;
+      case 2: few_rows_block<Lanes, 2>(xb, w, bias, yb, in, out, y_stride); break;
+      case 3: few_rows_block<Lanes, 3>(xb, w, bias, yb, in, out, y_stride); break;
+      case 4: if constexpr (MaxRows >= 4) few_rows_block<Lanes, 4>(xb, w, bias, yb, in, out, y_stride); break;
+      case 5: if constexpr (MaxRows >= 5) few_rows_block<Lanes, 5>(xb, w, bias, yb, in, out, y_stride); break;
+      default: if constexpr (MaxRows >= 6) few_rows_block<Lanes, 6>(xb, w, bias, yb, in, out, y_stride); break;
     }
   }
 }
@@ -122,34 +126,55 @@ inline __attribute__((always_inline)) void few_rows_blocks(const float* x, int64
 #if defined(__GNUC__) && defined(__x86_64__)
 __attribute__((target("arch=x86-64-v4"))) void few_rows_linear_avx512(const float* x, int64_t rows, const float* w,
                                                                      const float* bias, float* y, int64_t in,
-                                                                     int64_t out) {
-  few_rows_blocks<16, 6>(x, rows, w, bias, y, in, out);  // 24 accumulators of the 32 registers
+                                                                     int64_t out, int64_t y_stride) {
+  few_rows_blocks<16, 6>(x, rows, w, bias, y, in, out, y_stride);  // 24 accumulators of the 32 registers
 }
 __attribute__((target("arch=x86-64-v3"))) void few_rows_linear_avx2(const float* x, int64_t rows, const float* w,
                                                                    const float* bias, float* y, int64_t in,
-                                                                   int64_t out) {
-  few_rows_blocks<8, 3>(x, rows, w, bias, y, in, out);  // 12 accumulators of the 16 registers
+                                                                   int64_t out, int64_t y_stride) {
+  few_rows_blocks<8, 3>(x, rows, w, bias, y, in, out, y_stride);  // 12 accumulators of the 16 registers
 }
 #endif
 
 void few_rows_pass(const float* x, int64_t rows, const float* w, const float* bias, float* y, int64_t in,
-                   int64_t out, InstructionSet set) {
+                   int64_t out, int64_t y_stride, InstructionSet set) {
 #if defined(__GNUC__) && defined(__x86_64__)
-  if (set == InstructionSet::kAvx512) return few_rows_linear_avx512(x, rows, w, bias, y, in, out);
-  if (set == InstructionSet::kAvx2) return few_rows_linear_avx2(x, rows, w, bias, y, in, out);
+  if (set == InstructionSet::kAvx512) return few_rows_linear_avx512(x, rows, w, bias, y, in, out, y_stride);
+  if (set == InstructionSet::kAvx2) return few_rows_linear_avx2(x, rows, w, bias, y, in, out, y_stride);
 #endif
-  few_rows_blocks<4, 3>(x, rows, w, bias, y, in, out);
+  few_rows_blocks<4, 3>(x, rows, w, bias, y, in, out, y_stride);
 }
 
-// The pass on tensors for which few_rows_linear_applies, into a new (..., out).
+// Products of at least this many multiply-adds are shared over a current CoreTeam (smaller ones cost less
+// than the team's fork and barrier): the transformers' projections, not the encoder's squeeze-and-excitation.
+constexpr int64_t kMinTeamMultiplyAdds = int64_t{1} << 17;
+
+// The pass on tensors for which few_rows_linear_applies, into a new (..., out). Where a CoreTeam is current
+// and the product is large enough, each rank computes a contiguous range of the outputs (whole 16-float
+// lines of each row, so that the ranks write no line in common), each value as one thread computes it.
 torch::Tensor few_rows_output(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias,
                               InstructionSet set) {
   auto sizes = x.sizes().vec();
-  sizes.back() = weight.size(0);
+  const int64_t in = weight.size(1), out = weight.size(0), rows = x.numel() / in;
+  sizes.back() = out;
   auto y = torch::empty(sizes, x.options());
-  few_rows_pass(x.data_ptr<float>(), x.numel() / weight.size(1), weight.data_ptr<float>(),
-                bias.defined() ? bias.data_ptr<float>() : nullptr, y.data_ptr<float>(), weight.size(1), weight.size(0),
-                set);
+  const float* xs = x.data_ptr<float>();
+  const float* w = weight.data_ptr<float>();
+  const float* b = bias.defined() ? bias.data_ptr<float>() : nullptr;
+  float* ys = y.data_ptr<float>();
+  CoreTeam* team = CoreTeam::current();
+  if (team == nullptr || team->size() < 2 || rows * in * out < kMinTeamMultiplyAdds) {
+    few_rows_pass(xs, rows, w, b, ys, in, out, out, set);
+    return y;
+  }
+  const int64_t lines = (out + 15) / 16, size = team->size();
+  team->run([&](int rank) {
+    const int64_t first = std::min(out, lines * rank / size * 16);
+    const int64_t last = std::min(out, lines * (rank + 1) / size * 16);
+    if (last > first) {
+      few_rows_pass(xs, rows, w + first * in, b ? b + first : nullptr, ys + first, in, last - first, out, set);
+    }
+  });
   return y;
 }
 

@@ -231,6 +231,20 @@ TEST_CASE("CPU kernels: group_norm_swish, group_norm_mish_, affine_columns, line
       CHECK(max_abs_diff(means, expected_means) <= 1e-6);
       CHECK(got.is_contiguous(at::MemoryFormat::ChannelsLast));
     }
+    // The few-rows linear pass: the ranks share whole 16-float lines of the outputs, each value computed as
+    // alone (the same bits); products under 2^17 multiply-adds stay on the caller.
+    for (const auto& [rows, in, out, shared] :
+         {std::tuple<int64_t, int64_t, int64_t, bool>{6, 256, 768, true}, {6, 1024, 256, true}, {3, 512, 100, true},
+          {1, 1280, 256, true}, {1, 1152, 48, false}}) {
+      torch::NoGradGuard no_grad;
+      const auto x = torch::randn({rows, in}), weight = torch::randn({out, in}), bias = torch::randn({out});
+      const auto alone = dnd::models::linear_for_inference(x, weight, bias);
+      const int64_t jobs = team.jobs();
+      const dnd::CoreTeam::Use use(&team);
+      INFO(rows << " rows, " << in << " -> " << out);
+      CHECK(torch::equal(dnd::models::linear_for_inference(x, weight, bias), alone));
+      CHECK(team.jobs() == jobs + (shared ? 1 : 0));
+    }
     dnd::models::EfficientNetB0 net;
     net->eval();
     const auto x = torch::randn({1, 3, 128, 128});
