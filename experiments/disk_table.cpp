@@ -319,7 +319,7 @@ std::vector<DiskTableRow> run_disk_table(const TablePreset& full_preset, const T
     evaluations.push_back(std::move(e));
   }
   // Dead reckoning; and the truth where the target is visible with dead reckoning through occlusions.
-  const std::vector<std::string> reference_names{"Process model (dead reckoning)", "Truth where visible"};
+  const auto& reference_names = table_reference_row_names(Task::kDisk);
   for (size_t i = 0; i < references.size() && i < reference_names.size(); ++i) {
     DiskTableRow r;
     r.name = reference_names[i];
@@ -329,9 +329,11 @@ std::vector<DiskTableRow> run_disk_table(const TablePreset& full_preset, const T
     r.se = references[i].rmse_se;
     r.trajectory_se = references[i].rmse_se;
     if (i < val_references.size()) r.val_rmse = val_references[i].rmse_mean;
-    r.test_scores.emplace_back();
+    // Neither depends on the seed: the same scores for each, so that claims pair them.
+    std::vector<double> scores;
     for (const auto& t : evaluations.front().trajectories)
-      r.test_scores.back().push_back(i == 0 ? t.dead_reckoning_rmse : t.reference_rmse);
+      scores.push_back(i == 0 ? t.dead_reckoning_rmse : t.reference_rmse);
+    r.test_scores.assign(preset.run_seeds().size(), scores);
     results.push_back(r);
   }
   flag_rows_worse_than_sensor(results, [](const DiskTableRow& r) { return r.val_rmse; }, "px (RMSE)");

@@ -203,7 +203,7 @@ std::vector<KittiTableRow> run_kitti_table(const TablePreset& full_preset, const
   const auto seeds = preset.run_seeds();
   std::vector<KittiTableRow> results;
   KittiTableRow dead;
-  dead.name = "Dead reckoning (process model alone)";
+  dead.name = table_reference_row_names(Task::kKitti).front();
   dead.kind = "reference";
   for (const auto& row : rows) {
     KittiTableRow r;
@@ -271,6 +271,9 @@ std::vector<KittiTableRow> run_kitti_table(const TablePreset& full_preset, const
     r.train_seconds = seconds;
     results.push_back(r);
   }
+  // The process model does not depend on the seed: the same scores for each, so that claims pair them.
+  dead.test_m_scores.assign(seeds.size(), dead.m_per_m);
+  dead.test_deg_scores.assign(seeds.size(), dead.deg_per_m);
   results.push_back(dead);
   for (auto& r : results) {
     std::tie(r.mean_m_per_m, r.se_m_per_m) = mean_and_se(r.m_per_m);

@@ -1,5 +1,7 @@
 #include "experiments/table_preset.h"
 
+#include <fmt/format.h>
+#include <fmt/ranges.h>
 #include <yaml-cpp/yaml.h>
 
 #include <algorithm>
@@ -108,6 +110,12 @@ const TableRun& TablePreset::run(const std::string& name) const {
 double TablePreset::run_grid_fraction(const std::string& name) const {
   const double own = run(name).grid_fraction;
   return own > 0 ? own : grid_fraction;
+}
+
+const std::vector<std::string>& table_reference_row_names(Task task) {
+  static const std::vector<std::string> kitti{"Dead reckoning (process model alone)"};
+  static const std::vector<std::string> disk{"Process model (dead reckoning)", "Truth where visible"};
+  return task == Task::kKitti ? kitti : disk;
 }
 
 bool is_table_preset(const std::string& path) {
@@ -255,9 +263,12 @@ TablePreset load_table_preset(const std::string& path) {
         claim.strict = width == 3;
         claim.better = text.substr(0, at);
         claim.worse = text.substr(at + width);
+        const auto& references = table_reference_row_names(p.task);
         for (const auto& name : {claim.better, claim.worse}) {
-          DND_CHECK(std::any_of(p.rows.begin(), p.rows.end(), [&](const TableRowSpec& r) { return r.name == name; }),
-                    path, ": claim '", text, "' names '", name, "', which is no row");
+          DND_CHECK(std::any_of(p.rows.begin(), p.rows.end(), [&](const TableRowSpec& r) { return r.name == name; }) ||
+                        std::find(references.begin(), references.end(), name) != references.end(),
+                    path, ": claim '", text, "' names '", name, "', which is no row (the rows of `rows:` and ",
+                    fmt::format("{}", fmt::join(references, ", ")), ")");
         }
         p.claims.push_back(claim);
       }

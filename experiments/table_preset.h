@@ -77,6 +77,10 @@ struct TablePreset {
   std::vector<int64_t> run_seeds() const;
 };
 
+// The reference rows a table of `task` adds by itself (no run trains them; claims may name them): KITTI's
+// dead reckoning; the disk task's process model and the truth where visible.
+const std::vector<std::string>& table_reference_row_names(Task task);
+
 // Whether `path` is a YAML file with a top-level `table:` key.
 bool is_table_preset(const std::string& path);
 

@@ -97,7 +97,11 @@ claims:
   - DnD (3L) < LSTM (uni.)
   - DnD (3L) < LSTM (dy.)
   - DnD (3L) <= DnD (2L)
-  # Whether the set rewards filtering: each Gaussian filter below the sensor it starts from.
+  # Whether the set rewards filtering: each Gaussian filter below the sensor it starts from and below the
+  # process model alone.
   - dEKF < Sensor alone
   - dUKF < Sensor alone
   - dMCUKF < Sensor alone
+  - dEKF < Dead reckoning (process model alone)
+  - dUKF < Dead reckoning (process model alone)
+  - dMCUKF < Dead reckoning (process model alone)

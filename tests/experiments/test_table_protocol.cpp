@@ -269,9 +269,19 @@ TEST_CASE("table grids and seeds: every point trains, the lowest val score is ch
         "  - {{name: DnD (ts2), run: ts2}}\n"
         "  - {{name: DnD (ts1), run: ts1}}\n"
         "claims:\n"
-        "  - DnD (ts2) < DnD (ts1)\n",
+        "  - DnD (ts2) < DnD (ts1)\n"
+        "  - DnD (ts2) < Process model (dead reckoning)\n",
         dir.file("out"), extra_run);
   };
+  // A claim naming no row is refused, with the rows it may name.
+  std::ofstream(dir.file("unknown.yaml")) << fmt::format(
+      "table: {{name: grid, run_dir: {}, data: data.yaml}}\n"
+      "runs:\n  ts1: {{config: data.yaml, set: [train.steps=8]}}\n"
+      "rows:\n  - {{name: A, run: ts1}}\nclaims:\n  - A < Nobody\n",
+      dir.file("out"));
+  CHECK_THROWS_WITH(ex::load_table_preset(dir.file("unknown.yaml")),
+                    Catch::Contains("names 'Nobody', which is no row") &&
+                        Catch::Contains("Process model (dead reckoning), Truth where visible"));
   // The same budget for every run that trains: a run without its grid is refused when the preset is loaded.
   write_preset("  pkf: {config: data.yaml, set: [disk.method=vint]}\n");
   CHECK_THROWS_WITH(ex::load_table_preset(dir.file("table.yaml")),
@@ -369,6 +379,17 @@ TEST_CASE("table grids and seeds: every point trains, the lowest val score is ch
                                              "chosen point's", rows[1].val_rmse)));
   const auto d = ex::paired_difference(rows[0].test_scores, rows[1].test_scores);
   CHECK_THAT(md, Catch::Contains(fmt::format("{:+.4f}, SE {:.4f}", d.mean, d.se)));
+  // A claim may name a reference row the table adds itself: its scores, the same for each seed, pair with
+  // every seed's.
+  const auto dead = std::find_if(rows.begin(), rows.end(),
+                                 [](const ex::DiskTableRow& r) { return r.name == "Process model (dead reckoning)"; });
+  REQUIRE(dead != rows.end());
+  REQUIRE(dead->test_scores.size() == 2);
+  CHECK(dead->test_scores[0] == dead->test_scores[1]);
+  const auto against_dead = ex::paired_difference(rows[0].test_scores, dead->test_scores);
+  CHECK_THAT(md, Catch::Contains(fmt::format("- DnD (ts2) < Process model (dead reckoning) (test RMSE, px): "
+                                             "difference {:+.4f}, SE {:.4f}",
+                                             against_dead.mean, against_dead.se)));
 
   // A run folder trained with other settings is refused, never reused: here ts1's seed-1 run against a
   // preset that trains ts1 with more steps.
