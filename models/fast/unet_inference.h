@@ -60,8 +60,8 @@ class UnetInference {
   // about 30 times per call. Every value is computed as the layer-by-layer forward computes it, so the
   // result is the same to the bit (tests/models/test_unet_golden.cpp). Throws unless the snapshot is frozen,
   // on the CPU in float32 and every layer flattened. A snapshot where that holds starts on a team of one
-  // rank: the same plan on the calling thread, without a tensor and a dispatch per layer (0.08 against
-  // 0.10 ms per call of the disk presets' U-Net). nullptr: the layer-by-layer forward. Two forwards at
+  // rank: the same plan on the calling thread, without a tensor and a dispatch per layer (0.090 against
+  // 0.098 ms per call of the disk presets' U-Net). nullptr: the layer-by-layer forward. Two forwards at
   // once on the same snapshot (or its copies) are safe: the one that finds the plan in use goes layer by
   // layer.
   void use_team(std::shared_ptr<CoreTeam> team);
