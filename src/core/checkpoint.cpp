@@ -134,7 +134,6 @@ TensorMap require_tensors(const c10::impl::GenericDict& dict, const std::string&
   return from_generic_dict(v.toGenericDict(), path + " [" + key + "]");
 }
 
-
 bool has_format_tag(const c10::impl::GenericDict& dict) {
   const auto format = dict.find("format");
   return format != dict.end() && format->value().isString() && format->value().toStringRef() == "dnd-checkpoint";
