@@ -6,6 +6,7 @@
 #include <string>
 
 #include "models/fast/cpu_kernels.h"
+#include "models/fast/recomputed_activations.h"
 #include "src/core/check.h"
 
 namespace dnd::models {
@@ -27,12 +28,20 @@ torch::Tensor swish(const torch::Tensor& x) {
 }
 
 // norm(x), then Swish where `then_swish`; with `channel_means`, also the result's mean over space (B, C, 1, 1).
-// In inference on the CPU one fused pass (models/fast/cpu_kernels.h), else the modules.
+// In inference on the CPU one fused pass (models/fast/cpu_kernels.h); where a gradient is recorded, GroupNorm
+// + Swish keeps only GroupNorm's input for the backward pass (models/fast/recomputed_activations.h: the same
+// values and gradients, one activation less); else the modules.
 torch::Tensor norm_swish(nn::GroupNorm norm, const torch::Tensor& x, bool then_swish,
                          torch::Tensor* channel_means = nullptr) {
   if (fused_group_norm_applies(x, norm)) return group_norm_swish(x, norm, then_swish, channel_means);
-  auto y = norm->forward(x);
-  if (then_swish) y = swish(y);
+  const bool records_gradient = at::GradMode::is_enabled() && (x.requires_grad() || norm->weight.requires_grad());
+  torch::Tensor y;
+  if (then_swish && records_gradient) {
+    y = group_norm_swish_recomputed(x, norm);
+  } else {
+    y = norm->forward(x);
+    if (then_swish) y = swish(y);
+  }
   if (channel_means) *channel_means = y.mean({2, 3}, /*keepdim=*/true);
   return y;
 }
@@ -138,10 +147,11 @@ torch::Tensor MBConvBlockImpl::forward(const torch::Tensor& inputs, double drop_
   x = norm_swish(_bn1, x, true, &squeezed);
 
   const auto gate = excitation_gate(squeezed, _se_reduce, _se_expand, inference_kernels);
-  // Without autograd x is this block's own temporary: gate it in place.
-  x = at::GradMode::is_enabled() ? gate * x : x.mul_(gate);
-
-  x = norm_swish(_bn2, pointwise_conv_for_inference(x, _project_conv->weight), false);
+  // Without autograd x is this block's own temporary: gate it in place. With autograd the gated map is not
+  // kept for the backward pass (models/fast/recomputed_activations.h).
+  x = at::GradMode::is_enabled() ? gated_pointwise_conv_recomputed(x, gate, _project_conv->weight)
+                                 : pointwise_conv_for_inference(x.mul_(gate), _project_conv->weight);
+  x = norm_swish(_bn2, x, false);
   if (args.stride == 1 && args.in_filters == args.out_filters) {
     if (is_training() && drop_connect_rate > 0) {
       // Stochastic depth per sample: keep with probability 1 - rate and rescale the kept ones.

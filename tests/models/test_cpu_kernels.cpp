@@ -9,6 +9,7 @@
 
 #include "models/efficientnet_b0.h"
 #include "models/fast/cpu_kernels.h"
+#include "models/fast/recomputed_activations.h"
 #include "src/core/core_team.h"
 
 using dnd::testing::max_abs_diff;
@@ -195,6 +196,79 @@ TEST_CASE("CPU kernels: group_norm_swish, group_norm_mish_, affine_columns, line
     torch::NoGradGuard no_grad;
     const auto fused = net->forward(x);
     CHECK(max_abs_diff(fused, modules) <= 1e-4 * (1 + modules.abs().max().item<double>()));
+  }
+  SECTION("GroupNorm + Swish and the gated projection recomputed for training: the modules' values and "
+          "gradients to the bit") {
+    struct Case {
+      int64_t b, c, h, w;
+      bool channels_last;
+    };
+    // An MBConv block's expanded maps at 128 px (96 x 64 x 64, 240 x 16 x 16), odd sizes, the head's 1280.
+    for (const auto& k : {Case{3, 96, 64, 64, false}, Case{2, 240, 16, 16, false}, Case{2, 48, 7, 5, false},
+                          Case{2, 1280, 4, 4, false}, Case{2, 96, 9, 9, true}}) {
+      auto norm = dnd::models::efficientnet_group_norm(k.c);
+      {
+        torch::NoGradGuard no_grad;
+        norm->weight.uniform_(0.5, 2);
+        norm->bias.uniform_(-1, 1);
+      }
+      auto x = torch::randn({k.b, k.c, k.h, k.w}) * 3 + 1;
+      if (k.channels_last) x = x.contiguous(at::MemoryFormat::ChannelsLast);
+      const auto upstream = torch::randn({k.b, k.c, k.h, k.w});
+      auto gradients = [&](bool recomputed) {
+        const auto input = x.detach().requires_grad_();
+        norm->zero_grad();
+        const auto y = recomputed ? dnd::models::group_norm_swish_recomputed(input, norm)
+                                  : torch::silu(norm->forward(input));
+        (y * upstream).sum().backward();
+        return std::vector<torch::Tensor>{y.detach(), input.grad(), norm->weight.grad().clone(),
+                                          norm->bias.grad().clone()};
+      };
+      const auto modules = gradients(false), recomputed = gradients(true);
+      INFO("shape " << x.sizes() << (k.channels_last ? " channels-last" : ""));
+      for (size_t i = 0; i < modules.size(); ++i) {
+        INFO("output, input, weight, bias gradient: " << i);
+        CHECK(torch::equal(recomputed[i], modules[i]));
+      }
+    }
+    // Only the input's gradient where the norm is frozen; double backward is refused.
+    auto norm = dnd::models::efficientnet_group_norm(32);
+    norm->weight.requires_grad_(false);
+    norm->bias.requires_grad_(false);
+    const auto input = torch::randn({2, 32, 5, 5}, torch::requires_grad());
+    dnd::models::group_norm_swish_recomputed(input, norm).sum().backward();
+    const auto expected = torch::autograd::grad({torch::silu(norm->forward(input)).sum()}, {input})[0];
+    CHECK(torch::equal(input.grad(), expected));
+    const auto y = dnd::models::group_norm_swish_recomputed(input, norm).sum();
+    CHECK_THROWS_WITH(torch::autograd::grad({y}, {input}, {}, true, true),
+                      Catch::Matchers::Contains("double backward"));
+
+    // The squeeze-and-excitation's gated map into the projection: an MBConv block's shapes at 128 px.
+    struct GatedCase {
+      int64_t b, c, side, out;
+    };
+    for (const auto& k : {GatedCase{3, 96, 64, 24}, GatedCase{2, 240, 16, 40}, GatedCase{2, 1152, 4, 320},
+                          GatedCase{2, 7, 5, 3}}) {
+      const auto x = torch::randn({k.b, k.c, k.side, k.side}), gate = torch::rand({k.b, k.c, 1, 1});
+      const auto weight = torch::randn({k.out, k.c, 1, 1}) * 0.1, upstream = torch::randn({k.b, k.out, k.side, k.side});
+      auto gradients = [&](bool recomputed) {
+        const auto xi = x.detach().requires_grad_(), gi = gate.detach().requires_grad_(),
+                   wi = weight.detach().requires_grad_();
+        const auto y = recomputed ? dnd::models::gated_pointwise_conv_recomputed(xi, gi, wi)
+                                  : torch::conv2d(gi * xi, wi);
+        (y * upstream).sum().backward();
+        return std::vector<torch::Tensor>{y.detach(), xi.grad(), gi.grad(), wi.grad()};
+      };
+      const auto modules = gradients(false), recomputed = gradients(true);
+      INFO("x " << x.sizes() << " -> " << k.out << " channels");
+      for (size_t i = 0; i < modules.size(); ++i) {
+        INFO("output, x, gate, weight gradient: " << i);
+        CHECK(torch::equal(recomputed[i], modules[i]));
+      }
+    }
+    CHECK_THROWS_WITH(dnd::models::gated_pointwise_conv_recomputed(torch::randn({2, 8, 4, 4}),
+                                                                    torch::randn({2, 8}), torch::randn({4, 8, 1, 1})),
+                      Catch::Matchers::Contains("gate (B, C, 1, 1)"));
   }
   SECTION("on a CoreTeam: 1x1 convolutions (by rows or output channels), GroupNorm + Swish, EfficientNet-B0") {
     dnd::CoreTeam team(2);
