@@ -24,6 +24,21 @@ thread_local CoreTeam* current_team = nullptr;
 // exception, not this one.
 struct TeamAborted {};
 
+// One check of a waiting rank: the CPU's pause for the first kPausesBeforeYield checks (some tens of
+// microseconds; a partner running on another core arrives within about one), then a yield of the core at each
+// check. Where more threads are runnable than there are cores (the team beside other processes), the rank
+// waited for may not be running, and a rank that only spins would hold a core it may need until the
+// scheduler's time slice ends, at every barrier: a step of a few milliseconds then took over a second.
+constexpr int kPausesBeforeYield = 2000;
+void pause_or_yield(int& checks) {
+  if (checks < kPausesBeforeYield) {
+    ++checks;
+    DND_SPIN_PAUSE();
+  } else {
+    std::this_thread::yield();
+  }
+}
+
 }  // namespace
 
 CoreTeam::CoreTeam(int size, double spin_microseconds) : size_(size), spin_microseconds_(spin_microseconds) {
@@ -70,9 +85,9 @@ void CoreTeam::partner_loop(int rank) {
     const auto spin_until =
         Clock::now() + std::chrono::duration_cast<Clock::duration>(
                            std::chrono::duration<double, std::micro>(spin_microseconds_));
-    int polls = 0;
+    int polls = 0, checks = 0;
     while (job_generation_.load(std::memory_order_acquire) == seen) {
-      DND_SPIN_PAUSE();
+      pause_or_yield(checks);
       if (++polls % 64 == 0 && Clock::now() > spin_until) break;
     }
     if (job_generation_.load(std::memory_order_acquire) == seen) {
@@ -107,7 +122,7 @@ void CoreTeam::run(const std::function<void(int rank)>& job) {
   }
   if (wake) wake_.notify_all();
   run_rank(0);
-  while (finished_.load(std::memory_order_acquire) < size_ - 1) DND_SPIN_PAUSE();
+  for (int checks = 0; finished_.load(std::memory_order_acquire) < size_ - 1;) pause_or_yield(checks);
   job_ = nullptr;
   std::exception_ptr error;
   {
@@ -125,9 +140,9 @@ void CoreTeam::barrier() {
     barrier_generation_.store(generation + 1, std::memory_order_release);
     return;
   }
-  while (barrier_generation_.load(std::memory_order_acquire) == generation) {
+  for (int checks = 0; barrier_generation_.load(std::memory_order_acquire) == generation;) {
     if (aborted_.load(std::memory_order_acquire)) throw TeamAborted{};
-    DND_SPIN_PAUSE();
+    pause_or_yield(checks);
   }
 }
 
