@@ -216,6 +216,14 @@ std::shared_ptr<filters::HeatmapTokenTable> part_rows(const Config& config, doub
     teamed.use_team(std::make_shared<CoreTeam>(2));
     out.push_back(time_calls("unet_call_b1_team", [&] { teamed.forward(sample, 0, film); }, min_seconds));
   }
+  // The same call with the matrices in float16 (diffusion.unet_float16_columns): half the bytes read.
+  auto halved = model->update->inference();
+  halved.use_float16_columns();
+  out.push_back(time_calls("unet_call_b1_float16", [&] { halved.forward(sample, 0, film); }, min_seconds));
+  if (team_rows_apply(device)) {
+    halved.use_team(std::make_shared<CoreTeam>(2));
+    out.push_back(time_calls("unet_call_b1_float16_team", [&] { halved.forward(sample, 0, film); }, min_seconds));
+  }
   // The same call layer by layer (a tensor and a dispatch per layer), against the planned buffers above.
   auto layers = model->update->inference();
   layers.use_team(nullptr);

@@ -91,4 +91,11 @@ InstructionSet best_instruction_set();
 torch::Tensor few_rows_linear(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias,
                               InstructionSet set);
 
+// affine_columns with the matrix stored as IEEE float16 (the bits, the same layout): each weight widened to
+// float32 exactly, the products and sums in float32 in affine_columns' order, so the result equals
+// affine_columns on the widened matrix to float rounding; half the bytes streamed. `set` as above (the CPU must
+// have it; kAvx2 also needs F16C, which every AVX2 CPU of x86-64-v3 has).
+void affine_columns_float16(const float* x, const uint16_t* columns, const float* bias, float* y, int64_t in,
+                            int64_t out, InstructionSet set = best_instruction_set());
+
 }  // namespace dnd::models

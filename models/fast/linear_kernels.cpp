@@ -7,7 +7,12 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <cstring>
 #include <vector>
+
+#if defined(__GNUC__) && defined(__x86_64__)
+#include <immintrin.h>
+#endif
 
 #include "src/core/cpu_clones.h"
 #include "src/core/check.h"
@@ -145,6 +150,73 @@ void few_rows_pass(const float* x, int64_t rows, const float* w, const float* bi
   few_rows_blocks<4, 3>(x, rows, w, bias, y, in, out, y_stride);
 }
 
+// IEEE binary16 -> binary32, exactly (every half value is a float).
+float widen_float16(uint16_t h) {
+  const uint32_t sign = static_cast<uint32_t>(h & 0x8000u) << 16;
+  const uint32_t exponent = (h >> 10) & 0x1fu;
+  uint32_t mantissa = h & 0x3ffu, bits = sign;
+  if (exponent == 0x1fu) {
+    bits |= 0x7f800000u | (mantissa << 13);  // infinity, NaN
+  } else if (exponent != 0) {
+    bits |= ((exponent + 112) << 23) | (mantissa << 13);  // rebias 15 -> 127
+  } else if (mantissa != 0) {  // subnormal: mantissa * 2^-24, normalised
+    uint32_t shifts = 0;
+    while ((mantissa & 0x400u) == 0) {
+      mantissa <<= 1;
+      ++shifts;
+    }
+    bits |= ((113 - shifts) << 23) | ((mantissa & 0x3ffu) << 13);
+  }
+  float f;
+  std::memcpy(&f, &bits, sizeof f);
+  return f;
+}
+
+// y[i] += x0 r0[i] + x1 r1[i] + x2 r2[i] + x3 r3[i] for i in [first, out), the rows widened from float16,
+// the sum formed as affine_columns forms it (the first product, then three multiply-adds, then added to y).
+void add_four_rows_float16_scalar(const uint16_t* r0, const uint16_t* r1, const uint16_t* r2, const uint16_t* r3,
+                                  float x0, float x1, float x2, float x3, float* y, int64_t first, int64_t out) {
+  for (int64_t i = first; i < out; ++i) {
+    y[i] += x0 * widen_float16(r0[i]) + x1 * widen_float16(r1[i]) + x2 * widen_float16(r2[i]) +
+            x3 * widen_float16(r3[i]);
+  }
+}
+
+#if defined(__GNUC__) && defined(__x86_64__)
+// 16 float16 values widened (the masked form: GCC 12's unmasked one warns of its undefined pass-through).
+__attribute__((target("arch=x86-64-v4"), always_inline)) inline __m512 widen16(const uint16_t* p) {
+  return _mm512_maskz_cvtph_ps(0xffff, _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p)));
+}
+__attribute__((target("arch=x86-64-v4"))) void add_four_rows_float16_avx512(
+    const uint16_t* r0, const uint16_t* r1, const uint16_t* r2, const uint16_t* r3, float x0, float x1, float x2,
+    float x3, float* y, int64_t out) {
+  const __m512 a0 = _mm512_set1_ps(x0), a1 = _mm512_set1_ps(x1), a2 = _mm512_set1_ps(x2), a3 = _mm512_set1_ps(x3);
+  int64_t i = 0;
+  for (; i + 16 <= out; i += 16) {
+    __m512 t = _mm512_mul_ps(a0, widen16(r0 + i));
+    t = _mm512_fmadd_ps(a1, widen16(r1 + i), t);
+    t = _mm512_fmadd_ps(a2, widen16(r2 + i), t);
+    t = _mm512_fmadd_ps(a3, widen16(r3 + i), t);
+    _mm512_storeu_ps(y + i, _mm512_add_ps(_mm512_loadu_ps(y + i), t));
+  }
+  add_four_rows_float16_scalar(r0, r1, r2, r3, x0, x1, x2, x3, y, i, out);
+}
+__attribute__((target("arch=x86-64-v3"))) void add_four_rows_float16_avx2(
+    const uint16_t* r0, const uint16_t* r1, const uint16_t* r2, const uint16_t* r3, float x0, float x1, float x2,
+    float x3, float* y, int64_t out) {
+  const __m256 a0 = _mm256_set1_ps(x0), a1 = _mm256_set1_ps(x1), a2 = _mm256_set1_ps(x2), a3 = _mm256_set1_ps(x3);
+  int64_t i = 0;
+  for (; i + 8 <= out; i += 8) {
+    __m256 t = _mm256_mul_ps(a0, _mm256_cvtph_ps(_mm_loadu_si128(reinterpret_cast<const __m128i*>(r0 + i))));
+    t = _mm256_fmadd_ps(a1, _mm256_cvtph_ps(_mm_loadu_si128(reinterpret_cast<const __m128i*>(r1 + i))), t);
+    t = _mm256_fmadd_ps(a2, _mm256_cvtph_ps(_mm_loadu_si128(reinterpret_cast<const __m128i*>(r2 + i))), t);
+    t = _mm256_fmadd_ps(a3, _mm256_cvtph_ps(_mm_loadu_si128(reinterpret_cast<const __m128i*>(r3 + i))), t);
+    _mm256_storeu_ps(y + i, _mm256_add_ps(_mm256_loadu_ps(y + i), t));
+  }
+  add_four_rows_float16_scalar(r0, r1, r2, r3, x0, x1, x2, x3, y, i, out);
+}
+#endif
+
 // Products of at least this many multiply-adds are shared over a current CoreTeam (smaller ones cost less
 // than the team's fork and barrier): the transformers' projections, not the encoder's squeeze-and-excitation.
 constexpr int64_t kMinTeamMultiplyAdds = int64_t{1} << 17;
@@ -196,7 +268,7 @@ bool cpu_supports(InstructionSet set) {
       return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl") &&
              __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx512dq");
     case InstructionSet::kAvx2:
-      return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+      return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && __builtin_cpu_supports("f16c");
     case InstructionSet::kBaseline:
       return true;
   }
@@ -220,6 +292,36 @@ torch::Tensor few_rows_linear(const torch::Tensor& x, const torch::Tensor& weigh
             x.scalar_type(), ", weight ", weight.sizes());
   DND_CHECK(cpu_supports(set), "few_rows_linear: this CPU lacks the instruction set asked for");
   return few_rows_output(x, weight, bias, set);
+}
+
+void affine_columns_float16(const float* x, const uint16_t* columns, const float* bias, float* y, int64_t in,
+                            int64_t out, InstructionSet set) {
+  DND_CHECK(cpu_supports(set), "affine_columns_float16: this CPU lacks the instruction set asked for");
+  if (bias) {
+    std::memcpy(y, bias, static_cast<size_t>(out) * sizeof(float));
+  } else {
+    std::fill(y, y + out, 0.0f);
+  }
+  int64_t j = 0;
+  for (; j + 4 <= in; j += 4) {
+    const uint16_t* r = columns + j * out;
+    const uint16_t *r1 = r + out, *r2 = r + 2 * out, *r3 = r + 3 * out;
+#if defined(__GNUC__) && defined(__x86_64__)
+    if (set == InstructionSet::kAvx512) {
+      add_four_rows_float16_avx512(r, r1, r2, r3, x[j], x[j + 1], x[j + 2], x[j + 3], y, out);
+      continue;
+    }
+    if (set == InstructionSet::kAvx2) {
+      add_four_rows_float16_avx2(r, r1, r2, r3, x[j], x[j + 1], x[j + 2], x[j + 3], y, out);
+      continue;
+    }
+#endif
+    add_four_rows_float16_scalar(r, r1, r2, r3, x[j], x[j + 1], x[j + 2], x[j + 3], y, 0, out);
+  }
+  for (; j < in; ++j) {
+    const uint16_t* r = columns + j * out;
+    for (int64_t i = 0; i < out; ++i) y[i] += x[j] * widen_float16(r[i]);
+  }
 }
 
 torch::Tensor linear_for_inference(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias) {

@@ -184,8 +184,14 @@ torch::Tensor UnetInference::FlatConv::operator()(const torch::Tensor& x) const 
       !tracked(x, columns)) {
     // One product written straight into the output: no views, no dispatch.
     auto y = torch::empty({1, out_channels, out_length}, x.options());
-    affine_columns(x.data_ptr<float>(), columns.data_ptr<float>(), bias.data_ptr<float>(), y.data_ptr<float>(),
-                   columns.size(0), columns.size(1));
+    if (columns_float16.defined()) {
+      const auto* half = reinterpret_cast<const uint16_t*>(columns_float16.data_ptr<at::Half>());
+      affine_columns_float16(x.data_ptr<float>(), half, bias.data_ptr<float>(), y.data_ptr<float>(),
+                             columns.size(0), columns.size(1));
+    } else {
+      affine_columns(x.data_ptr<float>(), columns.data_ptr<float>(), bias.data_ptr<float>(), y.data_ptr<float>(),
+                     columns.size(0), columns.size(1));
+    }
     return y;
   }
   const auto flat = x.is_contiguous() ? x.view({batch, -1}) : x.reshape({batch, -1});
@@ -239,6 +245,7 @@ namespace {
 // One rank's share of a flattened layer for UnetInference's team forward: outputs [begin, end).
 struct TeamPart {
   torch::Tensor columns;  // (in, end - begin) contiguous: columns[:, begin:end] of the layer
+  torch::Tensor columns_float16;  // the same of columns_float16, where the layer has it
   int64_t begin = 0, end = 0;
 };
 struct TeamLayer {
@@ -292,7 +299,10 @@ TeamLayer team_layer(const UnetInference::FlatConv& conv,
   layer.in = conv.columns.size(0);
   layer.bias = conv.bias.contiguous();
   for (const auto& [begin, end] : ranges) {
-    layer.parts.push_back({conv.columns.narrow(1, begin, end - begin).contiguous(), begin, end});
+    const auto part = [&](const torch::Tensor& m) {
+      return m.defined() ? m.narrow(1, begin, end - begin).contiguous() : torch::Tensor();
+    };
+    layer.parts.push_back({part(conv.columns), part(conv.columns_float16), begin, end});
   }
   return layer;
 }
@@ -302,6 +312,11 @@ void apply_part(const TeamLayer& layer, int rank, const float* x, float* y) {
   const auto& part = layer.parts[static_cast<size_t>(rank)];
   const int64_t n = part.end - part.begin;
   if (n == 0) return;
+  if (part.columns_float16.defined()) {
+    affine_columns_float16(x, reinterpret_cast<const uint16_t*>(part.columns_float16.data_ptr<at::Half>()),
+                           layer.bias.data_ptr<float>() + part.begin, y, layer.in, n);
+    return;
+  }
   affine_columns(x, part.columns.data_ptr<float>(), layer.bias.data_ptr<float>() + part.begin, y, layer.in, n);
 }
 
@@ -547,6 +562,36 @@ UnetInference::UnetInference(ConditionalUnet1DImpl& unet, int64_t horizon, int64
   step_film_ = at::addmm(torch::cat(film_biases), step_embedding, torch::cat(step_weights).t());
   cond_matrix_ = torch::cat(cond_weights).contiguous();
   if (plan_applies()) use_team(std::make_shared<CoreTeam>(1));
+}
+
+std::vector<UnetInference::FlatConv*> UnetInference::flat_convs() {
+  std::vector<FlatConv*> convs;
+  const auto add_block = [&](Block& b) {
+    for (FlatConv* c : {&b.conv0, &b.conv1, &b.residual}) convs.push_back(c);
+  };
+  for (auto* level : {&down_blocks_, &up_blocks_}) {
+    for (auto& blocks : *level) {
+      for (auto& b : blocks) add_block(b);
+    }
+  }
+  for (auto& b : mid_blocks_) add_block(b);
+  for (auto* convs_of : {&downsample_, &upsample_}) {
+    for (auto& c : *convs_of) convs.push_back(&c);
+  }
+  convs.push_back(&final_conv0_);
+  convs.push_back(&final_conv1_);
+  return convs;
+}
+
+void UnetInference::use_float16_columns() {
+  DND_CHECK(!differentiable_, "UnetInference::use_float16_columns: a differentiable snapshot trains its float32 "
+            "weights; float16 columns are for the frozen one");
+  for (FlatConv* conv : flat_convs()) {
+    if (!conv->columns.defined() || conv->columns_float16.defined()) continue;
+    conv->columns_float16 = conv->columns.to(torch::kHalf).contiguous();
+    conv->columns = conv->columns_float16.to(torch::kFloat32);
+  }
+  if (team_) use_team(team_);  // the team's parts are copies of the columns
 }
 
 bool UnetInference::plan_applies() const {

@@ -66,6 +66,13 @@ class UnetInference {
   // layer.
   void use_team(std::shared_ptr<CoreTeam> team);
 
+  // From now on every flattened layer's matrix is rounded to float16 (IEEE, to nearest) and used so: a
+  // forward at batch 1 on the CPU reads the float16 matrix (half the bytes; affine_columns_float16,
+  // models/fast/cpu_kernels.h), one at larger batch its float32 widening, so both compute with the same
+  // weights (diffusion.unet_float16_columns). Each weight moves by at most 2^-11 of itself. Throws for a
+  // differentiable snapshot.
+  void use_float16_columns();
+
   int64_t horizon() const { return horizon_; }
   int64_t num_steps() const { return num_steps_; }
   bool differentiable() const { return differentiable_; }
@@ -76,6 +83,7 @@ class UnetInference {
   // affine_columns (models/fast/cpu_kernels.h), anything else through LibTorch's product.
   struct FlatConv {
     torch::Tensor columns, bias;
+    torch::Tensor columns_float16;  // kHalf, the same matrix, after use_float16_columns (columns its widening)
     std::function<torch::Tensor(const torch::Tensor&)> layer;  // set when columns is not
     int64_t out_channels = 0, out_length = 0;
     torch::Tensor operator()(const torch::Tensor& x) const;  // (B, C_in, L) -> (B, C_out, L_out)
@@ -120,6 +128,7 @@ class UnetInference {
   std::shared_ptr<CoreTeam> team_;
   torch::Tensor team_forward(const torch::Tensor& x, int64_t k, const Film& film) const;
   bool plan_applies() const;  // frozen, float32 on the CPU, every layer flattened
+  std::vector<FlatConv*> flat_convs();  // every layer that is or may be flattened
 };
 
 }  // namespace dnd::models

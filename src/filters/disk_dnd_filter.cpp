@@ -65,6 +65,7 @@ void DiskDndFilter::reset(const torch::Tensor& initial_state) {
   model_->eval();  // once per sequence, not per step
   if (model_->update) {
     unet_ = std::make_unique<models::UnetInference>(model_->update->inference());
+    if (config_.diffusion.unet_float16_columns) unet_->use_float16_columns();
     if (team_) unet_->use_team(team_);
   }
   prior_ = initial_state.slice(1, 0, 2).to(device_, torch::kFloat32);

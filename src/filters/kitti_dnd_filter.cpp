@@ -32,6 +32,7 @@ void KittiDndFilter::reset(const torch::Tensor& initial_state) {
   model_->eval();
   if (source_ == KittiVelocitySource::kDiffusion) {
     unet_ = std::make_unique<models::UnetInference>(model_->update->inference());
+    if (config_.diffusion.unet_float16_columns) unet_->use_float16_columns();
   }
   state_ = initial_state.to(device_, torch::kFloat32);
 }

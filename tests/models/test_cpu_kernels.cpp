@@ -147,6 +147,39 @@ TEST_CASE("CPU kernels: group_norm_swish, group_norm_mish_, affine_columns, line
       CHECK(max_abs_diff(y, at::mv(columns.t(), x)) <= tolerance);
     }
   }
+  SECTION("affine_columns_float16 equals affine_columns on the widened matrix, in every instruction set") {
+    using dnd::models::InstructionSet;
+    for (const auto set : {InstructionSet::kBaseline, InstructionSet::kAvx2, InstructionSet::kAvx512}) {
+      if (!dnd::models::cpu_supports(set)) continue;
+      // Odd sizes (tails of 16 and 8 outputs, inputs not a multiple of 4) and the U-Net's 256 x 512.
+      for (const auto& [in, out] : {std::pair<int64_t, int64_t>{37, 19}, {256, 512}, {3, 1}, {1024, 64}, {6, 33}}) {
+        const auto half = torch::randn({in, out}).to(torch::kHalf), x = torch::randn({in}), bias = torch::randn({out});
+        const auto widened = half.to(torch::kFloat32);
+        const auto* bits = reinterpret_cast<const uint16_t*>(half.data_ptr<at::Half>());
+        auto y = torch::empty({out}), expected = torch::empty({out});
+        dnd::models::affine_columns_float16(x.data_ptr<float>(), bits, bias.data_ptr<float>(), y.data_ptr<float>(),
+                                            in, out, set);
+        dnd::models::affine_columns(x.data_ptr<float>(), widened.data_ptr<float>(), bias.data_ptr<float>(),
+                                    expected.data_ptr<float>(), in, out);
+        INFO("instruction set " << static_cast<int>(set) << ", in " << in << " out " << out);
+        // The same products; the sums may differ only where one pass contracts a multiply-add the other rounds.
+        CHECK(max_abs_diff(y, expected) <= 1e-5 * std::sqrt(static_cast<double>(in)));
+        dnd::models::affine_columns_float16(x.data_ptr<float>(), bits, nullptr, y.data_ptr<float>(), in, out, set);
+        CHECK(max_abs_diff(y, at::mv(widened.t(), x)) <= 1e-5 * std::sqrt(static_cast<double>(in)));
+      }
+      // Widening is exact, subnormals, zeros and the largest half included: a unit x reads one row back.
+      const auto special = torch::tensor({0.0f, -0.0f, 6.0e-8f, -6.0e-5f, 65504.0f, -2.5f, 1.0f / 3, 1e-3f},
+                                         torch::kFloat32).to(torch::kHalf).view({1, 8}).repeat({5, 1}).contiguous();
+      const auto* bits = reinterpret_cast<const uint16_t*>(special.data_ptr<at::Half>());
+      for (int64_t row = 0; row < 5; ++row) {  // rows 0-3 through the four-row pass, row 4 alone
+        auto x = torch::zeros({5});
+        x[row] = 1.0f;
+        auto y = torch::empty({8});
+        dnd::models::affine_columns_float16(x.data_ptr<float>(), bits, nullptr, y.data_ptr<float>(), 5, 8, set);
+        CHECK(torch::equal(y, special[row].to(torch::kFloat32)));
+      }
+    }
+  }
   SECTION("the few-rows linear pass equals F::linear for 1..16 rows, odd sizes, with and without the bias, in "
           "every instruction set this CPU has") {
     torch::NoGradGuard no_grad;

@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <atomic>
 #include <thread>
+#include <utility>
 #include <vector>
 
 #include "models/conditional_unet1d.h"
@@ -114,6 +115,23 @@ TEST_CASE("ConditionalUnet1D equals the official implementation (golden unet_3l.
                        golden.at("output/out")) <= 1e-5);
   }
 }
+
+namespace {
+
+// The disk presets' U-Net (three levels, bias FiLM, kernel 3, a 32-wide condition) and a two-level one with
+// FiLM scale, kernel 5 and a 3-D state.
+std::pair<dnd::UnetConfig, dnd::UnetConfig> disk_and_scaled_unets() {
+  dnd::UnetConfig disk;
+  disk.global_cond_dim = 32;
+  dnd::UnetConfig scaled = disk;
+  scaled.down_dims = {16, 32};
+  scaled.kernel_size = 5;
+  scaled.cond_predict_scale = true;
+  scaled.input_dim = 3;
+  return {disk, scaled};
+}
+
+}  // namespace
 
 TEST_CASE("ConditionalUnet1D options: shapes, scale FiLM, two levels, errors", "[unet]") {
   torch::NoGradGuard no_grad;
@@ -261,15 +279,9 @@ TEST_CASE("ConditionalUnet1D options: shapes, scale FiLM, two levels, errors", "
     CHECK_THROWS_WITH(dnd::models::UnetInference(*unet, 3, steps), Catch::Contains("horizon 3"));
   }
   SECTION("UnetInference on a CoreTeam predicts the same noise to the bit as on one thread") {
-    // The disk cpu preset's U-Net (bias FiLM, kernel 3) and a scale-FiLM one with kernel 5; teams of 2 and 3
-    // ranks (3 ranks share 8 groups unevenly, 2 / 3 / 3, and the last layer's 2 channels with one idle).
-    dnd::UnetConfig disk;
-    disk.global_cond_dim = 32;
-    dnd::UnetConfig scaled = disk;
-    scaled.down_dims = {16, 32};
-    scaled.kernel_size = 5;
-    scaled.cond_predict_scale = true;
-    scaled.input_dim = 3;
+    // The disk cpu preset's U-Net and a two-level scale-FiLM one; teams of 2 and 3 ranks (3 ranks share 8
+    // groups unevenly, 2 / 3 / 3, and the last layer's 2 channels with one idle).
+    const auto [disk, scaled] = disk_and_scaled_unets();
     for (const auto& c : {disk, scaled}) {
       dnd::models::ConditionalUnet1D unet(c);
       for (auto& p : unet->parameters()) p.add_(0.1 * torch::randn_like(p));
@@ -321,6 +333,47 @@ TEST_CASE("ConditionalUnet1D options: shapes, scale FiLM, two levels, errors", "
     torch::AutoGradMode with_grad(true);
     dnd::models::UnetInference tracked(*unet, 4, 3, /*differentiable=*/true);
     CHECK_THROWS_WITH(tracked.use_team(std::make_shared<dnd::CoreTeam>(2)), Catch::Contains("differentiable"));
+  }
+  SECTION("UnetInference with float16 columns: the module with its weights rounded to float16") {
+    const auto [disk, scaled] = disk_and_scaled_unets();
+    for (const auto& c : {disk, scaled}) {
+      dnd::models::ConditionalUnet1D unet(c), rounded(c);
+      for (auto& p : unet->parameters()) p.add_(0.1 * torch::randn_like(p));
+      dnd::load_state_dict(*rounded, dnd::state_dict(*unet), "the U-Net");
+      // Every weight of a convolution (what the flattened matrices hold) rounded to float16 and back.
+      for (auto& p : rounded->parameters()) {
+        if (p.dim() == 3) p.copy_(p.to(torch::kHalf).to(torch::kFloat32));
+      }
+      const int64_t steps = 4, horizon = 4;
+      dnd::models::UnetInference halved(*unet, horizon, steps), reference(*rounded, horizon, steps),
+          exact(*unet, horizon, steps);
+      halved.use_float16_columns();
+      for (const int64_t batch : {1, 3}) {  // batch 1: the float16 pass; 3: the widened matrices
+        const auto x = torch::randn({batch, horizon, c.input_dim}), cond = torch::randn({batch, c.global_cond_dim});
+        for (int64_t k = 0; k < steps; ++k) {
+          INFO("levels " << c.down_dims.size() << ", batch " << batch << ", k " << k);
+          const auto expected = reference.forward(x, k, reference.condition(cond));
+          const auto got = halved.forward(x, k, halved.condition(cond));
+          const double scale = 1.0 + expected.abs().max().item<double>();
+          // The same weights, float32 sums in another order (as the float32 snapshot against the module).
+          CHECK(max_abs_diff(got, expected) <= 5e-5 * scale);
+          // Against the float32 weights: each weight moved by at most 2^-11 of itself.
+          const double moved = max_abs_diff(got, exact.forward(x, k, exact.condition(cond)));
+          CHECK(moved > 0);
+          CHECK(moved <= 1e-2 * scale);
+        }
+      }
+      // On a team: the same bits as alone, and the float16 columns survive use_team.
+      const auto x = torch::randn({1, horizon, c.input_dim}), cond = torch::randn({1, c.global_cond_dim});
+      const auto film = halved.condition(cond);
+      const auto alone = halved.forward(x, 2, film);
+      halved.use_team(std::make_shared<dnd::CoreTeam>(2));
+      CHECK(torch::equal(halved.forward(x, 2, film), alone));
+    }
+    torch::AutoGradMode with_grad(true);
+    dnd::models::ConditionalUnet1D unet(disk);
+    dnd::models::UnetInference tracked(*unet, 4, 3, /*differentiable=*/true);
+    CHECK_THROWS_WITH(tracked.use_float16_columns(), Catch::Contains("differentiable"));
   }
   SECTION("wrong shapes are errors that say what was expected") {
     const dnd::UnetConfig reference;  // input 2, condition 256, levels [64, 128, 256]

@@ -21,6 +21,7 @@ struct DiffusionConfig {
   int64_t estimate_samples = 1;
   int64_t belief_samples = 0;
   int64_t loss_noise_draws = 1;
+  bool unet_float16_columns = false;
 
   void validate() const;  // throws ConfigError naming the key and what is allowed
 
@@ -52,6 +53,10 @@ struct DiffusionConfig {
             "teacher forcing: diffusion steps and noises drawn per sample and condition in the denoising loss "
             "(1 = the paper); more average the encoder's gradient over noise levels at the cost of that many "
             "U-Net passes, while the images are encoded once");
+    v.field("unet_float16_columns", unet_float16_columns,
+            "a filter's U-Net (the frozen snapshot, models/fast/unet_inference.h) with its weights rounded to "
+            "float16 and kept so: half the bytes a batch-1 call reads, the products still summed in float32; the "
+            "noise it predicts moves by ~1e-4 of its scale (false = float32 weights, the paper)");
   }
 };
 
