@@ -1,5 +1,6 @@
 // The fused GroupNorm passes and the flattened convolution of models/fast/cpu_kernels.h.
 #include "models/fast/cpu_kernels.h"
+#include "models/fast/affine_columns_pass.h"
 
 #include <ATen/Parallel.h>
 #include <torch/nn/modules/normalization.h>
@@ -332,17 +333,11 @@ void group_norm_mish_groups(float* x, const GroupNormRows& norm, int64_t first_g
 }
 
 void affine_columns(const float* x, const float* columns, const float* bias, float* y, int64_t in, int64_t out) {
-  if (bias) {
-    std::memcpy(y, bias, static_cast<size_t>(out) * sizeof(float));
-  } else {
-    std::fill(y, y + out, 0.0f);
-  }
-  int64_t j = 0;
-  for (; j + 4 <= in; j += 4) {
-    const float* r = columns + j * out;
-    add_four_rows(r, r + out, r + 2 * out, r + 3 * out, x[j], x[j + 1], x[j + 2], x[j + 3], y, out);
-  }
-  for (; j < in; ++j) add_row(columns + j * out, x[j], y, out);
+  affine_columns_pass(
+      x, columns, bias, y, in, out,
+      [&](const float* r0, const float* r1, const float* r2, const float* r3, float x0, float x1, float x2,
+          float x3) { add_four_rows(r0, r1, r2, r3, x0, x1, x2, x3, y, out); },
+      [&](const float* r, float x0) { add_row(r, x0, y, out); });
 }
 
 }  // namespace dnd::models

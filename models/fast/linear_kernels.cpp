@@ -1,5 +1,6 @@
 // The few-rows linear pass of models/fast/cpu_kernels.h and the instruction sets it runs in.
 #include "models/fast/cpu_kernels.h"
+#include "models/fast/affine_columns_pass.h"
 
 #include <ATen/Parallel.h>
 #include <ATen/core/grad_mode.h>
@@ -297,31 +298,19 @@ torch::Tensor few_rows_linear(const torch::Tensor& x, const torch::Tensor& weigh
 void affine_columns_float16(const float* x, const uint16_t* columns, const float* bias, float* y, int64_t in,
                             int64_t out, InstructionSet set) {
   DND_CHECK(cpu_supports(set), "affine_columns_float16: this CPU lacks the instruction set asked for");
-  if (bias) {
-    std::memcpy(y, bias, static_cast<size_t>(out) * sizeof(float));
-  } else {
-    std::fill(y, y + out, 0.0f);
-  }
-  int64_t j = 0;
-  for (; j + 4 <= in; j += 4) {
-    const uint16_t* r = columns + j * out;
-    const uint16_t *r1 = r + out, *r2 = r + 2 * out, *r3 = r + 3 * out;
+  using Half = uint16_t;
+  const auto add_four = [&](const Half* r0, const Half* r1, const Half* r2, const Half* r3, float x0, float x1,
+                            float x2, float x3) {
 #if defined(__GNUC__) && defined(__x86_64__)
-    if (set == InstructionSet::kAvx512) {
-      add_four_rows_float16_avx512(r, r1, r2, r3, x[j], x[j + 1], x[j + 2], x[j + 3], y, out);
-      continue;
-    }
-    if (set == InstructionSet::kAvx2) {
-      add_four_rows_float16_avx2(r, r1, r2, r3, x[j], x[j + 1], x[j + 2], x[j + 3], y, out);
-      continue;
-    }
+    if (set == InstructionSet::kAvx512) return add_four_rows_float16_avx512(r0, r1, r2, r3, x0, x1, x2, x3, y, out);
+    if (set == InstructionSet::kAvx2) return add_four_rows_float16_avx2(r0, r1, r2, r3, x0, x1, x2, x3, y, out);
 #endif
-    add_four_rows_float16_scalar(r, r1, r2, r3, x[j], x[j + 1], x[j + 2], x[j + 3], y, 0, out);
-  }
-  for (; j < in; ++j) {
-    const uint16_t* r = columns + j * out;
-    for (int64_t i = 0; i < out; ++i) y[i] += x[j] * widen_float16(r[i]);
-  }
+    add_four_rows_float16_scalar(r0, r1, r2, r3, x0, x1, x2, x3, y, 0, out);
+  };
+  const auto add_one = [&](const Half* r, float x0) {
+    for (int64_t i = 0; i < out; ++i) y[i] += x0 * widen_float16(r[i]);
+  };
+  affine_columns_pass(x, columns, bias, y, in, out, add_four, add_one);
 }
 
 torch::Tensor linear_for_inference(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias) {
