@@ -245,7 +245,8 @@ namespace {
 // One rank's share of a flattened layer for UnetInference's team forward: outputs [begin, end).
 struct TeamPart {
   torch::Tensor columns;  // (in, end - begin) contiguous: columns[:, begin:end] of the layer
-  torch::Tensor columns_float16;  // the same of columns_float16, where the layer has it
+  torch::Tensor columns_float16;  // (in, end - begin) kHalf: the same share of the layer's float16 columns,
+                                  // where it has them
   int64_t begin = 0, end = 0;
 };
 struct TeamLayer {
