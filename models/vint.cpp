@@ -117,6 +117,10 @@ torch::Tensor PreNormTransformerEncoderImpl::forward(const torch::Tensor& x) {
   return h;
 }
 
+namespace {
+constexpr int64_t kSmallCnnStride = 2, kSmallCnnPadding = 1;  // of each stage's 3x3 convolution
+}  // namespace
+
 SmallCnnEncoderImpl::SmallCnnEncoderImpl(int64_t in_channels_, const std::vector<int64_t>& channels)
     : in_channels(in_channels_) {
   DND_CHECK(!channels.empty(), "SmallCnnEncoder: small_cnn_channels must not be empty");
@@ -125,7 +129,8 @@ SmallCnnEncoderImpl::SmallCnnEncoderImpl(int64_t in_channels_, const std::vector
   for (const int64_t c : channels) {
     DND_CHECK(c > 0, "SmallCnnEncoder: channel counts must be positive, got ", c);
     auto stage = nn::Sequential();
-    stage->push_back(nn::Conv2d(nn::Conv2dOptions(in, c, 3).stride(2).padding(1).bias(false)));
+    stage->push_back(
+        nn::Conv2d(nn::Conv2dOptions(in, c, 3).stride(kSmallCnnStride).padding(kSmallCnnPadding).bias(false)));
     stage->push_back(efficientnet_group_norm(c));
     stage->push_back(nn::SiLU());
     stages->push_back(stage);
@@ -138,8 +143,18 @@ SmallCnnEncoderImpl::SmallCnnEncoderImpl(int64_t in_channels_, const std::vector
 torch::Tensor SmallCnnEncoderImpl::forward_pooled(const torch::Tensor& x) {
   DND_CHECK(x.dim() == 4 && x.size(1) == in_channels, "SmallCnnEncoder: input must be (B, ", in_channels,
             ", H, W), got ", x.sizes());
-  auto h = x;
-  for (const auto& stage : *stages) h = stage->as<nn::Sequential>()->forward(h);
+  const bool kernels = inference_kernels && !is_training() && !at::GradMode::is_enabled() && x.is_cpu() &&
+                       x.scalar_type() == torch::kFloat32;
+  auto h = kernels ? x.contiguous(at::MemoryFormat::ChannelsLast) : x;
+  for (const auto& stage : *stages) {
+    auto& layers = *stage->as<nn::Sequential>();
+    if (!kernels) {
+      h = layers.forward(h);
+      continue;
+    }
+    h = conv_for_inference(h, layers.ptr<nn::Conv2dImpl>(0)->weight, kSmallCnnStride, kSmallCnnPadding);
+    h = group_norm_swish(h, nn::GroupNorm(layers.ptr<nn::GroupNormImpl>(1)), /*swish=*/true);
+  }
   // Global average pooling alone is (nearly) translation invariant and a shallow CNN has a small receptive
   // field, so it could not say where the disk is; the spatial soft-argmax keeps that: per channel, the
   // softmax over positions gives the expected coordinates in [-1, 1].
@@ -199,6 +214,7 @@ torch::Tensor VintImpl::encode_images(const torch::Tensor& images) {
 void VintImpl::use_inference_kernels(bool on) {
   inference_kernels_ = on;
   if (efficientnet) efficientnet->inference_kernels = on;
+  if (small_cnn) small_cnn->inference_kernels = on;
   const auto set = [on](PreNormEncoderLayerImpl& layer) {
     layer.inference_kernels = layer.self_attn->inference_kernels = on;
   };

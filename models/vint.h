@@ -89,11 +89,14 @@ TORCH_MODULE(PreNormTransformerEncoder);
 // stage Conv2d 3x3 / stride 2 / pad 1 (no bias), GroupNorm, SiLU; then per channel the global average and the
 // spatial soft-argmax (expected x and y in [-1, 1] under the softmax over positions), which keeps where
 // things are. Child names: stages.<i>.{0 (conv), 1 (norm)}. x (B, 3, H, W) -> (B, 3 * channels.back()).
+// Inference (eval mode, no gradient recorded) on the CPU runs in channels-last with models/fast/cpu_kernels.h's
+// conv_for_inference and group_norm_swish unless inference_kernels is false (equal to float rounding).
 struct SmallCnnEncoderImpl : torch::nn::Module {
   SmallCnnEncoderImpl(int64_t in_channels, const std::vector<int64_t>& channels);
   torch::Tensor forward_pooled(const torch::Tensor& x);
   int64_t in_channels, out_width;
   torch::nn::ModuleList stages{nullptr};
+  bool inference_kernels = true;
 };
 TORCH_MODULE(SmallCnnEncoder);
 
@@ -106,7 +109,7 @@ struct VintImpl : torch::nn::Module {
   // The parameters of encode_images (obs_encoder.*, compress_obs_enc.*), e.g. to keep them fixed.
   std::vector<torch::Tensor> image_encoder_parameters();
   // Whether inference (no gradient recorded) uses the CPU kernels of models/fast/cpu_kernels.h in the encoder
-  // (EfficientNetB0::inference_kernels), compress_obs_enc and the transformer (true by default); false runs
+  // (EfficientNetB0::inference_kernels, SmallCnnEncoder::inference_kernels), compress_obs_enc and the transformer (true by default); false runs
   // every module as the official network does (the bench's reference way of stepping).
   void use_inference_kernels(bool on);
 

@@ -81,6 +81,15 @@ torch::Tensor linear_for_inference(const torch::Tensor& x, const torch::Tensor& 
 // run in BLAS's order for each part: equal to F::conv2d to float rounding.
 torch::Tensor pointwise_conv_for_inference(const torch::Tensor& x, const torch::Tensor& weight);
 
+// conv_for_inference(x, weight, stride, padding) = F::conv2d(x, weight, {}, stride, padding): a convolution
+// without bias and groups, x (B, C_in, H, W), weight (C_out, C_in, k, k). Where x is a float32 channels-last
+// CPU map without a gradient to record (and LibTorch has oneDNN), oneDNN's convolution at every batch size, the
+// output channels-last: LibTorch 1.13 gives a batch-1 map of at most 20,480 values to its slower im2col path
+// (the cpu preset's first and third 3x3 layers; docs/performance.md). Elsewhere F::conv2d. The sums run in
+// oneDNN's order: equal to float rounding.
+torch::Tensor conv_for_inference(const torch::Tensor& x, const torch::Tensor& weight, int64_t stride,
+                                 int64_t padding);
+
 // The instruction sets the few-rows pass is compiled for (x86-64; elsewhere only kBaseline, the compiler's
 // default vectors), whether this CPU has one, and the best it has (what linear_for_inference uses).
 enum class InstructionSet { kBaseline, kAvx2, kAvx512 };

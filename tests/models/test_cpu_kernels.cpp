@@ -10,6 +10,7 @@
 #include "models/efficientnet_b0.h"
 #include "models/fast/cpu_kernels.h"
 #include "models/fast/recomputed_activations.h"
+#include "models/vint.h"
 #include "src/core/core_team.h"
 
 using dnd::testing::max_abs_diff;
@@ -229,6 +230,39 @@ TEST_CASE("CPU kernels: group_norm_swish, group_norm_mish_, affine_columns, line
     torch::NoGradGuard no_grad;
     const auto fused = net->forward(x);
     CHECK(max_abs_diff(fused, modules) <= 1e-4 * (1 + modules.abs().max().item<double>()));
+  }
+  SECTION("conv_for_inference equals conv2d; the small CNN in inference equals its modules' path") {
+    struct Case {
+      int64_t b, in, out, size, kernel, stride, padding;
+    };
+    for (const auto& k : {Case{1, 3, 32, 64, 3, 2, 1}, Case{1, 64, 128, 16, 3, 2, 1}, Case{3, 5, 7, 9, 3, 1, 1},
+                          Case{2, 8, 16, 11, 5, 2, 2}}) {
+      const auto x = map(k.b, k.in, k.size, k.size, 1, 0), weight = torch::randn({k.out, k.in, k.kernel, k.kernel});
+      const auto expected = torch::conv2d(x.contiguous(), weight, {}, k.stride, k.padding);
+      torch::NoGradGuard no_grad;
+      const auto y = dnd::models::conv_for_inference(x, weight, k.stride, k.padding);
+      CHECK(y.sizes() == expected.sizes());
+      // Sums of in * kernel^2 unit products in another order: float rounding of sqrt(terms) units.
+      CHECK(max_abs_diff(y, expected) <= 1e-6 * static_cast<double>(k.in * k.kernel * k.kernel));
+    }
+    dnd::models::SmallCnnEncoder net(3, std::vector<int64_t>{32, 64, 128});
+    net->eval();
+    for (const int64_t batch : {1, 2, 8}) {
+      const auto images = torch::rand({batch, 3, 64, 64});
+      net->inference_kernels = false;
+      const auto modules = [&] {
+        torch::NoGradGuard no_grad;
+        return net->forward_pooled(images);
+      }();
+      CHECK(torch::equal(net->forward_pooled(images).detach(), modules));  // grad mode on: the modules
+      net->inference_kernels = true;
+      CHECK(torch::equal(net->forward_pooled(images).detach(), modules));
+      torch::NoGradGuard no_grad;
+      const auto kernels = net->forward_pooled(images);
+      CHECK(kernels.sizes() == modules.sizes());
+      CHECK(max_abs_diff(kernels, modules) > 0);  // the kernels ran
+      CHECK(max_abs_diff(kernels, modules) <= 1e-5 * (1 + modules.abs().max().item<double>()));
+    }
   }
   SECTION("GroupNorm + Swish and the gated projection recomputed for training: the modules' values and "
           "gradients to the bit") {

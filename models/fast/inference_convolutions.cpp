@@ -1,10 +1,13 @@
-// pointwise_conv_for_inference of models/fast/cpu_kernels.h: EfficientNet-B0's 1x1 convolutions at batch 1
-// shared over a CoreTeam.
+// The convolutions of models/fast/cpu_kernels.h for inference: pointwise_conv_for_inference (EfficientNet-B0's
+// 1x1 convolutions at batch 1 shared over a CoreTeam) and conv_for_inference (oneDNN in channels-last).
 #include "models/fast/cpu_kernels.h"
 
+#include <ATen/Config.h>
+#include <ATen/Context.h>
 #include <ATen/core/grad_mode.h>
 #include <ATen/ops/conv2d.h>
 #include <ATen/ops/empty.h>
+#include <ATen/ops/mkldnn_convolution.h>
 #include <ATen/ops/mm.h>
 
 #include <cstdint>
@@ -56,6 +59,19 @@ torch::Tensor pointwise_conv_for_inference(const torch::Tensor& x, const torch::
     }
   });
   return y;
+}
+
+torch::Tensor conv_for_inference(const torch::Tensor& x, const torch::Tensor& weight, int64_t stride,
+                                 int64_t padding) {
+#if AT_MKLDNN_ENABLED()
+  const bool applies = !at::GradMode::is_enabled() && at::globalContext().userEnabledMkldnn() && x.dim() == 4 &&
+                       x.device().is_cpu() && x.scalar_type() == torch::kFloat32 &&
+                       x.is_contiguous(at::MemoryFormat::ChannelsLast) && weight.dim() == 4 &&
+                       weight.size(1) == x.size(1) && weight.device().is_cpu() &&
+                       weight.scalar_type() == torch::kFloat32;
+  if (applies) return at::mkldnn_convolution(x, weight, {}, {padding, padding}, {stride, stride}, {1, 1}, 1);
+#endif
+  return at::conv2d(x, weight, {}, stride, padding);
 }
 
 }  // namespace dnd::models
