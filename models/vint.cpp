@@ -6,6 +6,7 @@
 
 #include "models/fast/cpu_kernels.h"
 #include "src/core/check.h"
+#include "src/core/core_team.h"
 
 namespace dnd::models {
 
@@ -146,6 +147,9 @@ torch::Tensor SmallCnnEncoderImpl::forward_pooled(const torch::Tensor& x) {
   const bool kernels = inference_kernels && !is_training() && !at::GradMode::is_enabled() && x.is_cpu() &&
                        x.scalar_type() == torch::kFloat32;
   auto h = kernels ? x.contiguous(at::MemoryFormat::ChannelsLast) : x;
+  // Its maps are too small to share over a CoreTeam: with its GroupNorms shared over two cores an image took
+  // 0.263 against 0.242 ms (docs/performance.md), so the kernels run on this thread alone.
+  const CoreTeam::Use alone(nullptr);
   for (const auto& stage : *stages) {
     auto& layers = *stage->as<nn::Sequential>();
     if (!kernels) {

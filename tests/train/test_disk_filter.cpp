@@ -121,18 +121,14 @@ TEST_CASE("disk filter: online step equals offline run and encodes each frame on
   }
   {
     // The U-Net's calls on a team of two cores, at batch 1 where the team runs: the one-thread estimates to
-    // the bit. Team jobs: K per step, and one per small-CNN stage (its GroupNorm + Swish) for each frame
-    // encoded alone, the t0 frames before the first estimate (later frames go with their heatmap, a batch
-    // of two, which the team does not share).
+    // the bit, K team jobs per step (the small CNN encodes on the calling thread alone).
     const auto one = frames.narrow(1, 0, 1), first = initial.narrow(0, 0, 1);
     dnd::filters::DiskDndFilter alone(model, config, dnd::make_cpu_generator(11));
     dnd::filters::DiskDndFilter teamed(model, config, dnd::make_cpu_generator(11));
     const auto team = std::make_shared<dnd::CoreTeam>(2);
     teamed.use_core_team(team);
     CHECK(torch::equal(teamed.run(one, first), alone.run(one, first)));
-    REQUIRE(config.model.vint.encoder == "small-cnn");
-    const auto stages = static_cast<int64_t>(config.model.vint.small_cnn_channels.size());
-    CHECK(team->jobs() == config.diffusion.num_steps * (frames.size(0) - t0) + stages * t0);
+    CHECK(team->jobs() == config.diffusion.num_steps * (frames.size(0) - t0));
   }
   {
     // Pipelined over the recorded sequence: the frames encoded ahead on the side thread (one, three or the
