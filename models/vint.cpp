@@ -162,6 +162,7 @@ torch::Tensor SmallCnnEncoderImpl::forward_pooled(const torch::Tensor& x) {
   // Global average pooling alone is (nearly) translation invariant and a shallow CNN has a small receptive
   // field, so it could not say where the disk is; the spatial soft-argmax keeps that: per channel, the
   // softmax over positions gives the expected coordinates in [-1, 1].
+  if (kernels) return spatial_soft_argmax_pool(h);
   const int64_t rows = h.size(2), cols = h.size(3);
   const auto weights = torch::softmax(h.flatten(2), -1).view({h.size(0), h.size(1), rows, cols});
   const auto xs = torch::linspace(-1, 1, cols, h.options()), ys = torch::linspace(-1, 1, rows, h.options());

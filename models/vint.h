@@ -90,7 +90,8 @@ TORCH_MODULE(PreNormTransformerEncoder);
 // spatial soft-argmax (expected x and y in [-1, 1] under the softmax over positions), which keeps where
 // things are. Child names: stages.<i>.{0 (conv), 1 (norm)}. x (B, 3, H, W) -> (B, 3 * channels.back()).
 // Inference (eval mode, no gradient recorded) on the CPU runs in channels-last with models/fast/cpu_kernels.h's
-// conv_for_inference and group_norm_swish unless inference_kernels is false (equal to float rounding).
+// conv_for_inference, group_norm_swish and spatial_soft_argmax_pool unless inference_kernels is false (equal
+// to float rounding).
 struct SmallCnnEncoderImpl : torch::nn::Module {
   SmallCnnEncoderImpl(int64_t in_channels, const std::vector<int64_t>& channels);
   torch::Tensor forward_pooled(const torch::Tensor& x);

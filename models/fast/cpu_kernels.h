@@ -90,6 +90,14 @@ torch::Tensor pointwise_conv_for_inference(const torch::Tensor& x, const torch::
 torch::Tensor conv_for_inference(const torch::Tensor& x, const torch::Tensor& weight, int64_t stride,
                                  int64_t padding);
 
+// spatial_soft_argmax_pool(map) = the small CNN's pooling (models/vint.h): per channel the mean over space and
+// the expected x and y in [-1, 1] under the softmax over positions, map (B, C, H, W) -> (B, 3 C) as [means,
+// expected x, expected y]. One LibTorch softmax, then one pass instead of some dozen ops; the sums in another
+// order than LibTorch's reductions: equal to float rounding. `spatial_soft_argmax_pool_applies`: no gradient
+// recorded, a float32 CPU map of any layout.
+bool spatial_soft_argmax_pool_applies(const torch::Tensor& map);
+torch::Tensor spatial_soft_argmax_pool(const torch::Tensor& map);
+
 // The instruction sets the few-rows pass is compiled for (x86-64; elsewhere only kBaseline, the compiler's
 // default vectors), whether this CPU has one, and the best it has (what linear_for_inference uses).
 enum class InstructionSet { kBaseline, kAvx2, kAvx512 };

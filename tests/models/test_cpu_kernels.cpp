@@ -245,6 +245,25 @@ TEST_CASE("CPU kernels: group_norm_swish, group_norm_mish_, affine_columns, line
       // Sums of in * kernel^2 unit products in another order: float rounding of sqrt(terms) units.
       CHECK(max_abs_diff(y, expected) <= 1e-6 * static_cast<double>(k.in * k.kernel * k.kernel));
     }
+    // The pooling: per channel the mean and the expected x and y under the softmax over positions, as the
+    // module's LibTorch ops compute them, in either layout, odd sizes, a single row and column.
+    for (const auto& [b, c, h, w] : {std::tuple<int64_t, int64_t, int64_t, int64_t>{2, 5, 3, 7}, {1, 128, 8, 8},
+                                     {3, 4, 1, 6}, {1, 2, 5, 1}}) {
+      const auto m = torch::randn({b, c, h, w}) * 3;
+      const auto soft = torch::softmax(m.flatten(2), -1).view({b, c, h, w});
+      const auto expected =
+          torch::cat({m.mean({2, 3}), (soft.sum(2) * torch::linspace(-1, 1, w)).sum(-1),
+                      (soft.sum(3) * torch::linspace(-1, 1, h)).sum(-1)}, 1);
+      torch::NoGradGuard no_grad;
+      for (const auto& input : {m, m.contiguous(at::MemoryFormat::ChannelsLast)}) {
+        const auto got = dnd::models::spatial_soft_argmax_pool(input);
+        INFO(b << " x " << c << " x " << h << " x " << w);
+        CHECK(got.sizes() == expected.sizes());
+        CHECK(max_abs_diff(got, expected) <= 1e-6 * (1 + expected.abs().max().item<double>()));
+      }
+    }
+    CHECK_THROWS_WITH(dnd::models::spatial_soft_argmax_pool(torch::randn({1, 2, 3, 3}, torch::requires_grad())),
+                      Catch::Matchers::Contains("no grad mode"));
     dnd::models::SmallCnnEncoder net(3, std::vector<int64_t>{32, 64, 128});
     net->eval();
     for (const int64_t batch : {1, 2, 8}) {
