@@ -77,6 +77,17 @@ endif()
 file(GLOB dnd_models_sources CONFIGURE_DEPENDS models/*.cpp models/fast/*.cpp)
 add_library(dnd_models STATIC ${dnd_models_sources})
 target_link_libraries(dnd_models PUBLIC dnd_core)
+# oneDNN's sgemm for EfficientNet-B0's 1x1 convolutions in inference (models/fast/inference_convolutions.cpp):
+# Debian's libdnnl-dev, the oneDNN that Debian's LibTorch links. Without it those products run through LibTorch.
+find_path(DND_DNNL_INCLUDE oneapi/dnnl/dnnl.h)
+find_library(DND_DNNL_LIBRARY dnnl)
+if(DND_DNNL_INCLUDE AND DND_DNNL_LIBRARY)
+  set_property(SOURCE models/fast/inference_convolutions.cpp APPEND PROPERTY COMPILE_DEFINITIONS DND_HAVE_DNNL=1)
+  target_include_directories(dnd_models PRIVATE ${DND_DNNL_INCLUDE})
+  target_link_libraries(dnd_models PRIVATE ${DND_DNNL_LIBRARY})
+else()
+  message(STATUS "oneapi/dnnl/dnnl.h not found (libdnnl-dev): EfficientNet-B0's 1x1 convolutions use LibTorch's mm")
+endif()
 # Lets the compiler vectorise the clamps and floor of its exponential (results unchanged: no FP traps are used).
 set_source_files_properties(models/fast/group_norm_kernels.cpp models/fast/linear_kernels.cpp PROPERTIES
                             COMPILE_OPTIONS -fno-trapping-math)
@@ -175,6 +186,14 @@ if(DND_BUILD_TESTS)
     DND_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
   # A test that cannot run here (e.g. no golden folder) prints this tag and is reported as skipped.
   catch_discover_tests(dnd_tests PROPERTIES SKIP_REGULAR_EXPRESSION "\\[dnd-skipped\\]")
+  # oneDNN's sgemm picks its kernels by the CPU; the 1x1 convolutions' test once more with AVX2's at most.
+  if(DND_DNNL_INCLUDE AND DND_DNNL_LIBRARY)
+    add_test(NAME pointwise_conv_onednn_avx2
+             COMMAND dnd_tests "[efficientnet][kernels]"
+                     -c "pointwise_conv_for_inference equals conv2d at EfficientNet-B0's 1x1 shapes, batches 1 and 4")
+    set_tests_properties(pointwise_conv_onednn_avx2 PROPERTIES
+                         ENVIRONMENT "DNNL_MAX_CPU_ISA=AVX2")
+  endif()
   # The layers include one way only (each layer folder's README.md says what it may include).
   add_test(NAME include_directions COMMAND bash ${CMAKE_SOURCE_DIR}/.ci/check_includes)
   # The Python module's tests (pytest), where python3-pytest is installed.

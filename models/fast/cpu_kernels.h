@@ -74,11 +74,12 @@ bool few_rows_linear_applies(const torch::Tensor& x, const torch::Tensor& weight
 torch::Tensor linear_for_inference(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias);
 
 // pointwise_conv_for_inference(x, weight) = F::conv2d(x, weight): a 1x1 convolution without bias, x (B, C_in,
-// H, W), weight (C_out, C_in, 1, 1). Where a CoreTeam is current on this thread (src/core/core_team.h) and x
-// is a float32 channels-last CPU map of batch 1 without a gradient to record, the product [H W, C_in] x
-// [C_in, C_out] is shared over the team's ranks: by rows of pixels on large maps, by output channels on
-// small ones (H W < 64, where each rank would otherwise read the whole weight for a few rows). The sums
-// run in BLAS's order for each part: equal to F::conv2d to float rounding.
+// H, W), weight (C_out, C_in, 1, 1). Where x is a float32 channels-last CPU map without a gradient to record,
+// the product [B H W, C_in] x [C_in, C_out] runs as oneDNN's sgemm (where the build found oneDNN's header;
+// else LibTorch's mm), written straight into the channels-last output; at batch 1 with a CoreTeam current on
+// this thread (src/core/core_team.h) its ranks share it: by rows of pixels on large maps, by output channels
+// on small ones (H W < 64, where each rank would otherwise read the whole weight for a few rows). The sums run
+// in the GEMM's order: equal to F::conv2d to float rounding. Elsewhere F::conv2d.
 torch::Tensor pointwise_conv_for_inference(const torch::Tensor& x, const torch::Tensor& weight);
 
 // conv_for_inference(x, weight, stride, padding) = F::conv2d(x, weight, {}, stride, padding): a convolution

@@ -231,6 +231,30 @@ TEST_CASE("CPU kernels: group_norm_swish, group_norm_mish_, affine_columns, line
     const auto fused = net->forward(x);
     CHECK(max_abs_diff(fused, modules) <= 1e-4 * (1 + modules.abs().max().item<double>()));
   }
+  SECTION("pointwise_conv_for_inference equals conv2d at EfficientNet-B0's 1x1 shapes, batches 1 and 4") {
+    // (pixels per side, C_in, C_out) of B0's 1x1 convolutions on a 128 x 128 frame, and odd sizes.
+    for (const auto& [side, in, out] : {std::tuple<int64_t, int64_t, int64_t>{64, 32, 16}, {64, 16, 96}, {32, 96, 24},
+                                        {16, 144, 40}, {8, 672, 112}, {4, 1152, 320}, {4, 320, 1280}, {5, 7, 3}}) {
+      for (const int64_t batch : {1, 4}) {
+        const auto x = torch::randn({batch, in, side, side}).contiguous(at::MemoryFormat::ChannelsLast);
+        const auto weight = torch::randn({out, in, 1, 1});
+        const auto expected = torch::conv2d(x, weight);
+        torch::NoGradGuard no_grad;
+        const auto got = dnd::models::pointwise_conv_for_inference(x, weight);
+        INFO(batch << " x " << side << " x " << side << " pixels, " << in << " -> " << out);
+        CHECK(got.sizes() == expected.sizes());
+        CHECK(got.is_contiguous(at::MemoryFormat::ChannelsLast));
+        // float32 sums of up to 1152 unit products in another GEMM's blocks: within 2e-6 of the output's scale
+        // (about sqrt(C_in) * 4; measured at most 1.2e-6 of it)
+        CHECK(max_abs_diff(got, expected) <= 2e-6 * (1 + expected.abs().max().item<double>()));
+      }
+    }
+    // Where it does not apply (grad mode on, the default layout) it is conv2d itself.
+    const auto x = torch::randn({1, 24, 8, 8}), weight = torch::randn({40, 24, 1, 1});
+    CHECK(torch::equal(dnd::models::pointwise_conv_for_inference(x, weight), torch::conv2d(x, weight)));
+    torch::NoGradGuard no_grad;
+    CHECK(torch::equal(dnd::models::pointwise_conv_for_inference(x, weight), torch::conv2d(x, weight)));
+  }
   SECTION("conv_for_inference equals conv2d; the small CNN in inference equals its modules' path") {
     struct Case {
       int64_t b, in, out, size, kernel, stride, padding;
