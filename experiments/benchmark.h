@@ -9,11 +9,12 @@
 //                                       the transformer, K U-Net calls)
 //   filter_step_b1_kK_beside            the same with the heatmap encoded on a side thread while the frame
 //                                       is encoded (measured at one intra-op thread only, --threads 1)
-//   filter_pipelined_b1_kK[_table]      per frame over a recorded 60-frame sequence whose frames are encoded
-//                                       ahead on both threads (DiskDndFilter::run_pipelined; one intra-op
-//                                       thread): the throughput, where filter_step_b1_kK is the latency
+//   filter_pipelined_b1_kK[_table]      per frame over a recorded sequence of disk.generator.frames frames
+//                                       encoded ahead on both threads (DiskDndFilter::run_pipelined; one
+//                                       intra-op thread): the throughput, where filter_step_b1_kK is the latency
 //   filter_pipelined_b1_kK_table_single_frames  the same with one frame per encoder call on the side thread
-//                                       (run_pipelined's frames_per_call 1; the rows above encode up to 4)
+//                                       (run_pipelined's frames_per_call 1; the rows above encode up to
+//                                       DiskDndFilter::kFramesPerEncoderCall = 8)
 //   reference_step_b1_kK                the official Python filter's way of stepping: the C + 1 context frames
 //                                       and the heatmap re-encoded by the encoder's modules (default layout,
 //                                       no fused kernels), the U-Net module called K times

@@ -84,11 +84,12 @@ void filter_rows(const Config& config, const std::shared_ptr<filters::HeatmapTok
       step_row(fmt::format("filter_step_b1_k{}_table_team", k), teamed);
     }
   }
-  // Throughput over a recorded sequence of 60 frames encoded ahead on both threads (run_pipelined, up to
-  // `frames_per_call` frames per encoder call on the side thread): the time per frame.
+  // Throughput over a recorded sequence of the preset's length (disk.generator.frames) encoded ahead on both
+  // threads (run_pipelined, up to `frames_per_call` frames per encoder call on the side thread): the time per
+  // frame.
   const auto pipelined = [&](const std::string& name, const std::shared_ptr<filters::HeatmapTokenTable>& with,
-                             int64_t frames_per_call = 4) {
-    const int64_t frames = 60;
+                             int64_t frames_per_call = filters::DiskDndFilter::kFramesPerEncoderCall) {
+    const int64_t frames = config.disk.generator.frames;
     const auto sequence = frame.unsqueeze(0).expand({frames, 1, 3, size, size}).contiguous();
     filters::DiskDndFilter piped(model, config, make_cpu_generator(config.seed));
     if (with) piped.use_heatmap_table(with);

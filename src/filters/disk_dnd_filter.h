@@ -72,8 +72,11 @@ class DiskDndFilter : public Filter, public DiskRollout {
   // whenever its step's frame is still being encoded there (where LibTorch runs one intra-op thread;
   // otherwise one after the other). The estimates equal `run`'s up to float rounding (the frames are encoded
   // in other batches).
+  // EfficientNet-B0 takes 3.0 ms per 128 px image in a batch of eight against 4.2 alone (one thread), and 16
+  // gain no more over a sequence (docs/performance.md).
+  static constexpr int64_t kFramesPerEncoderCall = 8;
   torch::Tensor run_pipelined(const torch::Tensor& frames, const torch::Tensor& initial_state,
-                              int64_t frames_per_call = 4);
+                              int64_t frames_per_call = kFramesPerEncoderCall);
   // As `run`, with the prior of frame t taken from priors[t] (priors (T, B, 2) pixels; rows before t0 are
   // not used) instead of the process model's: the paper's "with gt" ablation passes the true positions.
   torch::Tensor run_with_priors(const torch::Tensor& frames, const torch::Tensor& initial_state,
