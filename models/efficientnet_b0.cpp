@@ -119,14 +119,10 @@ MBConvBlockImpl::MBConvBlockImpl(const MBConvArgs& a) : args(a) {
   }
   // The padding for stride 2 is the one computed for the even construction-time map size (see the header);
   // stride 1 always pads (k-1)/2 on both sides, which the conv does itself without a copy.
-  const auto pad = same_padding(kConstructionImageSize, a.kernel_size, a.stride);
+  depthwise_padding = same_padding(kConstructionImageSize, a.kernel_size, a.stride);
   auto dw =
       nn::Conv2dOptions(expanded, expanded, a.kernel_size).stride(a.stride).groups(expanded).bias(false);
-  if (is_symmetric(pad)) {
-    dw.padding(pad[0]);
-  } else {
-    depthwise_pad = pad;
-  }
+  if (is_symmetric(depthwise_padding)) dw.padding(depthwise_padding[0]);
   _depthwise_conv = register_module("_depthwise_conv", nn::Conv2d(dw));
   _bn1 = register_module("_bn1", efficientnet_group_norm(expanded));
   const int64_t squeezed = std::max<int64_t>(1, static_cast<int64_t>(a.in_filters * a.se_ratio));
@@ -140,7 +136,6 @@ MBConvBlockImpl::MBConvBlockImpl(const MBConvArgs& a) : args(a) {
 torch::Tensor MBConvBlockImpl::forward(const torch::Tensor& inputs, double drop_connect_rate) {
   torch::Tensor x = inputs;
   if (_expand_conv) x = norm_swish(_bn0, pointwise_conv_for_inference(x, _expand_conv->weight), true);
-  if (!depthwise_pad.empty()) x = F::pad(x, F::PadFuncOptions(depthwise_pad));
   torch::Tensor squeezed;  // (B, C, 1, 1): the mean over space
   x = depthwise(x);
   const bool inference_kernels = fused_group_norm_applies(x, _bn1);
@@ -164,7 +159,12 @@ torch::Tensor MBConvBlockImpl::forward(const torch::Tensor& inputs, double drop_
   return x;
 }
 
-torch::Tensor MBConvBlockImpl::depthwise(const torch::Tensor& x) {
+torch::Tensor MBConvBlockImpl::depthwise(const torch::Tensor& unpadded) {
+  const auto& weight = _depthwise_conv->weight;
+  if (depthwise_conv_applies(unpadded, weight, args.stride, depthwise_padding))
+    return depthwise_conv_for_inference(unpadded, weight, depthwise_taps, args.stride, depthwise_padding);
+  const auto x =
+      is_symmetric(depthwise_padding) ? unpadded : F::pad(unpadded, F::PadFuncOptions(depthwise_padding));
   // LibTorch's CPU backward of a 5x5 depthwise convolution is slow on default-layout maps: in training the
   // map goes through it channels-last, where oneDNN's forward and backward together take a third to a half
   // of the time even with the two layout copies (EfficientNet-B0, batch 100 at 128x128: 230 ms less per

@@ -26,6 +26,8 @@
 
 #include <torch/nn.h>
 
+#include "models/fast/cpu_kernels.h"
+
 #include <cstdint>
 #include <vector>
 
@@ -57,10 +59,14 @@ torch::nn::GroupNorm efficientnet_group_norm(int64_t channels);
 struct MBConvBlockImpl : torch::nn::Module {
   explicit MBConvBlockImpl(const MBConvArgs& args);
   torch::Tensor forward(const torch::Tensor& x, double drop_connect_rate);
-  torch::Tensor depthwise(const torch::Tensor& x);  // the depthwise conv, in the fastest layout for the mode
+  // The depthwise conv of x before its padding, in the fastest way for the mode: in inference the hand-written
+  // pass of models/fast/cpu_kernels.h where it applies, else F::pad where the padding is asymmetric and the
+  // module (through channels-last for 5x5 kernels in training).
+  torch::Tensor depthwise(const torch::Tensor& x);
 
   MBConvArgs args;
-  std::vector<int64_t> depthwise_pad;  // F::pad order (left, right, top, bottom); empty: padding in the conv
+  std::vector<int64_t> depthwise_padding;  // F::pad order (left, right, top, bottom)
+  DepthwiseTaps depthwise_taps;           // the depthwise weight rearranged for the inference pass
   torch::nn::Conv2d _expand_conv{nullptr};  // null when expand_ratio == 1
   torch::nn::GroupNorm _bn0{nullptr};       // null when expand_ratio == 1
   torch::nn::Conv2d _depthwise_conv{nullptr};

@@ -1,6 +1,6 @@
 // Hand-vectorised CPU kernels for inference at batch 1, where LibTorch's per-op cost exceeds the arithmetic:
-// GroupNorm fused with the activation after it, the snapshot U-Net's matrix-vector product, and linear layers
-// of a few rows (ViNT's transformer at batch 1). No autograd.
+// GroupNorm fused with the activation after it, the snapshot U-Net's matrix-vector product, linear layers of a
+// few rows (ViNT's transformer at batch 1) and EfficientNet-B0's depthwise and 1x1 convolutions. No autograd.
 // The loops are compiled for AVX-512, AVX2 and the baseline and the best is picked at load time. Statistics
 // are accumulated in double; the exponential is Cephes' polynomial (relative error ~2 ulp).
 // Tests: tests/models/test_cpu_kernels.cpp.
@@ -18,6 +18,10 @@
 
 #include <torch/nn/modules/normalization.h>
 #include <torch/types.h>
+
+#include <cstdint>
+#include <mutex>
+#include <vector>
 
 namespace dnd::models {
 
@@ -91,6 +95,40 @@ torch::Tensor pointwise_conv_for_inference(const torch::Tensor& x, const torch::
 torch::Tensor conv_for_inference(const torch::Tensor& x, const torch::Tensor& weight, int64_t stride,
                                  int64_t padding);
 
+// The weight of a depthwise convolution (C, 1, k, k) rearranged as (k * k, C), each tap's C weights contiguous,
+// for depthwise_conv_for_inference: rearranged again only when the weight changes (its storage or its version,
+// which every in-place write such as an optimiser step or a checkpoint load advances; an inference tensor,
+// which has no version, at every call). Safe to share between threads. A copy (a module's clone()) starts
+// empty.
+class DepthwiseTaps {
+ public:
+  DepthwiseTaps() = default;
+  DepthwiseTaps(const DepthwiseTaps&);
+  DepthwiseTaps& operator=(const DepthwiseTaps&);
+  torch::Tensor of(const torch::Tensor& weight);
+
+ private:
+  std::mutex mutex_;
+  torch::Tensor taps_;
+  const void* source_ = nullptr;
+  int64_t version_ = -1;
+};
+
+// depthwise_conv_for_inference(x, weight, taps, stride, padding) = F::conv2d(F::pad(x, padding), weight, {},
+// stride, 0, 1, C): a depthwise convolution without bias, x (B, C, H, W), weight (C, 1, k, k), padding the zeros
+// around x in F::pad's order (left, right, top, bottom) -> (B, C, (H + top + bottom - k) / stride + 1,
+// (W + left + right - k) / stride + 1), channels-last. For maps where depthwise_conv_applies (no gradient
+// recorded; x a float32 channels-last CPU map of a multiple of 16 channels; k 3 or 5, stride 1 or 2, each
+// padding below k; the caller checks): one hand-vectorised pass, a block of an output row's pixels and
+// channels at a time with each tap row's weights held in registers, the padding's zeros skipped instead of
+// copied; each output's sum over the taps in row-major order from zero, equal to conv2d to float rounding
+// (oneDNN forms the same sums). At batch 1 with a CoreTeam current on this thread (src/core/core_team.h) its
+// ranks share the output rows (the same values to the bit).
+bool depthwise_conv_applies(const torch::Tensor& x, const torch::Tensor& weight, int64_t stride,
+                            const std::vector<int64_t>& padding);
+torch::Tensor depthwise_conv_for_inference(const torch::Tensor& x, const torch::Tensor& weight, DepthwiseTaps& taps,
+                                           int64_t stride, const std::vector<int64_t>& padding);
+
 // spatial_soft_argmax_pool(map) = the small CNN's pooling (models/vint.h): per channel the mean over space and
 // the expected x and y in [-1, 1] under the softmax over positions, map (B, C, H, W) -> (B, 3 C) as [means,
 // expected x, expected y]. One LibTorch softmax, then one pass instead of some dozen ops; the sums in another
@@ -108,6 +146,11 @@ InstructionSet best_instruction_set();
 // few_rows_linear_applies and cpu_supports(set).
 torch::Tensor few_rows_linear(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& bias,
                               InstructionSet set);
+
+// depthwise_conv_for_inference's pass in a given instruction set, with taps = DepthwiseTaps().of(weight)
+// (tests run each one the CPU has). Throws unless depthwise_conv_applies and cpu_supports(set).
+torch::Tensor depthwise_conv(const torch::Tensor& x, const torch::Tensor& weight, const torch::Tensor& taps,
+                             int64_t stride, const std::vector<int64_t>& padding, InstructionSet set);
 
 // affine_columns with the matrix stored as IEEE float16 (the bits, the same layout): each weight widened to
 // float32 exactly, the products and sums in float32 in affine_columns' order, so the result equals

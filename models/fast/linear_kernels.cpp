@@ -1,6 +1,7 @@
 // The few-rows linear pass of models/fast/cpu_kernels.h and the instruction sets it runs in.
 #include "models/fast/cpu_kernels.h"
 #include "models/fast/affine_columns_pass.h"
+#include "models/fast/float_vectors.h"
 
 #include <ATen/Parallel.h>
 #include <ATen/core/grad_mode.h>
@@ -22,36 +23,6 @@
 namespace dnd::models {
 namespace {
 
-// y (rows, out) = x (rows, in) W^T (+ bias), W (out, in) row-major: blocks of `Rows` rows and 4 outputs, each
-// weight row read once per block of rows, the products accumulated in vectors of `Lanes` floats along `in`
-// and summed across lanes at the end. Inlined into one function per instruction set (few_rows_pass
-// below), whose registers hold the Rows x 4 accumulators.
-// The vectors are passed only between always-inline functions, compiled into each instruction set's
-// function: GCC's note that their ABI depends on the instruction set does not apply (GCC reports it at the
-// end of the file, so it is off for the whole file).
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC diagnostic ignored "-Wpsabi"
-#endif
-typedef float Float4 __attribute__((vector_size(16)));
-typedef float Float8 __attribute__((vector_size(32)));
-typedef float Float16 __attribute__((vector_size(64)));
-template <int Lanes>
-struct FloatVectorOf;
-template <>
-struct FloatVectorOf<4> {
-  using type = Float4;
-};
-template <>
-struct FloatVectorOf<8> {
-  using type = Float8;
-};
-template <>
-struct FloatVectorOf<16> {
-  using type = Float16;
-};
-template <int Lanes>
-using FloatVector = typename FloatVectorOf<Lanes>::type;
-
 // The sums of the lanes of a, b, c, d (4, 8 or 16 lanes) as one 4-vector: the upper halves added onto the
 // lower ones down to 4 lanes, then a 4 x 4 transpose-and-add.
 inline __attribute__((always_inline)) Float4 lane_sums(Float4 a, Float4 b, Float4 c, Float4 d) {
@@ -71,6 +42,10 @@ inline __attribute__((always_inline)) Float4 lane_sums(V a, V b, V c, V d) {
   return lane_sums(halves_added(a), halves_added(b), halves_added(c), halves_added(d));
 }
 
+// y (rows, out) = x (rows, in) W^T (+ bias), W (out, in) row-major: blocks of `Rows` rows and 4 outputs, each
+// weight row read once per block of rows, the products accumulated in vectors of `Lanes` floats along `in`
+// and summed across lanes at the end. Inlined into one function per instruction set (few_rows_pass
+// below), whose registers hold the Rows x 4 accumulators.
 // Outputs [0, out) of each row, written at y[r * y_stride + o] (a CoreTeam's rank writes its columns of a
 // wider output).
 template <int Lanes, int Rows>

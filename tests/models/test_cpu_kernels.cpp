@@ -255,6 +255,83 @@ TEST_CASE("CPU kernels: group_norm_swish, group_norm_mish_, affine_columns, line
     torch::NoGradGuard no_grad;
     CHECK(torch::equal(dnd::models::pointwise_conv_for_inference(x, weight), torch::conv2d(x, weight)));
   }
+  SECTION("depthwise_conv_for_inference equals F::pad + conv2d at EfficientNet-B0's depthwise shapes and odd ones, "
+          "in every instruction set this CPU has, on a CoreTeam to the bit") {
+    using dnd::models::InstructionSet;
+    std::vector<InstructionSet> sets;
+    for (const auto set : {InstructionSet::kBaseline, InstructionSet::kAvx2, InstructionSet::kAvx512})
+      if (dnd::models::cpu_supports(set)) sets.push_back(set);
+    struct Case {
+      int64_t channels, height, width, kernel, stride;
+      std::vector<int64_t> padding;  // left, right, top, bottom
+    };
+    // B0's 16 depthwise layers on a 128 x 128 frame (stride 2 with its asymmetric "same" padding), then odd maps:
+    // non-square, odd sizes at stride 2, no padding, one output column, 1 x 1 outputs.
+    const std::vector<Case> cases = {
+        {32, 64, 64, 3, 1, {1, 1, 1, 1}},   {96, 64, 64, 3, 2, {0, 1, 0, 1}},  {144, 32, 32, 3, 1, {1, 1, 1, 1}},
+        {144, 32, 32, 5, 2, {1, 2, 1, 2}},  {240, 16, 16, 5, 1, {2, 2, 2, 2}}, {240, 16, 16, 3, 2, {0, 1, 0, 1}},
+        {480, 8, 8, 3, 1, {1, 1, 1, 1}},    {480, 8, 8, 5, 1, {2, 2, 2, 2}},   {672, 8, 8, 5, 1, {2, 2, 2, 2}},
+        {672, 8, 8, 5, 2, {1, 2, 1, 2}},    {1152, 4, 4, 5, 1, {2, 2, 2, 2}},  {1152, 4, 4, 3, 1, {1, 1, 1, 1}},
+        {48, 7, 13, 3, 2, {0, 1, 0, 1}},    {16, 9, 9, 5, 2, {1, 2, 1, 2}},    {64, 11, 6, 5, 1, {0, 0, 0, 0}},
+        {16, 5, 5, 5, 1, {0, 0, 2, 2}},     {32, 3, 3, 3, 2, {0, 0, 0, 0}},    {80, 6, 19, 3, 1, {2, 0, 1, 2}}};
+    dnd::CoreTeam team(2);
+    for (const auto& c : cases) {
+      for (const int64_t batch : {1, 3}) {
+        const auto x = torch::randn({batch, c.channels, c.height, c.width}).contiguous(at::MemoryFormat::ChannelsLast);
+        const auto weight = torch::randn({c.channels, 1, c.kernel, c.kernel});
+        namespace F = torch::nn::functional;
+        const auto expected = F::conv2d(F::pad(x, F::PadFuncOptions(c.padding)), weight,
+                                        F::Conv2dFuncOptions().stride(c.stride).groups(c.channels));
+        torch::NoGradGuard no_grad;
+        REQUIRE(dnd::models::depthwise_conv_applies(x, weight, c.stride, c.padding));
+        dnd::models::DepthwiseTaps taps;
+        const auto got = dnd::models::depthwise_conv_for_inference(x, weight, taps, c.stride, c.padding);
+        INFO(batch << " x " << c.channels << " x " << c.height << " x " << c.width << ", kernel " << c.kernel
+                   << ", stride " << c.stride);
+        REQUIRE(got.sizes() == expected.sizes());
+        CHECK(got.is_contiguous(at::MemoryFormat::ChannelsLast));
+        // float32 sums of 9 or 25 unit products (an output's scale about 5), in tap order from zero as oneDNN
+        // forms them; the baseline's separate multiply and add round once more per tap: within 1e-6 of the scale.
+        const double tolerance = 1e-6 * (1 + expected.abs().max().item<double>());
+        CHECK(max_abs_diff(got, expected) <= tolerance);
+        for (const auto set : sets) {
+          INFO("instruction set " << static_cast<int>(set));
+          CHECK(max_abs_diff(dnd::models::depthwise_conv(x, weight, taps.of(weight), c.stride, c.padding, set),
+                             expected) <= tolerance);
+        }
+        // At batch 1 a current team's ranks share the output rows, each output computed as alone.
+        const int64_t jobs = team.jobs();
+        const dnd::CoreTeam::Use use(&team);
+        CHECK(torch::equal(dnd::models::depthwise_conv_for_inference(x, weight, taps, c.stride, c.padding), got));
+        CHECK(team.jobs() == jobs + (batch == 1 ? 1 : 0));
+      }
+    }
+    // The taps follow the weight: an in-place change (an optimiser step, a checkpoint load) rearranges them again.
+    const auto x = torch::randn({1, 32, 8, 8}).contiguous(at::MemoryFormat::ChannelsLast);
+    const auto weight = torch::randn({32, 1, 3, 3});
+    const std::vector<int64_t> same{1, 1, 1, 1};
+    torch::NoGradGuard no_grad;
+    dnd::models::DepthwiseTaps taps;
+    const auto before = dnd::models::depthwise_conv_for_inference(x, weight, taps, 1, same);
+    weight.mul_(-2.0);
+    const auto after = dnd::models::depthwise_conv_for_inference(x, weight, taps, 1, same);
+    CHECK(max_abs_diff(after, torch::nn::functional::conv2d(
+                                  x, weight, torch::nn::functional::Conv2dFuncOptions().padding(1).groups(32))) <= 1e-5);
+    CHECK(max_abs_diff(after, before * -2.0) <= 1e-5);
+    // Where it does not apply, and the error that says why.
+    CHECK_FALSE(dnd::models::depthwise_conv_applies(torch::randn({1, 24, 8, 8}).contiguous(at::MemoryFormat::ChannelsLast),
+                                                    torch::randn({24, 1, 3, 3}), 1, same));  // not 16 | C
+    CHECK_FALSE(dnd::models::depthwise_conv_applies(torch::randn({1, 32, 8, 8}), weight, 1, same));  // layout
+    CHECK_FALSE(dnd::models::depthwise_conv_applies(x, torch::randn({32, 1, 7, 7}), 1, {3, 3, 3, 3}));  // 7 x 7
+    CHECK_FALSE(dnd::models::depthwise_conv_applies(x, weight, 3, same));                               // stride 3
+    CHECK_FALSE(dnd::models::depthwise_conv_applies(x, weight, 1, {3, 1, 1, 1}));                       // pad >= k
+    CHECK_THROWS_WITH(dnd::models::depthwise_conv_for_inference(x, weight, taps, 3, same),
+                      Catch::Contains("stride 1 or 2") && Catch::Contains("stride 3"));
+    {
+      torch::AutoGradMode grad(true);
+      CHECK_FALSE(dnd::models::depthwise_conv_applies(x, weight, 1, same));
+    }
+  }
   SECTION("conv_for_inference equals conv2d; the small CNN in inference equals its modules' path") {
     struct Case {
       int64_t b, in, out, size, kernel, stride, padding;
@@ -437,12 +514,12 @@ TEST_CASE("CPU kernels: group_norm_swish, group_norm_mish_, affine_columns, line
     const int64_t jobs = team.jobs();
     const dnd::CoreTeam::Use use(&team);
     const auto shared = net->forward(x);
-    // 32 1x1 convolutions (15 expansions, 16 projections, the head) and 49 GroupNorms (the stem's, the head's,
-    // 15 after the expansions and 2 per block)
-    CHECK(team.jobs() - jobs == 32 + 49);
+    // 32 1x1 convolutions (15 expansions, 16 projections, the head), 16 depthwise convolutions and 49 GroupNorms
+    // (the stem's, the head's, 15 after the expansions and 2 per block)
+    CHECK(team.jobs() - jobs == 32 + 16 + 49);
     CHECK(max_abs_diff(shared, alone) <= 1e-5 * (1 + alone.abs().max().item<double>()));
     // A batch of 2 (or a gradient to record) runs as before.
     net->forward(torch::randn({2, 3, 64, 64}));
-    CHECK(team.jobs() - jobs == 32 + 49);
+    CHECK(team.jobs() - jobs == 32 + 16 + 49);
   }
 }
