@@ -3,6 +3,7 @@
 #include "models/fast/cpu_kernels.h"
 #include "models/fast/float_vectors.h"
 
+#include <ATen/Parallel.h>
 #include <ATen/core/grad_mode.h>
 #include <ATen/ops/empty.h>
 
@@ -144,6 +145,39 @@ int64_t output_size(int64_t size, int64_t before, int64_t after, int64_t kernel,
   return (size + before + after - kernel) / stride + 1;
 }
 
+DepthwiseShape depthwise_shape(const torch::Tensor& x, int64_t kernel, int64_t stride,
+                               const std::vector<int64_t>& padding) {
+  return {x.size(2),
+          x.size(3),
+          x.size(1),
+          output_size(x.size(2), padding[2], padding[3], kernel, stride),
+          output_size(x.size(3), padding[0], padding[1], kernel, stride),
+          padding[2],
+          padding[0]};
+}
+
+// The forward pass of channels-last x with taps (k * k, C) into a new channels-last output, its rows shared
+// over LibTorch's intra-op threads (each output computed as on one thread).
+torch::Tensor forward_pass(const torch::Tensor& x, const torch::Tensor& taps, int64_t kernel, int64_t stride,
+                           const std::vector<int64_t>& padding, InstructionSet set) {
+  const auto s = depthwise_shape(x, kernel, stride, padding);
+  auto y = at::empty({x.size(0), s.channels, s.out_height, s.out_width},
+                     x.options().memory_format(at::MemoryFormat::ChannelsLast));
+  const float* in = x.data_ptr<float>();
+  const float* w = taps.data_ptr<float>();
+  float* out = y.data_ptr<float>();
+  const int64_t grain = std::max<int64_t>(1, 32768 / (s.out_width * s.channels));
+  at::parallel_for(0, x.size(0) * s.out_height, grain, [&](int64_t begin, int64_t end) {
+    depthwise_rows(in, w, out, s, static_cast<int>(kernel), static_cast<int>(stride), begin, end, set);
+  });
+  return y;
+}
+
+// (C, 1, k, k) -> (k * k, C): each tap's C weights contiguous.
+torch::Tensor rearranged_taps(const torch::Tensor& weight) {
+  return weight.reshape({weight.size(0), weight.size(2) * weight.size(3)}).t().contiguous();
+}
+
 }  // namespace
 
 DepthwiseTaps::DepthwiseTaps(const DepthwiseTaps&) {}
@@ -158,16 +192,13 @@ DepthwiseTaps& DepthwiseTaps::operator=(const DepthwiseTaps&) {
 torch::Tensor DepthwiseTaps::of(const torch::Tensor& weight) {
   DND_CHECK(weight.dim() == 4 && weight.size(1) == 1 && weight.size(2) == weight.size(3),
             "DepthwiseTaps: the weight must be (C, 1, k, k), got ", weight.sizes());
-  const auto rearranged = [&] {
-    return weight.reshape({weight.size(0), weight.size(2) * weight.size(3)}).t().contiguous();
-  };
   // Inference tensors have no version counter: rearranged at every call.
-  if (weight.is_inference()) return rearranged();
+  if (weight.is_inference()) return rearranged_taps(weight);
   std::lock_guard<std::mutex> lock(mutex_);
   const void* source = weight.data_ptr();
   const int64_t version = weight._version();
   if (!taps_.defined() || source != source_ || version != version_) {
-    taps_ = rearranged();
+    taps_ = rearranged_taps(weight);
     source_ = source;
     version_ = version;
   }
@@ -204,28 +235,18 @@ torch::Tensor depthwise_conv(const torch::Tensor& x, const torch::Tensor& weight
                 taps.scalar_type() == torch::kFloat32 && taps.device().is_cpu(),
             "depthwise_conv: taps must be the weight rearranged as a contiguous float32 (", kernel * kernel, ", ",
             channels, ") CPU tensor (DepthwiseTaps), got ", taps.sizes());
-  const DepthwiseShape s{x.size(2),
-                         x.size(3),
-                         channels,
-                         output_size(x.size(2), padding[2], padding[3], kernel, stride),
-                         output_size(x.size(3), padding[0], padding[1], kernel, stride),
-                         padding[2],
-                         padding[0]};
+  CoreTeam* team = CoreTeam::current();
+  if (team == nullptr || team->size() < 2 || batch != 1) return forward_pass(x, taps, kernel, stride, padding, set);
+  const auto s = depthwise_shape(x, kernel, stride, padding);
   auto y = at::empty({batch, channels, s.out_height, s.out_width},
                      x.options().memory_format(at::MemoryFormat::ChannelsLast));
   const float* in = x.data_ptr<float>();
   const float* w = taps.data_ptr<float>();
   float* out = y.data_ptr<float>();
-  const int64_t rows = batch * s.out_height;
-  CoreTeam* team = CoreTeam::current();
-  if (team == nullptr || team->size() < 2 || batch != 1) {
-    depthwise_rows(in, w, out, s, static_cast<int>(kernel), static_cast<int>(stride), 0, rows, set);
-    return y;
-  }
   const int size = team->size();
   team->run([&](int rank) {
-    depthwise_rows(in, w, out, s, static_cast<int>(kernel), static_cast<int>(stride), rows * rank / size,
-                   rows * (rank + 1) / size, set);
+    depthwise_rows(in, w, out, s, static_cast<int>(kernel), static_cast<int>(stride), s.out_height * rank / size,
+                   s.out_height * (rank + 1) / size, set);
   });
   return y;
 }
@@ -234,5 +255,6 @@ torch::Tensor depthwise_conv_for_inference(const torch::Tensor& x, const torch::
                                            int64_t stride, const std::vector<int64_t>& padding) {
   return depthwise_conv(x, weight, taps.of(weight), stride, padding, best_instruction_set());
 }
+
 
 }  // namespace dnd::models

@@ -306,6 +306,22 @@ TEST_CASE("CPU kernels: group_norm_swish, group_norm_mish_, affine_columns, line
         CHECK(team.jobs() == jobs + (batch == 1 ? 1 : 0));
       }
     }
+    // A batch at two intra-op threads (its rows shared, across samples) gives each output to the bit what one
+    // thread gives.
+    {
+      torch::NoGradGuard no_grad;
+      // 3 x 40 rows of 40 x 32 outputs: the pass's chunks of at least 32,768 outputs are 25 rows.
+      const auto x = torch::randn({3, 32, 40, 40}).contiguous(at::MemoryFormat::ChannelsLast);
+      const auto weight = torch::randn({32, 1, 3, 3});
+      const std::vector<int64_t> padding{1, 1, 1, 1};
+      dnd::models::DepthwiseTaps taps;
+      const auto one = dnd::models::depthwise_conv_for_inference(x, weight, taps, 1, padding);
+      const int threads = at::get_num_threads();
+      at::set_num_threads(2);
+      const auto two = dnd::models::depthwise_conv_for_inference(x, weight, taps, 1, padding);
+      at::set_num_threads(threads);
+      CHECK(torch::equal(one, two));
+    }
     // The taps follow the weight: an in-place change (an optimiser step, a checkpoint load) rearranges them again.
     const auto x = torch::randn({1, 32, 8, 8}).contiguous(at::MemoryFormat::ChannelsLast);
     const auto weight = torch::randn({32, 1, 3, 3});
