@@ -24,7 +24,7 @@ struct DepthwiseShape {
 };
 
 // One block of P consecutive outputs of one output row, NB vectors of Lanes channels each: x is the sample's
-// map at the block's first channel, taps the (K, K, C) weight at it, y the block's first output; the block's
+// map at the block's first channel, taps the (K * K, C) weight at it, y the block's first output; the block's
 // first output reads input row iy0 and column ix0 (either may be negative: the padding). For each tap row its
 // K x NB weight vectors stay in registers while the input pixels the block reads stream past them once each,
 // every pixel added into the outputs it reaches; out-of-map rows and columns are skipped (the padding's zeros
@@ -91,8 +91,8 @@ inline __attribute__((always_inline)) void channel_group_rows(const float* x, co
 }
 
 // The channels in groups of NB vectors (then single vectors), each group over all the rows before the next:
-// a group's slice of the map and its taps stay in the first-level cache (at batch 1 this ran EfficientNet-B0's
-// small late maps 2-3 times as fast as rows outermost; docs/performance.md).
+// a group's slice of the map and its taps stay in the first-level cache (EfficientNet-B0's 16 layers on one
+// 128 px image: 183 us against 220 with the rows outermost; docs/performance.md).
 template <int Lanes, int K, int S, int P, int NB>
 inline __attribute__((always_inline)) void depthwise_rows_ks(const float* x, const float* taps, float* y,
                                                              const DepthwiseShape& s, int64_t first_row,
