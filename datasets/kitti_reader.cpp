@@ -292,9 +292,9 @@ torch::Tensor KittiReader::load_frames(const SequenceFiles& f, int64_t camera) c
   const int interpolation = interpolation_flag(config_.interpolation);
   auto frames = torch::empty({kept, 3, height, width}, torch::kUInt8);
   uint8_t* out = frames.data_ptr<uint8_t>();
-  std::vector<uint8_t> last(static_cast<size_t>(frame_bytes));
   const cv::Size first_size = decode_into(paths[0], height, width, interpolation, out);
   at::parallel_for(1, static_cast<int64_t>(paths.size()), 8, [&](int64_t begin, int64_t end) {
+    std::vector<uint8_t> last(static_cast<size_t>(frame_bytes));  // this thread's
     for (int64_t i = begin; i < end; ++i) {
       uint8_t* dst = i < kept ? out + i * frame_bytes : last.data();
       const cv::Size s = decode_into(paths[static_cast<size_t>(i)], height, width, interpolation, dst);

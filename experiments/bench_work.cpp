@@ -9,6 +9,7 @@
 #include <memory>
 
 #include "experiments/bench_timing.h"
+#include "models/fast/cpu_kernels.h"
 #include "src/core/check.h"
 
 namespace dnd::experiments {
@@ -129,10 +130,22 @@ std::vector<BenchResult> machine_peak_rows(double min_seconds) {
     rows.back().work.matmul_flops = 2.0 * n * n * n;
   }
   {
+    // The models' own pass (oneDNN's convolution through conv2d on a CPU where it does not apply).
     const auto x = torch::randn({1, 96, 64, 64}).contiguous(torch::MemoryFormat::ChannelsLast);
     const auto w = torch::randn({96, 1, 3, 3});
+    const std::vector<int64_t> same{1, 1, 1, 1};
+    models::DepthwiseTaps taps;
+    const bool own = models::depthwise_conv_applies(x, w, 1, same);
     rows.push_back(time_calls(
-        "peak_depthwise_3x3", [&] { torch::conv2d(x, w, {}, 1, 1, 1, 96); }, min_seconds));
+        "peak_depthwise_3x3",
+        [&] {
+          if (own) {
+            models::depthwise_conv_for_inference(x, w, taps, 1, same);
+          } else {
+            torch::conv2d(x, w, {}, 1, 1, 1, 96);
+          }
+        },
+        min_seconds));
     rows.back().work.depthwise_flops = 2.0 * 96 * 64 * 64 * 9;
   }
   {

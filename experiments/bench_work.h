@@ -10,6 +10,7 @@
 //                                               dense convolutions and can beat OpenBLAS's GEMM rate)
 //                         peak_depthwise_3x3    one depthwise 3x3 convolution over a (1, 96, 64, 64)
 //                                               channels-last map, EfficientNet-B0's widest at 128 px
+//                                               (the models' own pass, models/fast/cpu_kernels.h)
 //                         peak_copy_16mib       copying 8 MiB into 8 MiB, read and written: the bandwidth of
 //                                               a working set that stays in the caches between calls
 //                         peak_copy_256mib      the same for 256 MiB: the memory's bandwidth
