@@ -94,11 +94,15 @@ set_source_files_properties(models/fast/group_norm_kernels.cpp models/fast/linea
 # LibTorch's at::parallel_for (a header template) shares its chunks over the intra-op threads only where the
 # calling file is compiled with OpenMP; elsewhere it runs them all on the caller. The files that call it, each
 # chunk computed as alone (the same results at every thread count):
-find_package(OpenMP REQUIRED)
-separate_arguments(DND_OPENMP_FLAGS UNIX_COMMAND "${OpenMP_CXX_FLAGS}")
-set_property(SOURCE src/core/fused_updates.cpp datasets/kitti_reader.cpp models/fast/group_norm_kernels.cpp
-             models/fast/depthwise_kernels.cpp APPEND PROPERTY COMPILE_OPTIONS ${DND_OPENMP_FLAGS})
-target_link_libraries(dnd_core PUBLIC ${OpenMP_CXX_LIBRARIES})
+find_package(OpenMP)
+if(OpenMP_CXX_FOUND)
+  separate_arguments(DND_OPENMP_FLAGS UNIX_COMMAND "${OpenMP_CXX_FLAGS}")
+  set_property(SOURCE src/core/fused_updates.cpp datasets/kitti_reader.cpp models/fast/group_norm_kernels.cpp
+               models/fast/depthwise_kernels.cpp APPEND PROPERTY COMPILE_OPTIONS ${DND_OPENMP_FLAGS})
+  target_link_libraries(dnd_core PUBLIC ${OpenMP_CXX_LIBRARIES})
+else()
+  message(STATUS "OpenMP not found: the project's own at::parallel_for loops run on the calling thread")
+endif()
 
 file(GLOB dnd_datasets_sources CONFIGURE_DEPENDS datasets/*.cpp)
 add_library(dnd_datasets STATIC ${dnd_datasets_sources})
