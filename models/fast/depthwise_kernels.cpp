@@ -156,8 +156,9 @@ DepthwiseShape depthwise_shape(const torch::Tensor& x, int64_t kernel, int64_t s
           padding[0]};
 }
 
-// The forward pass of channels-last x with taps (k * k, C) into a new channels-last output, its rows shared
-// over LibTorch's intra-op threads (each output computed as on one thread).
+// The pass of channels-last x with taps (k * k, C) into a new channels-last output: at batch 1 with a CoreTeam
+// current its ranks share the output rows, elsewhere the rows are shared over LibTorch's intra-op threads (each
+// output computed as on one thread either way).
 torch::Tensor forward_pass(const torch::Tensor& x, const torch::Tensor& taps, int64_t kernel, int64_t stride,
                            const std::vector<int64_t>& padding, InstructionSet set) {
   const auto s = depthwise_shape(x, kernel, stride, padding);
@@ -166,10 +167,16 @@ torch::Tensor forward_pass(const torch::Tensor& x, const torch::Tensor& taps, in
   const float* in = x.data_ptr<float>();
   const float* w = taps.data_ptr<float>();
   float* out = y.data_ptr<float>();
-  const int64_t grain = std::max<int64_t>(1, 32768 / (s.out_width * s.channels));
-  at::parallel_for(0, x.size(0) * s.out_height, grain, [&](int64_t begin, int64_t end) {
+  const auto rows = [&](int64_t begin, int64_t end) {
     depthwise_rows(in, w, out, s, static_cast<int>(kernel), static_cast<int>(stride), begin, end, set);
-  });
+  };
+  CoreTeam* team = CoreTeam::current();
+  if (team != nullptr && team->size() > 1 && x.size(0) == 1) {
+    const int size = team->size();
+    team->run([&](int rank) { rows(s.out_height * rank / size, s.out_height * (rank + 1) / size); });
+  } else {
+    at::parallel_for(0, x.size(0) * s.out_height, std::max<int64_t>(1, 32768 / (s.out_width * s.channels)), rows);
+  }
   return y;
 }
 
@@ -230,31 +237,17 @@ torch::Tensor depthwise_conv(const torch::Tensor& x, const torch::Tensor& weight
             "below k; got x ",
             x.sizes(), ", weight ", weight.sizes(), ", stride ", stride, ", padding ", c10::IntArrayRef(padding));
   DND_CHECK(cpu_supports(set), "depthwise_conv: this CPU lacks the instruction set asked for");
-  const int64_t batch = x.size(0), channels = x.size(1), kernel = weight.size(2);
+  const int64_t channels = x.size(1), kernel = weight.size(2);
   DND_CHECK(taps.dim() == 2 && taps.size(0) == kernel * kernel && taps.size(1) == channels && taps.is_contiguous() &&
                 taps.scalar_type() == torch::kFloat32 && taps.device().is_cpu(),
             "depthwise_conv: taps must be the weight rearranged as a contiguous float32 (", kernel * kernel, ", ",
             channels, ") CPU tensor (DepthwiseTaps), got ", taps.sizes());
-  CoreTeam* team = CoreTeam::current();
-  if (team == nullptr || team->size() < 2 || batch != 1) return forward_pass(x, taps, kernel, stride, padding, set);
-  const auto s = depthwise_shape(x, kernel, stride, padding);
-  auto y = at::empty({batch, channels, s.out_height, s.out_width},
-                     x.options().memory_format(at::MemoryFormat::ChannelsLast));
-  const float* in = x.data_ptr<float>();
-  const float* w = taps.data_ptr<float>();
-  float* out = y.data_ptr<float>();
-  const int size = team->size();
-  team->run([&](int rank) {
-    depthwise_rows(in, w, out, s, static_cast<int>(kernel), static_cast<int>(stride), s.out_height * rank / size,
-                   s.out_height * (rank + 1) / size, set);
-  });
-  return y;
+  return forward_pass(x, taps, kernel, stride, padding, set);
 }
 
 torch::Tensor depthwise_conv_for_inference(const torch::Tensor& x, const torch::Tensor& weight, DepthwiseTaps& taps,
                                            int64_t stride, const std::vector<int64_t>& padding) {
   return depthwise_conv(x, weight, taps.of(weight), stride, padding, best_instruction_set());
 }
-
 
 }  // namespace dnd::models
